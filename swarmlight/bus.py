@@ -1,0 +1,309 @@
+"""The bus: the one module that imports zenoh.
+
+A session from one config (BusConfig), typed publish and subscribe of our messages, validation at the
+boundary (a malformed payload is counted per topic, reported at most once a second, and dropped),
+liveliness tokens for `swarmlight status`, and the QoS of every topic in one table (QOS below).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import socket
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import zenoh
+
+from . import messages
+
+ALIVE_PREFIX = "swarm/alive"
+
+
+# ---------------------------------------------------------------------------------------------- QoS
+@dataclass(frozen=True)
+class QoS:
+    congestion: str      # "block": the publisher waits, nothing is lost; "drop": stale samples may be skipped
+    priority: str
+    express: bool = False
+    why: str = ""
+
+
+# Which topic gets what, and why. Reliability is RELIABLE everywhere (the transport retransmits);
+# congestion control decides what happens when a queue is full.
+QOS: dict[str, QoS] = {
+    "swarm/capture/frame": QoS("drop", "DATA_HIGH", why="a live frame is worth nothing once a newer one exists; "
+                               "lossless in lockstep"),
+    "swarm/arena/frame": QoS("drop", "DATA_HIGH", why="as camera frames; lossless in lockstep"),
+    "swarm/detect/markers": QoS("block", "INTERACTIVE_HIGH", why="small; protocol and project need every one"),
+    "swarm/protocol/schedule": QoS("block", "REAL_TIME", True, why="the bit schedule must never be lost: a lost "
+                                   "entry corrupts a packet; highest priority, sent at once"),
+    "swarm/project/frame": QoS("block", "INTERACTIVE_HIGH", why="what the projector showed: the arena and the "
+                               "recording need every frame"),
+    "swarm/protocol/link": QoS("block", "INTERACTIVE_LOW", why="link events are the record of every packet"),
+    "swarm/protocol/status": QoS("block", "DATA", why="small, once a camera frame"),
+    "swarm/app/command": QoS("block", "INTERACTIVE_LOW", why="a command request must not vanish"),
+    "swarm/arena/truth": QoS("block", "DATA", why="ground truth: every link figure is checked against it"),
+}
+TELEMETRY_QOS = QoS("drop", "DATA_LOW", why="measurements: a skipped sample costs nothing")
+CONFIG_QOS = QoS("block", "DATA", why="published once; replay needs it")
+FRAME_TOPICS = ("swarm/capture/frame", "swarm/arena/frame")
+
+
+def qos_for(topic: str, lossless: bool = False) -> QoS:
+    if topic in QOS:
+        q = QOS[topic]
+        if lossless and q.congestion == "drop":
+            return QoS("block", q.priority, q.express, q.why)
+        return q
+    return TELEMETRY_QOS if topic.startswith("swarm/telemetry/") else CONFIG_QOS
+
+
+# ---------------------------------------------------------------------------------------------- config
+@dataclass
+class BusConfig:
+    mode: str = "peer"                       # peer | client | router
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    multicast: bool = True                   # zenoh's multicast scouting (off in tests and `up`)
+    config_file: str | None = None           # a zenoh JSON5 config file; the options above override it
+    lossless: bool = False                   # lockstep: camera frames block instead of dropping
+    validate_out: bool = True                # validate what we publish, too (cheap; catches our own bugs)
+
+    def zenoh_config(self) -> "zenoh.Config":
+        cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"bus mode must be peer, client or router, not {self.mode!r}")
+        cfg.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            cfg.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if self.listen:
+            cfg.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if not self.multicast:
+            cfg.insert_json5("scouting/multicast/enabled", "false")
+        return cfg
+
+    def as_args(self) -> list[str]:
+        """The command-line options that recreate this config (for starting child services)."""
+        out = ["--mode", self.mode]
+        for e in self.connect:
+            out += ["--connect", e]
+        for e in self.listen:
+            out += ["--listen", e]
+        if not self.multicast:
+            out.append("--no-multicast")
+        if self.config_file:
+            out += ["--zenoh-config", self.config_file]
+        if self.lossless:
+            out.append("--lossless")
+        return out
+
+
+def add_bus_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus (zenoh)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=os.environ.get("SWARM_MODE", "peer"))
+    g.add_argument("--connect", action="append", default=_env_list("SWARM_CONNECT"), metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=_env_list("SWARM_LISTEN"), metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--no-multicast", dest="multicast", action="store_false",
+                   default=os.environ.get("SWARM_MULTICAST", "1") not in ("0", "false", "off"),
+                   help="turn multicast scouting off (then give --connect or --listen)")
+    g.add_argument("--zenoh-config", default=os.environ.get("SWARM_ZENOH_CONFIG"), metavar="FILE.json5",
+                   help="a zenoh JSON5 config file (the options above override it)")
+    g.add_argument("--lossless", action="store_true", help="camera frames block instead of dropping (lockstep)")
+
+
+def _env_list(name: str) -> list[str]:
+    v = os.environ.get(name, "")
+    return [x for x in v.split(",") if x]
+
+
+def bus_config_from_args(a: argparse.Namespace) -> BusConfig:
+    return BusConfig(mode=a.mode, connect=list(a.connect or []), listen=list(a.listen or []),
+                     multicast=a.multicast, config_file=a.zenoh_config, lossless=getattr(a, "lossless", False))
+
+
+# ---------------------------------------------------------------------------------------------- bus
+class Publisher:
+    """Publishes messages of one topic: adds seq (from 0) and source, validates, packs."""
+
+    def __init__(self, bus: "Bus", topic: str):
+        self.topic, self.bus, self.seq = topic, bus, 0
+        q = qos_for(topic, bus.config.lossless)
+        self._pub = bus.session.declare_publisher(
+            topic, congestion_control=getattr(zenoh.CongestionControl, q.congestion.upper()),
+            priority=getattr(zenoh.Priority, q.priority), express=q.express,
+            reliability=zenoh.Reliability.RELIABLE)
+
+    def put(self, msg: dict) -> dict:
+        out = {"seq": self.seq, "stamp_ns": msg.get("stamp_ns", time.time_ns()), "source": self.bus.name}
+        out.update({k: v for k, v in msg.items() if k not in ("seq", "source", "stamp_ns")})
+        if self.bus.config.validate_out:
+            messages.validate(self.topic, out)
+        self._pub.put(messages.pack(out))
+        self.seq += 1
+        return out
+
+    def put_raw(self, payload: bytes) -> None:
+        """Publish bytes as they are (replay republishes recorded messages unchanged)."""
+        self._pub.put(payload)
+
+
+class Bus:
+    """One zenoh session with our typed publish/subscribe. Use as a context manager."""
+
+    def __init__(self, config: BusConfig, name: str):
+        self.config, self.name = config, name
+        self.session = zenoh.open(config.zenoh_config())
+        self.rejected: Counter[str] = Counter()
+        self._last_report = 0.0
+        self._pubs: dict[str, Publisher] = {}
+        self._subs: list = []
+        self._token = None
+        self.started_ns = time.time_ns()
+
+    # -- publish
+    def publisher(self, topic: str) -> Publisher:
+        if topic not in self._pubs:
+            self._pubs[topic] = Publisher(self, topic)
+        return self._pubs[topic]
+
+    def put(self, topic: str, msg: dict) -> dict:
+        return self.publisher(topic).put(msg)
+
+    # -- subscribe
+    def subscribe(self, keyexpr: str, handler: Callable[[str, dict], None], raw: bool = False) -> None:
+        """handler(topic, message) for every valid message; invalid ones are counted and dropped.
+        raw=True: handler(topic, payload_bytes, sample) without decoding (the recorder)."""
+        def on_sample(sample: "zenoh.Sample") -> None:
+            topic = str(sample.key_expr)
+            payload = sample.payload.to_bytes()
+            if raw:
+                handler(topic, payload, sample)
+                return
+            try:
+                msg = messages.decode(topic, payload)
+            except messages.MessageError as e:
+                self._reject(topic, str(e))
+                return
+            try:
+                handler(topic, msg)
+            except Exception as e:  # a handler bug must not kill zenoh's thread silently
+                self._reject(topic, f"handler failed: {type(e).__name__}: {e}")
+        self._subs.append(self.session.declare_subscriber(keyexpr, on_sample))
+
+    def inbox(self, keyexprs: list[str], latest_only: tuple[str, ...] = ()) -> "Inbox":
+        """One queue over several subscriptions: the service's single loop reads it."""
+        box = Inbox(latest_only)
+        for k in keyexprs:
+            self.subscribe(k, box.push)
+        return box
+
+    def _reject(self, topic: str, why: str) -> None:
+        self.rejected[topic] += 1
+        now = time.monotonic()
+        if now - self._last_report >= 1.0:
+            self._last_report = now
+            total = sum(self.rejected.values())
+            print(f"[{self.name}] dropped a bad message on {topic}: {why} "
+                  f"({self.rejected[topic]} on this topic, {total} in all)", file=sys.stderr, flush=True)
+
+    # -- liveliness
+    def announce(self, service: str | None = None) -> None:
+        """Declare this service alive: swarm/alive/<service>/<host>/<pid>/<start_ns>."""
+        service = service or self.name
+        key = f"{ALIVE_PREFIX}/{service}/{socket.gethostname()}/{os.getpid()}/{self.started_ns}"
+        self._token = self.session.liveliness().declare_token(key)
+
+    def alive(self, timeout_s: float = 1.0) -> list[dict]:
+        """Every live service: [{service, host, pid, started_ns, uptime_s}]."""
+        out = []
+        for reply in self.session.liveliness().get(f"{ALIVE_PREFIX}/**", timeout=timeout_s):
+            try:
+                key = str(reply.ok.key_expr)
+            except Exception:
+                continue
+            parts = key.split("/")
+            if len(parts) != 6:
+                continue
+            _, _, service, host, pid, started = parts
+            out.append({"service": service, "host": host, "pid": int(pid), "started_ns": int(started),
+                        "uptime_s": max(0.0, (time.time_ns() - int(started)) / 1e9)})
+        return sorted(out, key=lambda r: (r["service"], r["host"], r["pid"]))
+
+    def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
+        """Wait until every named service is alive; return the ones still missing at the timeout."""
+        deadline = time.monotonic() + timeout_s
+        missing = list(services)
+        while True:
+            live = {r["service"] for r in self.alive(0.5)}
+            missing = [s for s in services if s not in live]
+            if not missing or time.monotonic() > deadline:
+                return missing
+            time.sleep(0.1)
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        if self._token is not None:
+            self._token.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Inbox:
+    """A FIFO of (topic, message) fed by subscriptions. Topics in latest_only keep just their newest
+    message (older ones are skipped and counted): live camera frames a slow stage cannot keep up with."""
+
+    def __init__(self, latest_only: tuple[str, ...] = ()):
+        self._q: "queue.Queue[tuple[str, dict]]" = queue.Queue()
+        self._latest_only = set(latest_only)
+        self._latest: dict[str, dict] = {}
+        self._lock = threading.Lock()
+        self.skipped: Counter[str] = Counter()
+
+    def push(self, topic: str, msg: dict) -> None:
+        if topic in self._latest_only:
+            with self._lock:
+                if topic in self._latest:
+                    self.skipped[topic] += 1
+                    self._latest[topic] = msg
+                    return
+                self._latest[topic] = msg
+            self._q.put((topic, None))  # a ticket: the newest message is taken when the ticket is served
+        else:
+            self._q.put((topic, msg))
+
+    def get(self, timeout: float | None = None) -> tuple[str, dict] | None:
+        try:
+            topic, msg = self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        if msg is None:
+            with self._lock:
+                msg = self._latest.pop(topic)
+        return topic, msg
+
+    def __iter__(self) -> Iterator[tuple[str, dict]]:
+        while True:
+            item = self.get()
+            if item is not None:
+                yield item
+
+
+def open_bus(config: BusConfig, name: str) -> Bus:
+    return Bus(config, name)

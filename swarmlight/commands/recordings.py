@@ -1,0 +1,209 @@
+"""Looking at recordings: `swarmlight inspect`, `swarmlight diff`, `swarmlight export --foxglove`."""
+from __future__ import annotations
+
+import base64
+import json
+from collections import defaultdict
+
+import cv2
+import numpy as np
+
+from .. import messages, recording
+
+FOXGLOVE_DIR = messages.SCHEMA_DIR / "foxglove"
+# Left out of diff and checked replay: measured wall-clock figures, never deterministic content.
+NONDETERMINISTIC = ("swarm/telemetry/",)
+
+
+# ---------------------------------------------------------------------------------------------- inspect
+def inspect_recording(path: str) -> dict:
+    rec = recording.read(path)
+    topics: dict[str, dict] = {}
+    for m in rec:
+        t = topics.setdefault(m.topic, {"schema": m.schema, "count": 0, "first_stamp_ns": m.publish_time_ns,
+                                        "last_stamp_ns": m.publish_time_ns})
+        t["count"] += 1
+        t["first_stamp_ns"] = min(t["first_stamp_ns"], m.publish_time_ns)
+        t["last_stamp_ns"] = max(t["last_stamp_ns"], m.publish_time_ns)
+    for t in topics.values():
+        span = (t["last_stamp_ns"] - t["first_stamp_ns"]) / 1e9
+        t["rate_hz"] = round((t["count"] - 1) / span, 3) if span > 0 else 0.0
+    out = {"topics": dict(sorted(topics.items())), "truncated": rec.truncated}
+    if rec.truncated:
+        out["ends"] = {"offset": rec.end_offset, "why": rec.error}
+    return out
+
+
+def cmd_inspect(a) -> int:
+    info = inspect_recording(a.path)
+    if a.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{'topic':32} {'schema':28} {'count':>7} {'rate Hz':>8}  first..last stamp (s)")
+    for topic, t in info["topics"].items():
+        print(f"{topic:32} {t['schema']:28} {t['count']:7d} {t['rate_hz']:8.2f}  "
+              f"{t['first_stamp_ns'] / 1e9:.3f}..{t['last_stamp_ns'] / 1e9:.3f}")
+    if info["truncated"]:
+        print(f"truncated: read up to byte {info['ends']['offset']} ({info['ends']['why']})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- diff
+def streams(path: str, include_telemetry: bool = False) -> dict[tuple[str, str], list[dict]]:
+    """(topic, source) -> messages in seq order, receive times left out."""
+    out: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for m in recording.read(path):
+        if not include_telemetry and m.topic.startswith(NONDETERMINISTIC):
+            continue
+        msg = m.message()
+        src = str(msg.get("source")) if isinstance(msg, dict) else ""
+        out[(m.topic, src)].append(msg)
+    for v in out.values():
+        v.sort(key=lambda x: x.get("seq", 0) if isinstance(x, dict) else 0)
+    return out
+
+
+def first_difference(a, b, path: str = "") -> str | None:
+    """The path of the first field where a and b differ, or None."""
+    if type(a) is not type(b):
+        return path or "(message)"
+    if isinstance(a, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a or k not in b:
+                return f"{path}.{k}".lstrip(".")
+            d = first_difference(a[k], b[k], f"{path}.{k}")
+            if d:
+                return d.lstrip(".")
+        return None
+    if isinstance(a, list):
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = first_difference(x, y, f"{path}[{i}]")
+            if d:
+                return d
+        return f"{path} (length {len(a)} vs {len(b)})" if len(a) != len(b) else None
+    return None if a == b else (path or "(value)")
+
+
+def diff_recordings(pa: str, pb: str) -> dict | None:
+    """None when identical, else {topic, source, seq, field}."""
+    A, B = streams(pa), streams(pb)
+    for key in sorted(set(A) | set(B)):
+        xa, xb = A.get(key, []), B.get(key, [])
+        for ma, mb in zip(xa, xb):
+            d = first_difference(ma, mb)
+            if d:
+                return {"topic": key[0], "source": key[1], "seq": ma.get("seq"), "field": d}
+        if len(xa) != len(xb):
+            n = min(len(xa), len(xb))
+            return {"topic": key[0], "source": key[1], "seq": n,
+                    "field": f"(count: {len(xa)} in {pa}, {len(xb)} in {pb})"}
+    return None
+
+
+def cmd_diff(a) -> int:
+    d = diff_recordings(a.a, a.b)
+    if d is None:
+        print("identical")
+        return 0
+    print(f"first difference: topic {d['topic']} (source {d['source']}), seq {d['seq']}, field {d['field']}")
+    return 1
+
+
+# ---------------------------------------------------------------------------------------------- export
+def _time(ns: int) -> dict:
+    return {"sec": max(0, ns) // 1_000_000_000, "nsec": max(0, ns) % 1_000_000_000}
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def foxglove_image(msg: dict) -> dict:
+    if msg["encoding"] == "jpeg":
+        data, fmt = msg["data"], "jpeg"
+    else:
+        ch = 1 if msg["encoding"] == "mono8" else 3
+        img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], ch)
+        data, fmt = cv2.imencode(".png", img)[1].tobytes(), "png"
+    return {"timestamp": _time(msg["stamp_ns"]), "frame_id": "camera",
+            "data": base64.b64encode(data).decode(), "format": fmt}
+
+
+def foxglove_annotations(msg: dict) -> dict:
+    ts = _time(msg["stamp_ns"])
+    pts, texts, circles = [], [], []
+    for mk in msg.get("markers", []):
+        pts.append({"timestamp": ts, "type": 2, "points": [{"x": x, "y": y} for x, y in mk["corners"]],
+                    "outline_color": _color(0.1, 0.4, 1.0), "outline_colors": [], "fill_color": _color(0, 0, 0, 0),
+                    "thickness": 2, "metadata": []})
+        texts.append({"timestamp": ts, "position": {"x": mk["centre"][0], "y": mk["centre"][1]},
+                      "text": str(mk["id"]), "font_size": 14, "text_color": _color(1, 1, 0),
+                      "background_color": _color(0, 0, 0, 0.5), "metadata": []})
+        spot = mk.get("spot")
+        if spot:
+            pts.append({"timestamp": ts, "type": 2, "points": [{"x": x, "y": y} for x, y in spot["outline"]],
+                        "outline_color": _color(1, 1, 1), "outline_colors": [], "fill_color": _color(1, 1, 1, 0.2),
+                        "thickness": 1, "metadata": []})
+        led = mk.get("led")
+        if led and led.get("rgb"):
+            r, g, b = (min(1.0, max(0.0, c / 255)) for c in led["rgb"][:3])
+            circles.append({"timestamp": ts, "position": {"x": mk["centre"][0], "y": mk["centre"][1] + 18},
+                            "diameter": 8, "thickness": 1, "fill_color": _color(r, g, b), "outline_color": _color(1, 1, 1),
+                            "metadata": [{"key": "colour", "value": str(led.get("colour"))}]})
+    return {"circles": circles, "points": pts, "texts": texts}
+
+
+def _jsonable(x):
+    if isinstance(x, (bytes, bytearray)):
+        return base64.b64encode(x).decode()
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def export_foxglove(src: str, dst: str) -> dict:
+    rec = recording.read(src)
+    out = recording.JsonRecordingWriter(dst)
+    fox = {n: (FOXGLOVE_DIR / f"{n}.json").read_text() for n in ("CompressedImage", "ImageAnnotations")}
+    counts: dict[str, int] = defaultdict(int)
+    for m in rec:
+        msg = m.message()
+        if not isinstance(msg, dict):
+            continue
+        if m.topic.endswith("/frame") and "encoding" in msg:
+            out.write(m.topic, "foxglove.CompressedImage", fox["CompressedImage"], foxglove_image(msg),
+                      m.log_time_ns, m.publish_time_ns)
+        elif m.topic == "swarm/detect/markers":
+            out.write(m.topic + "/annotations", "foxglove.ImageAnnotations", fox["ImageAnnotations"],
+                      foxglove_annotations(msg), m.log_time_ns, m.publish_time_ns)
+            out.write(m.topic, m.schema, rec.schemas.get(m.topic, "{}"), _jsonable(msg), m.log_time_ns,
+                      m.publish_time_ns)
+        else:
+            out.write(m.topic, m.schema, rec.schemas.get(m.topic, "{}"), _jsonable(msg), m.log_time_ns,
+                      m.publish_time_ns)
+        counts[m.topic] += 1
+    out.close()
+    return {"written": out.written, "topics": dict(counts), "truncated": rec.truncated}
+
+
+def cmd_export(a) -> int:
+    r = export_foxglove(a.path, a.foxglove)
+    print(f"exported {r['written']} messages to {a.foxglove}" + (" (source truncated)" if r["truncated"] else ""))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("inspect", help="per topic: schema, count, stamps, rate")
+    p.add_argument("path")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_inspect)
+    p = sub.add_parser("diff", help="compare two recordings message by message (exit 1 on a difference)")
+    p.add_argument("a")
+    p.add_argument("b")
+    p.set_defaults(func=cmd_diff)
+    p = sub.add_parser("export", help="rewrite a recording for Foxglove (JSON-encoded MCAP)")
+    p.add_argument("path")
+    p.add_argument("--foxglove", required=True, metavar="OUT.mcap")
+    p.set_defaults(func=cmd_export)

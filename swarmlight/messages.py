@@ -1,0 +1,112 @@
+"""Messages: msgpack on the wire, one JSON Schema a message type (schemas/), validated at the bus boundary.
+
+Every message is a dict with `seq`, `stamp_ns` and `source` plus its body. The key expression names the
+type (TOPICS below); `swarm/telemetry/<service>` and `swarm/<service>/config` are families.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import fastjsonschema
+import msgpack
+
+SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
+
+# key expression -> schema name (file schemas/<name>.json)
+TOPICS: dict[str, str] = {
+    "swarm/capture/frame": "camera_frame",
+    "swarm/arena/frame": "camera_frame",
+    "swarm/detect/markers": "detections",
+    "swarm/protocol/schedule": "schedule",
+    "swarm/protocol/link": "link_event",
+    "swarm/protocol/status": "robot_status",
+    "swarm/project/frame": "projector_frame",
+    "swarm/app/command": "command_request",
+    "swarm/arena/truth": "arena_truth",
+}
+SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of its topic."""
+
+
+def schema_name(topic: str) -> str:
+    if topic in TOPICS:
+        return TOPICS[topic]
+    parts = topic.split("/")
+    if len(parts) == 3 and parts[0] == "swarm":
+        if parts[1] == "telemetry":
+            return "telemetry"
+        if parts[2] == "config":
+            return "service_config"
+    raise MessageError(f"no message type for key expression {topic!r}")
+
+
+@dataclass(frozen=True)
+class Schema:
+    name: str
+    text: str          # the schema file's text, as written into recordings
+    version: int
+    title: str
+    validate: Any      # compiled fastjsonschema validator
+    bin_fields: tuple[str, ...]
+
+
+@lru_cache(maxsize=None)
+def load_schema(name: str) -> Schema:
+    path = SCHEMA_DIR / f"{name}.json"
+    try:
+        text = path.read_text()
+        doc = json.loads(text)
+    except FileNotFoundError:
+        raise MessageError(f"schema file {path} is missing") from None
+    except json.JSONDecodeError as e:
+        raise MessageError(f"schema file {path} is not valid JSON: {e}") from None
+    # msgpack `bin` fields have no JSON Schema type: they are marked "x-msgpack": "bin" and checked here.
+    bins = tuple(k for k, v in doc.get("properties", {}).items() if v.get("x-msgpack") == "bin")
+    return Schema(name, text, int(doc.get("version", 1)), doc.get("title", name),
+                  fastjsonschema.compile(doc), bins)
+
+
+def schema_for(topic: str) -> Schema:
+    return load_schema(schema_name(topic))
+
+
+def validate(topic: str, msg: Any) -> dict:
+    """Return msg if it is a valid message of topic, else raise MessageError saying what is wrong."""
+    sch = schema_for(topic)
+    if not isinstance(msg, dict):
+        raise MessageError(f"{topic}: payload is {type(msg).__name__}, not a map")
+    try:
+        sch.validate(msg)
+    except fastjsonschema.JsonSchemaException as e:
+        raise MessageError(f"{topic}: {e.message}") from None
+    for f in sch.bin_fields:
+        if f in msg and not isinstance(msg[f], (bytes, bytearray)):
+            raise MessageError(f"{topic}: data.{f} must be binary, got {type(msg[f]).__name__}")
+    return msg
+
+
+def pack(msg: dict) -> bytes:
+    return msgpack.packb(msg, use_bin_type=True)
+
+
+def unpack(payload: bytes) -> Any:
+    try:
+        return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as e:  # msgpack raises several unrelated types on garbage
+        raise MessageError(f"not msgpack: {type(e).__name__}: {e}") from None
+
+
+def decode(topic: str, payload: bytes) -> dict:
+    """Bytes from the bus -> a validated message (raises MessageError)."""
+    return validate(topic, unpack(payload))
+
+
+def strip_envelope(msg: dict) -> dict:
+    return {k: v for k, v in msg.items() if k not in ("seq", "source")}

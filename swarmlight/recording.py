@@ -1,0 +1,164 @@
+"""Recordings: the one module that imports mcap.
+
+A recording is MCAP: one channel per key expression, message encoding `msgpack`, schema encoding
+`jsonschema` holding the schema file's text, zstd-compressed chunks closed at least once a second (so a
+recorder killed with SIGKILL loses at most about the last second), log time = receive time, publish time =
+the message's `stamp_ns`. Reading goes record by record, so a truncated file is read up to where it breaks.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import IO, Iterator
+
+from mcap.records import Channel, Footer, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from . import messages
+
+PROFILE = "swarmlight"
+
+
+class RecordingWriter:
+    """Writes messages to an MCAP file. Not thread-safe: one writer thread calls it."""
+
+    def __init__(self, path: str, chunk_seconds: float = 1.0, chunk_bytes: int = 4 * 1024 * 1024):
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        self.path = path
+        self._f: IO[bytes] = open(path, "wb")
+        self._w = Writer(self._f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="swarmlight")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._chunk_ns = int(chunk_seconds * 1e9)
+        self._chunk_opened: int | None = None   # receive time of the first message of the open chunk
+        self.written = 0
+        self.bytes = 0
+
+    def _channel(self, topic: str) -> int:
+        if topic not in self._channels:
+            try:
+                sch = messages.schema_for(topic)
+                name, text = f"swarmlight.{sch.title}", sch.text.encode()
+            except messages.MessageError:
+                name, text = "swarmlight.Unknown", b"{}"
+            if name not in self._schemas:
+                self._schemas[name] = self._w.register_schema(name, "jsonschema", text)
+            self._channels[topic] = self._w.register_channel(topic, "msgpack", self._schemas[name])
+        return self._channels[topic]
+
+    def write(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int, seq: int = 0) -> None:
+        self._w.add_message(self._channel(topic), log_time=log_time_ns, data=payload,
+                            publish_time=publish_time_ns, sequence=seq & 0xFFFFFFFF)
+        self.written += 1
+        self.bytes += len(payload)
+        if self._chunk_opened is None:
+            self._chunk_opened = log_time_ns
+        self.tick(log_time_ns)
+
+    def tick(self, now_ns: int) -> None:
+        """Close the open chunk once it is a second old, so it reaches the disk."""
+        if self._chunk_opened is not None and now_ns - self._chunk_opened >= self._chunk_ns:
+            self.flush()
+
+    def flush(self) -> None:
+        self._w.flush()
+        self._chunk_opened = None
+
+    def close(self) -> None:
+        self._w.finish()
+        self._f.close()
+
+
+@dataclass
+class Recorded:
+    topic: str
+    schema: str          # schema name, e.g. swarmlight.Detections
+    log_time_ns: int     # receive time
+    publish_time_ns: int  # the message's stamp_ns
+    payload: bytes
+
+    def message(self) -> dict:
+        return messages.unpack(self.payload)
+
+
+@dataclass
+class RecordingReader:
+    """Iterates a recording's messages in file order; stops cleanly where a truncated file breaks."""
+    path: str
+    truncated: bool = False
+    error: str | None = None
+    end_offset: int = 0
+    schemas: dict[str, str] = field(default_factory=dict)   # topic -> schema text
+
+    def __iter__(self) -> Iterator[Recorded]:
+        chans: dict[int, Channel] = {}
+        schs: dict[int, Schema] = {}
+        self.truncated, self.error, complete = False, None, False
+        with open(self.path, "rb") as f:
+            reader = StreamReader(f, validate_crcs=True)
+            try:
+                for rec in reader.records:
+                    self.end_offset = f.tell()
+                    if isinstance(rec, Schema):
+                        schs[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        chans[rec.id] = rec
+                        sch = schs.get(rec.schema_id)
+                        self.schemas[rec.topic] = sch.data.decode() if sch else ""
+                    elif isinstance(rec, Message):
+                        ch = chans[rec.channel_id]
+                        sch = schs.get(ch.schema_id)
+                        yield Recorded(ch.topic, sch.name if sch else "", rec.log_time, rec.publish_time, rec.data)
+                    elif isinstance(rec, Footer):
+                        complete = True
+            except Exception as e:  # EndOfFile, struct errors, CRC errors: the file ends here
+                self.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+            if not complete:
+                self.truncated = True
+                if self.error is None:
+                    self.error = "no footer"
+
+
+def read(path: str) -> RecordingReader:
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"recording {path} does not exist")
+    return RecordingReader(path)
+
+
+def schema_of(text: str) -> dict:
+    try:
+        return json.loads(text) if text else {}
+    except json.JSONDecodeError:
+        return {}
+
+
+class JsonRecordingWriter:
+    """JSON-encoded MCAP (for Foxglove): channels of a schema name, encoding and text given per topic."""
+
+    def __init__(self, path: str):
+        self._f = open(path, "wb")
+        self._w = Writer(self._f, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="swarmlight-export")
+        self._channels: dict[str, int] = {}
+        self.written = 0
+
+    def channel(self, topic: str, schema_name: str, schema_text: str) -> int:
+        key = f"{topic}\0{schema_name}"
+        if key not in self._channels:
+            sid = self._w.register_schema(schema_name, "jsonschema", schema_text.encode())
+            self._channels[key] = self._w.register_channel(topic, "json", sid)
+        return self._channels[key]
+
+    def write(self, topic: str, schema_name: str, schema_text: str, msg: dict, log_time_ns: int,
+              publish_time_ns: int) -> None:
+        cid = self.channel(topic, schema_name, schema_text)
+        self._w.add_message(cid, log_time=log_time_ns, publish_time=publish_time_ns,
+                            data=json.dumps(msg, separators=(",", ":")).encode())
+        self.written += 1
+
+    def close(self) -> None:
+        self._w.finish()
+        self._f.close()

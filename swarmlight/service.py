@@ -1,0 +1,107 @@
+"""The imperative shell every service shares: one bus session, one loop over input messages, the pure core
+stepped on each, its outputs published, its measured times and counters on swarm/telemetry/<service>.
+
+`swarmlight service NAME` (and `python -m services.NAME`) land here; each services/NAME/__main__.py says
+how to build its core and which extra options it takes.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from typing import Any, Callable
+
+from . import config as configmod
+from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
+
+SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission")
+
+
+class Stop:
+    """Set by SIGTERM / SIGINT: the loop ends and the session closes cleanly."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+
+    def install(self) -> "Stop":
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.event.set())
+        return self
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+
+def publish_config(bus: Bus, name: str, cfg: dict) -> None:
+    bus.put(f"swarm/{name}/config", {"stamp_ns": 0, "service": name, "config": cfg})
+
+
+def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
+             on_idle: Callable[[], list] | None = None, idle_s: float = 0.1) -> Counter:
+    """The loop of a message-driven service. Returns its counters."""
+    name = core.name
+    inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
+    bus.announce(name)
+    counters: Counter = Counter()
+    times: dict[str, float] = {}
+    last_tel = time.monotonic()
+    while not stop:
+        item = inbox.get(timeout=idle_s)
+        outs: list = []
+        if item is not None:
+            topic, msg = item
+            counters[f"in:{topic}"] += 1
+            t0 = time.perf_counter()
+            try:
+                outs = core.step(topic, msg)
+            except Exception as e:  # a bad input must cost one message, not the service
+                counters["step_errors"] += 1
+                print(f"[{name}] step failed on {topic} seq {msg.get('seq')}: {type(e).__name__}: {e}",
+                      file=sys.stderr, flush=True)
+                outs = []
+            times["step_ms"] = (time.perf_counter() - t0) * 1e3
+            times.update(getattr(core, "last_times_ms", {}) or {})
+        elif on_idle is not None:
+            outs = on_idle()
+        for out_topic, out in outs:
+            bus.put(out_topic, out)
+            counters[f"out:{out_topic}"] += 1
+        now = time.monotonic()
+        if now - last_tel >= 1.0:
+            last_tel = now
+            c = dict(counters)
+            c.update({f"skipped:{t}": n for t, n in inbox.skipped.items()})
+            c.update({f"rejected:{t}": n for t, n in bus.rejected.items()})
+            bus.put(f"swarm/telemetry/{name}", {"stamp_ns": time.time_ns(), "counters": c,
+                                                "times_ms": dict(times), "ref_stamp_ns": None})
+    return counters
+
+
+def service_parser(name: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"swarmlight service {name}")
+    add_bus_args(p)
+    configmod.add_config_args(p)
+    return p
+
+
+def shell_module(name: str):
+    if name not in SERVICE_NAMES:
+        raise ValueError(f"no service {name!r}: the services are {', '.join(SERVICE_NAMES)}")
+    return importlib.import_module(f"services.{name}.__main__")
+
+
+def main(name: str, argv: list[str] | None = None) -> int:
+    """Start service NAME with its own options."""
+    mod = shell_module(name)
+    p = service_parser(name)
+    mod.add_args(p)
+    args = p.parse_args(argv)
+    cfg = configmod.load(args.config, args.set)
+    stop = Stop().install()
+    bus_cfg: BusConfig = bus_config_from_args(args)
+    with Bus(bus_cfg, name) as bus:
+        return int(mod.run(args, cfg, bus, stop) or 0)

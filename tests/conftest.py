@@ -1,0 +1,92 @@
+"""Shared fixtures: a free port per test, a zenoh router in the test process, services as real processes."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from swarmlight.bus import Bus, BusConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED_DATA = (ROOT.parent / "shared" / "data" / "swarmbot-2017")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def hub(endpoint):
+    """A router session in the test process that every spawned service connects to."""
+    with Bus(BusConfig(mode="router", listen=[endpoint], multicast=False), "test") as bus:
+        yield bus
+
+
+def bus_args(endpoint: str) -> list[str]:
+    return ["--mode", "peer", "--connect", endpoint, "--no-multicast"]
+
+
+class Procs:
+    """Processes started by a test; all of them are stopped (TERM, then KILL) when it ends."""
+
+    def __init__(self, tmp: Path):
+        self.tmp, self.procs = tmp, []
+
+    def start(self, *argv: str, name: str | None = None) -> subprocess.Popen:
+        log = open(self.tmp / f"{name or Path(argv[0]).name}-{len(self.procs)}.log", "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        p = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=env,
+                             cwd=ROOT, start_new_session=True)
+        p.log_path = log.name
+        self.procs.append(p)
+        return p
+
+    def swarmlight(self, *args: str, name: str | None = None) -> subprocess.Popen:
+        return self.start("-m", "swarmlight.cli", *args, name=name or args[0])
+
+    def stop(self, p: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10) -> int:
+        if p.poll() is None:
+            p.send_signal(sig)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def output(self, p: subprocess.Popen) -> str:
+        return Path(p.log_path).read_text(errors="replace")
+
+    def close(self) -> None:
+        for p in self.procs:
+            self.stop(p)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+def wait_until(cond, timeout: float = 15.0, every: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout}s waiting for {what}")

@@ -1,0 +1,125 @@
+"""Recording: real processes over real zenoh on loopback, real MCAP files."""
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+from mcap.reader import make_reader
+
+from swarmlight import messages, recording
+from swarmlight.commands.recordings import diff_recordings, inspect_recording
+from swarmlight.recording import RecordingWriter
+
+from conftest import bus_args, wait_until
+
+N = 300
+
+
+def _record_while_publishing(procs, endpoint, hub, path, n=N):
+    rec = procs.swarmlight("record", str(path), *bus_args(endpoint), name="record")
+    wait_until(lambda: any(r["service"] == "record" for r in hub.alive(0.3)), what="recorder alive")
+    pub = procs.start("tests/publisher.py", endpoint, str(n), "record", name="pub")
+    assert pub.wait(60) == 0, procs.output(pub)
+    return rec
+
+
+def test_record_reads_back_whole(procs, endpoint, hub, tmp_path):
+    path = tmp_path / "s.mcap"
+    rec = _record_while_publishing(procs, endpoint, hub, path)
+    assert procs.stop(rec) == 0
+    out = procs.output(rec)
+    assert f"received {2 * N + N // 10}" in out and f"written {2 * N + N // 10}" in out, out
+    msgs = [m for m in recording.read(str(path)) if m.topic.startswith("swarm/protocol/") or m.topic.endswith("frame")]
+    by_topic = {}
+    for m in msgs:
+        by_topic.setdefault(m.topic, []).append(m.message())
+    assert [x["seq"] for x in by_topic["swarm/protocol/link"]] == list(range(N))
+    assert len(by_topic["swarm/protocol/schedule"]) == N
+    assert len(by_topic["swarm/capture/frame"]) == N // 10
+    # publish time is the message's stamp; the schema is the schema file's text
+    first = next(m for m in msgs if m.topic == "swarm/protocol/link")
+    assert first.publish_time_ns == first.message()["stamp_ns"]
+    r = recording.read(str(path))
+    list(r)
+    assert json.loads(r.schemas["swarm/protocol/link"])["title"] == "LinkEvent"
+    assert not r.truncated
+
+
+def test_recording_is_valid_for_reference_reader(procs, endpoint, hub, tmp_path):
+    path = tmp_path / "s.mcap"
+    rec = _record_while_publishing(procs, endpoint, hub, path, n=100)
+    procs.stop(rec)
+    with open(path, "rb") as f:  # mcap's own reader: summary section, chunk indexes, CRCs
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+        chans = {c.topic: c for c in summary.channels.values()}
+        assert chans["swarm/protocol/link"].message_encoding == "msgpack"
+        assert summary.schemas[chans["swarm/protocol/link"].schema_id].encoding == "jsonschema"
+        n = sum(1 for _ in reader.iter_messages())
+        assert n == summary.statistics.message_count
+        assert n >= 210
+
+
+def test_sigkilled_recorder_file_reads_up_to_last_chunk(procs, endpoint, hub, tmp_path):
+    path = tmp_path / "killed.mcap"
+    rec = procs.swarmlight("record", str(path), *bus_args(endpoint), name="record")
+    wait_until(lambda: any(r["service"] == "record" for r in hub.alive(0.3)), what="recorder alive")
+    pub = procs.start("tests/publisher.py", endpoint, "400", "record", name="pub")
+    assert pub.wait(60) == 0
+    time.sleep(1.6)  # more than one chunk period after the last message
+    rec.send_signal(signal.SIGKILL)
+    rec.wait()
+    info = inspect_recording(str(path))
+    assert info["truncated"] is True
+    # everything published more than a second before the kill was in a closed chunk
+    assert info["topics"]["swarm/protocol/link"]["count"] == 400
+
+
+def test_truncated_file_is_read_up_to_where_it_breaks(tmp_path):
+    path = tmp_path / "t.mcap"
+    w = RecordingWriter(str(path), chunk_seconds=0.0)  # a chunk a message
+    for i in range(20):
+        msg = {"seq": i, "stamp_ns": i, "source": "t", "robot": 1, "event": "sent"}
+        w.write("swarm/protocol/link", messages.pack(msg), i, i, i)
+    w.close()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    r = recording.read(str(cut))
+    got = [m.message()["seq"] for m in r]
+    assert r.truncated and r.error
+    assert 3 <= len(got) < 20 and got == list(range(len(got)))
+
+
+def _write(path, msgs):
+    w = RecordingWriter(str(path))
+    for i, (t, m) in enumerate(msgs):
+        w.write(t, messages.pack(m), 10_000 + i * 7, m["stamp_ns"], m["seq"])
+    w.close()
+
+
+def test_diff_finds_one_changed_field(tmp_path):
+    base = [("swarm/protocol/link", {"seq": i, "stamp_ns": i, "source": "protocol", "robot": i, "event": "sent",
+                                     "expected": "cyan"}) for i in range(50)]
+    changed = [(t, dict(m)) for t, m in base]
+    changed[37][1]["expected"] = "magenta"
+    _write(tmp_path / "a.mcap", base)
+    _write(tmp_path / "b.mcap", base)
+    _write(tmp_path / "c.mcap", changed)
+    assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")) is None
+    d = diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "c.mcap"))
+    assert d == {"topic": "swarm/protocol/link", "source": "protocol", "seq": 37, "field": "expected"}
+
+
+def test_inspect_json(tmp_path):
+    msgs = [("swarm/protocol/link", {"seq": i, "stamp_ns": i * 100_000_000, "source": "p", "robot": 1, "event": "sent"})
+            for i in range(11)]
+    _write(tmp_path / "a.mcap", msgs)
+    info = inspect_recording(str(tmp_path / "a.mcap"))
+    t = info["topics"]["swarm/protocol/link"]
+    assert t == {"schema": "swarmlight.LinkEvent", "count": 11, "first_stamp_ns": 0,
+                 "last_stamp_ns": 1_000_000_000, "rate_hz": 10.0}
+    assert info["truncated"] is False
