@@ -41,7 +41,8 @@ def publish_config(bus: Bus, name: str, cfg: dict) -> None:
 
 
 def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
-             on_idle: Callable[[], list] | None = None, idle_s: float = 0.1) -> Counter:
+             on_idle: Callable[[], list] | None = None, idle_s: float = 0.1,
+             on_output: Callable[[str, dict], None] | None = None) -> Counter:
     """The loop of a message-driven service. Returns its counters."""
     name = core.name
     inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
@@ -68,6 +69,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
         elif on_idle is not None:
             outs = on_idle()
         for out_topic, out in outs:
+            if on_output is not None:
+                on_output(out_topic, out)
             bus.put(out_topic, out)
             counters[f"out:{out_topic}"] += 1
         now = time.monotonic()

@@ -1,0 +1,23 @@
+"""`swarmlight service mission`: the default mission (commands for every robot seen)."""
+from swarmlight.service import main, publish_config, run_core
+
+from .core import MissionCore
+
+
+def add_args(p) -> None:
+    pass
+
+
+def core_config(cfg: dict) -> dict:
+    return {k: cfg.get(k, {}) for k in ("mission", "arena", "link")}
+
+
+def run(args, cfg, bus, stop) -> int:
+    conf = core_config(cfg)
+    publish_config(bus, "mission", conf)
+    run_core(bus, MissionCore(conf), stop)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main("mission"))

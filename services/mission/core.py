@@ -1,0 +1,61 @@
+"""The default mission: an application that sends every robot it sees a stream of varied motion commands.
+
+It answers each detections message with one command batch (possibly empty) stamped with the detections'
+stamp, so in lockstep the protocol can join the two and a run is the same on every replay. Each robot's
+commands come from its own seeded generator, so the stream does not depend on which robots are seen when.
+"""
+from __future__ import annotations
+
+import random
+
+# Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
+KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
+
+
+class MissionCore:
+    name = "mission"
+    inputs = ("swarm/detect/markers",)
+    outputs = ("swarm/app/command",)
+
+    def __init__(self, config: dict):
+        m = config.get("mission", {})
+        self.seed = int(m.get("seed", config.get("arena", {}).get("seed", 0)))
+        self.settle_ns = int(float(m.get("settle_s", 0.3)) * 1e9)     # wait after a robot is first seen
+        self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # time the link needs for one packet
+        self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
+        self.min_speed = int(m.get("min_speed", 2))
+        self.layout = str(config.get("link", {}).get("layout", "motion8"))
+        self.next_ns: dict[int, int] = {}
+        self.count: dict[int, int] = {}
+        self.last_kind: dict[int, str] = {}
+
+    def _rng(self, robot: int) -> random.Random:
+        return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
+
+    def command(self, robot: int) -> tuple[dict, int]:
+        rng = self._rng(robot)
+        prev = self.last_kind.get(robot)
+        # undo the previous motion half the time, so robots wander but stay near where they started
+        undo = {"forward": "reverse", "reverse": "forward", "spin_cw": "spin_ccw", "spin_ccw": "spin_cw"}
+        kind = undo[prev] if prev and rng.random() < 0.5 else rng.choice(KINDS)
+        speed = rng.randint(self.min_speed, 7)
+        ms = rng.randint(1, 8) * 100
+        left, right = {"forward": (speed, speed), "reverse": (-speed, -speed),
+                       "spin_cw": (speed, -speed), "spin_ccw": (-speed, speed)}[kind]
+        self.last_kind[robot] = kind
+        n = self.count.get(robot, 0)
+        self.count[robot] = n + 1
+        return {"robot": robot, "left": left, "right": right, "duration_ms": ms, "layout": self.layout,
+                "request_id": f"m{robot}-{n}"}, ms
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        now = msg["stamp_ns"]
+        cmds = []
+        for rid in sorted({mk["id"] for mk in msg.get("markers", [])}):
+            if rid not in self.next_ns:
+                self.next_ns[rid] = now + self.settle_ns
+            if now >= self.next_ns[rid]:
+                cmd, ms = self.command(rid)
+                cmds.append(cmd)
+                self.next_ns[rid] = now + self.exchange_ns + ms * 1_000_000 + self.gap_ns
+        return [("swarm/app/command", {"stamp_ns": now, "commands": cmds, "tick_stamp_ns": now})]

@@ -1,0 +1,128 @@
+"""The project service's pure core: bit schedule + latest spots -> what the projector shows, frame by frame.
+
+Points, not pixels: each robot's spot outline (camera px, from detect) is mapped through the camera->projector
+homography and drawn in projector space. Never a whole-frame warp.
+
+The bit clock is the projector refresh. The schedule names absolute projector frame indices; the core keeps one
+timeline a robot (frame index -> level) and turns it into frames:
+- lockstep: a schedule planned from detections S is final up to its `horizon_frame`; once the detections S are
+  here too (either may arrive first), the frames up to the horizon are emitted;
+- real time: the shell calls `tick(frame_index)` at each refresh.
+An entry whose first frame has already been shown is late: it is dropped whole (a partial packet would only
+corrupt the robot's frame) and counted; the protocol sees no checksum and retries.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from services.arena.projector_image import render  # the one definition of the projector image
+
+__all__ = ["ProjectCore", "render"]
+
+
+class ProjectCore:
+    name = "project"
+    inputs = ("swarm/protocol/schedule", "swarm/detect/markers")
+    outputs = ("swarm/project/frame",)
+
+    def __init__(self, config: dict):
+        proj = config["projector"]
+        self.width, self.height = int(proj["width"]), int(proj["height"])
+        self.refresh_hz = float(proj["refresh_hz"])
+        h = config.get("homography_cam_to_proj")
+        if h is None:
+            raise ValueError("project: no camera->projector homography (run `swarmlight calibrate projector`)")
+        self.H = np.asarray(h, np.float64).reshape(3, 3)
+        self.lockstep = bool(config.get("lockstep", True))
+        self.timeline: dict[int, dict[int, int]] = {}   # robot -> frame index -> level
+        self.spots: dict[int, list] = {}                # robot -> outline in projector px (latest)
+        self.markers_by_stamp: dict[int, dict] = {}
+        self.pending: list[dict] = []                   # schedules waiting for their detections
+        self.next_frame: int | None = None
+        self.late_entries = 0
+
+    # -- inputs
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == "swarm/detect/markers":
+            self.markers_by_stamp[msg["stamp_ns"]] = msg
+            if not self.lockstep:
+                self._take_spots(msg)
+        elif topic == "swarm/protocol/schedule":
+            if self.lockstep:
+                self.pending.append(msg)
+            else:
+                self._add_entries(msg)
+        return self._drain() if self.lockstep else []
+
+    def _drain(self) -> list[tuple[str, dict]]:
+        out = []
+        while self.pending and self.pending[0].get("based_on_stamp_ns") in self.markers_by_stamp:
+            sched = self.pending.pop(0)
+            stamp = sched["based_on_stamp_ns"]
+            self._take_spots(self.markers_by_stamp.pop(stamp))
+            for s in [s for s in self.markers_by_stamp if s < stamp]:
+                del self.markers_by_stamp[s]  # detections nobody planned from
+            self._add_entries(sched)
+            if self.next_frame is None:
+                self.next_frame = self.frame_of(stamp)
+            while self.next_frame < sched["horizon_frame"]:
+                out.append(("swarm/project/frame", self.frame(self.next_frame)))
+        return out
+
+    def _take_spots(self, det: dict) -> None:
+        outlines, ids = [], []
+        for mk in det.get("markers", []):
+            spot = mk.get("spot")
+            if spot and spot.get("outline"):
+                ids.append(mk["id"])
+                outlines.append(np.asarray(spot["outline"], np.float64))
+        if not ids:
+            return
+        n = [len(o) for o in outlines]
+        pts = np.concatenate(outlines).reshape(-1, 1, 2)
+        proj = _transform(self.H, pts).reshape(-1, 2)   # every spot of every robot in one call
+        i = 0
+        for rid, k in zip(ids, n):
+            self.spots[rid] = np.round(proj[i:i + k], 2).tolist()
+            i += k
+
+    def _add_entries(self, sched: dict) -> None:
+        for e in sched.get("entries", []):
+            first, fpb = int(e["first_frame"]), int(e.get("frames_per_bit", 1))
+            if self.next_frame is not None and first < self.next_frame:
+                self.late_entries += 1
+                continue
+            tl = self.timeline.setdefault(int(e["robot"]), {})
+            for i, bit in enumerate(e["bits"]):
+                for j in range(fpb):
+                    tl[first + i * fpb + j] = int(bit)
+
+    # -- frames
+    def frame_of(self, stamp_ns: int) -> int:
+        return int(stamp_ns * self.refresh_hz // 1_000_000_000)
+
+    def frame(self, index: int) -> dict:
+        """The projector frame `index` (and forget what is older)."""
+        spots = []
+        for rid in sorted(self.timeline):
+            tl = self.timeline[rid]
+            level = tl.pop(index, None)
+            for k in [k for k in tl if k < index]:
+                del tl[k]
+            if level is not None and rid in self.spots:
+                spots.append({"robot": rid, "level": level, "outline": self.spots[rid]})
+        self.timeline = {r: tl for r, tl in self.timeline.items() if tl}
+        self.next_frame = index + 1
+        stamp = -(-index * 1_000_000_000 // int(self.refresh_hz)) if self.refresh_hz.is_integer() else \
+            int(round(index * 1e9 / self.refresh_hz))
+        return {"stamp_ns": stamp, "frame_index": index, "width": self.width, "height": self.height,
+                "spots": spots, "board": None}
+
+    def tick(self, index: int) -> list[tuple[str, dict]]:
+        """Real time: the projector is about to show frame `index`."""
+        return [("swarm/project/frame", self.frame(index))]
+
+
+def _transform(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    import cv2
+    return cv2.perspectiveTransform(pts, H)

@@ -1,0 +1,26 @@
+"""`swarmlight service protocol`: detections + command requests -> bit schedule, link events, robot status."""
+from swarmlight.service import main, publish_config, run_core
+
+from .core import ProtocolCore
+
+
+def add_args(p) -> None:
+    p.add_argument("--realtime", action="store_true", help="apply commands as they arrive (default: lockstep join)")
+
+
+def core_config(cfg: dict, args=None) -> dict:
+    conf = {k: cfg.get(k, {}) for k in ("projector", "camera", "link", "protocol")}
+    conf["lockstep"] = not (args is not None and args.realtime)
+    return conf
+
+
+def run(args, cfg, bus, stop) -> int:
+    conf = core_config(cfg, args)
+    core = ProtocolCore(conf)
+    publish_config(bus, "protocol", conf)
+    run_core(bus, core, stop)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main("protocol"))

@@ -1,0 +1,55 @@
+"""`swarmlight send ROBOT --left L --right R --ms D`: ask a running system to send one command, and print the
+outcome when the link reports it (acked after N tries, or failed and why)."""
+from __future__ import annotations
+
+import os
+import queue
+import sys
+import time
+
+from ..bus import Bus, add_bus_args, bus_config_from_args
+
+
+def cmd_send(a) -> int:
+    rid = f"send-{os.getpid()}-{time.time_ns()}"
+    events: "queue.Queue[dict]" = queue.Queue()
+    with Bus(bus_config_from_args(a), "send") as bus:
+        bus.subscribe("swarm/protocol/link", lambda t, m: events.put(m) if m.get("command_id") == rid else None)
+        missing = bus.wait_for(["protocol"], a.wait)
+        if missing:
+            print("send: no protocol service is running on this bus", file=sys.stderr)
+            return 2
+        time.sleep(0.2)
+        bus.put("swarm/app/command", {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [
+            {"robot": a.robot, "left": a.left, "right": a.right, "duration_ms": a.ms, "layout": a.layout,
+             "request_id": rid}]})
+        deadline = time.monotonic() + a.timeout
+        while time.monotonic() < deadline:
+            try:
+                e = events.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if e["event"] == "acked":
+                print(f"robot {a.robot}: acked after {e.get('attempt', 1)} tr{'y' if e.get('attempt', 1) == 1 else 'ies'}")
+                return 0
+            if e["event"] == "failed":
+                print(f"robot {a.robot}: failed after {e.get('attempt')} tries: {e.get('reason')}")
+                return 1
+            if a.verbose:
+                print(f"  {e['event']}: attempt {e.get('attempt')} expected {e.get('expected')} seen {e.get('seen')}")
+    print(f"robot {a.robot}: no outcome within {a.timeout}s", file=sys.stderr)
+    return 1
+
+
+def register(sub) -> None:
+    p = sub.add_parser("send", help="send one motion command to a robot of a running system")
+    p.add_argument("robot", type=int)
+    p.add_argument("--left", type=int, required=True, help="left wheel speed -7..7")
+    p.add_argument("--right", type=int, required=True, help="right wheel speed -7..7")
+    p.add_argument("--ms", type=int, required=True, help="duration, 100..800 ms")
+    p.add_argument("--layout", choices=("motion8", "wheels11"), default=None)
+    p.add_argument("--timeout", type=float, default=10.0)
+    p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the protocol service")
+    p.add_argument("-v", "--verbose", action="store_true")
+    add_bus_args(p)
+    p.set_defaults(func=cmd_send)

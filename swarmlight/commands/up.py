@@ -1,0 +1,264 @@
+"""`swarmlight up`: the whole system, every service (the recorder too) as its own process over zenoh.
+
+It hosts the zenoh router the services connect to, starts the recorder first and the services after it, waits
+until each is live, shows a live status, restarts a service that dies (a bounded number of times), and stops
+everything cleanly at the end of the duration, on Ctrl-C or on SIGTERM, leaving no process behind.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import config as configmod
+from .. import recording
+from ..bus import Bus, BusConfig, add_bus_args
+from ..service import Stop
+from ..summary import summarise
+
+ROOT = configmod.ROOT
+SIM_SERVICES = ("arena", "capture", "detect", "protocol", "project", "mission")
+MAX_RESTARTS = 3
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    started: float = 0.0
+
+    def start(self) -> None:
+        f = open(self.log, "ab")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *self.argv], stdout=f,
+                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True)
+        self.started = time.monotonic()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
+    """Project a ChArUco board in the simulated arena and find the projector->camera homography from the
+    camera's view of it, exactly as `swarmlight calibrate projector` does with a real camera."""
+    from services.arena.core import ArenaCore
+    from .. import calibration as cal
+    from ..calibration import embed_camera_calibration
+    arena = ArenaCore({k: embed_camera_calibration(cfg).get(k, {}) for k in
+                       ("arena", "projector", "camera", "robot_types", "link")})
+    size = (int(cfg["projector"]["width"]), int(cfg["projector"]["height"]))
+    board = cal.parse_projector_board("4x3", 256, 128, "4x4_50")
+    view = arena.render_camera_view(cal.make_board_image(board, size))
+    result = cal.find_projector_homography(view, board, size)
+    cal.save_projector_calibration(out, result)
+    return result.to_json()
+
+
+class Monitor:
+    """What `up` shows: gathered from the bus by its own session."""
+
+    def __init__(self, bus: Bus, keep: bool):
+        self.keep = keep
+        self.msgs: list[tuple[str, dict]] = []
+        self.sim_ns = 0
+        self.links: Counter = Counter()
+        self.states: dict[int, str] = {}
+        self.robots_seen: set[int] = set()
+        self.times: dict[str, dict] = {}
+        for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
+                  "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
+            bus.subscribe(k, self.on)
+
+    def on(self, topic: str, msg: dict) -> None:
+        if topic == "swarm/arena/truth":
+            self.sim_ns = max(self.sim_ns, msg["sim_time_ns"])
+        elif topic == "swarm/protocol/link":
+            self.links[msg["event"]] += 1
+        elif topic == "swarm/protocol/status":
+            for r in msg.get("robots", []):
+                self.states[r["robot"]] = r.get("link_state", "?")
+                self.robots_seen.add(r["robot"])
+        elif topic.startswith("swarm/telemetry/"):
+            self.times[topic.rsplit("/", 1)[1]] = msg.get("times_ms", {})
+            return
+        if self.keep and not topic.startswith("swarm/telemetry/"):
+            self.msgs.append((topic, msg))
+
+    def line(self, duration: float | None, wall0: float, refresh_hz: float) -> str:
+        sim = self.sim_ns / 1e9
+        bar = ""
+        if duration:
+            done = min(1.0, sim / duration)
+            bar = "[" + "#" * int(done * 20) + "." * (20 - int(done * 20)) + f"] {done * 100:3.0f}% "
+        states = Counter(self.states.values())
+        st = " ".join(f"{k}:{v}" for k, v in sorted(states.items()))
+        det = self.times.get("detect", {}).get("step_ms")
+        proto = self.times.get("protocol", {}).get("step_ms")
+        rate = sim / max(1e-9, time.monotonic() - wall0)
+        return (f"{bar}sim {sim:6.1f}s ({rate:4.2f}x real time) | robots {len(self.robots_seen)} | "
+                f"sent {self.links['sent']} acked {self.links['acked']} retried {self.links['retried']} "
+                f"failed {self.links['failed']} | {st} | detect {det or 0:.1f} ms protocol {proto or 0:.1f} ms")
+
+
+def run_up(a) -> int:
+    sets = list(a.set)
+    if a.robots is not None:
+        sets.append(f"arena.robots={a.robots}")
+    if a.seed is not None:
+        sets.append(f"arena.seed={a.seed}")
+    cfg = configmod.load(a.config, sets)
+    lockstep = not a.realtime
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    record = None if a.no_record else (a.record or str(ROOT / "recordings" / f"session-{stamp}.mcap"))
+    logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
+    logdir.mkdir(parents=True, exist_ok=True)
+    stop = Stop().install()
+
+    extra = []
+    if a.sim and not cfg["projector"].get("calibration"):
+        calib = logdir / "projector.json"
+        res = calibrate_sim_projector(cfg, calib)
+        print(f"projector calibration on the simulated arena: {res['points']} points, "
+              f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
+        extra = ["--set", f"projector.calibration=\"{calib}\""]
+    listen = a.listen or [f"tcp/127.0.0.1:{free_port()}"]
+    hub_cfg = BusConfig(mode="router", listen=listen, multicast=a.multicast, config_file=a.zenoh_config,
+                        lossless=lockstep)
+    child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in listen), [])]
+    if lockstep:
+        child_bus.append("--lossless")
+    common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
+    mode = [] if lockstep else ["--realtime"]
+    waits = ["capture", "detect", "protocol", "project", "mission"] + (["record"] if record else [])
+    specs = {
+        "record": ["record", record or "", *child_bus],
+        "arena": ["service", "arena", *child_bus, *common, "--await", ",".join(waits)],
+        "capture": ["service", "capture", *child_bus, *common, "--source", "arena",
+                    *(["--jpeg", str(a.jpeg)] if a.jpeg else [])],
+        "detect": ["service", "detect", *child_bus, *common],
+        "protocol": ["service", "protocol", *child_bus, *common, *mode],
+        "project": ["service", "project", *child_bus, *common, "--display", a.display, *mode],
+        "mission": ["service", "mission", *child_bus, *common],
+    }
+    names = (["record"] if record else []) + [n for n in SIM_SERVICES if a.sim or n not in ("arena", "mission")]
+    children = {n: Child(n, specs[n], logdir / f"{n}.log") for n in names}
+    refresh = float(cfg["projector"]["refresh_hz"])
+    restarts = 0
+    with Bus(hub_cfg, "up") as hub:
+        mon = Monitor(hub, keep=record is None)
+        if record:
+            children["record"].start()
+            missing = hub.wait_for(["record"], 30)
+            if missing:
+                print(f"up: the recorder did not start (see {children['record'].log})", file=sys.stderr)
+                _stop_all(children)
+                return 1
+        for n in names:
+            if n != "record":
+                children[n].start()
+        missing = hub.wait_for([n for n in names if n != "record"], 60)
+        if missing:
+            print(f"up: {', '.join(missing)} did not come up (logs in {logdir})", file=sys.stderr)
+            _stop_all(children)
+            return 1
+        print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {record}" if record else ""),
+              file=sys.stderr, flush=True)
+        wall0 = time.monotonic()
+        last_print = 0.0
+        tty = sys.stderr.isatty()
+        while not stop:
+            now = time.monotonic()
+            if a.duration and ((lockstep and mon.sim_ns >= a.duration * 1e9) or
+                               (not lockstep and now - wall0 >= a.duration)):
+                break
+            for c in children.values():
+                if not c.alive():
+                    code = c.proc.returncode if c.proc else None
+                    if c.restarts >= MAX_RESTARTS:
+                        print(f"\nup: {c.name} died (exit {code}) and was restarted {c.restarts} times: giving up",
+                              file=sys.stderr)
+                        _stop_all(children)
+                        return 1
+                    c.restarts += 1
+                    restarts += 1
+                    print(f"\nup: {c.name} died (exit {code}); restarting it ({c.restarts}/{MAX_RESTARTS})",
+                          file=sys.stderr, flush=True)
+                    c.start()
+            if now - last_print >= (0.5 if tty else 5.0):
+                last_print = now
+                line = mon.line(a.duration, wall0, refresh)
+                print(("\r" + line[:200] + "\033[K") if tty else line, end="" if tty else "\n",
+                      file=sys.stderr, flush=True)
+            time.sleep(0.1)
+        print(("\n" if tty else "") + mon.line(a.duration, wall0, refresh), file=sys.stderr)
+        _stop_all(children)
+    if a.summary:
+        msgs = mon.msgs if record is None else [(m.topic, m.message()) for m in recording.read(record)]
+        s = summarise(msgs, refresh, restarts)
+        Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
+        t = s["total"]
+        print(f"summary: {t['packets_sent']} packets, {t['packets_acked']} acked, {t['packets_failed']} failed, "
+              f"{t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s, "
+              f"{t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
+    return 0
+
+
+def _stop_all(children: dict[str, Child]) -> None:
+    """Everything but the recorder first (so it still records their last words), the recorder last."""
+    for c in children.values():
+        if c.name != "record" and c.alive():
+            c.proc.send_signal(signal.SIGTERM)
+    for c in children.values():
+        if c.name != "record":
+            c.stop()
+    if "record" in children:
+        time.sleep(0.3)
+        children["record"].stop(30)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("up", help="start the whole system (the simulated arena with --sim)")
+    p.add_argument("--sim", action="store_true", default=True, help="run on the simulated arena (default)")
+    p.add_argument("--robots", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--lockstep", action="store_true", default=True,
+                   help="the arena holds simulated time for the loop: the same messages every run (default)")
+    g.add_argument("--realtime", action="store_true")
+    p.add_argument("--record", metavar="PATH.mcap", help="recording path (default recordings/session-<time>.mcap)")
+    p.add_argument("--no-record", action="store_true")
+    p.add_argument("--summary", metavar="PATH.json")
+    p.add_argument("--display", choices=("window", "null"), default="null")
+    p.add_argument("--jpeg", type=int, metavar="QUALITY", help="camera frames as JPEG")
+    p.add_argument("--logs", metavar="DIR", help="where each service's log goes (default: a temp folder)")
+    configmod.add_config_args(p)
+    add_bus_args(p)
+    p.set_defaults(func=run_up)

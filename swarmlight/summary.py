@@ -1,0 +1,111 @@
+"""The link figures of a session, from its messages: what the base station did (link events, projector frames)
+checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary."""
+from __future__ import annotations
+
+import statistics
+from collections import defaultdict
+from typing import Iterable
+
+DATA_BITS = {"motion8": 8, "wheels11": 11}
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    if not xs:
+        return None
+    xs = sorted(xs)
+    i = min(len(xs) - 1, max(0, int(round(q * (len(xs) - 1)))))
+    return xs[i]
+
+
+def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0) -> dict:
+    requests: dict[str, dict] = {}             # request_id -> {robot, command, stamp_ns, layout}
+    events: dict[str, list[dict]] = defaultdict(list)
+    acked_at: dict[int, list[tuple[int, str]]] = defaultdict(list)   # robot -> [(stamp, command_id)]
+    executed: list[dict] = []
+    frames_with_spot: dict[int, int] = defaultdict(int)
+    frames_per_bit = 1
+    t_first, t_last = None, None
+    for topic, m in msgs:
+        if topic == "swarm/app/command":
+            for c in m.get("commands", []):
+                rid = c.get("request_id") or f"{m.get('source')}:{m.get('seq')}:{c['robot']}"
+                requests[rid] = {"robot": c["robot"], "command": (c["left"], c["right"], c["duration_ms"]),
+                                 "stamp_ns": m["stamp_ns"], "layout": c.get("layout") or "motion8"}
+        elif topic == "swarm/protocol/link":
+            cid = m.get("command_id")
+            events[cid].append(m)
+            if m["event"] == "acked":
+                acked_at[m["robot"]].append((m["stamp_ns"], cid))
+        elif topic == "swarm/arena/truth":
+            t = m["sim_time_ns"]
+            t_first = t if t_first is None else min(t_first, t)
+            t_last = t if t_last is None else max(t_last, t)
+            for e in m.get("events", []):
+                if e.get("kind") == "executed":
+                    executed.append(e)
+        elif topic == "swarm/project/frame":
+            for s in m.get("spots", []):
+                frames_with_spot[s["robot"]] += 1
+        elif topic == "swarm/protocol/schedule":
+            for e in m.get("entries", []):
+                frames_per_bit = int(e.get("frames_per_bit", frames_per_bit))
+    robots = sorted({r["robot"] for r in requests.values()} | set(frames_with_spot)
+                    | {e["robot"] for evs in events.values() for e in evs})
+    per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
+                                "packets_failed": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
+                                "_lat": [], "_data_bits": 0} for r in robots}
+    for r, n in frames_with_spot.items():
+        per[r]["bits_sent"] = n // max(1, frames_per_bit)
+    data_bits = 0
+    for cid, evs in events.items():
+        kinds = [e["event"] for e in evs]
+        r = evs[0]["robot"]
+        if "sent" in kinds:
+            per[r]["packets_sent"] += 1
+        if "retried" in kinds:
+            per[r]["packets_retried"] += 1
+        if "failed" in kinds:
+            per[r]["packets_failed"] += 1
+        if "acked" in kinds:
+            per[r]["packets_acked"] += 1
+            attempt = max([e.get("attempt") or 1 for e in evs if e["event"] == "acked"])
+            per[r]["acked_within_3"] += attempt <= 3
+            bits = DATA_BITS.get(requests.get(cid, {}).get("layout", "motion8"), 8)
+            per[r]["_data_bits"] += bits
+            data_bits += bits
+    for e in sorted(executed, key=lambda e: e["t_ns"]):
+        r = e["robot"]
+        if r not in per:
+            per[r] = {k: 0 for k in per[robots[0]]} if robots else {}
+            per[r]["_lat"], per[r]["_data_bits"] = [], 0
+        got = e.get("command") or {}
+        got_t = (got.get("left"), got.get("right"), got.get("duration_ms"))
+        prior = [cid for s, cid in acked_at.get(r, []) if s <= e["t_ns"]]
+        req = requests.get(prior[-1]) if prior else None
+        if req is not None and req["command"] == got_t:
+            per[r]["commands_right"] += 1
+            per[r]["_lat"].append((e["t_ns"] - req["stamp_ns"]) / 1e9)
+        else:
+            per[r]["commands_wrong"] += 1
+    duration_s = (t_last - t_first) / 1e9 if t_first is not None and t_last > t_first else 0.0
+    sending_s = {r: frames_with_spot.get(r, 0) / refresh_hz for r in per}
+    out_robots, all_lat = {}, []
+    for r, d in per.items():
+        lat = d.pop("_lat")
+        bits = d.pop("_data_bits")
+        d["data_bps_aggregate"] = round(bits / duration_s, 3) if duration_s else 0.0
+        all_lat += lat
+        d["latency_s"] = {"median": statistics.median(lat) if lat else None, "p95": _pct(lat, 0.95)}
+        d["raw_bps_per_robot"] = round(d["bits_sent"] / sending_s[r], 3) if sending_s[r] else 0.0
+        out_robots[str(r)] = d
+    keys = ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "acked_within_3",
+            "commands_right", "commands_wrong")
+    total = {k: sum(d[k] for d in out_robots.values()) for k in keys}
+    total["latency_s"] = {"median": statistics.median(all_lat) if all_lat else None, "p95": _pct(all_lat, 0.95)}
+    sent_s = sum(sending_s.values())
+    total["raw_bps_per_robot"] = round(total["bits_sent"] / sent_s, 3) if sent_s else 0.0
+    total["data_bps_aggregate"] = round(data_bits / duration_s, 3) if duration_s else 0.0
+    total["duration_s"] = round(duration_s, 3)
+    total["robots"] = len(out_robots)
+    total["restarts"] = restarts
+    return {"robots": out_robots, "total": total}
