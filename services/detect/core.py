@@ -1,0 +1,218 @@
+"""Detect's pure core: one camera frame -> the detections of that frame (schemas/detections.json).
+
+Per tag: id, corners, centre and heading in the image; the pose on the arena plane (solvePnP from the camera
+intrinsics and the tag side); the panel spot (centre + outline, camera px) at the robot type's panel offset in
+the tag's own frame, mapped through the tag's corner homography; the LED colour sampled at the LED offset, as
+raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify).
+
+The detections are a function of the frame and the config only. The stage times (detect, pose, colour, ms)
+are measured but kept out of the message: they are in `last_times_ms` for the shell's telemetry.
+
+Config: the full config dict (config/swarmlight.toml). It reads [detect], [camera] (`dictionary`, and
+`intrinsics`: the calibration's numbers, filled in by the shell from `camera.calibration` with
+swarmlight.calibration.embed_camera_calibration so the core reads no file) and [robot_types].
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from services.capture.core import decode_frame
+from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name
+
+from . import geometry as geo
+
+INPUT = "swarm/capture/frame"
+OUTPUT = "swarm/detect/markers"
+FRAME_TOPICS = ("swarm/capture/frame", "swarm/arena/frame")
+
+REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+               "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG}
+
+DEFAULT_ROBOT = {"tag_size_m": 0.04, "panel_offset": [0.0, -1.6], "panel_radius": 0.75,
+                 "led_offset": [0.0, 1.1], "led_radius": 0.12}
+
+
+class DetectConfigError(ValueError):
+    pass
+
+
+def colour_classifier():
+    """swarmlight.colours.classify(rgb) -> (name, confidence); one answering (None, 0.0) while it is missing."""
+    try:
+        from swarmlight.colours import classify
+    except ImportError:
+        return lambda rgb: (None, 0.0)
+    return classify
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    tag_size_m: float
+    panel_offset: tuple[float, float]
+    panel_radius: float
+    led_offset: tuple[float, float]
+    led_radius: float
+
+    @classmethod
+    def from_config(cls, d: dict, where: str) -> "RobotGeometry":
+        v = {**DEFAULT_ROBOT, **d}
+        try:
+            return cls(float(v["tag_size_m"]), (float(v["panel_offset"][0]), float(v["panel_offset"][1])),
+                       float(v["panel_radius"]), (float(v["led_offset"][0]), float(v["led_offset"][1])),
+                       float(v["led_radius"]))
+        except (TypeError, ValueError, IndexError) as e:
+            raise DetectConfigError(f"{where}: {e}") from None
+
+
+def detector_parameters(d: dict) -> cv2.aruco.DetectorParameters:
+    p = cv2.aruco.DetectorParameters()
+    ref = str(d.get("corner_refinement", "subpix")).lower()
+    if ref not in REFINEMENTS:
+        raise DetectConfigError(f"detect.corner_refinement = {ref!r}: expected one of {', '.join(REFINEMENTS)}")
+    p.cornerRefinementMethod = REFINEMENTS[ref]
+    # every other key of [detect.aruco] is a DetectorParameters field, by its OpenCV name
+    for k, val in (d.get("aruco") or {}).items():
+        if not hasattr(p, k):
+            raise DetectConfigError(f"detect.aruco.{k}: no such cv2.aruco.DetectorParameters field")
+        setattr(p, k, type(getattr(p, k))(val))
+    return p
+
+
+class DetectCore:
+    name = "detect"
+    inputs = (INPUT,)
+    outputs = (OUTPUT,)
+
+    def __init__(self, config: dict):
+        self.config = config
+        det = dict(config.get("detect") or {})
+        cam = dict(config.get("camera") or {})
+        self.dictionary = aruco_dictionary_name(det.get("dictionary") or cam.get("dictionary") or "DICT_4X4_50")
+        self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), detector_parameters(det))
+        types = config.get("robot_types") or {}
+        self.robot_types = {n: RobotGeometry.from_config(t, f"robot_types.{n}") for n, t in types.items()}
+        self.default_type = det.get("robot_type", "swarmbot")
+        if self.default_type not in self.robot_types:
+            self.robot_types[self.default_type] = RobotGeometry.from_config({}, "defaults")
+        self.tag_types = {int(k): v for k, v in (det.get("tag_types") or {}).items()}
+        for tid, t in self.tag_types.items():
+            if t not in self.robot_types:
+                raise DetectConfigError(f"detect.tag_types.{tid} = {t!r}: no [robot_types.{t}]")
+        self.spot_points = int(det.get("spot_points", 16))
+        intr = cam.get("intrinsics") or None
+        self.intrinsics = None
+        if intr:
+            self.intrinsics = (np.asarray(intr["camera_matrix"], np.float64).reshape(3, 3),
+                               np.asarray(intr.get("dist_coeffs", []), np.float64).ravel(),
+                               tuple(intr["image_size"]) if intr.get("image_size") else None)
+        rv, tv = det.get("arena_rvec") or [], det.get("arena_tvec") or []
+        if bool(rv) != bool(tv) or (rv and (len(rv) != 3 or len(tv) != 3)):
+            raise DetectConfigError("detect.arena_rvec and detect.arena_tvec: give both, 3 numbers each, or neither")
+        self.extrinsics = (rv, tv) if rv else None
+        self._pose_solvers: dict[tuple[int, int], geo.PoseSolver] = {}
+        self.classify = colour_classifier()
+        self.last_times_ms: dict[str, float] = {}
+
+    # ------------------------------------------------------------------------------------------ pieces
+    def geometry_of(self, tag_id: int) -> RobotGeometry:
+        return self.robot_types[self.tag_types.get(tag_id, self.default_type)]
+
+    def pose_solver(self, size: tuple[int, int]) -> geo.PoseSolver | None:
+        if self.intrinsics is None:
+            return None
+        if size not in self._pose_solvers:
+            k, dist, csize = self.intrinsics
+            self._pose_solvers[size] = geo.PoseSolver(geo.scaled_intrinsics(k, csize, size), dist, self.extrinsics)
+        return self._pose_solvers[size]
+
+    def find_tags(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order)."""
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        if ids is None or len(ids) == 0:
+            return np.zeros(0, int), np.zeros((0, 4, 2))
+        ids = ids.ravel().astype(int)
+        c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+        order = np.lexsort((c[:, :, 1].mean(1), c[:, :, 0].mean(1), ids))
+        return ids[order], c[order]
+
+    # ------------------------------------------------------------------------------------------ the step
+    def detect_image(self, image: np.ndarray) -> list[dict]:
+        """The markers list of one image (mono8 or bgr8)."""
+        t0 = time.perf_counter()
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        ids, corners = self.find_tags(gray)
+        t1 = time.perf_counter()
+        geos = [self.geometry_of(int(i)) for i in ids]
+        solver = self.pose_solver((image.shape[1], image.shape[0]))
+        poses = solver.poses(corners, np.array([g.tag_size_m for g in geos])) if solver else [None] * len(ids)
+        hs = geo.tag_homographies(corners)
+        n = len(ids)
+        centres = geo.map_points(hs, np.zeros((1, 2)))[:, 0] if n else np.zeros((0, 2))
+        headings = geo.image_heading(hs) if n else np.zeros(0)
+        # spot outline and LED centre, batched over the tags of each robot type
+        spots = [None] * n
+        led_c = np.zeros((n, 2))
+        for g in set(geos):
+            sel = [k for k in range(n) if geos[k] == g]
+            pts = np.vstack([[g.panel_offset], geo.circle(g.panel_offset, g.panel_radius, self.spot_points),
+                             [g.led_offset]])
+            mapped = geo.map_points(hs[sel], pts)
+            for j, k in enumerate(sel):
+                spots[k] = mapped[j, :-1]
+                led_c[k] = mapped[j, -1]
+        t2 = time.perf_counter()
+        sides = geo.side_px(corners) if n else np.zeros(0)
+        leds: list[dict | None] = []
+        for k in range(n):
+            rgb = geo.sample_disc_rgb(image, led_c[k], geos[k].led_radius * sides[k])
+            if rgb is None:
+                leds.append(None)
+                continue
+            colour, conf = self.classify(rgb)
+            leds.append({"rgb": [round(v, 2) for v in rgb], "colour": colour, "confidence": round(float(conf), 4)})
+        t3 = time.perf_counter()
+        # plain, rounded lists (the message); the rounding is what makes repeated runs compare equal
+        corners_l = _round(corners, 3)
+        centres_l = _round(centres, 3)
+        led_l = _round(led_c, 3)
+        spots_l = [_round(sp, 3) for sp in spots]
+        headings_l = _round(headings, 6)
+        markers = []
+        for k in range(n):
+            pose = poses[k]
+            if pose is not None:
+                pose = {"x_m": round(pose["x_m"], 6), "y_m": round(pose["y_m"], 6),
+                        "heading_rad": round(pose["heading_rad"], 6)}
+            led = leds[k]
+            if led is not None:
+                led["centre"] = led_l[k]
+            markers.append({"id": int(ids[k]), "corners": corners_l[k], "centre": centres_l[k],
+                            "heading_rad": headings_l[k], "pose": pose,
+                            "spot": {"centre": spots_l[k][0], "outline": spots_l[k][1:]}, "led": led})
+        t4 = time.perf_counter()
+        self.last_times_ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "colour": (t3 - t2) * 1e3,
+                              "message": (t4 - t3) * 1e3}
+        return markers
+
+    def detections(self, image: np.ndarray, stamp_ns: int = 0, frame_seq: int = 0, frame_index: int = 0) -> dict:
+        """The detections message body of one image."""
+        return {"stamp_ns": int(stamp_ns), "frame_seq": int(frame_seq), "frame_stamp_ns": int(stamp_ns),
+                "frame_index": int(frame_index), "width": int(image.shape[1]), "height": int(image.shape[0]),
+                "dictionary": self.dictionary, "markers": self.detect_image(image)}
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic not in FRAME_TOPICS:
+            return []
+        image = decode_frame(msg)
+        seq = msg.get("seq", msg.get("frame_index", 0))
+        return [(OUTPUT, self.detections(image, msg["stamp_ns"], seq, msg.get("frame_index", 0)))]
+
+
+def _round(a, digits: int):
+    """numpy array -> nested lists of floats rounded to digits (non-finite values kept as they are)."""
+    return np.round(np.asarray(a, np.float64), digits).tolist()

@@ -1,0 +1,158 @@
+"""Pure geometry of detected tags, batched over all tags of a frame (numpy, no per-tag Python where it counts).
+
+The tag's own frame (config/swarmlight.toml [robot_types]): origin at the tag centre, tag-side units,
++x from corner 0 to corner 1, +y from corner 0 to corner 3; the robot's heading points along -y.
+So the corners sit at (-.5,-.5), (.5,-.5), (.5,.5), (-.5,.5).
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+TAG_CORNERS = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+
+
+def tag_homographies(corners: np.ndarray) -> np.ndarray:
+    """(N,4,2) image corners -> (N,3,3) homographies from the tag's own frame to image pixels.
+
+    Closed-form unit-square-to-quad (Heckbert), composed with the shift of the tag frame by +0.5."""
+    c = np.asarray(corners, np.float64)
+    x0, y0 = c[:, 0, 0], c[:, 0, 1]
+    x1, y1 = c[:, 1, 0], c[:, 1, 1]
+    x2, y2 = c[:, 2, 0], c[:, 2, 1]
+    x3, y3 = c[:, 3, 0], c[:, 3, 1]
+    dx1, dy1 = x1 - x2, y1 - y2
+    dx2, dy2 = x3 - x2, y3 - y2
+    sx, sy = x0 - x1 + x2 - x3, y0 - y1 + y2 - y3
+    den = dx1 * dy2 - dx2 * dy1
+    den = np.where(np.abs(den) < 1e-12, 1e-12, den)
+    g = (sx * dy2 - dx2 * sy) / den
+    h = (dx1 * sy - sx * dy1) / den
+    n = len(c)
+    m = np.empty((n, 3, 3))
+    # maps unit square (u,v) with (0,0)->c0, (1,0)->c1, (1,1)->c2, (0,1)->c3
+    m[:, 0, 0] = x1 - x0 + g * x1
+    m[:, 0, 1] = x3 - x0 + h * x3
+    m[:, 0, 2] = x0
+    m[:, 1, 0] = y1 - y0 + g * y1
+    m[:, 1, 1] = y3 - y0 + h * y3
+    m[:, 1, 2] = y0
+    m[:, 2, 0] = g
+    m[:, 2, 1] = h
+    m[:, 2, 2] = 1.0
+    shift = np.array([[1.0, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1.0]])
+    return m @ shift
+
+
+def map_points(hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N,3,3) homographies, (P,2) points in the tag frame -> (N,P,2) image points."""
+    p = np.column_stack([pts, np.ones(len(pts))])          # (P,3)
+    q = np.einsum("nij,pj->npi", hs, p)
+    return q[..., :2] / q[..., 2:3]
+
+
+def circle(centre, radius: float, n: int) -> np.ndarray:
+    a = np.arange(n) * (2.0 * math.pi / n)
+    return np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)])
+
+
+def image_heading(hs: np.ndarray) -> np.ndarray:
+    """Heading in the image (rad, atan2(dy, dx) in pixel axes, y down): centre -> top-edge midpoint (-y)."""
+    q = map_points(hs, np.array([[0.0, 0.0], [0.0, -0.5]]))
+    d = q[:, 1] - q[:, 0]
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def side_px(corners: np.ndarray) -> np.ndarray:
+    """Mean side length of each tag in pixels."""
+    c = np.asarray(corners, np.float64)
+    return np.linalg.norm(c - np.roll(c, -1, axis=1), axis=2).mean(axis=1)
+
+
+def scaled_intrinsics(k: np.ndarray, calib_size, frame_size) -> np.ndarray:
+    """Intrinsics of a calibration at calib_size (w, h) for frames of frame_size (same lens, resized)."""
+    if not calib_size or tuple(calib_size) == tuple(frame_size):
+        return k
+    sx, sy = frame_size[0] / calib_size[0], frame_size[1] / calib_size[1]
+    out = k.copy()
+    out[0, :] *= sx
+    out[1, :] *= sy
+    return out
+
+
+class PoseSolver:
+    """Tag pose by solvePnP (IPPE_SQUARE) from the camera intrinsics and tag side; reported on the arena plane.
+
+    extrinsics (rvec, tvec): the arena frame's pose in camera coordinates (X_cam = R X_arena + t); without
+    them the pose is the tag centre's camera-frame x, y (metres) and heading in the camera's x-y plane.
+    Of IPPE's two solutions the one whose tag normal is closest to the arena normal is kept (else the one
+    with the lower reprojection error)."""
+
+    def __init__(self, camera_matrix, dist_coeffs, extrinsics=None):
+        self.k = np.asarray(camera_matrix, np.float64)
+        self.dist = np.asarray(dist_coeffs, np.float64).ravel()
+        self.r_arena = self.t_arena = self.normal = None
+        if extrinsics is not None:
+            r, _ = cv2.Rodrigues(np.asarray(extrinsics[0], np.float64).reshape(3, 1))
+            t = np.asarray(extrinsics[1], np.float64).ravel()
+            n = r[:, 2]
+            self.normal = n if np.dot(n, -t) > 0 else -n        # arena normal pointing at the camera
+            self.r_arena, self.t_arena = r, t
+
+    def poses(self, corners: np.ndarray, tag_sizes: np.ndarray) -> list[dict | None]:
+        """(N,4,2) corners, (N,) tag sides in m -> one {x_m, y_m, heading_rad} (or None) per tag."""
+        out: list[dict | None] = []
+        if len(corners) == 0:
+            return out
+        # undistort all corners at once, then solve each tag with an identity camera
+        und = cv2.undistortPoints(np.asarray(corners, np.float64).reshape(-1, 1, 2), self.k, self.dist)
+        und = und.reshape(-1, 4, 2)
+        eye, nodist = np.eye(3), np.zeros(5)
+        for quad, s in zip(und, tag_sizes):
+            h = s / 2.0
+            obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
+            try:
+                n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, quad.reshape(4, 1, 2), eye, nodist,
+                                                         flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            except cv2.error:
+                n = 0
+            if not n:
+                out.append(None)
+                continue
+            best = 0
+            if self.normal is not None and n > 1:
+                dots = [float(np.dot(cv2.Rodrigues(rv)[0][:, 2], self.normal)) for rv in rvecs]
+                best = int(np.argmax(dots))
+            r, _ = cv2.Rodrigues(rvecs[best])
+            t = np.asarray(tvecs[best], np.float64).ravel()
+            fwd = r[:, 1]               # OpenCV's tag y axis (corner 3 -> corner 0) = the robot's heading
+            if self.r_arena is not None:
+                t = self.r_arena.T @ (t - self.t_arena)
+                fwd = self.r_arena.T @ fwd
+            out.append({"x_m": float(t[0]), "y_m": float(t[1]), "heading_rad": float(math.atan2(fwd[1], fwd[0]))})
+        return out
+
+
+def sample_disc_rgb(image: np.ndarray, centre, radius: float) -> list[float] | None:
+    """Mean [r, g, b] of the pixels whose centres lie within radius of centre (at least the nearest pixel);
+    None if the centre is outside the image. Mono images give r = g = b."""
+    hgt, wid = image.shape[:2]
+    cx, cy = float(centre[0]), float(centre[1])
+    if not (0 <= cx <= wid - 1 and 0 <= cy <= hgt - 1) or not math.isfinite(radius):
+        return None
+    r = max(radius, 0.5)
+    x0, x1 = max(int(math.floor(cx - r)), 0), min(int(math.ceil(cx + r)), wid - 1)
+    y0, y1 = max(int(math.floor(cy - r)), 0), min(int(math.ceil(cy + r)), hgt - 1)
+    patch = image[y0:y1 + 1, x0:x1 + 1]
+    yy, xx = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    mask = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+    if not mask.any():
+        mask[int(round(cy)) - y0, int(round(cx)) - x0] = True
+    sel = patch[mask].astype(np.float64)
+    if image.ndim == 2:
+        v = float(sel.mean())
+        return [v, v, v]
+    b, g, rr = sel.mean(axis=0)[:3]
+    return [float(rr), float(g), float(b)]

@@ -1,0 +1,128 @@
+"""Capture: the pure frame codec (raw and JPEG round trips) and the file and camera sources."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from services.capture import sources
+from services.capture.core import FrameError, decode_frame, encode_frame
+from swarmlight import messages
+
+SRC = Path("/work/shared/data/swarmbot-2017/srcImg.jpg")
+
+
+@pytest.fixture(scope="module")
+def image():
+    img = cv2.imread(str(SRC), cv2.IMREAD_COLOR)
+    assert img is not None
+    return img
+
+
+def test_raw_round_trips_exactly(image):
+    for enc, want in (("bgr8", image), ("mono8", cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))):
+        msg = encode_frame(image, 1_000, 3, enc)
+        assert (msg["width"], msg["height"], msg["encoding"], msg["frame_index"], msg["stamp_ns"]) == \
+            (640, 480, enc, 3, 1_000)
+        wire = messages.unpack(messages.pack({**msg, "seq": 0, "source": "capture"}))
+        messages.validate("swarm/capture/frame", wire)
+        assert np.array_equal(decode_frame(wire), want)
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    assert np.array_equal(decode_frame(encode_frame(grey, 0, 0, "mono8")), grey)
+    assert np.array_equal(decode_frame(encode_frame(grey, 0, 0, "bgr8"))[:, :, 1], grey)
+
+
+def test_jpeg_round_trips_within_its_quality(image):
+    hi = encode_frame(image, 5, 0, "jpeg", jpeg_quality=95)
+    lo = encode_frame(image, 5, 0, "jpeg", jpeg_quality=30)
+    assert len(lo["data"]) < len(hi["data"]) < image.nbytes / 4
+    for msg, max_err in ((hi, 3.0), (lo, 8.0)):
+        back = decode_frame(msg)
+        assert back.shape == image.shape
+        assert np.abs(back.astype(float) - image).mean() < max_err
+    assert encode_frame(image, 5, 0, "jpeg", jpeg_quality=95) == hi          # deterministic
+    mono = decode_frame(encode_frame(image, 5, 0, "jpeg", jpeg_quality=90, jpeg_colour="mono8"))
+    assert mono.shape == (480, 640)
+
+
+def test_bad_frames_are_named(image):
+    msg = encode_frame(image, 0, 0, "bgr8")
+    with pytest.raises(FrameError, match="expected 921600"):
+        decode_frame({**msg, "data": msg["data"][:-1]})
+    with pytest.raises(FrameError, match="not a JPEG"):
+        decode_frame({**msg, "encoding": "jpeg"})
+    with pytest.raises(FrameError, match="rgb16"):
+        decode_frame({**msg, "encoding": "rgb16"})
+    with pytest.raises(FrameError, match="missing field 'data'"):
+        decode_frame({k: v for k, v in msg.items() if k != "data"})
+    with pytest.raises(FrameError, match="quality"):
+        encode_frame(image, 0, 0, "jpeg", jpeg_quality=0)
+
+
+def test_images_source_in_order_with_sim_stamps_and_loop(tmp_path, image):
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"f{i}.png"), np.full((4, 6, 3), i * 50, np.uint8))
+    opts = sources.SourceOptions(fps=10.0, stamps="sim", realtime=False, loop=True)
+    it = sources.open_source(f"images:{tmp_path}/*.png", opts)
+    got = [next(it) for _ in range(5)]
+    assert [int(img[0, 0, 0]) for img, _ in got] == [0, 50, 100, 0, 50]
+    assert [s for _, s in got] == [0, 100_000_000, 200_000_000, 300_000_000, 400_000_000]
+    once = list(sources.open_source(f"images:{tmp_path}/*.png", sources.SourceOptions(realtime=False)))
+    assert len(once) == 3
+    with pytest.raises(sources.SourceError, match="no file matches"):
+        sources.open_source(f"images:{tmp_path}/*.jpg", opts)
+
+
+def test_video_source_plays_and_loops(tmp_path):
+    path = str(tmp_path / "clip.avi")
+    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
+    if not w.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    for i in range(4):
+        w.write(np.full((48, 64, 3), 40 + i * 50, np.uint8))
+    w.release()
+    frames = list(sources.open_source(f"video:{path}", sources.SourceOptions(realtime=False, stamps="sim")))
+    assert len(frames) == 4
+    assert [round(float(f.mean()) / 50) for f, _ in frames] == [1, 2, 3, 4]
+    assert [s for _, s in frames] == [0, 50_000_000, 100_000_000, 150_000_000]   # the file's own 20 fps
+    it = sources.open_source(f"video:{path}", sources.SourceOptions(realtime=False, loop=True))
+    assert len([next(it) for _ in range(10)]) == 10
+    with pytest.raises(sources.SourceError, match="cannot be opened"):
+        list(sources.open_source(f"video:{tmp_path}/missing.avi", sources.SourceOptions()))
+
+
+def test_camera_that_is_gone_is_reported_and_retried_with_back_off():
+    said, slept = [], []
+    opts = sources.SourceOptions(reconnect_min_s=0.5, reconnect_max_s=2.0, max_reconnects=4)
+    it = sources.camera_source(97, opts, sleep=slept.append, say=said.append)
+    with pytest.raises(sources.SourceError, match="gave up after 5 attempts"):
+        next(it)
+    assert slept == [0.5, 1.0, 2.0, 2.0]
+    assert sum("camera 97 cannot be opened" in s for s in said) == 5
+    assert any("reconnecting in 0.5 s" in s for s in said)
+
+
+def test_camera_that_disappears_mid_stream_reconnects(tmp_path):
+    """A capture that delivers frames and then fails (a file standing in for the device) is reopened."""
+    path = str(tmp_path / "cam.avi")
+    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (32, 24))
+    if not w.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    for _ in range(2):
+        w.write(np.zeros((24, 32, 3), np.uint8))
+    w.release()
+    said, slept = [], []
+    it = sources.camera_source(0, sources.SourceOptions(stamps="sim"), opener=lambda i: cv2.VideoCapture(path),
+                               sleep=slept.append, say=said.append)
+    got = [next(it) for _ in range(5)]
+    assert len(got) == 5 and slept[:2] == [0.5, 0.5]       # frames came back: the back-off starts over
+    assert any("disappeared" in s for s in said)
+
+
+def test_unknown_source_is_named():
+    with pytest.raises(sources.SourceError, match="expected camera:N"):
+        sources.open_source("tape:1")
+    with pytest.raises(sources.SourceError, match="integer"):
+        sources.open_source("camera:front")
