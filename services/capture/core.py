@@ -76,3 +76,22 @@ def decode_frame(msg: dict) -> np.ndarray:
             raise FrameError(f"camera_frame jpeg: image is {img.shape[1]}x{img.shape[0]}, message says {w}x{h}")
         return img
     raise FrameError(f"camera_frame: encoding {enc!r}, expected one of {', '.join(ENCODINGS)}")
+
+
+class CaptureCore:
+    """The `arena` source as a core: the simulated camera's frames passed on as the camera's, re-encoded when
+    asked (JPEG for a slow link), keeping the capture stamp and frame index."""
+    name = "capture"
+    inputs = ("swarm/arena/frame",)
+    outputs = ("swarm/capture/frame",)
+
+    def __init__(self, config: dict):
+        self.encoding = config.get("encoding", "bgr8")
+        self.quality = int(config.get("jpeg_quality", 90))
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if msg["encoding"] == self.encoding:
+            out = {k: msg[k] for k in ("stamp_ns", "frame_index", "width", "height", "encoding", "data")}
+        else:
+            out = encode_frame(decode_frame(msg), msg["stamp_ns"], msg["frame_index"], self.encoding, self.quality)
+        return [("swarm/capture/frame", out)]
