@@ -1,0 +1,89 @@
+"""The closed loop on the simulated arena: `swarmlight up` as real processes over real zenoh, in lockstep."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swarmlight.bus import Bus, BusConfig
+from swarmlight.commands.recordings import diff_recordings
+from swarmlight.commands.replay import check_recording
+
+from conftest import ROOT, free_port, wait_until
+
+pytestmark = pytest.mark.integration
+
+ROBOTS, SECONDS = 6, 12
+
+
+def run_up(tmp, name, *extra, seed=3, robots=ROBOTS, seconds=SECONDS, timeout=400):
+    rec, summ = tmp / f"{name}.mcap", tmp / f"{name}.json"
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(robots), "--seed", str(seed),
+           "--duration", str(seconds), "--record", str(rec), "--summary", str(summ), "--logs", str(tmp / name),
+           *extra]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return rec, json.loads(summ.read_text()), p.stderr
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("loop")
+    return tmp, *run_up(tmp, "a")
+
+
+def test_link_figures(session):
+    tmp, rec, s, err = session
+    t = s["total"]
+    assert set(s["robots"]) == {str(i) for i in range(ROBOTS)}, err
+    assert t["raw_bps_per_robot"] == pytest.approx(60.0, rel=0.01)
+    assert t["packets_sent"] >= 5 * ROBOTS
+    assert t["acked_within_3"] >= 0.99 * t["packets_sent"] - 1, t
+    assert t["commands_wrong"] == 0
+    assert t["latency_s"]["median"] <= 0.35
+    for key in ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "commands_right",
+                "commands_wrong", "latency_s", "raw_bps_per_robot", "data_bps_aggregate"):
+        assert key in t and key in s["robots"]["0"]
+    assert t["restarts"] == 0
+
+
+def test_lockstep_is_deterministic_and_replay_checks(session):
+    tmp, rec_a, _, _ = session
+    rec_b, _, _ = run_up(tmp, "b")
+    assert diff_recordings(str(rec_a), str(rec_b)) is None
+    rep = check_recording(str(rec_a))
+    assert set(rep["cores"]) >= {"detect", "protocol", "project", "arena", "mission", "capture"}
+    assert rep["ok"], rep
+
+
+def test_sigkill_one_service_and_the_session_recovers(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    summ = tmp_path / "k.json"
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "5", "--duration", "14",
+           "--listen", ep, "--no-record", "--summary", str(summ), "--logs", str(tmp_path / "logs")]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
+            det = wait_until(lambda: [r for r in bus.alive(0.5) if r["service"] == "detect"], timeout=90,
+                             what="detect alive")
+            acked = []
+            bus.subscribe("swarm/protocol/link", lambda t, m: acked.append(m) if m["event"] == "acked" else None)
+            wait_until(lambda: len(acked) >= 3, timeout=90, what="first acks")
+            os.kill(det[0]["pid"], signal.SIGKILL)
+            n_at_kill = len(acked)
+            wait_until(lambda: len(acked) >= n_at_kill + 5, timeout=120, what="acks after the restart")
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, out
+    assert "detect died" in out and "restarting" in out
+    s = json.loads(summ.read_text())
+    assert s["total"]["restarts"] == 1
+    assert s["total"]["commands_wrong"] == 0
