@@ -1,0 +1,149 @@
+"""The protocol core: detections + command requests -> bit schedule, link events, robot status (pure).
+
+One `RobotLink` per robot, all independent: each robot has its own spot, so a hundred exchanges run in
+the same projector frames. Per detections message (stamp S, the stamp of its camera frame) it emits one
+`swarm/protocol/schedule` (possibly with no entries), the link events that happened, and one
+`swarm/protocol/status`. New bits start at or after `horizon_frame` = the projector frame of the next camera
+frame's stamp (plus `lead_frames` in real time): frames before it are final.
+
+Lockstep (config `lockstep`): detections stamped S are processed only together with the command batch whose
+`tick_stamp_ns` is S, whichever arrives first; batches with a null tick are applied as they arrive.
+"""
+from __future__ import annotations
+
+from swarmlight import colours
+from swarmlight import link as linkmod
+
+from .link_state import Pending, RobotLink
+
+DETECTIONS = "swarm/detect/markers"
+COMMANDS = "swarm/app/command"
+SCHEDULE = "swarm/protocol/schedule"
+LINK = "swarm/protocol/link"
+STATUS = "swarm/protocol/status"
+STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
+
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32}
+
+
+class ProtocolCore:
+    name = "protocol"
+    inputs = (DETECTIONS, COMMANDS)
+    outputs = (SCHEDULE, LINK, STATUS)
+
+    def __init__(self, config: dict):
+        proj, cam = config.get("projector", {}), config.get("camera", {})
+        link = config.get("link", {})
+        prot = {**PROTOCOL_DEFAULTS, **config.get("protocol", {})}
+        self.timing = linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0))
+        self.layout = linkmod.get_layout(link.get("layout", linkmod.DEFAULT_LAYOUT))
+        self.lockstep = bool(config.get("lockstep", prot.get("lockstep", False)))
+        self.lead = 0 if self.lockstep else int(prot["lead_frames"])
+        self.min_conf = float(prot["min_confidence"])
+        self.checksum_frames = int(prot["checksum_frames"])
+        self.queue_limit = int(prot["queue_limit"])
+        self.links: dict[int, RobotLink] = {}
+        self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
+        self.pending_dets: dict[int, dict] = {}  # lockstep: detections waiting for their batch
+        self.pending_cmds: dict[int, dict] = {}  # lockstep: batches waiting for their detections
+        self.n_commands = 0
+        self.last_stamp = None
+
+    # ------------------------------------------------------------ the core interface
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == COMMANDS:
+            tick = msg.get("tick_stamp_ns")
+            if not self.lockstep or tick is None:
+                return self._commands(msg, self._now(msg))
+            if tick in self.pending_dets:
+                det = self.pending_dets.pop(tick)
+                return self._commands(msg, tick) + self._detections(det)
+            self.pending_cmds[tick] = msg
+            return []
+        if topic == DETECTIONS:
+            stamp = int(msg["stamp_ns"])
+            if not self.lockstep:
+                return self._detections(msg)
+            if stamp in self.pending_cmds:
+                return self._commands(self.pending_cmds.pop(stamp), stamp) + self._detections(msg)
+            self.pending_dets[stamp] = msg
+            return []
+        return []
+
+    # ------------------------------------------------------------ inputs
+    def _now(self, msg: dict) -> int:
+        s = msg.get("tick_stamp_ns")
+        return int(s if s is not None else (self.last_stamp if self.last_stamp is not None else msg.get("stamp_ns", 0)))
+
+    def _link(self, robot: int) -> RobotLink:
+        if robot not in self.links:
+            self.links[robot] = RobotLink(robot, self.timing, self.checksum_frames, self.min_conf)
+        return self.links[robot]
+
+    def _commands(self, msg: dict, stamp: int) -> list[tuple[str, dict]]:
+        out = []
+        for c in msg.get("commands", []):
+            robot = int(c["robot"])
+            self.n_commands += 1
+            cid = c.get("request_id") or f"r{robot}-{self.n_commands}"
+            rl = self._link(robot)
+            try:
+                lay = linkmod.get_layout(c.get("layout") or self.layout)
+                cmd = linkmod.Command(c["left"], c["right"], c["duration_ms"])
+                slots = linkmod.encode(cmd, lay)
+            except (ValueError, KeyError) as e:
+                out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"rejected: {e}"),
+                                   "command_id": cid}))
+                continue
+            if len(rl.queue) >= self.queue_limit:
+                out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"queue full "
+                                   f"({self.queue_limit} commands)"), "command_id": cid}))
+                continue
+            p = Pending(cid, cmd, lay, slots, colours.checksum_colour(slots[len(lay.header):-1]))
+            out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
+        return out
+
+    def _detections(self, msg: dict) -> list[tuple[str, dict]]:
+        t = self.timing
+        S = int(msg["stamp_ns"])
+        self.last_stamp = S
+        horizon = t.frame_of(S + t.camera_period_ns) + self.lead
+        seen: dict[int, tuple[str | None, float]] = {}
+        for m in msg.get("markers", []):
+            led = m.get("led") or {}
+            name, conf = led.get("colour"), float(led.get("confidence") or 0.0)
+            if name is None and led.get("rgb") is not None:
+                name, conf = colours.classify(led["rgb"])
+            seen[int(m["id"])] = (name, conf)
+            r = self.robots.setdefault(int(m["id"]), {"first_seen_ns": S, "last_pulse_ns": None, "status": "unknown"})
+            if name in STATUS_OF_COLOUR and conf >= self.min_conf:
+                r["last_pulse_ns"], r["status"] = S, STATUS_OF_COLOUR[name]
+            self._link(int(m["id"]))
+        entries, out = [], []
+        for robot in sorted(self.links):
+            colour, conf = seen.get(robot, (None, 0.0))
+            e, ev = self.links[robot].step(S, horizon, colour, conf, robot in seen)
+            entries += e
+            out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
+        sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
+        return [(SCHEDULE, sched)] + out + [(STATUS, self._status(S))]
+
+    def _status(self, S: int) -> dict:
+        period = int(self.timing.status_period_s * 1e9)
+        now_frame = self.timing.frame_of(S)
+        robots = []
+        for robot in sorted(set(self.robots) | set(self.links)):
+            r = self.robots.get(robot, {"first_seen_ns": S, "last_pulse_ns": None, "status": "unknown"})
+            ref = r["last_pulse_ns"] if r["last_pulse_ns"] is not None else r["first_seen_ns"]
+            rl = self.links.get(robot)
+            robots.append({"robot": robot, "status": r["status"], "link_state": rl.state(now_frame) if rl else "idle",
+                           "stale": S - ref > 2 * period, "last_pulse_ns": r["last_pulse_ns"],
+                           "queued": len(rl.queue) + (rl.current is not None) if rl else 0})
+        return {"stamp_ns": S, "robots": robots}
+
+
+def protocol_config(cfg: dict, lockstep: bool = False) -> dict:
+    """The core's config from the whole configuration (the shell's `core_config` does the same)."""
+    conf = {k: cfg.get(k, {}) for k in ("projector", "camera", "link", "protocol")}
+    conf["lockstep"] = lockstep
+    return conf

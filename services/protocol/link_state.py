@@ -1,0 +1,157 @@
+"""The base station's link to one robot: a queue of commands and the exchange in progress.
+
+idle -> sending (the packet's slots are on the projector) -> awaiting_checksum (a window of camera frames
+for the checksum colour) -> ack_sent (confirm the robot turned yellow before it could have given up) ->
+idle; any failure -> retry (after every robot has given up on the ACK, plus a bounded back-off) or, after
+max_attempts, failed. Every time is a projector frame index or a detections stamp: pure, no clock.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from swarmlight import colours
+from swarmlight import link as linkmod
+
+CHECKSUM = frozenset(colours.CHECKSUM_PALETTE)
+
+
+@dataclass
+class Pending:
+    command_id: str
+    command: linkmod.Command
+    layout: linkmod.Layout
+    slots: list[int]
+    expected: str
+
+
+@dataclass
+class Attempt:
+    number: int
+    first_frame: int
+    end_ns: int                # the packet's last slot ends
+    window_end_ns: int         # checksum colour must show in a camera frame stamped before this
+    last_ack_end: int          # frame by which the ACK slot must have ended
+    retry_frame: int           # every robot has given up on the ACK by this frame
+    confirm_until_ns: int      # a robot that missed the ACK still shows the checksum colour until here
+    ack_frame: int | None = None
+    ack_end_ns: int = 0
+    matches: int = 0
+    seen: list = field(default_factory=list)
+
+
+class RobotLink:
+    def __init__(self, robot: int, timing: linkmod.LinkTiming, checksum_frames: int = 1,
+                 min_confidence: float = 0.3):
+        self.robot = robot
+        self.t = timing
+        self.checksum_frames = checksum_frames
+        self.min_confidence = min_confidence
+        self.queue: deque[Pending] = deque()
+        self.current: Pending | None = None
+        self.attempt: Attempt | None = None
+        self.attempts_done = 0
+        self.next_free_frame = 0           # no new header before this frame
+        self.last_outcome = "idle"
+
+    # ------------------------------------------------------------ helpers
+    def _event(self, event: str, p: Pending | None, attempt: int = 0, seen=None, reason=None) -> dict:
+        return {"robot": self.robot, "command_id": p.command_id if p else None, "event": event,
+                "attempt": attempt, "expected": p.expected if p else None, "seen": seen, "reason": reason}
+
+    def enqueue(self, p: Pending) -> list[dict]:
+        self.queue.append(p)
+        return [self._event("queued", p, reason=f"{linkmod.render(p.slots, p.layout)} ({len(self.queue)} queued)")]
+
+    def state(self, now_frame: int) -> str:
+        a = self.attempt
+        if a is not None:
+            if a.ack_frame is not None:
+                return "ack_sent"
+            if now_frame < a.first_frame:
+                return "retry" if a.number > 1 else "sending"
+            return "sending" if now_frame < a.first_frame + len(self.current.slots) * self.t.frames_per_bit \
+                else "awaiting_checksum"
+        return "idle" if self.current is None and not self.queue else ("retry" if self.current else "idle")
+
+    def _start(self, number: int, horizon: int) -> tuple[list, list]:
+        t, p = self.t, self.current
+        f0 = max(horizon, self.next_free_frame)
+        n = len(p.slots)
+        end_frame = f0 + n * t.frames_per_bit
+        end_ns = t.frame_start_ns(end_frame)
+        early_bits = t.ack_deadline_bits(n)[0]
+        self.attempt = Attempt(
+            number=number, first_frame=f0, end_ns=end_ns,
+            window_end_ns=end_ns + t.checksum_window_frames * t.camera_period_ns,
+            last_ack_end=t.last_ack_end_frame(f0, n), retry_frame=t.retry_frame(f0, n),
+            confirm_until_ns=t.frame_start_ns(f0) + int(early_bits * t.bit_s * 1e9))
+        entry = {"robot": self.robot, "first_frame": f0, "frames_per_bit": t.frames_per_bit, "bits": list(p.slots),
+                 "kind": "packet", "command_id": p.command_id}
+        ev = self._event("sent", p, number, reason=f"frames {f0}..{end_frame - 1}")
+        return [entry], [ev]
+
+    def _fail(self, reason: str) -> list[dict]:
+        a, p = self.attempt, self.current
+        self.attempt = None
+        self.next_free_frame = max(self.next_free_frame, a.retry_frame + self.t.backoff_frames(a.number + 1))
+        self.attempts_done = a.number
+        if a.number < self.t.max_attempts:
+            return [self._event("retried", p, a.number, reason=reason)]
+        self.current = None
+        self.last_outcome = "failed"
+        self.next_free_frame = max(self.next_free_frame, a.retry_frame)
+        return [self._event("failed", p, a.number, reason=f"{a.number} attempts; last: {reason}")]
+
+    # ------------------------------------------------------------ one detections message
+    def step(self, now_ns: int, horizon: int, colour: str | None, confidence: float,
+             detected: bool) -> tuple[list[dict], list[dict]]:
+        entries: list[dict] = []
+        events: list[dict] = []
+        a, p, t = self.attempt, self.current, self.t
+        sure = colour is not None and confidence >= self.min_confidence
+        if a is not None and a.ack_frame is None and now_ns >= a.end_ns:
+            if sure and colour in CHECKSUM and now_ns < a.window_end_ns:
+                a.seen.append(colour)
+                if colour != p.expected:
+                    events.append(self._event("checksum", p, a.number, colour, "mismatch: no ACK"))
+                    events += self._fail(f"checksum colour {colour}, expected {p.expected}")
+                else:
+                    a.matches += 1
+                    if a.matches >= self.checksum_frames:
+                        fa = max(horizon, a.first_frame + len(p.slots) * t.frames_per_bit + t.frames_per_bit)
+                        if fa + t.frames_per_bit > a.last_ack_end:
+                            events.append(self._event("checksum", p, a.number, colour, "too late for the ACK"))
+                            events += self._fail(f"checksum colour seen too late: the ACK would end at frame "
+                                                 f"{fa + t.frames_per_bit}, the robot may give up at {a.last_ack_end}")
+                        else:
+                            a.ack_frame = fa
+                            a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
+                            entries.append({"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit,
+                                            "bits": [1], "kind": "ack", "command_id": p.command_id})
+                            events.append(self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"))
+            elif now_ns >= a.window_end_ns:
+                last = a.seen[-1] if a.seen else colour
+                events.append(self._event("checksum", p, a.number, last, "no checksum colour in the window"))
+                events += self._fail(f"no checksum colour within {t.checksum_window_frames} camera frames "
+                                     f"(last seen: {colour})")
+        elif a is not None and a.ack_frame is not None:
+            if now_ns >= a.ack_end_ns and sure and colour == "yellow" and now_ns < a.confirm_until_ns:
+                events.append(self._event("acked", p, a.number, colour, f"yellow after the ACK, attempt {a.number}"))
+                self.next_free_frame = max(self.next_free_frame, a.ack_frame + 2 * t.frames_per_bit)
+                self.attempt, self.current, self.last_outcome = None, None, "acked"
+            elif now_ns >= a.confirm_until_ns:
+                events += self._fail(f"robot did not turn yellow after the ACK (seen: {colour})")
+        # start the next attempt: a retry of the current command, or the next command in the queue
+        if self.attempt is None and detected:
+            if self.current is not None:
+                e, v = self._start(self.attempts_done + 1, horizon)
+                entries += e
+                events += v
+            elif self.queue:
+                self.current = self.queue.popleft()
+                self.attempts_done = 0
+                e, v = self._start(1, horizon)
+                entries += e
+                events += v
+        return entries, events

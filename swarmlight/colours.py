@@ -1,0 +1,140 @@
+"""The uplink: LED colours the camera reads (paper V.A).
+
+Status colours (shown 1 s every 5 s when not in a transfer) and the checksum palette (shown while a robot
+waits for the ACK) are disjoint, so a status pulse is never taken for a checksum. All colours are RGB as
+the LED emits them, chosen far apart in chromaticity (r, g, b) / (r + g + b), which does not change with
+brightness: the nearest pair is orange-yellow, the paper's own (0.24); every checksum colour is at least
+0.35 from every other colour.
+
+The checksum colour is a linear map over GF(2): two checks, each the parity of the data bits under a mask,
+give one of 4 colours. Together with the frame's even parity (which alone catches every odd number of bit
+errors) the masks were chosen by exhaustive search to pass the fewest 2-bit errors, then no error in two
+adjacent slots, then the fewest 4-bit errors (`python -m swarmlight.colours` prints the figures).
+"""
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+STATUS_COLOURS = {"low_battery": "red", "idle": "green", "lost": "blue", "doing_action": "yellow",
+                  "charging": "orange", "asleep": "purple"}
+STATUS_RGB = {"red": (255, 0, 0), "green": (0, 255, 0), "blue": (0, 0, 255), "yellow": (255, 255, 0),
+              "orange": (255, 128, 0), "purple": (128, 0, 255)}
+CHECKSUM_PALETTE = ("cyan", "rose", "chartreuse", "white")        # index = checksum value 0..3
+CHECKSUM_RGB = {"cyan": (0, 255, 255), "rose": (255, 0, 128), "chartreuse": (85, 255, 0),
+                "white": (255, 255, 255)}
+RGB = {**STATUS_RGB, **CHECKSUM_RGB}
+OFF = "off"
+OFF_LEVEL = 40          # an LED sample whose brightest channel is below this (0..255) is off
+
+# Per data-bit count: for each data bit (in slot order), its 2-bit column of the checksum map.
+# Found by the search in `best_columns` (motion8: 8 bits, wheels11: 11 bits).
+CHECKSUM_COLUMNS = {8: (0, 1, 0, 1, 2, 3, 2, 3), 11: (1, 0, 1, 0, 1, 2, 3, 2, 3, 2, 3)}
+
+
+def rgb(name: str) -> tuple[int, int, int]:
+    """The RGB the LED emits for a colour name (status, checksum); (0, 0, 0) for off."""
+    if name == OFF:
+        return (0, 0, 0)
+    try:
+        return RGB[name]
+    except KeyError:
+        raise ValueError(f"unknown colour {name!r}: the colours are {', '.join(RGB)}") from None
+
+
+def status_colour(status: str) -> str:
+    """`idle` -> `green`; a colour name of the status palette is accepted as it is."""
+    if status in STATUS_COLOURS:
+        return STATUS_COLOURS[status]
+    if status in STATUS_RGB:
+        return status
+    raise ValueError(f"unknown status {status!r}: the statuses are {', '.join(STATUS_COLOURS)}")
+
+
+def checksum_index(data_bits) -> int:
+    bits = list(data_bits)
+    try:
+        cols = CHECKSUM_COLUMNS[len(bits)]
+    except KeyError:
+        raise ValueError(f"no checksum map for {len(bits)} data bits (have {sorted(CHECKSUM_COLUMNS)})") from None
+    s = 0
+    for b, c in zip(bits, cols):
+        if b:
+            s ^= c
+    return s
+
+
+def checksum_colour(data_bits) -> str:
+    """The colour a robot shows for a frame's data bits (in slot order)."""
+    return CHECKSUM_PALETTE[checksum_index(data_bits)]
+
+
+# ---------------------------------------------------------------- the camera side
+def chromaticity(c) -> tuple[float, float, float]:
+    r, g, b = (float(v) for v in c)
+    s = r + g + b
+    return (r / s, g / s, b / s) if s > 0 else (1 / 3, 1 / 3, 1 / 3)
+
+
+_CHROMA = {name: chromaticity(v) for name, v in RGB.items()}
+
+
+def classify(sample, off_level: float = OFF_LEVEL) -> tuple[str, float]:
+    """Nearest colour (status, checksum or off) of an LED sample (RGB 0..255) and a confidence 0..1.
+    Colour is compared in chromaticity, so brightness does not matter; confidence is 1 - d1/d2 (nearest
+    and second-nearest distances), scaled down as the sample nears the off level."""
+    r, g, b = (float(v) for v in sample)
+    top = max(r, g, b)
+    if top < off_level:
+        return OFF, round(1.0 - top / off_level, 4)
+    x = chromaticity((r, g, b))
+    d = sorted((math.dist(x, c), name) for name, c in _CHROMA.items())
+    (d1, name), (d2, _) = d[0], d[1]
+    conf = (1.0 - d1 / d2) if d2 > 0 else 0.0
+    conf *= min(1.0, (top - off_level) / off_level)
+    return name, round(conf, 4)
+
+
+# ---------------------------------------------------------------- detection power
+def undetected_fraction(n_data: int, weight: int) -> float:
+    """Of all error patterns flipping `weight` of the n_data + 1 data and parity slots, the fraction that
+    passes parity and the colour check (the same for every message: both checks are linear)."""
+    cols = list(CHECKSUM_COLUMNS[n_data]) + [0]            # the parity slot does not enter the colour
+    n, bad, total = n_data + 1, 0, 0
+    for pos in combinations(range(n), weight):
+        total += 1
+        x = 0
+        for p in pos:
+            x ^= cols[p]
+        bad += (weight % 2 == 0 and x == 0)
+    return bad / total
+
+
+def detection_table(n_data: int, weights=(1, 2, 3, 4)) -> dict[int, float]:
+    return {w: undetected_fraction(n_data, w) for w in weights}
+
+
+def best_columns(n_data: int) -> tuple[tuple[int, int, int], tuple[int, ...]]:
+    """Exhaustive search of the checksum columns: (fewest undetected 2-bit, adjacent-pair, 4-bit) patterns."""
+    from itertools import product
+    best = None
+    n = n_data + 1
+    pairs = list(combinations(range(n), 2))
+    quads = list(combinations(range(n), 4))
+    for cols in product(range(4), repeat=n_data):
+        if cols[0] > 1:                     # colour values 1, 2, 3 are interchangeable
+            continue
+        c = list(cols) + [0]
+        u2 = sum(c[i] == c[j] for i, j in pairs)
+        if best is not None and u2 > best[0][0]:
+            continue
+        adj = sum(c[i] == c[i + 1] for i in range(n - 1))
+        u4 = sum(c[i] ^ c[j] ^ c[k] ^ c[m] == 0 for i, j, k, m in quads)
+        if best is None or (u2, adj, u4) < best[0]:
+            best = ((u2, adj, u4), cols)
+    return best
+
+
+if __name__ == "__main__":
+    for n, name in ((8, "motion8"), (11, "wheels11")):
+        print(name, {w: f"{p:.4f}" for w, p in detection_table(n).items()})

@@ -1,0 +1,347 @@
+"""The downlink frame (paper Fig. 9, DESIGN.md "The link protocol"): header, data, even parity, ACK.
+
+A layout is data: a header, a table of fields (name, width; each sent least significant bit first, in the
+order of the table) and the name of the mapping between field values and a `Command`. One generic
+`encode` / `decode` serves every layout. `encode` gives the slots the projector shows BEFORE the ACK
+(header + data + parity); the ACK slot is sent alone, later, once the checksum colour matched.
+
+`LinkTiming` is the one timing configuration the robot firmware and the base station share: the base
+station must never start a retry while a robot may still be waiting for an ACK (a header 1 would be taken
+for the ACK), and must only send an ACK that ends before the robot can have given up.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields as dc_fields
+
+
+# ---------------------------------------------------------------- errors
+class FrameError(ValueError):
+    """A received frame that is not a valid packet."""
+
+
+class WrongLength(FrameError):
+    pass
+
+
+class BadSlot(FrameError):
+    pass
+
+
+class BadHeader(FrameError):
+    pass
+
+
+class ParityError(FrameError):
+    pass
+
+
+class CommandError(ValueError):
+    """A command that cannot be sent in a layout: never clamped, never rounded."""
+
+
+class OutOfRange(CommandError):
+    pass
+
+
+class NotExpressible(CommandError):
+    pass
+
+
+# ---------------------------------------------------------------- commands and layouts
+@dataclass(frozen=True)
+class Command:
+    left: int          # wheel speeds -7..7
+    right: int
+    duration_ms: int   # 100..800 in steps of 100
+
+    def as_dict(self) -> dict:
+        return {"left": self.left, "right": self.right, "duration_ms": self.duration_ms}
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    width: int
+
+
+@dataclass(frozen=True)
+class Layout:
+    name: str
+    header: tuple[int, ...]
+    fields: tuple[Field, ...]
+    mapping: str                  # "motion" (kind, direction, speed) or "wheels" (sign-magnitude L, R)
+    parity: str = "even"          # over the data bits
+
+    @property
+    def data_bits(self) -> int:
+        return sum(f.width for f in self.fields)
+
+    @property
+    def frame_slots(self) -> int:
+        """Slots before the ACK: header + data + parity."""
+        return len(self.header) + self.data_bits + 1
+
+    @property
+    def slots(self) -> int:
+        """All slots, the ACK included (motion8: 12, wheels11: 15)."""
+        return self.frame_slots + 1
+
+
+DURATION = Field("duration", 3)      # code 0..7 = 100..800 ms, both layouts
+LAYOUTS: dict[str, Layout] = {
+    "motion8": Layout("motion8", (1, 0), (Field("kind", 1), Field("direction", 1), Field("speed", 3), DURATION),
+                      mapping="motion"),
+    "wheels11": Layout("wheels11", (1, 0), (Field("left", 4), Field("right", 4), DURATION), mapping="wheels"),
+}
+DEFAULT_LAYOUT = "motion8"
+MAX_SPEED = 7
+DURATIONS_MS = tuple(range(100, 801, 100))
+
+
+def get_layout(layout: str | Layout) -> Layout:
+    if isinstance(layout, Layout):
+        return layout
+    try:
+        return LAYOUTS[layout]
+    except KeyError:
+        raise ValueError(f"unknown layout {layout!r}: the layouts are {', '.join(LAYOUTS)}") from None
+
+
+def _duration_code(ms, layout: Layout) -> int:
+    if not isinstance(ms, int) or ms not in DURATIONS_MS:
+        raise OutOfRange(f"duration_ms={ms!r} is not expressible in {layout.name}: 100..800 ms in steps of 100")
+    return ms // 100 - 1
+
+
+def _speed(v, name: str) -> int:
+    if not isinstance(v, int) or isinstance(v, bool) or not -MAX_SPEED <= v <= MAX_SPEED:
+        raise OutOfRange(f"{name}={v!r} is out of range: wheel speeds are integers -7..7")
+    return v
+
+
+def _sign_magnitude(v: int) -> int:
+    return (8 if v < 0 else 0) | abs(v)
+
+
+def _from_sign_magnitude(x: int) -> int:
+    return -(x & 7) if x & 8 else x & 7          # "-0" (1000) reads as 0, as the firmware would
+
+
+def field_values(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> dict[str, int]:
+    """The value of every field of `layout` for `cmd`; CommandError if it cannot be sent."""
+    lay = get_layout(layout)
+    left, right = _speed(cmd.left, "left"), _speed(cmd.right, "right")
+    values = {"duration": _duration_code(cmd.duration_ms, lay)}
+    if lay.mapping == "wheels":
+        values.update(left=_sign_magnitude(left), right=_sign_magnitude(right))
+    elif lay.mapping == "motion":
+        if left == right:                       # straight (a stop is straight at speed 0)
+            values.update(kind=0, direction=int(left < 0), speed=abs(left))
+        elif left == -right:                    # spin on the spot: left forward = clockwise
+            values.update(kind=1, direction=int(left < 0), speed=abs(left))
+        else:
+            raise NotExpressible(f"left={left}, right={right} is an arc: {lay.name} sends only straight "
+                                 f"(left == right) or spin (left == -right) motions; use wheels11")
+    else:
+        raise ValueError(f"layout {lay.name}: unknown mapping {lay.mapping!r}")
+    return values
+
+
+def command_from_values(values: dict[str, int], layout: str | Layout = DEFAULT_LAYOUT) -> Command:
+    lay = get_layout(layout)
+    ms = (values["duration"] + 1) * 100
+    if lay.mapping == "wheels":
+        return Command(_from_sign_magnitude(values["left"]), _from_sign_magnitude(values["right"]), ms)
+    sign = -1 if values["direction"] else 1
+    left = sign * values["speed"]
+    right = left if values["kind"] == 0 else -left
+    return Command(left, right + 0, ms)  # +0: no -0
+
+
+def data_bits(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
+    lay = get_layout(layout)
+    values = field_values(cmd, lay)
+    bits: list[int] = []
+    for f in lay.fields:
+        bits += [(values[f.name] >> i) & 1 for i in range(f.width)]
+    return bits
+
+
+def values_from_bits(bits: list[int], layout: str | Layout = DEFAULT_LAYOUT) -> dict[str, int]:
+    lay = get_layout(layout)
+    out, pos = {}, 0
+    for f in lay.fields:
+        out[f.name] = sum(b << i for i, b in enumerate(bits[pos:pos + f.width]))
+        pos += f.width
+    return out
+
+
+def command_from_bits(bits: list[int], layout: str | Layout = DEFAULT_LAYOUT) -> Command:
+    return command_from_values(values_from_bits(bits, layout), layout)
+
+
+def parity_bit(bits) -> int:
+    """Even parity: the bit that makes the number of 1s even."""
+    return sum(bits) & 1
+
+
+def encode(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
+    """The slots to project before the ACK: header, data (LSB first per field), parity."""
+    lay = get_layout(layout)
+    d = data_bits(cmd, lay)
+    return list(lay.header) + d + [parity_bit(d)]
+
+
+def check_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
+    """The data bits of a received frame (header + data + parity), or the precise FrameError."""
+    lay = get_layout(layout)
+    slots = list(slots)
+    if len(slots) != lay.frame_slots:
+        raise WrongLength(f"{lay.name} frame has {lay.frame_slots} slots before the ACK "
+                          f"(header {len(lay.header)} + data {lay.data_bits} + parity 1), got {len(slots)}")
+    bad = [i for i, s in enumerate(slots) if s not in (0, 1)]
+    if bad:
+        raise BadSlot(f"slot {bad[0]} is {slots[bad[0]]!r}: every slot is 0 or 1")
+    h = len(lay.header)
+    if tuple(slots[:h]) != lay.header:
+        raise BadHeader(f"header is {''.join(map(str, slots[:h]))}, expected {''.join(map(str, lay.header))}")
+    d, p = slots[h:h + lay.data_bits], slots[-1]
+    if parity_bit(d) != p:
+        raise ParityError(f"parity bit is {p} but the {lay.data_bits} data bits hold {sum(d)} ones "
+                          f"(even parity wants {parity_bit(d)})")
+    return d
+
+
+def decode(slots, layout: str | Layout = DEFAULT_LAYOUT) -> Command:
+    lay = get_layout(layout)
+    return command_from_bits(check_frame(slots, lay), lay)
+
+
+def render(slots, layout: str | Layout = DEFAULT_LAYOUT, ack: bool = True) -> str:
+    """`10 01101011 1 A`: header, data, parity, ACK slot."""
+    lay = get_layout(layout)
+    s = "".join(map(str, slots))
+    h, n = len(lay.header), lay.data_bits
+    parts = [s[:h], s[h:h + n], s[h + n:]]
+    return " ".join(p for p in parts if p) + (" A" if ack else "")
+
+
+def parse_slots(text: str) -> list[int]:
+    """Slots from text such as `10 01101011 1 A` (spaces, _ and a trailing ACK mark `A` are ignored)."""
+    t = text.replace(" ", "").replace("_", "").replace(",", "")
+    if t[-1:] in ("A", "a"):
+        t = t[:-1]
+    bad = [c for c in t if c not in "01"]
+    if bad or not t:
+        raise BadSlot(f"{text!r}: slots are 0 or 1 (spaces and a final A allowed), found {bad[0]!r}"
+                      if bad else f"{text!r}: no slots")
+    return [int(c) for c in t]
+
+
+# ---------------------------------------------------------------- timing shared by robot and base station
+@dataclass(frozen=True)
+class LinkTiming:
+    refresh_hz: float = 60.0            # projector refresh: the bit clock
+    camera_fps: float = 30.0
+    frames_per_bit: int = 1             # bit period in projector frames
+    poll_ms: float = 1.0                # robot: comparator poll period (its own clock)
+    clock_tolerance: float = 0.06       # largest robot clock error the budgets allow, +-fraction
+    ack_timeout_bits: int = 16          # robot: waits this long after the parity slot for the ACK
+    checksum_window_frames: int = 3     # base: camera frames after the packet for the checksum colour
+    confirm_frames: int = 2             # base: camera frames after the ACK that must fit before the timeout
+    max_attempts: int = 4
+    backoff_bits: int = 2               # extra gap before attempt k >= 2: backoff_bits * 2**(k-2) ...
+    backoff_max_bits: int = 16          # ... at most this
+    status_period_s: float = 5.0        # robot status pulse: on status_on_s every status_period_s
+    status_on_s: float = 1.0
+
+    @classmethod
+    def from_config(cls, link: dict | None = None, refresh_hz: float | None = None,
+                    camera_fps: float | None = None) -> "LinkTiming":
+        """From the [link] section (unknown keys such as `layout` are ignored) and the system's rates."""
+        names = {f.name for f in dc_fields(cls)}
+        kw = {k: v for k, v in (link or {}).items() if k in names}
+        if refresh_hz is not None:
+            kw["refresh_hz"] = float(refresh_hz)
+        if camera_fps is not None:
+            kw["camera_fps"] = float(camera_fps)
+        t = cls(**kw)
+        for lay in LAYOUTS.values():
+            t.validate(lay.frame_slots)
+        return t
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    # -- units
+    @property
+    def bit_s(self) -> float:
+        return self.frames_per_bit / self.refresh_hz
+
+    @property
+    def camera_period_ns(self) -> int:
+        """One camera frame, rounded up: S + this lands in the next camera frame's projector frame."""
+        return math.ceil(1e9 / self.camera_fps)
+
+    def frame_of(self, t_ns: int) -> int:
+        """Projector frame index of a time: floor(t * refresh / 1e9)."""
+        return math.floor(t_ns * self.refresh_hz / 1e9)
+
+    def frame_start_ns(self, k: int) -> int:
+        """The first ns of projector frame k."""
+        t = math.ceil(k * 1e9 / self.refresh_hz)
+        while self.frame_of(t) < k:
+            t += 1
+        while self.frame_of(t - 1) >= k:
+            t -= 1
+        return t
+
+    # -- the robot's ACK window, in bit periods after the first header slot begins
+    def ack_deadline_bits(self, frame_slots: int) -> tuple[float, float]:
+        """(earliest, latest) true time, in bits from the packet's first slot, at which a robot whose clock
+        is off by at most clock_tolerance gives up waiting for the ACK. The robot times its wait on its own
+        clock from the centre of the header 1: (frame_slots - 0.5 + ack_timeout_bits) nominal bits."""
+        span = frame_slots - 0.5 + self.ack_timeout_bits
+        m = self.clock_tolerance
+        slack = (3 * self.poll_ms / 1e3) / self.bit_s          # edge detection and front-end delay
+        return 0.5 + span / (1 + m), 0.5 + span / (1 - m) + slack
+
+    def last_ack_end_frame(self, first_frame: int, frame_slots: int) -> int:
+        """The ACK slot must end (exclusive frame index) by this frame."""
+        return first_frame + math.floor(self.ack_deadline_bits(frame_slots)[0] * self.frames_per_bit)
+
+    def retry_frame(self, first_frame: int, frame_slots: int) -> int:
+        """First frame at which a new header may begin: every robot has given up on the ACK by then."""
+        return first_frame + math.ceil(self.ack_deadline_bits(frame_slots)[1] * self.frames_per_bit) + \
+            self.frames_per_bit
+
+    def backoff_frames(self, attempt: int) -> int:
+        """Extra wait before attempt `attempt` (2, 3, ...)."""
+        if attempt < 2:
+            return 0
+        return min(self.backoff_bits * 2 ** (attempt - 2), self.backoff_max_bits) * self.frames_per_bit
+
+    def validate(self, frame_slots: int = 11) -> None:
+        """Raise ValueError naming the [link] key when the timing cannot work."""
+        if self.frames_per_bit < 1:
+            raise ValueError(f"[link] frames_per_bit = {self.frames_per_bit}: at least 1")
+        if not 0 <= self.clock_tolerance < 0.3:
+            raise ValueError(f"[link] clock_tolerance = {self.clock_tolerance}: within 0 .. 0.3")
+        if self.max_attempts < 1:
+            raise ValueError(f"[link] max_attempts = {self.max_attempts}: at least 1")
+        if self.poll_ms * 1e-3 * 4 > self.bit_s:
+            raise ValueError(f"[link] poll_ms = {self.poll_ms}: the robot needs at least 4 polls a bit "
+                             f"({self.bit_s * 1e3:.2f} ms)")
+        cam = self.refresh_hz / self.camera_fps                  # projector frames per camera frame
+        # worst case: colour seen in the last window frame, ACK one camera frame later, then confirm frames
+        ack_end = frame_slots * self.frames_per_bit + cam * (self.checksum_window_frames + 1) + \
+            self.frames_per_bit + 1
+        need = ack_end + cam * self.confirm_frames
+        have = self.last_ack_end_frame(0, frame_slots)
+        if need > have:
+            raise ValueError(f"[link] ack_timeout_bits = {self.ack_timeout_bits} is too short: a checksum seen in "
+                             f"the last of checksum_window_frames = {self.checksum_window_frames} camera frames "
+                             f"and confirm_frames = {self.confirm_frames} need the robot to wait until frame "
+                             f"{need:.1f} of the packet, but with clock_tolerance = {self.clock_tolerance} it may "
+                             f"give up at frame {have}")

@@ -1,0 +1,75 @@
+"""Colours: palettes disjoint, classification robust to brightness, detection figures = Monte-Carlo."""
+import random
+
+import pytest
+from hypothesis import given, strategies as st
+
+from swarmlight import colours, link
+
+
+def test_palettes_disjoint_and_four_checksum_colours():
+    assert set(colours.CHECKSUM_RGB).isdisjoint(colours.STATUS_RGB)
+    assert len(colours.CHECKSUM_PALETTE) == 4
+    assert set(colours.STATUS_COLOURS.values()) == set(colours.STATUS_RGB)
+
+
+@given(st.sampled_from(sorted(colours.RGB)), st.floats(0.35, 1.0))
+def test_classify_any_brightness(name, scale):
+    r = [v * scale for v in colours.rgb(name)]
+    assert colours.classify(r)[0] == name
+
+
+def test_classify_off_and_noise():
+    assert colours.classify([5, 10, 3])[0] == "off"
+    rng = random.Random(3)
+    wrong = 0
+    for _ in range(3000):
+        name = rng.choice(sorted(colours.RGB))
+        s = rng.uniform(0.5, 1.0)
+        sample = [min(255, max(0, v * s + rng.gauss(0, 8) + 10)) for v in colours.rgb(name)]
+        wrong += colours.classify(sample)[0] != name
+    assert wrong / 3000 < 0.01
+
+
+@pytest.mark.parametrize("layout", ["motion8", "wheels11"])
+def test_detection_figures_match_monte_carlo(layout):
+    lay = link.get_layout(layout)
+    table = colours.detection_table(lay.data_bits)
+    assert table[1] == 0 and table[3] == 0 and 0 < table[2] < 0.2
+    rng = random.Random(11)
+    n = 6000
+    for w in (1, 2, 3):
+        passed = 0
+        for _ in range(n):
+            cmd = link.Command(0, 0, 100)
+            while True:
+                d = [rng.randint(0, 1) for _ in range(lay.data_bits)]
+                cmd = link.command_from_bits(d, lay)
+                try:
+                    slots = link.encode(cmd, lay)
+                    break
+                except link.CommandError:
+                    continue
+            sent_colour = colours.checksum_colour(slots[2:-1])
+            bad = slots.copy()
+            for i in rng.sample(range(2, len(slots)), w):
+                bad[i] ^= 1
+            try:
+                data = link.check_frame(bad, lay)
+            except link.ParityError:
+                continue
+            passed += colours.checksum_colour(data) == sent_colour
+        p = table[w]
+        sigma = (p * (1 - p) / n) ** 0.5
+        assert abs(passed / n - p) <= 4 * sigma + 1e-9, (w, passed / n, p)
+
+
+def test_chosen_columns_are_optimal_for_two_bit_errors():
+    # 4 colour values for n+1 columns (parity = 0): fewest equal pairs is the balanced split
+    for n, cols in colours.CHECKSUM_COLUMNS.items():
+        c = list(cols) + [0]
+        pairs = sum(c[i] == c[j] for i in range(len(c)) for j in range(i + 1, len(c)))
+        q, r = divmod(n + 1, 4)
+        best = r * (q + 1) * q // 2 + (4 - r) * q * (q - 1) // 2
+        assert pairs == best
+        assert all(c[i] != c[i + 1] for i in range(len(c) - 1))   # adjacent double errors always caught

@@ -1,0 +1,100 @@
+"""The robot's receiver driven with sampled comparator levels (the scheduled bit of each projector frame)."""
+from hypothesis import given, settings, strategies as st
+
+from services.arena.firmware import Firmware
+from swarmlight import colours, link
+
+T = link.LinkTiming()
+F0 = 6
+
+
+def drive(slots, clock_error=0.0, phase=0.0, ack_frame=None, layout="motion8", frames=None, skip=False):
+    fw = Firmware(0, T, layout=layout, clock_error=clock_error, phase_s=phase)
+    seq = {F0 + i: b for i, b in enumerate(slots)}
+    if ack_frame is not None:
+        seq[F0 + ack_frame] = 1
+    end = T.frame_start_ns(frames or F0 + len(slots) + 90)
+    evs, leds, moving = [], [], False
+    while fw.next_wake_ns() < end:
+        t = fw.next_wake_ns()
+        if skip and seq.get(T.frame_of(t), 0) == 0:
+            nxt = min([T.frame_start_ns(f) for f in seq if T.frame_start_ns(f) > t] + [end])
+            evs += fw.skip_polls_until(nxt, 0)
+            continue
+        evs += fw.wake(t, seq.get(T.frame_of(t), 0))
+        leds.append(fw.led(t))
+        moving |= fw.wheels(t) != (0, 0)
+    return fw, evs, leds, moving
+
+
+def kinds(evs):
+    return [e["kind"] for e in evs]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(-7, 7), st.integers(-7, 7), st.sampled_from(link.DURATIONS_MS),
+       st.floats(-0.05, 0.05), st.floats(0.0, 1.0), st.sampled_from(["motion8", "wheels11"]))
+def test_decodes_at_60bps_any_clock_error_and_phase(left, right, ms, err, phase, layout):
+    if layout == "motion8":
+        right = left if right % 2 else -left
+    cmd = link.Command(left, right, ms)
+    slots = link.encode(cmd, layout)
+    fw, evs, leds, _ = drive(slots, err, phase * T.bit_s, ack_frame=len(slots) + 4, layout=layout)
+    dec = [e for e in evs if e["kind"] == "decoded"]
+    assert len(dec) == 1 and dec[0]["bits"] == slots and dec[0]["command"] == cmd.as_dict()
+    ex = [e for e in evs if e["kind"] == "executed"]
+    assert len(ex) == 1 and ex[0]["command"] == cmd.as_dict()
+    assert colours.checksum_colour(slots[2:-1]) in leds and "yellow" in leds
+    assert kinds(evs)[-1] == "finished"
+
+
+def test_broken_header_is_rejected_and_robot_does_not_move():
+    slots = link.encode(link.Command(2, 2, 300))
+    _, evs, _, moving = drive([1, 1] + slots[2:], ack_frame=20)
+    assert kinds(evs)[0] == "discarded" and "header" in evs[0]["reason"] and not moving
+    assert "executed" not in kinds(evs)
+
+
+def test_parity_error_is_rejected_and_robot_does_not_move():
+    slots = link.encode(link.Command(2, 2, 300))
+    slots[5] ^= 1
+    _, evs, leds, moving = drive(slots, 0.03, 0.004)
+    assert kinds(evs) == ["discarded"] and "ParityError" in evs[0]["reason"] and not moving
+    assert not set(leds) & set(colours.CHECKSUM_PALETTE)
+
+
+def test_missing_ack_discards_and_robot_does_not_move():
+    cmd = link.Command(-3, 3, 500)
+    _, evs, leds, moving = drive(link.encode(cmd), -0.04, 0.011)
+    assert kinds(evs) == ["decoded", "discarded"] and "no ACK" in evs[1]["reason"] and not moving
+    assert evs[1]["command"] == cmd.as_dict()
+
+
+def test_ack_after_the_timeout_is_not_taken():
+    slots = link.encode(link.Command(1, 1, 100))
+    late = T.retry_frame(0, 11)
+    _, evs, _, moving = drive(slots, 0.05, 0.0, ack_frame=late)
+    assert "executed" not in kinds(evs)
+
+
+def test_new_command_replaces_motion_and_status_pulse():
+    fw = Firmware(0, T, clock_error=0.01, pulse_phase_s=0.0)
+    assert fw.led(int(0.5e9)) == "green" and fw.led(int(2.5e9)) is None
+    a, b = link.encode(link.Command(7, 7, 800)), link.encode(link.Command(-7, -7, 800))
+    seq = {}
+    for f0, s in ((6, a), (40, b)):
+        seq.update({f0 + i: x for i, x in enumerate(s)})
+        seq[f0 + 15] = 1
+    evs = []
+    while fw.next_wake_ns() < T.frame_start_ns(120):
+        t = fw.next_wake_ns()
+        evs += fw.wake(t, seq.get(T.frame_of(t), 0))
+    assert kinds(evs) == ["decoded", "executed", "decoded", "finished", "executed", "finished"]
+    assert evs[3]["reason"] == "replaced" and evs[5]["reason"] == "done"
+
+
+def test_skip_polls_equals_polling():
+    slots = link.encode(link.Command(4, -4, 600))
+    _, e1, _, _ = drive(slots, 0.02, 0.003, ack_frame=16)
+    _, e2, _, _ = drive(slots, 0.02, 0.003, ack_frame=16, skip=True)
+    assert e1 == e2 and kinds(e1) == ["decoded", "executed", "finished"]
