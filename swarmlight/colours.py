@@ -79,19 +79,33 @@ def chromaticity(c) -> tuple[float, float, float]:
 _CHROMA = {name: chromaticity(v) for name, v in RGB.items()}
 
 
+WHITE_LEVEL = 150      # a grey sample at least this bright (0..255) is the white LED; dimmer grey is off
+CHROMA_MIN = 35        # below this spread between channels a sample is grey (white or off)
+_HUED = {name: c for name, c in _CHROMA.items() if name != "white"}
+
+
 def classify(sample, off_level: float = OFF_LEVEL) -> tuple[str, float]:
     """Nearest colour (status, checksum or off) of an LED sample (RGB 0..255) and a confidence 0..1.
-    Colour is compared in chromaticity, so brightness does not matter; confidence is 1 - d1/d2 (nearest
-    and second-nearest distances), scaled down as the sample nears the off level."""
+
+    The camera sees the LED's colour plus grey light: ambient and projector light on the robot, the LED's
+    own bloom into its surroundings. So the grey part (the smallest channel) is taken off first and the rest
+    is compared in chromaticity, which does not change with brightness. A sample that is nearly grey is the
+    white LED when bright, else off. Confidence is 1 - d1/d2 (nearest and second-nearest distances), scaled
+    down near the decision levels."""
     r, g, b = (float(v) for v in sample)
-    top = max(r, g, b)
+    top, low = max(r, g, b), min(r, g, b)
     if top < off_level:
         return OFF, round(1.0 - top / off_level, 4)
-    x = chromaticity((r, g, b))
-    d = sorted((math.dist(x, c), name) for name, c in _CHROMA.items())
+    chroma = top - low
+    if chroma < CHROMA_MIN:
+        if top >= WHITE_LEVEL:
+            return "white", round(min(1.0, (top - WHITE_LEVEL) / 40 + 0.5) * (1 - chroma / CHROMA_MIN), 4)
+        return OFF, round(min(1.0, (WHITE_LEVEL - top) / 40 + 0.5) * (1 - chroma / CHROMA_MIN), 4)
+    x = chromaticity((r - low, g - low, b - low))
+    d = sorted((math.dist(x, c), name) for name, c in _HUED.items())
     (d1, name), (d2, _) = d[0], d[1]
     conf = (1.0 - d1 / d2) if d2 > 0 else 0.0
-    conf *= min(1.0, (top - off_level) / off_level)
+    conf *= min(1.0, (chroma - CHROMA_MIN) / CHROMA_MIN)
     return name, round(conf, 4)
 
 

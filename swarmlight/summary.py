@@ -20,7 +20,7 @@ def _pct(xs: list[float], q: float) -> float | None:
 def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0) -> dict:
     requests: dict[str, dict] = {}             # request_id -> {robot, command, stamp_ns, layout}
     events: dict[str, list[dict]] = defaultdict(list)
-    acked_at: dict[int, list[tuple[int, str]]] = defaultdict(list)   # robot -> [(stamp, command_id)]
+    sent_at: dict[int, list[tuple[int, str]]] = defaultdict(list)    # robot -> [(stamp, command_id)] of sends
     executed: list[dict] = []
     frames_with_spot: dict[int, int] = defaultdict(int)
     frames_per_bit = 1
@@ -34,8 +34,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         elif topic == "swarm/protocol/link":
             cid = m.get("command_id")
             events[cid].append(m)
-            if m["event"] == "acked":
-                acked_at[m["robot"]].append((m["stamp_ns"], cid))
+            if m["event"] == "sent":
+                sent_at[m["robot"]].append((m["stamp_ns"], cid))
         elif topic == "swarm/arena/truth":
             t = m["sim_time_ns"]
             t_first = t if t_first is None else min(t_first, t)
@@ -80,7 +80,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["_lat"], per[r]["_data_bits"] = [], 0
         got = e.get("command") or {}
         got_t = (got.get("left"), got.get("right"), got.get("duration_ms"))
-        prior = [cid for s, cid in acked_at.get(r, []) if s <= e["t_ns"]]
+        # the packet in flight to that robot when it started to move: the last one sent before
+        prior = [cid for s, cid in sent_at.get(r, []) if s <= e["t_ns"]]
         req = requests.get(prior[-1]) if prior else None
         if req is not None and req["command"] == got_t:
             per[r]["commands_right"] += 1

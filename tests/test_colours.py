@@ -15,8 +15,21 @@ def test_palettes_disjoint_and_four_checksum_colours():
 
 @given(st.sampled_from(sorted(colours.RGB)), st.floats(0.35, 1.0))
 def test_classify_any_brightness(name, scale):
+    if name == "white":   # grey is white only when bright: a dim grey is an unlit LED under ambient light
+        scale = max(scale, colours.WHITE_LEVEL / 255)
     r = [v * scale for v in colours.rgb(name)]
     assert colours.classify(r)[0] == name
+
+
+@given(st.sampled_from(sorted(colours.RGB)), st.floats(0.5, 0.8), st.floats(20, 90))
+def test_classify_on_grey_light(name, scale, grey):
+    """The camera sees the LED plus grey light (ambient, projector, bloom): the colour still comes out, and an
+    unlit LED in the same light is off, never white."""
+    r = [min(255.0, v * scale + grey) for v in colours.rgb(name)]
+    if name == "white" and max(r) < colours.WHITE_LEVEL:
+        return
+    assert colours.classify(r)[0] == name
+    assert colours.classify([grey, grey, grey])[0] == "off"
 
 
 def test_classify_off_and_noise():

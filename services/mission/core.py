@@ -24,6 +24,9 @@ class MissionCore:
         self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # time the link needs for one packet
         self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
         self.min_speed = int(m.get("min_speed", 2))
+        # a tag must be seen this many times before it counts as a robot (a false detection rarely repeats)
+        self.min_sightings = int(m.get("min_sightings", 10))
+        self.sightings: dict[int, int] = {}
         self.layout = str(config.get("link", {}).get("layout", "motion8"))
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
@@ -52,6 +55,9 @@ class MissionCore:
         now = msg["stamp_ns"]
         cmds = []
         for rid in sorted({mk["id"] for mk in msg.get("markers", [])}):
+            self.sightings[rid] = self.sightings.get(rid, 0) + 1
+            if self.sightings[rid] < self.min_sightings:
+                continue
             if rid not in self.next_ns:
                 self.next_ns[rid] = now + self.settle_ns
             if now >= self.next_ns[rid]:
