@@ -1,0 +1,289 @@
+"""The simulated arena: stands in for the projector, the floor, the robots and the camera.
+
+Input `swarm/project/frame` (what the projector showed, one message per refresh, in order); outputs
+`swarm/arena/frame` (camera frames, bgr8, stamped in simulated time) and `swarm/arena/truth` (true poses,
+LED colours and every firmware event). Simulated time: projector frame k covers [k/refresh, (k+1)/refresh);
+camera frame m is taken at m/fps, once the projector frames up to that time have been applied (lockstep).
+`initial()` gives camera frame 0 and the truth at t = 0, which start the loop.
+
+Pure and deterministic: every random draw comes from generators seeded by `[arena] seed`. The true lens is
+`[camera] intrinsics` (embedded by the shell), else the file `[arena] true_lens` or `[camera] calibration`,
+read once when the core is built.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from fractions import Fraction
+
+import cv2
+import numpy as np
+
+from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration
+from swarmlight.config import resolve_path
+
+from . import motion
+from .frontend import FrontEnd
+from .geometry import Pinhole, apply_h, mount_height, scaled_intrinsics, sunflower, tag_to_floor
+from .projector_image import render as render_projector
+from .render import CameraRenderer
+from .robots import Robots
+
+FRAME_TOPIC = "swarm/project/frame"
+CAMERA_TOPIC = "swarm/arena/frame"
+TRUTH_TOPIC = "swarm/arena/truth"
+PANEL_SAMPLES = 48
+
+
+def _section(config: dict, name: str) -> dict:
+    try:
+        return config[name]
+    except KeyError:
+        raise KeyError(f"arena: config has no [{name}] section") from None
+
+
+def _get(sec: dict, key: str, where: str):
+    try:
+        return sec[key]
+    except KeyError:
+        raise KeyError(f"arena: config [{where}] lacks key {key!r}") from None
+
+
+class ArenaCore:
+    name = "arena"
+    inputs = (FRAME_TOPIC,)
+    outputs = (CAMERA_TOPIC, TRUTH_TOPIC)
+
+    def __init__(self, config: dict):
+        a = _section(config, "arena")
+        proj, cam = _section(config, "projector"), _section(config, "camera")
+        self.cfg = a
+        self.seed = int(_get(a, "seed", "arena"))
+        self.n = int(_get(a, "robots", "arena"))
+        rtype = _get(a, "robot_type", "arena")
+        try:
+            self.rt = _section(config, "robot_types")[rtype]
+        except KeyError:
+            raise KeyError(f"arena: robot_type {rtype!r} has no [robot_types.{rtype}] section") from None
+        self.dictionary_name = str(_get(cam, "dictionary", "camera"))
+        dictionary = aruco_dictionary(self.dictionary_name)
+        if not 0 <= self.n <= dictionary.bytesList.shape[0]:
+            raise ValueError(f"arena: robots = {self.n} needs tag ids 0..{self.n - 1}, but {self.dictionary_name} "
+                             f"has {dictionary.bytesList.shape[0]} ids; set camera.dictionary to a larger one")
+        self.ids = np.arange(self.n)
+        self.refresh = Fraction(float(_get(proj, "refresh_hz", "projector"))).limit_denominator(100000)
+        self.fps = Fraction(float(_get(cam, "fps", "camera"))).limit_denominator(100000)
+        self.proj_size = (int(_get(proj, "width", "projector")), int(_get(proj, "height", "projector")))
+        self.cam_size = (int(_get(cam, "width", "camera")), int(_get(cam, "height", "camera")))
+        self.tag_m = float(self.rt["tag_size_m"])
+        self.body_r_m = float(self.rt["body_radius"]) * self.tag_m
+        self.top_m = float(_get(a, "robot_height_m", "arena"))
+
+        self._floor(a)
+        self._devices(a, cam)
+
+        rng_place = np.random.default_rng([self.seed, 1])
+        self.x, self.y, self.h = motion.place(self.n, self.floor_w, self.floor_h, self.body_r_m, rng_place)
+        link = config.get("link", {})
+        self.robots = Robots(a, link, self.refresh, self.fps, self.n, np.random.default_rng([self.seed, 2]))
+        self.front = FrontEnd(a, self.n, np.random.default_rng([self.seed, 3]))
+        self.renderer = CameraRenderer(a, self.camera, self.dist, (self.floor_w, self.floor_h), self.H_floor,
+                                       self.proj_size, self.rt, self.top_m, dictionary, self.ids, self.seed)
+        self.H_top = self.projector.plane_homography(self.top_m)     # panels (robot tops) -> projector px
+        po = np.array(self.rt["panel_offset"], float)
+        self.panel_pts = sunflower(PANEL_SAMPLES) * float(self.rt["panel_radius"]) + po
+        self.exposure_ns = int(round(float(_get(a, "exposure_time_s", "arena")) * 1e9))
+        self.motion_substeps = int(_get(a, "motion_substeps", "arena"))
+        self.next_frame = 0              # the projector frame index expected next
+        self.next_camera = 1             # the camera frame to render next (frame 0 comes from initial())
+        self.history: list = []          # (t0, t1, image) of recent projector frames, for the exposure
+        self.events: list[dict] = []     # firmware events since the last truth message
+        self.counters: Counter = Counter()
+        self.calib_views = 0
+
+    # ------------------------------------------------------------------ setup
+    def _floor(self, a: dict) -> None:
+        fw, fh = float(a["floor_width_m"]), float(a["floor_height_m"])
+        if fw <= 0 or fh <= 0:   # auto: bodies cover floor_fill of the floor, in the camera's aspect
+            fill = float(a["floor_fill"])
+            area = max(self.n, 1) * math.pi * self.body_r_m ** 2 / fill
+            aspect = self.cam_size[0] / self.cam_size[1]
+            fw = max(math.sqrt(area * aspect), 8 * self.body_r_m)
+            fh = fw / aspect
+        self.floor_w, self.floor_h = fw, fh
+
+    def _devices(self, a: dict, cam: dict) -> None:
+        if a.get("true_lens"):
+            calib = load_camera_calibration(resolve_path(str(a["true_lens"])))
+        elif cam.get("intrinsics"):      # camera.calibration, embedded by the shell (no file read here)
+            calib = CameraCalibration.from_dict(cam["intrinsics"], "[camera] intrinsics")
+        elif cam.get("calibration"):
+            calib = load_camera_calibration(resolve_path(str(cam["calibration"])))
+        else:
+            raise KeyError("arena: no true lens: set [arena] true_lens or [camera] calibration")
+        cw, ch = self.cam_size
+        self.K = scaled_intrinsics(calib.camera_matrix, calib.image_size, cw, ch)
+        self.dist = np.asarray(calib.dist_coeffs, float)
+        top = self.top_m
+        corners = np.array([[0, 0, 0], [self.floor_w, 0, 0], [self.floor_w, self.floor_h, 0],
+                            [0, self.floor_h, 0], [0, 0, top], [self.floor_w, self.floor_h, top]], float)
+        mid = np.array([self.floor_w / 2, self.floor_h / 2])
+        rad = math.radians
+        cxy = mid + np.array(a["camera_offset_m"], float)
+        cyaw, ctilt = rad(float(a["camera_yaw_deg"])), rad(float(a["camera_tilt_deg"]))
+        hc = float(a["camera_height_m"])
+        if hc <= 0:
+            hc = mount_height(self.K, cw, ch, cxy, cyaw, ctilt, corners, float(a["camera_margin"]), "camera")
+        self.camera = Pinhole.aimed(self.K, cw, ch, cxy, hc, cyaw, ctilt)
+        pw, ph = self.proj_size
+        f = float(a["projector_throw_ratio"]) * pw
+        Kp = np.array([[f, 0, (pw - 1) / 2], [0, f, (ph - 1) / 2], [0, 0, 1]])
+        pxy = mid + np.array(a["projector_offset_m"], float)
+        pyaw, ptilt = rad(float(a["projector_yaw_deg"])), rad(float(a["projector_tilt_deg"]))
+        hp = mount_height(Kp, pw, ph, pxy, pyaw, ptilt, corners, float(a["projector_margin"]), "projector")
+        self.projector = Pinhole.aimed(Kp, pw, ph, pxy, hp, pyaw, ptilt)
+        self.H_floor = self.projector.floor_homography()     # the TRUE homography floor (m) -> projector px
+
+    # ------------------------------------------------------------------ time
+    def frame_start_ns(self, k: int) -> int:
+        return -((-k * 10 ** 9 * self.refresh.denominator) // self.refresh.numerator)
+
+    def camera_time_ns(self, m: int) -> int:
+        return -((-m * 10 ** 9 * self.fps.denominator) // self.fps.numerator)
+
+    # ------------------------------------------------------------------ the core interface
+    def initial(self) -> list[tuple[str, dict]]:
+        """Camera frame 0 and the truth at t = 0: the first outputs, which start the lockstep loop."""
+        return self._camera_outputs(0)
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic != FRAME_TOPIC:
+            self.counters["ignored_topic"] += 1
+            return []
+        k = int(msg["frame_index"])
+        if k < self.next_frame:
+            self.counters["frames_repeated"] += 1
+            return []
+        if (int(msg["width"]), int(msg["height"])) != self.proj_size:
+            raise ValueError(f"arena: projector_frame {k} is {msg['width']}x{msg['height']}, but [projector] "
+                             f"width x height is {self.proj_size[0]}x{self.proj_size[1]}")
+        out: list = []
+        if k > self.next_frame:      # frames never received: the projector showed nothing (dark)
+            self.counters["frames_skipped"] += k - self.next_frame
+            dark = np.zeros(self.proj_size[::-1], np.uint8)
+            while self.next_frame < k:
+                out += self._apply(self.next_frame, dark)
+        self.counters["frames_applied"] += 1
+        out += self._apply(k, render_projector(msg))
+        return out
+
+    def render_camera_view(self, projector_image: np.ndarray) -> np.ndarray:
+        """The camera's bgr8 image of the bare floor (no robots) lit by one projector image (uint8 HxW,
+        the projector's size) plus ambient light, with the lens, blur, exposure and noise of every frame.
+        For the calibration of the system; each call draws fresh noise (seeded by the call count)."""
+        img = np.asarray(projector_image)
+        if img.ndim == 3:
+            img = img.mean(axis=2)
+        if img.shape != self.proj_size[::-1]:
+            raise ValueError(f"arena: projector image is {img.shape[1]}x{img.shape[0]}, expected "
+                             f"{self.proj_size[0]}x{self.proj_size[1]}")
+        self.calib_views += 1
+        rng = np.random.default_rng([self.seed, 7, self.calib_views])
+        amb = self.front.ambient_level(0)
+        return self.renderer.render([(1.0, img.astype(np.uint8))], amb, [], None, [], rng)
+
+    # ------------------------------------------------------------------ physics
+    def panel_light(self, image: np.ndarray) -> np.ndarray:
+        """Mean projector level (0..1) over each robot's panel disc, the panel at the robots' top plane."""
+        if self.n == 0:
+            return np.zeros(0)
+        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
+        floor = np.einsum("nij,pj->npi", A[:, :2, :2], self.panel_pts) + A[:, None, :2, 2]
+        px = apply_h(self.H_top, floor)
+        u = np.rint(px[..., 0]).astype(np.int64)
+        v = np.rint(px[..., 1]).astype(np.int64)
+        h, w = image.shape
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        vals = np.where(inside, image[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0)
+        return vals.mean(axis=1) / 255.0
+
+    def _apply(self, k: int, image: np.ndarray) -> list:
+        t0, t1 = self.frame_start_ns(k), self.frame_start_ns(k + 1)
+        grid, comp, before = self.front.run(t0, t1, self.panel_light(image))
+        subs = max(1, self.motion_substeps)
+        edges = [t0 + (t1 - t0) * i // subs for i in range(subs + 1)]
+        dt = self.front.dt_ns
+        j0 = int(grid[0]) // dt if len(grid) else 0
+        levels, prev = comp.astype(np.int8).tolist(), before.astype(np.int8).tolist()
+        steady = (np.all(comp == before[:, None], axis=1)).tolist()
+        for a, b in zip(edges[:-1], edges[1:]):
+            self.events += self.robots.poll(b, j0, dt, levels, prev, steady)
+            vl, vr = self.robots.wheel_speeds((a + b) // 2)
+            if np.any(vl != 0) or np.any(vr != 0):
+                self.x, self.y, self.h = motion.drive(self.x, self.y, self.h, vl, vr, self.robots.wheel_base,
+                                                      (b - a) * 1e-9)
+                self.x, self.y = motion.separate(self.x, self.y, self.body_r_m)
+                self.x, self.y = motion.keep_inside(self.x, self.y, self.floor_w, self.floor_h, self.body_r_m)
+        self.history.append((t0, t1, image))
+        while self.history and self.history[0][1] <= t1 - self.exposure_ns - (t1 - t0):
+            self.history.pop(0)
+        self.next_frame = k + 1
+        out = []
+        while self.camera_time_ns(self.next_camera) <= t1:
+            out += self._camera_outputs(self.next_camera)
+            self.next_camera += 1
+        return out
+
+    # ------------------------------------------------------------------ outputs
+    def _camera_outputs(self, m: int) -> list:
+        t = self.camera_time_ns(m)
+        e0 = t - self.exposure_ns
+        frames = []
+        for f0, f1, img in self.history:        # projector frames weighted by their overlap with the exposure
+            ov = min(f1, t) - max(f0, e0)
+            if ov > 0 and self.exposure_ns > 0:
+                frames.append((ov / self.exposure_ns, img))
+        led = self.robots.led_rgb(e0, t)
+        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
+        rng = np.random.default_rng([self.seed, 5, m])
+        image = self.renderer.render(frames, self.front.ambient_level(t), self.ids, A,
+                                     [None if c is None else np.asarray(c) / 255.0 for c in led], rng)
+        frame = {"stamp_ns": t, "frame_index": m, "width": self.cam_size[0], "height": self.cam_size[1],
+                 "encoding": "bgr8", "data": image.tobytes()}
+        moving = self.robots.moving(t)
+        true_led = self.robots.led_now(t)
+        robots = [{"id": int(i), "x_m": float(self.x[i]), "y_m": float(self.y[i]), "heading_rad": float(self.h[i]),
+                   "led_rgb": None if true_led[i] is None else list(true_led[i]), "moving": bool(moving[i])}
+                  for i in range(self.n)]
+        truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events}
+        self.events = []
+        return [(CAMERA_TOPIC, frame), (TRUTH_TOPIC, truth)]
+
+    # ------------------------------------------------------------------ for tests and tools
+    def truth_homography(self) -> np.ndarray:
+        """The TRUE floor (m) -> projector px homography (what calibration must recover, up to the floor frame)."""
+        return self.H_floor.copy()
+
+    def camera_pixels(self, world_xyz) -> np.ndarray:
+        """Where world points (..., 3) appear in the camera's (distorted) image: the true camera model."""
+        pts = np.asarray(world_xyz, float).reshape(-1, 3)
+        rvec, _ = cv2.Rodrigues(self.camera.R)
+        uv, _ = cv2.projectPoints(pts, rvec, self.camera.t, self.K, self.dist)
+        return uv.reshape(np.shape(world_xyz)[:-1] + (2,))
+
+    def tag_corners_world(self, robot: int) -> np.ndarray:
+        """The 4 true corners (ArUco order) of a robot's tag, world xyz (m) on the robots' top plane."""
+        A = tag_to_floor(self.x[robot:robot + 1], self.y[robot:robot + 1], self.h[robot:robot + 1], self.tag_m)[0]
+        c = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+        xy = c @ A[:2, :2].T + A[:2, 2]
+        return np.column_stack([xy, np.full(4, self.top_m)])
+
+    def panel_outline_px(self, robot: int, n: int = 24) -> np.ndarray:
+        """Robot `robot`'s true panel disc outline in projector px (for tests: a spot exactly on the panel)."""
+        A = tag_to_floor(self.x[robot:robot + 1], self.y[robot:robot + 1], self.h[robot:robot + 1], self.tag_m)[0]
+        a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        r = float(self.rt["panel_radius"])
+        po = np.array(self.rt["panel_offset"], float)
+        pts = np.stack([po[0] + r * np.cos(a), po[1] + r * np.sin(a)], axis=1)
+        floor = pts @ A[:2, :2].T + A[:2, 2]
+        return apply_h(self.H_top, floor)

@@ -1,0 +1,128 @@
+"""The robots' brains and motors: one firmware receiver per robot, on its own clock, polled at its own wake
+times with its comparator output; its wheel commands become wheel speeds (with per-wheel gain errors), its
+LED colour name becomes an RGB colour."""
+from __future__ import annotations
+
+import numpy as np
+
+KEYS = ("clock_error_max", "wheel_speed_mps", "wheel_base_m", "wheel_gain_error", "status_pulse_period_s")
+
+
+def _firmware_api():
+    """(Firmware class, timing factory, colour table) once the firmware has landed, else None."""
+    try:
+        from services.arena.firmware import Firmware
+        from swarmlight import colours, link
+    except ImportError:
+        return None
+    return Firmware, link, colours
+
+
+class Robots:
+    def __init__(self, a: dict, link_cfg: dict, refresh, fps, n: int, rng: np.random.Generator):
+        missing = [k for k in KEYS if k not in a]
+        if missing:
+            raise KeyError(f"[arena] config lacks robot key(s): {', '.join(missing)}")
+        self.n = n
+        self.wheel_base = float(a["wheel_base_m"])
+        self.unit = float(a["wheel_speed_mps"])
+        ce = float(a["clock_error_max"])
+        self.clock_error = rng.uniform(-ce, ce, n)
+        frames_per_bit = int(link_cfg.get("frames_per_bit", 1))
+        bit_s = frames_per_bit / float(refresh)
+        self.phase_s = rng.uniform(0.0, bit_s, n)
+        self.pulse_phase_s = rng.uniform(0.0, float(a["status_pulse_period_s"]), n)
+        ge = float(a["wheel_gain_error"])
+        self.gain = 1.0 + rng.uniform(-ge, ge, (n, 2))          # left, right motor gain
+        self.layout = str(link_cfg.get("layout", "motion8"))
+        api = _firmware_api()
+        self.fw = []
+        self.rgb = {}
+        if api is not None:
+            Firmware, link, colours = api
+            timing = link.LinkTiming.from_config(link_cfg, refresh_hz=float(refresh), camera_fps=float(fps))
+            self.timing = timing
+            self.fw = [Firmware(i, timing, layout=self.layout, clock_error=float(self.clock_error[i]),
+                                phase_s=float(self.phase_s[i]), status="idle",
+                                pulse_phase_s=float(self.pulse_phase_s[i])) for i in range(n)]
+            self.colours = colours
+
+    def poll(self, t_end: int, j0: int, dt_ns: int, levels: list, prev: list, steady=None) -> list[dict]:
+        """Wake every robot's firmware at each of its polls before t_end, with its comparator output then:
+        the output at the last front-end grid time (j * dt_ns) at or before the poll. levels[i] holds robot
+        i's outputs at grid j0, j0 + 1, ...; prev[i] its output before j0. steady[i]: robot i's output is
+        prev[i] throughout, so its firmware may take its fast path (skip_polls_until)."""
+        events: list[dict] = []
+        nj = len(levels[0]) if levels else 0
+        if nj == 0:
+            return events
+        for i, fw in enumerate(self.fw):
+            row = levels[i]
+            if steady is not None and steady[i] and hasattr(fw, "skip_polls_until"):
+                evs = fw.skip_polls_until(t_end, prev[i])
+                events += [self._event(i, ev, t_end) for ev in evs]
+                continue
+            while True:
+                tw = int(fw.next_wake_ns())
+                if tw >= t_end:
+                    break
+                j = tw // dt_ns - j0
+                c = row[min(j, nj - 1)] if j >= 0 else prev[i]
+                events += [self._event(i, ev, tw) for ev in fw.wake(tw, c) or []]
+        return events
+
+    @staticmethod
+    def _event(robot: int, ev: dict, t_ns: int) -> dict:
+        cmd = ev.get("command")
+        if hasattr(cmd, "as_dict"):
+            cmd = cmd.as_dict()
+        bits = ev.get("bits")
+        return {"robot": robot, "kind": ev.get("kind"), "bits": None if bits is None else [int(b) for b in bits],
+                "command": cmd, "reason": ev.get("reason"), "t_ns": int(ev.get("t_ns", t_ns))}
+
+    def wheels(self, t_ns: int) -> np.ndarray:
+        """(n, 2) commanded wheel speeds -7..7 at t."""
+        w = np.zeros((self.n, 2))
+        for i, fw in enumerate(self.fw):
+            w[i] = fw.wheels(t_ns)
+        return w
+
+    def wheel_speeds(self, t_ns: int):
+        w = np.clip(self.wheels(t_ns), -7, 7) * self.unit * self.gain
+        return w[:, 0], w[:, 1]
+
+    def moving(self, t_ns: int) -> np.ndarray:
+        return np.any(self.wheels(t_ns) != 0, axis=1)
+
+    def led_now(self, t_ns: int) -> list:
+        """Each LED's true colour (RGB 0..255) at t, or None when off."""
+        if not self.fw:
+            return [None] * self.n
+        out = []
+        for fw in self.fw:
+            name = fw.led(t_ns)
+            lit = name and name != self.colours.OFF
+            out.append(tuple(int(v) for v in colour_rgb(self.colours, name)) if lit else None)
+        return out
+
+    def led_rgb(self, t0: int, t1: int, samples: int = 3) -> list:
+        """Each LED's mean colour (RGB 0..255) over the exposure [t0, t1), or None when it is off throughout."""
+        out: list = []
+        ts = [t0 + (t1 - t0) * (2 * s + 1) // (2 * samples) for s in range(samples)]
+        for fw in self.fw:
+            acc = np.zeros(3)
+            lit = 0
+            for t in ts:
+                name = fw.led(t)
+                if name and name != self.colours.OFF:
+                    acc += np.asarray(colour_rgb(self.colours, name), float)
+                    lit += 1
+            out.append(None if lit == 0 else tuple(int(round(v)) for v in acc / samples))
+        if not self.fw:
+            out = [None] * self.n
+        return out
+
+
+def colour_rgb(colours, name: str):
+    """RGB (0..255) the LED emits for a colour name (swarmlight.colours)."""
+    return colours.rgb(name)
