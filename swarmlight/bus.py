@@ -150,6 +150,15 @@ class Publisher:
         self.seq += 1
         return out
 
+    def wait_matched(self, timeout_s: float) -> bool:
+        """Wait until some subscriber matches this topic (declarations travel asynchronously)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
     def put_raw(self, payload: bytes) -> None:
         """Publish bytes as they are (replay republishes recorded messages unchanged)."""
         self._pub.put(payload)

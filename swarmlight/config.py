@@ -72,3 +72,12 @@ def add_config_args(parser) -> None:
     parser.add_argument("--config", metavar="FILE.toml", help="a config file over the defaults")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one config value (repeatable), e.g. --set arena.robots=16")
+
+
+def core_sections(cfg: dict, names) -> dict:
+    """The sections a core needs, without the projector calibration's file path: the shell has read the file
+    into the config already, and a path (a temp folder, another machine's) is no part of what the core does."""
+    out = {k: cfg.get(k, {}) for k in names}
+    if "projector" in out:
+        out["projector"] = {k: v for k, v in out["projector"].items() if k != "calibration"}
+    return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Callable, Iterator
 
+from . import config as configmod
 from .calibration import embed_camera_calibration
 
 
@@ -22,7 +23,7 @@ def core_configs(cfg: dict, homography_cam_to_proj) -> dict[str, dict]:
         "capture": {"encoding": "bgr8", "jpeg_quality": 90},
         "detect": detect_cc(full),
         "protocol": protocol_cc(full),
-        "project": {"projector": full["projector"], "homography_cam_to_proj": homography_cam_to_proj,
+        "project": {**configmod.core_sections(full, ("projector",)), "homography_cam_to_proj": homography_cam_to_proj,
                     "lockstep": True},
         "mission": mission_cc(full),
     }

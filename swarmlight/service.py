@@ -36,7 +36,9 @@ class Stop:
         return self.event.is_set()
 
 
-def publish_config(bus: Bus, name: str, cfg: dict) -> None:
+def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
+    """Once at startup; waits (a little) for a subscriber such as the recorder, so the config is not lost."""
+    bus.publisher(f"swarm/{name}/config").wait_matched(wait_s)
     bus.put(f"swarm/{name}/config", {"stamp_ns": 0, "service": name, "config": cfg})
 
 

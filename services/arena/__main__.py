@@ -7,6 +7,7 @@ frame again, so the loop picks up where it stopped."""
 import sys
 import time
 
+from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
 from .core import ArenaCore
@@ -22,7 +23,7 @@ def add_args(p) -> None:
 
 
 def core_config(cfg: dict, args=None) -> dict:
-    conf = {k: cfg.get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")}
+    conf = configmod.core_sections(cfg, ("arena", "projector", "camera", "robot_types", "link"))
     conf["arena"] = dict(conf["arena"])
     if args is not None and args.robots is not None:
         conf["arena"]["robots"] = args.robots
@@ -53,7 +54,8 @@ def run(args, cfg, bus, stop) -> int:
             state["last"] = [(topic, msg)]
 
     def on_idle():
-        if time.monotonic() - state["t"] > args.stall_s:
+        ended = core.end_ns is not None and state["last"] and state["last"][0][1]["stamp_ns"] >= core.end_ns
+        if not ended and time.monotonic() - state["t"] > args.stall_s:
             state["t"] = time.monotonic()
             state["resent"] += 1
             print(f"[arena] no projector frame for {args.stall_s}s: sending camera frame again "

@@ -100,6 +100,8 @@ class ArenaCore:
         self.events: list[dict] = []     # firmware events since the last truth message
         self.counters: Counter = Counter()
         self.calib_views = 0
+        end = float(a.get("duration_s", 0) or 0)     # simulated seconds to run; 0 = for ever
+        self.end_ns = int(round(end * 1e9)) if end > 0 else None
 
     # ------------------------------------------------------------------ setup
     def _floor(self, a: dict) -> None:
@@ -229,7 +231,8 @@ class ArenaCore:
             self.history.pop(0)
         self.next_frame = k + 1
         out = []
-        while self.camera_time_ns(self.next_camera) <= t1:
+        while self.camera_time_ns(self.next_camera) <= t1 and (
+                self.end_ns is None or self.camera_time_ns(self.next_camera) <= self.end_ns):
             out += self._camera_outputs(self.next_camera)
             self.next_camera += 1
         return out

@@ -37,7 +37,7 @@ def core_config(cfg: dict, args) -> dict:
     path = args.calibration or cfg["projector"].get("calibration")
     if not path:
         raise ValueError("project: no projector calibration: give --calibration FILE or set projector.calibration")
-    return {"projector": cfg["projector"], "homography_cam_to_proj": load_homography(configmod.resolve_path(path)),
+    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": load_homography(configmod.resolve_path(path)),
             "lockstep": not args.realtime}
 
 

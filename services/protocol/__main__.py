@@ -1,4 +1,5 @@
 """`swarmlight service protocol`: detections + command requests -> bit schedule, link events, robot status."""
+from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
 from .core import ProtocolCore
@@ -9,7 +10,7 @@ def add_args(p) -> None:
 
 
 def core_config(cfg: dict, args=None) -> dict:
-    conf = {k: cfg.get(k, {}) for k in ("projector", "camera", "link", "protocol")}
+    conf = configmod.core_sections(cfg, ("projector", "camera", "link", "protocol"))
     conf["lockstep"] = not (args is not None and args.realtime)
     return conf
 

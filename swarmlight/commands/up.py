@@ -92,11 +92,14 @@ class Monitor:
         self.states: dict[int, str] = {}
         self.robots_seen: set[int] = set()
         self.times: dict[str, dict] = {}
+        self.last_msg = time.monotonic()
         for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
                   "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
             bus.subscribe(k, self.on)
 
     def on(self, topic: str, msg: dict) -> None:
+        if not topic.startswith("swarm/telemetry/"):
+            self.last_msg = time.monotonic()
         if topic == "swarm/arena/truth":
             self.sim_ns = max(self.sim_ns, msg["sim_time_ns"])
         elif topic == "swarm/protocol/link":
@@ -133,6 +136,8 @@ def run_up(a) -> int:
         sets.append(f"arena.robots={a.robots}")
     if a.seed is not None:
         sets.append(f"arena.seed={a.seed}")
+    if a.duration and not a.realtime:
+        sets.append(f"arena.duration_s={a.duration}")   # the arena ends the run: every run ends alike
     cfg = configmod.load(a.config, sets)
     lockstep = not a.realtime
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -197,6 +202,10 @@ def run_up(a) -> int:
             now = time.monotonic()
             if a.duration and ((lockstep and mon.sim_ns >= a.duration * 1e9) or
                                (not lockstep and now - wall0 >= a.duration)):
+                # lockstep: the arena has sent its last frame; let the loop drain before stopping it
+                t_end = time.monotonic() + 10
+                while lockstep and time.monotonic() < t_end and time.monotonic() - mon.last_msg < 1.0:
+                    time.sleep(0.1)
                 break
             for c in children.values():
                 if not c.alive():

@@ -1,0 +1,88 @@
+"""Which service runs on which side, and with which arguments: the data `swarmlight up --role`, compose.yaml and
+the two-host test share.
+
+By default the Pi (next to the camera and projector; it owns the bit clock) runs capture and project, and the
+PC runs the heavy stages: detect, protocol, the recorder and the mission. With --sim the simulated arena runs on
+the Pi too, standing in for the camera and projector (capture then passes the arena's frames on). A config
+section [roles] (pi = [...], pc = [...]) moves any service.
+"""
+from __future__ import annotations
+
+ROLES: dict[str, list[str]] = {
+    "pi": ["capture", "project"],
+    "pc": ["detect", "protocol", "record", "mission"],
+}
+SIM_ON = {"arena": "pi"}                       # with --sim: the arena, on the side of camera and projector
+ORDER = ("record", "arena", "capture", "detect", "protocol", "project", "mission")   # start order (record first)
+ROUTER_PORT = 7447
+
+
+def roles_from_config(cfg: dict | None) -> dict[str, list[str]]:
+    """ROLES, with the [roles] section of the config (if any) moving services. Every service stays on exactly
+    one side."""
+    roles = {k: list(v) for k, v in ROLES.items()}
+    over = (cfg or {}).get("roles") or {}
+    for role, names in over.items():
+        if role not in roles:
+            raise ValueError(f"[roles] {role}: the roles are {', '.join(roles)}")
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise ValueError(f"[roles] {role} must be a list of service names, not {names!r}")
+        for n in names:
+            if n not in ORDER:
+                raise ValueError(f"[roles] {role}: no service {n!r} (the services are {', '.join(ORDER)})")
+            for other in roles.values():
+                if n in other:
+                    other.remove(n)
+            roles[role].append(n)
+    return roles
+
+
+def services(role: str = "all", sim: bool = True, roles: dict[str, list[str]] | None = None) -> list[str]:
+    """The services ROLE runs (pi, pc or all), in start order."""
+    roles = roles or ROLES
+    if role != "all" and role not in roles:
+        raise ValueError(f"--role {role}: the roles are {', '.join(roles)} or all")
+    names = set(n for r, ns in roles.items() if role in ("all", r) for n in ns)
+    if sim:
+        names |= {n for n, r in SIM_ON.items() if role in ("all", r)}
+    return [n for n in ORDER if n in names]
+
+
+def awaited(record: bool = True) -> list[str]:
+    """What the lockstep arena waits for before its first frame: every other service of the loop."""
+    return ["capture", "detect", "protocol", "project", "mission"] + (["record"] if record else [])
+
+
+def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lockstep: bool = True,
+                 display: str = "null", jpeg: int | None = None, record_path: str | None = None,
+                 record: bool = True) -> list[str]:
+    """The `swarmlight ...` arguments (without the program) that start service NAME, as `up` runs it.
+    bus: the bus options (--mode/--connect/...; empty when they come from SWARM_* variables);
+    common: --config/--set options every service gets."""
+    bus, common = list(bus), list(common)
+    mode = [] if lockstep else ["--realtime"]
+    lossless = ["--lossless"] if lockstep else []
+    if name == "record":
+        if not record_path:
+            raise ValueError("the recorder needs a recording path")
+        return ["record", record_path, *bus, *lossless]
+    specs = {
+        "arena": ["--await", ",".join(awaited(record))],
+        "capture": ["--source", "arena", *(["--jpeg", str(jpeg)] if jpeg else [])],
+        "detect": [],
+        "protocol": mode,
+        "project": ["--display", display, *mode],
+        "mission": [],
+    }
+    if name not in specs:
+        raise ValueError(f"no service {name!r}: the services are {', '.join(ORDER)}")
+    return ["service", name, *bus, *lossless, *common, *specs[name]]
+
+
+def bus_env(connect: list[str], mode: str = "peer", secure_config: str | None = None) -> dict[str, str]:
+    """The SWARM_* variables (read by swarmlight.bus.add_bus_args) that join a service to the bus: what
+    compose.yaml sets on each container."""
+    env = {"SWARM_MODE": mode, "SWARM_CONNECT": ",".join(connect), "SWARM_MULTICAST": "0"}
+    if secure_config:
+        env["SWARM_ZENOH_CONFIG"] = secure_config
+    return env

@@ -1,0 +1,160 @@
+"""Two hosts on one machine: two network namespaces joined by a veth pair (iproute2).
+
+    with TwoHosts() as net:            # skips the test (pytest.skip) with the reason where the machine cannot
+        p = net.start("pi", "-m", "swarmlight.cli", "router", "--listen", f"tcp/{net.ip['pi']}:7447")
+        net.cut(2.0)                   # the link down for 2 s, then up again
+
+Everything is removed at the end (processes, then both namespaces and with them the veth pair), also when the
+test fails. `python tests/netns.py pace ENDPOINT SECONDS HZ` is a paced publisher for the link-cut test.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SUBNET = "10.231.{}.{}"
+
+
+def unavailable() -> str | None:
+    """Why two namespaces cannot be made here, or None."""
+    if sys.platform != "linux":
+        return "network namespaces need Linux"
+    if os.geteuid() != 0:
+        return "creating network namespaces needs root (run the tests as root, or in a privileged container)"
+    if shutil.which("ip") is None:
+        return "iproute2 (the `ip` command) is not installed: apt-get install iproute2"
+    probe = f"slprobe{os.getpid()}"
+    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        return f"`ip netns add` is not permitted here: {r.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+class TwoHosts:
+    """Namespaces "pi" and "pc" (ip addresses in .ip), joined by veth; processes started in them."""
+
+    def __init__(self, tmp: Path | None = None, names: tuple[str, str] = ("pi", "pc")):
+        self.roles = names
+        tag = f"{os.getpid() % 10000}"
+        self.ns = {n: f"sl{tag}{n}" for n in names}
+        self.dev = {n: f"slv{tag}{n}" for n in names}
+        net = os.getpid() % 200 + 20
+        self.ip = {n: SUBNET.format(net, i + 1) for i, n in enumerate(names)}
+        self.tmp = Path(tmp) if tmp else None
+        self.procs: list[subprocess.Popen] = []
+
+    # -- set up / tear down
+    def __enter__(self) -> "TwoHosts":
+        why = unavailable()
+        if why:
+            import pytest
+            pytest.skip(why)
+        try:
+            a, b = self.roles
+            for n in self.roles:
+                self._ip("netns", "add", self.ns[n])
+            self._ip("link", "add", self.dev[a], "netns", self.ns[a], "type", "veth",
+                     "peer", "name", self.dev[b], "netns", self.ns[b])
+            for n in self.roles:
+                self._ip("-n", self.ns[n], "addr", "add", f"{self.ip[n]}/24", "dev", self.dev[n])
+                self._ip("-n", self.ns[n], "link", "set", self.dev[n], "up")
+                self._ip("-n", self.ns[n], "link", "set", "lo", "up")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for p in self.procs:
+            self.stop(p)
+        for n in self.roles:
+            subprocess.run(["ip", "netns", "del", self.ns[n]], capture_output=True)
+
+    def _ip(self, *args: str) -> None:
+        r = subprocess.run(["ip", *args], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
+
+    # -- processes
+    def start(self, host: str, *argv: str, name: str | None = None, env: dict | None = None) -> subprocess.Popen:
+        """python ARGV in namespace HOST, output to a log file (p.log_path)."""
+        log_dir = self.tmp or Path("/tmp")
+        log = open(log_dir / f"{host}-{name or Path(argv[0]).name}-{len(self.procs)}.log", "wb")
+        e = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        p = subprocess.Popen(["ip", "netns", "exec", self.ns[host], sys.executable, *argv], stdout=log,
+                             stderr=subprocess.STDOUT, env=e, cwd=ROOT, start_new_session=True)
+        p.log_path = log.name
+        self.procs.append(p)
+        return p
+
+    def swarmlight(self, host: str, *args: str, **kw) -> subprocess.Popen:
+        return self.start(host, "-m", "swarmlight.cli", *args, name=kw.pop("name", args[0]), **kw)
+
+    @staticmethod
+    def stop(p: subprocess.Popen, timeout: float = 15) -> int:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)      # the whole session: `ip netns exec` and its python
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        return p.returncode
+
+    @staticmethod
+    def output(p: subprocess.Popen) -> str:
+        return Path(p.log_path).read_text(errors="replace")
+
+    # -- the link
+    def link(self, up: bool) -> None:
+        for n in self.roles:
+            self._ip("-n", self.ns[n], "link", "set", self.dev[n], "up" if up else "down")
+
+    def cut(self, seconds: float = 2.0) -> None:
+        """The link down for SECONDS, then up again."""
+        self.link(False)
+        try:
+            time.sleep(seconds)
+        finally:
+            self.link(True)
+
+
+def pace(endpoint: str, seconds: float, hz: float) -> None:
+    """Publish link events at HZ for SECONDS (after the recorder is alive), then print how many."""
+    from swarmlight.bus import Bus, BusConfig
+    from swarmlight.service import Stop
+    stop = Stop().install()
+    cfg = BusConfig(connect=[endpoint], multicast=False, lossless=True,
+                    config_file=os.environ.get("SWARM_ZENOH_CONFIG"))
+    with Bus(cfg, "pace") as bus:
+        bus.announce("pace")
+        if bus.wait_for(["record"], 30):
+            sys.exit("never saw the recorder")
+        time.sleep(0.3)
+        print("publishing", flush=True)
+        n, t0 = 0, time.monotonic()
+        while not stop and time.monotonic() - t0 < seconds:
+            bus.put("swarm/protocol/link", {"stamp_ns": time.time_ns(), "robot": n % 7, "command_id": f"c{n}",
+                                            "event": "sent", "attempt": 1, "expected": None, "seen": None,
+                                            "reason": None})
+            n += 1
+            stop.event.wait(max(0.0, t0 + n / hz - time.monotonic()))
+        time.sleep(0.5)
+    print(f"published {n}", flush=True)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 5 and sys.argv[1] == "pace":
+        pace(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]))
+    else:
+        sys.exit("usage: python tests/netns.py pace ENDPOINT SECONDS HZ")

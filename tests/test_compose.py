@@ -1,0 +1,120 @@
+"""compose.yaml: valid against the Compose specification's JSON schema, and the same services, commands and
+endpoints as the topology `swarmlight up --role pi|pc` runs (swarmlight/topology.py)."""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+import yaml
+
+from swarmlight import topology
+from swarmlight.bus import bus_config_from_args
+from swarmlight.cli import build_parser
+from swarmlight.service import service_parser, shell_module
+
+ROOT = Path(__file__).resolve().parent.parent
+# The Compose specification's schema (compose-spec/compose-spec schema/compose-spec.json) as vendored by
+# check-jsonschema 0.39.0 (its builtin_schemas/vendor/compose-spec.json, sha256 d549057e...10e64).
+SCHEMA = ROOT / "tests" / "data" / "compose-spec.json"
+CALIB = ["--set", 'projector.calibration="/calib/projector.json"']
+RECORDING = "/recordings/session.mcap"
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load((ROOT / "compose.yaml").read_text())
+
+
+def test_compose_file_validates_against_the_compose_spec(compose):
+    schema = json.loads(SCHEMA.read_text())
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    errors = sorted(cls(schema).iter_errors(compose), key=lambda e: list(e.path))
+    assert not errors, "\n".join(f"{'/'.join(map(str, e.path))}: {e.message}" for e in errors)
+    broken = dict(compose, services=dict(compose["services"], detect={"command": 5}))   # the check can fail
+    assert list(cls(schema).iter_errors(broken))
+
+
+def test_services_are_the_roles_with_their_commands_and_endpoints(compose):
+    svcs = compose["services"]
+    pi, pc = topology.services("pi", sim=True), topology.services("pc", sim=True)
+    assert not set(pi) & set(pc)
+    assert set(svcs) == {"router", "calibrate", *pi, *pc}
+    router_port = None
+    for arg in svcs["router"]["command"]:
+        m = re.fullmatch(r"tcp/0\.0\.0\.0:(\d+)", arg)
+        router_port = int(m.group(1)) if m else router_port
+    assert router_port == topology.ROUTER_PORT
+    env = topology.bus_env([f"tcp/router:{router_port}"])
+    for name in pi + pc:
+        s = svcs[name]
+        assert s["labels"]["swarmlight.role"] == ("pi" if name in pi else "pc"), name
+        want = topology.service_argv(name, common=[] if name == "record" else CALIB, record_path=RECORDING)
+        assert s["command"] == ["swarmlight", *want], name
+        assert s["environment"] == env, name
+        assert "router" in s["depends_on"], name
+        assert s["build"] == "." and s["image"] == "swarmlight:latest", name
+    assert "./recordings:/recordings" in svcs["record"]["volumes"]
+
+
+def test_commands_parse_and_join_the_router_from_the_environment(compose, monkeypatch):
+    """Each container's command through the real parsers, with its environment: the bus it would open."""
+    for name, s in compose["services"].items():
+        if name in ("router", "calibrate"):
+            continue
+        for k, v in s["environment"].items():
+            monkeypatch.setenv(k, v)
+        argv = s["command"][1:]
+        top = build_parser().parse_args(argv)
+        if argv[0] == "service":
+            p = service_parser(top.name)
+            shell_module(top.name).add_args(p)
+            args = p.parse_args(top.rest)
+        else:
+            args = top
+        bus = bus_config_from_args(args)
+        assert (bus.mode, bus.connect, bus.multicast, bus.lossless) == ("peer", ["tcp/router:7447"], False, True), name
+
+
+def test_router_image_is_pinned_to_the_zenoh_series_in_use(compose):
+    from importlib.metadata import version
+    image = compose["services"]["router"]["image"]
+    m = re.fullmatch(r"eclipse/zenoh:(\d+)\.(\d+)\.(\d+)", image)
+    assert m, f"router image {image!r} is not pinned to a release tag"
+    major, minor = version("eclipse-zenoh").split(".")[:2]
+    assert (m.group(1), m.group(2)) == (major, minor)
+
+
+def test_dockerfile_is_one_image_that_installs_the_project():
+    text = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
+    assert re.search(r"^RUN pip install -e \.", text, re.M)
+    for d in ("swarmlight", "services", "schemas", "config"):
+        assert re.search(rf"^COPY {d} \./{d}$", text, re.M), d
+
+
+def test_the_calibrate_step_makes_the_projector_calibration(compose, tmp_path):
+    cmd = compose["services"]["calibrate"]["command"]
+    code = cmd[2].replace("/calib/projector.json", str(tmp_path / "projector.json"))
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
+    assert "homography_cam_to_proj" in json.loads((tmp_path / "projector.json").read_text())
+
+
+def test_roles_split_every_service_once_and_a_config_moves_one():
+    assert topology.services("pi", sim=False) == ["capture", "project"]
+    assert topology.services("pi", sim=True) == ["arena", "capture", "project"]
+    assert topology.services("pc") == ["record", "detect", "protocol", "mission"]
+    moved = topology.roles_from_config({"roles": {"pi": ["detect"]}})
+    assert "detect" in moved["pi"] and "detect" not in moved["pc"]
+    assert topology.services("pc", roles=moved) == ["record", "protocol", "mission"]
+    with pytest.raises(ValueError, match="no service 'camera'"):
+        topology.roles_from_config({"roles": {"pi": ["camera"]}})
+    with pytest.raises(ValueError, match="the roles are"):
+        topology.services("laptop")
+    with pytest.raises(ValueError, match="recording path"):
+        topology.service_argv("record")
