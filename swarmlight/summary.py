@@ -52,7 +52,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     robots = sorted({r["robot"] for r in requests.values()} | set(frames_with_spot)
                     | {e["robot"] for evs in events.values() for e in evs})
     per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
-                                "packets_failed": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
+                                "packets_failed": 0, "packets_in_flight": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
                                 "_lat": [], "_data_bits": 0} for r in robots}
     for r, n in frames_with_spot.items():
         per[r]["bits_sent"] = n // max(1, frames_per_bit)
@@ -66,6 +66,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["packets_retried"] += 1
         if "failed" in kinds:
             per[r]["packets_failed"] += 1
+        if "sent" in kinds and "acked" not in kinds and "failed" not in kinds:
+            per[r]["packets_in_flight"] += 1     # the session ended during its exchange
         if "acked" in kinds:
             per[r]["packets_acked"] += 1
             attempt = max([e.get("attempt") or 1 for e in evs if e["event"] == "acked"])
@@ -99,7 +101,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         d["latency_s"] = {"median": statistics.median(lat) if lat else None, "p95": _pct(lat, 0.95)}
         d["raw_bps_per_robot"] = round(d["bits_sent"] / sending_s[r], 3) if sending_s[r] else 0.0
         out_robots[str(r)] = d
-    keys = ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "acked_within_3",
+    keys = ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "packets_in_flight",
+            "acked_within_3",
             "commands_right", "commands_wrong")
     total = {k: sum(d[k] for d in out_robots.values()) for k in keys}
     total["latency_s"] = {"median": statistics.median(all_lat) if all_lat else None, "p95": _pct(all_lat, 0.95)}

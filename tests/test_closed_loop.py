@@ -43,7 +43,9 @@ def test_link_figures(session):
     assert set(s["robots"]) == {str(i) for i in range(ROBOTS)}, err
     assert t["raw_bps_per_robot"] == pytest.approx(60.0, rel=0.01)
     assert t["packets_sent"] >= 5 * ROBOTS
-    assert t["acked_within_3"] >= 0.99 * t["packets_sent"] - 1, t
+    decided = t["packets_sent"] - t["packets_in_flight"]      # the run may end during an exchange
+    assert t["packets_in_flight"] <= ROBOTS
+    assert t["acked_within_3"] >= 0.99 * decided, t
     assert t["commands_wrong"] == 0
     assert t["latency_s"]["median"] <= 0.35
     for key in ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "commands_right",

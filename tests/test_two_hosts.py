@@ -98,3 +98,60 @@ def test_router_announces_itself_and_stops_cleanly_on_sigterm(procs, endpoint):
         assert live[0]["pid"] > 0
     assert procs.stop(router) == 0
     assert "router stopped" in procs.output(router)
+
+
+def _up(net, host, role, endpoint_opt, tmp, name, seconds, *extra):
+    return net.swarmlight(host, "up", "--role", role, *endpoint_opt, "--robots", "4", "--seed", "3",
+                          "--duration", str(seconds), "--logs", str(tmp / name), *extra)
+
+
+def _closed_loop_two_hosts(tmp_path, seconds, cut_at=None):
+    with TwoHosts(tmp_path) as net:
+        ep = f"tcp/{net.ip['pi']}:{topology.ROUTER_PORT}"
+        rec, summ = tmp_path / "pc.mcap", tmp_path / "pc.json"
+        pi = _up(net, "pi", "pi", ["--listen", ep], tmp_path, "pi", seconds, "--no-record")
+        pc = _up(net, "pc", "pc", ["--connect", ep], tmp_path, "pc", seconds, "--record", str(rec),
+                 "--summary", str(summ))
+        if cut_at is not None:
+            wait_until(lambda: "services live" in net.output(pc) or pc.poll() is not None, 120, 0.2,
+                       what="the PC side")
+            time.sleep(cut_at)
+            net.cut(2.0)
+        assert pc.wait(600) == 0, net.output(pc)
+        assert pi.wait(120) == 0, net.output(pi)
+        import json
+        return rec, json.loads(summ.read_text()), net.output(pc)
+
+
+def test_closed_loop_across_two_hosts_matches_one_machine(tmp_path):
+    """Pi side (arena, capture, project) in one namespace, PC side (detect, protocol, recorder, mission) in the
+    other, over zenoh TCP: the lockstep loop gives the same figures as on one machine, to the message."""
+    import json, subprocess, sys
+    from conftest import ROOT
+    from swarmlight.commands.recordings import diff_recordings
+    rec2, s2, _ = _closed_loop_two_hosts(tmp_path, 8)
+    one = tmp_path / "one"
+    one.mkdir()
+    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--duration",
+                        "8", "--record", str(one / "r.mcap"), "--summary", str(one / "s.json"), "--logs", str(one)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    s1 = json.loads((one / "s.json").read_text())
+    t1, t2 = s1["total"], s2["total"]
+    print("one machine:", t1, "\ntwo hosts:", t2)
+    assert t2["commands_wrong"] == 0 and t2["packets_acked"] > 0
+    for k in ("packets_acked", "bits_sent"):
+        assert abs(t2[k] - t1[k]) <= 0.1 * t1[k]
+    assert abs(t2["latency_s"]["median"] - t1["latency_s"]["median"]) <= 0.1 * t1["latency_s"]["median"]
+    assert diff_recordings(str(one / "r.mcap"), str(rec2)) is None   # lockstep: the same messages
+
+
+def test_closed_loop_survives_a_link_cut(tmp_path):
+    """The link between Pi and PC cut for 2 s mid-run: the sessions ride it out (or reconnect), the loop
+    carries on, and the recorder keeps everything: no wrong command, the run completes."""
+    rec, s, out = _closed_loop_two_hosts(tmp_path, 8, cut_at=2.0)
+    t = s["total"]
+    assert t["commands_wrong"] == 0 and t["packets_acked"] >= 10, t
+    log = (tmp_path / "pc" / "record.log").read_text()
+    assert "; 0 missing by seq" in log, log          # the recorder lost nothing across the cut
+    assert recorded(rec)["swarm/arena/truth"] >= 8 * 30  # every camera interval of the run

@@ -31,6 +31,7 @@ class MissionCore:
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
+        self.last_ns: int | None = None
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -53,6 +54,9 @@ class MissionCore:
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         now = msg["stamp_ns"]
+        if self.last_ns is not None and now <= self.last_ns:
+            return []   # a camera frame sent again after a restart: answered already
+        self.last_ns = now
         cmds = []
         for rid in sorted({mk["id"] for mk in msg.get("markers", [])}):
             self.sightings[rid] = self.sightings.get(rid, 0) + 1

@@ -13,6 +13,7 @@ corrupt the robot's frame) and counted; the protocol sees no checksum and retrie
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from services.arena.projector_image import render  # the one definition of the projector image
@@ -40,9 +41,15 @@ class ProjectCore:
         self.pending: list[dict] = []                   # schedules waiting for their detections
         self.next_frame: int | None = None
         self.late_entries = 0
+        self.done_stamp: int | None = None              # lockstep: the last detections stamp planned from
 
     # -- inputs
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if self.lockstep and self.done_stamp is not None:
+            # a camera frame sent again after a restart: its interval was shown already
+            stamp = msg["stamp_ns"] if topic == "swarm/detect/markers" else msg.get("based_on_stamp_ns")
+            if stamp is not None and stamp <= self.done_stamp:
+                return []
         if topic == "swarm/detect/markers":
             self.markers_by_stamp[msg["stamp_ns"]] = msg
             if not self.lockstep:
@@ -59,6 +66,7 @@ class ProjectCore:
         while self.pending and self.pending[0].get("based_on_stamp_ns") in self.markers_by_stamp:
             sched = self.pending.pop(0)
             stamp = sched["based_on_stamp_ns"]
+            self.done_stamp = stamp
             self._take_spots(self.markers_by_stamp.pop(stamp))
             for s in [s for s in self.markers_by_stamp if s < stamp]:
                 del self.markers_by_stamp[s]  # detections nobody planned from
@@ -124,5 +132,4 @@ class ProjectCore:
 
 
 def _transform(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    import cv2
     return cv2.perspectiveTransform(pts, H)

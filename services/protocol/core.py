@@ -48,9 +48,16 @@ class ProtocolCore:
         self.pending_cmds: dict[int, dict] = {}  # lockstep: batches waiting for their detections
         self.n_commands = 0
         self.last_stamp = None
+        self.repeated = 0                        # lockstep inputs whose stamp was answered already
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if self.lockstep and self.last_stamp is not None:
+            # a camera frame sent again after a restart: its stamp was answered already
+            stamp = msg.get("tick_stamp_ns") if topic == COMMANDS else msg.get("stamp_ns")
+            if stamp is not None and stamp <= self.last_stamp:
+                self.repeated += 1
+                return []
         if topic == COMMANDS:
             tick = msg.get("tick_stamp_ns")
             if not self.lockstep or tick is None:

@@ -23,9 +23,9 @@ from .. import recording
 from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
 from ..summary import summarise
+from .. import topology
 
 ROOT = configmod.ROOT
-SIM_SERVICES = ("arena", "capture", "detect", "protocol", "project", "mission")
 MAX_RESTARTS = 3
 
 
@@ -147,38 +147,38 @@ def run_up(a) -> int:
     stop = Stop().install()
 
     extra = []
-    if a.sim and not cfg["projector"].get("calibration"):
+    if a.sim and not cfg["projector"].get("calibration") and \
+            "project" in topology.services(a.role, sim=True, roles=topology.roles_from_config(cfg)):
         calib = logdir / "projector.json"
         res = calibrate_sim_projector(cfg, calib)
         print(f"projector calibration on the simulated arena: {res['points']} points, "
               f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
         extra = ["--set", f"projector.calibration=\"{calib}\""]
-    listen = a.listen or [f"tcp/127.0.0.1:{free_port()}"]
-    hub_cfg = BusConfig(mode="router", listen=listen, multicast=a.multicast, config_file=a.zenoh_config,
-                        lossless=lockstep)
-    child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in listen), [])]
-    if lockstep:
-        child_bus.append("--lossless")
+    roles = topology.roles_from_config(cfg)
+    names = topology.services(a.role, sim=a.sim, roles=roles)
+    if not record:
+        names = [n for n in names if n != "record"]
+    here = record if "record" in names else None     # the recording this side writes (the PC's, in two hosts)
+    if a.role == "all" and not (a.listen or a.connect):
+        listen = [f"tcp/127.0.0.1:{free_port()}"]
+    else:
+        listen = list(a.listen)
+    hub_cfg = BusConfig(mode="router", listen=listen, connect=list(a.connect), multicast=a.multicast,
+                        config_file=a.zenoh_config, lossless=lockstep)
+    local = [e.replace("0.0.0.0", "127.0.0.1") for e in listen] or [f"tcp/127.0.0.1:{free_port()}"]
+    if not listen:
+        hub_cfg.listen = local
+    child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in local), [])]
     common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
-    mode = [] if lockstep else ["--realtime"]
-    waits = ["capture", "detect", "protocol", "project", "mission"] + (["record"] if record else [])
-    specs = {
-        "record": ["record", record or "", *child_bus],
-        "arena": ["service", "arena", *child_bus, *common, "--await", ",".join(waits)],
-        "capture": ["service", "capture", *child_bus, *common, "--source", "arena",
-                    *(["--jpeg", str(a.jpeg)] if a.jpeg else [])],
-        "detect": ["service", "detect", *child_bus, *common],
-        "protocol": ["service", "protocol", *child_bus, *common, *mode],
-        "project": ["service", "project", *child_bus, *common, "--display", a.display, *mode],
-        "mission": ["service", "mission", *child_bus, *common],
-    }
-    names = (["record"] if record else []) + [n for n in SIM_SERVICES if a.sim or n not in ("arena", "mission")]
-    children = {n: Child(n, specs[n], logdir / f"{n}.log") for n in names}
+    children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
+                                                  display=a.display, jpeg=a.jpeg, record_path=record,
+                                                  record=bool(record)), logdir / f"{n}.log")
+                for n in names}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
     with Bus(hub_cfg, "up") as hub:
-        mon = Monitor(hub, keep=record is None)
-        if record:
+        mon = Monitor(hub, keep=here is None)
+        if here:
             children["record"].start()
             missing = hub.wait_for(["record"], 30)
             if missing:
@@ -188,12 +188,12 @@ def run_up(a) -> int:
         for n in names:
             if n != "record":
                 children[n].start()
-        missing = hub.wait_for([n for n in names if n != "record"], 60)
+        missing = hub.wait_for([n for n in names if n != "record"], 90)
         if missing:
             print(f"up: {', '.join(missing)} did not come up (logs in {logdir})", file=sys.stderr)
             _stop_all(children)
             return 1
-        print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {record}" if record else ""),
+        print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
         wall0 = time.monotonic()
         last_print = 0.0
@@ -229,7 +229,7 @@ def run_up(a) -> int:
         print(("\n" if tty else "") + mon.line(a.duration, wall0, refresh), file=sys.stderr)
         _stop_all(children)
     if a.summary:
-        msgs = mon.msgs if record is None else [(m.topic, m.message()) for m in recording.read(record)]
+        msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)]
         s = summarise(msgs, refresh, restarts)
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
@@ -268,6 +268,9 @@ def register(sub) -> None:
     p.add_argument("--display", choices=("window", "null"), default="null")
     p.add_argument("--jpeg", type=int, metavar="QUALITY", help="camera frames as JPEG")
     p.add_argument("--logs", metavar="DIR", help="where each service's log goes (default: a temp folder)")
+    p.add_argument("--role", choices=("all", "pi", "pc"), default="all",
+                   help="start only this side's services (see [roles] in the config): pi = camera and projector "
+                        "side (and the arena with --sim), pc = detect, protocol, recorder, mission")
     configmod.add_config_args(p)
     add_bus_args(p)
     p.set_defaults(func=run_up)
