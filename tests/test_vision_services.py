@@ -1,0 +1,52 @@
+"""Capture from an image folder and from a video file as a real process over the bus, and detect turning its
+frames into detections in another process: the authors' real frame, the tags they really had."""
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import pytest
+
+from conftest import SHARED_DATA, bus_args, wait_until
+
+REAL_TAGS = {1, 2, 4, 5, 6, 8, 9, 10}
+SRC = SHARED_DATA / "srcImg.jpg"
+
+
+def _detections_from(procs, endpoint, hub, source_args):
+    got = []
+    hub.subscribe("swarm/detect/markers", lambda t, m: got.append(m))
+    det = procs.swarmlight("service", "detect", *bus_args(endpoint), name="detect")
+    wait_until(lambda: any(r["service"] == "detect" for r in hub.alive(0.3)), 30, what="detect alive")
+    cap = procs.swarmlight("service", "capture", *bus_args(endpoint), *source_args, name="capture")
+    wait_until(lambda: len(got) >= 3, 60, what="detections from the capture process")
+    assert det.poll() is None and (cap.poll() is None or cap.returncode == 0), procs.output(cap)
+    return got
+
+
+@pytest.mark.skipif(not SRC.exists(), reason="the authors' data is not beside the project")
+def test_images_folder_to_detections(procs, endpoint, hub, tmp_path):
+    for i in range(3):
+        shutil.copy(SRC, tmp_path / f"frame{i}.jpg")
+    got = _detections_from(procs, endpoint, hub, ["--source", f"images:{tmp_path}/*.jpg", "--fps", "10", "--loop"])
+    for m in got[:3]:
+        assert {mk["id"] for mk in m["markers"]} == REAL_TAGS
+        assert m["width"] == 640 and m["height"] == 480
+
+
+@pytest.mark.skipif(not SRC.exists(), reason="the authors' data is not beside the project")
+def test_video_file_as_jpeg_to_detections(procs, endpoint, hub, tmp_path):
+    img = cv2.imread(str(SRC))
+    path = tmp_path / "arena.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (img.shape[1], img.shape[0]))
+    for _ in range(10):
+        vw.write(img)
+    vw.release()
+    got = _detections_from(procs, endpoint, hub, ["--source", f"video:{path}", "--loop", "--jpeg", "85"])
+    assert {mk["id"] for mk in got[0]["markers"]} == REAL_TAGS
+
+
+def test_bad_source_is_a_clear_error(procs, endpoint):
+    p = procs.swarmlight("service", "capture", *bus_args(endpoint), "--source", "webcam", name="capture")
+    assert p.wait(30) == 2
+    assert "expected camera:N, video:PATH or images:GLOB" in procs.output(p)
