@@ -62,12 +62,26 @@ class BoardSpec:
     square: float
     marker: float = 0.0
     dictionary: str = "DICT_4X4_50"
+    first_id: int = 0          # the board's markers are ids first_id, first_id + 1, ...
+
+    @property
+    def n_markers(self) -> int:
+        return (self.cols * self.rows) // 2
 
     def charuco(self):
         if self.kind != "charuco":
             raise CalibrationError(f"board {self} is not a ChArUco board")
-        return cv2.aruco.CharucoBoard((self.cols, self.rows), float(self.square), float(self.marker),
-                                      aruco_dictionary(self.dictionary))
+        d = aruco_dictionary(self.dictionary)
+        ids = np.arange(self.first_id, self.first_id + self.n_markers, dtype=np.int32)
+        if self.first_id < 0 or ids[-1] >= d.bytesList.shape[0]:
+            raise CalibrationError(f"board markers {self.first_id}..{ids[-1]} are not all ids of {self.dictionary}")
+        return cv2.aruco.CharucoBoard((self.cols, self.rows), float(self.square), float(self.marker), d, ids)
+
+    def with_last_ids(self) -> "BoardSpec":
+        """The same board on the dictionary's last ids: robots wear the first ones (0..N-1), and a robot's tag
+        read as a board marker would spoil the fit."""
+        from dataclasses import replace
+        return replace(self, first_id=int(aruco_dictionary(self.dictionary).bytesList.shape[0]) - self.n_markers)
 
 
 def parse_size(text: str, what: str) -> tuple[int, int]:

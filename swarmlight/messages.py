@@ -26,6 +26,7 @@ TOPICS: dict[str, str] = {
     "swarm/protocol/status": "robot_status",
     "swarm/project/frame": "projector_frame",
     "swarm/app/command": "command_request",
+    "swarm/app/board": "board_request",
     "swarm/arena/truth": "arena_truth",
 }
 SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")

@@ -38,6 +38,7 @@ SERVICE_PUBLISHES: dict[str, list[str]] = {
     "record": ["swarm/record/**"],
     "status": [],
     "up": ["swarm/up/**"],
+    "calibrate": ["swarm/app/board"],           # `calibrate projector --live` has the projector show a board
 }
 APP_PUBLISHES = ["swarm/app/command"]
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]

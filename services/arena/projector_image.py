@@ -4,6 +4,8 @@ This is the single definition of what the projector shows; the arena lights the 
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -21,6 +23,8 @@ def render(msg: dict) -> np.ndarray:
         raise ValueError(f"projector_frame: missing field {e.args[0]!r}") from None
     if w <= 0 or h <= 0:
         raise ValueError(f"projector_frame: size {w}x{h} is not positive")
+    if msg.get("board"):
+        return board_image(msg["board"], w, h).copy()
     img = np.zeros((h, w), np.uint8)
     polys = []
     for i, spot in enumerate(spots):
@@ -38,3 +42,17 @@ def render(msg: dict) -> np.ndarray:
     for poly in polys:  # one call each: a single call with several polygons fills their overlap even-odd
         cv2.fillPoly(img, [poly], 255, lineType=cv2.LINE_8, shift=SUBPIXEL_BITS)
     return img
+
+
+@lru_cache(maxsize=4)
+def _board(cols: int, rows: int, square: float, marker: float, dictionary: str, first_id: int, w: int,
+           h: int) -> np.ndarray:
+    from swarmlight.calibration import BoardSpec, aruco_dictionary_name, make_board_image
+    return make_board_image(BoardSpec("charuco", cols, rows, square, marker, aruco_dictionary_name(dictionary),
+                                      first_id), (w, h))
+
+
+def board_image(board: dict, w: int, h: int) -> np.ndarray:
+    """The ChArUco board a `board` field asks for, centred in the projector frame (one board unit = one pixel)."""
+    return _board(int(board["cols"]), int(board["rows"]), float(board["square_px"]), float(board["marker_px"]),
+                  str(board["dictionary"]), int(board.get("first_id", 0)), w, h)

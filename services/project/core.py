@@ -23,7 +23,7 @@ __all__ = ["ProjectCore", "render"]
 
 class ProjectCore:
     name = "project"
-    inputs = ("swarm/protocol/schedule", "swarm/detect/markers")
+    inputs = ("swarm/protocol/schedule", "swarm/detect/markers", "swarm/app/board")
     outputs = ("swarm/project/frame",)
 
     def __init__(self, config: dict):
@@ -41,10 +41,14 @@ class ProjectCore:
         self.pending: list[dict] = []                   # schedules waiting for their detections
         self.next_frame: int | None = None
         self.late_entries = 0
+        self.board: dict | None = None                  # a calibration board shown instead of the spots
         self.done_stamp: int | None = None              # lockstep: the last detections stamp planned from
 
     # -- inputs
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == "swarm/app/board":
+            self.board = msg.get("board")   # shown in place of the spots until a request with board null
+            return []
         if self.lockstep and self.done_stamp is not None:
             # a camera frame sent again after a restart: its interval was shown already
             stamp = msg["stamp_ns"] if topic == "swarm/detect/markers" else msg.get("based_on_stamp_ns")
@@ -123,8 +127,10 @@ class ProjectCore:
         self.next_frame = index + 1
         stamp = -(-index * 1_000_000_000 // int(self.refresh_hz)) if self.refresh_hz.is_integer() else \
             int(round(index * 1e9 / self.refresh_hz))
+        if self.board is not None:
+            spots = []
         return {"stamp_ns": stamp, "frame_index": index, "width": self.width, "height": self.height,
-                "spots": spots, "board": None}
+                "spots": spots, "board": self.board}
 
     def tick(self, index: int) -> list[tuple[str, dict]]:
         """Real time: the projector is about to show frame `index`."""

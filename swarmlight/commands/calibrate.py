@@ -13,6 +13,7 @@ import sys
 import cv2
 
 from .. import calibration as cal
+from ..bus import add_bus_args
 
 
 def run_camera(args) -> int:
@@ -32,12 +33,73 @@ def run_camera(args) -> int:
     return 0
 
 
+def live_projector(args, board, size) -> "cal.ProjectorCalibration":
+    """Have the running project service show the board, take the camera frames that saw it, fit the homography
+    on each and keep the one with the smallest back-projection error; then give the projector back."""
+    import queue
+    import time
+
+    from services.capture.core import decode_frame
+
+    from ..bus import Bus, bus_config_from_args
+    shown: "queue.Queue[int]" = queue.Queue()
+    frames: "queue.Queue[dict]" = queue.Queue()
+    board = board.with_last_ids()   # robots in view wear the first ids of the same dictionary
+    spec = {"cols": board.cols, "rows": board.rows, "square_px": board.square, "marker_px": board.marker,
+            "dictionary": board.dictionary, "first_id": board.first_id}
+    with Bus(bus_config_from_args(args), "calibrate") as bus:
+        bus.subscribe("swarm/project/frame", lambda t, m: shown.put(m["stamp_ns"]) if m.get("board") else None)
+        bus.subscribe("swarm/capture/frame", lambda t, m: frames.put(m))
+        missing = bus.wait_for(["project", "capture"], args.wait)
+        if missing:
+            raise cal.CalibrationError(f"live calibration needs the project and capture services running; "
+                                       f"not found: {', '.join(missing)}")
+        pub = bus.publisher("swarm/app/board")
+        pub.wait_matched(2.0)
+        pub.put({"stamp_ns": time.time_ns(), "board": spec})
+        try:
+            first = shown.get(timeout=args.wait)   # the first projector frame with the board on it
+        except queue.Empty:
+            raise cal.CalibrationError("the project service never showed the board") from None
+        results, deadline = [], time.monotonic() + args.wait
+        while len(results) < args.frames and time.monotonic() < deadline:
+            try:
+                m = frames.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if m["stamp_ns"] <= first + 40_000_000:  # wait out the exposure that began before the board
+                continue
+            try:
+                results.append(cal.find_projector_homography(decode_frame(m), board, size))
+            except cal.CalibrationError as e:
+                print(f"  frame {m['frame_index']}: {e}", file=sys.stderr)
+        pub.put({"stamp_ns": time.time_ns(), "board": None})
+        time.sleep(0.2)
+    if not results:
+        raise cal.CalibrationError(f"no camera frame showed the board well enough within {args.wait}s")
+    for r in results:
+        print(f"  frame: {int(r.inliers.sum())} of {len(r.points_proj)} points, RMS {r.rms_px:.3f} px")
+    return min(results, key=lambda r: r.rms_px)
+
+
+# Live, the camera sees the floor, not all of the projector's frame, and robots stand on it: a finer board than
+# the paper's 4x3 leaves many corners in view. Offline (a photo of the paper's board) the paper's board.
+LIVE_BOARD, OFFLINE_BOARD = ("8x6", 128.0, 96.0), ("4x3", 256.0, 128.0)
+
+
 def run_projector(args) -> int:
+    dflt = OFFLINE_BOARD if args.image else LIVE_BOARD
+    board = cal.parse_projector_board(args.board or dflt[0], args.square_px or dflt[1], args.marker_px or dflt[2],
+                                      args.dict)
     if not args.image:
-        print("swarmlight calibrate projector: the live calibration (through the project service) is not here "
-              "yet; give --image PATH for the offline one", file=sys.stderr)
-        return 2
-    board = cal.parse_projector_board(args.board, args.square_px, args.marker_px, args.dict)
+        size = cal.parse_size(args.projector, "--projector")
+        result = live_projector(args, board, size)
+        print(f"live: best back-projection RMS (eq. 4) {result.rms_px:.3f} px")
+        cal.save_projector_calibration(args.output, result)
+        print(f"wrote {args.output}")
+        if args.json:
+            print(json.dumps(result.to_json()))
+        return 0
     size = cal.parse_size(args.projector, "--projector")
     img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:
@@ -65,11 +127,14 @@ def register(sub) -> None:
     c.set_defaults(func=run_camera)
     j = s.add_parser("projector", help="projector-to-camera homography from a ChArUco board")
     j.add_argument("--image", metavar="PATH", help="a camera photo of the projected board (offline)")
-    j.add_argument("--board", default="4x3", metavar="COLSxROWS")
-    j.add_argument("--square-px", type=float, default=256.0)
-    j.add_argument("--marker-px", type=float, default=128.0)
+    j.add_argument("--board", metavar="COLSxROWS", help="default 4x3 with --image (the paper's), else 8x6")
+    j.add_argument("--square-px", type=float, help="default 256 with --image, else 128")
+    j.add_argument("--marker-px", type=float, help="default 128 with --image, else 96")
     j.add_argument("--dict", default="4x4_50")
     j.add_argument("--projector", default="1024x768", metavar="WxH")
     j.add_argument("-o", "--output", default="projector.json", metavar="projector.json")
     j.add_argument("--json", action="store_true", help="also print the saved JSON")
+    j.add_argument("--frames", type=int, default=5, help="live: camera frames to fit")
+    j.add_argument("--wait", type=float, default=20.0, help="live: seconds to wait for services and frames")
+    add_bus_args(j)
     j.set_defaults(func=run_projector)

@@ -74,7 +74,9 @@ def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
     arena = ArenaCore({k: embed_camera_calibration(cfg).get(k, {}) for k in
                        ("arena", "projector", "camera", "robot_types", "link")})
     size = (int(cfg["projector"]["width"]), int(cfg["projector"]["height"]))
-    board = cal.parse_projector_board("4x3", 256, 128, "4x4_50")
+    from .calibrate import LIVE_BOARD
+    board = cal.parse_projector_board(LIVE_BOARD[0], LIVE_BOARD[1], LIVE_BOARD[2],
+                                      cfg["camera"].get("dictionary") or "DICT_4X4_50").with_last_ids()
     view = arena.render_camera_view(cal.make_board_image(board, size))
     result = cal.find_projector_homography(view, board, size)
     cal.save_projector_calibration(out, result)
