@@ -75,8 +75,10 @@ class BusConfig:
     config_file: str | None = None           # a zenoh JSON5 config file; the options above override it
     lossless: bool = False                   # lockstep: camera frames block instead of dropping
     validate_out: bool = True                # validate what we publish, too (cheap; catches our own bugs)
+    secure: str | None = None                # a keys folder (`swarmlight keys make`): TLS, mTLS, user/password
+    identity: str | None = None              # whose keys (default: the service's name; the router's for a router)
 
-    def zenoh_config(self) -> "zenoh.Config":
+    def zenoh_config(self, name: str | None = None) -> "zenoh.Config":
         cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"bus mode must be peer, client or router, not {self.mode!r}")
@@ -87,6 +89,13 @@ class BusConfig:
             cfg.insert_json5("listen/endpoints", json.dumps(self.listen))
         if not self.multicast:
             cfg.insert_json5("scouting/multicast/enabled", "false")
+        if self.secure:
+            from .security import secure_zenoh_config
+            who = "router" if self.mode == "router" else (self.identity or name)
+            if not who:
+                raise ValueError("--secure needs an identity: give --identity NAME")
+            for k, v in secure_zenoh_config(self.secure, who).items():
+                cfg.insert_json5(k, v)
         return cfg
 
     def as_args(self) -> list[str]:
@@ -102,6 +111,8 @@ class BusConfig:
             out += ["--zenoh-config", self.config_file]
         if self.lossless:
             out.append("--lossless")
+        if self.secure:
+            out += ["--secure", self.secure]
         return out
 
 
@@ -118,6 +129,11 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-config", default=os.environ.get("SWARM_ZENOH_CONFIG"), metavar="FILE.json5",
                    help="a zenoh JSON5 config file (the options above override it)")
     g.add_argument("--lossless", action="store_true", help="camera frames block instead of dropping (lockstep)")
+    g.add_argument("--secure", metavar="KEYS_DIR", default=os.environ.get("SWARM_SECURE"),
+                   help="join a secured bus with the keys made by `swarmlight keys make` (TLS, mutual "
+                        "certificates, user/password); use with --mode client and a tls/ endpoint")
+    g.add_argument("--identity", default=os.environ.get("SWARM_IDENTITY"),
+                   help="whose keys to use with --secure (default: the service's own name)")
 
 
 def _env_list(name: str) -> list[str]:
@@ -127,7 +143,8 @@ def _env_list(name: str) -> list[str]:
 
 def bus_config_from_args(a: argparse.Namespace) -> BusConfig:
     return BusConfig(mode=a.mode, connect=list(a.connect or []), listen=list(a.listen or []),
-                     multicast=a.multicast, config_file=a.zenoh_config, lossless=getattr(a, "lossless", False))
+                     multicast=a.multicast, config_file=a.zenoh_config, lossless=getattr(a, "lossless", False),
+                     secure=getattr(a, "secure", None), identity=getattr(a, "identity", None))
 
 
 # ---------------------------------------------------------------------------------------------- bus
@@ -170,7 +187,7 @@ class Bus:
 
     def __init__(self, config: BusConfig, name: str):
         self.config, self.name = config, name
-        self.session = zenoh.open(config.zenoh_config())
+        self.session = zenoh.open(config.zenoh_config(name))
         self.rejected: Counter[str] = Counter()
         self._last_report = 0.0
         self._pubs: dict[str, Publisher] = {}

@@ -167,3 +167,16 @@ def test_only_protocol_publishes_the_schedule_apps_publish_commands(keys, router
     assert "is unauthorized to Put (ingress) on swarm/protocol/schedule" in log
     assert "is unauthorized to Put (ingress) on swarm/project/frame" in log
     assert "did not match any configured ACL subject. Default permission `Deny`" in log   # the thief
+
+
+def test_secure_option_joins_with_a_keys_folder(keys, router, procs):
+    """`--secure KEYS --identity NAME` on any command: the same as that identity's zenoh config file."""
+    endpoint, _ = router
+    with Bus(BusConfig(mode="client", connect=[endpoint], multicast=False, secure=str(keys)), "protocol") as b:
+        b.announce("protocol")
+        p = procs.swarmlight("status", "--json", "--mode", "client", "--connect", endpoint, "--no-multicast",
+                             "--secure", str(keys), "--identity", "status", name="status")
+        assert p.wait(30) == 0, procs.output(p)
+        assert any(r["service"] == "protocol" for r in json.loads(procs.output(p)))
+    with pytest.raises(ValueError, match="identity"):
+        BusConfig(mode="client", secure=str(keys)).zenoh_config()
