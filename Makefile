@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# `make run`: the closed loop on the simulated arena for DURATION simulated seconds (0 = until Ctrl-C)
+ROBOTS ?= 8
+DURATION ?= 30
 
 .PHONY: setup run test clean
 
@@ -15,7 +18,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: setup
-	$(BIN)/swarmlight up --sim
+	$(BIN)/swarmlight up --sim --robots $(ROBOTS) $(if $(filter-out 0,$(DURATION)),--duration $(DURATION)) \
+		--summary recordings/summary.json
 
 test: setup
 	$(BIN)/python -m pytest -q

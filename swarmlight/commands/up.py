@@ -95,6 +95,7 @@ class Monitor:
         self.robots_seen: set[int] = set()
         self.times: dict[str, dict] = {}
         self.last_msg = time.monotonic()
+        self.spots = 0                      # robot-frames of bits shown: the bits clocked out
         for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
                   "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
             bus.subscribe(k, self.on)
@@ -110,6 +111,8 @@ class Monitor:
             for r in msg.get("robots", []):
                 self.states[r["robot"]] = r.get("link_state", "?")
                 self.robots_seen.add(r["robot"])
+        elif topic == "swarm/project/frame":
+            self.spots += len(msg.get("spots", []))
         elif topic.startswith("swarm/telemetry/"):
             self.times[topic.rsplit("/", 1)[1]] = msg.get("times_ms", {})
             return
@@ -122,14 +125,19 @@ class Monitor:
         if duration:
             done = min(1.0, sim / duration)
             bar = "[" + "#" * int(done * 20) + "." * (20 - int(done * 20)) + f"] {done * 100:3.0f}% "
-        states = Counter(self.states.values())
-        st = " ".join(f"{k}:{v}" for k, v in sorted(states.items()))
+        if len(self.states) <= 10:          # a small swarm: each robot's link state
+            st = " ".join(f"{r}:{v}" for r, v in sorted(self.states.items()))
+        else:
+            st = " ".join(f"{k}:{v}" for k, v in sorted(Counter(self.states.values()).items()))
+        bps = self.spots / sim if sim else 0.0     # bits clocked to all robots per second (1 frame a bit)
+        data = 8 * self.links["acked"] / max(sim, 1e-9) if sim else 0.0
         det = self.times.get("detect", {}).get("step_ms")
         proto = self.times.get("protocol", {}).get("step_ms")
         rate = sim / max(1e-9, time.monotonic() - wall0)
         return (f"{bar}sim {sim:6.1f}s ({rate:4.2f}x real time) | robots {len(self.robots_seen)} | "
                 f"sent {self.links['sent']} acked {self.links['acked']} retried {self.links['retried']} "
-                f"failed {self.links['failed']} | {st} | detect {det or 0:.1f} ms protocol {proto or 0:.1f} ms")
+                f"failed {self.links['failed']} | {bps:.0f} bit/s out, {data:.0f} data bit/s acked | {st} | "
+                f"detect {det or 0:.1f} ms protocol {proto or 0:.1f} ms")
 
 
 def run_up(a) -> int:
