@@ -67,7 +67,11 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
                       file=sys.stderr, flush=True)
                 outs = []
             times["step_ms"] = (time.perf_counter() - t0) * 1e3
-            times.update(getattr(core, "last_times_ms", {}) or {})
+            stage = getattr(core, "last_times_ms", None)
+            if stage:   # a core that times its stages (detect): one telemetry message per input, by its stamp
+                times.update(stage)
+                bus.put(f"swarm/telemetry/{name}", {"stamp_ns": time.time_ns(), "counters": {},
+                                                    "times_ms": dict(times), "ref_stamp_ns": msg.get("stamp_ns")})
         elif on_idle is not None:
             outs = on_idle()
         for out_topic, out in outs:

@@ -99,3 +99,17 @@ def test_zenoh_config_file_and_bad_mode(tmp_path):
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     with pytest.raises(ValueError, match="mode"):
         BusConfig(mode="broker").zenoh_config()
+
+
+def test_inbox_keeps_only_the_newest_frame_and_counts_the_skipped():
+    from swarmlight.bus import Inbox
+    box = Inbox(latest_only=("swarm/capture/frame",))
+    for i in range(5):
+        box.push("swarm/capture/frame", {"seq": i})
+    box.push("swarm/protocol/link", {"seq": 0})
+    box.push("swarm/protocol/link", {"seq": 1})
+    assert box.get(0) == ("swarm/capture/frame", {"seq": 4})
+    assert box.get(0) == ("swarm/protocol/link", {"seq": 0})
+    assert box.get(0) == ("swarm/protocol/link", {"seq": 1})
+    assert box.get(0) is None
+    assert box.skipped["swarm/capture/frame"] == 4
