@@ -18,6 +18,9 @@ def add_args(p) -> None:
     p.add_argument("--monitor", type=int, default=0, help="display index for --display window")
     p.add_argument("--realtime", action="store_true", help="clock frames out at the refresh (default: lockstep)")
     p.add_argument("--calibration", help="projector.json (default: [projector] calibration in the config)")
+    p.add_argument("--epoch", choices=("unix", "start"), default="unix",
+                   help="real time: frame 0 at the Unix epoch (stamps are wall-clock, machines in sync), or at "
+                        "this service's start (the simulated arena, whose stamps count from 0)")
 
 
 def load_homography(path: str) -> list:
@@ -69,16 +72,17 @@ def run(args, cfg, bus, stop) -> int:
         return 0
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
-    period = 1.0 / core.refresh_hz
+    t0 = time.time_ns() if args.epoch == "start" else 0
+    period_ns = 1e9 / core.refresh_hz
     while not stop:
         while (item := inbox.get(timeout=0)) is not None:
             core.step(*item)
-        index = core.frame_of(time.time_ns()) + 1
+        index = core.frame_of(time.time_ns() - t0) + 1
         for topic, msg in core.tick(index):
             if window is not None:
                 window.show(render(msg))   # vsync: returns at the refresh
             else:
-                time.sleep(max(0.0, index * period - time.time()))
+                time.sleep(max(0.0, (t0 + index * period_ns - time.time_ns()) / 1e9))
             bus.put(topic, msg)
     return 0
 

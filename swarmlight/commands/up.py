@@ -182,7 +182,7 @@ def run_up(a) -> int:
     common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
     children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
                                                   display=a.display, jpeg=a.jpeg, record_path=record,
-                                                  record=bool(record)), logdir / f"{n}.log")
+                                                  record=bool(record), sim=a.sim), logdir / f"{n}.log")
                 for n in names}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
