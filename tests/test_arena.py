@@ -11,7 +11,7 @@ from services.arena import motion
 from services.arena.core import CAMERA_TOPIC, FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
 from services.arena.frontend import FrontEnd
 from services.arena.geometry import apply_h
-from services.arena.projector_image import render
+from services.project.image import render
 from swarmlight import config as configmod
 
 

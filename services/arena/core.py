@@ -25,7 +25,7 @@ from swarmlight.config import resolve_path
 from . import motion
 from .frontend import FrontEnd
 from .geometry import Pinhole, apply_h, mount_height, scaled_intrinsics, sunflower, tag_to_floor
-from .projector_image import render as render_projector
+from services.project.image import render as render_projector
 from .render import CameraRenderer
 from .robots import Robots
 

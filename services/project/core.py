@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.arena.projector_image import render  # the one definition of the projector image
+from .image import render  # the one definition of the projector image
 
 __all__ = ["ProjectCore", "render"]
 
