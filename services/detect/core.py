@@ -5,7 +5,11 @@ intrinsics and the tag side); the panel spot (centre + outline, camera px) at th
 the tag's own frame, mapped through the tag's corner homography; the LED colour sampled at the LED offset, as
 raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify).
 
-The detections are a function of the frame and the config only. The stage times (detect, pose, colour, ms)
+Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last
+corners (services/detect/tracking.py) and searches the whole frame only every `full_search_every` frames, on
+the first frame, when no tag is left to track, and when a frame is not later than the last one (a replay
+restarting, a video looping). The detections are then a function of the config and the ordered sequence of
+frames; with tracking = false, and always in `detect_image`, of the frame alone. The stage times (detect, pose, colour, ms)
 are measured but kept out of the message: they are in `last_times_ms` for the shell's telemetry.
 
 Config: the full config dict (config/swarmlight.toml). It reads [detect], [camera] (`dictionary`, and
@@ -25,6 +29,7 @@ from services.capture.core import decode_frame
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name
 
 from . import geometry as geo
+from . import tracking
 
 INPUT = "swarm/capture/frame"
 OUTPUT = "swarm/detect/markers"
@@ -116,7 +121,17 @@ class DetectCore:
         self.extrinsics = (rv, tv) if rv else None
         self._pose_solvers: dict[tuple[int, int], geo.PoseSolver] = {}
         self.classify = colour_classifier()
-        self.last_times_ms: dict[str, float] = {}
+        self.last_times_ms: dict[str, float] = {}   # wall clock a stage, of the last frame
+        self.last_cpu_ms: dict[str, float] = {}     # this thread's CPU time a stage, of the last frame
+        self.tracking = bool(det.get("tracking", False))
+        self.full_search_every = int(det.get("full_search_every", 30))
+        if self.full_search_every < 1:
+            raise DetectConfigError(f"detect.full_search_every = {self.full_search_every}: expected 1 or more")
+        self.codes = tracking.TagCodes(aruco_dictionary(self.dictionary))
+        self._tracks: tuple | None = None        # (ids, corners, frame size) of the last frame
+        self._last_stamp: int | None = None
+        self._since_full = 0
+        self.last_counters: dict[str, int] = {}
 
     # ------------------------------------------------------------------------------------------ pieces
     def geometry_of(self, tag_id: int) -> RobotGeometry:
@@ -140,13 +155,56 @@ class DetectCore:
         order = np.lexsort((c[:, :, 1].mean(1), c[:, :, 0].mean(1), ids))
         return ids[order], c[order]
 
+    def track_tags(self, gray: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """This frame's (ids, corners): tracked from the last frame's, or by a full search (see the module doc)."""
+        size = gray.shape[:2]
+        tr = self._tracks
+        full = (tr is None or not len(tr[0]) or tr[2] != size or self._last_stamp is None
+                or stamp_ns <= self._last_stamp or self._since_full + 1 >= self.full_search_every)
+        counts = {"full_search": int(full), "tracked": 0, "recovered": 0, "lost": 0}
+        if full:
+            ids, corners = self.find_tags(gray)
+            self._since_full = 0
+        else:
+            t_ids, t_c = tr[0], tr[1]
+            ref = tracking.refine(gray, t_c, self.codes.m + 2)
+            ok = tracking.verify(gray, t_ids, ref, self.codes)
+            ids_l, c_l = list(t_ids[ok]), list(ref[ok])
+            counts["tracked"] = int(ok.sum())
+            missing = np.flatnonzero(~ok)
+            if len(missing):
+                f_ids, f_c = tracking.search_windows(self.find_tags, gray, t_c[missing])
+                want = {int(t_ids[k]) for k in missing}
+                have = set(int(i) for i in ids_l)
+                for i, c in zip(f_ids, f_c):
+                    if i not in have:
+                        have.add(i)
+                        ids_l.append(i)
+                        c_l.append(c)
+                        counts["recovered"] += int(i in want)
+                counts["lost"] = len(missing) - counts["recovered"]
+            ids = np.asarray(ids_l, int)
+            corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
+            if len(ids):
+                order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
+                ids, corners = ids[order], corners[order]
+            self._since_full += 1
+        self._tracks = (ids, corners, size)
+        self._last_stamp = int(stamp_ns)
+        self.last_counters = counts
+        return ids, corners
+
     # ------------------------------------------------------------------------------------------ the step
-    def detect_image(self, image: np.ndarray) -> list[dict]:
-        """The markers list of one image (mono8 or bgr8)."""
-        t0 = time.perf_counter()
+    def detect_image(self, image: np.ndarray, stamp_ns: int | None = None) -> list[dict]:
+        """The markers list of one image (mono8 or bgr8). With a stamp and tracking on, the frame is the next of
+        a sequence (tags tracked from the last one); without, a full search of this image alone."""
+        t0, c0 = time.perf_counter(), time.thread_time()
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        ids, corners = self.find_tags(gray)
-        t1 = time.perf_counter()
+        if self.tracking and stamp_ns is not None:
+            ids, corners = self.track_tags(gray, stamp_ns)
+        else:
+            ids, corners = self.find_tags(gray)
+        t1, c1 = time.perf_counter(), time.thread_time()
         geos = [self.geometry_of(int(i)) for i in ids]
         solver = self.pose_solver((image.shape[1], image.shape[0]))
         poses = solver.poses(corners, np.array([g.tag_size_m for g in geos])) if solver else [None] * len(ids)
@@ -165,17 +223,19 @@ class DetectCore:
             for j, k in enumerate(sel):
                 spots[k] = mapped[j, :-1]
                 led_c[k] = mapped[j, -1]
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         sides = geo.side_px(corners) if n else np.zeros(0)
+        radii = np.array([g.led_radius for g in geos]) * sides if n else np.zeros(0)
+        rgbs = geo.sample_discs_rgb(image, led_c, radii)
         leds: list[dict | None] = []
         for k in range(n):
-            rgb = geo.sample_disc_rgb(image, led_c[k], geos[k].led_radius * sides[k])
-            if rgb is None:
+            if not np.isfinite(rgbs[k, 0]):
                 leds.append(None)
                 continue
+            rgb = [float(v) for v in rgbs[k]]
             colour, conf = self.classify(rgb)
             leds.append({"rgb": [round(v, 2) for v in rgb], "colour": colour, "confidence": round(float(conf), 4)})
-        t3 = time.perf_counter()
+        t3, c3 = time.perf_counter(), time.thread_time()
         # plain, rounded lists (the message); the rounding is what makes repeated runs compare equal
         corners_l = _round(corners, 3)
         centres_l = _round(centres, 3)
@@ -194,16 +254,18 @@ class DetectCore:
             markers.append({"id": int(ids[k]), "corners": corners_l[k], "centre": centres_l[k],
                             "heading_rad": headings_l[k], "pose": pose,
                             "spot": {"centre": spots_l[k][0], "outline": spots_l[k][1:]}, "led": led})
-        t4 = time.perf_counter()
+        t4, c4 = time.perf_counter(), time.thread_time()
         self.last_times_ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "colour": (t3 - t2) * 1e3,
                               "message": (t4 - t3) * 1e3}
+        self.last_cpu_ms = {"detect": (c1 - c0) * 1e3, "pose": (c2 - c1) * 1e3, "colour": (c3 - c2) * 1e3,
+                            "message": (c4 - c3) * 1e3}
         return markers
 
     def detections(self, image: np.ndarray, stamp_ns: int = 0, frame_seq: int = 0, frame_index: int = 0) -> dict:
         """The detections message body of one image."""
         return {"stamp_ns": int(stamp_ns), "frame_seq": int(frame_seq), "frame_stamp_ns": int(stamp_ns),
                 "frame_index": int(frame_index), "width": int(image.shape[1]), "height": int(image.shape[0]),
-                "dictionary": self.dictionary, "markers": self.detect_image(image)}
+                "dictionary": self.dictionary, "markers": self.detect_image(image, stamp_ns)}
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic not in FRAME_TOPICS:

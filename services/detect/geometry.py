@@ -156,3 +156,42 @@ def sample_disc_rgb(image: np.ndarray, centre, radius: float) -> list[float] | N
         return [v, v, v]
     b, g, rr = sel.mean(axis=0)[:3]
     return [float(rr), float(g), float(b)]
+
+
+def sample_discs_rgb(image: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """sample_disc_rgb of many discs at once: (N,3) [r, g, b] means, a row of NaN where the centre is outside
+    the image (or the radius is not finite). The same pixels as sample_disc_rgb, gathered in one batch."""
+    centres = np.asarray(centres, np.float64).reshape(-1, 2)
+    radii = np.asarray(radii, np.float64).reshape(-1)
+    n = len(centres)
+    out = np.full((n, 3), np.nan)
+    if n == 0:
+        return out
+    hgt, wid = image.shape[:2]
+    cx, cy = centres[:, 0], centres[:, 1]
+    valid = (cx >= 0) & (cx <= wid - 1) & (cy >= 0) & (cy <= hgt - 1) & np.isfinite(radii)
+    if not valid.any():
+        return out
+    cx, cy, r = cx[valid], cy[valid], np.maximum(radii[valid], 0.5)
+    reach = int(math.ceil(float(r.max()))) + 1
+    d = np.arange(-reach, reach + 1)
+    xx = np.floor(cx)[:, None, None].astype(np.int64) + d[None, None, :]       # (M,1,K)
+    yy = np.floor(cy)[:, None, None].astype(np.int64) + d[None, :, None]       # (M,K,1)
+    inside = (xx >= 0) & (xx < wid) & (yy >= 0) & (yy < hgt)
+    mask = inside & ((xx - cx[:, None, None]) ** 2 + (yy - cy[:, None, None]) ** 2 <= (r * r)[:, None, None])
+    empty = ~mask.any(axis=(1, 2))
+    if empty.any():   # no pixel centre within the radius: the nearest pixel
+        kx = np.round(cx[empty]).astype(np.int64) - xx[empty, 0, 0]
+        ky = np.round(cy[empty]).astype(np.int64) - yy[empty, 0, 0]
+        mask[np.flatnonzero(empty), ky, kx] = True
+    xs = np.clip(np.broadcast_to(xx, mask.shape), 0, wid - 1)
+    ys = np.clip(np.broadcast_to(yy, mask.shape), 0, hgt - 1)
+    px = image[ys, xs].astype(np.float64)                                      # (M,K,K[,3])
+    cnt = mask.sum(axis=(1, 2)).astype(np.float64)
+    if image.ndim == 2:
+        v = (px * mask).sum(axis=(1, 2)) / cnt
+        out[valid] = np.column_stack([v, v, v])
+    else:
+        s = (px[..., :3] * mask[..., None]).sum(axis=(1, 2)) / cnt[:, None]
+        out[valid] = s[:, ::-1]
+    return out

@@ -43,29 +43,65 @@ def tag_point(t: SynthTag, p) -> np.ndarray:
 def render_tag_frame(tags: list[SynthTag], size: tuple[int, int] = (640, 480), dictionary: str = "DICT_4X4_50",
                      background: int = 170, led_offset=(0.0, 1.1), led_radius: float = 0.12, quiet: float = 1.5,
                      supersample: int = 4) -> np.ndarray:
-    """A bgr8 frame (h, w, 3) of the tags (rendered at supersample x resolution, then area-averaged)."""
+    """A bgr8 frame (h, w, 3) of the tags (rendered at supersample x resolution, then area-averaged).
+
+    Each tag is warped into its own bounding box only (the same pixels as a whole-frame warp, far cheaper),
+    so frames of a thousand tags at 1920x1080 render in a second or so."""
     w, h = size
     ss = supersample
     big = np.full((h * ss, w * ss, 3), background, np.uint8)
     d = aruco_dictionary(dictionary)
-    cells = 6          # 4x4 bits + a one-cell black border
+    cells = d.markerSize + 2          # the bits + a one-cell black border
+    res = cells * 8
+    pad = int(round((quiet - 1.0) / 2 * res))
+    tiles: dict[int, np.ndarray] = {}
     for t in tags:
-        res = cells * 8
-        marker = cv2.aruco.generateImageMarker(d, t.id, res, borderBits=1)
-        pad = int(round((quiet - 1.0) / 2 * res))
-        tile = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+        if t.id not in tiles:
+            marker = cv2.aruco.generateImageMarker(d, t.id, res, borderBits=1)
+            tiles[t.id] = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+        tile = tiles[t.id]
         n = tile.shape[0]
         src = np.array([[0, 0], [n, 0], [n, n], [0, n]], np.float32) - 0.5
         dst = (tag_corners(t, scale=n / res) + 0.5) * ss - 0.5
-        m = cv2.getPerspectiveTransform(src, dst.astype(np.float32))
-        warped = cv2.warpPerspective(tile, m, (w * ss, h * ss), flags=cv2.INTER_LINEAR, borderValue=0)
-        mask = cv2.warpPerspective(np.full_like(tile, 255), m, (w * ss, h * ss), flags=cv2.INTER_NEAREST)
-        big[mask > 0] = warped[mask > 0][:, None]
+        x0, y0 = (int(max(0, np.floor(dst[:, k].min()) - 2)) for k in (0, 1))
+        x1, y1 = int(min(w * ss, np.ceil(dst[:, 0].max()) + 3)), int(min(h * ss, np.ceil(dst[:, 1].max()) + 3))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        m = cv2.getPerspectiveTransform(src, (dst - (x0, y0)).astype(np.float32))
+        box = (x1 - x0, y1 - y0)
+        warped = cv2.warpPerspective(tile, m, box, flags=cv2.INTER_LINEAR, borderValue=0)
+        mask = cv2.warpPerspective(np.full_like(tile, 255), m, box, flags=cv2.INTER_NEAREST)
+        roi = big[y0:y1, x0:x1]
+        roi[mask > 0] = warped[mask > 0][:, None]
         if t.led_bgr is not None:
             p = (tag_point(t, led_offset) + 0.5) * ss - 0.5
             r = max(1, int(round(led_radius * t.side_px * ss * 1.6)))
             cv2.circle(big, (int(round(p[0])), int(round(p[1]))), r, tuple(int(v) for v in t.led_bgr), -1, cv2.LINE_AA)
     return cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def moved(tags: list[SynthTag], k: int, step_px: float = 1.5, turn_rad: float = 0.02, seed: int = 0) -> list[SynthTag]:
+    """The tags k camera frames later: each drives along its own seeded direction at step_px a frame and turns
+    turn_rad a frame, back and forth over a period of 16 frames (so a looped sequence has no jumps)."""
+    rng = np.random.default_rng(seed)
+    dirs = rng.uniform(-math.pi, math.pi, len(tags))
+    phase = k % 16
+    s = phase if phase <= 8 else 16 - phase          # 0..8..0
+    out = []
+    for t, a in zip(tags, dirs):
+        out.append(SynthTag(t.id, (t.centre[0] + s * step_px * math.cos(a), t.centre[1] + s * step_px * math.sin(a)),
+                            t.side_px, t.angle_rad + s * turn_rad, t.led_bgr))
+    return out
+
+
+def dictionary_for(n_tags: int) -> str:
+    """The smallest 4x4 ArUco dictionary holding ids 0..n-1."""
+    for size in (50, 100, 250, 1000):
+        if n_tags <= size:
+            return f"DICT_4X4_{size}"
+    if n_tags <= 1024:
+        return "DICT_ARUCO_ORIGINAL"     # 5x5, 1024 ids
+    raise ValueError(f"{n_tags} tags: no predefined ArUco dictionary holds more than 1024")
 
 
 def grid_tags(n: int, size: tuple[int, int] = (640, 480), side_px: float | None = None, seed: int = 0,

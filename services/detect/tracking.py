@@ -1,0 +1,130 @@
+"""Tag tracking: find this frame's tags around where they were in the last one, instead of searching the
+whole frame (pure: numpy and OpenCV on the images given, no state here; DetectCore keeps the tracks).
+
+For each tag of the last frame, in one batch:
+1. start from its last corners (no motion model: robots start, stop and turn from one frame to the next),
+2. refine them on the new frame with cv2.cornerSubPix, a pass with a window of 1.2 cells (it pulls in
+   corners up to about a cell away) then one of 0.6 cells (accurate: the tag's inner cells stay out of it),
+   one call per window size,
+3. verify: sample the tag's cells through the corners' homography (one cv2.remap for every tag) and
+   check that the border is dark against the quiet zone around it and that the inner cells read the
+   tag's own code word (at most `max_bit_errors` cells wrong).
+A tag that fails is searched for with the full ArUco detector in a small window around its predicted
+corners; one that is not there either is lost until the next full search (DetectCore: every
+`full_search_every` frames) finds it again, together with any tag that came into view.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from . import geometry as geo
+
+
+class TagCodes:
+    """The code word of every tag id of a dictionary, as its (m x m) bit matrix in ArUco's corner order."""
+
+    def __init__(self, dictionary):
+        self.dictionary = dictionary
+        self.m = int(dictionary.markerSize)
+        self.n_ids = int(dictionary.bytesList.shape[0])
+        self._bits: dict[int, np.ndarray] = {}
+        n = self.m + 2                                   # cells across the tag: the bits + the black border
+        c = -0.5 + (np.arange(n) + 0.5) / n              # cell centres, tag frame
+        sub = np.array([-0.22, 0.22]) / n                # four samples a cell
+        cy, cx = np.meshgrid(c, c, indexing="ij")
+        sy, sx = np.meshgrid(sub, sub, indexing="ij")
+        cells = np.stack([cx.ravel()[:, None] + sx.ravel()[None], cy.ravel()[:, None] + sy.ravel()[None]], -1)
+        self.cell_points = cells.reshape(-1, 2)          # (n*n*4, 2), cell-major
+        ring = np.r_[np.linspace(-0.5, 0.5, 4 * n + 1)[:-1]]
+        q = 0.5 + 0.45 / n                               # half a cell outside the border: the quiet zone
+        self.quiet_points = np.vstack([np.column_stack([ring, np.full_like(ring, -q)]),
+                                       np.column_stack([np.full_like(ring, q), ring]),
+                                       np.column_stack([-ring, np.full_like(ring, q)]),
+                                       np.column_stack([np.full_like(ring, -q), -ring])])
+        border = np.zeros((n, n), bool)
+        border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
+        self.border = border.ravel()
+        self.n_cells = n * n
+
+    def bits(self, tag_id: int) -> np.ndarray:
+        """(m*m,) bool, True = white, row-major from corner 0."""
+        b = self._bits.get(tag_id)
+        if b is None:
+            if not 0 <= tag_id < self.n_ids:
+                raise ValueError(f"tag id {tag_id} is not in a dictionary of {self.n_ids} ids")
+            img = cv2.aruco.generateImageMarker(self.dictionary, int(tag_id), self.m + 2, borderBits=1)
+            b = self._bits[tag_id] = (img[1:-1, 1:-1] > 127).ravel()
+        return b
+
+
+def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=((1.2, 8, 0.05), (0.6, 10, 0.01))
+           ) -> np.ndarray:
+    """cornerSubPix of every corner; passes of (window half-width in cells of its tag, iterations, epsilon px)."""
+    out = np.asarray(corners, np.float32).copy()
+    if not len(out):
+        return out.astype(np.float64)
+    cell = geo.side_px(corners) / cells_across
+    for f, iters, eps in passes:
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, iters, eps)
+        half = np.clip(np.round(f * cell), 2, 12).astype(int)
+        for w in np.unique(half):
+            sel = np.flatnonzero(half == w)
+            pts = out[sel].reshape(-1, 1, 2)
+            cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), crit)
+            out[sel] = pts.reshape(-1, 4, 2)
+    return out.astype(np.float64)
+
+
+def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCodes, max_bit_errors: int = 1,
+           min_contrast: float = 12.0) -> np.ndarray:
+    """(N,) bool: the tag with this id is at these corners (border dark against the quiet zone, code word read)."""
+    n = len(ids)
+    if n == 0:
+        return np.zeros(0, bool)
+    hs = geo.tag_homographies(corners)
+    pts = np.vstack([codes.cell_points, codes.quiet_points])
+    xy = geo.map_points(hs, pts).astype(np.float32)                    # (N, P, 2)
+    vals = cv2.remap(gray, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    vals = vals.reshape(n, -1).astype(np.float32)
+    nc = codes.n_cells * 4
+    cells = vals[:, :nc].reshape(n, codes.n_cells, 4).mean(axis=2)      # (N, cells)
+    quiet = vals[:, nc:]
+    black = cells[:, codes.border].mean(axis=1)
+    white = np.median(quiet, axis=1)
+    thr = 0.5 * (black + white)
+    ok = (white - black) >= min_contrast
+    ok &= (cells[:, codes.border] >= thr[:, None]).sum(axis=1) <= 1    # at most one border cell not dark
+    inner = cells[:, ~codes.border] > thr[:, None]
+    expected = np.stack([codes.bits(int(i)) for i in ids])
+    ok &= (inner != expected).sum(axis=1) <= max_bit_errors
+    inside = np.all((corners[..., 0] >= 0) & (corners[..., 0] <= gray.shape[1] - 1) &
+                    (corners[..., 1] >= 0) & (corners[..., 1] <= gray.shape[0] - 1), axis=1)
+    return ok & inside
+
+
+def window(corners: np.ndarray, shape, margin: float = 1.0) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the corners' box grown by margin x the tag side on every side, within the image."""
+    side = float(geo.side_px(corners[None])[0])
+    x0, y0 = corners.min(axis=0) - margin * side - 2
+    x1, y1 = corners.max(axis=0) + margin * side + 2
+    h, w = shape[:2]
+    return max(0, int(x0)), max(0, int(y0)), min(w, int(np.ceil(x1)) + 1), min(h, int(np.ceil(y1)) + 1)
+
+
+def search_windows(find, gray: np.ndarray, predicted: np.ndarray) -> tuple[list[int], list[np.ndarray]]:
+    """The full detector `find(image) -> (ids, corners)` in a window around each predicted tag; every tag it
+    finds there, in frame coordinates."""
+    ids_out: list[int] = []
+    corners_out: list[np.ndarray] = []
+    for c in predicted:
+        if not np.all(np.isfinite(c)):
+            continue
+        x0, y0, x1, y1 = window(c, gray.shape)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            continue
+        ids, cs = find(gray[y0:y1, x0:x1])
+        for i, q in zip(ids, cs):
+            ids_out.append(int(i))
+            corners_out.append(q + (x0, y0))
+    return ids_out, corners_out

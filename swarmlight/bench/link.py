@@ -1,0 +1,81 @@
+"""The link, from lockstep simulations (swarmlight/inprocess.py: every core in one process, the arena standing
+in for camera, projector and robots): per-robot raw and data bit rate, full-message latency and the swarm's
+aggregate data rate for 1..256 robots (swarmlight/summary.py), and the swarm size at which the swarm beats a
+9600 bps serial link (the paper's estimate: 160 robots at 40 bps each, theory).
+
+Limits: the figures are what the whole closed loop (arena model, detection, protocol, mission) delivers in
+simulated time; the wall time a simulated second costs is reported beside them.
+"""
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+from swarmlight import config as configmod
+from swarmlight.inprocess import build_cores, core_configs, run as run_loop
+from swarmlight.summary import summarise
+
+SERIAL_BPS = 9600.0
+THEORY_BPS = 40.0          # 8 data bits of a 12-slot packet at 60 Hz
+
+
+def camera_for(robots: int) -> tuple[int, int]:
+    return (640, 480) if robots <= 16 else (1280, 720) if robots <= 64 else (1920, 1080)
+
+
+def dictionary_for(robots: int) -> str:
+    return next(f"DICT_4X4_{n}" for n in (50, 100, 250, 1000) if robots <= n)
+
+
+def session(cfg_sets: list[str], robots: int, seconds: float, keep: bool = False) -> tuple[dict, list | None, float]:
+    from swarmlight.commands.up import calibrate_sim_projector
+    w, h = camera_for(robots)
+    cfg = configmod.load(None, [f"arena.robots={robots}", f"camera.dictionary={dictionary_for(robots)}",
+                                f"camera.width={w}", f"camera.height={h}", *cfg_sets])
+    with tempfile.TemporaryDirectory() as tmp:
+        cal = calibrate_sim_projector(cfg, Path(tmp) / "projector.json")
+    cores = build_cores(core_configs(cfg, cal["homography_cam_to_proj"]))
+    t0 = time.perf_counter()
+    msgs = list(run_loop(cores, seconds))
+    wall = time.perf_counter() - t0
+    return summarise(msgs, float(cfg["projector"]["refresh_hz"])), (msgs if keep else None), wall
+
+
+def run(cfg_sets: list[str], sizes=(1, 8, 64, 256), seconds=None) -> dict:
+    rows = []
+    for n in sizes:
+        secs = (seconds or {1: 10.0, 8: 10.0, 64: 6.0, 256: 3.0}).get(n, 3.0) if isinstance(seconds or {}, dict) \
+            else float(seconds)
+        s, _, wall = session(cfg_sets, n, secs)
+        t = s["total"]
+        per_robot = t["data_bps_aggregate"] / n if n else 0.0
+        rows.append({"robots": n, "seconds": secs, "camera": list(camera_for(n)), "robots_seen": t["robots"],
+                     "raw_bps_per_robot": t["raw_bps_per_robot"], "data_bps_per_robot": round(per_robot, 3),
+                     "data_bps_aggregate": t["data_bps_aggregate"],
+                     "theory_bps_aggregate": THEORY_BPS * n,
+                     "fraction_of_theory": round(t["data_bps_aggregate"] / (THEORY_BPS * n), 4),
+                     "latency_s": t["latency_s"], "packets_sent": t["packets_sent"],
+                     "packets_acked": t["packets_acked"], "packets_failed": t["packets_failed"],
+                     "commands_wrong": t["commands_wrong"], "wall_s": round(wall, 2),
+                     "wall_per_sim_s": round(wall / secs, 2)})
+    best = max((r["data_bps_per_robot"] for r in rows if r["robots"] >= 8), default=0.0)
+    return {"rows": rows, "serial_bps": SERIAL_BPS,
+            "beats_serial_at_theory": math.ceil(SERIAL_BPS / THEORY_BPS),
+            "beats_serial_at_measured": math.ceil(SERIAL_BPS / best) if best else None,
+            "paper_estimate": 160}
+
+
+def print_table(link: dict) -> None:
+    print("\nLink (lockstep simulation): per robot raw / data bps, latency, swarm aggregate")
+    print(f"{'robots':>6} {'seen':>5} {'raw bps':>8} {'data bps':>9} {'aggregate':>10} {'of 40N':>7} "
+          f"{'lat med s':>9} {'lat p95 s':>9} {'sent':>5} {'acked':>5} {'failed':>6} {'wall/sim s':>10}")
+    for r in link["rows"]:
+        lat = r["latency_s"]
+        f = lambda v: f"{v:9.3f}" if v is not None else f"{'-':>9}"
+        print(f"{r['robots']:6d} {r['robots_seen']:5d} {r['raw_bps_per_robot']:8.2f} {r['data_bps_per_robot']:9.2f} "
+              f"{r['data_bps_aggregate']:10.1f} {r['fraction_of_theory']:7.2%} {f(lat['median'])} {f(lat['p95'])} "
+              f"{r['packets_sent']:5d} {r['packets_acked']:5d} {r['packets_failed']:6d} {r['wall_per_sim_s']:10.2f}")
+    print(f"beats a {link['serial_bps']:.0f} bps serial link at {link['beats_serial_at_theory']} robots in theory "
+          f"(paper: {link['paper_estimate']}), at {link['beats_serial_at_measured']} robots at the measured rate")

@@ -1,0 +1,124 @@
+"""Scaling: the per-frame cost of each stage for 8..1024 tags at 640x480..1920x1080, ours beside the paper
+pipeline's, against the two physical deadlines (the camera's 33.3 ms frame period for detection, the
+projector's 16.7 ms refresh for the bit schedule and the image), and how each stage grows with tags and pixels.
+
+A pipeline serves a swarm of N at the full refresh rate (max_robots_full_rate) when, at some resolution of the
+sweep, it finds at least 95% of the tags and its CPU per projector frame (ours: every stage, detection
+amortised over the camera's frames; the paper's: its loop, one bit) fits in one refresh on one core; ours
+must also finish each camera frame's detection within the camera's frame period.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+
+import numpy as np
+
+from .common import (CAMERA_PERIOD_MS, REFRESH_MS, OurPipeline, frames_per_camera_frame, ours_per_projector_frame,
+                     run_ours, scene, stats)
+from .paper_pipeline import PaperPipeline, run_paper
+
+FULL = {"markers": (8, 64, 256, 1024), "sizes": ((640, 480), (1280, 720), (1920, 1080))}
+CAMERA_STAGES = ("decode", "detect", "pose", "colour", "message", "spot_transform")
+PROJECTOR_STAGES = ("schedule", "render")
+FOUND_MIN = 0.95
+
+
+def measure(cfg: dict, n: int, size: tuple[int, int], camera_frames: int, paper_bits: int) -> dict:
+    sc = scene(n, size[0], size[1])
+    per = frames_per_camera_frame(cfg)
+    ours = OurPipeline(cfg, sc)
+    paper = PaperPipeline(cfg, sc)
+    run_ours(ours, 1)
+    paper.bit()
+    o = run_ours(ours, camera_frames)
+    p = run_paper(paper, paper_bits)
+    m = lambda d, k: round(statistics.fmean(d[k]), 4)
+    ours_ms = ours_per_projector_frame(o, per)
+    found_o = min(ours.found[1:]) / n
+    found_p = min(p["found"]) / n
+    cam = statistics.fmean(o["camera_frame_cpu"])
+    row = {"markers": n, "size": list(size), "side_px": round(sc.side_px, 1), "camera_frames": camera_frames,
+           "full_searches": int(sum(o["full_search"])),
+           "ours": {**{k: m(o, k) for k in CAMERA_STAGES + PROJECTOR_STAGES},
+                    "camera_frame_cpu_ms": round(cam, 4), "camera_frame": stats(o["camera_frame_cpu"]),
+                    "camera_frame_wall_ms": m(o, "camera_frame_wall"),
+                    "projector_frame_cpu_ms": m(o, "projector_frame_cpu"), "per_projector_frame_ms": round(ours_ms, 4),
+                    "found": round(found_o, 4)},
+           "paper": {"decode": m(p, "decode"), "detect": m(p, "detect"), "pose": m(p, "pose"),
+                     "homography": m(p, "homography"), "bit_cpu_ms": m(p, "bit_cpu"), "bit": stats(p["bit_cpu"]),
+                     "bit_wall_ms": m(p, "bit_wall"), "found": round(found_p, 4)}}
+    row["ours"]["keeps_up_camera"] = cam <= CAMERA_PERIOD_MS
+    row["ours"]["image_within_refresh"] = row["ours"]["projector_frame_cpu_ms"] <= REFRESH_MS
+    row["ours"]["full_rate"] = bool(found_o >= FOUND_MIN and ours_ms <= REFRESH_MS and cam <= CAMERA_PERIOD_MS)
+    row["paper"]["full_rate"] = bool(found_p >= FOUND_MIN and row["paper"]["bit_cpu_ms"] <= REFRESH_MS)
+    row["ratio_per_frame"] = round(row["paper"]["bit_cpu_ms"] / ours_ms, 2) if ours_ms else None
+    return row
+
+
+def run(cfg: dict, markers=FULL["markers"], sizes=FULL["sizes"], camera_frames: int = 60,
+        paper_bits: int = 12) -> list[dict]:
+    rows = []
+    for size in sizes:
+        for n in markers:
+            bits = paper_bits if n <= 256 else max(4, paper_bits // 3)
+            rows.append(measure(cfg, n, tuple(size), camera_frames, bits))
+    return rows
+
+
+def max_full_rate(rows: list[dict], who: str) -> int:
+    return max([r["markers"] for r in rows if r[who]["full_rate"]], default=0)
+
+
+def interpolated_max(rows: list[dict], who: str) -> float | None:
+    """Where the CPU per projector frame crosses one refresh, log-log between the sweep's counts (at each
+    resolution where the tags are found), the best over resolutions: a finer figure than the sweep's own."""
+    key = "per_projector_frame_ms" if who == "ours" else "bit_cpu_ms"
+    best = None
+    for size in {tuple(r["size"]) for r in rows}:
+        pts = sorted((r["markers"], r[who][key]) for r in rows
+                     if tuple(r["size"]) == size and r[who]["found"] >= FOUND_MIN)
+        for (n0, c0), (n1, c1) in zip(pts, pts[1:]):
+            if c0 <= REFRESH_MS < c1:
+                f = (math.log(REFRESH_MS) - math.log(c0)) / (math.log(c1) - math.log(c0))
+                est = math.exp(math.log(n0) + f * (math.log(n1) - math.log(n0)))
+                best = max(best or 0, est)
+        if pts and pts[-1][1] <= REFRESH_MS:
+            best = max(best or 0, pts[-1][0])
+    return round(best, 1) if best else None
+
+
+def growth(rows: list[dict]) -> dict:
+    """cost ~ markers^a x pixels^b per stage (least squares in logs over the sweep): the exponents."""
+    out = {}
+    stages = [("ours", s) for s in CAMERA_STAGES + PROJECTOR_STAGES] + \
+             [("paper", s) for s in ("detect", "pose", "homography")]
+    for who, s in stages:
+        pts = [(r["markers"], r["size"][0] * r["size"][1], r[who][s]) for r in rows if r[who][s] > 0]
+        if len(pts) < 3 or len({p[0] for p in pts}) < 2:
+            continue
+        a = np.array([[1.0, math.log(n), math.log(px)] for n, px, _ in pts])
+        y = np.array([math.log(c) for _, _, c in pts])
+        if len({p[1] for p in pts}) < 2:
+            a = a[:, :2]
+        coef = np.linalg.lstsq(a, y, rcond=None)[0]
+        out[f"{who}.{s}"] = {"markers_exp": round(float(coef[1]), 2),
+                             "pixels_exp": round(float(coef[2]), 2) if len(coef) > 2 else None}
+    return out
+
+
+def print_table(rows: list[dict], grow: dict) -> None:
+    print("\nScaling: CPU ms a frame per stage (ours: camera-frame stages per camera frame, schedule + render per "
+          "refresh; paper: per bit)")
+    print(f"{'tags':>5} {'size':>9} {'side':>5} {'found':>6} | {'decode':>6} {'detect':>7} {'pose':>6} {'colour':>6} "
+          f"{'msg':>6} {'spots':>6} {'sched':>6} {'render':>6} | {'cam/33':>7} {'ours/16.7':>9} | {'paper':>7} "
+          f"{'found':>5} | ratio  full rate (ours, paper)")
+    for r in rows:
+        o, p = r["ours"], r["paper"]
+        print(f"{r['markers']:5d} {r['size'][0]:4d}x{r['size'][1]:<4d} {r['side_px']:5.1f} {o['found']:6.2f} | "
+              f"{o['decode']:6.2f} {o['detect']:7.2f} {o['pose']:6.2f} {o['colour']:6.2f} {o['message']:6.2f} "
+              f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | {o['camera_frame_cpu_ms']:7.2f} "
+              f"{o['per_projector_frame_ms']:9.2f} | {p['bit_cpu_ms']:7.2f} {p['found']:5.2f} | "
+              f"{r['ratio_per_frame']:5.1f}  {'yes' if o['full_rate'] else 'no':>3} {'yes' if p['full_rate'] else 'no':>3}")
+    print("growth, cost ~ markers^a pixels^b: " + ", ".join(
+        f"{k} a={v['markers_exp']} b={v['pixels_exp']}" for k, v in grow.items()))

@@ -1,0 +1,136 @@
+"""`swarmlight bench [--quick] [--json PATH] [--plot DIR] [--sections ...]`: benchmarks, not tests.
+
+Sections (swarmlight/bench/): table1 (the paper's Table I, ours beside the paper pipeline), scaling (8..1024
+tags at 640x480..1920x1080 against the camera period and the refresh), bus (zenoh frame latency, recorder
+throughput), link (lockstep simulations of 1..256 robots). --quick runs a subset of each in under two minutes.
+Every ratio is measured side by side in the same run; OpenCV runs single-threaded so CPU time is all the CPU.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+from .. import config as configmod
+
+SECTIONS = ("table1", "scaling", "bus", "link")
+
+
+def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
+    b = dict(cfg.get("bench") or {})
+    if smoke:     # the least of every section (tests/test_bench.py): the JSON's shape, not its figures
+        return {"table1": {"markers": [1], "messages": 1},
+                "scaling": {"camera_frames": 4, "paper_bits": 2, "only": [[8, 640, 480]]},
+                "bus": {"frames": 12, "sizes": [[640, 480]], "session_robots": 1, "session_s": 0.5},
+                "link": {"robots": [1], "seconds": 1.0}}
+    if quick:
+        return {"table1": {"markers": [1, 8], "messages": int(b.get("quick_messages", 4))},
+                "scaling": {"markers": [8, 64, 256], "sizes": [[640, 480], [1920, 1080]], "camera_frames": 30,
+                            "paper_bits": 4, "only": [[8, 640, 480], [64, 640, 480], [256, 1920, 1080]]},
+                "bus": {"frames": 40, "sizes": [[640, 480]], "session_robots": 8, "session_s": 2.0},
+                "link": {"robots": [1, 8], "seconds": 4.0}}
+    return {"table1": {"markers": list(range(1, 9)), "messages": int(b.get("messages", 10))},
+            "scaling": {"markers": list(b.get("markers", [8, 64, 256, 1024])),
+                        "sizes": list(b.get("sizes", [[640, 480], [1280, 720], [1920, 1080]])),
+                        "camera_frames": int(b.get("camera_frames", 60)), "paper_bits": int(b.get("paper_bits", 12))},
+            "bus": {"frames": int(b.get("bus_frames", 200)), "sizes": [[640, 480], [1920, 1080]],
+                    "session_robots": 64, "session_s": float(b.get("session_s", 4.0))},
+            "link": {"robots": list(b.get("link_robots", [1, 8, 64, 256])), "seconds": None}}
+
+
+def run(a) -> int:
+    import cv2
+    cv2.setNumThreads(1)
+    from ..bench import busbench, common, link, scaling, table1
+    sets = list(a.set)
+    # the detection pipeline is timed with tracking on unless the command line says otherwise
+    pipe_sets = (["detect.tracking=true"] if not any(x.startswith("detect.tracking") for x in sets) else []) + sets
+    cfg = common.base_config(pipe_sets)
+    p = plan(a.quick, cfg, getattr(a, "smoke", False))
+    sections = a.sections or list(SECTIONS)
+    for s in sections:
+        if s not in SECTIONS:
+            raise ValueError(f"bench --sections: no section {s!r} (sections: {', '.join(SECTIONS)})")
+    t_start = time.perf_counter()
+    res: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "opencv": cv2.__version__,
+                             "platform": platform.platform(), "processor": platform.processor()},
+                 "command": "swarmlight bench " + " ".join(sys.argv[2:] if sys.argv[1:2] == ["bench"] else []),
+                 "quick": bool(a.quick), "detect_config": cfg.get("detect"),
+                 "deadlines_ms": {"camera_period": round(common.CAMERA_PERIOD_MS, 3),
+                                  "refresh": round(common.REFRESH_MS, 3)}}
+    if "table1" in sections:
+        rows = table1.run(cfg, p["table1"]["markers"], p["table1"]["messages"])
+        table1.print_table(rows)
+        res["table1"] = rows
+        r8 = next((r for r in rows if r["markers"] == 8), rows[-1])
+        res["pipeline_8_640x480"] = {"markers": r8["markers"], "ours_ms": r8["ours"]["cpu_per_frame_ms"]["mean"],
+                                     "paper_ms": r8["paper"]["cpu_per_frame_ms"]["mean"],
+                                     "ratio": r8["ratio"]["cpu_per_frame_ms"]}
+        print(f"pipeline, {r8['markers']} markers at 640x480: ours {res['pipeline_8_640x480']['ours_ms']:.3f} ms CPU "
+              f"a projector frame, paper {res['pipeline_8_640x480']['paper_ms']:.3f} ms a bit: "
+              f"{res['pipeline_8_640x480']['ratio']:.1f}x")
+    if "scaling" in sections:
+        sp = p["scaling"]
+        if "only" in sp:
+            rows = [scaling.measure(cfg, n, (w, h), sp["camera_frames"], sp["paper_bits"]) for n, w, h in sp["only"]]
+        else:
+            rows = scaling.run(cfg, sp["markers"], sp["sizes"], sp["camera_frames"], sp["paper_bits"])
+        g = scaling.growth(rows)
+        scaling.print_table(rows, g)
+        res["scaling"] = rows
+        res["growth"] = g
+        res["max_robots_full_rate"] = {"ours": scaling.max_full_rate(rows, "ours"),
+                                       "paper": scaling.max_full_rate(rows, "paper"),
+                                       "ours_interpolated": scaling.interpolated_max(rows, "ours"),
+                                       "paper_interpolated": scaling.interpolated_max(rows, "paper"),
+                                       "sweep": sorted({r["markers"] for r in rows})}
+        m = res["max_robots_full_rate"]
+        print(f"largest swarm at the full refresh rate (sweep {m['sweep']}): ours {m['ours']}, paper {m['paper']}"
+              f" (crossing the refresh, interpolated: ours {m['ours_interpolated']}, paper {m['paper_interpolated']})")
+    if "bus" in sections:
+        bp = p["bus"]
+        lat = [busbench.frame_latency(tuple(s), enc, bp["frames"]) for s in bp["sizes"] for enc in ("bgr8", "jpeg")]
+        summ, msgs, _ = link.session(sets, bp["session_robots"], bp["session_s"], keep=True)
+        msgs = [(t, m) for t, m in msgs if not t.startswith("swarm/telemetry")]
+        thr = busbench.recorder_throughput(msgs)
+        res["bus"] = {"frame_latency": lat, "recorder": {**thr, "session_robots": bp["session_robots"],
+                                                         "session_s": bp["session_s"]}}
+        print("\nBus: frame latency between two processes (ms)")
+        for r in lat:
+            print(f"  {r['size'][0]}x{r['size'][1]} {r['encoding']:5s} {r['bytes'] or 0:>8d} B  p50 {r['p50_ms']} "
+                  f"p99 {r['p99_ms']} max {r['max_ms']}  ({r['frames']} frames)")
+        print(f"recorder, a {bp['session_robots']}-robot session ({len(thr['topics'])} topics): published "
+              f"{thr['published']}, written {thr['written']}, dropped {thr['dropped']}, missing by seq "
+              f"{thr['missing_by_seq']}; {thr['msgs_per_s']} msg/s, {thr['mb_per_s']} MB/s")
+    if "link" in sections:
+        lp = p["link"]
+        lk = link.run(sets, lp["robots"], lp["seconds"])
+        link.print_table(lk)
+        res["link"] = lk["rows"]
+        res["link_summary"] = {k: v for k, v in lk.items() if k != "rows"}
+    res["seconds"] = round(time.perf_counter() - t_start, 1)
+    print(f"\nbench: {res['seconds']} s")
+    if a.json:
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=1)
+        print(f"wrote {a.json}")
+    if a.plot:
+        from ..bench import plots
+        for f in plots.write(res, a.plot):
+            print(f"wrote {f}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks: Table I beside the paper pipeline, scaling, bus, link")
+    p.add_argument("--quick", action="store_true", help="a subset of every section, in under two minutes")
+    p.add_argument("--smoke", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--json", metavar="PATH", help="write every figure as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots (Figs. 13-16 and the scaling sweep)")
+    p.add_argument("--sections", nargs="+", metavar="NAME", help=f"only these ({', '.join(SECTIONS)})")
+    configmod.add_config_args(p)
+    p.set_defaults(func=run)
