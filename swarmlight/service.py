@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
-import threading
 import time
 from collections import Counter
 from typing import Any, Callable
@@ -22,18 +22,42 @@ SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission")
 
 
 class Stop:
-    """Set by SIGTERM / SIGINT: the loop ends and the session closes cleanly."""
+    """Set by SIGTERM / SIGINT: the loop ends and the session closes cleanly. The handler only sets a flag:
+    anything more (an Event's lock) can deadlock when a second signal lands inside the first handler."""
 
     def __init__(self) -> None:
-        self.event = threading.Event()
+        self.flag = False
+
+    def _set(self, *_) -> None:
+        self.flag = True
 
     def install(self) -> "Stop":
         for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: self.event.set())
+            signal.signal(sig, self._set)
+        die_with_parent()
         return self
 
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to `seconds`, waking early when stopped; True when stopped."""
+        end = time.monotonic() + seconds
+        while not self.flag and (left := end - time.monotonic()) > 0:
+            time.sleep(min(0.05, left))
+        return self.flag
+
     def __bool__(self) -> bool:
-        return self.event.is_set()
+        return self.flag
+
+
+def die_with_parent() -> None:
+    """Started by `swarmlight up` (SWARM_PARENT_PID set): if `up` is killed, even by SIGKILL or a closed pipe,
+    the kernel sends us SIGTERM (Linux PR_SET_PDEATHSIG), so no service is left behind."""
+    parent = os.environ.get("SWARM_PARENT_PID")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    if os.getppid() != int(parent):                                # it died before we could ask
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:

@@ -148,7 +148,7 @@ def pace(endpoint: str, seconds: float, hz: float) -> None:
                                             "event": "sent", "attempt": 1, "expected": None, "seen": None,
                                             "reason": None})
             n += 1
-            stop.event.wait(max(0.0, t0 + n / hz - time.monotonic()))
+            stop.wait(max(0.0, t0 + n / hz - time.monotonic()))
         time.sleep(0.5)
     print(f"published {n}", flush=True)
 

@@ -15,5 +15,5 @@ with Bus(BusConfig(connect=[endpoint], multicast=False), "sub") as bus:
         bus.subscribe(t, lambda topic, msg: good.update([topic]))
     bus.announce("sub")
     while not stop:
-        stop.event.wait(0.1)
+        stop.wait(0.1)
     print(json.dumps({"good": dict(good), "rejected": dict(bus.rejected)}))

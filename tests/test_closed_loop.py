@@ -89,3 +89,29 @@ def test_sigkill_one_service_and_the_session_recovers(tmp_path):
     s = json.loads(summ.read_text())
     assert s["total"]["restarts"] == 1
     assert s["total"]["commands_wrong"] == 0
+
+
+def test_services_die_with_a_killed_up(tmp_path):
+    """Even `up` killed with SIGKILL (no chance to clean up) leaves no service behind."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "2", "--listen", ep,
+                          "--no-record", "--logs", str(tmp_path / "logs")], cwd=ROOT,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
+            live = wait_until(lambda: (lambda r: r if len({x["service"] for x in r}) >= 6 else None)(bus.alive(0.5)),
+                              90, what="the services")
+        pids = [r["pid"] for r in live]
+    finally:
+        p.kill()
+        p.wait()
+
+    def gone(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] == "Z"
+    wait_until(lambda: all(gone(pid) for pid in pids), 20, what="every service to be gone")

@@ -66,6 +66,6 @@ def test_send_calibrate_and_stop_cleanly(tmp_path):
         text, _ = up.communicate(timeout=120)
     finally:
         if up.poll() is None:
-            up.kill()
+            up.kill()      # its services die with it (PR_SET_PDEATHSIG): nothing is left behind
     assert up.returncode == 0, text
     wait_until(lambda: not any(_alive(p) for p in pids), 20, what="every service to be gone")

@@ -72,7 +72,7 @@ def run(args) -> int:
         print(f"recording {', '.join(args.topics or ['swarm/**'])} into {args.path}", file=sys.stderr, flush=True)
         t_end = time.monotonic() + args.duration if args.duration else None
         while not stop and (t_end is None or time.monotonic() < t_end):
-            stop.event.wait(0.2)
+            stop.wait(0.2)
         rec.stop()
     lost = sum(rec.gaps.values())
     print(f"record: received {rec.received}, written {rec.writer.written} messages "

@@ -27,7 +27,7 @@ def run_router(a) -> int:
         print(f"router {bus.session.zid()} listening on {', '.join(cfg.listen)}"
               + (f", connected to {', '.join(cfg.connect)}" if cfg.connect else ""), file=sys.stderr, flush=True)
         while not stop:
-            stop.event.wait(0.5)
+            stop.wait(0.5)
     print("router stopped", file=sys.stderr, flush=True)
     return 0
 

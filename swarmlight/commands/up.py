@@ -40,7 +40,8 @@ class Child:
 
     def start(self) -> None:
         f = open(self.log, "ab")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # SWARM_PARENT_PID: the child ties its life to ours (swarmlight.service.die_with_parent)
+        env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_PARENT_PID=str(os.getpid()))
         self.proc = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *self.argv], stdout=f,
                                      stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True)
         self.started = time.monotonic()
