@@ -7,6 +7,9 @@ from collections import defaultdict
 from typing import Iterable
 
 DATA_BITS = {"motion8": 8, "wheels11": 11}
+# what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
+TOPICS = ("swarm/app/command", "swarm/protocol/link", "swarm/arena/truth", "swarm/project/frame",
+          "swarm/protocol/schedule")
 
 
 def _pct(xs: list[float], q: float) -> float | None:

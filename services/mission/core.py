@@ -24,9 +24,11 @@ class MissionCore:
         self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # time the link needs for one packet
         self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
         self.min_speed = int(m.get("min_speed", 2))
-        # a tag must be seen this many times before it counts as a robot (a false detection rarely repeats)
+        # a tag must be seen in min_sightings of the last `window` camera frames to count as a robot: a false
+        # detection between robots comes and goes, a robot stays
         self.min_sightings = int(m.get("min_sightings", 10))
-        self.sightings: dict[int, int] = {}
+        self.window = int(m.get("window", 15))
+        self.recent: list[set[int]] = []
         self.layout = str(config.get("link", {}).get("layout", "motion8"))
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
@@ -58,9 +60,10 @@ class MissionCore:
             return []   # a camera frame sent again after a restart: answered already
         self.last_ns = now
         cmds = []
-        for rid in sorted({mk["id"] for mk in msg.get("markers", [])}):
-            self.sightings[rid] = self.sightings.get(rid, 0) + 1
-            if self.sightings[rid] < self.min_sightings:
+        ids = {mk["id"] for mk in msg.get("markers", [])}
+        self.recent = (self.recent + [ids])[-self.window:]
+        for rid in sorted(ids):
+            if sum(rid in f for f in self.recent) < self.min_sightings:
                 continue
             if rid not in self.next_ns:
                 self.next_ns[rid] = now + self.settle_ns

@@ -42,6 +42,7 @@ class ProtocolCore:
         self.min_conf = float(prot["min_confidence"])
         self.checksum_frames = int(prot["checksum_frames"])
         self.queue_limit = int(prot["queue_limit"])
+        self.spot_margin = float(prot.get("spot_margin", 1.0))
         self.links: dict[int, RobotLink] = {}
         self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
         self.pending_dets: dict[int, dict] = {}  # lockstep: detections waiting for their batch
@@ -126,10 +127,12 @@ class ProtocolCore:
             if name in STATUS_OF_COLOUR and conf >= self.min_conf:
                 r["last_pulse_ns"], r["status"] = S, STATUS_OF_COLOUR[name]
             self._link(int(m["id"]))
+        crowded = overlapping_spots(msg.get("markers", []), self.spot_margin)
         entries, out = [], []
         for robot in sorted(self.links):
             colour, conf = seen.get(robot, (None, 0.0))
-            e, ev = self.links[robot].step(S, horizon, colour, conf, robot in seen)
+            # a new packet only to a robot seen now whose spot lights no other robot's panel
+            e, ev = self.links[robot].step(S, horizon, colour, conf, robot in seen and robot not in crowded)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
@@ -154,3 +157,26 @@ def protocol_config(cfg: dict, lockstep: bool = False) -> dict:
     conf = {k: cfg.get(k, {}) for k in ("projector", "camera", "link", "protocol")}
     conf["lockstep"] = lockstep
     return conf
+
+
+def overlapping_spots(markers: list[dict], margin: float = 1.0) -> set[int]:
+    """Ids whose panel spot (a disc around its outline, scaled by margin) touches another's: a bit meant for one
+    would light the other's panel, so neither gets a new packet until they are apart. (A false tag detection
+    between robots is the usual culprit; two robots touching the other.)"""
+    import numpy as np
+    ids, cs, rs = [], [], []
+    for m in markers:
+        spot = m.get("spot")
+        if spot and spot.get("outline"):
+            o = np.asarray(spot["outline"], float)
+            c = o.mean(axis=0)
+            ids.append(int(m["id"]))
+            cs.append(c)
+            rs.append(float(np.sqrt(((o - c) ** 2).sum(axis=1)).max()))
+    if len(ids) < 2:
+        return set()
+    c, r = np.asarray(cs), np.asarray(rs) * margin
+    d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(axis=2))
+    hit = d < (r[:, None] + r[None, :])
+    np.fill_diagonal(hit, False)
+    return {ids[i] for i in np.nonzero(hit.any(axis=1))[0]}

@@ -22,7 +22,7 @@ from .. import config as configmod
 from .. import recording
 from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
-from ..summary import summarise
+from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import topology
 
 ROOT = configmod.ROOT
@@ -240,7 +240,8 @@ def run_up(a) -> int:
         print(("\n" if tty else "") + mon.line(a.duration, wall0, refresh), file=sys.stderr)
         _stop_all(children)
     if a.summary:
-        msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)]
+        msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)
+                                               if m.topic in SUMMARY_TOPICS]
         s = summarise(msgs, refresh, restarts)
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
