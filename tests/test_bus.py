@@ -54,7 +54,7 @@ def test_bad_payloads_are_counted_and_dropped_subscriber_keeps_running(procs, en
 
 
 def test_validation_errors_say_what_is_wrong():
-    with pytest.raises(messages.MessageError, match="must contain"):
+    with pytest.raises(messages.MessageError, match="required property"):
         messages.validate("swarm/protocol/link", {"seq": 0, "stamp_ns": 0, "source": "x"})
     with pytest.raises(messages.MessageError, match="binary"):
         messages.validate("swarm/capture/frame", {"seq": 0, "stamp_ns": 0, "source": "x", "frame_index": 0,
