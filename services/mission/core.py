@@ -23,6 +23,9 @@ class MissionCore:
         self.settle_ns = int(float(m.get("settle_s", 0.3)) * 1e9)     # wait after a robot is first seen
         self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # time the link needs for one packet
         self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
+        # follow_motion: the next command after the last motion ends (robots act out every command); off: a
+        # command every exchange_s whatever the robots do (a saturated link, for the link benchmark)
+        self.follow_motion = bool(m.get("follow_motion", True))
         self.min_speed = int(m.get("min_speed", 2))
         # a tag must be seen in min_sightings of the last `window` camera frames to count as a robot: a false
         # detection between robots comes and goes, a robot stays
@@ -70,5 +73,6 @@ class MissionCore:
             if now >= self.next_ns[rid]:
                 cmd, ms = self.command(rid)
                 cmds.append(cmd)
-                self.next_ns[rid] = now + self.exchange_ns + ms * 1_000_000 + self.gap_ns
+                motion = ms * 1_000_000 + self.gap_ns if self.follow_motion else 0
+                self.next_ns[rid] = now + self.exchange_ns + motion
         return [("swarm/app/command", {"stamp_ns": now, "commands": cmds, "tick_stamp_ns": now})]
