@@ -243,6 +243,7 @@ def run_up(a) -> int:
         msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)
                                                if m.topic in SUMMARY_TOPICS]
         s = summarise(msgs, refresh, restarts)
+        Path(a.summary).parent.mkdir(parents=True, exist_ok=True)
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
         print(f"summary: {t['packets_sent']} packets, {t['packets_acked']} acked, {t['packets_failed']} failed, "
