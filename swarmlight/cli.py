@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -27,7 +28,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:          # `swarmlight inspect x.mcap | head`: the reader left, so do we, quietly
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (FileNotFoundError, ValueError) as e:
+        if os.environ.get("SWARM_DEBUG"):
+            raise
         print(f"swarmlight {args.command}: {e}", file=sys.stderr)
         return 2
 
