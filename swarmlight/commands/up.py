@@ -109,9 +109,13 @@ class Monitor:
         elif topic == "swarm/protocol/link":
             self.links[msg["event"]] += 1
         elif topic == "swarm/protocol/status":
-            for r in msg.get("robots", []):
-                self.states[r["robot"]] = r.get("link_state", "?")
-                self.robots_seen.add(r["robot"])
+            for r in msg.get("robots", []):   # a stale robot (no status pulse for two periods) is not counted
+                if r.get("stale"):
+                    self.states.pop(r["robot"], None)
+                    self.robots_seen.discard(r["robot"])
+                else:
+                    self.states[r["robot"]] = r.get("link_state", "?")
+                    self.robots_seen.add(r["robot"])
         elif topic == "swarm/project/frame":
             self.spots += len(msg.get("spots", []))
         elif topic.startswith("swarm/telemetry/"):
