@@ -115,3 +115,16 @@ def test_services_die_with_a_killed_up(tmp_path):
         with open(f"/proc/{pid}/stat") as f:
             return f.read().split()[2] == "Z"
     wait_until(lambda: all(gone(pid) for pid in pids), 20, what="every service to be gone")
+
+
+def test_realtime_mode_runs_the_loop(tmp_path):
+    """--realtime: the projector clocks frames out at its refresh and everything follows the wall clock. On a
+    loaded machine late bits are dropped and retried, so this checks only that the loop works, never a rate."""
+    summ = tmp_path / "rt.json"
+    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--realtime", "--robots", "2", "--seed", "4",
+                        "--duration", "10", "--no-record", "--summary", str(summ), "--logs", str(tmp_path / "logs")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    t = json.loads(summ.read_text())["total"]
+    assert t["packets_sent"] > 0 and t["commands_wrong"] == 0, t
+    assert t["packets_acked"] >= 1, t
