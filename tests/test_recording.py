@@ -123,3 +123,14 @@ def test_inspect_json(tmp_path):
     assert t == {"schema": "swarmlight.LinkEvent", "count": 11, "first_stamp_ns": 0,
                  "last_stamp_ns": 1_000_000_000, "rate_hz": 10.0}
     assert info["truncated"] is False
+
+
+def test_missing_files_are_clear_errors(tmp_path, capsys):
+    from swarmlight.cli import main
+    assert main(["inspect", str(tmp_path / "none.mcap")]) == 2
+    assert "none.mcap does not exist" in capsys.readouterr().err
+    assert main(["diff", str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[arena\n")
+    assert main(["up", "--config", str(bad), "--duration", "1"]) == 2
+    assert "bad.toml is not valid TOML" in capsys.readouterr().err
