@@ -1,0 +1,91 @@
+"""The project core: spots drawn from transformed points, the lockstep join, late entries, the board."""
+import numpy as np
+
+from services.project.core import ProjectCore
+from services.project.image import render
+
+H = [[2.0, 0, 10], [0, 2.0, 20], [0, 0, 1]]       # camera -> projector: scale 2, shift (10, 20)
+
+
+def core(lockstep=True):
+    return ProjectCore({"projector": {"width": 1024, "height": 768, "refresh_hz": 60.0},
+                        "homography_cam_to_proj": H, "lockstep": lockstep})
+
+
+def markers(stamp, robots=(1,)):
+    return {"stamp_ns": stamp, "markers": [{"id": r, "corners": [[0, 0]] * 4, "centre": [0, 0], "heading_rad": 0.0,
+            "spot": {"centre": [100 + 50 * r, 100], "outline": [[90 + 50 * r, 90], [110 + 50 * r, 90],
+                                                             [110 + 50 * r, 110], [90 + 50 * r, 110]]}}
+            for r in robots]}
+
+
+def schedule(stamp, horizon, entries):
+    return {"stamp_ns": stamp, "based_on_stamp_ns": stamp, "horizon_frame": horizon, "entries": entries}
+
+
+def test_frames_up_to_the_horizon_once_both_halves_are_here():
+    c = core()
+    assert c.step("swarm/protocol/schedule", schedule(0, 2, [{"robot": 1, "first_frame": 0, "frames_per_bit": 1,
+                                                               "bits": [1, 0, 1], "kind": "packet"}])) == []
+    out = c.step("swarm/detect/markers", markers(0))          # the detections arrive second: now both are here
+    assert [m["frame_index"] for _, m in out] == [0, 1]
+    f0, f1 = out[0][1], out[1][1]
+    assert [s["level"] for s in f0["spots"]] == [1] and [s["level"] for s in f1["spots"]] == [0]
+    # the spot is the camera outline mapped through H: (140, 90) -> (290, 200)
+    assert f0["spots"][0]["outline"][0] == [290.0, 200.0]
+    img = render(f0)
+    assert img[220, 310] == 255 and img[100, 100] == 0
+    out = c.step("swarm/detect/markers", markers(33_333_334))
+    out += c.step("swarm/protocol/schedule", schedule(33_333_334, 4, []))
+    assert [m["frame_index"] for _, m in out] == [2, 3]
+    assert [s["level"] for s in out[0][1]["spots"]] == [1] and out[1][1]["spots"] == []
+
+
+def test_a_late_entry_is_dropped_whole_and_counted():
+    c = core()
+    c.step("swarm/detect/markers", markers(0))
+    c.step("swarm/protocol/schedule", schedule(0, 2, []))
+    c.step("swarm/detect/markers", markers(33_333_334))
+    out = c.step("swarm/protocol/schedule", schedule(33_333_334, 4, [{"robot": 1, "first_frame": 1,
+                                                                     "frames_per_bit": 1, "bits": [1, 1]}]))
+    assert c.late_entries == 1
+    assert all(m["spots"] == [] for _, m in out)
+
+
+def test_repeated_inputs_after_a_restart_change_nothing():
+    c = core()
+    c.step("swarm/detect/markers", markers(0))
+    first = c.step("swarm/protocol/schedule", schedule(0, 2, [{"robot": 1, "first_frame": 0, "frames_per_bit": 1,
+                                                               "bits": [1]}]))
+    assert len(first) == 2
+    assert c.step("swarm/detect/markers", markers(0)) == []
+    assert c.step("swarm/protocol/schedule", schedule(0, 2, [])) == []
+
+
+def test_the_board_replaces_the_spots_until_taken_away():
+    c = core()
+    board = {"cols": 8, "rows": 6, "square_px": 128.0, "marker_px": 96.0, "dictionary": "DICT_4X4_50", "first_id": 26}
+    c.step("swarm/app/board", {"stamp_ns": 0, "board": board})
+    c.step("swarm/detect/markers", markers(0))
+    out = c.step("swarm/protocol/schedule", schedule(0, 2, [{"robot": 1, "first_frame": 0, "frames_per_bit": 1,
+                                                             "bits": [1, 1]}]))
+    f = out[0][1]
+    assert f["board"] == board and f["spots"] == []
+    from swarmlight.calibration import BoardSpec, make_board_image
+    spec = BoardSpec("charuco", 8, 6, 128.0, 96.0, "DICT_4X4_50", 26)
+    assert np.array_equal(render(f), make_board_image(spec, (1024, 768)))   # exactly the board, filling the frame
+    c.step("swarm/app/board", {"stamp_ns": 0, "board": None})
+    c.step("swarm/detect/markers", markers(33_333_334))
+    out = c.step("swarm/protocol/schedule", schedule(33_333_334, 4, [{"robot": 1, "first_frame": 2,
+                                                                     "frames_per_bit": 1, "bits": [1]}]))
+    assert out[0][1]["board"] is None and out[0][1]["spots"][0]["level"] == 1
+
+
+def test_realtime_ticks_show_the_latest_spots():
+    c = core(lockstep=False)
+    c.step("swarm/detect/markers", markers(0, robots=(1, 2)))
+    c.step("swarm/protocol/schedule", schedule(0, 0, [{"robot": 2, "first_frame": 100, "frames_per_bit": 2,
+                                                        "bits": [1, 0]}]))
+    levels = [[(s["robot"], s["level"]) for s in c.tick(k)[0][1]["spots"]] for k in (99, 100, 101, 102, 103, 104)]
+    assert levels == [[], [(2, 1)], [(2, 1)], [(2, 0)], [(2, 0)], []]
+    assert np.isclose(c.frame(105)["stamp_ns"] * 60 / 1e9, 105, atol=1e-6)
