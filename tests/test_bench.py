@@ -29,10 +29,13 @@ def test_bench_smoke_json_shape(tmp_path):
             assert set(row[who][col]) >= {"mean", "std"}
     assert set(r["pipeline_8_640x480"]) >= {"ours_ms", "paper_ms", "ratio"}
     assert r["pipeline_8_640x480"]["ratio"] > 0
-    assert set(r["max_robots_full_rate"]) >= {"ours", "paper"}
+    assert set(r["max_robots_full_rate"]) >= {"ours", "paper", "definition", "ours_2_workers"}
+    dw = r["detect_workers"]["rows"]
+    assert [x["workers"] for x in dw] == [1, 2] and all(x["answered_twice"] == 0 and x["frames_per_s"] > 0 for x in dw)
     [s] = r["scaling"]
     assert s["markers"] == 8 and s["ours"]["found"] == 1.0 and s["paper"]["found"] == 1.0
-    assert {"decode", "detect", "pose", "colour", "spot_transform", "render"} <= set(s["ours"])
+    assert {"decode", "detect", "pose", "colour", "spot_transform", "render", "detection_frame_cpu_ms",
+            "projector_stage_ms"} <= set(s["ours"])
     lat = r["bus"]["frame_latency"]
     assert {x["encoding"] for x in lat} == {"bgr8", "jpeg"} and all(x["p50_ms"] is not None for x in lat)
     rec = r["bus"]["recorder"]

@@ -1,14 +1,21 @@
 """`swarmlight service detect`: camera frames -> detections. The heaviest stage: frames it cannot keep up
-with are skipped, newest first, and counted (never in lockstep, where every frame is needed)."""
+with are skipped, newest first, and counted (never in lockstep, where every frame is needed).
+
+`--worker K/N`: one of N workers sharing the frames, taking those with frame_index % N == K (its tracking is
+deterministic for that ordered subsequence); every worker publishes on swarm/detect/markers, where downstream
+joins detections by their stamp. The frames of the other workers are dropped as they arrive, before the
+service's inbox, so a worker that falls behind skips only its own frames (newest kept)."""
+from swarmlight.bus import Inbox
 from swarmlight.calibration import embed_camera_calibration
 from swarmlight.service import main, publish_config, run_core
 
-from .core import DetectCore
+from .core import DetectCore, parse_worker
 
 
 def add_args(p) -> None:
     p.add_argument("--calib", help="camera calibration file (default: [camera] calibration in the config)")
     p.add_argument("--dict", dest="dictionary", help="ArUco dictionary, e.g. DICT_4X4_50")
+    p.add_argument("--worker", metavar="K/N", help="worker K of N sharing the frames (frame_index %% N == K)")
 
 
 def core_config(cfg: dict, args=None) -> dict:
@@ -17,8 +24,31 @@ def core_config(cfg: dict, args=None) -> dict:
         cfg["camera"] = dict(cfg.get("camera", {}), calibration=args.calib, intrinsics=None)
     if args is not None and args.dictionary:
         cfg["detect"] = dict(cfg.get("detect", {}), dictionary=args.dictionary)
+    if args is not None and getattr(args, "worker", None):
+        k, n = parse_worker(args.worker)
+        cfg["detect"] = dict(cfg.get("detect", {}), worker=k, workers=n)
     full = embed_camera_calibration(cfg)
     return {k: full.get(k, {}) for k in ("camera", "detect", "robot_types")}
+
+
+class WorkerBus:
+    """The bus as run_core sees it, but its inbox takes only this worker's frames (core.takes)."""
+
+    def __init__(self, bus, core: DetectCore):
+        self._bus, self._core = bus, core
+
+    def inbox(self, keyexprs, latest_only=()):
+        box = Inbox(latest_only)
+
+        def push(topic: str, msg: dict) -> None:
+            if self._core.takes(msg):
+                box.push(topic, msg)
+        for k in keyexprs:
+            self._bus.subscribe(k, push)
+        return box
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
 
 
 def run(args, cfg, bus, stop) -> int:
@@ -26,7 +56,7 @@ def run(args, cfg, bus, stop) -> int:
     core = DetectCore(conf)
     publish_config(bus, "detect", conf)
     latest = () if bus.config.lossless else ("swarm/capture/frame",)
-    run_core(bus, core, stop, latest_only=latest)
+    run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest)
     return 0
 
 

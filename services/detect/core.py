@@ -3,13 +3,15 @@
 Per tag: id, corners, centre and heading in the image; the pose on the arena plane (solvePnP from the camera
 intrinsics and the tag side); the panel spot (centre + outline, camera px) at the robot type's panel offset in
 the tag's own frame, mapped through the tag's corner homography; the LED colour sampled at the LED offset, as
-raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify).
+raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify, batched: leds.py).
+Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last
 corners (services/detect/tracking.py) and searches the whole frame only every `full_search_every` frames, on
 the first frame, when no tag is left to track, and when a frame is not later than the last one (a replay
 restarting, a video looping). The detections are then a function of the config and the ordered sequence of
-frames; with tracking = false, and always in `detect_image`, of the frame alone. The stage times (detect, pose, colour, ms)
+frames (with several workers, [detect] worker = K of workers = N, of the frames this worker takes:
+frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence); with tracking = false, and always in `detect_image`, of the frame alone. The stage times (detect, pose, colour, ms)
 are measured but kept out of the message: they are in `last_times_ms` for the shell's telemetry.
 
 Config: the full config dict (config/swarmlight.toml). It reads [detect], [camera] (`dictionary`, and
@@ -18,7 +20,6 @@ swarmlight.calibration.embed_camera_calibration so the core reads no file) and [
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ from services.capture.core import decode_frame
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name
 
 from . import geometry as geo
+from . import leds
 from . import tracking
 
 INPUT = "swarm/capture/frame"
@@ -44,15 +46,6 @@ DEFAULT_ROBOT = {"tag_size_m": 0.04, "panel_offset": [0.0, -1.6], "panel_radius"
 
 class DetectConfigError(ValueError):
     pass
-
-
-def colour_classifier():
-    """swarmlight.colours.classify(rgb) -> (name, confidence); one answering (None, 0.0) while it is missing."""
-    try:
-        from swarmlight.colours import classify
-    except ImportError:
-        return lambda rgb: (None, 0.0)
-    return classify
 
 
 @dataclass(frozen=True)
@@ -120,7 +113,6 @@ class DetectCore:
             raise DetectConfigError("detect.arena_rvec and detect.arena_tvec: give both, 3 numbers each, or neither")
         self.extrinsics = (rv, tv) if rv else None
         self._pose_solvers: dict[tuple[int, int], geo.PoseSolver] = {}
-        self.classify = colour_classifier()
         self.last_times_ms: dict[str, float] = {}   # wall clock a stage, of the last frame
         self.last_cpu_ms: dict[str, float] = {}     # this thread's CPU time a stage, of the last frame
         self.tracking = bool(det.get("tracking", False))
@@ -132,6 +124,8 @@ class DetectCore:
         self._last_stamp: int | None = None
         self._since_full = 0
         self.last_counters: dict[str, int] = {}
+        # several workers sharing the frames: this one takes the frames with frame_index % workers == worker
+        self.worker, self.workers = parse_worker(det.get("worker", 0), det.get("workers", 1))
 
     # ------------------------------------------------------------------------------------------ pieces
     def geometry_of(self, tag_id: int) -> RobotGeometry:
@@ -205,55 +199,55 @@ class DetectCore:
         else:
             ids, corners = self.find_tags(gray)
         t1, c1 = time.perf_counter(), time.thread_time()
-        geos = [self.geometry_of(int(i)) for i in ids]
-        solver = self.pose_solver((image.shape[1], image.shape[0]))
-        poses = solver.poses(corners, np.array([g.tag_size_m for g in geos])) if solver else [None] * len(ids)
-        hs = geo.tag_homographies(corners)
         n = len(ids)
+        types = [self.tag_types.get(int(i), self.default_type) for i in ids]
+        names = sorted(set(types))
+        kind = np.array([names.index(t) for t in types], int)            # robot type index of each tag
+        geos = [self.robot_types[t] for t in names]
+        solver = self.pose_solver((image.shape[1], image.shape[0]))
+        poses = (solver.pose_array(corners, np.array([g.tag_size_m for g in geos])[kind]) if solver and n
+                 else None)
+        hs = geo.tag_homographies(corners)
         centres = geo.map_points(hs, np.zeros((1, 2)))[:, 0] if n else np.zeros((0, 2))
         headings = geo.image_heading(hs) if n else np.zeros(0)
-        # spot outline and LED centre, batched over the tags of each robot type
-        spots = [None] * n
+        # spot centre + outline and LED centre, batched over the tags of each robot type
+        spots = np.zeros((n, self.spot_points + 1, 2))
         led_c = np.zeros((n, 2))
-        for g in set(geos):
-            sel = [k for k in range(n) if geos[k] == g]
+        for j, g in enumerate(geos):
+            sel = np.flatnonzero(kind == j)
             pts = np.vstack([[g.panel_offset], geo.circle(g.panel_offset, g.panel_radius, self.spot_points),
                              [g.led_offset]])
             mapped = geo.map_points(hs[sel], pts)
-            for j, k in enumerate(sel):
-                spots[k] = mapped[j, :-1]
-                led_c[k] = mapped[j, -1]
+            spots[sel] = mapped[:, :-1]
+            led_c[sel] = mapped[:, -1]
         t2, c2 = time.perf_counter(), time.thread_time()
         sides = geo.side_px(corners) if n else np.zeros(0)
-        radii = np.array([g.led_radius for g in geos]) * sides if n else np.zeros(0)
+        radii = np.array([g.led_radius for g in geos])[kind] * sides if n else np.zeros(0)
         rgbs = geo.sample_discs_rgb(image, led_c, radii)
-        leds: list[dict | None] = []
-        for k in range(n):
-            if not np.isfinite(rgbs[k, 0]):
-                leds.append(None)
-                continue
-            rgb = [float(v) for v in rgbs[k]]
-            colour, conf = self.classify(rgb)
-            leds.append({"rgb": [round(v, 2) for v in rgb], "colour": colour, "confidence": round(float(conf), 4)})
+        seen = np.isfinite(rgbs[:, 0])
+        colour_names, confs = leds.classify_many(rgbs[seen])
         t3, c3 = time.perf_counter(), time.thread_time()
-        # plain, rounded lists (the message); the rounding is what makes repeated runs compare equal
+        # plain, rounded lists (the message), each array rounded at once; the rounding is what makes repeated
+        # runs compare equal
         corners_l = _round(corners, 3)
         centres_l = _round(centres, 3)
-        led_l = _round(led_c, 3)
-        spots_l = [_round(sp, 3) for sp in spots]
+        spots_l = _round(spots, 3)
         headings_l = _round(headings, 6)
-        markers = []
-        for k in range(n):
-            pose = poses[k]
-            if pose is not None:
-                pose = {"x_m": round(pose["x_m"], 6), "y_m": round(pose["y_m"], 6),
-                        "heading_rad": round(pose["heading_rad"], 6)}
-            led = leds[k]
-            if led is not None:
-                led["centre"] = led_l[k]
-            markers.append({"id": int(ids[k]), "corners": corners_l[k], "centre": centres_l[k],
-                            "heading_rad": headings_l[k], "pose": pose,
-                            "spot": {"centre": spots_l[k][0], "outline": spots_l[k][1:]}, "led": led})
+        ids_l = ids.tolist()
+        if poses is None:
+            poses_l = [None] * n
+        else:
+            ok = np.isfinite(poses).all(axis=1).tolist()
+            poses_l = [{"x_m": p[0], "y_m": p[1], "heading_rad": p[2]} if good else None
+                       for p, good in zip(_round(poses, 6), ok)]
+        leds_l: list[dict | None] = [None] * n
+        for k, rgb, centre, colour, conf in zip(np.flatnonzero(seen).tolist(), _round(rgbs[seen], 2),
+                                                _round(led_c[seen], 3), colour_names, confs.tolist()):
+            leds_l[k] = {"rgb": rgb, "colour": colour, "confidence": conf, "centre": centre}
+        markers = [{"id": i, "corners": c, "centre": ce, "heading_rad": hd, "pose": po,
+                    "spot": {"centre": sp[0], "outline": sp[1:]}, "led": le}
+                   for i, c, ce, hd, po, sp, le in zip(ids_l, corners_l, centres_l, headings_l, poses_l, spots_l,
+                                                       leds_l)]
         t4, c4 = time.perf_counter(), time.thread_time()
         self.last_times_ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "colour": (t3 - t2) * 1e3,
                               "message": (t4 - t3) * 1e3}
@@ -267,12 +261,30 @@ class DetectCore:
                 "frame_index": int(frame_index), "width": int(image.shape[1]), "height": int(image.shape[0]),
                 "dictionary": self.dictionary, "markers": self.detect_image(image, stamp_ns)}
 
+    def takes(self, msg: dict) -> bool:
+        """This worker's frame: frame_index % workers == worker (every frame with one worker)."""
+        return self.workers == 1 or int(msg.get("frame_index", 0)) % self.workers == self.worker
+
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
-        if topic not in FRAME_TOPICS:
+        if topic not in FRAME_TOPICS or not self.takes(msg):
             return []
         image = decode_frame(msg)
         seq = msg.get("seq", msg.get("frame_index", 0))
         return [(OUTPUT, self.detections(image, msg["stamp_ns"], seq, msg.get("frame_index", 0)))]
+
+
+def parse_worker(worker, workers=1) -> tuple[int, int]:
+    """(K, N) from K and N, or from one "K/N" string (`swarmlight service detect --worker K/N`): 0 <= K < N."""
+    try:
+        if isinstance(worker, str) and "/" in worker:
+            k, n = (int(v) for v in worker.split("/"))
+        else:
+            k, n = int(worker), int(workers)
+    except (TypeError, ValueError):
+        raise DetectConfigError(f"detect worker {worker!r}: expected K/N, e.g. 0/2 (worker K of N)") from None
+    if n < 1 or not 0 <= k < n:
+        raise DetectConfigError(f"detect worker {k}/{n}: expected 0 <= K < N")
+    return k, n
 
 
 def _round(a, digits: int):

@@ -48,9 +48,11 @@ def tag_homographies(corners: np.ndarray) -> np.ndarray:
 
 def map_points(hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N,3,3) homographies, (P,2) points in the tag frame -> (N,P,2) image points."""
+    # a stack of small products, not one large one: a large product goes to BLAS, which starts a thread
+    # spinning on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
     p = np.column_stack([pts, np.ones(len(pts))])          # (P,3)
-    q = np.einsum("nij,pj->npi", hs, p)
-    return q[..., :2] / q[..., 2:3]
+    q = np.matmul(np.asarray(hs, np.float64), p.T)         # (N,3,P)
+    return np.stack([q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]], axis=-1)
 
 
 def circle(centre, radius: float, n: int) -> np.ndarray:
@@ -82,13 +84,93 @@ def scaled_intrinsics(k: np.ndarray, calib_size, frame_size) -> np.ndarray:
     return out
 
 
+def ippe_square(und: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """solvePnP's IPPE_SQUARE (Collins & Bartoli 2014) for all tags at once, in numpy.
+
+    und (N,4,2): each tag's corners in normalised image coordinates (undistorted, identity camera), in ArUco's
+    order; sizes (N,): tag sides in m; the object square is OpenCV's (corner 0 at (-s/2, s/2), y up the tag).
+    Returns (R (N,2,3,3), t (N,2,3), err (N,2)): both of IPPE's solutions per tag, the one with the lower
+    reprojection error (sum of squares, normalised coordinates) first, as cv2.solvePnPGeneric orders them.
+    A degenerate tag gives NaN."""
+    und = np.asarray(und, np.float64)
+    n = len(und)
+    s = np.asarray(sizes, np.float64).reshape(n)
+    # homography from the object plane (m) to the image: ours from the tag frame, x kept, y flipped, / side
+    scale = np.zeros((n, 3, 3))
+    scale[:, 0, 0], scale[:, 1, 1], scale[:, 2, 2] = 1.0 / s, -1.0 / s, 1.0
+    hs = tag_homographies(und) @ scale
+    hs = hs / hs[:, 2:3, 2:3]
+    p, q = hs[:, 0, 2], hs[:, 1, 2]                                       # the tag centre's image
+    jac = hs[:, :2, :2] - np.stack([p, q], 1)[:, :, None] * hs[:, 2:3, :2]  # d image / d plane, at the centre
+    # Rv: a rotation taking the centre's ray to the optical axis (OpenCV's rotateVec2ZAxis)
+    v = np.stack([p, q, np.ones(n)], 1)
+    w2 = np.linalg.norm(v, axis=1)
+    ax, ay, az = (v / w2[:, None]).T
+    d = 1.0 / (1.0 + az)
+    rv = np.empty((n, 3, 3))
+    rv[:, 0] = np.stack([1.0 - ax * ax * d, -ax * ay * d, -ax], 1)
+    rv[:, 1] = np.stack([-ax * ay * d, 1.0 - ay * ay * d, -ay], 1)
+    rv[:, 2] = np.stack([ax, ay, az], 1)
+    # in the rotated camera the centre is on the axis: there d image / d plane = R'[:2, :2] / depth
+    a = (rv[:, :2, :2] / w2[:, None, None]) @ jac
+    ata = np.transpose(a, (0, 2, 1)) @ a
+    tr, det_part = ata[:, 0, 0] + ata[:, 1, 1], (ata[:, 0, 0] - ata[:, 1, 1]) ** 2 + 4.0 * ata[:, 0, 1] ** 2
+    gamma = np.sqrt(0.5 * (tr + np.sqrt(det_part)))                      # the largest singular value = 1/depth
+    rt = a / gamma[:, None, None]
+    b0 = np.sqrt(np.maximum(0.0, 1.0 - rt[:, 0, 0] ** 2 - rt[:, 1, 0] ** 2))
+    b1 = np.sqrt(np.maximum(0.0, 1.0 - rt[:, 0, 1] ** 2 - rt[:, 1, 1] ** 2))
+    b1 = np.where(-(rt[:, 0, 0] * rt[:, 0, 1] + rt[:, 1, 0] * rt[:, 1, 1]) < 0, -b1, b1)
+    rs = np.empty((n, 2, 3, 3))
+    for k, sign in enumerate((1.0, -1.0)):
+        c1 = np.stack([rt[:, 0, 0], rt[:, 1, 0], sign * b0], 1)
+        c2 = np.stack([rt[:, 0, 1], rt[:, 1, 1], sign * b1], 1)
+        r_rot = np.stack([c1, c2, np.cross(c1, c2)], 2)                   # columns
+        rs[:, k] = np.transpose(rv, (0, 2, 1)) @ r_rot
+    # translation of each: linear least squares over the four corners
+    h = s / 2.0
+    obj = np.stack([np.stack([-h, h, 0 * h], 1), np.stack([h, h, 0 * h], 1), np.stack([h, -h, 0 * h], 1),
+                    np.stack([-h, -h, 0 * h], 1)], 1)                     # (N,4,3)
+    u, vv = und[..., 0], und[..., 1]                                      # (N,4)
+    m = np.zeros((n, 8, 3))
+    m[:, 0::2, 0] = 1.0
+    m[:, 0::2, 2] = -u
+    m[:, 1::2, 1] = 1.0
+    m[:, 1::2, 2] = -vv
+    ts = np.empty((n, 2, 3))
+    errs = np.empty((n, 2))
+    mt = np.transpose(m, (0, 2, 1))
+    for k in range(2):
+        qp = obj @ np.transpose(rs[:, k], (0, 2, 1))                      # (N,4,3) = R P
+        rhs = np.empty((n, 8))
+        rhs[:, 0::2] = u * qp[..., 2] - qp[..., 0]
+        rhs[:, 1::2] = vv * qp[..., 2] - qp[..., 1]
+        with np.errstate(all="ignore"):
+            try:
+                ts[:, k] = np.linalg.solve(mt @ m, (mt @ rhs[..., None]))[..., 0]
+            except np.linalg.LinAlgError:
+                ts[:, k] = np.nan
+            x = qp + ts[:, k, None, :]
+            proj = x[..., :2] / x[..., 2:3]
+            errs[:, k] = ((proj - und) ** 2).sum(axis=(1, 2))
+    swap = errs[:, 1] < errs[:, 0]
+    rs[swap] = rs[swap][:, ::-1]
+    ts[swap] = ts[swap][:, ::-1]
+    errs[swap] = errs[swap][:, ::-1]
+    return rs, ts, errs
+
+
 class PoseSolver:
-    """Tag pose by solvePnP (IPPE_SQUARE) from the camera intrinsics and tag side; reported on the arena plane.
+    """Tag pose by IPPE_SQUARE (what solvePnP does for a square tag) from the camera intrinsics and tag side,
+    all tags of a frame at once (`ippe_square`); reported on the arena plane.
 
     extrinsics (rvec, tvec): the arena frame's pose in camera coordinates (X_cam = R X_arena + t); without
     them the pose is the tag centre's camera-frame x, y (metres) and heading in the camera's x-y plane.
     Of IPPE's two solutions the one whose tag normal is closest to the arena normal is kept (else the one
-    with the lower reprojection error)."""
+    with the lower reprojection error). `pnp_array` is the same by cv2.solvePnPGeneric per tag: the reference
+    the tests hold the batch to, and what frames of fewer than BATCH_MIN tags use (numpy's fixed cost, ~0.3 ms a
+    frame, is more than a few solvePnP calls: measured 16 tags 0.32 ms either way, 32 tags 0.35 against 0.63)."""
+
+    BATCH_MIN = 16
 
     def __init__(self, camera_matrix, dist_coeffs, extrinsics=None):
         self.k = np.asarray(camera_matrix, np.float64)
@@ -101,16 +183,47 @@ class PoseSolver:
             self.normal = n if np.dot(n, -t) > 0 else -n        # arena normal pointing at the camera
             self.r_arena, self.t_arena = r, t
 
+    def undistort(self, corners: np.ndarray) -> np.ndarray:
+        """(N,4,2) pixel corners -> (N,4,2) normalised image coordinates (identity camera, no distortion)."""
+        und = cv2.undistortPoints(np.asarray(corners, np.float64).reshape(-1, 1, 2), self.k, self.dist)
+        return und.reshape(-1, 4, 2)
+
+    def pose_array(self, corners: np.ndarray, tag_sizes: np.ndarray) -> np.ndarray:
+        """(N,4,2) corners, (N,) tag sides in m -> (N,3) [x_m, y_m, heading_rad], a row of NaN where none."""
+        n = len(corners)
+        if n == 0:
+            return np.zeros((0, 3))
+        if n < self.BATCH_MIN:       # the same poses; below this many tags the per-tag calls cost less
+            return self.pnp_array(corners, tag_sizes)
+        rs, ts, _ = ippe_square(self.undistort(corners), tag_sizes)
+        best = np.zeros(n, int)
+        if self.normal is not None:
+            best = np.argmax(rs[:, :, :, 2] @ self.normal, axis=1)       # tag normal closest to the arena's
+        rows = np.arange(n)
+        r, t = rs[rows, best], ts[rows, best]
+        fwd = r[:, :, 1]                 # OpenCV's tag y axis (corner 3 -> corner 0) = the robot's heading
+        if self.r_arena is not None:
+            t = (t - self.t_arena) @ self.r_arena                        # R^T (X - t), row-wise
+            fwd = fwd @ self.r_arena
+        out = np.column_stack([t[:, 0], t[:, 1], np.arctan2(fwd[:, 1], fwd[:, 0])])
+        out[~np.isfinite(out).all(axis=1)] = np.nan
+        return out
+
     def poses(self, corners: np.ndarray, tag_sizes: np.ndarray) -> list[dict | None]:
-        """(N,4,2) corners, (N,) tag sides in m -> one {x_m, y_m, heading_rad} (or None) per tag."""
-        out: list[dict | None] = []
+        """One {x_m, y_m, heading_rad} (or None) per tag."""
+        return [None if not np.isfinite(p[0]) else {"x_m": float(p[0]), "y_m": float(p[1]),
+                                                   "heading_rad": float(p[2])}
+                for p in self.pose_array(corners, tag_sizes)]
+
+    def pnp_array(self, corners: np.ndarray, tag_sizes: np.ndarray) -> np.ndarray:
+        """pose_array by solvePnP (IPPE_SQUARE) per tag: of IPPE's two solutions the one whose tag normal is
+        closest to the arena normal (else the one with the lower reprojection error)."""
+        out = np.full((len(corners), 3), np.nan)
         if len(corners) == 0:
             return out
-        # undistort all corners at once, then solve each tag with an identity camera
-        und = cv2.undistortPoints(np.asarray(corners, np.float64).reshape(-1, 1, 2), self.k, self.dist)
-        und = und.reshape(-1, 4, 2)
+        und = self.undistort(corners)
         eye, nodist = np.eye(3), np.zeros(5)
-        for quad, s in zip(und, tag_sizes):
+        for k, (quad, s) in enumerate(zip(und, tag_sizes)):
             h = s / 2.0
             obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
             try:
@@ -119,7 +232,6 @@ class PoseSolver:
             except cv2.error:
                 n = 0
             if not n:
-                out.append(None)
                 continue
             best = 0
             if self.normal is not None and n > 1:
@@ -131,7 +243,7 @@ class PoseSolver:
             if self.r_arena is not None:
                 t = self.r_arena.T @ (t - self.t_arena)
                 fwd = self.r_arena.T @ fwd
-            out.append({"x_m": float(t[0]), "y_m": float(t[1]), "heading_rad": float(math.atan2(fwd[1], fwd[0]))})
+            out[k] = (t[0], t[1], math.atan2(fwd[1], fwd[0]))
         return out
 
 

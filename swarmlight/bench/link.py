@@ -3,6 +3,8 @@ in for camera, projector and robots): per-robot raw and data bit rate, full-mess
 aggregate data rate for 1..256 robots (swarmlight/summary.py), and the swarm size at which the swarm beats a
 9600 bps serial link (the paper's estimate: 160 robots at 40 bps each, theory).
 
+Saturated: mission.follow_motion = false (a command to every robot every exchange_s, whatever it does), so the
+figure is the link's own rate, not the mission's pace; the command line can set mission.follow_motion itself.
 Limits: the figures are what the whole closed loop (arena model, detection, protocol, mission) delivers in
 simulated time; the wall time a simulated second costs is reported beside them.
 """
@@ -22,7 +24,9 @@ THEORY_BPS = 40.0          # 8 data bits of a 12-slot packet at 60 Hz
 
 
 def camera_for(robots: int) -> tuple[int, int]:
-    return (640, 480) if robots <= 16 else (1280, 720) if robots <= 64 else (1920, 1080)
+    """The simulated camera for a swarm: 640x480 up to 16 robots, else 1920x1080 (at 1280x720 the arena's 64
+    robots' tags are ~19 px and the camera reads 16 of them; at 1920x1080 about 41)."""
+    return (640, 480) if robots <= 16 else (1920, 1080)
 
 
 def dictionary_for(robots: int) -> str:
@@ -44,6 +48,10 @@ def session(cfg_sets: list[str], robots: int, seconds: float, keep: bool = False
 
 
 def run(cfg_sets: list[str], sizes=(1, 8, 64, 256), seconds=None) -> dict:
+    """The link saturated: the mission sends every robot a command every exchange_s whatever it does
+    (mission.follow_motion = false) unless the command line sets mission.follow_motion itself."""
+    if not any(s.startswith("mission.follow_motion") for s in cfg_sets):
+        cfg_sets = ["mission.follow_motion=false", *cfg_sets]
     rows = []
     for n in sizes:
         secs = (seconds or {1: 10.0, 8: 10.0, 64: 6.0, 256: 3.0}).get(n, 3.0) if isinstance(seconds or {}, dict) \
@@ -61,7 +69,7 @@ def run(cfg_sets: list[str], sizes=(1, 8, 64, 256), seconds=None) -> dict:
                      "commands_wrong": t["commands_wrong"], "wall_s": round(wall, 2),
                      "wall_per_sim_s": round(wall / secs, 2)})
     best = max((r["data_bps_per_robot"] for r in rows if r["robots"] >= 8), default=0.0)
-    return {"rows": rows, "serial_bps": SERIAL_BPS,
+    return {"rows": rows, "serial_bps": SERIAL_BPS, "saturated": "mission.follow_motion=false" in cfg_sets,
             "beats_serial_at_theory": math.ceil(SERIAL_BPS / THEORY_BPS),
             "beats_serial_at_measured": math.ceil(SERIAL_BPS / best) if best else None,
             "paper_estimate": 160}

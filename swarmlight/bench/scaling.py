@@ -2,10 +2,15 @@
 pipeline's, against the two physical deadlines (the camera's 33.3 ms frame period for detection, the
 projector's 16.7 ms refresh for the bit schedule and the image), and how each stage grows with tags and pixels.
 
-A pipeline serves a swarm of N at the full refresh rate (max_robots_full_rate) when, at some resolution of the
-sweep, it finds at least 95% of the tags and its CPU per projector frame (ours: every stage, detection
-amortised over the camera's frames; the paper's: its loop, one bit) fits in one refresh on one core; ours
-must also finish each camera frame's detection within the camera's frame period.
+Serving a swarm of N at the full refresh rate (max_robots_full_rate), as the architecture runs it: every stage is
+its own process and must meet its own deadline, at some resolution of the sweep where at least 95% of the tags
+are found. Ours: detection (decode, detect, pose, colour, message: the detect service) within the camera's
+frame period per camera frame, CPU, with the workers it is given (W workers: W x 33.3 ms a frame each, W cores
+assumed free; `detect_workers` measures what W = 2 really sustains over zenoh), and the projector stage (the
+bit schedule taken and the projector image drawn, plus the spots taken from each camera frame's detections,
+amortised over the refreshes between camera frames: the project service) within one refresh. The paper's
+pipeline is one loop whose every iteration is a bit: the loop within one refresh. `ours_one_core` is the
+stricter older figure: all our stages on one core, CPU per projector frame within a refresh.
 """
 from __future__ import annotations
 
@@ -18,10 +23,29 @@ from .common import (CAMERA_PERIOD_MS, REFRESH_MS, OurPipeline, frames_per_camer
                      run_ours, scene, stats)
 from .paper_pipeline import PaperPipeline, run_paper
 
-FULL = {"markers": (8, 64, 256, 1024), "sizes": ((640, 480), (1280, 720), (1920, 1080))}
+FULL = {"markers": (8, 16, 32, 64, 128, 256, 1024), "sizes": ((640, 480), (1280, 720), (1920, 1080))}
 CAMERA_STAGES = ("decode", "detect", "pose", "colour", "message", "spot_transform")
+DETECT_STAGES = ("decode", "detect", "pose", "colour", "message")      # the detect service, per camera frame
 PROJECTOR_STAGES = ("schedule", "render")
 FOUND_MIN = 0.95
+DEFINITION = ("every stage in its own process meets its own deadline, at a resolution where >= 95% of the tags "
+              "are found: ours: detection (decode + detect + pose + colour + message, CPU a camera frame) <= "
+              "workers x 33.3 ms, and the projector stage (bit schedule + projector image a refresh, + the spots "
+              "of a camera frame amortised over its refreshes) <= 16.7 ms; paper: its loop (one bit) <= 16.7 ms")
+
+
+def ours_full_rate(row: dict, workers: int = 1) -> bool:
+    o = row["ours"]
+    return bool(o["found"] >= FOUND_MIN and o["detection_frame_cpu_ms"] <= workers * CAMERA_PERIOD_MS
+                and o["projector_stage_ms"] <= REFRESH_MS)
+
+
+def load(row: dict, who: str, workers: int = 1) -> float:
+    """The busiest stage's CPU over its deadline (<= 1: it keeps up)."""
+    if who == "paper":
+        return row["paper"]["bit_cpu_ms"] / REFRESH_MS
+    o = row["ours"]
+    return max(o["detection_frame_cpu_ms"] / (workers * CAMERA_PERIOD_MS), o["projector_stage_ms"] / REFRESH_MS)
 
 
 def measure(cfg: dict, n: int, size: tuple[int, int], camera_frames: int, paper_bits: int) -> dict:
@@ -48,9 +72,15 @@ def measure(cfg: dict, n: int, size: tuple[int, int], camera_frames: int, paper_
            "paper": {"decode": m(p, "decode"), "detect": m(p, "detect"), "pose": m(p, "pose"),
                      "homography": m(p, "homography"), "bit_cpu_ms": m(p, "bit_cpu"), "bit": stats(p["bit_cpu"]),
                      "bit_wall_ms": m(p, "bit_wall"), "found": round(found_p, 4)}}
-    row["ours"]["keeps_up_camera"] = cam <= CAMERA_PERIOD_MS
-    row["ours"]["image_within_refresh"] = row["ours"]["projector_frame_cpu_ms"] <= REFRESH_MS
-    row["ours"]["full_rate"] = bool(found_o >= FOUND_MIN and ours_ms <= REFRESH_MS and cam <= CAMERA_PERIOD_MS)
+    det_cpu = statistics.fmean([sum(v) for v in zip(*(o[k] for k in DETECT_STAGES))])
+    row["ours"]["detection_frame_cpu_ms"] = round(det_cpu, 4)
+    row["ours"]["projector_stage_ms"] = round(row["ours"]["projector_frame_cpu_ms"]
+                                              + statistics.fmean(o["spot_transform"]) / per, 4)
+    row["ours"]["keeps_up_camera"] = det_cpu <= CAMERA_PERIOD_MS
+    row["ours"]["image_within_refresh"] = row["ours"]["projector_stage_ms"] <= REFRESH_MS
+    row["ours"]["full_rate"] = ours_full_rate(row, 1)
+    row["ours"]["full_rate_2_workers"] = ours_full_rate(row, 2)
+    row["ours"]["full_rate_one_core"] = bool(found_o >= FOUND_MIN and ours_ms <= REFRESH_MS and cam <= CAMERA_PERIOD_MS)
     row["paper"]["full_rate"] = bool(found_p >= FOUND_MIN and row["paper"]["bit_cpu_ms"] <= REFRESH_MS)
     row["ratio_per_frame"] = round(row["paper"]["bit_cpu_ms"] / ours_ms, 2) if ours_ms else None
     return row
@@ -66,26 +96,43 @@ def run(cfg: dict, markers=FULL["markers"], sizes=FULL["sizes"], camera_frames: 
     return rows
 
 
-def max_full_rate(rows: list[dict], who: str) -> int:
-    return max([r["markers"] for r in rows if r[who]["full_rate"]], default=0)
+def max_full_rate(rows: list[dict], who: str, key: str = "full_rate") -> int:
+    return max([r["markers"] for r in rows if r[who][key]], default=0)
 
 
-def interpolated_max(rows: list[dict], who: str) -> float | None:
-    """Where the CPU per projector frame crosses one refresh, log-log between the sweep's counts (at each
-    resolution where the tags are found), the best over resolutions: a finer figure than the sweep's own."""
-    key = "per_projector_frame_ms" if who == "ours" else "bit_cpu_ms"
+def interpolated_max(rows: list[dict], who: str, workers: int = 1, found_min: float = FOUND_MIN) -> float | None:
+    """Where the busiest stage's load (CPU over its deadline, `load`) crosses 1, log-log between the sweep's
+    counts (at each resolution where the tags are found), the best over resolutions: finer than the sweep.
+    found_min = 0: CPU alone, whether or not the detector finds the tags at that count."""
     best = None
     for size in {tuple(r["size"]) for r in rows}:
-        pts = sorted((r["markers"], r[who][key]) for r in rows
-                     if tuple(r["size"]) == size and r[who]["found"] >= FOUND_MIN)
+        pts = sorted((r["markers"], load(r, who, workers)) for r in rows
+                     if tuple(r["size"]) == size and r[who]["found"] >= found_min)
         for (n0, c0), (n1, c1) in zip(pts, pts[1:]):
-            if c0 <= REFRESH_MS < c1:
-                f = (math.log(REFRESH_MS) - math.log(c0)) / (math.log(c1) - math.log(c0))
+            if c0 <= 1.0 < c1:
+                f = -math.log(c0) / (math.log(c1) - math.log(c0))
                 est = math.exp(math.log(n0) + f * (math.log(n1) - math.log(n0)))
                 best = max(best or 0, est)
-        if pts and pts[-1][1] <= REFRESH_MS:
+        if pts and pts[-1][1] <= 1.0:
             best = max(best or 0, pts[-1][0])
     return round(best, 1) if best else None
+
+
+def summary(rows: list[dict]) -> dict:
+    """max_robots_full_rate: the largest swarm each serves at the full refresh rate, from the same sweep."""
+    m = {"definition": DEFINITION, "ours": max_full_rate(rows, "ours"), "paper": max_full_rate(rows, "paper"),
+         "ours_2_workers": max_full_rate(rows, "ours", "full_rate_2_workers"),
+         "ours_one_core": max_full_rate(rows, "ours", "full_rate_one_core"),
+         "ours_interpolated": interpolated_max(rows, "ours"), "paper_interpolated": interpolated_max(rows, "paper"),
+         "ours_2_workers_interpolated": interpolated_max(rows, "ours", 2),
+         # the busiest stage's CPU over its deadline at the largest count found, each resolution (< 1: room)
+         "ours_load_at_largest_found": {f"{w}x{h}": round(load(r, "ours"), 3) for r in rows
+                                        for (w, h) in [tuple(r["size"])]
+                                        if r["markers"] == max([q["markers"] for q in rows if q["size"] == r["size"]
+                                                                and q["ours"]["found"] >= FOUND_MIN], default=-1)},
+         "sweep": sorted({r["markers"] for r in rows})}
+    m["ratio"] = round(m["ours"] / m["paper"], 2) if m["paper"] else None
+    return m
 
 
 def growth(rows: list[dict]) -> dict:
@@ -109,16 +156,19 @@ def growth(rows: list[dict]) -> dict:
 
 def print_table(rows: list[dict], grow: dict) -> None:
     print("\nScaling: CPU ms a frame per stage (ours: camera-frame stages per camera frame, schedule + render per "
-          "refresh; paper: per bit)")
+          "refresh; paper: per bit). det = the detect process a camera frame (deadline 33.3 ms a worker), proj = "
+          "the project process a refresh (16.7 ms), 1 core = all of ours on one core a refresh")
     print(f"{'tags':>5} {'size':>9} {'side':>5} {'found':>6} | {'decode':>6} {'detect':>7} {'pose':>6} {'colour':>6} "
-          f"{'msg':>6} {'spots':>6} {'sched':>6} {'render':>6} | {'cam/33':>7} {'ours/16.7':>9} | {'paper':>7} "
-          f"{'found':>5} | ratio  full rate (ours, paper)")
+          f"{'msg':>6} {'spots':>6} {'sched':>6} {'render':>6} | {'det/33':>7} {'proj/16.7':>9} {'1 core':>7} | "
+          f"{'paper':>7} {'found':>5} | ratio  full rate (ours 1 worker, 2 workers, paper)")
     for r in rows:
         o, p = r["ours"], r["paper"]
+        yn = lambda b: "yes" if b else "no"
         print(f"{r['markers']:5d} {r['size'][0]:4d}x{r['size'][1]:<4d} {r['side_px']:5.1f} {o['found']:6.2f} | "
               f"{o['decode']:6.2f} {o['detect']:7.2f} {o['pose']:6.2f} {o['colour']:6.2f} {o['message']:6.2f} "
-              f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | {o['camera_frame_cpu_ms']:7.2f} "
-              f"{o['per_projector_frame_ms']:9.2f} | {p['bit_cpu_ms']:7.2f} {p['found']:5.2f} | "
-              f"{r['ratio_per_frame']:5.1f}  {'yes' if o['full_rate'] else 'no':>3} {'yes' if p['full_rate'] else 'no':>3}")
+              f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | {o['detection_frame_cpu_ms']:7.2f} "
+              f"{o['projector_stage_ms']:9.2f} {o['per_projector_frame_ms']:7.2f} | {p['bit_cpu_ms']:7.2f} "
+              f"{p['found']:5.2f} | {r['ratio_per_frame']:5.1f}  {yn(o['full_rate']):>3} {yn(o['full_rate_2_workers']):>3} "
+              f"{yn(p['full_rate']):>3}")
     print("growth, cost ~ markers^a pixels^b: " + ", ".join(
         f"{k} a={v['markers_exp']} b={v['pixels_exp']}" for k, v in grow.items()))

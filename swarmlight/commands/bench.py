@@ -23,19 +23,24 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
     b = dict(cfg.get("bench") or {})
     if smoke:     # the least of every section (tests/test_bench.py): the JSON's shape, not its figures
         return {"table1": {"markers": [1], "messages": 1},
-                "scaling": {"camera_frames": 4, "paper_bits": 2, "only": [[8, 640, 480]]},
+                "scaling": {"camera_frames": 4, "paper_bits": 2, "only": [[8, 640, 480]],
+                            "workers": {"counts": [1, 2], "markers": 8, "size": [640, 480], "frames": 6}},
                 "bus": {"frames": 12, "sizes": [[640, 480]], "session_robots": 1, "session_s": 0.5},
                 "link": {"robots": [1], "seconds": 1.0}}
     if quick:
         return {"table1": {"markers": [1, 8], "messages": int(b.get("quick_messages", 4))},
                 "scaling": {"markers": [8, 64, 256], "sizes": [[640, 480], [1920, 1080]], "camera_frames": 30,
-                            "paper_bits": 4, "only": [[8, 640, 480], [64, 640, 480], [256, 1920, 1080]]},
+                            "paper_bits": 4, "only": [[8, 640, 480], [16, 640, 480], [64, 640, 480],
+                                                      [256, 1920, 1080]],
+                            "workers": {"counts": [1, 2], "markers": 256, "size": [1920, 1080], "frames": 20}},
                 "bus": {"frames": 40, "sizes": [[640, 480]], "session_robots": 8, "session_s": 2.0},
                 "link": {"robots": [1, 8], "seconds": 4.0}}
     return {"table1": {"markers": list(range(1, 9)), "messages": int(b.get("messages", 10))},
-            "scaling": {"markers": list(b.get("markers", [8, 64, 256, 1024])),
+            "scaling": {"markers": list(b.get("markers", [8, 16, 32, 64, 128, 256, 1024])),
                         "sizes": list(b.get("sizes", [[640, 480], [1280, 720], [1920, 1080]])),
-                        "camera_frames": int(b.get("camera_frames", 60)), "paper_bits": int(b.get("paper_bits", 12))},
+                        "camera_frames": int(b.get("camera_frames", 60)), "paper_bits": int(b.get("paper_bits", 12)),
+                        "workers": {"counts": list(b.get("workers", [1, 2])), "markers": 256, "size": [1920, 1080],
+                                    "frames": int(b.get("worker_frames", 90))}},
             "bus": {"frames": int(b.get("bus_frames", 200)), "sizes": [[640, 480], [1920, 1080]],
                     "session_robots": 64, "session_s": float(b.get("session_s", 4.0))},
             "link": {"robots": list(b.get("link_robots", [1, 8, 64, 256])), "seconds": None}}
@@ -44,7 +49,7 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
 def run(a) -> int:
     import cv2
     cv2.setNumThreads(1)
-    from ..bench import busbench, common, link, scaling, table1
+    from ..bench import busbench, common, link, scaling, table1, workers
     sets = list(a.set)
     # the detection pipeline is timed with tracking on unless the command line says otherwise
     pipe_sets = (["detect.tracking=true"] if not any(x.startswith("detect.tracking") for x in sets) else []) + sets
@@ -82,14 +87,16 @@ def run(a) -> int:
         scaling.print_table(rows, g)
         res["scaling"] = rows
         res["growth"] = g
-        res["max_robots_full_rate"] = {"ours": scaling.max_full_rate(rows, "ours"),
-                                       "paper": scaling.max_full_rate(rows, "paper"),
-                                       "ours_interpolated": scaling.interpolated_max(rows, "ours"),
-                                       "paper_interpolated": scaling.interpolated_max(rows, "paper"),
-                                       "sweep": sorted({r["markers"] for r in rows})}
-        m = res["max_robots_full_rate"]
-        print(f"largest swarm at the full refresh rate (sweep {m['sweep']}): ours {m['ours']}, paper {m['paper']}"
-              f" (crossing the refresh, interpolated: ours {m['ours_interpolated']}, paper {m['paper_interpolated']})")
+        res["max_robots_full_rate"] = m = scaling.summary(rows)
+        print(f"largest swarm at the full refresh rate (sweep {m['sweep']}; {m['definition']}): ours {m['ours']} "
+              f"(2 workers: {m['ours_2_workers']}; all on one core: {m['ours_one_core']}), paper {m['paper']}, "
+              f"ratio {m['ratio']} (interpolated where the busiest stage crosses its deadline: ours "
+              f"{m['ours_interpolated']}, 2 workers {m['ours_2_workers_interpolated']}, paper {m['paper_interpolated']})")
+        if sp.get("workers"):
+            wp = sp["workers"]
+            w = workers.run(wp["counts"], wp["markers"], tuple(wp["size"]), wp["frames"], sets=sets)
+            workers.print_table(w)
+            res["detect_workers"] = w
     if "bus" in sections:
         bp = p["bus"]
         lat = [busbench.frame_latency(tuple(s), enc, bp["frames"]) for s in bp["sizes"] for enc in ("bgr8", "jpeg")]
