@@ -52,14 +52,16 @@ def test_a_late_entry_is_dropped_whole_and_counted():
     assert all(m["spots"] == [] for _, m in out)
 
 
-def test_repeated_inputs_after_a_restart_change_nothing():
+def test_repeated_inputs_after_a_restart_answer_the_latest_again():
     c = core()
     c.step("swarm/detect/markers", markers(0))
     first = c.step("swarm/protocol/schedule", schedule(0, 2, [{"robot": 1, "first_frame": 0, "frames_per_bit": 1,
                                                                "bits": [1]}]))
     assert len(first) == 2
-    assert c.step("swarm/detect/markers", markers(0)) == []
-    assert c.step("swarm/protocol/schedule", schedule(0, 2, [])) == []
+    assert c.step("swarm/detect/markers", markers(0)) == first       # the same frames again: they may be lost
+    c.step("swarm/detect/markers", markers(33_333_334))
+    c.step("swarm/protocol/schedule", schedule(33_333_334, 4, []))
+    assert c.step("swarm/detect/markers", markers(0)) == []          # an older one: nothing
 
 
 def test_the_board_replaces_the_spots_until_taken_away():

@@ -37,6 +37,7 @@ class MissionCore:
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
         self.last_ns: int | None = None
+        self.last_out: list = []
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -60,7 +61,8 @@ class MissionCore:
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         now = msg["stamp_ns"]
         if self.last_ns is not None and now <= self.last_ns:
-            return []   # a camera frame sent again after a restart: answered already
+            # a camera frame sent again after a restart: answer the latest again (it may have been lost)
+            return list(self.last_out) if now == self.last_ns else []
         self.last_ns = now
         cmds = []
         ids = {mk["id"] for mk in msg.get("markers", [])}
@@ -75,4 +77,5 @@ class MissionCore:
                 cmds.append(cmd)
                 motion = ms * 1_000_000 + self.gap_ns if self.follow_motion else 0
                 self.next_ns[rid] = now + self.exchange_ns + motion
-        return [("swarm/app/command", {"stamp_ns": now, "commands": cmds, "tick_stamp_ns": now})]
+        self.last_out = [("swarm/app/command", {"stamp_ns": now, "commands": cmds, "tick_stamp_ns": now})]
+        return list(self.last_out)

@@ -43,6 +43,7 @@ class ProjectCore:
         self.late_entries = 0
         self.board: dict | None = None                  # a calibration board shown instead of the spots
         self.done_stamp: int | None = None              # lockstep: the last detections stamp planned from
+        self.last_frames: list = []                     # ... and the frames shown for it
 
     # -- inputs
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
@@ -53,7 +54,8 @@ class ProjectCore:
             # a camera frame sent again after a restart: its interval was shown already
             stamp = msg["stamp_ns"] if topic == "swarm/detect/markers" else msg.get("based_on_stamp_ns")
             if stamp is not None and stamp <= self.done_stamp:
-                return []
+                # the latest interval asked for again (a restart upstream): its frames may have been lost
+                return list(self.last_frames) if stamp == self.done_stamp else []
         if topic == "swarm/detect/markers":
             self.markers_by_stamp[msg["stamp_ns"]] = msg
             if not self.lockstep:
@@ -77,8 +79,11 @@ class ProjectCore:
             self._add_entries(sched)
             if self.next_frame is None:
                 self.next_frame = self.frame_of(stamp)
+            frames = []
             while self.next_frame < sched["horizon_frame"]:
-                out.append(("swarm/project/frame", self.frame(self.next_frame)))
+                frames.append(("swarm/project/frame", self.frame(self.next_frame)))
+            self.last_frames = frames
+            out += frames
         return out
 
     def _take_spots(self, det: dict) -> None:

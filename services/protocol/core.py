@@ -50,6 +50,7 @@ class ProtocolCore:
         self.n_commands = 0
         self.last_stamp = None
         self.repeated = 0                        # lockstep inputs whose stamp was answered already
+        self.last_schedule: list = []
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
@@ -58,7 +59,9 @@ class ProtocolCore:
             stamp = msg.get("tick_stamp_ns") if topic == COMMANDS else msg.get("stamp_ns")
             if stamp is not None and stamp <= self.last_stamp:
                 self.repeated += 1
-                return []
+                # the latest camera frame sent again (a service was restarted): its schedule may never have
+                # reached the projector, so send it again; the rest was answered already
+                return list(self.last_schedule) if topic == DETECTIONS and stamp == self.last_stamp else []
         if topic == COMMANDS:
             tick = msg.get("tick_stamp_ns")
             if not self.lockstep or tick is None:
@@ -71,6 +74,9 @@ class ProtocolCore:
         if topic == DETECTIONS:
             stamp = int(msg["stamp_ns"])
             if not self.lockstep:
+                if self.last_stamp is not None and stamp <= self.last_stamp:
+                    self.repeated += 1   # several detect workers: an older frame overtaken by a newer one
+                    return []
                 return self._detections(msg)
             if stamp in self.pending_cmds:
                 return self._commands(self.pending_cmds.pop(stamp), stamp) + self._detections(msg)
@@ -136,6 +142,7 @@ class ProtocolCore:
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
+        self.last_schedule = [(SCHEDULE, sched)]
         return [(SCHEDULE, sched)] + out + [(STATUS, self._status(S))]
 
     def _status(self, S: int) -> dict:

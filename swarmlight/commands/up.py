@@ -42,6 +42,7 @@ class Child:
         f = open(self.log, "ab")
         # SWARM_PARENT_PID: the child ties its life to ours (swarmlight.service.die_with_parent)
         env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_PARENT_PID=str(os.getpid()))
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")   # seven processes share the cores: no spinning BLAS threads
         self.proc = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *self.argv], stdout=f,
                                      stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True)
         self.started = time.monotonic()
@@ -213,8 +214,17 @@ def run_up(a) -> int:
         wall0 = time.monotonic()
         last_print = 0.0
         tty = sys.stderr.isatty()
+        last_sim, last_advance = -1, time.monotonic()
         while not stop:
             now = time.monotonic()
+            if mon.sim_ns != last_sim:
+                last_sim, last_advance = mon.sim_ns, now
+            elif lockstep and "arena" in children and a.stall_timeout and now - last_advance > a.stall_timeout:
+                print(f"\nup: the loop stalled: simulated time stuck at {mon.sim_ns / 1e9:.3f} s for "
+                      f"{a.stall_timeout:.0f} s (the arena re-sends its frame after 5 s; logs in {logdir})",
+                      file=sys.stderr)
+                _stop_all(children)
+                return 1
             if a.duration and ((lockstep and mon.sim_ns >= a.duration * 1e9) or
                                (not lockstep and now - wall0 >= a.duration)):
                 # lockstep: the arena has sent its last frame; let the loop drain before stopping it
@@ -284,6 +294,8 @@ def register(sub) -> None:
     p.add_argument("--summary", metavar="PATH.json")
     p.add_argument("--display", choices=("window", "null"), default="null")
     p.add_argument("--jpeg", type=int, metavar="QUALITY", help="camera frames as JPEG")
+    p.add_argument("--stall-timeout", type=float, default=60.0, metavar="S",
+                   help="lockstep: give up (exit 1) when simulated time has not moved for S wall seconds")
     p.add_argument("--logs", metavar="DIR", help="where each service's log goes (default: a temp folder)")
     p.add_argument("--role", choices=("all", "pi", "pc"), default="all",
                    help="start only this side's services (see [roles] in the config): pi = camera and projector "
