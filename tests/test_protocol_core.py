@@ -77,11 +77,28 @@ def test_wrong_colour_is_never_acked():
     c.step(COMMANDS, cmd_msg(1, -5, -5, 700))
     expected = colours.checksum_colour(link.encode(link.Command(-5, -5, 700))[2:-1])
     wrong = next(x for x in colours.CHECKSUM_PALETTE if x != expected)
-    outs = []
+    outs, shown = [], None            # the robot decodes every packet wrongly: after one, it shows `wrong`
     for m in range(60):
-        outs += c.step(DETECTIONS, det(CAM_NS[m], {1: wrong}))
+        step = c.step(DETECTIONS, det(CAM_NS[m], {1: shown}))
+        outs += step
+        if any(e["kind"] == "packet" for t, msg in step if t == SCHEDULE for e in msg["entries"]):
+            shown = wrong
     assert not [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "ack"]
     assert any(e["seen"] == wrong and e["expected"] == expected for e in events(outs, "checksum"))
+
+
+def test_no_packet_to_a_robot_showing_a_checksum_colour_unasked():
+    """A robot that made a frame out of stray light shows its checksum colour and waits for an ACK: a header
+    sent now would be taken for that ACK. The base station waits until the robot gives up."""
+    c = core(lockstep=False)
+    c.step(COMMANDS, cmd_msg(1, 2, 2, 300))
+    outs = []
+    for m in range(6):
+        outs += c.step(DETECTIONS, det(CAM_NS[m], {1: "cyan"}))
+    assert events(outs, "sent") == []
+    for m in range(6, 12):
+        outs += c.step(DETECTIONS, det(CAM_NS[m], {1: None}))
+    assert len(events(outs, "sent")) == 1
 
 
 def test_hundred_robots_do_not_slow_one_another():

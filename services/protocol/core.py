@@ -14,7 +14,7 @@ from __future__ import annotations
 from swarmlight import colours
 from swarmlight import link as linkmod
 
-from .link_state import Pending, RobotLink
+from .link_state import CHECKSUM as CHECKSUM_COLOURS, Pending, RobotLink
 
 DETECTIONS = "swarm/detect/markers"
 COMMANDS = "swarm/app/command"
@@ -137,8 +137,12 @@ class ProtocolCore:
         entries, out = [], []
         for robot in sorted(self.links):
             colour, conf = seen.get(robot, (None, 0.0))
-            # a new packet only to a robot seen now whose spot lights no other robot's panel
-            e, ev = self.links[robot].step(S, horizon, colour, conf, robot in seen and robot not in crowded)
+            # a new packet only to a robot seen now whose spot lights no other robot's panel, and never to one
+            # showing a checksum colour we are not waiting for: it is waiting for an ACK (of a frame it made out
+            # of stray light) and would take our header's 1 for it
+            waiting = (colour in CHECKSUM_COLOURS and conf >= self.min_conf and self.links[robot].attempt is None)
+            clear = robot in seen and robot not in crowded and not waiting
+            e, ev = self.links[robot].step(S, horizon, colour, conf, clear)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
