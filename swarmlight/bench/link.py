@@ -23,21 +23,23 @@ SERIAL_BPS = 9600.0
 THEORY_BPS = 40.0          # 8 data bits of a 12-slot packet at 60 Hz
 
 
+def scene_for(robots: int) -> str | None:
+    """The arena scene a swarm of this size needs for tags the simulated camera can read: the defaults up to 16
+    robots (640x480, 4 cm tags), config/arena64.toml up to 64 (1280x720, 5 cm tags), config/arena256.toml above
+    (2560x1440, 5 cm tags, DICT_4X4_1000)."""
+    if robots <= 16:
+        return None
+    return str(configmod.ROOT / "config" / ("arena64.toml" if robots <= 64 else "arena256.toml"))
+
+
 def camera_for(robots: int) -> tuple[int, int]:
-    """The simulated camera for a swarm: 640x480 up to 16 robots, else 1920x1080 (at 1280x720 the arena's 64
-    robots' tags are ~19 px and the camera reads 16 of them; at 1920x1080 about 41)."""
-    return (640, 480) if robots <= 16 else (1920, 1080)
-
-
-def dictionary_for(robots: int) -> str:
-    return next(f"DICT_4X4_{n}" for n in (50, 100, 250, 1000) if robots <= n)
+    cam = configmod.load(scene_for(robots))["camera"]
+    return int(cam["width"]), int(cam["height"])
 
 
 def session(cfg_sets: list[str], robots: int, seconds: float, keep: bool = False) -> tuple[dict, list | None, float]:
     from swarmlight.commands.up import calibrate_sim_projector
-    w, h = camera_for(robots)
-    cfg = configmod.load(None, [f"arena.robots={robots}", f"camera.dictionary={dictionary_for(robots)}",
-                                f"camera.width={w}", f"camera.height={h}", *cfg_sets])
+    cfg = configmod.load(scene_for(robots), [f"arena.robots={robots}", *cfg_sets])
     with tempfile.TemporaryDirectory() as tmp:
         cal = calibrate_sim_projector(cfg, Path(tmp) / "projector.json")
     cores = build_cores(core_configs(cfg, cal["homography_cam_to_proj"]))
