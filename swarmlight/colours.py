@@ -14,6 +14,8 @@ adjacent slots, then the fewest 4-bit errors (`python -m swarmlight.colours` pri
 from __future__ import annotations
 
 import math
+
+import numpy as np
 from itertools import combinations
 
 STATUS_COLOURS = {"low_battery": "red", "idle": "green", "lost": "blue", "doing_action": "yellow",
@@ -91,22 +93,52 @@ def classify(sample, off_level: float = OFF_LEVEL) -> tuple[str, float]:
     own bloom into its surroundings. So the grey part (the smallest channel) is taken off first and the rest
     is compared in chromaticity, which does not change with brightness. A sample that is nearly grey is the
     white LED when bright, else off. Confidence is 1 - d1/d2 (nearest and second-nearest distances), scaled
-    down near the decision levels."""
-    r, g, b = (float(v) for v in sample)
-    top, low = max(r, g, b), min(r, g, b)
-    if top < off_level:
-        return OFF, round(1.0 - top / off_level, 4)
+    down near the decision levels. (One sample of classify_many: there is one implementation.)"""
+    names, conf = classify_many([sample], off_level)
+    return names[0], float(conf[0])
+
+
+_HUED_NAMES = list(_HUED)                                        # the hued colours (every colour but white)
+_HUED_CHROMA = np.array([_HUED[n] for n in _HUED_NAMES])         # (K, 3)
+_BY_NAME = np.argsort(np.array(_HUED_NAMES))                     # ties in distance go to the smaller name
+
+
+def classify_many(rgb: np.ndarray, off_level: float = OFF_LEVEL) -> tuple[list[str], np.ndarray]:
+    """(N,3) RGB samples 0..255 -> (names, confidences (N,) rounded to 4 digits): classify, for many samples at
+    once (detect classifies every LED of a frame in one call)."""
+    rgb = np.asarray(rgb, np.float64).reshape(-1, 3)
+    n = len(rgb)
+    if n == 0:
+        return [], np.zeros(0)
+    top, low = rgb.max(axis=1), rgb.min(axis=1)
     chroma = top - low
-    if chroma < CHROMA_MIN:
-        if top >= WHITE_LEVEL:
-            return "white", round(min(1.0, (top - WHITE_LEVEL) / 40 + 0.5) * (1 - chroma / CHROMA_MIN), 4)
-        return OFF, round(min(1.0, (WHITE_LEVEL - top) / 40 + 0.5) * (1 - chroma / CHROMA_MIN), 4)
-    x = chromaticity((r - low, g - low, b - low))
-    d = sorted((math.dist(x, c), name) for name, c in _HUED.items())
-    (d1, name), (d2, _) = d[0], d[1]
-    conf = (1.0 - d1 / d2) if d2 > 0 else 0.0
-    conf *= min(1.0, (chroma - CHROMA_MIN) / CHROMA_MIN)
-    return name, round(conf, 4)
+    names = np.full(n, OFF, dtype=object)
+    conf = np.zeros(n)
+    off = top < off_level
+    conf[off] = 1.0 - top[off] / off_level
+    grey = ~off & (chroma < CHROMA_MIN)
+    white = grey & (top >= WHITE_LEVEL)
+    names[white] = "white"
+    fade = 1 - chroma / CHROMA_MIN
+    conf[white] = np.minimum(1.0, (top[white] - WHITE_LEVEL) / 40 + 0.5) * fade[white]
+    dim = grey & ~white
+    conf[dim] = np.minimum(1.0, (WHITE_LEVEL - top[dim]) / 40 + 0.5) * fade[dim]
+    hued = ~off & ~grey
+    if hued.any():
+        q = rgb[hued] - low[hued, None]
+        x = q / q.sum(axis=1, keepdims=True)
+        d = np.sqrt(((x[:, None, :] - _HUED_CHROMA[None]) ** 2).sum(axis=2))      # (M,K)
+        # nearest by (distance, name): a stable sort by distance of the columns in name order
+        dn = d[:, _BY_NAME]
+        order = np.argsort(dn, axis=1, kind="stable")
+        first, second = order[:, 0], order[:, 1]
+        rows = np.arange(len(d))
+        d1, d2 = dn[rows, first], dn[rows, second]
+        c = np.where(d2 > 0, 1.0 - d1 / np.where(d2 > 0, d2, 1.0), 0.0)
+        c *= np.minimum(1.0, (chroma[hued] - CHROMA_MIN) / CHROMA_MIN)
+        conf[hued] = c
+        names[hued] = np.array(_HUED_NAMES, dtype=object)[_BY_NAME[first]]
+    return names.tolist(), np.round(conf, 4)
 
 
 # ---------------------------------------------------------------- detection power

@@ -16,7 +16,7 @@ from services.detect import synth
 from services.detect.__main__ import core_config
 from services.detect.core import DetectConfigError, DetectCore, parse_worker
 from services.detect import geometry as geo
-from services.detect.leds import classify_many
+from swarmlight.colours import classify_many
 from swarmlight import colours
 from swarmlight.bus import Bus, BusConfig
 from swarmlight import config as configmod

@@ -3,7 +3,7 @@
 Per tag: id, corners, centre and heading in the image; the pose on the arena plane (solvePnP from the camera
 intrinsics and the tag side); the panel spot (centre + outline, camera px) at the robot type's panel offset in
 the tag's own frame, mapped through the tag's corner homography; the LED colour sampled at the LED offset, as
-raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify, batched: leds.py).
+raw RGB and as the nearest colour with a confidence (swarmlight.colours.classify_many).
 Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last
@@ -27,10 +27,10 @@ import cv2
 import numpy as np
 
 from services.capture.core import decode_frame
+from swarmlight import colours
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name
 
 from . import geometry as geo
-from . import leds
 from . import tracking
 
 INPUT = "swarm/capture/frame"
@@ -225,7 +225,7 @@ class DetectCore:
         radii = np.array([g.led_radius for g in geos])[kind] * sides if n else np.zeros(0)
         rgbs = geo.sample_discs_rgb(image, led_c, radii)
         seen = np.isfinite(rgbs[:, 0])
-        colour_names, confs = leds.classify_many(rgbs[seen])
+        colour_names, confs = colours.classify_many(rgbs[seen])
         t3, c3 = time.perf_counter(), time.thread_time()
         # plain, rounded lists (the message), each array rounded at once; the rounding is what makes repeated
         # runs compare equal
