@@ -164,19 +164,26 @@ def frames_per_camera_frame(cfg: dict) -> float:
     return float(cfg["projector"]["refresh_hz"]) / float(cfg["camera"]["fps"])
 
 
+def camera_interval(pipe: OurPipeline, out: dict[str, list[float]], owed: float, per: float) -> float:
+    """One camera frame and the projector frames it owes (`per` a camera frame, fractions carried in `owed`),
+    their CPU ms appended to `out` by stage; returns what is still owed."""
+    for k, v in pipe.camera_frame().items():
+        out.setdefault(k, []).append(v)
+    owed += per
+    while owed >= 1.0:
+        owed -= 1.0
+        for k, v in pipe.projector_frame().items():
+            out.setdefault(k, []).append(v)
+    return owed
+
+
 def run_ours(pipe: OurPipeline, camera_frames: int) -> dict:
     """camera_frames camera frames and the projector frames between them; lists of CPU ms per stage."""
     per = frames_per_camera_frame(pipe.cfg)
     out: dict[str, list[float]] = {}
     owed = 0.0
     for _ in range(camera_frames):
-        for k, v in pipe.camera_frame().items():
-            out.setdefault(k, []).append(v)
-        owed += per
-        while owed >= 1.0:
-            owed -= 1.0
-            for k, v in pipe.projector_frame().items():
-                out.setdefault(k, []).append(v)
+        owed = camera_interval(pipe, out, owed, per)
     return out
 
 

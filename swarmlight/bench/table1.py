@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import statistics
 
-from .common import (REFRESH_MS, SLOTS, OurPipeline, frames_per_camera_frame, scene, stats)
+from .common import (REFRESH_MS, SLOTS, OurPipeline, camera_interval, frames_per_camera_frame, scene, stats)
 from .paper_pipeline import PaperPipeline
 
 PAPER_TABLE_I = {  # the paper's own figures (Raspberry Pi), seconds: full message, detection, homography, pose
@@ -46,13 +46,7 @@ def measure(cfg: dict, n: int, messages: int, frames: int = 16) -> dict:
         for _ in range(2):
             for k, v in paper.bit().items():
                 p.setdefault(k, []).append(v)
-        for k, v in ours.camera_frame().items():
-            o.setdefault(k, []).append(v)
-        owed += per
-        while owed >= 1.0:
-            owed -= 1.0
-            for k, v in ours.projector_frame().items():
-                o.setdefault(k, []).append(v)
+        owed = camera_interval(ours, o, owed, per)
     # a bit lasts one loop iteration, but never less than a refresh: the projector shows nothing faster
     full_p = [sum(max(REFRESH_MS, w) for w in p["bit_wall"][i:i + SLOTS]) / 1e3
               for i in range(0, len(p["bit_wall"]) - SLOTS + 1, SLOTS)]
