@@ -11,6 +11,8 @@ from services.capture import sources
 from services.capture.core import FrameError, decode_frame, encode_frame
 from swarmlight import messages
 
+from conftest import write_mjpg
+
 SRC = Path("/work/shared/data/swarmbot-2017/srcImg.jpg")
 
 
@@ -77,12 +79,7 @@ def test_images_source_in_order_with_sim_stamps_and_loop(tmp_path, image):
 
 def test_video_source_plays_and_loops(tmp_path):
     path = str(tmp_path / "clip.avi")
-    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (64, 48))
-    if not w.isOpened():
-        pytest.skip("this OpenCV build cannot write MJPG video")
-    for i in range(4):
-        w.write(np.full((48, 64, 3), 40 + i * 50, np.uint8))
-    w.release()
+    write_mjpg(path, [np.full((48, 64, 3), 40 + i * 50, np.uint8) for i in range(4)], 20.0)
     frames = list(sources.open_source(f"video:{path}", sources.SourceOptions(realtime=False, stamps="sim")))
     assert len(frames) == 4
     assert [round(float(f.mean()) / 50) for f, _ in frames] == [1, 2, 3, 4]
@@ -107,12 +104,7 @@ def test_camera_that_is_gone_is_reported_and_retried_with_back_off():
 def test_camera_that_disappears_mid_stream_reconnects(tmp_path):
     """A capture that delivers frames and then fails (a file standing in for the device) is reopened."""
     path = str(tmp_path / "cam.avi")
-    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (32, 24))
-    if not w.isOpened():
-        pytest.skip("this OpenCV build cannot write MJPG video")
-    for _ in range(2):
-        w.write(np.zeros((24, 32, 3), np.uint8))
-    w.release()
+    write_mjpg(path, [np.zeros((24, 32, 3), np.uint8)] * 2, 30.0)
     said, slept = [], []
     it = sources.camera_source(0, sources.SourceOptions(stamps="sim"), opener=lambda i: cv2.VideoCapture(path),
                                sleep=slept.append, say=said.append)

@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -14,7 +13,7 @@ from swarmlight.bus import Bus, BusConfig
 from swarmlight.commands.recordings import diff_recordings
 from swarmlight.commands.replay import check_recording
 
-from conftest import ROOT, free_port, wait_until
+from conftest import ROOT, free_port, process_gone, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -106,15 +105,7 @@ def test_services_die_with_a_killed_up(tmp_path):
     finally:
         p.kill()
         p.wait()
-
-    def gone(pid):
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return True
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] == "Z"
-    wait_until(lambda: all(gone(pid) for pid in pids), 20, what="every service to be gone")
+    wait_until(lambda: all(process_gone(pid) for pid in pids), 20, what="every service to be gone")
 
 
 def test_realtime_mode_runs_the_loop(tmp_path):

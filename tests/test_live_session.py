@@ -3,7 +3,6 @@ through the project service, then stop it with SIGTERM and find no process left 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,18 +13,9 @@ import pytest
 from swarmlight import calibration as cal
 from swarmlight.bus import Bus, BusConfig
 
-from conftest import ROOT, free_port, wait_until
+from conftest import ROOT, free_port, process_gone, wait_until
 
 pytestmark = pytest.mark.integration
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as f:      # a zombie is gone too
-        return f.read().split()[2] != "Z"
 
 
 def test_send_calibrate_and_stop_cleanly(tmp_path):
@@ -68,4 +58,4 @@ def test_send_calibrate_and_stop_cleanly(tmp_path):
         if up.poll() is None:
             up.kill()      # its services die with it (PR_SET_PDEATHSIG): nothing is left behind
     assert up.returncode == 0, text
-    wait_until(lambda: not any(_alive(p) for p in pids), 20, what="every service to be gone")
+    wait_until(lambda: all(process_gone(p) for p in pids), 20, what="every service to be gone")

@@ -7,7 +7,7 @@ import shutil
 import cv2
 import pytest
 
-from conftest import SHARED_DATA, bus_args, wait_until
+from conftest import SHARED_DATA, bus_args, wait_until, write_mjpg
 
 REAL_TAGS = {1, 2, 4, 5, 6, 8, 9, 10}
 SRC = SHARED_DATA / "srcImg.jpg"
@@ -38,10 +38,7 @@ def test_images_folder_to_detections(procs, endpoint, hub, tmp_path):
 def test_video_file_as_jpeg_to_detections(procs, endpoint, hub, tmp_path):
     img = cv2.imread(str(SRC))
     path = tmp_path / "arena.avi"
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (img.shape[1], img.shape[0]))
-    for _ in range(10):
-        vw.write(img)
-    vw.release()
+    write_mjpg(path, [img] * 10, 10)
     got = _detections_from(procs, endpoint, hub, ["--source", f"video:{path}", "--loop", "--jpeg", "85"])
     assert {mk["id"] for mk in got[0]["markers"]} == REAL_TAGS
 
