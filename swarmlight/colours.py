@@ -13,7 +13,6 @@ adjacent slots, then the fewest 4-bit errors (`python -m swarmlight.colours` pri
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from itertools import combinations

@@ -1,7 +1,5 @@
 """The projector window: pygame-ce on SDL2, full-screen with vsync, tested with SDL's dummy video driver."""
-import os
 
-import numpy as np
 
 from services.project.__main__ import Window
 from services.project.core import render

@@ -10,7 +10,6 @@ import pytest
 
 from swarmlight import security
 from swarmlight.bus import Bus, BusConfig, zenoh
-from swarmlight.commands import keys as keys_cmd
 from swarmlight.cli import main
 
 from conftest import free_port, wait_until

@@ -20,7 +20,6 @@ import threading
 import time
 
 import msgpack
-import numpy as np
 
 from services.capture.core import encode_frame
 from swarmlight import config as configmod

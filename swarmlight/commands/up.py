@@ -15,7 +15,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .. import config as configmod
@@ -125,7 +125,7 @@ class Monitor:
         if self.keep and not topic.startswith("swarm/telemetry/"):
             self.msgs.append((topic, msg))
 
-    def line(self, duration: float | None, wall0: float, refresh_hz: float) -> str:
+    def line(self, duration: float | None, wall0: float) -> str:
         sim = self.sim_ns / 1e9
         bar = ""
         if duration:
@@ -247,11 +247,11 @@ def run_up(a) -> int:
                     c.start()
             if now - last_print >= (0.5 if tty else 5.0):
                 last_print = now
-                line = mon.line(a.duration, wall0, refresh)
+                line = mon.line(a.duration, wall0)
                 print(("\r" + line[:200] + "\033[K") if tty else line, end="" if tty else "\n",
                       file=sys.stderr, flush=True)
             time.sleep(0.1)
-        print(("\n" if tty else "") + mon.line(a.duration, wall0, refresh), file=sys.stderr)
+        print(("\n" if tty else "") + mon.line(a.duration, wall0), file=sys.stderr)
         _stop_all(children)
     if a.summary:
         msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)
