@@ -95,6 +95,10 @@ LAYOUTS: dict[str, Layout] = {
     "wheels11": Layout("wheels11", (1, 0), (Field("left", 4), Field("right", 4), DURATION), mapping="wheels"),
 }
 DEFAULT_LAYOUT = "motion8"
+# motion8 sends a stop as a reverse at speed 0 (any kind and direction at speed 0 is a stop): the direction
+# slot's 1 gives the receiver a rising edge to time its clock by, where a forward stop's data would be ten
+# slots without one (see _sign_magnitude for wheels11)
+STOP_FIELDS = {"kind": 0, "direction": 1, "speed": 0}
 MAX_SPEED = 7
 DURATIONS_MS = tuple(range(100, 801, 100))
 
@@ -121,7 +125,10 @@ def _speed(v, name: str) -> int:
 
 
 def _sign_magnitude(v: int) -> int:
-    return (8 if v < 0 else 0) | abs(v)
+    """4-bit sign-magnitude; 0 is sent as "-0" (1000), so every wheel field holds a 1: the receiver then sees
+    a rising edge in each of the slots 2..5 and 6..9 to time its clock by, and a frame of stops cannot run ten
+    slots without an edge (at a 5 % clock error that drifts half a bit: it would sample the wrong slot)."""
+    return 8 if v == 0 else (8 if v < 0 else 0) | abs(v)
 
 
 def _from_sign_magnitude(x: int) -> int:
@@ -136,7 +143,9 @@ def field_values(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> dict[st
     if lay.mapping == "wheels":
         values.update(left=_sign_magnitude(left), right=_sign_magnitude(right))
     elif lay.mapping == "motion":
-        if left == right:                       # straight (a stop is straight at speed 0)
+        if left == right == 0:                  # a stop: STOP_FIELDS (a reverse at speed 0), for its edge
+            values.update(STOP_FIELDS)
+        elif left == right:                     # straight
             values.update(kind=0, direction=int(left < 0), speed=abs(left))
         elif left == -right:                    # spin on the spot: left forward = clockwise
             values.update(kind=1, direction=int(left < 0), speed=abs(left))

@@ -98,3 +98,29 @@ def test_skip_polls_equals_polling():
     _, e1, _, _ = drive(slots, 0.02, 0.003, ack_frame=16)
     _, e2, _, _ = drive(slots, 0.02, 0.003, ack_frame=16, skip=True)
     assert e1 == e2 and kinds(e1) == ["decoded", "executed", "finished"]
+
+
+def every_command(layout):
+    for left in range(-7, 8):
+        for right in range(-7, 8):
+            for ms in link.DURATIONS_MS:
+                try:
+                    yield link.Command(left, right, ms), link.encode(link.Command(left, right, ms), layout)
+                except link.CommandError:
+                    pass
+
+
+def test_every_command_decodes_at_the_clock_error_corners():
+    """The corners hypothesis found once: frames whose data run ten slots without an edge (stops) drift half
+    a bit at 5 %; stops are sent with a 1 (wheels11 "-0", motion8 a reverse at speed 0), so none is left."""
+    bad = []
+    for layout in ("motion8", "wheels11"):
+        for cmd, slots in every_command(layout):
+            for err in (-0.05, 0.05):
+                for phase in (0.0, 0.5, 1.0):
+                    _, evs, _, _ = drive(slots, err, phase * T.bit_s, ack_frame=len(slots) + 4, layout=layout,
+                                         skip=True)
+                    ex = [e for e in evs if e["kind"] == "executed"]
+                    if not (len(ex) == 1 and ex[0]["bits"] == slots and ex[0]["command"] == cmd.as_dict()):
+                        bad.append((layout, cmd, err, phase))
+    assert not bad, f"{len(bad)} frames misread, e.g. {bad[:3]}"
