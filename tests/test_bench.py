@@ -73,3 +73,30 @@ def test_tracking_follows_moving_tags_as_accurately_as_a_full_search():
     assert a[0] == b[0]
     again.detect_image(synth.render_tag_frame(tags), stamp_ns=1)
     assert again.last_counters["full_search"] == 1
+
+
+def test_the_sweep_is_refined_where_either_pipelines_largest_swarm_steps(monkeypatch):
+    """Between a count served and the next one not (ours or the paper's), the counts between are measured, for
+    both pipelines, until neighbours are within 25%; the summary reads the refined sweep."""
+    from swarmlight.bench import scaling
+    served = {(640, 480): (90, 40), (1920, 1080): (700, 12)}      # the largest count each serves, a size
+    measured = []
+
+    def fake(cfg, n, size, camera_frames, paper_bits):
+        measured.append((size, n))
+        o, p = served[size]
+        ours = {"full_rate": n <= o, "full_rate_2_workers": n <= o, "full_rate_one_core": n <= o, "found": 1.0,
+                "detection_frame_cpu_ms": 33.3 * n / o, "projector_stage_ms": 1.0}
+        return {"markers": n, "size": list(size), "ours": ours,
+                "paper": {"full_rate": n <= p, "found": 1.0, "bit_cpu_ms": 16.7 * n / p}}
+    monkeypatch.setattr(scaling, "measure", fake)
+    rows = scaling.run({}, (8, 16, 32, 64, 128, 256, 1024), ((640, 480), (1920, 1080)))
+    assert len(measured) == len(set(measured)) == len(rows)
+    counts = {s: [r["markers"] for r in rows if tuple(r["size"]) == s] for s in served}
+    assert counts[(640, 480)] == [8, 16, 32, 40, 48, 64, 80, 96, 128, 256, 1024]
+    assert counts[(1920, 1080)] == [8, 12, 14, 16, 32, 64, 128, 256, 512, 640, 768, 1024]
+    m = scaling.summary(rows)
+    assert (m["ours"], m["paper"], m["ratio"]) == (640, 40, 16.0)
+    assert m["refined"] == [12, 14, 40, 48, 80, 96, 512, 640, 768]
+    assert m["ours_limit"]["next"]["markers"] == 768 and m["paper_limit"]["next"]["markers"] == 48
+    assert scaling.run({}, (8, 1024), ((640, 480),), refine_to=None) and scaling.between(640, 768) is None

@@ -175,3 +175,13 @@ def test_detect_command_names_a_broken_calibration(tmp_path):
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode != 0
     assert str(bad) in r.stderr and "camera_matrix" in r.stderr
+
+
+def test_a_frame_without_tags_gives_no_markers():
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()), {"detect": {"tracking": True}})
+    core = DetectCore(cfg)
+    blank = np.full((480, 640, 3), 128, np.uint8)
+    assert core.detect_image(blank) == [] and core.detect_image(blank, stamp_ns=1) == []
+    [(_, d)] = core.step("swarm/capture/frame", {**encode_frame(blank, 2, 0), "seq": 0})
+    assert d["markers"] == []
+    messages.validate(OUTPUT, {**d, "seq": 0, "source": "detect"})

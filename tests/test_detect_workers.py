@@ -1,7 +1,9 @@
 """Two detect workers as real processes sharing the camera frames over zenoh (`--worker K/2`): every frame is
 answered exactly once, on the one topic, and each worker's detections are those of its own core stepped on its
 ordered subsequence of frames (tracking per worker is deterministic). And the batched per-tag work that makes one
-worker cheaper: IPPE for all tags at once equals solvePnP per tag, colours classified at once equal classify."""
+worker cheaper: IPPE for all tags at once equals solvePnP per tag, colours classified at once equal classify, LED
+discs sampled at once equal one at a time, and the message is the same whether or not its build pauses the
+garbage collector."""
 from __future__ import annotations
 
 import math
@@ -16,6 +18,7 @@ from services.detect import synth
 from services.detect.__main__ import core_config
 from services.detect.core import DetectConfigError, DetectCore, parse_worker
 from services.detect import geometry as geo
+from services.detect.tracking import TagCodes
 from swarmlight.colours import classify_many
 from swarmlight import colours
 from swarmlight.bus import Bus, BusConfig
@@ -105,3 +108,41 @@ def test_colours_classified_at_once_equal_classify():
     names, conf = classify_many(samples)
     for s, n, c in zip(samples, names, conf):
         assert (n, round(float(c), 4)) == colours.classify(s)
+
+
+@pytest.mark.parametrize("mono", [False, True])
+def test_discs_sampled_at_once_equal_one_at_a_time(mono):
+    rng = np.random.default_rng(11)
+    img = rng.integers(0, 256, (48, 64) if mono else (48, 64, 3), dtype=np.uint8)
+    centres = np.vstack([rng.uniform(-4, 68, (300, 2)), [[0, 0], [63, 47], [63.4, 10], [-0.1, 5], [10.5, 20.5]]])
+    radii = np.r_[rng.uniform(0, 6, 300), 2.0, 3.0, 0.2, 1.0, np.nan]
+    got = geo.sample_discs_rgb(img, centres, radii)
+    for c, r, row in zip(centres, radii, got):
+        one = geo.sample_disc_rgb(img, c, r)
+        assert (one is None and np.isnan(row).all()) or list(row) == one     # the same numbers, not close ones
+
+
+def test_tag_bits_of_many_ids_equal_bits_of_each():
+    codes = TagCodes(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    ids = np.array([3, 0, 49, 3, 17])
+    assert np.array_equal(codes.bits_of(ids), np.stack([codes.bits(int(i)) for i in ids]))
+    assert codes.bits_of([]).shape == (0, 16)
+    with pytest.raises(ValueError, match="50 ids"):
+        codes.bits_of([2, 50])
+
+
+def test_the_message_is_the_same_with_the_collector_paused_and_its_state_is_left_as_found():
+    import gc
+    cfg = configmod.merge(configmod.load(), {"detect": {"tracking": True}})
+    tags = synth.grid_tags(24, (640, 480), seed=9)
+    imgs = [synth.render_tag_frame(synth.moved(tags, k, seed=3), dictionary="DICT_4X4_50") for k in range(3)]
+    runs = []
+    for enabled in (True, False):
+        (gc.enable if enabled else gc.disable)()
+        try:
+            core = DetectCore(cfg)
+            runs.append([core.detect_image(img, stamp_ns=k + 1) for k, img in enumerate(imgs)])
+            assert gc.isenabled() == enabled
+        finally:
+            gc.enable()
+    assert runs[0] == runs[1] and len(runs[0][-1]) == 24

@@ -20,6 +20,7 @@ swarmlight.calibration.embed_camera_calibration so the core reads no file) and [
 """
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass
 
@@ -163,10 +164,12 @@ class DetectCore:
             t_ids, t_c = tr[0], tr[1]
             ref = tracking.refine(gray, t_c, self.codes.m + 2)
             ok = tracking.verify(gray, t_ids, ref, self.codes)
-            ids_l, c_l = list(t_ids[ok]), list(ref[ok])
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
-            if len(missing):
+            if not len(missing):     # every tag tracked (the common case): no lists to make
+                ids, corners = t_ids, ref
+            else:
+                ids_l, c_l = list(t_ids[ok]), list(ref[ok])
                 f_ids, f_c = tracking.search_windows(self.find_tags, gray, t_c[missing])
                 want = {int(t_ids[k]) for k in missing}
                 have = set(int(i) for i in ids_l)
@@ -177,8 +180,8 @@ class DetectCore:
                         c_l.append(c)
                         counts["recovered"] += int(i in want)
                 counts["lost"] = len(missing) - counts["recovered"]
-            ids = np.asarray(ids_l, int)
-            corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
+                ids = np.asarray(ids_l, int)
+                corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
             if len(ids):
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
@@ -200,9 +203,13 @@ class DetectCore:
             ids, corners = self.find_tags(gray)
         t1, c1 = time.perf_counter(), time.thread_time()
         n = len(ids)
-        types = [self.tag_types.get(int(i), self.default_type) for i in ids]
-        names = sorted(set(types))
-        kind = np.array([names.index(t) for t in types], int)            # robot type index of each tag
+        if self.tag_types:
+            types = [self.tag_types.get(int(i), self.default_type) for i in ids]
+            names = sorted(set(types))
+            kind = np.array([names.index(t) for t in types], int)        # robot type index of each tag
+        else:                                                             # every tag of the default type
+            names = [self.default_type] if n else []
+            kind = np.zeros(n, int)
         geos = [self.robot_types[t] for t in names]
         solver = self.pose_solver((image.shape[1], image.shape[0]))
         poses = (solver.pose_array(corners, np.array([g.tag_size_m for g in geos])[kind]) if solver and n
@@ -227,27 +234,7 @@ class DetectCore:
         seen = np.isfinite(rgbs[:, 0])
         colour_names, confs = colours.classify_many(rgbs[seen])
         t3, c3 = time.perf_counter(), time.thread_time()
-        # plain, rounded lists (the message), each array rounded at once; the rounding is what makes repeated
-        # runs compare equal
-        corners_l = _round(corners, 3)
-        centres_l = _round(centres, 3)
-        spots_l = _round(spots, 3)
-        headings_l = _round(headings, 6)
-        ids_l = ids.tolist()
-        if poses is None:
-            poses_l = [None] * n
-        else:
-            ok = np.isfinite(poses).all(axis=1).tolist()
-            poses_l = [{"x_m": p[0], "y_m": p[1], "heading_rad": p[2]} if good else None
-                       for p, good in zip(_round(poses, 6), ok)]
-        leds_l: list[dict | None] = [None] * n
-        for k, rgb, centre, colour, conf in zip(np.flatnonzero(seen).tolist(), _round(rgbs[seen], 2),
-                                                _round(led_c[seen], 3), colour_names, confs.tolist()):
-            leds_l[k] = {"rgb": rgb, "colour": colour, "confidence": conf, "centre": centre}
-        markers = [{"id": i, "corners": c, "centre": ce, "heading_rad": hd, "pose": po,
-                    "spot": {"centre": sp[0], "outline": sp[1:]}, "led": le}
-                   for i, c, ce, hd, po, sp, le in zip(ids_l, corners_l, centres_l, headings_l, poses_l, spots_l,
-                                                       leds_l)]
+        markers = _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, colour_names, confs)
         t4, c4 = time.perf_counter(), time.thread_time()
         self.last_times_ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "colour": (t3 - t2) * 1e3,
                               "message": (t4 - t3) * 1e3}
@@ -290,3 +277,45 @@ def parse_worker(worker, workers=1) -> tuple[int, int]:
 def _round(a, digits: int):
     """numpy array -> nested lists of floats rounded to digits (non-finite values kept as they are)."""
     return np.round(np.asarray(a, np.float64), digits).tolist()
+
+
+def _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, colour_names, confs) -> list[dict]:
+    """The message's markers: plain lists rounded in bulk (the rounding is what makes repeated runs compare
+    equal), the arrays of the same rounding as one, each field's lists made by one tolist.
+
+    The garbage collector is paused while they are made: they are tens of thousands of small lists (about 30 a
+    tag) and dicts of numbers, which hold no reference cycle, yet every 700 of them start a collection, and the
+    ones that survive to the older generations one over the whole heap. After the pause one collection of the
+    young generation takes them all at once, here, so that its cost stays in this stage."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        n = len(ids)
+        p = spots.shape[1] - 1                                          # spot outline points
+        r3 = np.round(np.concatenate([np.asarray(a, np.float64).reshape(n, w) for a, w in
+                                      ((corners, 8), (centres, 2), (spots, 2 * p + 2), (led_c, 2))], axis=1), 3)
+        corners_l = r3[:, :8].reshape(n, 4, 2).tolist()
+        centres_l = r3[:, 8:10].tolist()
+        spot_c_l = r3[:, 10:12].tolist()
+        outline_l = r3[:, 12:12 + 2 * p].reshape(n, p, 2).tolist()
+        led_c_l = r3[:, 12 + 2 * p:].tolist()
+        headings_l = _round(headings, 6)
+        ids_l = ids.tolist()
+        if poses is None:
+            poses_l = [None] * n
+        else:
+            ok = np.isfinite(poses).all(axis=1).tolist()
+            poses_l = [{"x_m": x, "y_m": y, "heading_rad": h} if good else None
+                       for (x, y, h), good in zip(_round(poses, 6), ok)]
+        leds_l: list[dict | None] = [None] * n
+        for k, rgb, colour, conf in zip(np.flatnonzero(seen).tolist(), _round(rgbs[seen], 2), colour_names,
+                                        confs.tolist()):
+            leds_l[k] = {"rgb": rgb, "colour": colour, "confidence": conf, "centre": led_c_l[k]}
+        return [{"id": i, "corners": c, "centre": ce, "heading_rad": hd, "pose": po,
+                 "spot": {"centre": sc, "outline": so}, "led": le}
+                for i, c, ce, hd, po, sc, so, le in zip(ids_l, corners_l, centres_l, headings_l, poses_l, spot_c_l,
+                                                        outline_l, leds_l)]
+    finally:
+        if was_enabled:
+            gc.enable()
+            gc.collect(0)

@@ -50,9 +50,15 @@ def map_points(hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N,3,3) homographies, (P,2) points in the tag frame -> (N,P,2) image points."""
     # a stack of small products, not one large one: a large product goes to BLAS, which starts a thread
     # spinning on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
+    x, y = map_points_xy(hs, pts)
+    return np.stack([x, y], axis=-1)
+
+
+def map_points_xy(hs: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """map_points as two (N,P) arrays, x and y (the same numbers; what cv2.remap takes as its maps)."""
     p = np.column_stack([pts, np.ones(len(pts))])          # (P,3)
     q = np.matmul(np.asarray(hs, np.float64), p.T)         # (N,3,P)
-    return np.stack([q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]], axis=-1)
+    return q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
 
 
 def circle(centre, radius: float, n: int) -> np.ndarray:
@@ -296,14 +302,18 @@ def sample_discs_rgb(image: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
         kx = np.round(cx[empty]).astype(np.int64) - xx[empty, 0, 0]
         ky = np.round(cy[empty]).astype(np.int64) - yy[empty, 0, 0]
         mask[np.flatnonzero(empty), ky, kx] = True
-    xs = np.clip(np.broadcast_to(xx, mask.shape), 0, wid - 1)
-    ys = np.clip(np.broadcast_to(yy, mask.shape), 0, hgt - 1)
-    px = image[ys, xs].astype(np.float64)                                      # (M,K,K[,3])
-    cnt = mask.sum(axis=(1, 2)).astype(np.float64)
+    # gather only the pixels within the discs (a disc of radius r covers ~pi r^2 of the (2 reach + 1)^2 box) and sum
+    # them a disc at a time: the sums are of integers, exact in float64 in any order, so the means are the same
+    # numbers as a sum over the masked box
+    m_i, ky, kx = np.nonzero(mask)
+    ys = np.clip(yy[m_i, ky, 0], 0, hgt - 1)
+    xs = np.clip(xx[m_i, 0, kx], 0, wid - 1)
+    m = len(cx)
+    cnt = np.bincount(m_i, minlength=m).astype(np.float64)
     if image.ndim == 2:
-        v = (px * mask).sum(axis=(1, 2)) / cnt
+        v = np.bincount(m_i, weights=image[ys, xs], minlength=m) / cnt
         out[valid] = np.column_stack([v, v, v])
     else:
-        s = (px[..., :3] * mask[..., None]).sum(axis=(1, 2)) / cnt[:, None]
-        out[valid] = s[:, ::-1]
+        px = image[ys, xs]                                                      # (S, channels)
+        out[valid] = np.column_stack([np.bincount(m_i, weights=px[:, ch], minlength=m) / cnt for ch in (2, 1, 0)])
     return out

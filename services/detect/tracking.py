@@ -29,6 +29,8 @@ class TagCodes:
         self.m = int(dictionary.markerSize)
         self.n_ids = int(dictionary.bytesList.shape[0])
         self._bits: dict[int, np.ndarray] = {}
+        self._table = np.zeros((self.n_ids, self.m * self.m), bool)     # bits_of: row i = bits(i) once known
+        self._known = np.zeros(self.n_ids, bool)
         n = self.m + 2                                   # cells across the tag: the bits + the black border
         c = -0.5 + (np.arange(n) + 0.5) / n              # cell centres, tag frame
         sub = np.array([-0.22, 0.22]) / n                # four samples a cell
@@ -46,6 +48,17 @@ class TagCodes:
         border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
         self.border = border.ravel()
         self.n_cells = n * n
+
+    def bits_of(self, ids) -> np.ndarray:
+        """(N, m*m) bool: the bits of each of these ids (one row a tag, from a table filled as ids are first seen)."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        if len(ids) and (ids.min() < 0 or ids.max() >= self.n_ids):
+            bad = int(ids[(ids < 0) | (ids >= self.n_ids)][0])
+            raise ValueError(f"tag id {bad} is not in a dictionary of {self.n_ids} ids")
+        for i in np.unique(ids[~self._known[ids]]).tolist():
+            self._table[i] = self.bits(i)
+            self._known[i] = True
+        return self._table[ids]
 
     def bits(self, tag_id: int) -> np.ndarray:
         """(m*m,) bool, True = white, row-major from corner 0."""
@@ -84,8 +97,9 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
         return np.zeros(0, bool)
     hs = geo.tag_homographies(corners)
     pts = np.vstack([codes.cell_points, codes.quiet_points])
-    xy = geo.map_points(hs, pts).astype(np.float32)                    # (N, P, 2)
-    vals = cv2.remap(gray, xy[..., 0], xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    x, y = geo.map_points_xy(hs, pts)                                  # (N, P) each
+    vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
     vals = vals.reshape(n, -1).astype(np.float32)
     nc = codes.n_cells * 4
     cells = vals[:, :nc].reshape(n, codes.n_cells, 4).mean(axis=2)      # (N, cells)
@@ -96,7 +110,7 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
     ok = (white - black) >= min_contrast
     ok &= (cells[:, codes.border] >= thr[:, None]).sum(axis=1) <= 1    # at most one border cell not dark
     inner = cells[:, ~codes.border] > thr[:, None]
-    expected = np.stack([codes.bits(int(i)) for i in ids])
+    expected = codes.bits_of(ids)
     ok &= (inner != expected).sum(axis=1) <= max_bit_errors
     inside = np.all((corners[..., 0] >= 0) & (corners[..., 0] <= gray.shape[1] - 1) &
                     (corners[..., 1] >= 0) & (corners[..., 1] <= gray.shape[0] - 1), axis=1)

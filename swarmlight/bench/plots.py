@@ -55,4 +55,28 @@ def write(result: dict, out_dir: str) -> list[str]:
         fig.savefig(out / "scaling.png", dpi=110)
         plt.close(fig)
         files.append(str(out / "scaling.png"))
+        # max_robots_full_rate's own terms: the busiest stage's CPU over its deadline (<= 1: served, if found)
+        from .scaling import FOUND_MIN, load
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for k, size in enumerate(sorted({tuple(r["size"]) for r in sc})):
+            rs = sorted((r for r in sc if tuple(r["size"]) == size), key=lambda r: r["markers"])
+            for who, mark, ls in (("ours", "o", "-"), ("paper", "s", "--")):
+                colour = f"C{2 * k + (who == 'paper')}"
+                ax.plot([r["markers"] for r in rs], [load(r, who) for r in rs], ls, color=colour,
+                        label=f"{'swarmlight' if who == 'ours' else 'paper'} {size[0]}x{size[1]}")
+                for found in (True, False):     # filled: >= 95% of the tags found; hollow: fewer
+                    pts = [(r["markers"], load(r, who)) for r in rs if (r[who]["found"] >= FOUND_MIN) == found]
+                    if pts:
+                        ax.plot(*zip(*pts), mark, color=colour, mfc=colour if found else "none")
+        ax.axhline(1.0, color="k", lw=0.8, ls=":", label="deadline")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("markers (hollow: < 95% found)")
+        ax.set_ylabel("busiest stage CPU / its deadline")
+        ax.legend(fontsize=6, ncol=2)
+        ax.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        fig.savefig(out / "scaling_load.png", dpi=110)
+        plt.close(fig)
+        files.append(str(out / "scaling_load.png"))
     return files

@@ -11,9 +11,15 @@ bit schedule taken and the projector image drawn, plus the spots taken from each
 amortised over the refreshes between camera frames: the project service) within one refresh. The paper's
 pipeline is one loop whose every iteration is a bit: the loop within one refresh. `ours_one_core` is the
 stricter older figure: all our stages on one core, CPU per projector frame within a refresh.
+
+The sweep (FULL, or [bench] markers x sizes) is refined where it matters (`refinements`): wherever one of these
+figures, ours or the paper's, is yes at a count and no at the next count of the same size, the count between them
+is measured too (both pipelines), until neighbouring counts are within REFINE_TO of each other: the largest swarm
+is then resolved to 25% for both pipelines alike, and `interpolated_max` is finer still.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 
@@ -23,11 +29,17 @@ from .common import (CAMERA_PERIOD_MS, REFRESH_MS, OurPipeline, frames_per_camer
                      run_ours, scene, stats)
 from .paper_pipeline import PaperPipeline, run_paper
 
-FULL = {"markers": (8, 16, 32, 64, 128, 256, 1024), "sizes": ((640, 480), (1280, 720), (1920, 1080))}
+FULL = {"markers": (8, 16, 32, 64, 128, 256, 1024), "sizes": ((640, 480), (1280, 720), (1920, 1080))}   # + refinements
 CAMERA_STAGES = ("decode", "detect", "pose", "colour", "message", "spot_transform")
 DETECT_STAGES = ("decode", "detect", "pose", "colour", "message")      # the detect service, per camera frame
 PROJECTOR_STAGES = ("schedule", "render")
 FOUND_MIN = 0.95
+# the sweep is refined where a figure steps from yes to no until its neighbouring counts are within this ratio
+# (`refinements`), e.g. 512, 640, 768 between 256 and 1024 and 40, 48 between 32 and 64
+REFINE_TO = 1.25
+REFINE_ROUNDS = 4
+REFINED = (("ours", "full_rate"), ("ours", "full_rate_2_workers"), ("ours", "full_rate_one_core"),
+           ("paper", "full_rate"))
 DEFINITION = ("every stage in its own process meets its own deadline, at a resolution where >= 95% of the tags "
               "are found: ours: detection (decode + detect + pose + colour + message, CPU a camera frame) <= "
               "workers x 33.3 ms, and the projector stage (bit schedule + projector image a refresh, + the spots "
@@ -87,13 +99,50 @@ def measure(cfg: dict, n: int, size: tuple[int, int], camera_frames: int, paper_
 
 
 def run(cfg: dict, markers=FULL["markers"], sizes=FULL["sizes"], camera_frames: int = 60,
-        paper_bits: int = 12) -> list[dict]:
-    rows = []
-    for size in sizes:
-        for n in markers:
-            bits = paper_bits if n <= 256 else max(4, paper_bits // 3)
-            rows.append(measure(cfg, n, tuple(size), camera_frames, bits))
-    return rows
+        paper_bits: int = 12, refine_to: float | None = REFINE_TO) -> list[dict]:
+    """The sweep: every count at every size, then refined (`refine_to`, None: not) where a figure of
+    max_robots_full_rate steps from yes to no (`refinements`); rows by size, then count."""
+    sizes = [tuple(s) for s in sizes]
+
+    def point(n: int, size: tuple[int, int], refined: bool) -> dict:
+        bits = paper_bits if n <= 256 else max(4, paper_bits // 3)
+        return {**measure(cfg, n, size, camera_frames, bits), "refined": refined}
+
+    rows = [point(n, size, False) for size in sizes for n in markers]
+    for _ in range(REFINE_ROUNDS if refine_to else 0):
+        todo = refinements(rows, refine_to)
+        if not todo:
+            break
+        rows += [point(n, size, True) for size, n in todo]
+    return sorted(rows, key=lambda r: (sizes.index(tuple(r["size"])), r["markers"]))
+
+
+def between(n0: int, n1: int) -> int | None:
+    """A count between n0 and n1: their geometric mean rounded to a quarter of its power of two (..., 40, 48, 56,
+    64, 80, 96, 112, 128, ..., 512, 640, 768, 896, ...), or None if none lies strictly between."""
+    g = math.sqrt(n0 * n1)
+    step = 2 ** max(0, math.floor(math.log2(g)) - 2)
+    m = int(round(g / step) * step)
+    return m if n0 < m < n1 else None
+
+
+def refinements(rows: list[dict], refine_to: float) -> list[tuple[tuple[int, int], int]]:
+    """The points to add so that the sweep resolves each figure to `refine_to`: at each size, between two
+    neighbouring counts where one of REFINED (ours or the paper's, the same for both) is yes at the smaller and
+    no at the larger and the larger is more than refine_to times the smaller. Both pipelines are measured at
+    every point, so the sweep stays the same for both."""
+    todo = set()
+    for size in {tuple(r["size"]) for r in rows}:
+        pts = sorted((r for r in rows if tuple(r["size"]) == size), key=lambda r: r["markers"])
+        have = {r["markers"] for r in pts}
+        for a, b in itertools.pairwise(pts):
+            if b["markers"] <= refine_to * a["markers"]:
+                continue
+            if any(a[who][key] and not b[who][key] for who, key in REFINED):
+                m = between(a["markers"], b["markers"])
+                if m is not None and m not in have:
+                    todo.add((size, m))
+    return sorted(todo)
 
 
 def max_full_rate(rows: list[dict], who: str, key: str = "full_rate") -> int:
@@ -130,9 +179,27 @@ def summary(rows: list[dict]) -> dict:
                                         for (w, h) in [tuple(r["size"])]
                                         if r["markers"] == max([q["markers"] for q in rows if q["size"] == r["size"]
                                                                 and q["ours"]["found"] >= FOUND_MIN], default=-1)},
-         "sweep": sorted({r["markers"] for r in rows})}
+         "sweep": sorted({r["markers"] for r in rows}),
+         "refined": sorted({r["markers"] for r in rows if r.get("refined")}),
+         # what bounds each figure: the largest count served (at its least loaded size) and the next count of the
+         # sweep at that size, with their found fraction and busiest stage's load
+         "ours_limit": limit(rows, "ours"), "paper_limit": limit(rows, "paper")}
     m["ratio"] = round(m["ours"] / m["paper"], 2) if m["paper"] else None
+    oi, pi = m["ours_interpolated"], m["paper_interpolated"]
+    m["ratio_interpolated"] = round(oi / pi, 2) if oi and pi else None
     return m
+
+
+def limit(rows: list[dict], who: str) -> dict | None:
+    ok = [r for r in rows if r[who]["full_rate"]]
+    if not ok:
+        return None
+    best = max(ok, key=lambda r: (r["markers"], -load(r, who)))
+    nxt = min((r for r in rows if r["size"] == best["size"] and r["markers"] > best["markers"]),
+              key=lambda r: r["markers"], default=None)
+    at = lambda r: {"markers": r["markers"], "size": f"{r['size'][0]}x{r['size'][1]}", "found": r[who]["found"],
+                    "load": round(load(r, who), 3)}
+    return {"served": at(best), "next": at(nxt) if nxt else None}
 
 
 def growth(rows: list[dict]) -> dict:
@@ -164,11 +231,14 @@ def print_table(rows: list[dict], grow: dict) -> None:
     for r in rows:
         o, p = r["ours"], r["paper"]
         yn = lambda b: "yes" if b else "no"
-        print(f"{r['markers']:5d} {r['size'][0]:4d}x{r['size'][1]:<4d} {r['side_px']:5.1f} {o['found']:6.2f} | "
+        star = "*" if r.get("refined") else " "
+        print(f"{r['markers']:4d}{star} {r['size'][0]:4d}x{r['size'][1]:<4d} {r['side_px']:5.1f} {o['found']:6.2f} | "
               f"{o['decode']:6.2f} {o['detect']:7.2f} {o['pose']:6.2f} {o['colour']:6.2f} {o['message']:6.2f} "
               f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | {o['detection_frame_cpu_ms']:7.2f} "
               f"{o['projector_stage_ms']:9.2f} {o['per_projector_frame_ms']:7.2f} | {p['bit_cpu_ms']:7.2f} "
               f"{p['found']:5.2f} | {r['ratio_per_frame']:5.1f}  {yn(o['full_rate']):>3} {yn(o['full_rate_2_workers']):>3} "
               f"{yn(p['full_rate']):>3}")
+    if any(r.get("refined") for r in rows):
+        print("* a count the sweep was refined with (scaling.refinements)")
     print("growth, cost ~ markers^a pixels^b: " + ", ".join(
         f"{k} a={v['markers_exp']} b={v['pixels_exp']}" for k, v in grow.items()))

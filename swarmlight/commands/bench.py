@@ -1,8 +1,9 @@
 """`swarmlight bench [--quick] [--json PATH] [--plot DIR] [--sections ...]`: benchmarks, not tests.
 
 Sections (swarmlight/bench/): table1 (the paper's Table I, ours beside the paper pipeline), scaling (8..1024
-tags at 640x480..1920x1080 against the camera period and the refresh), bus (zenoh frame latency, recorder
-throughput), link (lockstep simulations of 1..256 robots). --quick runs a subset of each in under two minutes.
+tags at 640x480..1920x1080 against the camera period and the refresh, refined where either pipeline's largest
+swarm steps from served to not), bus (zenoh frame latency, recorder throughput), link (lockstep simulations of
+1..256 robots). --quick runs a subset of each in under two minutes.
 Every ratio is measured side by side in the same run; OpenCV runs single-threaded so CPU time is all the CPU.
 """
 from __future__ import annotations
@@ -29,9 +30,10 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                 "link": {"robots": [1], "seconds": 1.0}}
     if quick:
         return {"table1": {"markers": [1, 8], "messages": int(b.get("quick_messages", 4))},
-                "scaling": {"markers": [8, 64, 256], "sizes": [[640, 480], [1920, 1080]], "camera_frames": 30,
-                            "paper_bits": 4, "only": [[8, 640, 480], [16, 640, 480], [64, 640, 480],
-                                                      [256, 1920, 1080]],
+                # the points either pipeline's largest swarm is decided at in the full run, unrefined
+                "scaling": {"camera_frames": 30, "paper_bits": 4,
+                            "only": [[8, 640, 480], [16, 640, 480], [32, 640, 480], [48, 640, 480], [64, 640, 480],
+                                     [256, 1920, 1080], [512, 1920, 1080], [640, 1920, 1080], [768, 1920, 1080]],
                             "workers": {"counts": [1, 2], "markers": 256, "size": [1920, 1080], "frames": 20}},
                 "bus": {"frames": 40, "sizes": [[640, 480]], "session_robots": 8, "session_s": 2.0},
                 "link": {"robots": [1, 8], "seconds": 4.0}}
@@ -39,6 +41,7 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
             "scaling": {"markers": list(b.get("markers", [8, 16, 32, 64, 128, 256, 1024])),
                         "sizes": list(b.get("sizes", [[640, 480], [1280, 720], [1920, 1080]])),
                         "camera_frames": int(b.get("camera_frames", 60)), "paper_bits": int(b.get("paper_bits", 12)),
+                        "refine_to": b.get("refine_to", 1.25),    # scaling.REFINE_TO; false: the counts alone
                         "workers": {"counts": list(b.get("workers", [1, 2])), "markers": 256, "size": [1920, 1080],
                                     "frames": int(b.get("worker_frames", 90))}},
             "bus": {"frames": int(b.get("bus_frames", 200)), "sizes": [[640, 480], [1920, 1080]],
@@ -82,7 +85,8 @@ def run(a) -> int:
         if "only" in sp:
             rows = [scaling.measure(cfg, n, (w, h), sp["camera_frames"], sp["paper_bits"]) for n, w, h in sp["only"]]
         else:
-            rows = scaling.run(cfg, sp["markers"], sp["sizes"], sp["camera_frames"], sp["paper_bits"])
+            rows = scaling.run(cfg, sp["markers"], sp["sizes"], sp["camera_frames"], sp["paper_bits"],
+                               float(sp["refine_to"]) if sp.get("refine_to") else None)
         g = scaling.growth(rows)
         scaling.print_table(rows, g)
         res["scaling"] = rows
@@ -91,7 +95,15 @@ def run(a) -> int:
         print(f"largest swarm at the full refresh rate (sweep {m['sweep']}; {m['definition']}): ours {m['ours']} "
               f"(2 workers: {m['ours_2_workers']}; all on one core: {m['ours_one_core']}), paper {m['paper']}, "
               f"ratio {m['ratio']} (interpolated where the busiest stage crosses its deadline: ours "
-              f"{m['ours_interpolated']}, 2 workers {m['ours_2_workers_interpolated']}, paper {m['paper_interpolated']})")
+              f"{m['ours_interpolated']}, 2 workers {m['ours_2_workers_interpolated']}, paper "
+              f"{m['paper_interpolated']}: ratio {m['ratio_interpolated']}); refined at {m['refined']}")
+        for who in ("ours", "paper"):
+            lim = m[f"{who}_limit"]
+            if lim:
+                sv, nx = lim["served"], lim["next"]
+                print(f"  {who}: {sv['markers']} served at {sv['size']} (found {sv['found']}, load {sv['load']})"
+                      + (f"; next {nx['markers']}: found {nx['found']}, load {nx['load']}" if nx else ""))
+        print(f"  ours' load at the largest count found, each size: {m['ours_load_at_largest_found']}")
         if sp.get("workers"):
             wp = sp["workers"]
             w = workers.run(wp["counts"], wp["markers"], tuple(wp["size"]), wp["frames"], sets=sets)
