@@ -45,16 +45,7 @@ def write(result: dict, out_dir: str) -> list[str]:
                     label=f"swarmlight {lab}")
             ax.plot([r["markers"] for r in rs], [r["paper"]["bit_cpu_ms"] for r in rs], "s--", label=f"paper {lab}")
         ax.axhline(1000 / 60, color="k", lw=0.8, ls=":", label="16.7 ms refresh")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("markers")
-        ax.set_ylabel("CPU ms per projector frame / bit")
-        ax.legend(fontsize=6, ncol=2)
-        ax.grid(alpha=0.3, which="both")
-        fig.tight_layout()
-        fig.savefig(out / "scaling.png", dpi=110)
-        plt.close(fig)
-        files.append(str(out / "scaling.png"))
+        files.append(_log_log(plt, fig, ax, "markers", "CPU ms per projector frame / bit", out / "scaling.png"))
         # max_robots_full_rate's own terms: the busiest stage's CPU over its deadline (<= 1: served, if found)
         from .scaling import FOUND_MIN, load
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -69,14 +60,20 @@ def write(result: dict, out_dir: str) -> list[str]:
                     if pts:
                         ax.plot(*zip(*pts), mark, color=colour, mfc=colour if found else "none")
         ax.axhline(1.0, color="k", lw=0.8, ls=":", label="deadline")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("markers (hollow: < 95% found)")
-        ax.set_ylabel("busiest stage CPU / its deadline")
-        ax.legend(fontsize=6, ncol=2)
-        ax.grid(alpha=0.3, which="both")
-        fig.tight_layout()
-        fig.savefig(out / "scaling_load.png", dpi=110)
-        plt.close(fig)
-        files.append(str(out / "scaling_load.png"))
+        files.append(_log_log(plt, fig, ax, "markers (hollow: < 95% found)", "busiest stage CPU / its deadline",
+                              out / "scaling_load.png"))
     return files
+
+
+def _log_log(plt, fig, ax, xlabel: str, ylabel: str, path) -> str:
+    """Log-log axes, labels, legend and grid; the figure saved to path and closed."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=6, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
