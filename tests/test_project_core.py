@@ -91,3 +91,12 @@ def test_realtime_ticks_show_the_latest_spots():
     levels = [[(s["robot"], s["level"]) for s in c.tick(k)[0][1]["spots"]] for k in (99, 100, 101, 102, 103, 104)]
     assert levels == [[], [(2, 1)], [(2, 1)], [(2, 0)], [(2, 0)], []]
     assert np.isclose(c.frame(105)["stamp_ns"] * 60 / 1e9, 105, atol=1e-6)
+
+
+def test_real_time_keeps_no_detections_message():
+    """Out of lockstep the spots are taken from each detections message as it comes; none is kept (a live
+    service would otherwise grow by one message a camera frame)."""
+    c = core(lockstep=False)
+    for k in range(200):
+        c.step("swarm/detect/markers", markers(k * 33_333_334))
+    assert c.markers_by_stamp == {} and 1 in c.spots

@@ -57,8 +57,9 @@ class ProjectCore:
                 # the latest interval asked for again (a restart upstream): its frames may have been lost
                 return list(self.last_frames) if stamp == self.done_stamp else []
         if topic == "swarm/detect/markers":
-            self.markers_by_stamp[msg["stamp_ns"]] = msg
-            if not self.lockstep:
+            if self.lockstep:                # kept until the schedule planned from it arrives (_drain)
+                self.markers_by_stamp[msg["stamp_ns"]] = msg
+            else:
                 self._take_spots(msg)
         elif topic == "swarm/protocol/schedule":
             if self.lockstep:

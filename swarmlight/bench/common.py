@@ -132,11 +132,6 @@ class OurPipeline:
             det = self.detect.detections(image, msg["stamp_ns"], msg["seq"], msg["frame_index"])
         with Clock() as c_sp:
             self.project.step("swarm/detect/markers", det)
-        # ProjectCore out of lockstep files every detections message in markers_by_stamp, which only lockstep
-        # reads and prunes: in the project's own process a growing heap of its own; here, in the one process of
-        # every stage, every garbage collection of the detect stages would walk every message so far (512 tags,
-        # 60 frames: +10 ms a frame in the message stage). Dropped, as the project never reads it out of lockstep.
-        self.project.markers_by_stamp.pop(det["stamp_ns"], None)
         cpu = self.detect.last_cpu_ms
         self.found.append(len(det["markers"]))
         return {"decode": c_dec.cpu_ms, "detect": cpu["detect"], "pose": cpu["pose"], "colour": cpu["colour"],
