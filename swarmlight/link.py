@@ -95,10 +95,6 @@ LAYOUTS: dict[str, Layout] = {
     "wheels11": Layout("wheels11", (1, 0), (Field("left", 4), Field("right", 4), DURATION), mapping="wheels"),
 }
 DEFAULT_LAYOUT = "motion8"
-# motion8 sends a stop as a reverse at speed 0 (any kind and direction at speed 0 is a stop): the direction
-# slot's 1 gives the receiver a rising edge to time its clock by, where a forward stop's data would be ten
-# slots without one (see _sign_magnitude for wheels11)
-STOP_FIELDS = {"kind": 0, "direction": 1, "speed": 0}
 MAX_SPEED = 7
 DURATIONS_MS = tuple(range(100, 801, 100))
 
@@ -128,7 +124,7 @@ def _sign_magnitude(v: int) -> int:
     """4-bit sign-magnitude; 0 is sent as "-0" (1000), so every wheel field holds a 1: the receiver then sees
     a rising edge in each of the slots 2..5 and 6..9 to time its clock by, and a frame of stops cannot run ten
     slots without an edge (at a 5 % clock error that drifts half a bit: it would sample the wrong slot)."""
-    return 8 if v == 0 else (8 if v < 0 else 0) | abs(v)
+    return (8 if v <= 0 else 0) | abs(v)
 
 
 def _from_sign_magnitude(x: int) -> int:
@@ -143,10 +139,10 @@ def field_values(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> dict[st
     if lay.mapping == "wheels":
         values.update(left=_sign_magnitude(left), right=_sign_magnitude(right))
     elif lay.mapping == "motion":
-        if left == right == 0:                  # a stop: STOP_FIELDS (a reverse at speed 0), for its edge
-            values.update(STOP_FIELDS)
-        elif left == right:                     # straight
-            values.update(kind=0, direction=int(left < 0), speed=abs(left))
+        # the direction of a speed 0 is "reverse", as wheels11's sign (_sign_magnitude): a stop's data then holds
+        # a 1, an edge for the receiver's clock, where a forward stop's would run ten slots without one
+        if left == right:                       # straight (a stop: a reverse at speed 0)
+            values.update(kind=0, direction=int(left <= 0), speed=abs(left))
         elif left == -right:                    # spin on the spot: left forward = clockwise
             values.update(kind=1, direction=int(left < 0), speed=abs(left))
         else:
