@@ -48,14 +48,14 @@ def tag_homographies(corners: np.ndarray) -> np.ndarray:
 
 def map_points(hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """(N,3,3) homographies, (P,2) points in the tag frame -> (N,P,2) image points."""
-    # a stack of small products, not one large one: a large product goes to BLAS, which starts a thread
-    # spinning on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
     x, y = map_points_xy(hs, pts)
     return np.stack([x, y], axis=-1)
 
 
 def map_points_xy(hs: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """map_points as two (N,P) arrays, x and y (the same numbers; what cv2.remap takes as its maps)."""
+    # a stack of small products, not one large one: a large product goes to BLAS, which starts a thread
+    # spinning on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
     p = np.column_stack([pts, np.ones(len(pts))])          # (P,3)
     q = np.matmul(np.asarray(hs, np.float64), p.T)         # (N,3,P)
     return q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
