@@ -7,6 +7,7 @@ how to build its core and which extra options it takes.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import os
 import signal
@@ -19,16 +20,23 @@ from . import config as configmod
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
 
 SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission")
+STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
 
 
 class Stop:
-    """Set by SIGTERM / SIGINT: the loop ends and the session closes cleanly. The handler only sets a flag:
-    anything more (an Event's lock) can deadlock when a second signal lands inside the first handler."""
+    """Set by SIGTERM / SIGINT: the loop ends and the session closes cleanly. The handler only sets a flag
+    (anything more, an Event's lock, can deadlock when a second signal lands inside the first handler) and,
+    with `grace_s`, arms faulthandler's watchdog: a shutdown that hangs (a bus session closing towards a
+    router that is gone, say) prints every thread's stack to the log and ends the process after grace_s,
+    so a stop request always ends the process."""
 
-    def __init__(self) -> None:
+    def __init__(self, grace_s: float | None = None) -> None:
         self.flag = False
+        self.grace_s = grace_s
 
     def _set(self, *_) -> None:
+        if not self.flag and self.grace_s:
+            faulthandler.dump_traceback_later(self.grace_s, exit=True)
         self.flag = True
 
     def install(self) -> "Stop":
@@ -134,7 +142,7 @@ def main(name: str, argv: list[str] | None = None) -> int:
     mod.add_args(p)
     args = p.parse_args(argv)
     cfg = configmod.load(args.config, args.set)
-    stop = Stop().install()
+    stop = Stop(STOP_GRACE_S).install()
     bus_cfg: BusConfig = bus_config_from_args(args)
     with Bus(bus_cfg, name) as bus:
         return int(mod.run(args, cfg, bus, stop) or 0)

@@ -108,6 +108,19 @@ def test_services_die_with_a_killed_up(tmp_path):
     wait_until(lambda: all(process_gone(pid) for pid in pids), 20, what="every service to be gone")
 
 
+def test_a_shutdown_that_hangs_still_ends_the_process():
+    """A stop request always ends a service: when its clean shutdown hangs past the grace period, the watchdog
+    prints where it hung and ends the process."""
+    code = ("import time; from swarmlight.service import Stop; Stop(grace_s=1.0).install(); print('ready', flush=True)\n"
+            "while True: time.sleep(0.1)   # a shutdown that never finishes\n")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode != 0
+    assert err.startswith("Timeout") and 'File "<string>", line 2' in err, err   # where it hung
+
+
 def test_realtime_mode_runs_the_loop(tmp_path):
     """--realtime: the projector clocks frames out at its refresh and everything follows the wall clock. On a
     loaded machine late bits are dropped and retried, so this checks only that the loop works, never a rate."""

@@ -65,7 +65,7 @@ class Recorder:
 
 
 def run(args) -> int:
-    stop = Stop().install()
+    stop = Stop(grace_s=25.0).install()   # writing out what is queued; `up` gives the recorder 30 s
     with Bus(bus_config_from_args(args), "record") as bus:
         rec = Recorder(bus, args.path, args.topics or ["swarm/**"]).start()
         bus.announce("record")
