@@ -7,6 +7,9 @@ from collections import defaultdict
 from typing import Iterable
 
 DATA_BITS = {"motion8": 8, "wheels11": 11}
+# data_bps_steady leaves out the session's start-up (calibration, a tag counts as a robot after some sightings,
+# the first exchanges): it counts the packets acked from STEADY_AFTER_S on, over the time from then to the end
+STEADY_AFTER_S = 1.5
 # what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
 TOPICS = ("swarm/app/command", "swarm/protocol/link", "swarm/arena/truth", "swarm/project/frame",
           "swarm/protocol/schedule")
@@ -60,6 +63,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     for r, n in frames_with_spot.items():
         per[r]["bits_sent"] = n // max(1, frames_per_bit)
     data_bits = 0
+    steady_bits = 0
     for cid, evs in events.items():
         kinds = [e["event"] for e in evs]
         r = evs[0]["robot"]
@@ -78,6 +82,9 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             bits = DATA_BITS.get(requests.get(cid, {}).get("layout", "motion8"), 8)
             per[r]["_data_bits"] += bits
             data_bits += bits
+            t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
+            if t_first is not None and t_ack >= t_first + STEADY_AFTER_S * 1e9:
+                steady_bits += bits
     for e in sorted(executed, key=lambda e: e["t_ns"]):
         r = e["robot"]
         if r not in per:
@@ -112,6 +119,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     sent_s = sum(sending_s.values())
     total["raw_bps_per_robot"] = round(total["bits_sent"] / sent_s, 3) if sent_s else 0.0
     total["data_bps_aggregate"] = round(data_bits / duration_s, 3) if duration_s else 0.0
+    steady_s = duration_s - STEADY_AFTER_S
+    total["data_bps_steady"] = round(steady_bits / steady_s, 3) if steady_s >= STEADY_AFTER_S else None
     total["duration_s"] = round(duration_s, 3)
     total["robots"] = len(out_robots)
     total["restarts"] = restarts

@@ -1,0 +1,37 @@
+"""The session summary's rates, from a hand-made message stream whose answer is known."""
+from __future__ import annotations
+
+import pytest
+
+from swarmlight.summary import STEADY_AFTER_S, summarise
+
+S = 1_000_000_000
+
+
+def session(ack_times_s: list[float], end_s: float) -> list[tuple[str, dict]]:
+    """One robot; a packet acked at each of ack_times_s; the arena's clock runs 0 .. end_s."""
+    msgs = [("swarm/arena/truth", {"sim_time_ns": int(t * S), "robots": [], "events": []})
+            for t in (0.0, end_s)]
+    for i, t in enumerate(ack_times_s):
+        cid = f"m0-{i}"
+        msgs.append(("swarm/app/command", {"stamp_ns": int((t - 0.3) * S), "source": "test", "seq": i,
+                                           "commands": [{"robot": 0, "left": 1, "right": 1, "duration_ms": 100,
+                                                         "request_id": cid}]}))
+        msgs.append(("swarm/protocol/link", {"stamp_ns": int((t - 0.25) * S), "robot": 0, "command_id": cid,
+                                             "event": "sent", "attempt": 1}))
+        msgs.append(("swarm/protocol/link", {"stamp_ns": int(t * S), "robot": 0, "command_id": cid,
+                                             "event": "acked", "attempt": 1}))
+    return msgs
+
+
+def test_steady_rate_leaves_out_the_start_up():
+    # a slow start (one packet in the first 1.5 s), then one packet every 0.25 s: 32 data bps
+    acks = [1.0] + [STEADY_AFTER_S + 0.25 * k for k in range(1, 15)]      # the last at 5.0 s
+    t = summarise(session(acks, 5.0))["total"]
+    assert t["packets_acked"] == 15
+    assert t["data_bps_aggregate"] == pytest.approx(8 * 15 / 5.0)
+    assert t["data_bps_steady"] == pytest.approx(8 * 14 / (5.0 - STEADY_AFTER_S))
+
+
+def test_steady_rate_needs_a_session_long_enough_to_have_one():
+    assert summarise(session([0.5, 1.0], 2.5))["total"]["data_bps_steady"] is None
