@@ -173,6 +173,24 @@ class CameraCalibration:
         return cls(k, dist, tuple(int(v) for v in size) if size else None, d.get("rms_px"))
 
 
+def scaled_intrinsics(K, calib_size: tuple[int, int] | None, frame_size: tuple[int, int]) -> np.ndarray:
+    """The intrinsics of a calibration made at calib_size (w, h) for the camera's frame_size mode: scaled by
+    the width, then centre-cropped vertically, as a webcam's modes share its sensor (the C270's 4:3 modes and
+    its 16:9 1280x720 share the sensor's middle; scaling x and y apart would put 1280x720 tags 23 % too near).
+    The distortion coefficients, in normalised coordinates, stay as they are. One model for the arena's true
+    camera and for detect's poses."""
+    K = np.asarray(K, float).copy()
+    if not calib_size or tuple(calib_size) == tuple(frame_size):
+        return K
+    (cw, ch), (width, height) = calib_size, frame_size
+    s = width / cw
+    K[0, 0] *= s
+    K[1, 1] *= s
+    K[0, 2] *= s
+    K[1, 2] = K[1, 2] * s - (ch * s - height) / 2.0
+    return K
+
+
 _MATRIX_NAMES = ("camera_matrix", "cameraMatrix", "K")
 _DIST_NAMES = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D")
 

@@ -123,6 +123,23 @@ def test_tags_detected_for_64_robots_at_720p():
     assert len(found) >= 62, f"only {len(found)} of 64 tags found"
 
 
+@pytest.mark.parametrize("size", [(640, 480), (1280, 720)])
+def test_detect_poses_are_where_the_robots_are(size):
+    """Detect's pose of each tag against the arena's truth, the calibration made at 640x480: at 1280x720 (a
+    16:9 mode of the 4:3 sensor) detect and the arena share one model of the mode's intrinsics."""
+    from services.detect.core import DetectCore
+    from swarmlight.calibration import embed_camera_calibration
+    cfg = embed_camera_calibration(configmod.load(sets=[f"camera.width={size[0]}", f"camera.height={size[1]}"]))
+    core = ArenaCore(cfg)
+    frame = core.initial()[0][1]
+    [(_, det)] = DetectCore(cfg).step("swarm/capture/frame", {**frame, "seq": 0})
+    assert len(det["markers"]) == 8
+    for m in det["markers"]:
+        x, y, z = core.camera.R @ core.tag_corners_world(m["id"]).mean(axis=0) + core.camera.t
+        # a 4 cm tag ~2.3 m away: its size gives the depth to a few %, and x, y scale with it
+        assert math.hypot(m["pose"]["x_m"] - x, m["pose"]["y_m"] - y) < 0.05 * math.hypot(x, y) + 0.01, m["id"]
+
+
 def test_camera_view_of_a_projected_square_lands_where_the_true_geometry_says():
     core = make()
     proj = np.zeros((768, 1024), np.uint8)

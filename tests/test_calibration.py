@@ -184,3 +184,12 @@ def test_projector_calibration_without_the_board_says_so():
     board = cal.parse_projector_board("4x3", 256, 128, "4x4_50")
     with pytest.raises(cal.CalibrationError, match="board points"):
         cal.find_projector_homography(np.full((480, 640), 90, np.uint8), board, (1024, 768))
+
+
+def test_intrinsics_of_another_mode_scale_by_the_width_and_crop_the_height():
+    from swarmlight.calibration import scaled_intrinsics
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    assert np.array_equal(scaled_intrinsics(K, (640, 480), (640, 480)), K)
+    assert np.allclose(scaled_intrinsics(K, (640, 480), (1280, 960)), [[1600, 0, 640], [0, 1600, 480], [0, 0, 1]])
+    # 1280x720 is the middle 720 rows of the 1280x960 the sensor gives at that scale
+    assert np.allclose(scaled_intrinsics(K, (640, 480), (1280, 720)), [[1600, 0, 640], [0, 1600, 360], [0, 0, 1]])

@@ -19,12 +19,12 @@ from fractions import Fraction
 import cv2
 import numpy as np
 
-from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration
+from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration, scaled_intrinsics
 from swarmlight.config import resolve_path
 
 from . import motion
 from .frontend import FrontEnd
-from .geometry import Pinhole, apply_h, mount_height, scaled_intrinsics, sunflower, tag_to_floor
+from .geometry import Pinhole, apply_h, mount_height, sunflower, tag_to_floor
 from services.project.image import render as render_projector
 from .render import CameraRenderer
 from .robots import Robots
@@ -124,7 +124,7 @@ class ArenaCore:
         else:
             raise KeyError("arena: no true lens: set [arena] true_lens or [camera] calibration")
         cw, ch = self.cam_size
-        self.K = scaled_intrinsics(calib.camera_matrix, calib.image_size, cw, ch)
+        self.K = scaled_intrinsics(calib.camera_matrix, calib.image_size, (cw, ch))
         self.dist = np.asarray(calib.dist_coeffs, float)
         top = self.top_m
         corners = np.array([[0, 0, 0], [self.floor_w, 0, 0], [self.floor_w, self.floor_h, 0],

@@ -104,21 +104,6 @@ def mount_height(K, width, height, xy, yaw, tilt, corners_xyz, margin, what: str
     return hi
 
 
-def scaled_intrinsics(K: np.ndarray, calib_size: tuple[int, int] | None, width: int, height: int) -> np.ndarray:
-    """Intrinsics of a calibration made at calib_size, for a mode of width x height: scaled by width, then
-    centre-cropped vertically (the C270's 4:3 modes and its 16:9 1280x720 share the sensor's middle)."""
-    K = np.asarray(K, float).copy()
-    if calib_size is None:
-        return K
-    cw, ch = calib_size
-    s = width / cw
-    K[0, 0] *= s
-    K[1, 1] *= s
-    K[0, 2] *= s
-    K[1, 2] = K[1, 2] * s - (ch * s - height) / 2.0
-    return K
-
-
 def distortion_maps(K: np.ndarray, dist: np.ndarray, width: int, height: int):
     """cv2.remap maps taking an ideal (pinhole, distortion-free) image to the distorted image the real lens
     makes. The ideal image is rendered with its principal point shifted by +pad so the lens never reads

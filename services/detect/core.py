@@ -30,7 +30,7 @@ import numpy as np
 
 from services.capture.core import decode_frame
 from swarmlight import colours
-from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name
+from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name, scaled_intrinsics
 
 from . import geometry as geo
 from . import tracking
@@ -142,7 +142,7 @@ class DetectCore:
             return None
         if size not in self._pose_solvers:
             k, dist, csize = self.intrinsics
-            self._pose_solvers[size] = geo.PoseSolver(geo.scaled_intrinsics(k, csize, size), dist, self.extrinsics)
+            self._pose_solvers[size] = geo.PoseSolver(scaled_intrinsics(k, csize, size), dist, self.extrinsics)
         return self._pose_solvers[size]
 
     def find_tags(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

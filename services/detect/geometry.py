@@ -79,17 +79,6 @@ def side_px(corners: np.ndarray) -> np.ndarray:
     return np.linalg.norm(c - np.roll(c, -1, axis=1), axis=2).mean(axis=1)
 
 
-def scaled_intrinsics(k: np.ndarray, calib_size, frame_size) -> np.ndarray:
-    """Intrinsics of a calibration at calib_size (w, h) for frames of frame_size (same lens, resized)."""
-    if not calib_size or tuple(calib_size) == tuple(frame_size):
-        return k
-    sx, sy = frame_size[0] / calib_size[0], frame_size[1] / calib_size[1]
-    out = k.copy()
-    out[0, :] *= sx
-    out[1, :] *= sy
-    return out
-
-
 def ippe_square(und: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """solvePnP's IPPE_SQUARE (Collins & Bartoli 2014) for all tags at once, in numpy.
 
