@@ -90,7 +90,7 @@ def test_synthetic_geometry_spot_led_and_pose():
         spot = synth.tag_point(t, robot["panel_offset"])
         assert np.hypot(*np.subtract(m["spot"]["centre"], spot)) < 1.0   # 1.6 sides out: corner noise grows
         radii = np.hypot(*(np.array(m["spot"]["outline"]) - spot).T)
-        grow = 1 + cfg["detect"]["spot_margin"]        # the spot is the panel with a margin
+        grow = cfg["detect"]["spot_radius"]           # the spot is the panel with a margin
         assert grow > 1 and np.allclose(radii, robot["panel_radius"] * grow * side, atol=1.0)
         b, g, r = t.led_bgr
         assert np.allclose(m["led"]["rgb"], [r, g, b], atol=6)

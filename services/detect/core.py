@@ -2,7 +2,7 @@
 
 Per tag: id, corners, centre and heading in the image; the pose on the arena plane (solvePnP from the camera
 intrinsics and the tag side); the panel spot (centre + outline, camera px) at the robot type's panel offset in
-the tag's own frame, its radius the panel's times (1 + [detect] spot_margin), mapped through the tag's corner
+the tag's own frame, its radius [detect] spot_radius panel radii, mapped through the tag's corner
 homography; the LED colour sampled at the LED offset, as raw RGB and as the nearest colour with a confidence
 (swarmlight.colours.classify_many).
 Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
@@ -104,10 +104,10 @@ class DetectCore:
             if t not in self.robot_types:
                 raise DetectConfigError(f"detect.tag_types.{tid} = {t!r}: no [robot_types.{t}]")
         self.spot_points = int(det.get("spot_points", 16))
-        self.spot_margin = float(det.get("spot_margin", 0.0))
-        if not 0.0 <= self.spot_margin <= 1.0:
-            raise ValueError(f"[detect] spot_margin = {self.spot_margin}: the spot's extra radius, a fraction of "
-                             f"the panel's, must be within 0 .. 1")
+        self.spot_radius = float(det.get("spot_radius", 1.0))
+        if not 1.0 <= self.spot_radius <= 2.0:
+            raise DetectConfigError(f"detect.spot_radius = {self.spot_radius}: the spot's radius in panel radii, "
+                                    f"within 1 .. 2")
         intr = cam.get("intrinsics") or None
         self.intrinsics = None
         if intr:
@@ -227,7 +227,7 @@ class DetectCore:
         led_c = np.zeros((n, 2))
         for j, g in enumerate(geos):
             sel = np.flatnonzero(kind == j)
-            pts = np.vstack([[g.panel_offset], geo.circle(g.panel_offset, g.panel_radius * (1 + self.spot_margin),
+            pts = np.vstack([[g.panel_offset], geo.circle(g.panel_offset, g.panel_radius * self.spot_radius,
                                                             self.spot_points),
                              [g.led_offset]])
             mapped = geo.map_points(hs[sel], pts)
