@@ -8,8 +8,10 @@ from typing import Iterable
 
 DATA_BITS = {"motion8": 8, "wheels11": 11}
 # data_bps_steady leaves out the session's start-up (calibration, a tag counts as a robot after some sightings,
-# the first exchanges): it counts the packets acked from STEADY_AFTER_S on, over the time from then to the end
+# the first exchanges) and its end (packets in flight then are never acked): it counts the packets acked from
+# STEADY_AFTER_S after the start to STEADY_BEFORE_END_S before the end, over that time
 STEADY_AFTER_S = 1.5
+STEADY_BEFORE_END_S = 0.5
 # what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
 TOPICS = ("swarm/app/command", "swarm/protocol/link", "swarm/arena/truth", "swarm/project/frame",
           "swarm/protocol/schedule")
@@ -83,7 +85,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["_data_bits"] += bits
             data_bits += bits
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
-            if t_first is not None and t_ack >= t_first + STEADY_AFTER_S * 1e9:
+            if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:
                 steady_bits += bits
     for e in sorted(executed, key=lambda e: e["t_ns"]):
         r = e["robot"]
@@ -119,8 +121,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     sent_s = sum(sending_s.values())
     total["raw_bps_per_robot"] = round(total["bits_sent"] / sent_s, 3) if sent_s else 0.0
     total["data_bps_aggregate"] = round(data_bits / duration_s, 3) if duration_s else 0.0
-    steady_s = duration_s - STEADY_AFTER_S
-    total["data_bps_steady"] = round(steady_bits / steady_s, 3) if steady_s >= STEADY_AFTER_S else None
+    steady_s = duration_s - STEADY_AFTER_S - STEADY_BEFORE_END_S
+    total["data_bps_steady"] = round(steady_bits / steady_s, 3) if steady_s >= 1.0 else None
     total["duration_s"] = round(duration_s, 3)
     total["robots"] = len(out_robots)
     total["restarts"] = restarts

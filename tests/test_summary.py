@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarmlight.summary import STEADY_AFTER_S, summarise
+from swarmlight.summary import STEADY_AFTER_S, STEADY_BEFORE_END_S, summarise
 
 S = 1_000_000_000
 
@@ -24,14 +24,16 @@ def session(ack_times_s: list[float], end_s: float) -> list[tuple[str, dict]]:
     return msgs
 
 
-def test_steady_rate_leaves_out_the_start_up():
-    # a slow start (one packet in the first 1.5 s), then one packet every 0.25 s: 32 data bps
-    acks = [1.0] + [STEADY_AFTER_S + 0.25 * k for k in range(1, 15)]      # the last at 5.0 s
+def test_steady_rate_leaves_out_the_start_up_and_the_end():
+    # a slow start (one packet in the first 1.5 s), then one packet every 0.25 s (32 data bps), then the
+    # session ends with the last packets in flight (none acked in its last 0.6 s)
+    acks = [1.0] + [STEADY_AFTER_S + 0.125 + 0.25 * k for k in range(12)]      # 1.625 .. 4.375 s
     t = summarise(session(acks, 5.0))["total"]
-    assert t["packets_acked"] == 15
-    assert t["data_bps_aggregate"] == pytest.approx(8 * 15 / 5.0)
-    assert t["data_bps_steady"] == pytest.approx(8 * 14 / (5.0 - STEADY_AFTER_S))
+    assert t["packets_acked"] == 13
+    assert t["data_bps_aggregate"] == pytest.approx(8 * 13 / 5.0)
+    window = 5.0 - STEADY_AFTER_S - STEADY_BEFORE_END_S                          # 1.5 .. 4.5 s: 12 acks
+    assert t["data_bps_steady"] == pytest.approx(8 * 12 / window) == 32.0
 
 
 def test_steady_rate_needs_a_session_long_enough_to_have_one():
-    assert summarise(session([0.5, 1.0], 2.5))["total"]["data_bps_steady"] is None
+    assert summarise(session([0.5, 1.0], 2.9))["total"]["data_bps_steady"] is None
