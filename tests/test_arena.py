@@ -294,3 +294,15 @@ def test_led_colours_as_the_camera_sees_them():
             s = np.clip(led - ring, 0, None)[::-1]
             seen[name] = colours.classify(255 * s / s.max())[0]
     assert seen == {n: n for n in names}
+
+
+def test_no_false_tag_around_a_real_one():
+    """A tag's white quiet zone on the robot's dark body can read as a marker's border, the real marker inside as
+    its bits: at OpenCV's default border tolerance the 8-robot session saw a false tag 32 around robot 6's at
+    3.17 s (and lost robot 6 in that frame). [detect.aruco] maxErroneousBitsInBorderRate = 0.2 keeps it out."""
+    from swarmlight.bench.link import session
+    _, msgs, _ = session(["mission.follow_motion=true"], 8, 3.3, keep=True)
+    frames = [m for t, m in msgs if t == "swarm/detect/markers"]
+    assert len(frames) >= 95
+    assert all({mk["id"] for mk in m["markers"]} <= set(range(8)) for m in frames)
+    assert sum(len(m["markers"]) for m in frames) >= 0.99 * 8 * len(frames)
