@@ -142,6 +142,9 @@ def test_bad_config_is_named():
     cfg["detect"] = {"aruco": {"noSuchField": 1}}
     with pytest.raises(DetectConfigError, match="noSuchField"):
         DetectCore(cfg)
+    cfg["detect"] = {"spot_radius": 0.8}          # a spot smaller than the panel it lights
+    with pytest.raises(DetectConfigError, match="spot_radius = 0.8"):
+        DetectCore(cfg)
 
 
 def test_led_colour_names_once_colours_exist():

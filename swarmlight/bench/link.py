@@ -6,7 +6,8 @@ aggregate data rate for 1..256 robots (swarmlight/summary.py), and the swarm siz
 Saturated: mission.follow_motion = false and mission.exchange_s = SATURATED_EXCHANGE_S (a command to every robot
 every 0.25 s, whatever it does: faster than the link takes them, so a robot always has one waiting and the figure
 is the link's own rate, not the mission's pace); the command line can set either itself. Each row gives the
-session's aggregate data rate and the steady one, after the start-up (swarmlight/summary.py, data_bps_steady).
+session's aggregate data rate and the steady one, without the start-up and the end (swarmlight/summary.py,
+data_bps_steady).
 Limits: the figures are what the whole closed loop (arena model, detection, protocol, mission) delivers in
 simulated time; the wall time a simulated second costs is reported beside them.
 """
