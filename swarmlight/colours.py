@@ -13,9 +13,9 @@ adjacent slots, then the fewest 4-bit errors (`python -m swarmlight.colours` pri
 """
 from __future__ import annotations
 
+from itertools import combinations
 
 import numpy as np
-from itertools import combinations
 
 STATUS_COLOURS = {"low_battery": "red", "idle": "green", "lost": "blue", "doing_action": "yellow",
                   "charging": "orange", "asleep": "purple"}

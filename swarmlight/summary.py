@@ -6,7 +6,8 @@ import statistics
 from collections import defaultdict
 from typing import Iterable
 
-DATA_BITS = {"motion8": 8, "wheels11": 11}
+from . import link as linkmod
+
 # data_bps_steady leaves out the session's start-up (calibration, a tag counts as a robot after some sightings,
 # the first exchanges) and its end (packets in flight then are never acked): it counts the packets acked from
 # STEADY_AFTER_S after the start to STEADY_BEFORE_END_S before the end, over that time
@@ -15,6 +16,12 @@ STEADY_BEFORE_END_S = 0.5
 # what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
 TOPICS = ("swarm/app/command", "swarm/protocol/link", "swarm/arena/truth", "swarm/project/frame",
           "swarm/protocol/schedule")
+
+
+def layout_data_bits(layout: str) -> int:
+    """A packet's data bits in a layout (swarmlight.link's table); 8 for a layout this version does not know."""
+    lay = linkmod.LAYOUTS.get(layout)
+    return lay.data_bits if lay else 8
 
 
 def _pct(xs: list[float], q: float) -> float | None:
@@ -81,7 +88,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["packets_acked"] += 1
             attempt = max([e.get("attempt") or 1 for e in evs if e["event"] == "acked"])
             per[r]["acked_within_3"] += attempt <= 3
-            bits = DATA_BITS.get(requests.get(cid, {}).get("layout", "motion8"), 8)
+            bits = layout_data_bits(requests.get(cid, {}).get("layout", "motion8"))
             per[r]["_data_bits"] += bits
             data_bits += bits
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")

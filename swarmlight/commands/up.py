@@ -22,6 +22,7 @@ from .. import config as configmod
 from .. import recording
 from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
+from ..link import get_layout
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import topology
 
@@ -88,7 +89,8 @@ def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
 class Monitor:
     """What `up` shows: gathered from the bus by its own session."""
 
-    def __init__(self, bus: Bus, keep: bool):
+    def __init__(self, bus: Bus, keep: bool, data_bits: int = 8):
+        self.data_bits = data_bits          # a packet's data bits, in the configured layout
         self.keep = keep
         self.msgs: list[tuple[str, dict]] = []
         self.sim_ns = 0
@@ -136,7 +138,7 @@ class Monitor:
         else:
             st = " ".join(f"{k}:{v}" for k, v in sorted(Counter(self.states.values()).items()))
         bps = self.spots / sim if sim else 0.0     # bits clocked to all robots per second (1 frame a bit)
-        data = 8 * self.links["acked"] / max(sim, 1e-9) if sim else 0.0
+        data = self.data_bits * self.links["acked"] / max(sim, 1e-9) if sim else 0.0
         det = self.times.get("detect", {}).get("step_ms")
         proto = self.times.get("protocol", {}).get("step_ms")
         rate = sim / max(1e-9, time.monotonic() - wall0)
@@ -193,7 +195,7 @@ def run_up(a) -> int:
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
     with Bus(hub_cfg, "up") as hub:
-        mon = Monitor(hub, keep=here is None)
+        mon = Monitor(hub, keep=here is None, data_bits=get_layout(cfg["link"].get("layout", "motion8")).data_bits)
         if here:
             children["record"].start()
             missing = hub.wait_for(["record"], 30)
