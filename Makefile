@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup run test clean
+.PHONY: setup system-deps run test clean
 
 setup: $(STAMP)
 
@@ -21,7 +21,11 @@ run: setup
 	$(BIN)/swarmlight up --sim --robots $(ROBOTS) $(if $(filter-out 0,$(DURATION)),--duration $(DURATION)) \
 		--summary recordings/summary.json
 
-test: setup
+# what the tests need beyond Python (Xvfb, chromium, the AVR toolchain, simavr), from Debian's packages when missing
+system-deps:
+	bash tools/system-deps.sh
+
+test: setup system-deps
 	$(BIN)/python -m pytest -q
 
 clean:
