@@ -100,3 +100,19 @@ def test_real_time_keeps_no_detections_message():
     for k in range(200):
         c.step("swarm/detect/markers", markers(k * 33_333_334))
     assert c.markers_by_stamp == {} and 1 in c.spots
+
+
+def test_the_frame_code_reads_back_the_index_it_was_drawn_with():
+    import numpy as np
+    from services.project.image import FRAME_CODE_BITS, draw_frame_code, frame_code_box, read_frame_code
+    w, h = frame_code_box()
+    for index in (0, 1, 59, 60, 12345, (1 << FRAME_CODE_BITS) - 1, 1 << FRAME_CODE_BITS):
+        img = draw_frame_code(np.zeros((768, 1024), np.uint8), index)
+        assert read_frame_code(img) == index % (1 << FRAME_CODE_BITS)
+        assert not img[h:, :].any() and not img[:, w:].any()       # the strip only
+        bgr = np.dstack([img] * 3)
+        assert read_frame_code(bgr) == index % (1 << FRAME_CODE_BITS)
+    assert read_frame_code(np.zeros((768, 1024), np.uint8)) is None          # no start cell: no code
+    img = draw_frame_code(np.zeros((768, 1024), np.uint8), 5)
+    img[:, 1 * 6:2 * 6] = 255 - img[:, 1 * 6:2 * 6]                         # one bit flipped: parity fails
+    assert read_frame_code(img) is None

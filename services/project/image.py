@@ -56,3 +56,50 @@ def board_image(board: dict, w: int, h: int) -> np.ndarray:
     """The ChArUco board a `board` field asks for, centred in the projector frame (one board unit = one pixel)."""
     return _board(int(board["cols"]), int(board["rows"]), float(board["square_px"]), float(board["marker_px"]),
                   str(board["dictionary"]), int(board.get("first_id", 0)), w, h)
+
+
+# ---------------------------------------------------------------- the frame code
+# A strip of cells in the projector image's top-left corner that says which projector frame index is on screen:
+# a start cell (always lit), FRAME_CODE_BITS bits of the index (least significant first), an even-parity cell.
+# The window draws it over every frame it presents; whoever sees the projector's light (the emulator grabbing the
+# window, a photodiode on a real rig) reads which frame was presented, so repeated and missing frames are counted
+# from what was really shown, not from what the project service believes it showed.
+FRAME_CODE_BITS = 24
+FRAME_CODE_CELL = 6            # cell side, projector px
+FRAME_CODE_CELLS = FRAME_CODE_BITS + 2
+
+
+def frame_code_box() -> tuple[int, int]:
+    """(width, height) in projector px of the frame code's strip, from (0, 0)."""
+    return FRAME_CODE_CELLS * FRAME_CODE_CELL, FRAME_CODE_CELL
+
+
+def draw_frame_code(img: np.ndarray, index: int) -> np.ndarray:
+    """Draw frame `index`'s code into img (uint8, H x W, in place) and return it."""
+    c = FRAME_CODE_CELL
+    value = int(index) % (1 << FRAME_CODE_BITS)
+    bits = [1] + [(value >> k) & 1 for k in range(FRAME_CODE_BITS)]
+    bits.append(sum(bits[1:]) & 1)
+    strip = np.repeat(np.asarray(bits, np.uint8) * 255, c)
+    img[:c, :len(strip)] = strip
+    return img
+
+
+def read_frame_code(img: np.ndarray) -> int | None:
+    """The frame index a projector image's code says (modulo 2**FRAME_CODE_BITS), or None when the strip is not
+    a valid code (no start cell, parity wrong, or cells neither clearly lit nor dark). Each cell is read at its
+    centre block, so a grab scaled by a pixel or blurred a little still reads."""
+    c = FRAME_CODE_CELL
+    if img.ndim == 3:
+        img = img.mean(axis=2)
+    w, h = frame_code_box()
+    if img.shape[0] < h or img.shape[1] < w:
+        return None
+    strip = np.asarray(img[c // 4: c - c // 4, :w], np.float64)
+    cells = strip.reshape(strip.shape[0], FRAME_CODE_CELLS, c)[:, :, c // 4: c - c // 4].mean(axis=(0, 2))
+    if np.any((cells > 64) & (cells < 192)):
+        return None
+    bits = (cells >= 128).astype(int)
+    if bits[0] != 1 or (int(bits[1:-1].sum()) & 1) != bits[-1]:
+        return None
+    return int(sum(int(b) << k for k, b in enumerate(bits[1:-1])))
