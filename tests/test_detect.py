@@ -53,6 +53,9 @@ def test_core_step_is_a_function_of_the_frame(cfg):
     assert topic == OUTPUT
     assert a == b == c
     assert a["stamp_ns"] == a["frame_stamp_ns"] == 123_456_789 and a["frame_seq"] == 41
+    # the frame sent again under a new seq (a healed lockstep stall): the very same answer; an older one: none
+    assert core.step("swarm/capture/frame", {**frame, "seq": 42}) == [(OUTPUT, a)]
+    assert core.step("swarm/capture/frame", {**frame, "stamp_ns": 1, "seq": 43}) == []
     assert a["dictionary"] == "DICT_4X4_50" and (a["width"], a["height"]) == (640, 480)
     assert set(core.last_times_ms) >= {"detect", "pose", "colour"}
     assert not any("time" in k for k in a)          # stage times stay out of the message
@@ -64,8 +67,9 @@ def test_core_step_is_a_function_of_the_frame(cfg):
 def test_jpeg_and_mono_frames_detect_the_same_tags(cfg):
     img = cv2.imread(str(SRC), cv2.IMREAD_COLOR)
     core = DetectCore(cfg)
-    for enc in ("mono8", "jpeg"):
-        [(_, d)] = core.step("swarm/capture/frame", {**encode_frame(img, 5, 0, enc, jpeg_quality=92), "seq": 0})
+    for stamp, enc in enumerate(("mono8", "jpeg"), 5):
+        [(_, d)] = core.step("swarm/capture/frame", {**encode_frame(img, stamp, 0, enc, jpeg_quality=92),
+                                                     "seq": 0})
         assert {m["id"] for m in d["markers"]} == PAPER_IDS
 
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from services.capture.core import decode_frame
 from swarmlight import colours
+from swarmlight.lockstep import LatestAnswer
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name, scaled_intrinsics
 
 from . import geometry as geo
@@ -130,6 +131,7 @@ class DetectCore:
         self.codes = tracking.TagCodes(aruco_dictionary(self.dictionary))
         self._tracks: tuple | None = None        # (ids, corners, frame size) of the last frame
         self._last_stamp: int | None = None
+        self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
         self.last_counters: dict[str, int] = {}
         # several workers sharing the frames: this one takes the frames with frame_index % workers == worker
@@ -263,9 +265,12 @@ class DetectCore:
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic not in FRAME_TOPICS or not self.takes(msg):
             return []
+        if (again := self.latest.again(msg["stamp_ns"])) is not None:
+            return again
         image = decode_frame(msg)
         seq = msg.get("seq", msg.get("frame_index", 0))
-        return [(OUTPUT, self.detections(image, msg["stamp_ns"], seq, msg.get("frame_index", 0)))]
+        return self.latest.answered(msg["stamp_ns"], [(OUTPUT, self.detections(image, msg["stamp_ns"], seq,
+                                                                                 msg.get("frame_index", 0)))])
 
 
 def parse_worker(worker, workers=1) -> tuple[int, int]:

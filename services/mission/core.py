@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import random
 
+from swarmlight.lockstep import LatestAnswer
+
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
 KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
 
@@ -36,8 +38,7 @@ class MissionCore:
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
-        self.last_ns: int | None = None
-        self.last_out: list = []
+        self.latest = LatestAnswer()
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -60,10 +61,8 @@ class MissionCore:
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         now = msg["stamp_ns"]
-        if self.last_ns is not None and now <= self.last_ns:
-            # a camera frame sent again after a restart: answer the latest again (it may have been lost)
-            return list(self.last_out) if now == self.last_ns else []
-        self.last_ns = now
+        if (again := self.latest.again(now)) is not None:
+            return again
         cmds = []
         ids = {mk["id"] for mk in msg.get("markers", [])}
         self.recent = (self.recent + [ids])[-self.window:]
@@ -77,5 +76,5 @@ class MissionCore:
                 cmds.append(cmd)
                 motion = ms * 1_000_000 + self.gap_ns if self.follow_motion else 0
                 self.next_ns[rid] = now + self.exchange_ns + motion
-        self.last_out = [("swarm/app/command", {"stamp_ns": now, "commands": cmds, "tick_stamp_ns": now})]
-        return list(self.last_out)
+        return self.latest.answered(now, [("swarm/app/command", {"stamp_ns": now, "commands": cmds,
+                                                                 "tick_stamp_ns": now})])

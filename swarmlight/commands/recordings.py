@@ -58,8 +58,27 @@ def streams(path: str, include_telemetry: bool = False) -> dict[tuple[str, str],
         msg = m.message()
         src = str(msg.get("source")) if isinstance(msg, dict) else ""
         out[(m.topic, src)].append(msg)
-    for v in out.values():
+    for key, v in out.items():
         v.sort(key=lambda x: x.get("seq", 0) if isinstance(x, dict) else 0)
+        out[key] = without_resends(v)
+    return out
+
+
+def _content(m):
+    return {k: v for k, v in m.items() if k != "seq"} if isinstance(m, dict) else m
+
+
+def without_resends(msgs: list) -> list:
+    """The messages of one publisher on one topic, in seq order, without re-sends. A lockstep loop heals a stall
+    (a message lost to a restart, or a machine so loaded that nothing moved for the arena's stall_s) by sending
+    the latest camera frame again, and each service answers the latest stamp again: the same message under a
+    new seq. Simulated time only moves forward, so a message equal to its publisher's previous one in everything
+    but seq is such a re-send, and a run that needed one is still the same run."""
+    out: list = []
+    for m in msgs:
+        if out and isinstance(m, dict) and _content(m) == _content(out[-1]):
+            continue
+        out.append(m)
     return out
 
 
@@ -89,8 +108,8 @@ def diff_recordings(pa: str, pb: str) -> dict | None:
     A, B = streams(pa), streams(pb)
     for key in sorted(set(A) | set(B)):
         xa, xb = A.get(key, []), B.get(key, [])
-        for ma, mb in zip(xa, xb):
-            d = first_difference(ma, mb)
+        for ma, mb in zip(xa, xb):   # seq left out: a re-send left out shifts the seqs after it
+            d = first_difference(_content(ma), _content(mb))
             if d:
                 return {"topic": key[0], "source": key[1], "seq": ma.get("seq"), "field": d}
         if len(xa) != len(xb):
