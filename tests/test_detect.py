@@ -52,7 +52,7 @@ def test_core_step_is_a_function_of_the_frame(cfg):
     [(_, c)] = core.step("swarm/capture/frame", frame)
     assert topic == OUTPUT
     assert a == b == c
-    assert a["stamp_ns"] == a["frame_stamp_ns"] == 123_456_789 and a["frame_seq"] == 41
+    assert a["stamp_ns"] == a["frame_stamp_ns"] == 123_456_789 and a["frame_index"] == 7 and "frame_seq" not in a
     # the frame sent again under a new seq (a healed lockstep stall): the very same answer; an older one: none
     assert core.step("swarm/capture/frame", {**frame, "seq": 42}) == [(OUTPUT, a)]
     assert core.step("swarm/capture/frame", {**frame, "stamp_ns": 1, "seq": 43}) == []

@@ -25,7 +25,7 @@ def _session(path, n=200):
             fr = {"seq": i // 4, "stamp_ns": i * 1_000_000, "source": "capture", "frame_index": i // 4,
                   "width": 64, "height": 48, "encoding": "mono8", "data": img.tobytes()}
             w.write("swarm/capture/frame", messages.pack(fr), 5_000_000 + i * 1_000_000 + 1, fr["stamp_ns"], i // 4)
-            det = {"seq": i // 4, "stamp_ns": i * 1_000_000, "source": "detect", "frame_seq": i // 4,
+            det = {"seq": i // 4, "stamp_ns": i * 1_000_000, "source": "detect", "frame_index": i // 4,
                    "markers": [{"id": 3, "corners": [[1, 1], [9, 1], [9, 9], [1, 9]], "centre": [5, 5],
                                 "heading_rad": 0.0, "spot": {"centre": [5, 20], "outline": [[3, 18], [7, 18], [7, 22]]},
                                 "led": {"rgb": [0, 250, 0], "colour": "green", "confidence": 0.9}}]}

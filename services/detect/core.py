@@ -252,9 +252,9 @@ class DetectCore:
                             "message": (c4 - c3) * 1e3}
         return markers
 
-    def detections(self, image: np.ndarray, stamp_ns: int = 0, frame_seq: int = 0, frame_index: int = 0) -> dict:
+    def detections(self, image: np.ndarray, stamp_ns: int = 0, frame_index: int = 0) -> dict:
         """The detections message body of one image."""
-        return {"stamp_ns": int(stamp_ns), "frame_seq": int(frame_seq), "frame_stamp_ns": int(stamp_ns),
+        return {"stamp_ns": int(stamp_ns), "frame_stamp_ns": int(stamp_ns),
                 "frame_index": int(frame_index), "width": int(image.shape[1]), "height": int(image.shape[0]),
                 "dictionary": self.dictionary, "markers": self.detect_image(image, stamp_ns)}
 
@@ -267,10 +267,10 @@ class DetectCore:
             return []
         if (again := self.latest.again(msg["stamp_ns"])) is not None:
             return again
-        image = decode_frame(msg)
-        seq = msg.get("seq", msg.get("frame_index", 0))
-        return self.latest.answered(msg["stamp_ns"], [(OUTPUT, self.detections(image, msg["stamp_ns"], seq,
-                                                                                 msg.get("frame_index", 0)))])
+        # the frame is named by its stamp and frame_index (content), not by its seq on the bus (transport: a
+        # re-sent frame shifts the seqs after it)
+        det = self.detections(decode_frame(msg), msg["stamp_ns"], msg.get("frame_index", 0))
+        return self.latest.answered(msg["stamp_ns"], [(OUTPUT, det)])
 
 
 def parse_worker(worker, workers=1) -> tuple[int, int]:

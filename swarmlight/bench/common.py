@@ -129,7 +129,7 @@ class OurPipeline:
         with Clock() as c_dec:
             image = decode_frame(msg)
         with Clock() as c_det:
-            det = self.detect.detections(image, msg["stamp_ns"], msg["seq"], msg["frame_index"])
+            det = self.detect.detections(image, msg["stamp_ns"], msg["frame_index"])
         with Clock() as c_sp:
             self.project.step("swarm/detect/markers", det)
         cpu = self.detect.last_cpu_ms
