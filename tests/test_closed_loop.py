@@ -54,10 +54,35 @@ def test_link_figures(session):
 
 
 def test_lockstep_is_deterministic_and_replay_checks(session):
+    """The same run again, this time with detect frozen for longer than the arena's stall_s half way (as a
+    machine so loaded that nothing moves would): the arena heals the stall by sending its frame again, every core
+    answers its latest stamp again, and the run is still the same run, message by message, and checks."""
     tmp, rec_a, _, _ = session
-    rec_b, _, _ = run_up(tmp, "b")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec_b, summ_b = tmp / "b.mcap", tmp / "b.json"
+    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(ROBOTS), "--seed", "3",
+                          "--duration", str(SECONDS), "--record", str(rec_b), "--summary", str(summ_b), "--listen", ep,
+                          "--logs", str(tmp / "b")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
+            det = wait_until(lambda: [r for r in bus.alive(0.5) if r["service"] == "detect"], timeout=90,
+                             what="detect alive")
+            acked = []
+            bus.subscribe("swarm/protocol/link", lambda t, m: acked.append(m) if m["event"] == "acked" else None)
+            wait_until(lambda: len(acked) >= 3, timeout=120, what="first acks")
+            os.kill(det[0]["pid"], signal.SIGSTOP)
+            try:
+                wait_until(lambda: "again" in (tmp / "b" / "arena.log").read_text(), timeout=30,
+                           what="the arena to send its frame again")
+            finally:
+                os.kill(det[0]["pid"], signal.SIGCONT)
+        out, _ = p.communicate(timeout=400)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, out
     assert diff_recordings(str(rec_a), str(rec_b)) is None
-    rep = check_recording(str(rec_a))
+    rep = check_recording(str(rec_b))
     assert set(rep["cores"]) >= {"detect", "protocol", "project", "arena", "mission", "capture"}
     assert rep["ok"], rep
 

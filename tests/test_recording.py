@@ -115,18 +115,20 @@ def test_diff_finds_one_changed_field(tmp_path):
 
 
 def test_diff_leaves_out_a_stalled_loops_resends(tmp_path):
-    """A lockstep loop that stalled sends its latest messages again under new seqs: still the same run. A message
-    that repeats an earlier (not the previous) one, or the previous one with another stamp, is content."""
+    """A lockstep loop that stalled sends its latest messages again under new seqs (one message, or a block of
+    them): still the same run. Another message with a stamp already seen, or the same content with another
+    stamp, is content."""
     def link(seq, stamp, robot):
         return ("swarm/protocol/link", {"seq": seq, "stamp_ns": stamp, "source": "protocol", "robot": robot,
                                         "event": "sent"})
-    _write(tmp_path / "a.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 30, 3)])
-    _write(tmp_path / "b.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 20, 2), link(3, 30, 3)])
-    _write(tmp_path / "c.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 10, 1), link(3, 30, 3)])
-    _write(tmp_path / "d.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 25, 2), link(3, 30, 3)])
+    _write(tmp_path / "a.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 20, 4), link(3, 30, 3)])
+    _write(tmp_path / "b.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 20, 4), link(3, 20, 2), link(4, 20, 4),
+                                 link(5, 30, 3)])
+    _write(tmp_path / "c.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 20, 4), link(3, 20, 5), link(4, 30, 3)])
+    _write(tmp_path / "d.mcap", [link(0, 10, 1), link(1, 20, 2), link(2, 20, 4), link(3, 25, 4), link(4, 30, 3)])
     assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")) is None
-    assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "c.mcap"))["seq"] == 2
-    assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "d.mcap"))["seq"] == 2
+    assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "c.mcap"))["seq"] == 3
+    assert diff_recordings(str(tmp_path / "a.mcap"), str(tmp_path / "d.mcap"))["seq"] == 3
 
 
 def test_inspect_json(tmp_path):

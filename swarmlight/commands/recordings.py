@@ -71,13 +71,21 @@ def _content(m):
 def without_resends(msgs: list) -> list:
     """The messages of one publisher on one topic, in seq order, without re-sends. A lockstep loop heals a stall
     (a message lost to a restart, or a machine so loaded that nothing moved for the arena's stall_s) by sending
-    the latest camera frame again, and each service answers the latest stamp again: the same message under a
-    new seq. Simulated time only moves forward, so a message equal to its publisher's previous one in everything
-    but seq is such a re-send, and a run that needed one is still the same run."""
+    the latest camera frame again, and each service answers the latest stamp again with what it answered before
+    (swarmlight.lockstep): the same messages under new seqs. Simulated time only moves forward, so a message
+    equal in everything but seq to an earlier one of its publisher with the same stamp is such a re-send, and a
+    run that needed one is still the same run."""
     out: list = []
+    by_stamp: dict = defaultdict(list)      # stamp -> contents kept with that stamp
     for m in msgs:
-        if out and isinstance(m, dict) and _content(m) == _content(out[-1]):
+        if not isinstance(m, dict):
+            out.append(m)
             continue
+        c = _content(m)
+        same = by_stamp[m.get("stamp_ns")]
+        if c in same:
+            continue
+        same.append(c)
         out.append(m)
     return out
 

@@ -11,7 +11,7 @@ from collections import defaultdict
 from .. import recording
 from ..bus import Bus, add_bus_args, bus_config_from_args
 from ..service import Stop
-from .recordings import NONDETERMINISTIC, first_difference
+from .recordings import NONDETERMINISTIC, first_difference, without_resends
 
 # service name -> its pure core
 CORES = {
@@ -100,7 +100,9 @@ def check_recording(path: str) -> dict:
                     produced[t].append(out)
         result = {"inputs": fed, "outputs": sum(len(v) for v in produced.values()), "mismatch": None}
         for topic in sorted(set(recorded) | set(produced)):
-            got, want = produced.get(topic, []), recorded.get(topic, [])
+            # a healed stall's re-sends left out of both: the shell re-sends (the arena's stalled frame), the
+            # cores answer again; neither is part of what the run computed
+            got, want = without_resends(produced.get(topic, [])), without_resends(recorded.get(topic, []))
             for i, (g, w) in enumerate(zip(got, want)):
                 w2 = {k: v for k, v in w.items() if k not in ("seq", "source")}
                 g2 = {k: v for k, v in g.items() if k not in ("seq", "source")}
