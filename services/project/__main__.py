@@ -1,16 +1,21 @@
 """`swarmlight service project --display window|null`: the projector. It owns the bit clock.
 
-Lockstep: frames are emitted as soon as the schedule for an interval is final. Real time: one frame a refresh,
-paced by vsync (`window`, pygame-ce/SDL2 full-screen on a chosen monitor) or by the clock (`null`)."""
+Lockstep: frames are emitted as soon as the schedule for an interval is final. Real time: one frame a refresh, each
+index exactly once, paced by vsync (`window`, pygame-ce/SDL2 full-screen on a chosen monitor, the period measured
+from the display) or by the clock at [projector] refresh_hz (`null`, or a display without vsync such as Xvfb).
+The window draws the frame code (services/project/image.py) over every frame it presents ([projector] frame_code).
+`--display window` with no display is a named error before the service is announced (exit 2)."""
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
-from .core import ProjectCore, render
+from .core import Pacer, ProjectCore, render
+from .image import draw_frame_code
 
 
 def add_args(p) -> None:
@@ -44,46 +49,164 @@ def core_config(cfg: dict, args) -> dict:
             "lockstep": not args.realtime}
 
 
+class DisplayError(RuntimeError):
+    """`--display window` with no display to show it on."""
+
+
+OFFSCREEN_DRIVERS = ("dummy", "offscreen", "evdev")   # SDL video drivers that show nothing
+
+
+TILE = 32   # px: the window without vsync updates the tiles that changed since the last frame
+
+
+def changed_tiles(prev, img) -> list[tuple[int, int]]:
+    """(y, x) of every TILE x TILE tile where img differs from prev (same shape)."""
+    import numpy as np
+    diff = prev != img
+    h, w = diff.shape
+    th, tw = -(-h // TILE), -(-w // TILE)
+    if (th * TILE, tw * TILE) != (h, w):
+        diff = np.pad(diff, ((0, th * TILE - h), (0, tw * TILE - w)))
+    cells = diff.reshape(th, TILE, tw, TILE).any(axis=(1, 3))
+    return [(int(y) * TILE, int(x) * TILE) for y, x in zip(*np.nonzero(cells))]
+
+
 class Window:
-    """Full-screen on one monitor, vsync'd: flip() returns when the frame is on screen."""
+    """Full-screen on one monitor, vsync'd where the display has it: then show() returns when the frame is on
+    screen. A real display or a named error (DisplayError): never one of SDL's off-screen drivers."""
 
     def __init__(self, monitor: int, size: tuple[int, int]):
+        import os
+        os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import pygame
         self.pg = pygame
-        pygame.display.init()
-        self.screen = pygame.display.set_mode(size, pygame.FULLSCREEN | pygame.SCALED, display=monitor, vsync=1)
+        where = f"DISPLAY={os.environ.get('DISPLAY', '(unset)')}"
+        driver = os.environ.get("SDL_VIDEODRIVER")
+        if driver in OFFSCREEN_DRIVERS:
+            raise DisplayError(f"--display window: SDL_VIDEODRIVER={driver} shows nothing; unset it and give a "
+                               f"display ({where})")
+        try:
+            pygame.display.init()
+        except pygame.error as e:
+            raise DisplayError(f"--display window: no display to open ({where}): {e}") from None
+        if pygame.display.get_driver() in OFFSCREEN_DRIVERS:
+            got = pygame.display.get_driver()
+            pygame.display.quit()
+            raise DisplayError(f"--display window: SDL found only its {got} driver, which shows nothing ({where})")
+        n = pygame.display.get_num_displays()
+        if not 0 <= monitor < n:
+            pygame.display.quit()
+            raise DisplayError(f"--display window: no monitor {monitor} (this display has {n}: 0..{n - 1})")
+        flags = pygame.FULLSCREEN | pygame.SCALED
+        try:
+            self.screen = pygame.display.set_mode(size, flags, display=monitor, vsync=1)
+        except pygame.error:      # no vsync on this display (Xvfb): paced by the clock instead
+            self.screen = pygame.display.set_mode(size, flags, display=monitor)
+        pygame.mouse.set_visible(False)
+        self.monitor, self.size = monitor, size
+        self.palette = [(i, i, i) for i in range(256)]
+        self.vsync, self.prev = True, None
 
     def show(self, img) -> None:
-        surf = self.pg.image.frombuffer(img.tobytes(), (img.shape[1], img.shape[0]), "P")
-        surf.set_palette([(i, i, i) for i in range(256)])
-        self.screen.blit(surf, (0, 0))
-        self.pg.display.flip()
+        surf = self.pg.image.frombuffer(img, (img.shape[1], img.shape[0]), "P")
+        surf.set_palette(self.palette)
+        if self.vsync or self.prev is None:
+            self.screen.blit(surf, (0, 0))
+            self.pg.display.flip()
+        else:   # no vsync (Xvfb): send the X server only the tiles that changed, not 3 MB a frame
+            rects = [self.pg.Rect(x, y, TILE, TILE) for y, x in changed_tiles(self.prev, img)]
+            for r in rects:
+                self.screen.blit(surf, r, r)
+            self.pg.display.update(rects)
+        self.prev = img
         self.pg.event.pump()
+
+    def vsync_period_ns(self, nominal_ns: float, flips: int = 10) -> float | None:
+        """The display's refresh period measured over a few black frames, or None when flip() does not wait for
+        a refresh (no vsync: Xvfb, a driver without it)."""
+        import numpy as np
+        black = np.zeros((self.screen.get_height(), self.screen.get_width()), np.uint8)
+        times = []
+        for _ in range(flips):
+            self.show(black)
+            times.append(time.monotonic_ns())
+        dts = sorted(b - a for a, b in zip(times[2:], times[3:]))
+        median = dts[len(dts) // 2]
+        if 0.5 * nominal_ns < median < 1.5 * nominal_ns:
+            return float(median)
+        # no vsync: a plain window surface (no scaling renderer, and SDL's own X framebuffer rather than one drawn
+        # through a renderer: llvmpipe on Xvfb took 80 ms a frame), updated tile by tile
+        import os
+        os.environ["SDL_FRAMEBUFFER_ACCELERATION"] = "0"
+        self.screen = self.pg.display.set_mode(self.size, self.pg.FULLSCREEN, display=self.monitor)
+        self.vsync, self.prev = False, None
+        return None
+
+    def close(self) -> None:
+        self.pg.display.quit()
 
 
 def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args)
     core = ProjectCore(conf)
+    try:
+        window = Window(args.monitor, (core.width, core.height)) if args.display == "window" else None
+    except DisplayError as e:
+        print(f"project: {e}", file=sys.stderr, flush=True)
+        return 2
     publish_config(bus, "project", conf)
-    window = Window(args.monitor, (core.width, core.height)) if args.display == "window" else None
+    frame_code = bool(cfg["projector"].get("frame_code", True))
+
+    def draw(msg):
+        img = render(msg)
+        return draw_frame_code(img, msg["frame_index"]) if frame_code else img
+
     if not args.realtime:
-        show = (lambda topic, msg: window.show(render(msg))) if window is not None else None
+        show = (lambda topic, msg: window.show(draw(msg))) if window is not None else None
         run_core(bus, core, stop, on_output=show)
         return 0
+    return run_realtime(args, bus, stop, core, window, draw)
+
+
+def run_realtime(args, bus, stop, core: ProjectCore, window, draw) -> int:
+    """One frame a refresh, each index exactly once; each published with when it went on screen and the refreshes
+    the display missed before it (the protocol retries a packet whose bits were stretched)."""
+    nominal = 1e9 / core.refresh_hz
+    vsync = window.vsync_period_ns(nominal) if window is not None else None
+    pacer = Pacer(vsync or nominal, measure=vsync is not None)
+    if vsync and abs(vsync / nominal - 1) > 0.002:
+        print(f"[project] the display refreshes at {1e9 / vsync:.3f} Hz, [projector] refresh_hz is "
+              f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
+    print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}",
+          file=sys.stderr, flush=True)
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
     t0 = time.time_ns() if args.epoch == "start" else 0
-    period_ns = 1e9 / core.refresh_hz
+    first = core.frame_of(time.time_ns() - t0) + 1
+    last_tel, show_ms = time.monotonic(), 0.0
     while not stop:
         while (item := inbox.get(timeout=0)) is not None:
             core.step(*item)
-        index = core.frame_of(time.time_ns() - t0) + 1
-        for topic, msg in core.tick(index):
-            if window is not None:
-                window.show(render(msg))   # vsync: returns at the refresh
-            else:
-                time.sleep(max(0.0, (t0 + index * period_ns - time.time_ns()) / 1e9))
-            bus.put(topic, msg)
+        [(topic, msg)] = core.tick(core.next_index(first))
+        img = draw(msg) if window is not None else None
+        if not vsync and pacer.due_ns is not None:
+            time.sleep(max(0.0, (pacer.due_ns - time.monotonic_ns()) / 1e9))
+        t_show = time.perf_counter()
+        if window is not None:
+            window.show(img)   # with vsync: returns at the refresh
+        show_ms = (time.perf_counter() - t_show) * 1e3
+        msg["presented_ns"] = time.time_ns()
+        msg["missed"] = pacer.presented(time.monotonic_ns())
+        bus.put(topic, msg)
+        if time.monotonic() - last_tel >= 1.0:
+            last_tel = time.monotonic()
+            bus.put("swarm/telemetry/project", {
+                "stamp_ns": time.time_ns(), "ref_stamp_ns": None,
+                "counters": {"presented": pacer.presented_total, "missed_refreshes": pacer.missed_total,
+                             "late_entries": core.late_entries},
+                "times_ms": {"refresh_period": pacer.period_ns / 1e6, "show": show_ms}})
+    if window is not None:
+        window.close()
     return 0
 
 

@@ -7,7 +7,9 @@ The bit clock is the projector refresh. The schedule names absolute projector fr
 timeline a robot (frame index -> level) and turns it into frames:
 - lockstep: a schedule planned from detections S is final up to its `horizon_frame`; once the detections S are
   here too (either may arrive first), the frames up to the horizon are emitted;
-- real time: the shell calls `tick(frame_index)` at each refresh.
+- real time: the shell calls `tick(frame_index)` at each refresh, the next index every time (exactly once: an index
+  is never skipped or shown twice), and reports when the frame went on screen through the `Pacer`, which counts
+  the refreshes the display missed before it (the frame before stayed on screen that much longer).
 An entry whose first frame has already been shown is late: it is dropped whole (a partial packet would only
 corrupt the robot's frame) and counted; the protocol sees no checksum and retries.
 """
@@ -18,7 +20,7 @@ import numpy as np
 
 from .image import render  # the one definition of the projector image
 
-__all__ = ["ProjectCore", "render"]
+__all__ = ["Pacer", "ProjectCore", "render"]
 
 
 class ProjectCore:
@@ -141,6 +143,56 @@ class ProjectCore:
     def tick(self, index: int) -> list[tuple[str, dict]]:
         """Real time: the projector is about to show frame `index`."""
         return [("swarm/project/frame", self.frame(index))]
+
+    def next_index(self, first: int) -> int:
+        """Real time: the index of the next frame to show: one after the last shown (`first` before any)."""
+        return first if self.next_frame is None else self.next_frame
+
+
+class Pacer:
+    """When each frame goes on screen, and which refreshes the display missed: pure, fed with measured times.
+
+    Frames are shown one after another, each index exactly once. `due_ns` is when the next frame should go on
+    screen: one period after the last one (the clock paces the frames when the display has no vsync).
+    `presented(t)` takes when it really went on screen and returns the refreshes missed before it: 0 when it came
+    within half a period of its time; else the frame before stayed on screen that many periods longer (a stretched
+    bit), and the next frames are timed from this one. With vsync the period is measured from the display: the
+    median of the intervals between presentations one refresh apart, so a 59.94 Hz panel paces at 59.94 Hz."""
+
+    WINDOW = 240          # intervals in the period's median
+
+    def __init__(self, period_ns: float, measure: bool = False):
+        self.period_ns = float(period_ns)
+        self.measure = measure
+        self.due_ns: float | None = None
+        self.last_ns: int | None = None
+        self.intervals: list[float] = []
+        self.missed_total = 0
+        self.presented_total = 0
+
+    def presented(self, t_ns: int) -> int:
+        p = self.period_ns
+        missed = 0
+        if self.last_ns is not None:
+            dt = t_ns - self.last_ns
+            if self.measure and 0.5 * p < dt < 1.5 * p:
+                self.intervals.append(dt)
+                if len(self.intervals) > self.WINDOW:
+                    del self.intervals[0]
+                if len(self.intervals) >= 10:
+                    self.period_ns = p = sorted(self.intervals)[len(self.intervals) // 2]
+            late = t_ns - self.due_ns
+            if late >= 0.5 * p:
+                missed = max(1, int(round(late / p)))
+        self.due_ns = t_ns + p if missed or self.due_ns is None else self.due_ns + p
+        self.last_ns = t_ns
+        self.missed_total += missed
+        self.presented_total += 1
+        return missed
+
+    @property
+    def refresh_hz(self) -> float:
+        return 1e9 / self.period_ns
 
 
 def _transform(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
