@@ -70,7 +70,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
         "arena": ["--await", ",".join(awaited(record))],
         "capture": ["--source", "arena", *(["--jpeg", str(jpeg)] if jpeg else [])],
         "detect": [],
-        "protocol": mode,
+        "protocol": [*mode, *(["--epoch", "start"] if sim and not lockstep else [])],
         "project": ["--display", display, *mode, *(["--epoch", "start"] if sim and not lockstep else [])],
         "mission": [],
     }

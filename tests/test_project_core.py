@@ -116,3 +116,29 @@ def test_the_frame_code_reads_back_the_index_it_was_drawn_with():
     img = draw_frame_code(np.zeros((768, 1024), np.uint8), 5)
     img[:, 1 * 6:2 * 6] = 255 - img[:, 1 * 6:2 * 6]                         # one bit flipped: parity fails
     assert read_frame_code(img) is None
+
+
+def test_pacer_counts_missed_refreshes_and_follows_a_5994_hz_display():
+    from services.project.core import Pacer
+    period = 1e9 / 60
+    p = Pacer(period)
+    t = 1_000_000_000
+    assert p.presented(t) == 0
+    assert p.presented(int(t + period + 3e6)) == 0            # 3 ms late: within its refresh
+    assert p.presented(int(t + 3 * period)) == 1              # one refresh missed: the frame before stayed on
+    assert p.due_ns == int(t + 3 * period) + period           # the next frames are timed from this one
+    assert p.presented(int(t + 4 * period)) == 0 and p.missed_total == 1 and p.presented_total == 4
+    # vsync at 59.94 Hz: the period is measured from the display, so no frame counts as missed
+    panel = 1e9 / 59.94
+    v = Pacer(period, measure=True)
+    missed = [v.presented(int(5e9 + i * panel)) for i in range(2000)]
+    assert sum(missed) == 0 and abs(v.refresh_hz - 59.94) < 0.01
+    # a fixed 60 Hz would have called the drift a missed refresh every 16.7 s... and 2 periods are one missed
+    assert v.presented(int(5e9 + 2001 * panel)) == 1
+
+
+def test_next_index_is_one_after_the_last_shown():
+    c = core(lockstep=False)
+    assert c.next_index(7) == 7
+    c.tick(7)
+    assert c.next_index(100) == 8      # never recomputed from the clock: no index skipped or repeated

@@ -195,3 +195,54 @@ def test_closed_loop_camera_missing_yellow_retries_then_fails():
     assert len(events(outs, "failed")) == 1
     # each attempt was executed by the robot (it got the ACK); the camera only missed the yellow
     assert sum(e["kind"] == "executed" for e in fev) == T.max_attempts
+
+
+def _exchange(c, missed_at=None, frames=60):
+    """One command to robot 1, whose checksum colour shows after each packet; the projector reports each frame
+    presented on time (wall clock 5 s ahead of frame time), but for a missed refresh before frame `missed_at`
+    of the first packet. Returns every output."""
+    from services.protocol.core import PROJECTED
+    c.step(COMMANDS, cmd_msg(1, -5, -5, 700, "x"))
+    expected = colours.checksum_colour(link.encode(link.Command(-5, -5, 700))[2:-1])
+    outs, colour, next_frame, first = [], None, 0, None
+    offset = 5 * 10**9
+    for m in range(frames):
+        while T.frame_start_ns(next_frame) <= CAM_NS[m]:      # the frames on screen up to this camera frame
+            k = next_frame
+            c.step(PROJECTED, {"stamp_ns": T.frame_start_ns(k), "frame_index": k, "presented_ns":
+                               T.frame_start_ns(k) + offset, "missed": int(first is not None and k == first + missed_at
+                                                                          if missed_at else 0)})
+            next_frame += 1
+        outs_m = c.step(DETECTIONS, det(CAM_NS[m] + offset, {1: colour}))
+        outs += outs_m
+        for t, msg in outs_m:
+            for e in msg.get("entries", []) if t == SCHEDULE else []:
+                if e["kind"] == "packet":
+                    colour, first = expected, first if first is not None else e["first_frame"]
+    return outs
+
+
+def test_wall_clock_camera_stamps_follow_the_presented_frames():
+    """projector_clock presented: camera stamps 5 s of wall clock ahead of frame time are planned on the frames'
+    timeline through the presented frames (horizon as in frame time), and acked."""
+    c = ProtocolCore({"projector": {"refresh_hz": 60.0}, "camera": {"fps": 30.0}, "link": {}, "protocol": {},
+                      "lockstep": False, "projector_clock": "presented"})
+    outs = _exchange(c)
+    sent = [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "packet"]
+    assert sent and sent[0]["first_frame"] < 60        # not 5 s (300 frames) away
+    assert [e["kind"] for t, m in outs if t == SCHEDULE for e in m["entries"]][:2] == ["packet", "ack"]
+
+
+def test_packet_with_a_missed_refresh_inside_is_retried_not_acked():
+    c = ProtocolCore({"projector": {"refresh_hz": 60.0}, "camera": {"fps": 30.0}, "link": {}, "protocol": {},
+                      "lockstep": False, "projector_clock": "presented"})
+    outs = _exchange(c, missed_at=5)
+    kinds = [e["kind"] for t, m in outs if t == SCHEDULE for e in m["entries"]]
+    assert kinds[:2] == ["packet", "packet"]           # the first packet got no ACK: sent again
+    retried = events(outs, "retried")
+    assert retried and "missed a refresh inside the packet" in retried[0]["reason"]
+    # the same exchange in frame time (the simulated arena: misses on screen stretch nothing) is acked
+    c2 = ProtocolCore({"projector": {"refresh_hz": 60.0}, "camera": {"fps": 30.0}, "link": {}, "protocol": {},
+                       "lockstep": False, "projector_clock": "frames"})
+    c2.step(COMMANDS, cmd_msg(1, -5, -5, 700, "x"))
+    assert c2.frame_time(123) == 123

@@ -7,11 +7,15 @@ from .core import ProtocolCore
 
 def add_args(p) -> None:
     p.add_argument("--realtime", action="store_true", help="apply commands as they arrive (default: lockstep join)")
+    p.add_argument("--epoch", choices=("unix", "start"), default="unix",
+                   help="real time: camera stamps are wall-clock (a camera: follow what the projector presented, "
+                        "retry packets with a missed refresh), or frame time from 0 (the simulated arena)")
 
 
 def core_config(cfg: dict, args=None) -> dict:
     conf = configmod.core_sections(cfg, ("projector", "camera", "link", "protocol"))
     conf["lockstep"] = not (args is not None and args.realtime)
+    conf["projector_clock"] = "presented" if args is not None and args.realtime and args.epoch == "unix" else "frames"
     return conf
 
 

@@ -8,6 +8,13 @@ frame's stamp (plus `lead_frames` in real time): frames before it are final.
 
 Lockstep (config `lockstep`): detections stamped S are processed only together with the command batch whose
 `tick_stamp_ns` is S, whichever arrives first; batches with a null tick are applied as they arrive.
+
+Real time, `projector_clock` "presented" (hardware: camera stamps are wall-clock times, the light is what the
+screen really showed): each `swarm/project/frame` says when it went on screen and how many refreshes the display
+missed before it. A camera stamp is placed on the frames' timeline through the latest presented frame (so frames
+follow the panel's own refresh and the missed refreshes, not a fixed 60 Hz from an epoch), and a packet inside
+which a refresh was missed (a bit stretched, the rest shifted) gets no ACK: it is retried. "frames" (the simulated
+arena, lit by the frame messages, its stamps in frame time): frame index and time are the same thing.
 """
 from __future__ import annotations
 
@@ -21,6 +28,8 @@ COMMANDS = "swarm/app/command"
 SCHEDULE = "swarm/protocol/schedule"
 LINK = "swarm/protocol/link"
 STATUS = "swarm/protocol/status"
+PROJECTED = "swarm/project/frame"
+KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
 PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32}
@@ -28,7 +37,7 @@ PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames":
 
 class ProtocolCore:
     name = "protocol"
-    inputs = (DETECTIONS, COMMANDS)
+    inputs = (DETECTIONS, COMMANDS, PROJECTED)
     outputs = (SCHEDULE, LINK, STATUS)
 
     def __init__(self, config: dict):
@@ -51,9 +60,19 @@ class ProtocolCore:
         self.last_stamp = None
         self.repeated = 0                        # lockstep inputs whose stamp was answered already
         self.last_schedule: list = []
+        clock = config.get("projector_clock", "frames")
+        if clock not in ("frames", "presented"):
+            raise ValueError(f"protocol: projector_clock {clock!r}: expected frames or presented")
+        self.follow_presented = clock == "presented" and not self.lockstep
+        self.presented_ref: tuple[int, int] | None = None   # (frame index, wall ns it went on screen), latest
+        self.stretched: list[int] = []   # frames k whose previous frame stayed on screen longer (missed refreshes)
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == PROJECTED:
+            if self.follow_presented:
+                self._presented(msg)
+            return []
         if self.lockstep and self.last_stamp is not None:
             # a camera frame sent again after a restart: its stamp was answered already
             stamp = msg.get("tick_stamp_ns") if topic == COMMANDS else msg.get("stamp_ns")
@@ -85,6 +104,23 @@ class ProtocolCore:
         return []
 
     # ------------------------------------------------------------ inputs
+    def _presented(self, msg: dict) -> None:
+        k = int(msg["frame_index"])
+        if msg.get("presented_ns") is not None:
+            self.presented_ref = (k, int(msg["presented_ns"]))
+        if msg.get("missed"):
+            self.stretched.append(k)
+        while self.stretched and self.stretched[0] < k - KEEP_STRETCHED_FRAMES:
+            self.stretched.pop(0)
+
+    def frame_time(self, stamp_ns: int) -> int:
+        """A camera stamp on the frames' timeline (frame k starts at frame_start_ns(k)): the same in frame time;
+        through the latest presented frame when following the screen."""
+        if not self.follow_presented or self.presented_ref is None:
+            return stamp_ns
+        k, presented = self.presented_ref
+        return self.timing.frame_start_ns(k) + (stamp_ns - presented)
+
     def _now(self, msg: dict) -> int:
         s = msg.get("tick_stamp_ns")
         return int(s if s is not None else (self.last_stamp if self.last_stamp is not None else msg.get("stamp_ns", 0)))
@@ -121,7 +157,8 @@ class ProtocolCore:
         t = self.timing
         S = int(msg["stamp_ns"])
         self.last_stamp = S
-        horizon = t.frame_of(S + t.camera_period_ns) + self.lead
+        T = self.frame_time(S)
+        horizon = t.frame_of(T + t.camera_period_ns) + self.lead
         seen: dict[int, tuple[str | None, float]] = {}
         for m in msg.get("markers", []):
             led = m.get("led") or {}
@@ -142,7 +179,7 @@ class ProtocolCore:
             # of stray light) and would take our header's 1 for it
             waiting = (colour in CHECKSUM_COLOURS and conf >= self.min_conf and self.links[robot].attempt is None)
             clear = robot in seen and robot not in crowded and not waiting
-            e, ev = self.links[robot].step(S, horizon, colour, conf, clear)
+            e, ev = self.links[robot].step(T, horizon, colour, conf, clear, self.stretched)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
@@ -151,7 +188,7 @@ class ProtocolCore:
 
     def _status(self, S: int) -> dict:
         period = int(self.timing.status_period_s * 1e9)
-        now_frame = self.timing.frame_of(S)
+        now_frame = self.timing.frame_of(self.frame_time(S))
         robots = []
         for robot in sorted(set(self.robots) | set(self.links)):
             r = self.robots.get(robot, {"first_seen_ns": S, "last_pulse_ns": None, "status": "unknown"})

@@ -105,7 +105,8 @@ class RobotLink:
 
     # ------------------------------------------------------------ one detections message
     def step(self, now_ns: int, horizon: int, colour: str | None, confidence: float,
-             detected: bool) -> tuple[list[dict], list[dict]]:
+             detected: bool, stretched=()) -> tuple[list[dict], list[dict]]:
+        """stretched: frames k before which the projector missed a refresh (frame k - 1 stayed on longer)."""
         entries: list[dict] = []
         events: list[dict] = []
         a, p, t = self.attempt, self.current, self.t
@@ -116,6 +117,11 @@ class RobotLink:
                 if colour != p.expected:
                     events.append(self._event("checksum", p, a.number, colour, "mismatch: no ACK"))
                     events += self._fail(f"checksum colour {colour}, expected {p.expected}")
+                elif (k := next((k for k in stretched if a.first_frame < k < a.first_frame + len(p.slots) *
+                                 t.frames_per_bit), None)) is not None:
+                    events.append(self._event("checksum", p, a.number, colour, "bits stretched: no ACK"))
+                    events += self._fail(f"the projector missed a refresh inside the packet (frame {k - 1} stayed "
+                                         f"on screen longer): its bits were stretched")
                 else:
                     a.matches += 1
                     if a.matches >= self.checksum_frames:
