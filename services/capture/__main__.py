@@ -1,51 +1,84 @@
 """`swarmlight service capture --source SRC`: camera frames onto the bus.
 
-Sources: camera:N, video:PATH, images:GLOB (services/capture/sources.py), or `arena`: the frames the simulated
-arena renders (swarm/arena/frame), passed on as the camera would (optionally as JPEG)."""
+Sources: camera:N, a stream URL (http://host:port/camera.mjpg), video:PATH, images:GLOB (services/capture/sources.py),
+or `arena`: the frames the simulated arena renders (swarm/arena/frame), passed on as the camera would (optionally
+as JPEG). Default: [capture] source. A camera or stream that does not open is a named error (exit 2) before the
+service is announced; one lost mid-run is reconnected with back-off, shown on swarm/telemetry/capture
+(counters.source_connected 0 while it is away, counters.source_lost, counters.reconnects)."""
 import sys
+import time
 
 from swarmlight.service import main, publish_config, run_core
 
 from .core import CaptureCore, encode_frame
-from .sources import SourceError, SourceOptions, open_source
+from .sources import SourceError, SourceState, open_source, options_from_config
 
 
 def add_args(p) -> None:
-    p.add_argument("--source", default="arena", help="camera:N | video:PATH | images:GLOB | arena (default)")
+    p.add_argument("--source", help="camera:N | http://host:port/camera.mjpg | video:PATH | images:GLOB | arena "
+                                    "(default: [capture] source)")
     p.add_argument("--jpeg", type=int, metavar="QUALITY", help="send JPEG of this quality (1..100) instead of raw")
     p.add_argument("--mono", action="store_true", help="raw frames as mono8 instead of bgr8")
     p.add_argument("--loop", action="store_true", help="video/images: start again at the end")
-    p.add_argument("--fps", type=float, help="pace video/images (default: the file's rate, or 30)")
-    p.add_argument("--width", type=int)
+    p.add_argument("--fps", type=float, help="camera: the rate asked for; video/images: their pace ([camera] fps)")
+    p.add_argument("--width", type=int, help="camera: the width asked for ([camera] width)")
     p.add_argument("--height", type=int)
-    p.add_argument("--exposure", type=float, help="camera exposure (driver units)")
+    p.add_argument("--exposure", type=float, help="camera exposure (driver units; [capture] exposure)")
 
 
-def core_config(args) -> dict:
-    return {"encoding": "jpeg" if args.jpeg else ("mono8" if args.mono else "bgr8"),
-            "jpeg_quality": args.jpeg or 90}
+def core_config(args, cfg: dict | None = None) -> dict:
+    cap = (cfg or {}).get("capture") or {}
+    encoding = "jpeg" if args.jpeg else ("mono8" if args.mono else cap.get("encoding", "bgr8"))
+    return {"encoding": encoding, "jpeg_quality": args.jpeg or int(cap.get("jpeg_quality", 90)),
+            "jpeg_colour": cap.get("jpeg_colour", "bgr8")}
+
+
+def source_options(args, cfg: dict):
+    opts = options_from_config(cfg)
+    for k in ("fps", "width", "height", "exposure"):
+        if getattr(args, k) is not None:
+            setattr(opts, k, getattr(args, k))
+    opts.loop = opts.loop or args.loop
+    return opts
 
 
 def run(args, cfg, bus, stop) -> int:
-    conf = core_config(args)
-    if args.source == "arena":
-        publish_config(bus, "capture", conf)
+    conf = core_config(args, cfg)
+    source = args.source or (cfg.get("capture") or {}).get("source") or "arena"
+    if source == "arena":
+        publish_config(bus, "capture", {**conf, "source": "arena"})
         run_core(bus, CaptureCore(conf), stop)
         return 0
-    opts = SourceOptions(**{k: v for k, v in dict(loop=args.loop, fps=args.fps, width=args.width,
-                                                      height=args.height, exposure=args.exposure).items()
-                            if v is not None and k in SourceOptions.__dataclass_fields__})
+    opts = source_options(args, cfg)
+    state = SourceState()
     try:
-        frames = open_source(args.source, opts)
+        frames = open_source(source, opts, wait=stop.wait, state=state)
     except SourceError as e:
-        print(f"capture: {e}", file=sys.stderr)
+        print(f"capture: {e}", file=sys.stderr, flush=True)
         return 2
+    publish_config(bus, "capture", {**conf, "source": source, "width": state.width, "height": state.height,
+                                    "fps": state.fps, "requested": {k: v for k, v in vars(opts).items()}})
     bus.announce("capture")
     pub = bus.publisher("swarm/capture/frame")
-    for index, (image, stamp_ns) in enumerate(frames):
-        if stop:
-            break
-        pub.put(encode_frame(image, stamp_ns, index, conf["encoding"], conf["jpeg_quality"]))
+    index, last_tel = 0, 0.0
+    try:
+        for item in frames:
+            if stop:
+                break
+            if item is not None:
+                image, stamp_ns = item
+                pub.put(encode_frame(image, stamp_ns, index, conf["encoding"], conf["jpeg_quality"],
+                                     conf["jpeg_colour"]))
+                index += 1
+            if time.monotonic() - last_tel >= (1.0 if state.connected else 0.25):
+                last_tel = time.monotonic()
+                bus.put("swarm/telemetry/capture", {
+                    "stamp_ns": time.time_ns(), "ref_stamp_ns": None, "times_ms": {},
+                    "counters": {"frames": index, "source_connected": int(state.connected),
+                                 "source_lost": state.lost, "reconnects": state.reconnects}})
+    except SourceError as e:
+        print(f"capture: {e}", file=sys.stderr, flush=True)
+        return 2
     return 0
 
 

@@ -1,7 +1,10 @@
 """Capture sources (the I/O side): each is an iterator of (image, capture_stamp_ns).
 
-- `camera:N`      cv2.VideoCapture(N) with width, height, fps, exposure; when the camera disappears (open or
-                  read fails) it says so and reconnects with exponential back-off.
+- `camera:N`      cv2.VideoCapture(N) with pixel format, width, height, fps, buffer size, exposure ([capture],
+                  [camera]); a camera that does not open is a SourceError at once; lost mid-run (a read fails) it
+                  says so and reconnects with exponential back-off.
+- a stream URL    `http://host:port/camera.mjpg` (an IP camera, `swarmlight emulate`), rtsp://...: the same,
+                  through cv2.VideoCapture's FFMPEG backend with open and read timeouts.
 - `video:PATH`    a video file, paced at its own fps (`realtime`), optionally looped.
 - `images:GLOB`   image files in sorted order, paced at `fps`, optionally looped.
 
@@ -40,6 +43,9 @@ class SourceOptions:
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 8.0
     max_reconnects: int | None = None   # None = forever
+    fourcc: str = ""               # camera pixel format asked for, e.g. MJPG ("" = the driver's)
+    buffer_size: int = 0           # frames the driver queues (CAP_PROP_BUFFERSIZE; 1 = the newest only; 0 = driver's)
+    open_timeout_s: float = 5.0    # a stream that does not open or send a frame within this is an error
 
 
 class _Clock:
@@ -62,46 +68,118 @@ class _Clock:
         return stamp
 
 
-def camera_source(index: int, opts: SourceOptions, opener: Callable = cv2.VideoCapture,
-                  sleep: Callable[[float], None] = time.sleep, say: Callable[[str], None] = _say
-                  ) -> Iterator[tuple[np.ndarray, int]]:
-    delay, failures, n = opts.reconnect_min_s, 0, 0
-    while True:
-        cap = opener(index)
-        if cap is not None and cap.isOpened():
-            if opts.width:
-                cap.set(cv2.CAP_PROP_FRAME_WIDTH, opts.width)
-            if opts.height:
-                cap.set(cv2.CAP_PROP_FRAME_HEIGHT, opts.height)
-            if opts.fps:
-                cap.set(cv2.CAP_PROP_FPS, opts.fps)
-            if opts.exposure is not None:
-                cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)      # V4L2: 1 = manual
-                cap.set(cv2.CAP_PROP_EXPOSURE, float(opts.exposure))
-            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-            say(f"camera {index} open: {w}x{h} at {cap.get(cv2.CAP_PROP_FPS):g} fps")
-            got = False
-            while True:
-                ok, img = cap.read()
-                if not ok or img is None:
-                    break
-                stamp = int(round(n * 1e9 / opts.fps)) if opts.stamps == "sim" else time.time_ns()
-                n += 1
-                if not got:
-                    got, delay, failures = True, opts.reconnect_min_s, 0
-                yield img, stamp
+@dataclass
+class SourceState:
+    """What a device source is doing, for the shell's log, telemetry and recorded config."""
+    name: str = ""
+    connected: bool = False
+    lost: int = 0                  # times the device was lost mid-run
+    reconnects: int = 0            # times it came back
+    width: int = 0                 # as the device delivers, once open
+    height: int = 0
+    fps: float = 0.0
+
+
+def _no_stop(seconds: float) -> bool:
+    time.sleep(seconds)
+    return False
+
+
+def is_stream(spec: str) -> bool:
+    return spec.split("://", 1)[0] in STREAM_SCHEMES and "://" in spec
+
+
+STREAM_SCHEMES = ("http", "https", "rtsp", "rtsps", "tcp", "udp")
+
+
+def _open_device(target, opts: SourceOptions, opener: Callable):
+    """cv2.VideoCapture of a camera index or a stream URL (FFMPEG), set up from opts; None when it does not open."""
+    ms = int(opts.open_timeout_s * 1000)
+    if isinstance(target, str):
+        cap = opener(target, cv2.CAP_FFMPEG, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms])
+    else:
+        cap = opener(target)
+    if cap is None or not cap.isOpened():
+        if cap is not None:
             cap.release()
-            say(f"camera {index} disappeared (read failed)")
-        else:
-            if cap is not None:
-                cap.release()
-            say(f"camera {index} cannot be opened")
-        failures += 1
-        if opts.max_reconnects is not None and failures > opts.max_reconnects:
-            raise SourceError(f"camera {index}: gave up after {failures} attempts")
-        say(f"camera {index}: reconnecting in {delay:g} s")
-        sleep(delay)
-        delay = min(delay * 2.0, opts.reconnect_max_s)
+        return None
+    if opts.fourcc:       # before the size: V4L2 picks the sizes a pixel format offers
+        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*opts.fourcc))
+    if opts.width:
+        cap.set(cv2.CAP_PROP_FRAME_WIDTH, opts.width)
+    if opts.height:
+        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, opts.height)
+    if opts.fps:
+        cap.set(cv2.CAP_PROP_FPS, opts.fps)
+    if opts.buffer_size:
+        cap.set(cv2.CAP_PROP_BUFFERSIZE, opts.buffer_size)
+    if opts.exposure is not None:
+        cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1)      # V4L2: 1 = manual
+        cap.set(cv2.CAP_PROP_EXPOSURE, float(opts.exposure))
+    return cap
+
+
+def camera_source(target, opts: SourceOptions, opener: Callable = cv2.VideoCapture,
+                  wait: Callable[[float], bool] = _no_stop, say: Callable[[str], None] = _say,
+                  state: SourceState | None = None) -> Iterator[tuple[np.ndarray, int] | None]:
+    """A camera (index N) or a stream URL. Opened now: a SourceError naming it when it does not open or gives no
+    frame. Lost mid-run (a read fails): it says so and reconnects with exponential back-off, yielding None while it
+    waits (so the caller can report and stop); `wait(seconds)` returns True when the caller is stopping."""
+    state = state if state is not None else SourceState()
+    state.name = name = f"stream {target}" if isinstance(target, str) else f"camera {target}"
+    cap = _open_device(target, opts, opener)
+    if cap is None:
+        raise SourceError(f"{name} does not open" + (" (is anything serving it?)" if isinstance(target, str) else
+                                                    f" (no such device, or busy: /dev/video{target})"))
+    ok, img = cap.read()
+    if not ok or img is None:
+        cap.release()
+        raise SourceError(f"{name} opened but gave no frame within {opts.open_timeout_s:g} s")
+    return _stream(target, cap, img, opts, opener, wait, say, state)
+
+
+def _describe(cap, state: SourceState, img) -> str:
+    state.height, state.width = img.shape[:2]
+    state.fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    return f"{state.width}x{state.height} at {state.fps:g} fps"
+
+
+def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[np.ndarray, int] | None]:
+    name, n = state.name, 0
+    say(f"{name} open: {_describe(cap, state, img)}")
+    state.connected = True
+    while True:
+        while img is not None:
+            stamp = int(round(n * 1e9 / opts.fps)) if opts.stamps == "sim" else time.time_ns()
+            n += 1
+            yield img, stamp
+            ok, img = cap.read()
+            if not ok:
+                img = None
+        cap.release()
+        state.connected, state.lost = False, state.lost + 1
+        say(f"{name} lost (read failed): reconnecting")
+        delay, attempts = opts.reconnect_min_s, 0
+        while cap is None or img is None:
+            attempts += 1
+            if opts.max_reconnects is not None and attempts > opts.max_reconnects:
+                raise SourceError(f"{name}: gave up after {attempts - 1} attempts to reconnect")
+            say(f"{name}: reconnecting in {delay:g} s (attempt {attempts})")
+            end = time.monotonic() + delay
+            while (left := end - time.monotonic()) > 0:
+                if wait(min(left, 0.25)):
+                    return
+                yield None
+            cap = _open_device(target, opts, opener)
+            ok, img = cap.read() if cap is not None else (False, None)
+            if not ok:
+                img = None
+                if cap is not None:
+                    cap.release()
+                cap = None
+            delay = min(delay * 2.0, opts.reconnect_max_s)
+        state.connected, state.reconnects = True, state.reconnects + 1
+        say(f"{name} back after {attempts} attempt(s): {_describe(cap, state, img)}")
 
 
 def video_source(path: str, opts: SourceOptions, sleep: Callable[[float], None] = time.sleep
@@ -157,20 +235,26 @@ def _read_images(files: list[str], opts: SourceOptions, sleep) -> Iterator[tuple
             return
 
 
-def open_source(spec: str, opts: SourceOptions | None = None) -> Iterator[tuple[np.ndarray, int]]:
-    """'camera:N', 'video:PATH', 'images:GLOB' -> an iterator of (image, capture_stamp_ns)."""
+def open_source(spec: str, opts: SourceOptions | None = None, wait: Callable[[float], bool] = _no_stop,
+                state: SourceState | None = None) -> Iterator[tuple[np.ndarray, int] | None]:
+    """'camera:N', a stream URL (http://host:port/camera.mjpg, rtsp://...), 'video:PATH', 'images:GLOB' -> an
+    iterator of (image, capture_stamp_ns); a camera or stream yields None while it waits to reconnect."""
     opts = opts or SourceOptions()
+    if is_stream(spec):
+        return camera_source(spec, opts, wait=wait, state=state)
     kind, _, arg = spec.partition(":")
     if kind == "camera":
         try:
-            return camera_source(int(arg or 0), opts)
+            index = int(arg or 0)
         except ValueError:
             raise SourceError(f"source {spec!r}: camera index must be an integer") from None
+        return camera_source(index, opts, wait=wait, state=state)
     if kind == "video" and arg:
         return video_source(arg, opts)
     if kind == "images" and arg:
         return images_source(arg, opts)
-    raise SourceError(f"source {spec!r}: expected camera:N, video:PATH or images:GLOB (or arena)")
+    raise SourceError(f"source {spec!r}: expected camera:N, a stream URL (http://host:port/camera.mjpg), video:PATH "
+                      f"or images:GLOB (or arena)")
 
 
 def options_from_config(cfg: dict) -> SourceOptions:
@@ -182,4 +266,6 @@ def options_from_config(cfg: dict) -> SourceOptions:
                          loop=bool(cap.get("loop", False)), realtime=bool(cap.get("realtime", True)),
                          stamps=str(cap.get("stamps", "wall")),
                          reconnect_min_s=float(cap.get("reconnect_min_s", 0.5)),
-                         reconnect_max_s=float(cap.get("reconnect_max_s", 8.0)))
+                         reconnect_max_s=float(cap.get("reconnect_max_s", 8.0)),
+                         fourcc=str(cap.get("fourcc", "")), buffer_size=int(cap.get("buffer_size", 0)),
+                         open_timeout_s=float(cap.get("open_timeout_s", 5.0)))
