@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import time
+
 import cv2
 import numpy as np
 import pytest
@@ -90,27 +92,37 @@ def test_video_source_plays_and_loops(tmp_path):
         list(sources.open_source(f"video:{tmp_path}/missing.avi", sources.SourceOptions()))
 
 
-def test_camera_that_is_gone_is_reported_and_retried_with_back_off():
-    said, slept = [], []
-    opts = sources.SourceOptions(reconnect_min_s=0.5, reconnect_max_s=2.0, max_reconnects=4)
-    it = sources.camera_source(97, opts, sleep=slept.append, say=said.append)
-    with pytest.raises(sources.SourceError, match="gave up after 5 attempts"):
-        next(it)
-    assert slept == [0.5, 1.0, 2.0, 2.0]
-    assert sum("camera 97 cannot be opened" in s for s in said) == 5
-    assert any("reconnecting in 0.5 s" in s for s in said)
+def test_camera_that_does_not_open_is_a_named_error_at_once():
+    t0 = time.monotonic()
+    with pytest.raises(sources.SourceError, match="camera 97 does not open"):
+        sources.open_source("camera:97")
+    assert time.monotonic() - t0 < 5
 
 
-def test_camera_that_disappears_mid_stream_reconnects(tmp_path):
-    """A capture that delivers frames and then fails (a file standing in for the device) is reopened."""
+def test_camera_that_disappears_mid_stream_reconnects_with_back_off(tmp_path):
+    """A capture that delivers frames and then fails (a file standing in for the device) is reopened: the wait
+    doubles while it stays away and starts over once frames come back; a stop ends the wait."""
     path = str(tmp_path / "cam.avi")
     write_mjpg(path, [np.zeros((24, 32, 3), np.uint8)] * 2, 30.0)
-    said, slept = [], []
-    it = sources.camera_source(0, sources.SourceOptions(stamps="sim"), opener=lambda i: cv2.VideoCapture(path),
-                               sleep=slept.append, say=said.append)
-    got = [next(it) for _ in range(5)]
-    assert len(got) == 5 and slept[:2] == [0.5, 0.5]       # frames came back: the back-off starts over
-    assert any("disappeared" in s for s in said)
+    said, waited, opens = [], [], []
+
+    def opener(i):
+        opens.append(i)
+        return cv2.VideoCapture(path if len(opens) in (1, 4) else str(tmp_path / "gone.avi"))
+
+    state = sources.SourceState()
+    opts = sources.SourceOptions(stamps="sim", reconnect_min_s=0.5, reconnect_max_s=2.0)
+    it = sources.camera_source(0, opts, opener=opener, wait=lambda s: waited.append(s) or False,
+                               say=said.append, state=state)
+    got = [x for x in (next(it) for _ in range(40)) if x is not None]
+    assert len(got) >= 4 and state.lost >= 1 and state.reconnects == 1
+    assert any("camera 0 lost" in s for s in said) and any("back after 3 attempt(s)" in s for s in said)
+    delays = [s for s in said if "reconnecting in" in s]
+    assert delays[:3] == ["camera 0: reconnecting in 0.5 s (attempt 1)", "camera 0: reconnecting in 1 s (attempt 2)",
+                          "camera 0: reconnecting in 2 s (attempt 3)"]
+    stopped = sources.camera_source(0, opts, opener=lambda i: cv2.VideoCapture(path), wait=lambda s: True,
+                                    say=said.append)
+    assert len([x for x in stopped if x is not None]) == 2     # the stop ends the reconnect wait: the source ends
 
 
 def test_unknown_source_is_named():

@@ -88,6 +88,9 @@ class CaptureCore:
     def __init__(self, config: dict):
         self.encoding = config.get("encoding", "bgr8")
         self.quality = int(config.get("jpeg_quality", 90))
+        source = config.get("source", "arena")
+        self.replayable = source == "arena"          # a camera's frames were read from the device, not the bus
+        self.replayable_why = f"capture read {source}: its input is the device"
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if msg["encoding"] == self.encoding:

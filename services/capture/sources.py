@@ -14,6 +14,7 @@ Stamps: `stamps="wall"` (default) is time.time_ns() at the grab; `stamps="sim"` 
 from __future__ import annotations
 
 import glob as globmod
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -90,6 +91,7 @@ def is_stream(spec: str) -> bool:
 
 
 STREAM_SCHEMES = ("http", "https", "rtsp", "rtsps", "tcp", "udp")
+WAIT_SLICE_S = 0.25    # a reconnect wait yields this often, so the shell reports and stops
 
 
 def _open_device(target, opts: SourceOptions, opener: Callable):
@@ -135,6 +137,8 @@ def camera_source(target, opts: SourceOptions, opener: Callable = cv2.VideoCaptu
     if not ok or img is None:
         cap.release()
         raise SourceError(f"{name} opened but gave no frame within {opts.open_timeout_s:g} s")
+    say(f"{name} open: {_describe(cap, state, img)}")
+    state.connected = True
     return _stream(target, cap, img, opts, opener, wait, say, state)
 
 
@@ -146,8 +150,6 @@ def _describe(cap, state: SourceState, img) -> str:
 
 def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[np.ndarray, int] | None]:
     name, n = state.name, 0
-    say(f"{name} open: {_describe(cap, state, img)}")
-    state.connected = True
     while True:
         while img is not None:
             stamp = int(round(n * 1e9 / opts.fps)) if opts.stamps == "sim" else time.time_ns()
@@ -165,9 +167,9 @@ def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[
             if opts.max_reconnects is not None and attempts > opts.max_reconnects:
                 raise SourceError(f"{name}: gave up after {attempts - 1} attempts to reconnect")
             say(f"{name}: reconnecting in {delay:g} s (attempt {attempts})")
-            end = time.monotonic() + delay
-            while (left := end - time.monotonic()) > 0:
-                if wait(min(left, 0.25)):
+            slices = max(1, math.ceil(delay / WAIT_SLICE_S))
+            for _ in range(slices):
+                if wait(delay / slices):
                     return
                 yield None
             cap = _open_device(target, opts, opener)

@@ -80,6 +80,9 @@ def check_recording(path: str) -> dict:
     report: dict = {"cores": {}, "ok": True}
     for name, cfg in sorted(configs.items()):
         core = load_core(name, cfg)
+        if not getattr(core, "replayable", True):   # it read a device (a camera): its inputs are not recorded
+            report["cores"][name] = {"inputs": 0, "outputs": 0, "mismatch": None, "skipped": core.replayable_why}
+            continue
         recorded = defaultdict(list)
         for m in recs:
             if m.topic in core.outputs and not m.topic.startswith(NONDETERMINISTIC):
@@ -130,6 +133,8 @@ def cmd_replay(a) -> int:
             mm = r["mismatch"]
             print(f"{name}: DIVERGES at {mm['topic']} seq {mm['seq']}, field {mm['field']} "
                   f"({r['inputs']} inputs fed)")
+        elif r.get("skipped"):
+            print(f"{name}: not checked: {r['skipped']}")
         else:
             print(f"{name}: {r['inputs']} inputs, {r['outputs']} outputs, all match")
     return 0 if rep["ok"] else 1
