@@ -154,6 +154,7 @@ def run(args, cfg, bus, stop) -> int:
     except DisplayError as e:
         print(f"project: {e}", file=sys.stderr, flush=True)
         return 2
+    vsync = window.vsync_period_ns(1e9 / core.refresh_hz) if window is not None else None
     publish_config(bus, "project", conf)
     frame_code = bool(cfg["projector"].get("frame_code", True))
 
@@ -165,14 +166,14 @@ def run(args, cfg, bus, stop) -> int:
         show = (lambda topic, msg: window.show(draw(msg))) if window is not None else None
         run_core(bus, core, stop, on_output=show)
         return 0
-    return run_realtime(args, bus, stop, core, window, draw)
+    return run_realtime(args, bus, stop, core, window, draw, vsync)
 
 
-def run_realtime(args, bus, stop, core: ProjectCore, window, draw) -> int:
+def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float | None) -> int:
     """One frame a refresh, each index exactly once; each published with when it went on screen and the refreshes
-    the display missed before it (the protocol retries a packet whose bits were stretched)."""
+    the display missed before it (the protocol retries a packet whose bits were stretched). vsync: the display's
+    measured refresh period (ns), None when the clock paces the frames."""
     nominal = 1e9 / core.refresh_hz
-    vsync = window.vsync_period_ns(nominal) if window is not None else None
     pacer = Pacer(vsync or nominal, measure=vsync is not None)
     if vsync and abs(vsync / nominal - 1) > 0.002:
         print(f"[project] the display refreshes at {1e9 / vsync:.3f} Hz, [projector] refresh_hz is "
