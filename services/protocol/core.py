@@ -37,7 +37,7 @@ PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames":
 
 class ProtocolCore:
     name = "protocol"
-    inputs = (DETECTIONS, COMMANDS, PROJECTED)
+    inputs = (DETECTIONS, COMMANDS)
     outputs = (SCHEDULE, LINK, STATUS)
 
     def __init__(self, config: dict):
@@ -64,6 +64,8 @@ class ProtocolCore:
         if clock not in ("frames", "presented"):
             raise ValueError(f"protocol: projector_clock {clock!r}: expected frames or presented")
         self.follow_presented = clock == "presented" and not self.lockstep
+        if self.follow_presented:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
+            self.inputs = (DETECTIONS, COMMANDS, PROJECTED)
         self.presented_ref: tuple[int, int] | None = None   # (frame index, wall ns it went on screen), latest
         self.stretched: list[int] = []   # frames k whose previous frame stayed on screen longer (missed refreshes)
 
