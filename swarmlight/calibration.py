@@ -436,7 +436,17 @@ def homography_grid_rms(h_est: np.ndarray, h_true: np.ndarray, size: tuple[int, 
 
 
 def save_projector_calibration(path: str | Path, calib: ProjectorCalibration) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(calib.to_json(), indent=2) + "\n")
+
+
+def projector_calibration_path(config: dict) -> str:
+    """The projector calibration a hardware run uses: [projector] calibration when set, else the file `up`'s
+    first-run calibration saves and later runs reuse ([projector] calibration_default); relative to the
+    repository root."""
+    from .config import resolve_path
+    proj = config.get("projector") or {}
+    return resolve_path(str(proj.get("calibration") or proj.get("calibration_default") or "calibration/projector.json"))
 
 
 @dataclass(frozen=True)

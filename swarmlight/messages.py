@@ -27,6 +27,7 @@ TOPICS: dict[str, str] = {
     "swarm/project/frame": "projector_frame",
     "swarm/app/command": "command_request",
     "swarm/app/board": "board_request",
+    "swarm/app/calibration": "calibration",
     "swarm/arena/truth": "arena_truth",
 }
 SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")

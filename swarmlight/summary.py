@@ -1,5 +1,9 @@
 """The link figures of a session, from its messages: what the base station did (link events, projector frames)
-checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary."""
+checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary.
+
+On hardware there is no ground truth: the figures are the base station's own view (sent, acked, retried, failed,
+rates; latency from the request to the robot's yellow after the ACK), and those only the truth can give
+(commands right and wrong) are null, never 0."""
 from __future__ import annotations
 
 import statistics
@@ -40,7 +44,12 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     frames_with_spot: dict[int, int] = defaultdict(int)
     frames_per_bit = 1
     t_first, t_last = None, None
+    truth = False
+    b_first, b_last = None, None          # the base station's own clock: link events and projector frames
     for topic, m in msgs:
+        if topic in ("swarm/protocol/link", "swarm/project/frame"):
+            b_first = m["stamp_ns"] if b_first is None else min(b_first, m["stamp_ns"])
+            b_last = m["stamp_ns"] if b_last is None else max(b_last, m["stamp_ns"])
         if topic == "swarm/app/command":
             for c in m.get("commands", []):
                 rid = c.get("request_id") or f"{m.get('source')}:{m.get('seq')}:{c['robot']}"
@@ -52,6 +61,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             if m["event"] == "sent":
                 sent_at[m["robot"]].append((m["stamp_ns"], cid))
         elif topic == "swarm/arena/truth":
+            truth = True
             t = m["sim_time_ns"]
             t_first = t if t_first is None else min(t_first, t)
             t_last = t if t_last is None else max(t_last, t)
@@ -64,6 +74,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         elif topic == "swarm/protocol/schedule":
             for e in m.get("entries", []):
                 frames_per_bit = int(e.get("frames_per_bit", frames_per_bit))
+    if not truth:
+        t_first, t_last = b_first, b_last
     robots = sorted({r["robot"] for r in requests.values()} | set(frames_with_spot)
                     | {e["robot"] for evs in events.values() for e in evs})
     per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
@@ -92,6 +104,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["_data_bits"] += bits
             data_bits += bits
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
+            if not truth and cid in requests:     # no truth: from the request to the yellow after the ACK
+                per[r]["_lat"].append((t_ack - requests[cid]["stamp_ns"]) / 1e9)
             if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:
                 steady_bits += bits
     for e in sorted(executed, key=lambda e: e["t_ns"]):
@@ -133,4 +147,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     total["duration_s"] = round(duration_s, 3)
     total["robots"] = len(out_robots)
     total["restarts"] = restarts
+    if not truth:                             # what only the ground truth can say
+        for d in [total, *out_robots.values()]:
+            d["commands_right"] = d["commands_wrong"] = None
+    total["ground_truth"] = truth
     return {"robots": out_robots, "total": total}

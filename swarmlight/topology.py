@@ -55,7 +55,7 @@ def awaited(record: bool = True) -> list[str]:
 
 def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lockstep: bool = True,
                  display: str = "null", jpeg: int | None = None, record_path: str | None = None,
-                 record: bool = True, sim: bool = True) -> list[str]:
+                 record: bool = True, sim: bool = True, source: str = "arena", monitor: int = 0) -> list[str]:
     """The `swarmlight ...` arguments (without the program) that start service NAME, as `up` runs it.
     bus: the bus options (--mode/--connect/...; empty when they come from SWARM_* variables);
     common: --config/--set options every service gets."""
@@ -68,10 +68,11 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
         return ["record", record_path, *bus, *lossless]
     specs = {
         "arena": ["--await", ",".join(awaited(record))],
-        "capture": ["--source", "arena", *(["--jpeg", str(jpeg)] if jpeg else [])],
+        "capture": ["--source", source, *(["--jpeg", str(jpeg)] if jpeg else [])],
         "detect": [],
         "protocol": mode,
-        "project": ["--display", display, *mode, *(["--epoch", "start"] if sim and not lockstep else [])],
+        "project": ["--display", display, *(["--monitor", str(monitor)] if monitor else []), *mode,
+                    *(["--epoch", "start"] if sim and not lockstep else [])],
         "mission": [],
     }
     if name not in specs:

@@ -116,3 +116,23 @@ def test_the_frame_code_reads_back_the_index_it_was_drawn_with():
     img = draw_frame_code(np.zeros((768, 1024), np.uint8), 5)
     img[:, 1 * 6:2 * 6] = 255 - img[:, 1 * 6:2 * 6]                         # one bit flipped: parity fails
     assert read_frame_code(img) is None
+
+
+def test_without_a_calibration_no_spots_until_a_calibration_message_comes():
+    c = ProjectCore({"projector": {"width": 1024, "height": 768, "refresh_hz": 60.0}, "lockstep": False})
+    entry = {"robot": 1, "first_frame": 10, "frames_per_bit": 1, "bits": [1, 1, 1, 1]}
+    c.step("swarm/detect/markers", markers(0))
+    c.step("swarm/protocol/schedule", schedule(0, 0, [entry]))
+    assert c.tick(10)[0][1]["spots"] == []                      # no homography: nowhere to draw
+    assert c.step("swarm/app/calibration", {"stamp_ns": 1, "homography_cam_to_proj": H}) == []
+    c.step("swarm/detect/markers", markers(1))
+    spot = c.tick(11)[0][1]["spots"][0]
+    assert spot["level"] == 1 and spot["outline"][0] == [2 * 140 + 10, 2 * 90 + 20]
+
+
+def test_a_calibration_message_that_is_not_3x3_is_refused_by_name():
+    import pytest
+    c = core(lockstep=False)
+    with pytest.raises(ValueError, match="homography_cam_to_proj must be 3x3"):
+        c.step("swarm/app/calibration", {"stamp_ns": 1, "homography_cam_to_proj": [[1, 0], [0, 1]]})
+    assert np.allclose(c.H, np.asarray(H))                      # the old one stays

@@ -37,3 +37,15 @@ def test_steady_rate_leaves_out_the_start_up_and_the_end():
 
 def test_steady_rate_needs_a_session_long_enough_to_have_one():
     assert summarise(session([0.5, 1.0], 2.9))["total"]["data_bps_steady"] is None
+
+
+def test_on_hardware_the_figures_are_the_base_stations_and_what_needs_the_truth_is_null():
+    msgs = [(t, m) for t, m in session([1.0, 2.0, 3.0], 4.0) if t != "swarm/arena/truth"]
+    t = summarise(msgs)["total"]
+    assert t["ground_truth"] is False
+    assert t["commands_wrong"] is None and t["commands_right"] is None
+    assert (t["packets_sent"], t["packets_acked"]) == (3, 3)
+    assert t["latency_s"]["median"] == pytest.approx(0.3)          # request to the yellow after the ACK
+    assert t["duration_s"] == pytest.approx(2.25)                  # first link event to the last
+    r = summarise(session([1.0], 4.0))["total"]
+    assert r["ground_truth"] is True and r["commands_wrong"] == 0

@@ -100,6 +100,7 @@ class ArenaCore:
         self.events: list[dict] = []     # firmware events since the last truth message
         self.counters: Counter = Counter()
         self.calib_views = 0
+        self.defer_camera = False        # True: _apply returns ("camera_state", state) for render_camera to do
         end = float(a.get("duration_s", 0) or 0)     # simulated seconds to run; 0 = for ever
         self.end_ns = int(round(end * 1e9)) if end > 0 else None
 
@@ -179,6 +180,15 @@ class ArenaCore:
         out += self._apply(k, render_projector(msg))
         return out
 
+    def show(self, image: np.ndarray) -> list[tuple[str, dict]]:
+        """The projector's light for the next frame, as an image (uint8 HxW, the projector's size) rather than a
+        message: what `swarmlight emulate` grabbed from the real window. Returns the camera frames and truth due."""
+        if image.shape != self.proj_size[::-1]:
+            raise ValueError(f"arena: projector image is {image.shape[1]}x{image.shape[0]}, expected "
+                             f"{self.proj_size[0]}x{self.proj_size[1]}")
+        self.counters["frames_applied"] += 1
+        return self._apply(self.next_frame, image)
+
     def render_camera_view(self, projector_image: np.ndarray) -> np.ndarray:
         """The camera's bgr8 image of the bare floor (no robots) lit by one projector image (uint8 HxW,
         the projector's size) plus ambient light, with the lens, blur, exposure and noise of every frame.
@@ -233,12 +243,19 @@ class ArenaCore:
         out = []
         while self.camera_time_ns(self.next_camera) <= t1 and (
                 self.end_ns is None or self.camera_time_ns(self.next_camera) <= self.end_ns):
-            out += self._camera_outputs(self.next_camera)
+            out += [("camera_state", self.camera_state(self.next_camera))] if self.defer_camera else \
+                self._camera_outputs(self.next_camera)
             self.next_camera += 1
         return out
 
     # ------------------------------------------------------------------ outputs
     def _camera_outputs(self, m: int) -> list:
+        return self.render_camera(self.camera_state(m))
+
+    def camera_state(self, m: int) -> dict:
+        """What camera frame m shows, taken now (cheap): the projector frames in its exposure, the robots' poses
+        and LEDs, the truth due with it. render_camera(state) makes the frame from it later, in another thread if
+        need be (`swarmlight emulate` renders while the physics goes on)."""
         t = self.camera_time_ns(m)
         e0 = t - self.exposure_ns
         frames = []
@@ -248,11 +265,6 @@ class ArenaCore:
                 frames.append((ov / self.exposure_ns, img))
         led = self.robots.led_rgb(e0, t)
         A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
-        rng = np.random.default_rng([self.seed, 5, m])
-        image = self.renderer.render(frames, self.front.ambient_level(t), self.ids, A,
-                                     [None if c is None else np.asarray(c) / 255.0 for c in led], rng)
-        frame = {"stamp_ns": t, "frame_index": m, "width": self.cam_size[0], "height": self.cam_size[1],
-                 "encoding": "bgr8", "data": image.tobytes()}
         moving = self.robots.moving(t)
         true_led = self.robots.led_now(t)
         robots = [{"id": int(i), "x_m": float(self.x[i]), "y_m": float(self.y[i]), "heading_rad": float(self.h[i]),
@@ -260,7 +272,18 @@ class ArenaCore:
                   for i in range(self.n)]
         truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events}
         self.events = []
-        return [(CAMERA_TOPIC, frame), (TRUTH_TOPIC, truth)]
+        return {"m": m, "t": t, "frames": frames, "led": led, "A": A, "ambient": self.front.ambient_level(t),
+                "truth": truth}
+
+    def render_camera(self, state: dict) -> list:
+        """Camera frame and truth messages of a camera_state (the expensive part: the render)."""
+        m, t = state["m"], state["t"]
+        rng = np.random.default_rng([self.seed, 5, m])
+        image = self.renderer.render(state["frames"], state["ambient"], self.ids, state["A"],
+                                     [None if c is None else np.asarray(c) / 255.0 for c in state["led"]], rng)
+        frame = {"stamp_ns": t, "frame_index": m, "width": self.cam_size[0], "height": self.cam_size[1],
+                 "encoding": "bgr8", "data": image.tobytes()}
+        return [(CAMERA_TOPIC, frame), (TRUTH_TOPIC, state["truth"])]
 
     # ------------------------------------------------------------------ for tests and tools
     def truth_homography(self) -> np.ndarray:

@@ -161,6 +161,8 @@ def open_source(spec: str, opts: SourceOptions | None = None) -> Iterator[tuple[
     """'camera:N', 'video:PATH', 'images:GLOB' -> an iterator of (image, capture_stamp_ns)."""
     opts = opts or SourceOptions()
     kind, _, arg = spec.partition(":")
+    if kind in ("http", "https", "rtsp"):       # a network camera (an MJPEG stream, swarmlight emulate's camera)
+        return camera_source(spec, opts)
     if kind == "camera":
         try:
             return camera_source(int(arg or 0), opts)

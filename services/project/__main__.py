@@ -11,6 +11,7 @@ from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
 from .core import ProjectCore, render
+from .image import draw_frame_code
 
 
 def add_args(p) -> None:
@@ -37,23 +38,27 @@ def load_homography(path: str) -> list:
 
 
 def core_config(cfg: dict, args) -> dict:
+    """No calibration (no --calibration, projector.calibration ""): the service starts all the same, shows no
+    spots, and takes the homography from a swarm/app/calibration message (`up`'s first-run calibration)."""
     path = args.calibration or cfg["projector"].get("calibration")
-    if not path:
-        raise ValueError("project: no projector calibration: give --calibration FILE or set projector.calibration")
-    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": load_homography(configmod.resolve_path(path)),
+    h = load_homography(configmod.resolve_path(path)) if path else None
+    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": h,
             "lockstep": not args.realtime}
 
 
 class Window:
     """Full-screen on one monitor, vsync'd: flip() returns when the frame is on screen."""
 
-    def __init__(self, monitor: int, size: tuple[int, int]):
+    def __init__(self, monitor: int, size: tuple[int, int], frame_code: bool = True):
         import pygame
+        self.frame_code = frame_code
         self.pg = pygame
         pygame.display.init()
         self.screen = pygame.display.set_mode(size, pygame.FULLSCREEN | pygame.SCALED, display=monitor, vsync=1)
 
-    def show(self, img) -> None:
+    def show(self, img, index: int | None = None) -> None:
+        if self.frame_code and index is not None:
+            draw_frame_code(img, index)
         surf = self.pg.image.frombuffer(img.tobytes(), (img.shape[1], img.shape[0]), "P")
         surf.set_palette([(i, i, i) for i in range(256)])
         self.screen.blit(surf, (0, 0))
@@ -65,24 +70,25 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args)
     core = ProjectCore(conf)
     publish_config(bus, "project", conf)
-    window = Window(args.monitor, (core.width, core.height)) if args.display == "window" else None
+    window = Window(args.monitor, (core.width, core.height), bool(cfg["projector"].get("frame_code", True))) \
+        if args.display == "window" else None
     if not args.realtime:
-        show = (lambda topic, msg: window.show(render(msg))) if window is not None else None
+        show = (lambda topic, msg: window.show(render(msg), msg["frame_index"])) if window is not None else None
         run_core(bus, core, stop, on_output=show)
         return 0
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
     t0 = time.time_ns() if args.epoch == "start" else 0
     period_ns = 1e9 / core.refresh_hz
+    index = core.frame_of(time.time_ns() - t0)
     while not stop:
+        index += 1                                 # every index once, in order, each at its own refresh
+        time.sleep(max(0.0, (t0 + index * period_ns - time.time_ns()) / 1e9))
         while (item := inbox.get(timeout=0)) is not None:
             core.step(*item)
-        index = core.frame_of(time.time_ns() - t0) + 1
         for topic, msg in core.tick(index):
             if window is not None:
-                window.show(render(msg))   # vsync: returns at the refresh
-            else:
-                time.sleep(max(0.0, (t0 + index * period_ns - time.time_ns()) / 1e9))
+                window.show(render(msg), index)
             bus.put(topic, msg)
     return 0
 

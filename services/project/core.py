@@ -23,17 +23,15 @@ __all__ = ["ProjectCore", "render"]
 
 class ProjectCore:
     name = "project"
-    inputs = ("swarm/protocol/schedule", "swarm/detect/markers", "swarm/app/board")
+    inputs = ("swarm/protocol/schedule", "swarm/detect/markers", "swarm/app/board", "swarm/app/calibration")
     outputs = ("swarm/project/frame",)
 
     def __init__(self, config: dict):
         proj = config["projector"]
         self.width, self.height = int(proj["width"]), int(proj["height"])
         self.refresh_hz = float(proj["refresh_hz"])
-        h = config.get("homography_cam_to_proj")
-        if h is None:
-            raise ValueError("project: no camera->projector homography (run `swarmlight calibrate projector`)")
-        self.H = np.asarray(h, np.float64).reshape(3, 3)
+        h = config.get("homography_cam_to_proj")   # None: not calibrated yet; no spots until a calibration comes
+        self.H = None if h is None else _homography(h)
         self.lockstep = bool(config.get("lockstep", True))
         self.timeline: dict[int, dict[int, int]] = {}   # robot -> frame index -> level
         self.spots: dict[int, list] = {}                # robot -> outline in projector px (latest)
@@ -49,6 +47,9 @@ class ProjectCore:
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic == "swarm/app/board":
             self.board = msg.get("board")   # shown in place of the spots until a request with board null
+            return []
+        if topic == "swarm/app/calibration":
+            self.H = _homography(msg["homography_cam_to_proj"])   # spots from the next detections on
             return []
         if self.lockstep and self.done_stamp is not None:
             # a camera frame sent again after a restart: its interval was shown already
@@ -94,7 +95,7 @@ class ProjectCore:
             if spot and spot.get("outline"):
                 ids.append(mk["id"])
                 outlines.append(np.asarray(spot["outline"], np.float64))
-        if not ids:
+        if not ids or self.H is None:
             return
         n = [len(o) for o in outlines]
         pts = np.concatenate(outlines).reshape(-1, 1, 2)
@@ -141,6 +142,13 @@ class ProjectCore:
     def tick(self, index: int) -> list[tuple[str, dict]]:
         """Real time: the projector is about to show frame `index`."""
         return [("swarm/project/frame", self.frame(index))]
+
+
+def _homography(h) -> np.ndarray:
+    H = np.asarray(h, np.float64)
+    if H.shape not in ((3, 3), (9,)) or not np.all(np.isfinite(H)):
+        raise ValueError(f"project: homography_cam_to_proj must be 3x3 finite numbers, not {np.shape(h)}")
+    return H.reshape(3, 3)
 
 
 def _transform(H: np.ndarray, pts: np.ndarray) -> np.ndarray:

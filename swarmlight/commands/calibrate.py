@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 
 import cv2
 
 from .. import calibration as cal
 from ..bus import add_bus_args
+from ..startup import LIVE_BOARD, OFFLINE_BOARD
 
 
 def run_camera(args) -> int:
@@ -36,55 +38,17 @@ def run_camera(args) -> int:
 def live_projector(args, board, size) -> "cal.ProjectorCalibration":
     """Have the running project service show the board, take the camera frames that saw it, fit the homography
     on each and keep the one with the smallest back-projection error; then give the projector back."""
-    import queue
-    import time
-
-    from services.capture.core import decode_frame
-
     from ..bus import Bus, bus_config_from_args
-    shown: "queue.Queue[int]" = queue.Queue()
-    frames: "queue.Queue[dict]" = queue.Queue()
-    board = board.with_last_ids()   # robots in view wear the first ids of the same dictionary
-    spec = {"cols": board.cols, "rows": board.rows, "square_px": board.square, "marker_px": board.marker,
-            "dictionary": board.dictionary, "first_id": board.first_id}
+    from ..startup import Session
     with Bus(bus_config_from_args(args), "calibrate") as bus:
-        bus.subscribe("swarm/project/frame", lambda t, m: shown.put(m["stamp_ns"]) if m.get("board") else None)
-        bus.subscribe("swarm/capture/frame", lambda t, m: frames.put(m))
+        session = Session(bus)
         missing = bus.wait_for(["project", "capture"], args.wait)
         if missing:
             raise cal.CalibrationError(f"live calibration needs the project and capture services running; "
                                        f"not found: {', '.join(missing)}")
-        pub = bus.publisher("swarm/app/board")
-        pub.wait_matched(2.0)
-        pub.put({"stamp_ns": time.time_ns(), "board": spec})
-        try:
-            first = shown.get(timeout=args.wait)   # the first projector frame with the board on it
-        except queue.Empty:
-            raise cal.CalibrationError("the project service never showed the board") from None
-        results, deadline = [], time.monotonic() + args.wait
-        while len(results) < args.frames and time.monotonic() < deadline:
-            try:
-                m = frames.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if m["stamp_ns"] <= first + 40_000_000:  # wait out the exposure that began before the board
-                continue
-            try:
-                results.append(cal.find_projector_homography(decode_frame(m), board, size))
-            except cal.CalibrationError as e:
-                print(f"  frame {m['frame_index']}: {e}", file=sys.stderr)
-        pub.put({"stamp_ns": time.time_ns(), "board": None})
+        result = session.fit_projector(board.with_last_ids(), size, args.frames, args.wait)
         time.sleep(0.2)
-    if not results:
-        raise cal.CalibrationError(f"no camera frame showed the board well enough within {args.wait}s")
-    for r in results:
-        print(f"  frame: {int(r.inliers.sum())} of {len(r.points_proj)} points, RMS {r.rms_px:.3f} px")
-    return min(results, key=lambda r: r.rms_px)
-
-
-# Live, the camera sees the floor, not all of the projector's frame, and robots stand on it: a finer board than
-# the paper's 4x3 leaves many corners in view. Offline (a photo of the paper's board) the paper's board.
-LIVE_BOARD, OFFLINE_BOARD = ("8x6", 128.0, 96.0), ("4x3", 256.0, 128.0)
+    return result
 
 
 def run_projector(args) -> int:

@@ -23,6 +23,8 @@ from .. import recording
 from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
 from ..link import get_layout
+from ..calibration import CalibrationError, projector_calibration_path
+from ..startup import first_run
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import topology
 
@@ -77,9 +79,8 @@ def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
     arena = ArenaCore({k: embed_camera_calibration(cfg).get(k, {}) for k in
                        ("arena", "projector", "camera", "robot_types", "link")})
     size = (int(cfg["projector"]["width"]), int(cfg["projector"]["height"]))
-    from .calibrate import LIVE_BOARD
-    board = cal.parse_projector_board(LIVE_BOARD[0], LIVE_BOARD[1], LIVE_BOARD[2],
-                                      cfg["camera"].get("dictionary") or "DICT_4X4_50").with_last_ids()
+    from ..startup import live_board
+    board = live_board(cfg["camera"].get("dictionary") or "DICT_4X4_50")
     view = arena.render_camera_view(cal.make_board_image(board, size))
     result = cal.find_projector_homography(view, board, size)
     cal.save_projector_calibration(out, result)
@@ -154,10 +155,14 @@ def run_up(a) -> int:
         sets.append(f"arena.robots={a.robots}")
     if a.seed is not None:
         sets.append(f"arena.seed={a.seed}")
-    if a.duration and not a.realtime:
+    a.sim = not a.camera                                # a camera: hardware (or `swarmlight emulate`)
+    if a.camera_calib:
+        sets.append(f"camera.calibration=\"{Path(a.camera_calib).resolve()}\"")
+    if a.duration and not a.realtime and a.sim:
         sets.append(f"arena.duration_s={a.duration}")   # the arena ends the run: every run ends alike
     cfg = configmod.load(a.config, sets)
-    lockstep = not a.realtime
+    lockstep = not a.realtime and a.sim                # no arena, no simulated time: real time
+    display = a.display or ("null" if a.sim else "window")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     record = None if a.no_record else (a.record or str(ROOT / "recordings" / f"session-{stamp}.mcap"))
     logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
@@ -173,6 +178,9 @@ def run_up(a) -> int:
               f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
         extra = ["--set", f"projector.calibration=\"{calib}\""]
     roles = topology.roles_from_config(cfg)
+    proj_calib = a.projector_calibration or projector_calibration_path(cfg)
+    if not a.sim and Path(proj_calib).is_file() and not a.calibrate:
+        extra = ["--set", f"projector.calibration=\"{proj_calib}\""]
     names = topology.services(a.role, sim=a.sim, roles=roles)
     if not record:
         names = [n for n in names if n != "record"]
@@ -189,8 +197,9 @@ def run_up(a) -> int:
     child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in local), [])]
     common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
     children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
-                                                  display=a.display, jpeg=a.jpeg, record_path=record,
-                                                  record=bool(record), sim=a.sim), logdir / f"{n}.log")
+                                                  display=display, jpeg=a.jpeg, record_path=record,
+                                                  record=bool(record), sim=a.sim, source=a.camera or "arena",
+                                                  monitor=a.monitor), logdir / f"{n}.log")
                 for n in names}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
@@ -203,14 +212,27 @@ def run_up(a) -> int:
                 print(f"up: the recorder did not start (see {children['record'].log})", file=sys.stderr)
                 _stop_all(children)
                 return 1
-        for n in names:
-            if n != "record":
+        # on hardware the side that plans (protocol) first calibrates and measures the loop, then starts planning
+        late = [n for n in ("protocol", "mission") if n in names] if not a.sim and "protocol" in names else []
+        for group in ([n for n in names if n != "record" and n not in late], late):
+            if group is late and late:
+                try:
+                    found = first_run(BusConfig(mode="peer", connect=local, multicast=False), cfg, proj_calib,
+                                      a.calibrate)
+                except CalibrationError as e:
+                    print(f"up: first run: {e} (logs in {logdir})", file=sys.stderr)
+                    _stop_all(children)
+                    return 1
+                lat = found["latency"]
+                children["protocol"].argv += ["--set", f"protocol.lead_frames={lat['lead_frames']}",
+                                              "--set", f"protocol.round_trip_s={lat['projector_to_camera_s']}"]
+            for n in group:
                 children[n].start()
-        missing = hub.wait_for([n for n in names if n != "record"], 90)
-        if missing:
-            print(f"up: {', '.join(missing)} did not come up (logs in {logdir})", file=sys.stderr)
-            _stop_all(children)
-            return 1
+            missing = hub.wait_for(group, 90)
+            if missing:
+                print(f"up: {', '.join(missing)} did not come up (logs in {logdir})", file=sys.stderr)
+                _stop_all(children)
+                return 1
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
         wall0 = time.monotonic()
@@ -219,6 +241,8 @@ def run_up(a) -> int:
         last_sim, last_advance = -1, time.monotonic()
         while not stop:
             now = time.monotonic()
+            if not a.sim:
+                mon.sim_ns = int((now - wall0) * 1e9)       # no simulated time on hardware: the wall clock
             if mon.sim_ns != last_sim:
                 last_sim, last_advance = mon.sim_ns, now
             elif lockstep and "arena" in children and a.stall_timeout and now - last_advance > a.stall_timeout:
@@ -263,7 +287,7 @@ def run_up(a) -> int:
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
         print(f"summary: {t['packets_sent']} packets, {t['packets_acked']} acked, {t['packets_failed']} failed, "
-              f"{t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s, "
+              f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s, "
               f"{t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
     return 0
 
@@ -283,7 +307,15 @@ def _stop_all(children: dict[str, Child]) -> None:
 
 def register(sub) -> None:
     p = sub.add_parser("up", help="start the whole system (the simulated arena with --sim)")
-    p.add_argument("--sim", action="store_true", default=True, help="run on the simulated arena (default)")
+    p.add_argument("--sim", action="store_true", default=True, help="run on the simulated arena (default, "
+                   "unless --camera is given)")
+    p.add_argument("--camera", metavar="SOURCE", help="hardware: capture reads SOURCE (camera:N, a stream URL such as "
+                   "http://host:port/camera.mjpg, video:PATH, images:GLOB); no arena, real time, a projector window")
+    p.add_argument("--camera-calib", metavar="FILE", help="camera intrinsics (OpenCV YAML/XML, e.g. c270Calib.xml)")
+    p.add_argument("--projector-calibration", metavar="FILE", help="hardware: where the first run saves the "
+                   "projector calibration and later runs reuse it (default [projector] calibration_default)")
+    p.add_argument("--calibrate", action="store_true", help="hardware: calibrate the projector again")
+    p.add_argument("--monitor", type=int, default=0, help="the projector's display index (--display window)")
     p.add_argument("--robots", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C")
@@ -294,7 +326,8 @@ def register(sub) -> None:
     p.add_argument("--record", metavar="PATH.mcap", help="recording path (default recordings/session-<time>.mcap)")
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--summary", metavar="PATH.json")
-    p.add_argument("--display", choices=("window", "null"), default="null")
+    p.add_argument("--display", choices=("window", "null"), help="the projector: a full-screen window (default "
+                   "with --camera) or none (default on the simulated arena)")
     p.add_argument("--jpeg", type=int, metavar="QUALITY", help="camera frames as JPEG")
     p.add_argument("--stall-timeout", type=float, default=60.0, metavar="S",
                    help="lockstep: give up (exit 1) when simulated time has not moved for S wall seconds")

@@ -1,0 +1,142 @@
+"""What `swarmlight emulate` knows of the world it stands in for, pure (the real-time shell is
+swarmlight/commands/emulate.py): the projector frames the grabs saw (by their frame code), the commands the
+light really carried to each robot against the ones the robot executed, and how far a saved projector
+calibration is from the arena's true geometry.
+
+The emulator is the physical world: it never joins the bus, so what "right" means comes from the light itself.
+Each projector frame, every robot's panel is either lit (more than half its disc at the projector's white) or
+dark: the ideal receiver's bit. A frame of slots from a header that passes parity is the packet the base station
+sent that robot; an executed command is right when it equals the last such packet before it, wrong otherwise
+(the same rule as swarmlight/summary.py, with the light standing in for the link events).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from swarmlight import link as linkmod
+from services.project.image import FRAME_CODE_BITS
+
+CODE_SPAN = 1 << FRAME_CODE_BITS
+
+
+class FrameCodeLog:
+    """The projector frame indices read from successive grabs (one grab a projector refresh).
+
+    repeats: grabs that saw the same index as the grab before (a frame on screen for two refreshes);
+    missing: indices between the first and the last seen that no grab saw. Unreadable grabs (no window yet, a
+    frame without its code) are counted apart and break no run."""
+
+    def __init__(self) -> None:
+        self.first: int | None = None
+        self.last: int | None = None
+        self.seen: set[int] = set()
+        self.repeats = 0
+        self.unreadable = 0
+        self.backwards = 0
+
+    def saw(self, code: int | None) -> int | None:
+        """One grab's code (modulo 2**FRAME_CODE_BITS, or None): returns the unwrapped index."""
+        if code is None:
+            self.unreadable += 1
+            return None
+        if self.last is None:
+            index = int(code)
+            self.first = index
+        else:
+            step = (int(code) - self.last) % CODE_SPAN
+            if step >= CODE_SPAN // 2:
+                step -= CODE_SPAN
+            index = self.last + step
+            if step == 0:
+                self.repeats += 1
+            elif step < 0:
+                self.backwards += 1
+                return index
+        self.seen.add(index)
+        self.last = max(index, self.last if self.last is not None else index)
+        return index
+
+    def report(self) -> dict:
+        span = 0 if self.first is None else self.last - self.first + 1
+        return {"frames_seen": len(self.seen), "repeats": self.repeats, "missing": span - len(self.seen)}
+
+
+class LightReceiver:
+    """Every robot's ideal receiver, one bit a projector frame: which packets the light carried.
+
+    After a frame that passes parity the robot waits for the ACK; a lit frame in that time is the ACK, not a new
+    header. frames_per_bit projector frames make a bit (read at the middle one)."""
+
+    def __init__(self, n: int, layout: str = linkmod.DEFAULT_LAYOUT, frames_per_bit: int = 1,
+                 ack_wait_bits: int = 24):
+        self.layout = linkmod.get_layout(layout)
+        self.fpb = max(1, int(frames_per_bit))
+        self.slots = self.layout.frame_slots
+        self.ack_wait = self.slots + int(ack_wait_bits)
+        self.frame = 0
+        self.bits: list[list[int]] = [[] for _ in range(n)]     # slots of the frame being received
+        self.wait: list[int] = [0] * n                           # bits left to wait for the ACK
+        self.sent: list[list[tuple[int, linkmod.Command]]] = [[] for _ in range(n)]   # (t_ns, packet) by light
+        self.right = 0
+        self.wrong = 0
+        self.packets = 0
+        self.acks = 0
+
+    def step(self, lit: np.ndarray, t_ns: int) -> None:
+        """One projector frame: lit[i] = robot i's panel lit (a bool a robot)."""
+        k, self.frame = self.frame, self.frame + 1
+        if k % self.fpb != self.fpb // 2:
+            return
+        for i, on in enumerate(np.asarray(lit, bool).tolist()):
+            got = self.bits[i]
+            if self.wait[i] > 0:
+                self.wait[i] -= 1
+                if on:
+                    self.wait[i] = 0
+                    self.acks += 1
+                continue
+            if not got and not on:
+                continue
+            got.append(int(on))
+            if len(got) == 2 and got[1] != 0:     # a header is 1 0: a lit run is no header, start again
+                got[:] = [1]
+            if len(got) == self.slots:
+                try:
+                    cmd = linkmod.decode(got, self.layout)
+                except (linkmod.FrameError, linkmod.CommandError):
+                    cmd = None
+                got.clear()
+                if cmd is not None:
+                    self.packets += 1
+                    self.sent[i].append((t_ns, cmd))
+                    self.wait[i] = self.ack_wait
+
+    def executed(self, event: dict) -> bool:
+        """An `executed` firmware event: right (True) when it is the last packet the light carried to the robot
+        before it."""
+        r, t = int(event["robot"]), int(event["t_ns"])
+        got = event.get("command") or {}
+        prior = [c for s, c in self.sent[r] if s <= t] if 0 <= r < len(self.sent) else []
+        ok = bool(prior) and (prior[-1].left, prior[-1].right, prior[-1].duration_ms) == \
+            (got.get("left"), got.get("right"), got.get("duration_ms"))
+        if ok:
+            self.right += 1
+        else:
+            self.wrong += 1
+        return ok
+
+
+def calibration_error_px(h_cam_to_proj, h_floor_to_proj: np.ndarray, floor_to_camera, floor_size: tuple[float, float],
+                         step_m: float = 0.02) -> float:
+    """Mean distance, in camera px, over a grid on the arena floor, between where the camera sees each floor point
+    and where a projector calibration (camera px -> projector px) puts the camera pixel of the light the
+    projector really sends there: |H_cal^-1 (H_true X) - camera(X)|. floor_to_camera: (N, 3) world -> (N, 2) px."""
+    fw, fh = floor_size
+    xs, ys = np.meshgrid(np.arange(step_m / 2, fw, step_m), np.arange(step_m / 2, fh, step_m))
+    floor = np.stack([xs.ravel(), ys.ravel()], -1)
+    proj = cv2.perspectiveTransform(floor.reshape(-1, 1, 2), np.asarray(h_floor_to_proj, float)).reshape(-1, 2)
+    h_inv = np.linalg.inv(np.asarray(h_cam_to_proj, float).reshape(3, 3))
+    cam_est = cv2.perspectiveTransform(proj.reshape(-1, 1, 2), h_inv).reshape(-1, 2)
+    cam_true = np.asarray(floor_to_camera(np.column_stack([floor, np.zeros(len(floor))])), float).reshape(-1, 2)
+    return float(np.mean(np.linalg.norm(cam_est - cam_true, axis=1)))

@@ -1,0 +1,250 @@
+"""`swarmlight emulate`: the physical world (camera, projector light, floor, robots) behind real device interfaces.
+
+The simulated arena's physics (services/arena/core.py), run in real time: the camera is an MJPEG stream over HTTP
+(`--camera-listen HOST:PORT`, path /camera.mjpg, one JPEG a camera frame) that `swarmlight up --camera
+http://HOST:PORT/camera.mjpg` reads through cv2.VideoCapture like a network camera; the projector's light is
+grabbed from the project window on an X display (`--display :N`) once a projector refresh, in the middle of the
+refresh, its frame code read (which projector frame was on screen) and masked before the light reaches the floor.
+It never joins the bus. `--report` writes what only the world knows: the commands executed right and wrong, the
+projector frames seen twice or never, and how far `up`'s projector calibration is from the true geometry.
+"""
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .. import config as configmod
+
+BOUNDARY = "swarmlightframe"
+STREAM_PATH = "/camera.mjpg"
+MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
+
+
+class CameraServer:
+    """The emulated camera: the latest JPEG to every client of /camera.mjpg as multipart/x-mixed-replace."""
+
+    def __init__(self, host: str, port: int):
+        self.cond = threading.Condition()
+        self.jpeg: bytes | None = None
+        self.count = 0
+        self.clients = 0
+        self.closed = False
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self):   # noqa: N802 (the http.server API)
+                if self.path.split("?")[0] != STREAM_PATH:
+                    self.send_error(404, f"the camera is at {STREAM_PATH}")
+                    return
+                self.send_response(200)
+                self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+                self.send_header("Cache-Control", "no-cache")
+                self.end_headers()
+                server.clients += 1
+                seen = server.count
+                try:
+                    while True:
+                        with server.cond:
+                            server.cond.wait_for(lambda: server.count != seen or server.closed, timeout=1.0)
+                            if server.closed:
+                                return
+                            if server.count == seen:
+                                continue
+                            seen, jpeg = server.count, server.jpeg
+                        self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}"
+                                         f"\r\n\r\n".encode() + jpeg + b"\r\n")
+                        self.wfile.flush()
+                except (BrokenPipeError, ConnectionResetError):
+                    return
+                finally:
+                    server.clients -= 1
+
+            def log_message(self, *a):
+                pass
+
+        self.httpd = ThreadingHTTPServer((host, port), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def start(self) -> "CameraServer":
+        self.thread.start()
+        return self
+
+    def publish(self, jpeg: bytes) -> None:
+        with self.cond:
+            self.jpeg, self.count = jpeg, self.count + 1
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+class ScreenGrabber:
+    """The projector's light: the top-left WxH of an X display's screen (where the full-screen project window is),
+    as a uint8 grey image, through mss (XShmGetImage)."""
+
+    def __init__(self, display: str, size: tuple[int, int]):
+        import mss
+        try:
+            self.sct = mss.MSS(display=display)
+        except Exception as e:
+            raise ValueError(f"emulate: cannot open X display {display!r} for the projector's light: {e}") from None
+        self.region = {"left": 0, "top": 0, "width": int(size[0]), "height": int(size[1])}
+        mon = self.sct.monitors[0]
+        if mon["width"] < size[0] or mon["height"] < size[1]:
+            raise ValueError(f"emulate: display {display} is {mon['width']}x{mon['height']}, smaller than the "
+                             f"projector's {size[0]}x{size[1]} ([projector] width, height)")
+
+    def grab(self) -> np.ndarray:
+        g = self.sct.grab(self.region)
+        return cv2.cvtColor(np.frombuffer(g.raw, np.uint8).reshape(g.height, g.width, 4), cv2.COLOR_BGRA2GRAY)
+
+    def close(self) -> None:
+        self.sct.close()
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        return host or "127.0.0.1", int(port)
+    except ValueError:
+        raise ValueError(f"--camera-listen {text!r}: expected HOST:PORT") from None
+
+
+def run_emulate(a) -> int:
+    from services.arena.core import ArenaCore, CAMERA_TOPIC
+    from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px
+    from services.project.image import frame_code_box, read_frame_code
+    from ..calibration import embed_camera_calibration, projector_calibration_path
+    from ..service import Stop
+
+    sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
+    cfg = configmod.load(a.config, sets)
+    conf = {k: embed_camera_calibration(cfg).get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")}
+    core = ArenaCore(conf)
+    cv2.setNumThreads(1)
+    stop = Stop().install()
+    host, port = parse_listen(a.camera_listen)
+    grabber = ScreenGrabber(a.display, core.proj_size)
+    server = CameraServer(host, port).start()
+    link = cfg.get("link", {})
+    light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)))
+    codes = FrameCodeLog()
+    code_w, code_h = frame_code_box()
+    quality = int(a.jpeg_quality)
+    print(f"emulate: {core.n} robots (seed {core.seed}), camera at http://{host}:{port}{STREAM_PATH} "
+          f"({core.cam_size[0]}x{core.cam_size[1]} at {float(core.fps):g} fps), projector light from display "
+          f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz)",
+          file=sys.stderr, flush=True)
+
+    jobs: "queue.Queue[dict | None]" = queue.Queue(maxsize=2)
+    dropped = [0]
+
+    def render_loop() -> None:          # the camera, beside the physics: cv2 lets go of the GIL while it renders
+        while (state := jobs.get()) is not None:
+            for topic, msg in core.render_camera(state):
+                if topic == CAMERA_TOPIC:
+                    img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
+                    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+                    server.publish(buf.tobytes())
+
+    def emit(outs) -> None:
+        for topic, state in outs:
+            for e in state["truth"]["events"]:
+                if e.get("kind") == "executed":
+                    light.executed(e)
+            try:
+                jobs.put_nowait(state)
+            except queue.Full:           # the renderer is behind: this camera frame is never taken
+                dropped[0] += 1
+
+    core.defer_camera = True
+    renderer = threading.Thread(target=render_loop, daemon=True)
+    renderer.start()
+    emit([("camera_state", core.camera_state(0))])
+    img = np.zeros(core.proj_size[::-1], np.uint8)
+    late = grabs = late_run = 0
+    cpu0, t_start = time.process_time(), time.monotonic()
+    end = time.monotonic() + a.duration if a.duration else None
+    last_print = time.monotonic()
+    j = 0
+    period_ns = core.frame_start_ns(1)
+    k0 = (time.time_ns() * core.refresh.numerator // (10 ** 9 * core.refresh.denominator)) + 2
+    wall0 = core.frame_start_ns(k0)          # arena time 0 = the start of projector frame k0 (Unix epoch)
+    try:
+        while not stop and (end is None or time.monotonic() < end):
+            due = wall0 + j * period_ns + period_ns // 2          # the middle of projector frame k0 + j
+            wait = (due - time.time_ns()) / 1e9
+            if wait > 0:
+                time.sleep(wait)
+            if time.time_ns() - due < period_ns // 2 or late_run >= MAX_LATE_RUN:   # look at frame k0 + j
+                img = grabber.grab()
+                grabs += 1
+                late_run = 0
+                codes.saw(read_frame_code(img))
+                img[:code_h, :code_w] = 0                         # the frame code is for us, not the floor
+            else:                                                 # we fell behind: the light as last seen
+                late += 1
+                late_run += 1
+            t_ns = core.frame_start_ns(j)
+            light.step(core.panel_light(img) > 0.5, t_ns)
+            emit(core.show(img))
+            j += 1
+            if time.monotonic() - last_print > 10:
+                last_print = time.monotonic()
+                r = codes.report()
+                print(f"emulate: {j / float(core.refresh):.0f} s, {grabs} grabs ({late} late), projector frames "
+                      f"seen {r['frames_seen']} repeated {r['repeats']} missing {r['missing']}, packets by light "
+                      f"{light.packets}, commands right {light.right} wrong {light.wrong}", file=sys.stderr, flush=True)
+    finally:
+        jobs.put(None)
+        renderer.join(5)
+        server.close()
+        grabber.close()
+    cpu = time.process_time() - cpu0
+    wall = time.monotonic() - t_start
+    path = a.calibration or projector_calibration_path(cfg)
+    err = None
+    if path and Path(path).is_file():
+        from ..calibration import load_projector_calibration
+        h = load_projector_calibration(path).cam_to_proj
+        err = round(calibration_error_px(h, core.truth_homography(), core.camera_pixels,
+                                         (core.floor_w, core.floor_h)), 4)
+    report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
+              "projector": codes.report(), "calibration_error_px": err}
+    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {dropped[0]} camera frames dropped, {codes.unreadable} grabs without a "
+          f"frame code; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
+          f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
+    if a.report:
+        Path(a.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.report).write_text(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("emulate", help="the physical world in real time: an MJPEG camera and a projector "
+                                       "grabbed from a real window (no bus)")
+    p.add_argument("--robots", type=int, default=8)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--duration", type=float, default=0.0, help="wall seconds (default: until Ctrl-C)")
+    p.add_argument("--camera-listen", default="127.0.0.1:8081", metavar="HOST:PORT",
+                   help=f"serve the camera at http://HOST:PORT{STREAM_PATH}")
+    p.add_argument("--display", required=True, metavar=":N", help="the X display the project window is on")
+    p.add_argument("--report", metavar="PATH.json", help="write the world's figures here at the end")
+    p.add_argument("--calibration", metavar="FILE",
+                   help="the projector calibration to check (default: where `up` saves its own)")
+    p.add_argument("--jpeg-quality", type=int, default=90)
+    configmod.add_config_args(p)
+    p.set_defaults(func=run_emulate)

@@ -1,0 +1,210 @@
+"""What `swarmlight up` does on hardware before the loop starts, over its own short bus session: the projector
+calibration from the live camera (the project service shows the ChArUco board, capture's frames of it are fitted)
+and the measured latency of the loop (the projector shows a pattern; the first camera frame that shows it, and
+the detections of that frame, say how long the light takes to come back). `swarmlight calibrate projector` uses
+the same fit."""
+from __future__ import annotations
+
+import math
+import queue
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import calibration as cal
+from .bus import Bus, BusConfig
+
+# Live, the camera sees the floor, not all of the projector's frame, and robots stand on it: a finer board than
+# the paper's 4x3 leaves many corners in view. Offline (a photo of the paper's board) the paper's board.
+LIVE_BOARD, OFFLINE_BOARD = ("8x6", 128.0, 96.0), ("4x3", 256.0, 128.0)
+EXPOSURE_GUARD_NS = 40_000_000     # camera frames stamped this soon after the board appeared may predate it
+
+
+def board_request(board: "cal.BoardSpec") -> dict:
+    return {"cols": board.cols, "rows": board.rows, "square_px": board.square, "marker_px": board.marker,
+            "dictionary": board.dictionary, "first_id": board.first_id}
+
+
+def live_board(dictionary: str) -> "cal.BoardSpec":
+    """The live calibration board, in the camera's dictionary, with the last ids (robots wear the first ones)."""
+    return cal.parse_projector_board(LIVE_BOARD[0], LIVE_BOARD[1], LIVE_BOARD[2], dictionary).with_last_ids()
+
+
+class Session:
+    """A short bus session of `up` (or `calibrate`) that shows boards and watches what came back."""
+
+    def __init__(self, bus: Bus):
+        from services.capture.core import decode_frame
+        self.bus, self.decode = bus, decode_frame
+        self.shown: "queue.Queue[dict]" = queue.Queue()     # projector frames with a board on
+        self.frames: "queue.Queue[dict]" = queue.Queue()
+        self.markers: dict[int, float] = {}                  # detections stamp -> when they arrived (wall s)
+        self.watch_frames = False
+        bus.subscribe("swarm/project/frame", lambda t, m: self.shown.put(m) if m.get("board") else None)
+        bus.subscribe("swarm/capture/frame", lambda t, m: self.frames.put(m) if self.watch_frames else None)
+        bus.subscribe("swarm/detect/markers", lambda t, m: self.markers.__setitem__(m["stamp_ns"], time.time()))
+        self.pub = bus.publisher("swarm/app/board")
+
+    def show(self, board: "cal.BoardSpec | None") -> None:
+        self.pub.wait_matched(2.0)
+        self.pub.put({"stamp_ns": time.time_ns(), "board": board_request(board) if board is not None else None})
+
+    def _drain(self) -> None:
+        for q in (self.shown, self.frames):
+            while not q.empty():
+                q.get_nowait()
+
+    def first_board_frame(self, wait: float) -> dict:
+        try:
+            return self.shown.get(timeout=wait)
+        except queue.Empty:
+            raise cal.CalibrationError("the project service never showed the board") from None
+
+    def fit_projector(self, board: "cal.BoardSpec", size: tuple[int, int], frames: int = 5,
+                      wait: float = 20.0) -> "cal.ProjectorCalibration":
+        """Show the board, fit the homography on each camera frame that saw it, keep the one with the smallest
+        back-projection error; then the board goes away."""
+        self._drain()
+        self.watch_frames = True
+        self.show(board)
+        try:
+            first = self.first_board_frame(wait)["stamp_ns"]
+            results, deadline = [], time.monotonic() + wait
+            while len(results) < frames and time.monotonic() < deadline:
+                try:
+                    m = self.frames.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                if m["stamp_ns"] <= first + EXPOSURE_GUARD_NS:
+                    continue
+                try:
+                    results.append(cal.find_projector_homography(self.decode(m), board, size))
+                except cal.CalibrationError as e:
+                    print(f"  frame {m['frame_index']}: {e}", file=sys.stderr)
+        finally:
+            self.watch_frames = False
+            self.show(None)
+        if not results:
+            raise cal.CalibrationError(f"no camera frame showed the board well enough within {wait}s")
+        for r in results:
+            print(f"  frame: {int(r.inliers.sum())} of {len(r.points_proj)} points, RMS {r.rms_px:.3f} px",
+                  file=sys.stderr)
+        return min(results, key=lambda r: r.rms_px)
+
+    def publish_calibration(self, result: "cal.ProjectorCalibration", path: str) -> None:
+        pub = self.bus.publisher("swarm/app/calibration")
+        pub.wait_matched(2.0)
+        pub.put({"stamp_ns": time.time_ns(), "homography_cam_to_proj": result.homography_cam_to_proj.tolist(),
+                 "rms_px": float(result.rms_px), "points": int(len(result.points_proj)), "path": str(path)})
+
+    def measure_latency(self, board: "cal.BoardSpec", refresh_hz: float, camera_fps: float,
+                        wait: float = 10.0) -> "Latency":
+        """Project the board on a dark projector and find the first camera frame brighter by half the step."""
+        self._drain()
+        self.watch_frames = True
+        try:
+            base = []
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end or len(base) < 3:
+                try:
+                    base.append(_level(self.decode(self.frames.get(timeout=wait))))
+                except queue.Empty:
+                    raise cal.CalibrationError(f"no camera frame within {wait}s") from None
+            self.show(board)
+            shown = self.first_board_frame(wait)
+            after: list[tuple[dict, float]] = []
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                try:
+                    m = self.frames.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                after.append((m, _level(self.decode(m))))
+        finally:
+            self.watch_frames = False
+            self.show(None)
+        return latency_from_levels(float(np.median(base)), shown["stamp_ns"], after, self.markers, refresh_hz,
+                                   camera_fps)
+
+
+@dataclass
+class Latency:
+    projector_to_camera_s: float      # the pattern's first projector frame to the first camera frame showing it
+    camera_to_detections_s: float | None   # that camera frame's stamp to its detections at the base station
+    lead_frames: int                  # the protocol's lead: new bits start this many frames after the horizon
+
+    def as_dict(self) -> dict:
+        return {"projector_to_camera_s": round(self.projector_to_camera_s, 4),
+                "camera_to_detections_s": None if self.camera_to_detections_s is None
+                else round(self.camera_to_detections_s, 4), "lead_frames": self.lead_frames}
+
+
+def _level(img: np.ndarray) -> float:
+    return float(np.mean(img))
+
+
+def latency_from_levels(base: float, shown_ns: int, after: list, markers: dict, refresh_hz: float,
+                        camera_fps: float) -> Latency:
+    """From the dark level, the pattern's first projector frame and the camera frames after it (msg, level):
+    the first frame past half the step. The lead covers what the protocol's horizon (the next camera frame's
+    projector frame) does not: the time from a camera frame's stamp to its detections, plus one frame for
+    the protocol and the bus."""
+    after = [(m, v) for m, v in after if m["stamp_ns"] >= shown_ns]
+    if not after:
+        raise cal.CalibrationError("no camera frame came after the pattern was shown")
+    top = float(np.median([v for _, v in after[-5:]]))
+    if top - base < 4.0:
+        raise cal.CalibrationError(f"the camera does not see the projector: brightness {base:.1f} with the "
+                                   f"projector dark, {top:.1f} with the pattern (is it pointed at the floor?)")
+    first = next(m for m, v in after if v >= base + 0.5 * (top - base))
+    rt = (first["stamp_ns"] - shown_ns) / 1e9
+    delays = [markers[m["stamp_ns"]] - m["stamp_ns"] / 1e9 for m, _ in after if m["stamp_ns"] in markers]
+    det = max(0.0, float(np.median(delays))) if delays else None
+    period = 1.0 / refresh_hz
+    behind = (det if det is not None else 1.0 / camera_fps) - 1.0 / camera_fps
+    lead = max(1, math.ceil(behind / period) + 1)
+    return Latency(rt, det, lead)
+
+
+def first_run(bus_cfg: BusConfig, cfg: dict, path: str, calibrate: bool, wait: float = 30.0) -> dict:
+    """`up` on hardware, before the protocol starts: calibrate the projector when there is no calibration at
+    `path` (or `calibrate`), else reuse it; hand it to the project service (swarm/app/calibration, recorded);
+    then measure the loop's latency. Returns what it found, for the status line and the protocol's lead."""
+    from pathlib import Path
+    proj, cam = cfg["projector"], cfg["camera"]
+    size = (int(proj["width"]), int(proj["height"]))
+    board = live_board(cam.get("dictionary") or "DICT_4X4_50")
+    out: dict = {"calibration": str(path)}
+    with Bus(bus_cfg, "up-start") as bus:
+        session = Session(bus)
+        missing = bus.wait_for(["project", "capture", "detect"], wait)
+        if missing:
+            raise cal.CalibrationError(f"first run: {', '.join(missing)} not live within {wait:.0f}s")
+        if calibrate or not Path(path).is_file():
+            why = "--calibrate" if calibrate and Path(path).is_file() else f"no projector calibration at {path}"
+            print(f"up: {why}: projecting the ChArUco board to calibrate", file=sys.stderr, flush=True)
+            result = session.fit_projector(board, size, frames=5, wait=wait)
+            cal.save_projector_calibration(path, result)
+            print(f"up: projector calibration: RMS back-projection {result.rms_px:.3f} px over "
+                  f"{int(result.inliers.sum())} points -> {path}", file=sys.stderr, flush=True)
+            out.update(made=True, rms_px=float(result.rms_px))
+        else:
+            saved = cal.load_projector_calibration(path)
+            h = saved.proj_to_cam
+            result = cal.ProjectorCalibration(h, saved.cam_to_proj, saved.projector_size,
+                                              float(saved.rms_px or float("nan")), np.zeros((0, 2)),
+                                              np.zeros((0, 2)), np.zeros(0, bool))
+            print(f"up: reusing the projector calibration {path} (RMS {saved.rms_px} px; --calibrate to redo it)",
+                  file=sys.stderr, flush=True)
+            out.update(made=False, rms_px=saved.rms_px)
+        session.publish_calibration(result, path)
+        lat = session.measure_latency(board, float(proj["refresh_hz"]), float(cam["fps"]), wait)
+        det = "?" if lat.camera_to_detections_s is None else f"{lat.camera_to_detections_s * 1e3:.0f} ms"
+        print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms, camera frame -> "
+              f"its detections {det}; protocol lead {lat.lead_frames} frames (was [protocol] lead_frames = "
+              f"{cfg.get('protocol', {}).get('lead_frames')})", file=sys.stderr, flush=True)
+        out["latency"] = lat.as_dict()
+        time.sleep(0.2)
+    return out

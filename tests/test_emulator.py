@@ -1,0 +1,135 @@
+"""`swarmlight emulate`'s own parts: the frame codes it reads, the commands the light carried, the calibration
+error against the true geometry, and its camera: an MJPEG stream that cv2.VideoCapture reads as a network camera."""
+import threading
+import time
+
+import cv2
+import pytest
+import numpy as np
+
+from services.arena.emulator import CODE_SPAN, FrameCodeLog, LightReceiver, calibration_error_px
+from swarmlight import link as linkmod
+from swarmlight.commands.emulate import STREAM_PATH, CameraServer
+from swarmlight.commands.up import free_port
+
+
+def test_frame_codes_count_repeats_and_missing_across_the_wrap():
+    log = FrameCodeLog()
+    for code in [None, CODE_SPAN - 2, CODE_SPAN - 1, CODE_SPAN - 1, 0, 2, None, 3]:
+        log.saw(code)
+    # indices S-2, S-1, S, S+2, S+3 seen (S = the wrap); S-1 twice; S+1 never
+    assert log.report() == {"frames_seen": 5, "repeats": 1, "missing": 1}
+    assert log.unreadable == 2
+
+
+def test_a_clean_run_of_codes_has_no_repeats_and_none_missing():
+    log = FrameCodeLog()
+    for k in range(1000, 1100):
+        log.saw(k % CODE_SPAN)
+    assert log.report() == {"frames_seen": 100, "repeats": 0, "missing": 0}
+
+
+def lit_frames(cmd, gap=5, ack=True):
+    slots = linkmod.encode(cmd)
+    return [0] * gap + slots + [0] * 6 + ([1] if ack else []) + [0] * gap
+
+
+def test_the_light_carries_packets_and_executed_commands_are_checked_against_them():
+    rx = LightReceiver(2)
+    cmd = linkmod.Command(3, 3, 400)
+    seq = lit_frames(cmd)
+    for k, bit in enumerate(seq):
+        rx.step(np.array([bit, 0], bool), k * 16_666_667)
+    assert rx.packets == 1 and rx.acks == 1
+    t = len(seq) * 16_666_667
+    assert rx.executed({"robot": 0, "t_ns": t, "command": cmd.as_dict()}) is True
+    assert rx.executed({"robot": 0, "t_ns": t, "command": {"left": -3, "right": 3, "duration_ms": 400}}) is False
+    assert rx.executed({"robot": 1, "t_ns": t, "command": cmd.as_dict()}) is False    # nothing sent to robot 1
+    assert (rx.right, rx.wrong) == (1, 2)
+
+
+def test_a_frame_with_a_parity_error_carries_no_packet():
+    rx = LightReceiver(1)
+    slots = linkmod.encode(linkmod.Command(2, 2, 200))
+    slots[3] ^= 1
+    for k, bit in enumerate([0, 0] + slots + [0] * 30):
+        rx.step(np.array([bit], bool), k)
+    assert rx.packets == 0
+
+
+def test_calibration_error_is_zero_for_the_truth_and_grows_with_a_shift():
+    from swarmlight import config as configmod
+    from swarmlight.calibration import embed_camera_calibration
+    from services.arena.core import ArenaCore
+    cfg = embed_camera_calibration(configmod.load(None, ["arena.robots=2"]))
+    core = ArenaCore({k: cfg.get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")})
+    # the true camera -> projector map of the floor, from the undistorted pinhole: a homography up to the lens
+    floor = np.array([[x, y] for x in np.linspace(0.05, core.floor_w - 0.05, 6)
+                      for y in np.linspace(0.05, core.floor_h - 0.05, 5)])
+    cam = core.camera_pixels(np.column_stack([floor, np.zeros(len(floor))]))
+    proj = cv2.perspectiveTransform(floor.reshape(-1, 1, 2), core.truth_homography()).reshape(-1, 2)
+    h, _ = cv2.findHomography(cam, proj, 0)
+    size = (core.floor_w, core.floor_h)
+    fit = calibration_error_px(h, core.truth_homography(), core.camera_pixels, size)
+    shifted = np.array([[1, 0, 10.0], [0, 1, 0], [0, 0, 1]]) @ h          # 10 projector px off
+    off = calibration_error_px(shifted, core.truth_homography(), core.camera_pixels, size)
+    assert fit < 1.0 < 3.0 < off
+
+
+def test_the_camera_stream_is_read_by_cv2_videocapture():
+    port = free_port()
+    server = CameraServer("127.0.0.1", port).start()
+    stop = threading.Event()
+
+    def feed():
+        k = 0
+        while not stop.is_set():
+            img = np.full((120, 160, 3), (k * 20) % 256, np.uint8)
+            cv2.putText(img, str(k), (10, 60), cv2.FONT_HERSHEY_SIMPLEX, 1, (0, 0, 255), 2)
+            server.publish(cv2.imencode(".jpg", img)[1].tobytes())
+            k += 1
+            time.sleep(1 / 30)
+
+    t = threading.Thread(target=feed, daemon=True)
+    t.start()
+    try:
+        cap = cv2.VideoCapture(f"http://127.0.0.1:{port}{STREAM_PATH}", cv2.CAP_FFMPEG)
+        assert cap.isOpened()
+        shapes = []
+        for _ in range(5):
+            ok, img = cap.read()
+            assert ok
+            shapes.append(img.shape)
+        cap.release()
+        assert shapes == [(120, 160, 3)] * 5
+        import urllib.request
+        import urllib.error
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/other", timeout=5)
+            raise AssertionError("another path answered")
+        except urllib.error.HTTPError as e:
+            assert e.code == 404
+    finally:
+        stop.set()
+        t.join()
+        server.close()
+
+
+def test_the_latency_is_the_first_camera_frame_past_half_the_step():
+    from swarmlight.startup import latency_from_levels
+    S = 1_000_000_000
+    shown = 10 * S
+    frames = [({"stamp_ns": shown + k * S // 30}, v) for k, v in enumerate([20, 20, 60, 100, 100, 100, 100, 100])]
+    markers = {m["stamp_ns"]: m["stamp_ns"] / 1e9 + 0.06 for m, _ in frames}     # detections 60 ms after each
+    lat = latency_from_levels(20.0, shown, frames, markers, 60.0, 30.0)
+    assert lat.projector_to_camera_s == pytest.approx(2 / 30)       # frame 2: 60 is half way from 20 to 100
+    assert lat.camera_to_detections_s == pytest.approx(0.06)
+    assert lat.lead_frames == 3                                      # ceil((60 - 33.3) / 16.7) + 1
+
+
+def test_a_camera_that_does_not_see_the_projector_is_a_named_error():
+    from swarmlight.calibration import CalibrationError
+    from swarmlight.startup import latency_from_levels
+    frames = [({"stamp_ns": k}, 20.0) for k in range(10)]
+    with pytest.raises(CalibrationError, match="does not see the projector"):
+        latency_from_levels(20.0, 0, frames, {}, 60.0, 30.0)

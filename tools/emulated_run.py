@@ -1,0 +1,187 @@
+"""The hardware path end to end on a machine with no hardware: Xvfb on a free display, `swarmlight emulate` (the
+physical world: an MJPEG camera over HTTP, the projector's light grabbed from the screen), then `swarmlight up
+--camera http://.../camera.mjpg --display window` on that display, with no projector calibration: up calibrates
+the projector itself. Prints the emulator's report and up's summary, and the CPU each process used.
+
+    .venv/bin/python tools/emulated_run.py --robots 8 --seed 4 --duration 60 --out out/emulated
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SWARMLIGHT = [sys.executable, "-m", "swarmlight.cli"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_xvfb(size: str = "1024x768x24") -> tuple[subprocess.Popen, str]:
+    """Xvfb on a display it picks itself (-displayfd)."""
+    r, w = os.pipe()
+    x = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", size, "-nolisten", "tcp"], pass_fds=(w,),
+                         stderr=subprocess.DEVNULL)
+    os.close(w)
+    with os.fdopen(r) as f:
+        display = f.readline().strip()
+    if not display:
+        x.kill()
+        raise RuntimeError("Xvfb did not start")
+    return x, f":{display}"
+
+
+def wait_for_camera(url: str, proc: subprocess.Popen, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"emulate ended early (exit {proc.returncode})")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200 and r.read(64):
+                    return
+        except OSError:
+            time.sleep(0.3)
+    raise RuntimeError(f"the emulated camera at {url} did not answer within {timeout}s")
+
+
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of a process and its children that have been waited for."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    tck = os.sysconf("SC_CLK_TCK")
+    return sum(int(v) for v in f[11:15]) / tck
+
+
+def descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        q = todo.pop()
+        kids = []
+        for task in Path(f"/proc/{q}/task").glob("*"):
+            try:
+                kids += (task / "children").read_text().split()
+            except OSError:
+                pass
+        out += [int(k) for k in kids]
+        todo += [int(k) for k in kids]
+    return out
+
+
+def name_of(pid: int) -> str:
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return "?"
+    words = [w.decode() for w in argv if w]
+    if "service" in words:
+        return words[words.index("service") + 1]
+    for w in ("emulate", "up", "record"):
+        if w in words:
+            return w
+    return Path(words[0]).name if words else "?"
+
+
+class CpuWatch:
+    """CPU seconds of each process of the run (sampled: a process's counters only grow)."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[int, tuple[str, float]] = {}
+
+    def sample(self, roots: list[int]) -> None:
+        for pid in roots + [d for r in roots for d in descendants(r)]:
+            c = cpu_s(pid)
+            if c == c:
+                self.cpu[pid] = (self.cpu[pid][0] if pid in self.cpu else name_of(pid), c)
+
+    def table(self, wall_s: float) -> dict:
+        per: dict[str, float] = {}
+        for name, c in self.cpu.values():
+            per[name] = per.get(name, 0.0) + c
+        return {n: f"{c:.1f} s ({100 * c / max(wall_s, 1e-9):.0f} % of a core)" for n, c in sorted(per.items())}
+
+
+def run(robots: int, seed: int, duration: float, out: Path, world_s: float | None = None,
+        up_args: tuple[str, ...] = ()) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    calib = out / "projector.json"
+    calib.unlink(missing_ok=True)             # no calibration: up makes its own
+    report, summary, record = out / "R.json", out / "S.json", out / "S.mcap"
+    for p in (report, summary, record):
+        p.unlink(missing_ok=True)
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/camera.mjpg"
+    xvfb, display = start_xvfb()
+    env = dict(os.environ, DISPLAY=display, PYTHONUNBUFFERED="1")
+    procs: list[subprocess.Popen] = []
+    try:
+        world = subprocess.Popen([*SWARMLIGHT, "emulate", "--robots", str(robots), "--seed", str(seed),
+                                  "--camera-listen", f"127.0.0.1:{port}", "--display", display,
+                                  "--duration", str(world_s or 0), "--report", str(report),
+                                  "--calibration", str(calib)], cwd=ROOT, env=env,
+                                 stdout=open(out / "emulate.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(world)
+        wait_for_camera(url, world, 60)
+        t0 = time.monotonic()
+        up = subprocess.Popen([*SWARMLIGHT, "up", "--camera", url, "--display", "window", "--duration",
+                               str(duration), "--summary", str(summary), "--record", str(record),
+                               "--projector-calibration", str(calib), "--logs", str(out / "logs"), *up_args],
+                              cwd=ROOT, env=env, stdout=open(out / "up.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(up)
+        watch = CpuWatch()
+        deadline = time.monotonic() + duration + 240
+        while up.poll() is None and time.monotonic() < deadline:
+            watch.sample([world.pid, up.pid, xvfb.pid])
+            time.sleep(1.0)
+        up_code = up.wait(10)
+        up_wall = time.monotonic() - t0
+        world.send_signal(signal.SIGINT)          # the world ends when the base station has: its report now
+        world_code = world.wait(60)
+        load = os.getloadavg()
+        return {"up_exit": up_code, "emulate_exit": world_code, "up_wall_s": round(up_wall, 1),
+                "cpu": watch.table(up_wall), "load_avg_1_5_15": [round(v, 1) for v in load],
+                "report": json.loads(report.read_text()) if report.exists() else None,
+                "summary": json.loads(summary.read_text())["total"] if summary.exists() else None,
+                "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text()}
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        xvfb.terminate()
+        xvfb.wait(10)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robots", type=int, default=8)
+    p.add_argument("--seed", type=int, default=4)
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--world-duration", type=float, help="emulate --duration (default: until up has ended)")
+    p.add_argument("--out", default=str(ROOT / "out" / "emulated"))
+    a = p.parse_args()
+    res = run(a.robots, a.seed, a.duration, Path(a.out), a.world_duration)
+    print(res.pop("up_log")[-3000:])
+    print(res.pop("emulate_log")[-2000:])
+    print(json.dumps(res, indent=2))
+    return 0 if res["up_exit"] == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
