@@ -19,6 +19,7 @@ from .bus import Bus, BusConfig
 # Live, the camera sees the floor, not all of the projector's frame, and robots stand on it: a finer board than
 # the paper's 4x3 leaves many corners in view. Offline (a photo of the paper's board) the paper's board.
 LIVE_BOARD, OFFLINE_BOARD = ("8x6", 128.0, 96.0), ("4x3", 256.0, 128.0)
+AFTER_FRAMES = 12                  # latency: camera frames watched after the pattern appeared
 EXPOSURE_GUARD_NS = 40_000_000     # camera frames stamped this soon after the board appeared may predate it
 
 
@@ -114,9 +115,9 @@ class Session:
                     raise cal.CalibrationError(f"no camera frame within {wait}s") from None
             self.show(board)
             shown = self.first_board_frame(wait)
-            after: list[tuple[dict, float]] = []
-            t_end = time.monotonic() + 1.0
-            while time.monotonic() < t_end:
+            after: list[tuple[dict, float]] = []       # until AFTER_FRAMES frames taken after the pattern
+            t_end = time.monotonic() + wait
+            while time.monotonic() < t_end and sum(m["stamp_ns"] >= shown["stamp_ns"] for m, _ in after) < AFTER_FRAMES:
                 try:
                     m = self.frames.get(timeout=0.5)
                 except queue.Empty:

@@ -115,10 +115,11 @@ class CpuWatch:
 
 
 def run(robots: int, seed: int, duration: float, out: Path, world_s: float | None = None,
-        up_args: tuple[str, ...] = ()) -> dict:
+        up_args: tuple[str, ...] = (), keep_calibration: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     calib = out / "projector.json"
-    calib.unlink(missing_ok=True)             # no calibration: up makes its own
+    if not keep_calibration:
+        calib.unlink(missing_ok=True)         # no calibration: up makes its own
     report, summary, record = out / "R.json", out / "S.json", out / "S.mcap"
     for p in (report, summary, record):
         p.unlink(missing_ok=True)

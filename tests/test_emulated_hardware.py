@@ -1,0 +1,35 @@
+"""The hardware path end to end with no hardware: Xvfb, `swarmlight emulate` (an MJPEG camera over HTTP, the
+projector's light grabbed from the screen), and `swarmlight up --camera http://.../camera.mjpg --display window`
+with no projector calibration, so up makes its own (tools/emulated_run.py, the script the figures come from).
+
+Real time on a shared machine: the test holds what must be true however loaded the machine is (up calibrates
+itself well, every command a robot executed is the one the light carried, the summary has no ground truth);
+the rates and latencies are measured by the script, not asserted here."""
+import importlib.util
+import json
+
+from conftest import ROOT
+
+spec = importlib.util.spec_from_file_location("emulated_run", ROOT / "tools" / "emulated_run.py")
+emulated_run = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(emulated_run)
+
+
+def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_loop(tmp_path):
+    res = emulated_run.run(robots=4, seed=3, duration=15, out=tmp_path)
+    logs = res["up_log"][-4000:] + "\n" + res["emulate_log"][-2000:]
+    assert res["up_exit"] == 0, logs
+    assert "no projector calibration at" in res["up_log"] and "projector calibration: RMS" in res["up_log"], logs
+    assert "measured latency" in res["up_log"], logs
+    report, total = res["report"], res["summary"]
+    assert report["robots"] == 4
+    assert report["calibration_error_px"] is not None and report["calibration_error_px"] <= 1.5, report
+    assert report["projector"]["frames_seen"] > 0, report
+    assert report["commands_wrong"] == 0, report
+    assert total["packets_acked"] > 0, (total, logs)
+    assert total["ground_truth"] is False and total["commands_wrong"] is None
+    saved = json.loads((tmp_path / "projector.json").read_text())
+    assert len(saved["homography_cam_to_proj"]) == 3
+    # a second run reuses the calibration and says so
+    again = emulated_run.run(robots=4, seed=3, duration=3, out=tmp_path, keep_calibration=True)
+    assert "reusing the projector calibration" in again["up_log"], again["up_log"][-3000:]
