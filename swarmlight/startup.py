@@ -106,13 +106,15 @@ class Session:
         self._drain()
         self.watch_frames = True
         try:
-            base = []
-            t_end = time.monotonic() + 1.0
-            while time.monotonic() < t_end or len(base) < 3:
+            base = []         # the dark level: at least a second, and until it is steady (a board just taken away)
+            t_min, t_end = time.monotonic() + 1.0, time.monotonic() + wait
+            while time.monotonic() < t_min or len(base) < 5 or np.ptp(base[-5:]) > 2.0:
                 try:
                     base.append(_level(self.decode(self.frames.get(timeout=wait))))
                 except queue.Empty:
                     raise cal.CalibrationError(f"no camera frame within {wait}s") from None
+                if time.monotonic() > t_end:
+                    raise cal.CalibrationError(f"the camera's image did not settle within {wait}s")
             self.show(board)
             shown = self.first_board_frame(wait)
             after: list[tuple[dict, float]] = []       # until AFTER_FRAMES frames taken after the pattern
@@ -126,7 +128,7 @@ class Session:
         finally:
             self.watch_frames = False
             self.show(None)
-        return latency_from_levels(float(np.median(base)), shown["stamp_ns"], after, self.markers, refresh_hz,
+        return latency_from_levels(float(np.median(base[-5:])), shown["stamp_ns"], after, self.markers, refresh_hz,
                                    camera_fps)
 
 

@@ -19,6 +19,8 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from swarmlight.bench.workers import process_cpu_s  # noqa: E402
 SWARMLIGHT = [sys.executable, "-m", "swarmlight.cli"]
 
 
@@ -54,16 +56,6 @@ def wait_for_camera(url: str, proc: subprocess.Popen, timeout: float) -> None:
         except OSError:
             time.sleep(0.3)
     raise RuntimeError(f"the emulated camera at {url} did not answer within {timeout}s")
-
-
-def cpu_s(pid: int) -> float:
-    """CPU seconds (user + system) of a process and its children that have been waited for."""
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    tck = os.sysconf("SC_CLK_TCK")
-    return sum(int(v) for v in f[11:15]) / tck
 
 
 def descendants(pid: int) -> list[int]:
@@ -103,7 +95,10 @@ class CpuWatch:
 
     def sample(self, roots: list[int]) -> None:
         for pid in roots + [d for r in roots for d in descendants(r)]:
-            c = cpu_s(pid)
+            try:
+                c = process_cpu_s(pid)
+            except OSError:
+                continue
             if c == c:
                 self.cpu[pid] = (self.cpu[pid][0] if pid in self.cpu else name_of(pid), c)
 

@@ -42,7 +42,7 @@ def scene_frames(sc, encoding: str) -> list[dict]:
     return [encode_frame(decode_frame(m), 0, k, encoding) for k, m in enumerate(sc.messages)]
 
 
-def _cpu_s(pid: int) -> float:
+def process_cpu_s(pid: int) -> float:
     """utime + stime of a process (Linux /proc), seconds."""
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
@@ -115,7 +115,7 @@ def run_workers(n_workers: int, n_tags: int, size: tuple[int, int], frames: int,
                             lost.update(i for i in range(warm) if i not in answered)
                         time.sleep(0.0005)
                     t_start = time.perf_counter()
-                    cpu0 = [_cpu_s(p.pid) for p in procs], time.process_time()
+                    cpu0 = [process_cpu_s(p.pid) for p in procs], time.process_time()
                 published[k] = time.perf_counter()
                 bus.put("swarm/capture/frame", {**msgs[k % len(msgs)], "stamp_ns": int(round(k * 1e9 / 30.0)),
                                                 "frame_index": k})
@@ -125,7 +125,7 @@ def run_workers(n_workers: int, n_tags: int, size: tuple[int, int], frames: int,
                 if time.perf_counter() - last_progress() > stall_s:
                     lost.update(i for i in range(total) if i not in answered)
                 time.sleep(0.001)
-            cpu1 = [_cpu_s(p.pid) for p in procs], time.process_time()
+            cpu1 = [process_cpu_s(p.pid) for p in procs], time.process_time()
             time.sleep(0.3)
         finally:
             for p in procs:

@@ -165,6 +165,8 @@ def run_emulate(a) -> int:
             for e in state["truth"]["events"]:
                 if e.get("kind") == "executed":
                     light.executed(e)
+            if not server.clients:       # nobody watching: the camera's frame is not made
+                continue
             try:
                 jobs.put_nowait(state)
             except queue.Full:           # the renderer is behind: this camera frame is never taken
