@@ -133,3 +133,20 @@ def test_a_camera_that_does_not_see_the_projector_is_a_named_error():
     frames = [({"stamp_ns": k}, 20.0) for k in range(10)]
     with pytest.raises(CalibrationError, match="does not see the projector"):
         latency_from_levels(20.0, 0, frames, {}, 60.0, 30.0)
+
+
+def test_emulate_without_an_x_display_is_a_named_error(procs):
+    p = procs.swarmlight("emulate", "--robots", "2", "--display", ":0.987", "--camera-listen", f"127.0.0.1:{free_port()}",
+                         "--duration", "1")
+    assert p.wait(120) == 2
+    assert "cannot open X display ':0.987'" in procs.output(p)
+
+
+def test_up_on_hardware_gives_capture_the_camera_and_project_its_monitor():
+    from swarmlight import topology
+    cap = topology.service_argv("capture", lockstep=False, source="http://127.0.0.1:8081/camera.mjpg", sim=False)
+    assert cap[cap.index("--source") + 1] == "http://127.0.0.1:8081/camera.mjpg"
+    proj = topology.service_argv("project", lockstep=False, display="window", monitor=1, sim=False)
+    assert proj[proj.index("--display") + 1] == "window" and proj[proj.index("--monitor") + 1] == "1"
+    assert "--epoch" not in proj                    # hardware: frame 0 at the Unix epoch, stamps are wall clock
+    assert topology.services("all", sim=False) == ["record", "capture", "detect", "protocol", "project", "mission"]

@@ -11,7 +11,6 @@ projector frames seen twice or never, and how far `up`'s projector calibration i
 from __future__ import annotations
 
 import json
-import queue
 import sys
 import threading
 import time
@@ -25,6 +24,7 @@ from .. import config as configmod
 
 BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
+MAX_BEHIND = 30          # refreshes: further behind than this, the world's clock slips forward (counted)
 MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
 
 
@@ -133,11 +133,11 @@ def run_emulate(a) -> int:
     sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
     cfg = configmod.load(a.config, sets)
     conf = {k: embed_camera_calibration(cfg).get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")}
+    host, port = parse_listen(a.camera_listen)
+    grabber = ScreenGrabber(a.display, (int(cfg["projector"]["width"]), int(cfg["projector"]["height"])))
     core = ArenaCore(conf)
     cv2.setNumThreads(1)
     stop = Stop().install()
-    host, port = parse_listen(a.camera_listen)
-    grabber = ScreenGrabber(a.display, core.proj_size)
     server = CameraServer(host, port).start()
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)))
@@ -149,11 +149,17 @@ def run_emulate(a) -> int:
           f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz)",
           file=sys.stderr, flush=True)
 
-    jobs: "queue.Queue[dict | None]" = queue.Queue(maxsize=2)
+    todo = {"state": None, "done": False}       # the camera frame to render next: always the newest
+    cond = threading.Condition()
     dropped = [0]
 
     def render_loop() -> None:          # the camera, beside the physics: cv2 lets go of the GIL while it renders
-        while (state := jobs.get()) is not None:
+        while True:
+            with cond:
+                cond.wait_for(lambda: todo["state"] is not None or todo["done"])
+                if todo["done"]:
+                    return
+                state, todo["state"] = todo["state"], None
             for topic, msg in core.render_camera(state):
                 if topic == CAMERA_TOPIC:
                     img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
@@ -167,17 +173,18 @@ def run_emulate(a) -> int:
                     light.executed(e)
             if not server.clients:       # nobody watching: the camera's frame is not made
                 continue
-            try:
-                jobs.put_nowait(state)
-            except queue.Full:           # the renderer is behind: this camera frame is never taken
-                dropped[0] += 1
+            with cond:
+                if todo["state"] is not None:   # the renderer is behind: the older frame is never taken
+                    dropped[0] += 1
+                todo["state"] = state
+                cond.notify()
 
     core.defer_camera = True
     renderer = threading.Thread(target=render_loop, daemon=True)
     renderer.start()
     emit([("camera_state", core.camera_state(0))])
     img = np.zeros(core.proj_size[::-1], np.uint8)
-    late = grabs = late_run = 0
+    late = grabs = late_run = slipped = 0
     cpu0, t_start = time.process_time(), time.monotonic()
     end = time.monotonic() + a.duration if a.duration else None
     last_print = time.monotonic()
@@ -188,6 +195,11 @@ def run_emulate(a) -> int:
     try:
         while not stop and (end is None or time.monotonic() < end):
             due = wall0 + j * period_ns + period_ns // 2          # the middle of projector frame k0 + j
+            behind = (time.time_ns() - due) // period_ns
+            if behind > MAX_BEHIND:      # the machine cannot keep up: the world pauses rather than run in the past
+                wall0 += behind * period_ns
+                due += behind * period_ns
+                slipped += behind
             wait = (due - time.time_ns()) / 1e9
             if wait > 0:
                 time.sleep(wait)
@@ -211,7 +223,9 @@ def run_emulate(a) -> int:
                       f"seen {r['frames_seen']} repeated {r['repeats']} missing {r['missing']}, packets by light "
                       f"{light.packets}, commands right {light.right} wrong {light.wrong}", file=sys.stderr, flush=True)
     finally:
-        jobs.put(None)
+        with cond:
+            todo["done"] = True
+            cond.notify()
         renderer.join(5)
         server.close()
         grabber.close()
@@ -226,7 +240,7 @@ def run_emulate(a) -> int:
                                          (core.floor_w, core.floor_h)), 4)
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
               "projector": codes.report(), "calibration_error_px": err}
-    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {dropped[0]} camera frames dropped, {codes.unreadable} grabs without a "
+    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {dropped[0]} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
           f"frame code; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
           f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
     if a.report:
