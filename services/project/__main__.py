@@ -83,6 +83,7 @@ def run(args, cfg, bus, stop) -> int:
     index = core.frame_of(time.time_ns() - t0)
     while not stop:
         index += 1                                 # every index once, in order, each at its own refresh
+        index = max(index, core.frame_of(time.time_ns() - t0) - 1)   # ... unless far behind: the present
         time.sleep(max(0.0, (t0 + index * period_ns - time.time_ns()) / 1e9))
         while (item := inbox.get(timeout=0)) is not None:
             core.step(*item)

@@ -11,6 +11,7 @@ projector frames seen twice or never, and how far `up`'s projector calibration i
 from __future__ import annotations
 
 import json
+import socket
 import sys
 import threading
 import time
@@ -24,6 +25,7 @@ from .. import config as configmod
 
 BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
+SEND_BUFFER = 64 * 1024   # bytes: about one JPEG frame
 MAX_BEHIND = 30          # refreshes: further behind than this, the world's clock slips forward (counted)
 MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
 
@@ -44,6 +46,8 @@ class CameraServer:
                 if self.path.split("?")[0] != STREAM_PATH:
                     self.send_error(404, f"the camera is at {STREAM_PATH}")
                     return
+                # a small send buffer: a slow reader gets the newest frame, not a backlog (a camera drops frames)
+                self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
                 self.send_response(200)
                 self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
                 self.send_header("Cache-Control", "no-cache")
