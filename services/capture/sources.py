@@ -245,6 +245,8 @@ def open_source(spec: str, opts: SourceOptions | None = None, wait: Callable[[fl
     if is_stream(spec):
         return camera_source(spec, opts, wait=wait, state=state)
     kind, _, arg = spec.partition(":")
+    if kind in ("http", "https", "rtsp"):       # a network camera (an MJPEG stream, swarmlight emulate's camera)
+        return camera_source(spec, opts)
     if kind == "camera":
         try:
             index = int(arg or 0)

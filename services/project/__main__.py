@@ -42,10 +42,11 @@ def load_homography(path: str) -> list:
 
 
 def core_config(cfg: dict, args) -> dict:
+    """No calibration (no --calibration, projector.calibration ""): the service starts all the same, shows no
+    spots, and takes the homography from a swarm/app/calibration message (`up`'s first-run calibration)."""
     path = args.calibration or cfg["projector"].get("calibration")
-    if not path:
-        raise ValueError("project: no projector calibration: give --calibration FILE or set projector.calibration")
-    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": load_homography(configmod.resolve_path(path)),
+    h = load_homography(configmod.resolve_path(path)) if path else None
+    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": h,
             "lockstep": not args.realtime}
 
 
