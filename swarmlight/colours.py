@@ -141,11 +141,12 @@ def classify_many(rgb: np.ndarray, off_level: float = OFF_LEVEL) -> tuple[list[s
 
 
 # ---------------------------------------------------------------- detection power
-def undetected_fraction(n_data: int, weight: int) -> float:
-    """Of all error patterns flipping `weight` of the n_data + 1 data and parity slots, the fraction that
-    passes parity and the colour check (the same for every message: both checks are linear)."""
-    cols = list(CHECKSUM_COLUMNS[n_data]) + [0]            # the parity slot does not enter the colour
-    n, bad, total = n_data + 1, 0, 0
+def undetected_fraction(n_data: int, weight: int, n_control: int = 1) -> float:
+    """Of all error patterns flipping `weight` of the n_data + n_control + 1 data, control (seq) and parity
+    slots, the fraction that passes parity and the colour check (the same for every message: both checks
+    are linear). The seq and parity slots do not enter the colour: a flip of both passes."""
+    cols = list(CHECKSUM_COLUMNS[n_data]) + [0] * (n_control + 1)
+    n, bad, total = len(cols), 0, 0
     for pos in combinations(range(n), weight):
         total += 1
         x = 0
@@ -155,8 +156,8 @@ def undetected_fraction(n_data: int, weight: int) -> float:
     return bad / total
 
 
-def detection_table(n_data: int, weights=(1, 2, 3, 4)) -> dict[int, float]:
-    return {w: undetected_fraction(n_data, w) for w in weights}
+def detection_table(n_data: int, weights=(1, 2, 3, 4), n_control: int = 1) -> dict[int, float]:
+    return {w: undetected_fraction(n_data, w, n_control) for w in weights}
 
 
 def best_columns(n_data: int) -> tuple[tuple[int, int, int], tuple[int, ...]]:

@@ -1,9 +1,12 @@
-"""The downlink frame (paper Fig. 9, DESIGN.md "The link protocol"): header, data, even parity, ACK.
+"""The downlink frame (paper Fig. 9, DESIGN.md "The link protocol"): header, data, seq, even parity, ACK.
 
-A layout is data: a header, a table of fields (name, width; each sent least significant bit first, in the
-order of the table) and the name of the mapping between field values and a `Command`. One generic
-`encode` / `decode` serves every layout. `encode` gives the slots the projector shows BEFORE the ACK
-(header + data + parity); the ACK slot is sent alone, later, once the checksum colour matched.
+A layout is data: a header, a table of the command's data fields (name, width; each sent least significant
+bit first, in the order of the table), the name of the mapping between field values and a `Command`, and a
+table of the link's own control fields sent after the data (`seq`, the alternating sequence bit: the robot
+does not run a frame again whose seq is the one it ran last; docs/protocol.md "Exactly once"). Even parity
+covers the data and control bits. One generic `encode` / `decode` serves every layout. `encode` gives the
+slots the projector shows BEFORE the ACK (header + data + seq + parity); the ACK slot is sent alone, later,
+once the checksum colour matched.
 
 `LinkTiming` is the one timing configuration the robot firmware and the base station share: the base
 station must never start a retry while a robot may still be waiting for an ACK (a header 1 would be taken
@@ -69,30 +72,38 @@ class Field:
 class Layout:
     name: str
     header: tuple[int, ...]
-    fields: tuple[Field, ...]
+    fields: tuple[Field, ...]     # the command's data fields
     mapping: str                  # "motion" (kind, direction, speed) or "wheels" (sign-magnitude L, R)
-    parity: str = "even"          # over the data bits
+    control: tuple[Field, ...]    # the link's own fields, after the data: seq
+    parity: str = "even"          # over the data and control bits
 
     @property
     def data_bits(self) -> int:
+        """The command's data bits (8 in motion8): what a packet carries for the application."""
         return sum(f.width for f in self.fields)
 
     @property
+    def control_bits(self) -> int:
+        return sum(f.width for f in self.control)
+
+    @property
     def frame_slots(self) -> int:
-        """Slots before the ACK: header + data + parity."""
-        return len(self.header) + self.data_bits + 1
+        """Slots before the ACK: header + data + control (seq) + parity."""
+        return len(self.header) + self.data_bits + self.control_bits + 1
 
     @property
     def slots(self) -> int:
-        """All slots, the ACK included (motion8: 12, wheels11: 15)."""
+        """All slots, the ACK included (motion8: 13, wheels11: 16)."""
         return self.frame_slots + 1
 
 
 DURATION = Field("duration", 3)      # code 0..7 = 100..800 ms, both layouts
+SEQ = Field("seq", 1)                # the alternating sequence bit, both layouts
 LAYOUTS: dict[str, Layout] = {
     "motion8": Layout("motion8", (1, 0), (Field("kind", 1), Field("direction", 1), Field("speed", 3), DURATION),
-                      mapping="motion"),
-    "wheels11": Layout("wheels11", (1, 0), (Field("left", 4), Field("right", 4), DURATION), mapping="wheels"),
+                      mapping="motion", control=(SEQ,)),
+    "wheels11": Layout("wheels11", (1, 0), (Field("left", 4), Field("right", 4), DURATION), mapping="wheels",
+                       control=(SEQ,)),
 }
 DEFAULT_LAYOUT = "motion8"
 MAX_SPEED = 7
@@ -164,22 +175,36 @@ def command_from_values(values: dict[str, int], layout: str | Layout = DEFAULT_L
     return Command(left, right + 0, ms)  # +0: no -0
 
 
-def data_bits(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
-    lay = get_layout(layout)
-    values = field_values(cmd, lay)
+def _bits(values: dict[str, int], fields: tuple[Field, ...]) -> list[int]:
     bits: list[int] = []
-    for f in lay.fields:
+    for f in fields:
         bits += [(values[f.name] >> i) & 1 for i in range(f.width)]
     return bits
 
 
-def values_from_bits(bits: list[int], layout: str | Layout = DEFAULT_LAYOUT) -> dict[str, int]:
-    lay = get_layout(layout)
+def _values(bits: list[int], fields: tuple[Field, ...]) -> dict[str, int]:
     out, pos = {}, 0
-    for f in lay.fields:
+    for f in fields:
         out[f.name] = sum(b << i for i, b in enumerate(bits[pos:pos + f.width]))
         pos += f.width
     return out
+
+
+def data_bits(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
+    """The command's data bits (the checksum colour is a function of these alone)."""
+    lay = get_layout(layout)
+    return _bits(field_values(cmd, lay), lay.fields)
+
+
+def values_from_bits(bits: list[int], layout: str | Layout = DEFAULT_LAYOUT) -> dict[str, int]:
+    return _values(bits, get_layout(layout).fields)
+
+
+def control_bits(lay: Layout, seq: int) -> list[int]:
+    """The control fields' bits (seq) after the data."""
+    if seq not in (0, 1) or isinstance(seq, bool):
+        raise OutOfRange(f"seq={seq!r}: the sequence bit is 0 or 1")
+    return _bits({"seq": seq}, lay.control)
 
 
 def command_from_bits(bits: list[int], layout: str | Layout = DEFAULT_LAYOUT) -> Command:
@@ -191,31 +216,38 @@ def parity_bit(bits) -> int:
     return sum(bits) & 1
 
 
-def encode(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
-    """The slots to project before the ACK: header, data (LSB first per field), parity."""
+def encode(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT, seq: int = 0) -> list[int]:
+    """The slots to project before the ACK: header, data (LSB first per field), seq, parity over data + seq."""
     lay = get_layout(layout)
-    d = data_bits(cmd, lay)
+    d = data_bits(cmd, lay) + control_bits(lay, seq)
     return list(lay.header) + d + [parity_bit(d)]
 
 
-def check_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
-    """The data bits of a received frame (header + data + parity), or the precise FrameError."""
+def read_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> tuple[list[int], dict[str, int]]:
+    """The data bits and the control values ({"seq": 0|1}) of a received frame (header + data + seq +
+    parity), or the precise FrameError."""
     lay = get_layout(layout)
     slots = list(slots)
     if len(slots) != lay.frame_slots:
+        ctl = "".join(f" + {f.name} {f.width}" for f in lay.control)
         raise WrongLength(f"{lay.name} frame has {lay.frame_slots} slots before the ACK "
-                          f"(header {len(lay.header)} + data {lay.data_bits} + parity 1), got {len(slots)}")
+                          f"(header {len(lay.header)} + data {lay.data_bits}{ctl} + parity 1), got {len(slots)}")
     bad = [i for i, s in enumerate(slots) if s not in (0, 1)]
     if bad:
         raise BadSlot(f"slot {bad[0]} is {slots[bad[0]]!r}: every slot is 0 or 1")
     h = len(lay.header)
     if tuple(slots[:h]) != lay.header:
         raise BadHeader(f"header is {''.join(map(str, slots[:h]))}, expected {''.join(map(str, lay.header))}")
-    d, p = slots[h:h + lay.data_bits], slots[-1]
-    if parity_bit(d) != p:
-        raise ParityError(f"parity bit is {p} but the {lay.data_bits} data bits hold {sum(d)} ones "
-                          f"(even parity wants {parity_bit(d)})")
-    return d
+    covered, p = slots[h:-1], slots[-1]
+    if parity_bit(covered) != p:
+        raise ParityError(f"parity bit is {p} but the {len(covered)} data and seq bits hold {sum(covered)} ones "
+                          f"(even parity wants {parity_bit(covered)})")
+    return covered[:lay.data_bits], _values(covered[lay.data_bits:], lay.control)
+
+
+def check_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> list[int]:
+    """The data bits of a received frame, or the precise FrameError (read_frame gives its seq too)."""
+    return read_frame(slots, layout)[0]
 
 
 def decode(slots, layout: str | Layout = DEFAULT_LAYOUT) -> Command:
@@ -224,16 +256,16 @@ def decode(slots, layout: str | Layout = DEFAULT_LAYOUT) -> Command:
 
 
 def render(slots, layout: str | Layout = DEFAULT_LAYOUT, ack: bool = True) -> str:
-    """`10 01101011 1 A`: header, data, parity, ACK slot."""
+    """`10 01101011 0 1 A`: header, data, seq, parity, ACK slot."""
     lay = get_layout(layout)
     s = "".join(map(str, slots))
-    h, n = len(lay.header), lay.data_bits
-    parts = [s[:h], s[h:h + n], s[h + n:]]
+    h, n, c = len(lay.header), lay.data_bits, lay.control_bits
+    parts = [s[:h], s[h:h + n], s[h + n:h + n + c], s[h + n + c:]]
     return " ".join(p for p in parts if p) + (" A" if ack else "")
 
 
 def parse_slots(text: str) -> list[int]:
-    """Slots from text such as `10 01101011 1 A` (spaces, _ and a trailing ACK mark `A` are ignored)."""
+    """Slots from text such as `10 01101011 0 1 A` (spaces, _ and a trailing ACK mark `A` are ignored)."""
     t = text.replace(" ", "").replace("_", "").replace(",", "")
     if t[-1:] in ("A", "a"):
         t = t[:-1]
@@ -327,7 +359,7 @@ class LinkTiming:
             return 0
         return min(self.backoff_bits * 2 ** (attempt - 2), self.backoff_max_bits) * self.frames_per_bit
 
-    def validate(self, frame_slots: int = 11) -> None:
+    def validate(self, frame_slots: int = 12) -> None:
         """Raise ValueError naming the [link] key when the timing cannot work."""
         if self.frames_per_bit < 1:
             raise ValueError(f"[link] frames_per_bit = {self.frames_per_bit}: at least 1")

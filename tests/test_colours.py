@@ -47,8 +47,8 @@ def test_classify_off_and_noise():
 @pytest.mark.parametrize("layout", ["motion8", "wheels11"])
 def test_detection_figures_match_monte_carlo(layout):
     lay = link.get_layout(layout)
-    table = colours.detection_table(lay.data_bits)
-    assert table[1] == 0 and table[3] == 0 and 0 < table[2] < 0.2
+    table = colours.detection_table(lay.data_bits, n_control=lay.control_bits)
+    assert table[1] == 0 and table[3] == 0 and 0 < table[2] <= 0.2
     rng = random.Random(11)
     n = 6000
     for w in (1, 2, 3):
@@ -63,9 +63,9 @@ def test_detection_figures_match_monte_carlo(layout):
                     break
                 except link.CommandError:
                     continue
-            sent_colour = colours.checksum_colour(slots[2:-1])
+            sent_colour = colours.checksum_colour(link.data_bits(cmd, lay))
             bad = slots.copy()
-            for i in rng.sample(range(2, len(slots)), w):
+            for i in rng.sample(range(2, len(slots)), w):      # data, seq and parity
                 bad[i] ^= 1
             try:
                 data = link.check_frame(bad, lay)

@@ -44,7 +44,7 @@ def test_decodes_at_60bps_any_clock_error_and_phase(left, right, ms, err, phase,
     assert len(dec) == 1 and dec[0]["bits"] == slots and dec[0]["command"] == cmd.as_dict()
     ex = [e for e in evs if e["kind"] == "executed"]
     assert len(ex) == 1 and ex[0]["command"] == cmd.as_dict()
-    assert colours.checksum_colour(slots[2:-1]) in leds and "yellow" in leds
+    assert colours.checksum_colour(link.data_bits(cmd, layout)) in leds and "yellow" in leds
     assert kinds(evs)[-1] == "finished"
 
 
@@ -72,7 +72,7 @@ def test_missing_ack_discards_and_robot_does_not_move():
 
 def test_ack_after_the_timeout_is_not_taken():
     slots = link.encode(link.Command(1, 1, 100))
-    late = T.retry_frame(0, 11)
+    late = T.retry_frame(0, 12)
     _, evs, _, moving = drive(slots, 0.05, 0.0, ack_frame=late)
     assert "executed" not in kinds(evs)
 
@@ -80,7 +80,7 @@ def test_ack_after_the_timeout_is_not_taken():
 def test_new_command_replaces_motion_and_status_pulse():
     fw = Firmware(0, T, clock_error=0.01, pulse_phase_s=0.0)
     assert fw.led(int(0.5e9)) == "green" and fw.led(int(2.5e9)) is None
-    a, b = link.encode(link.Command(7, 7, 800)), link.encode(link.Command(-7, -7, 800))
+    a, b = link.encode(link.Command(7, 7, 800), seq=0), link.encode(link.Command(-7, -7, 800), seq=1)
     seq = {}
     for f0, s in ((6, a), (40, b)):
         seq.update({f0 + i: x for i, x in enumerate(s)})
@@ -105,22 +105,78 @@ def every_command(layout):
         for right in range(-7, 8):
             for ms in link.DURATIONS_MS:
                 try:
-                    yield link.Command(left, right, ms), link.encode(link.Command(left, right, ms), layout)
+                    link.encode(link.Command(left, right, ms), layout)
+                    yield link.Command(left, right, ms)
                 except link.CommandError:
                     pass
 
 
 def test_every_command_decodes_at_the_clock_error_corners():
     """The corners hypothesis found once: frames whose data run ten slots without an edge (stops) drift half
-    a bit at 5 %; stops are sent with a 1 (wheels11 "-0", motion8 a reverse at speed 0), so none is left."""
+    a bit at 5 %; stops are sent with a 1 (wheels11 "-0", motion8 a reverse at speed 0), so none is left.
+    Every command with both seqs (a fresh robot executes either), the seq alternating over the corners."""
     bad = []
     for layout in ("motion8", "wheels11"):
-        for cmd, slots in every_command(layout):
-            for err in (-0.05, 0.05):
-                for phase in (0.0, 0.5, 1.0):
+        for n, cmd in enumerate(every_command(layout)):
+            for i, err in enumerate((-0.05, 0.05)):
+                for j, phase in enumerate((0.0, 0.5, 1.0)):
+                    slots = link.encode(cmd, layout, seq=(n + i + j) % 2)
                     _, evs, _, _ = drive(slots, err, phase * T.bit_s, ack_frame=len(slots) + 4, layout=layout,
                                          skip=True)
                     ex = [e for e in evs if e["kind"] == "executed"]
                     if not (len(ex) == 1 and ex[0]["bits"] == slots and ex[0]["command"] == cmd.as_dict()):
                         bad.append((layout, cmd, err, phase))
     assert not bad, f"{len(bad)} frames misread, e.g. {bad[:3]}"
+
+
+def run(frames, clock_error=0.01, phase=0.002, end_frame=None):
+    """Frames [(first_frame, slots, ack_frame or None)] on one robot's comparator; its events and its LED by
+    projector frame."""
+    fw = Firmware(0, T, clock_error=clock_error, phase_s=phase, pulse_phase_s=2.5)     # no status pulse early
+    seq = {}
+    for f0, slots, ack in frames:
+        seq.update({f0 + i: b for i, b in enumerate(slots)})
+        if ack is not None:
+            seq[ack] = 1
+    evs, led = [], {}
+    while fw.next_wake_ns() < T.frame_start_ns(end_frame or max(seq) + 60):
+        t = fw.next_wake_ns()
+        evs += fw.wake(t, seq.get(T.frame_of(t), 0))
+        led.setdefault(T.frame_of(t), fw.led(t))
+    return fw, evs, led
+
+
+def test_a_repeat_is_confirmed_yellow_but_not_driven():
+    """The base station missed the yellow and sends the same frame (same seq) again: the robot shows yellow
+    after the ACK, as long as its ACK wait would have lasted, and does not drive again."""
+    a = link.encode(link.Command(3, 3, 100), seq=0)
+    fw, evs, led = run([(6, a, 22), (60, a, 76)])
+    assert kinds(evs) == ["decoded", "executed", "finished", "decoded", "repeat"]
+    assert evs[4]["seq"] == 0 and "not driven" in evs[4]["reason"]
+    ack_wait_end = 60 + T.ack_deadline_bits(12)[0]
+    assert all(led[f] == "yellow" for f in range(78, int(ack_wait_end)))     # the confirmation the camera sees
+    assert led[int(ack_wait_end) + 3] != "yellow" and fw.wheels(T.frame_start_ns(80)) == (0, 0)
+
+
+def test_a_repeat_while_still_driving_does_not_restart_the_motion():
+    a = link.encode(link.Command(5, -5, 800), seq=1)
+    _, evs, led = run([(6, a, 22), (40, a, 56)])
+    assert kinds(evs) == ["decoded", "executed", "decoded", "repeat", "finished"]
+    assert evs[4]["reason"] == "done" and evs[4]["t_ns"] < T.frame_start_ns(22 + 49)     # 800 ms from the first ACK
+
+
+def test_the_next_seq_executes_and_a_fresh_robot_executes_either():
+    c0, c1 = link.encode(link.Command(1, 1, 100), seq=1), link.encode(link.Command(-2, -2, 100), seq=0)
+    _, evs, _ = run([(6, c0, 22), (50, c1, 66), (100, c1, 116)])
+    assert kinds(evs) == ["decoded", "executed", "finished", "decoded", "executed", "finished", "decoded", "repeat"]
+    assert [e["seq"] for e in evs if e["kind"] == "executed"] == [1, 0]
+
+
+def test_a_frame_without_its_ack_is_not_remembered():
+    """Only an executed command sets the seq: a frame discarded for want of the ACK leaves it, so the same seq
+    executes when it comes with its ACK."""
+    a, b = link.encode(link.Command(2, 2, 100), seq=0), link.encode(link.Command(4, 4, 100), seq=1)
+    _, evs, _ = run([(6, a, 22), (50, b, None), (100, b, 116)])
+    assert kinds(evs) == ["decoded", "executed", "finished", "decoded", "discarded", "decoded", "executed",
+                          "finished"]
+    assert evs[6]["command"] == {"left": 4, "right": 4, "duration_ms": 100} and evs[6]["seq"] == 1

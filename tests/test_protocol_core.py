@@ -54,7 +54,7 @@ def test_robot_showing_the_colour_gets_exactly_one_ack():
     c = core(lockstep=False)
     c.step(COMMANDS, cmd_msg(1, -5, -5, 700, "x"))
     outs, colour = [], None
-    expected = colours.checksum_colour(link.encode(link.Command(-5, -5, 700))[2:-1])
+    expected = colours.checksum_colour(link.data_bits(link.Command(-5, -5, 700)))
     acked_at = None
     for m in range(60):
         outs_m = c.step(DETECTIONS, det(CAM_NS[m], {1: colour}))
@@ -75,7 +75,7 @@ def test_robot_showing_the_colour_gets_exactly_one_ack():
 def test_wrong_colour_is_never_acked():
     c = core(lockstep=False)
     c.step(COMMANDS, cmd_msg(1, -5, -5, 700))
-    expected = colours.checksum_colour(link.encode(link.Command(-5, -5, 700))[2:-1])
+    expected = colours.checksum_colour(link.data_bits(link.Command(-5, -5, 700)))
     wrong = next(x for x in colours.CHECKSUM_PALETTE if x != expected)
     outs, shown = [], None            # the robot decodes every packet wrongly: after one, it shows `wrong`
     for m in range(60):

@@ -5,10 +5,13 @@ comparator. Hunting, it waits for a 0 -> 1 (the header 1); then it times every e
 grid it fits as it goes (eye centre C, bit period P, and the front end's edge asymmetry a: a pulse through
 the panel, RC high-pass and comparator rises late by less than it falls, so its width lies but its centre
 does not). It samples each slot at the fitted eye centre C + k P: slot 1 must be 0 (the header's 0), then
-the data and parity. Parity fails: discard. Passes: show the checksum colour and wait, on its own clock,
+the data, seq and parity. Parity fails: discard. Passes: show the checksum colour and wait, on its own clock,
 (frame_slots - 0.5 + ack_timeout_bits) nominal bits from the header centre for a 0 then a 1: the ACK. With
-it, drive for the duration (LED yellow; a new ACKed command replaces the motion; it keeps listening while
-driving); without it, discard. After an ACK or a discard it waits for the line to read 0 before hunting.
+it: if the frame's seq is the seq of the last command it executed (none after reset), the frame is a repeat
+(a retry whose yellow the base station missed): it shows yellow until its ACK wait would have ended and
+does not drive; otherwise it drives for the duration (LED yellow; a new ACKed command replaces the motion;
+it keeps listening while driving) and remembers the seq. Without the ACK, discard. After an ACK or a
+discard it waits for the line to read 0 before hunting.
 
 API for the arena: next_wake_ns() (true ns of its next poll or sample), wake(t_ns, comparator) -> events,
 led(t_ns) -> colour name or None, wheels(t_ns) -> (left, right); skip_polls_until(t_ns, level) is an
@@ -70,6 +73,9 @@ class Firmware:
         self.motion_cmd: dict | None = None
         self.checksum: str | None = None
         self.sample_ns: int | None = None
+        self.last_seq: int | None = None        # seq of the last command executed; none after reset
+        self.pending_seq: int | None = None
+        self.repeat_yellow_until_ns = 0         # a repeat's ACK: yellow (no motion) until then
         self._reset_frame()
 
     # ---------------------------------------------------------- clocks
@@ -116,8 +122,9 @@ class Firmware:
             t = min(t, self.sample_ns)
         return t
 
-    def _ev(self, kind: str, t_ns: int, command=None, reason=None) -> dict:
-        return {"kind": kind, "t_ns": int(t_ns), "bits": list(self.bits), "command": command, "reason": reason}
+    def _ev(self, kind: str, t_ns: int, command=None, reason=None, seq=None) -> dict:
+        return {"kind": kind, "t_ns": int(t_ns), "bits": list(self.bits), "command": command, "reason": reason,
+                "seq": seq}
 
     def wake(self, t_ns: int, comparator: int) -> list[dict]:
         t_ns = int(t_ns)
@@ -153,6 +160,8 @@ class Firmware:
         if self.state in (ACK_LOW, ACK_HIGH):
             return self.checksum
         if self.motion_end_ns is not None and self.motion_start_ns <= t_ns < self.motion_end_ns:
+            return "yellow"
+        if t_ns < self.repeat_yellow_until_ns:
             return "yellow"
         t = self.timing
         if (self._local(t_ns) - self.pulse_phase) % t.status_period_s < t.status_on_s:
@@ -203,18 +212,20 @@ class Firmware:
     def _end_frame(self, t_ns, level, ev) -> None:
         self.sample_ns = None
         try:
-            data = linkmod.check_frame(self.bits, self.layout)
+            data, control = linkmod.read_frame(self.bits, self.layout)
         except linkmod.FrameError as e:
             ev.append(self._ev("discarded", t_ns, reason=f"{type(e).__name__}: {e}"))
             self.state = WAIT_LOW if level else HUNT
             return
         cmd = linkmod.command_from_bits(data, self.layout)
         self.pending = cmd
+        self.pending_seq = control["seq"]
         self.checksum = colours.checksum_colour(data)
         if len(self.edges) < 2:
             self.C0 = self.C
         self.deadline = self.C0 + (self.n - 0.5 + self.timing.ack_timeout_bits) * self.Pn
-        ev.append(self._ev("decoded", t_ns, command=cmd.as_dict(), reason=f"checksum colour {self.checksum}"))
+        ev.append(self._ev("decoded", t_ns, command=cmd.as_dict(), reason=f"checksum colour {self.checksum}",
+                           seq=self.pending_seq))
         self.state = ACK_LOW if level else ACK_HIGH
 
     def _ack_low(self, t_ns, L, level, ev) -> None:
@@ -226,8 +237,16 @@ class Firmware:
     def _ack_high(self, t_ns, L, level, ev) -> None:
         if L >= self.deadline:
             self._no_ack(t_ns, level, ev)
+        elif level and self.pending_seq == self.last_seq:
+            # a repeat: the base station missed our yellow and sent the command again; confirm, do not drive
+            self.repeat_yellow_until_ns = self._true_ns(self.deadline)
+            ev.append(self._ev("repeat", t_ns, command=self.pending.as_dict(), seq=self.pending_seq,
+                               reason=f"ACK of a repeat: seq {self.pending_seq} was executed last; not driven"))
+            self.checksum = None
+            self.state = WAIT_LOW
         elif level:
             cmd = self.pending.as_dict()
+            self.last_seq = self.pending_seq
             if self.motion_end_ns is not None:
                 ev.append({"kind": "finished", "t_ns": t_ns, "bits": None, "command": self.motion_cmd,
                            "reason": "replaced"})
@@ -235,12 +254,12 @@ class Firmware:
             self.motion_cmd = cmd
             self.motion_start_ns = t_ns
             self.motion_end_ns = self._true_ns(L + self.pending.duration_ms * 1e-3)
-            ev.append(self._ev("executed", t_ns, command=cmd, reason="ACK"))
+            ev.append(self._ev("executed", t_ns, command=cmd, reason="ACK", seq=self.pending_seq))
             self.checksum = None
             self.state = WAIT_LOW
 
     def _no_ack(self, t_ns, level, ev) -> None:
-        ev.append(self._ev("discarded", t_ns, command=self.pending.as_dict(),
+        ev.append(self._ev("discarded", t_ns, command=self.pending.as_dict(), seq=self.pending_seq,
                            reason=f"no ACK within {self.timing.ack_timeout_bits} bit periods"))
         self.checksum = None
         self.state = WAIT_LOW if level else HUNT

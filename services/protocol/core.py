@@ -113,7 +113,7 @@ class ProtocolCore:
                 out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"queue full "
                                    f"({self.queue_limit} commands)"), "command_id": cid}))
                 continue
-            p = Pending(cid, cmd, lay, slots, colours.checksum_colour(slots[len(lay.header):-1]))
+            p = Pending(cid, cmd, lay, slots, colours.checksum_colour(linkmod.data_bits(cmd, lay)))
             out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
         return out
 

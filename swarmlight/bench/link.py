@@ -19,11 +19,13 @@ import time
 from pathlib import Path
 
 from swarmlight import config as configmod
+from swarmlight.link import DEFAULT_LAYOUT, get_layout
 from swarmlight.inprocess import build_cores, core_configs, run as run_loop
 from swarmlight.summary import summarise
 
 SERIAL_BPS = 9600.0
-THEORY_BPS = 40.0          # 8 data bits of a 12-slot packet at 60 Hz
+# 8 data bits of a 13-slot packet (seq and ACK included) at 60 Hz: 36.9
+THEORY_BPS = round(get_layout(DEFAULT_LAYOUT).data_bits * 60.0 / get_layout(DEFAULT_LAYOUT).slots, 3)
 # a packet's exchange takes ~0.3 s (docs/benchmarks.md): at 0.25 s a robot's queue (32) grows by ~1 a second, so
 # it never runs dry and never fills within a bench session (at 0.35 s the mission's pace was the limit)
 SATURATED_EXCHANGE_S = 0.25

@@ -7,13 +7,13 @@ import sys
 from .. import colours, link
 
 
-def encode_text(left: int, right: int, ms: int, layout: str = link.DEFAULT_LAYOUT) -> str:
+def encode_text(left: int, right: int, ms: int, layout: str = link.DEFAULT_LAYOUT, seq: int = 0) -> str:
     lay = link.get_layout(layout)
-    slots = link.encode(link.Command(left, right, ms), lay)
+    slots = link.encode(link.Command(left, right, ms), lay, seq)
     values = link.field_values(link.Command(left, right, ms), lay)
-    fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields)
+    fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields) + f" seq={seq}"
     return (f"{link.render(slots, lay)}\nlayout {lay.name} ({lay.slots} slots), {fields}\n"
-            f"checksum colour {colours.checksum_colour(slots[len(lay.header):-1])}")
+            f"checksum colour {colours.checksum_colour(link.data_bits(link.Command(left, right, ms), lay))}")
 
 
 def decode_text(bits: str, layout: str | None = None) -> str:
@@ -25,17 +25,17 @@ def decode_text(bits: str, layout: str | None = None) -> str:
                                    + " or ".join(f"{n} ({name})" for n, name in sorted(by_len.items())))
         layout = by_len[len(slots)]
     lay = link.get_layout(layout)
-    data = link.check_frame(slots, lay)
+    data, control = link.read_frame(slots, lay)
     cmd = link.command_from_bits(data, lay)
-    values = link.values_from_bits(data, lay)
-    fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields)
+    values = {**link.values_from_bits(data, lay), **control}
+    fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields + lay.control)
     return (f"layout {lay.name}: {fields}\nleft={cmd.left} right={cmd.right} duration_ms={cmd.duration_ms}\n"
             f"checksum colour {colours.checksum_colour(data)}")
 
 
 def _encode(args) -> int:
     try:
-        print(encode_text(args.left, args.right, args.ms, args.layout))
+        print(encode_text(args.left, args.right, args.ms, args.layout, args.seq))
     except link.CommandError as e:
         print(f"swarmlight packet encode: {e}", file=sys.stderr)
         return 1
@@ -59,8 +59,9 @@ def register(subparsers) -> None:
     e.add_argument("--right", type=int, required=True, help="right wheel speed -7..7")
     e.add_argument("--ms", type=int, required=True, help="duration 100..800 ms in steps of 100")
     e.add_argument("--layout", default=link.DEFAULT_LAYOUT, choices=sorted(link.LAYOUTS))
+    e.add_argument("--seq", type=int, default=0, choices=(0, 1), help="the sequence bit (default 0)")
     e.set_defaults(func=_encode)
-    d = sub.add_parser("decode", help="the fields of a frame (header, data, parity), or what is wrong")
-    d.add_argument("bits", nargs="+", help="slots, e.g. '10 01101011 1' (a final A is ignored)")
+    d = sub.add_parser("decode", help="the fields of a frame (header, data, seq, parity), or what is wrong")
+    d.add_argument("bits", nargs="+", help="slots, e.g. '10 01101011 0 1' (a final A is ignored)")
     d.add_argument("--layout", default=None, choices=sorted(link.LAYOUTS), help="default: from the length")
     d.set_defaults(func=_decode)
