@@ -1,4 +1,8 @@
 """Base station: per-robot link state, retries, ACKs, lockstep join, and the closed loop with the firmware."""
+import random
+
+import pytest
+
 from swarmlight import colours, link
 from services.arena.firmware import Firmware
 from services.protocol.core import COMMANDS, DETECTIONS, LINK, SCHEDULE, STATUS, ProtocolCore
@@ -32,57 +36,62 @@ def events(outs, kind=None):
 
 
 def test_robot_never_showing_the_colour_is_retried_then_failed():
+    """First contact: the robot's seq is not known, so a sync goes first; a robot that never answers it fails
+    the sync after max_attempts and the command behind it, never sent."""
     c = core(lockstep=False)
     c.step(COMMANDS, cmd_msg(3, 2, 2, 300, "a"))
     outs = []
     for m in range(400):
         outs += c.step(DETECTIONS, det(CAM_NS[m], {3: "green"}))
     sent = events(outs, "sent")
-    assert [e["attempt"] for e in sent] == [1, 2, 3, 4]
+    assert [e["attempt"] for e in sent] == [1, 2, 3, 4] and all(e["sync"] and e["seq"] == 0 for e in sent)
+    assert sent[0]["command"] == {"left": 0, "right": 0, "duration_ms": 100}
     assert [e["attempt"] for e in events(outs, "retried")] == [1, 2, 3]
     failed = events(outs, "failed")
-    assert len(failed) == 1 and failed[0]["command_id"] == "a" and "4 attempts" in failed[0]["reason"]
+    assert [e["command_id"] for e in failed] == ["sync:3:1", "a"] and "not sent" in failed[1]["reason"]
     acks = [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "ack"]
     assert acks == []
     # no retry header before every robot has given up on the ACK
     packets = [e for t, m in outs if t == SCHEDULE for e in m["entries"]]
     for a, b in zip(packets, packets[1:]):
-        assert b["first_frame"] >= T.retry_frame(a["first_frame"], 11)
+        assert b["first_frame"] >= T.retry_frame(a["first_frame"], 12)
+
+
+def scripted(c, robot, n_cam, shown=lambda entry: colours.checksum_colour(entry["bits"][2:10])):
+    """A robot as a script: after a packet it shows `shown(entry)`, after an ACK yellow."""
+    outs, colour, acked_at = [], None, None
+    for m in range(n_cam):
+        step = c.step(DETECTIONS, det(CAM_NS[m], {robot: colour}))
+        outs += step
+        for t, msg in step:
+            for e in msg.get("entries", []) if t == SCHEDULE else []:
+                if e["kind"] == "packet":
+                    colour, acked_at = shown(e), None
+                if e["kind"] == "ack":
+                    acked_at = e["first_frame"]
+        if acked_at is not None and T.frame_of(CAM_NS[m]) > acked_at:
+            colour = "yellow"
+    return outs
 
 
 def test_robot_showing_the_colour_gets_exactly_one_ack():
     c = core(lockstep=False)
     c.step(COMMANDS, cmd_msg(1, -5, -5, 700, "x"))
-    outs, colour = [], None
-    expected = colours.checksum_colour(link.data_bits(link.Command(-5, -5, 700)))
-    acked_at = None
-    for m in range(60):
-        outs_m = c.step(DETECTIONS, det(CAM_NS[m], {1: colour}))
-        outs += outs_m
-        for t, msg in outs_m:
-            for e in msg.get("entries", []) if t == SCHEDULE else []:
-                if e["kind"] == "packet":
-                    colour = expected
-                if e["kind"] == "ack":
-                    acked_at = e["first_frame"]
-        if acked_at is not None and T.frame_of(CAM_NS[m]) > acked_at:
-            colour = "yellow"
+    outs = scripted(c, 1, 90)
     acks = [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "ack"]
-    assert len(acks) == 1 and acks[0]["bits"] == [1]
-    assert len(events(outs, "acked")) == 1 and events(outs, "retried") == []
+    assert [a["command_id"] for a in acks] == ["sync:1:1", "x"] and all(a["bits"] == [1] for a in acks)
+    acked = events(outs, "acked")
+    assert [(e["command_id"], e["seq"]) for e in acked] == [("sync:1:1", 0), ("x", 1)]
+    assert events(outs, "retried") == []
+    assert events(outs, "sent")[1]["command"] == {"left": -5, "right": -5, "duration_ms": 700}
 
 
 def test_wrong_colour_is_never_acked():
     c = core(lockstep=False)
     c.step(COMMANDS, cmd_msg(1, -5, -5, 700))
-    expected = colours.checksum_colour(link.data_bits(link.Command(-5, -5, 700)))
+    expected = colours.checksum_colour(link.data_bits(link.Command(0, 0, 100)))     # the sync's
     wrong = next(x for x in colours.CHECKSUM_PALETTE if x != expected)
-    outs, shown = [], None            # the robot decodes every packet wrongly: after one, it shows `wrong`
-    for m in range(60):
-        step = c.step(DETECTIONS, det(CAM_NS[m], {1: shown}))
-        outs += step
-        if any(e["kind"] == "packet" for t, msg in step if t == SCHEDULE for e in msg["entries"]):
-            shown = wrong
+    outs = scripted(c, 1, 60, shown=lambda e: wrong)   # the robot decodes every packet wrongly
     assert not [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "ack"]
     assert any(e["seen"] == wrong and e["expected"] == expected for e in events(outs, "checksum"))
 
@@ -123,7 +132,7 @@ def test_lockstep_join_either_order_gives_same_outputs():
     out_a = a.step(DETECTIONS, d) + a.step(COMMANDS, cm)
     out_b = b.step(COMMANDS, cm) + b.step(DETECTIONS, d)
     assert out_a == out_b
-    assert [m for t, m in out_a if t == SCHEDULE][0]["entries"][0]["command_id"] == "j"
+    assert [m for t, m in out_a if t == SCHEDULE][0]["entries"][0]["command_id"] == "sync:2:1"   # first contact
     assert core().step(DETECTIONS, d) == []          # held until its batch arrives
 
 
@@ -146,28 +155,36 @@ def test_rejected_command_says_why():
     assert e["command_id"] == "arc" and "wheels11" in e["reason"]
 
 
-def closed_loop(commands, n_cam=120, clock_errors=(0.0,), drop_yellow=False, layout="motion8"):
+def closed_loop(commands, n_cam=120, clock_errors=(0.0,), see=None, ack_lost=None, layout="motion8", c=None,
+                fws=None):
     """Firmware and ProtocolCore wired directly: comparator = the scheduled bit of the frame; the LED colour
-    is fed back as a detection every 1/30 s."""
-    c = core(lockstep=False)
-    fws = {r: Firmware(r, T, layout=layout, clock_error=e, phase_s=0.0037 * r, pulse_phase_s=0.7 * r)
-           for r, e in enumerate(clock_errors)}
+    is fed back as a detection every 1/30 s. The test's camera and projector can fail on cue:
+    see(link, colour) -> the colour the camera reports (link: the base station's RobotLink, to know which
+    exchange is in progress); ack_lost(link) -> True drops the ACK slot scheduled now (the robot's panel misses
+    it). Returns (link events, firmware events, core, robots)."""
+    c = c or core(lockstep=False, protocol={"resolve_attempts": 16})
+    fws = fws or {r: Firmware(r, T, layout=layout, clock_error=e, phase_s=0.0037 * r, pulse_phase_s=0.7 * r)
+                  for r, e in enumerate(clock_errors)}
     bits = {r: {} for r in fws}
     fw_events = []
+    start = T.frame_of(max(fw.k * fw.poll for fw in fws.values()) * 1e9)
+    m0 = next(m for m in range(len(CAM_NS)) if T.frame_of(CAM_NS[m]) >= start)
     for r, cm in commands:
-        c.step(COMMANDS, {"stamp_ns": 0, "tick_stamp_ns": None, "commands": [{**cm, "robot": r}]})
+        c.step(COMMANDS, {"stamp_ns": 0, "tick_stamp_ns": None, "commands": [{"layout": layout, **cm, "robot": r}]})
     outs = []
-    for m in range(n_cam):
+    for m in range(m0, m0 + n_cam):
         s = CAM_NS[m]
         seen = {}
         for r, fw in fws.items():
             colour = fw.led(s)
-            seen[r] = None if (drop_yellow and colour == "yellow") else colour
+            seen[r] = see(c.links[r], colour) if (see and r in c.links) else colour
         o = c.step(DETECTIONS, det(s, seen))
         outs += o
         for t, msg in o:
             for e in msg.get("entries", []) if t == SCHEDULE else []:
                 assert T.frame_start_ns(e["first_frame"]) >= CAM_NS[m + 1]
+                if e["kind"] == "ack" and ack_lost and ack_lost(c.links[e["robot"]]):
+                    continue
                 for i, b in enumerate(e["bits"]):
                     assert e["first_frame"] + i not in bits[e["robot"]]
                     bits[e["robot"]][e["first_frame"] + i] = b
@@ -175,23 +192,146 @@ def closed_loop(commands, n_cam=120, clock_errors=(0.0,), drop_yellow=False, lay
             while fw.next_wake_ns() < CAM_NS[m + 1]:
                 tw = fw.next_wake_ns()
                 fw_events += [{**x, "robot": r} for x in fw.wake(tw, bits[r].get(T.frame_of(tw), 0))]
-    return outs, fw_events
+    return [m for t, m in outs if t == LINK], fw_events, c, fws
+
+
+def ran(fev, kind="executed"):
+    """(robot, left, right, ms, seq) of every firmware event of a kind, syncs (100 ms stops) included."""
+    return [(e["robot"], e["command"]["left"], e["command"]["right"], e["command"]["duration_ms"], e["seq"])
+            for e in fev if e["kind"] == kind]
+
+
+def outcome(evs, cid):
+    """The last acked/failed event of a command, and the attempts it took."""
+    end = [e for e in evs if e["command_id"] == cid and e["event"] in ("acked", "failed")]
+    return (end[-1]["event"], end[-1]["attempt"]) if end else None
+
+
+def cmd(left, right, ms, rid):
+    return {"left": left, "right": right, "duration_ms": ms, "request_id": rid}
 
 
 def test_closed_loop_firmware_and_base_station():
-    cms = [(r, {"left": l, "right": rr, "duration_ms": d}) for r, l, rr, d in
-           [(0, 3, 3, 200), (1, -4, 4, 300), (2, 7, 7, 100), (0, -2, -2, 400), (1, 0, 0, 800), (2, 5, -5, 200)]]
-    outs, fev = closed_loop(cms, n_cam=150, clock_errors=(0.0, 0.04, -0.04))
-    acked = events(outs, "acked")
-    assert len(acked) == 6 and events(outs, "failed") == [] and events(outs, "retried") == []
-    executed = [(e["robot"], e["command"]) for e in fev if e["kind"] == "executed"]
-    want = [(r, {"left": c["left"], "right": c["right"], "duration_ms": c["duration_ms"]}) for r, c in cms]
-    assert sorted(executed, key=str) == sorted(want, key=str)
-    assert [e["attempt"] for e in acked] == [1] * 6
+    cms = [(r, cmd(l, rr, d, f"c{i}")) for i, (r, l, rr, d) in
+           enumerate([(0, 3, 3, 200), (1, -4, 4, 300), (2, 7, 7, 100), (0, -2, -2, 400), (1, 0, 0, 800), (2, 5, -5, 200)])]
+    evs, fev, _, _ = closed_loop(cms, n_cam=200, clock_errors=(0.0, 0.04, -0.04))
+    acked = [e for e in evs if e["event"] == "acked"]
+    assert [e for e in evs if e["event"] in ("failed", "retried")] == []
+    assert sorted(e["command_id"] for e in acked) == sorted(["sync:0:1", "sync:1:1", "sync:2:1"] + [f"c{i}" for i in range(6)])
+    assert all(e["attempt"] == 1 for e in acked)
+    # every robot: the sync (a stop, seq 0), then its commands with seq 1, 0
+    want = [(r, 0, 0, 100, 0) for r in range(3)] + [(r, c["left"], c["right"], c["duration_ms"], 1 + i // 3 & 1)
+                                                    for i, (r, c) in enumerate(cms)]
+    assert sorted(ran(fev)) == sorted([(r, l, rr, d, q) for r, l, rr, d, q in want])
 
 
-def test_closed_loop_camera_missing_yellow_retries_then_fails():
-    outs, fev = closed_loop([(0, {"left": 1, "right": 1, "duration_ms": 100})], n_cam=200, drop_yellow=True)
-    assert len(events(outs, "failed")) == 1
-    # each attempt was executed by the robot (it got the ACK); the camera only missed the yellow
-    assert sum(e["kind"] == "executed" for e in fev) == T.max_attempts
+# ---------------------------------------------------------------- exactly once: the corners, one by one
+# B (after the sync, seq 1) between A and C; the test's camera or projector fails on cue during B.
+ABC = [(0, cmd(2, 2, 100, "a")), (0, cmd(-3, 3, 200, "b")), (0, cmd(4, 4, 100, "c"))]
+
+
+def during(cid, attempts=range(1, 100), colour=None):
+    """A cue: True while command `cid` is in progress on attempt in `attempts` (and, given colour, the LED
+    shows it)."""
+    return lambda link, col=colour: (link.current is not None and link.current.command_id == cid and
+                                     link.attempt is not None and link.attempt.number in attempts and
+                                     (colour is None or col == colour))
+
+
+def blind(cue, colour):
+    """The camera misses `colour` whenever the cue holds."""
+    return lambda link, col: None if (col == colour and cue(link)) else col
+
+
+def test_exactly_once_when_the_yellow_is_missed_once():
+    """The robot executed B; the camera missed its yellow: B is sent again with the same seq, the robot
+    confirms it as a repeat without driving, and C (the other seq) runs."""
+    evs, fev, _, _ = closed_loop(ABC, n_cam=200, see=blind(during("b", [1]), "yellow"))
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
+    assert ran(fev, "repeat") == [(0, -3, 3, 200, 0)]
+    assert outcome(evs, "b") == ("acked", 2) and outcome(evs, "c") == ("acked", 1)
+
+
+def test_exactly_once_when_the_robot_missed_the_ack():
+    """The robot missed B's ACK (it shows the checksum colour, no yellow): B again executes once."""
+    evs, fev, _, _ = closed_loop(ABC, n_cam=200, ack_lost=during("b", [1]))
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
+    assert ran(fev, "repeat") == [] and outcome(evs, "b") == ("acked", 2)
+
+
+def checksum_blind(cid, attempts):
+    """The camera misses every checksum colour during those attempts of a command: no ACK goes out."""
+    cue = during(cid, attempts)
+    return lambda link, col: None if (col in colours.CHECKSUM_PALETTE and cue(link)) else col
+
+
+def test_no_ack_ever_sent_fails_as_not_executed_and_keeps_the_seq():
+    """No ACK went out for B: the robot cannot have executed it. B fails after max_attempts, and C gets the
+    seq B had (the robot still holds A's)."""
+    evs, fev, _, _ = closed_loop(ABC, n_cam=300, see=checksum_blind("b", range(1, 5)))
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, 4, 4, 100, 0)]
+    failed = [e for e in evs if e["command_id"] == "b" and e["event"] == "failed"]
+    assert len(failed) == 1 and "no ACK sent: not executed" in failed[0]["reason"]
+    assert [e["seq"] for e in evs if e["command_id"] == "c" and e["event"] == "sent"] == [0]
+
+
+def test_ambiguous_failure_resolved_when_the_robot_had_executed_it():
+    """B executed on attempt 1, every yellow of attempts 1-4 missed: after max_attempts the robot may or may
+    not hold B's seq, so neither seq is safe for C. B is sent again (same seq) until a yellow: a repeat, not
+    driven; acked; then C with the other seq runs."""
+    evs, fev, _, _ = closed_loop(ABC, n_cam=400, see=blind(during("b", range(1, 5)), "yellow"))
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
+    assert len(ran(fev, "repeat")) == 4 and outcome(evs, "b") == ("acked", 5)
+    unconfirmed = [e for e in evs if e["command_id"] == "b" and e["event"] == "retried" and e["attempt"] == 4]
+    assert "unconfirmed" in unconfirmed[0]["reason"]
+
+
+def test_ambiguous_failure_resolved_when_the_robot_had_not_executed_it():
+    """The robot missed B's ACK on attempt 1; on attempts 2-4 the camera missed the checksum colour (no ACK):
+    ambiguous to the base station, though the robot never ran B. The resolving try runs B, once."""
+    both = checksum_blind("b", range(2, 5))
+    evs, fev, _, _ = closed_loop(ABC, n_cam=400, see=both, ack_lost=during("b", [1]))
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
+    assert ran(fev, "repeat") == [] and outcome(evs, "b") == ("acked", 5)
+
+
+def test_unresolved_command_fails_as_unconfirmed_and_the_next_is_synced():
+    """Past resolve_attempts B fails as unconfirmed (it ran once at most); the robot's seq is then unknown, so C
+    waits for a sync (a stop with seq 0: a repeat if the robot holds 0, else a stop of an idle robot)."""
+    c = core(lockstep=False, protocol={"resolve_attempts": 1})
+    evs, fev, _, _ = closed_loop(ABC, n_cam=500, see=blind(during("b"), "yellow"), c=c)
+    assert outcome(evs, "b") == ("failed", 5) and "unconfirmed" in [e for e in evs if e["event"] == "failed"][0]["reason"]
+    assert [e["command_id"] for e in evs if e["event"] == "sent" and e["sync"]] == ["sync:0:1", "sync:0:2"]
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
+    assert ran(fev, "repeat")[-1] == (0, 0, 0, 100, 0)      # the robot held B's seq 0: the sync was a repeat
+    assert outcome(evs, "c") == ("acked", 1)
+    # the same, but the robot never got B's ACK: it still holds A's seq 1, so the sync runs (a stop), B never
+    c = core(lockstep=False, protocol={"resolve_attempts": 1})
+    evs, fev, _, _ = closed_loop(ABC, n_cam=500, ack_lost=during("b"), c=c)
+    assert outcome(evs, "b") == ("failed", 5) and outcome(evs, "c") == ("acked", 1)
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, 0, 0, 100, 0), (0, 4, 4, 100, 1)]
+
+
+def test_a_restarted_base_station_syncs_before_its_first_command():
+    """A new base station (a restarted protocol service) does not know what the robots hold: it syncs first,
+    whichever seq the robot holds, and its first command is neither suppressed nor run twice."""
+    for before in (ABC[:1], ABC[:2]):                     # the robot holds seq 1, or seq 0
+        _, fev1, _, fws = closed_loop(before, n_cam=150)
+        evs, fev, _, _ = closed_loop([(0, cmd(-1, -1, 300, "d"))], n_cam=150, fws=fws)
+        assert outcome(evs, "d") == ("acked", 1)
+        assert [k[1:4] for k in ran(fev)][-1] == (-1, -1, 300) and ran(fev).count(ran(fev)[-1]) == 1
+
+
+@pytest.mark.parametrize("layout", ["motion8", "wheels11"])
+def test_exactly_once_in_both_layouts_when_yellows_are_missed_at_random(layout):
+    """Half of all yellow camera frames missed (a seeded draw), 3 robots, 8 commands each: every command runs
+    exactly once, none is lost."""
+    rng = random.Random(5)
+    cms = [(r, cmd(v, v if layout == "motion8" else -v // 2, 100 * (1 + (i + r) % 3), f"{r}-{i}"))
+           for i in range(8) for r in range(3) for v in [(i % 7) + 1]]
+    evs, fev, _, _ = closed_loop(cms, n_cam=1500, clock_errors=(0.0, 0.03, -0.03), layout=layout,
+                                 see=lambda link, col: None if col == "yellow" and rng.random() < 0.5 else col)
+    assert all(outcome(evs, c["request_id"])[0] == "acked" for _, c in cms), [e for e in evs if e["event"] == "failed"]
+    got = sorted(k[:4] for k in ran(fev) if k[1:4] != (0, 0, 100))
+    assert got == sorted((r, c["left"], c["right"], c["duration_ms"]) for r, c in cms)
+    assert ran(fev, "repeat")            # the camera's misses made the robot confirm repeats

@@ -23,7 +23,8 @@ LINK = "swarm/protocol/link"
 STATUS = "swarm/protocol/status"
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32}
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+                     "resolve_attempts": 16}
 
 
 class ProtocolCore:
@@ -42,6 +43,7 @@ class ProtocolCore:
         self.min_conf = float(prot["min_confidence"])
         self.checksum_frames = int(prot["checksum_frames"])
         self.queue_limit = int(prot["queue_limit"])
+        self.resolve_attempts = int(prot["resolve_attempts"])
         self.spot_margin = float(prot.get("spot_margin", 1.0))
         self.links: dict[int, RobotLink] = {}
         self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
@@ -91,7 +93,8 @@ class ProtocolCore:
 
     def _link(self, robot: int) -> RobotLink:
         if robot not in self.links:
-            self.links[robot] = RobotLink(robot, self.timing, self.checksum_frames, self.min_conf)
+            self.links[robot] = RobotLink(robot, self.timing, self.checksum_frames, self.min_conf,
+                                          self.resolve_attempts)
         return self.links[robot]
 
     def _commands(self, msg: dict, stamp: int) -> list[tuple[str, dict]]:
@@ -104,7 +107,7 @@ class ProtocolCore:
             try:
                 lay = linkmod.get_layout(c.get("layout") or self.layout)
                 cmd = linkmod.Command(c["left"], c["right"], c["duration_ms"])
-                slots = linkmod.encode(cmd, lay)
+                linkmod.encode(cmd, lay)           # raises if the layout cannot carry it
             except (ValueError, KeyError) as e:
                 out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"rejected: {e}"),
                                    "command_id": cid}))
@@ -113,7 +116,7 @@ class ProtocolCore:
                 out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"queue full "
                                    f"({self.queue_limit} commands)"), "command_id": cid}))
                 continue
-            p = Pending(cid, cmd, lay, slots, colours.checksum_colour(linkmod.data_bits(cmd, lay)))
+            p = Pending(cid, cmd, lay, colours.checksum_colour(linkmod.data_bits(cmd, lay)))
             out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
         return out
 
@@ -159,7 +162,7 @@ class ProtocolCore:
             rl = self.links.get(robot)
             robots.append({"robot": robot, "status": r["status"], "link_state": rl.state(now_frame) if rl else "idle",
                            "stale": S - ref > 2 * period, "last_pulse_ns": r["last_pulse_ns"],
-                           "queued": len(rl.queue) + (rl.current is not None) if rl else 0})
+                           "queued": len(rl.queue) + (rl.current is not None and not rl.current.sync) if rl else 0})
         return {"stamp_ns": S, "robots": robots}
 
 

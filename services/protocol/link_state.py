@@ -4,6 +4,17 @@ idle -> sending (the packet's slots are on the projector) -> awaiting_checksum (
 for the checksum colour) -> ack_sent (confirm the robot turned yellow before it could have given up) ->
 idle; any failure -> retry (after every robot has given up on the ACK, plus a bounded back-off) or, after
 max_attempts, failed. Every time is a projector frame index or a detections stamp: pure, no clock.
+
+Exactly once (docs/protocol.md "Exactly once"): every frame carries a seq bit, and the robot does not run a
+frame whose seq is that of the command it executed last. The link keeps `robot_seq`, the seq the robot
+remembers as far as a yellow confirmation has shown it (None: not known). A new command gets the other seq.
+A yellow after the ACK means the robot holds the frame's seq (it executed it now or before). A command whose
+ACK never went out was never executed: it fails after max_attempts and the seq stays. A command whose ACK
+went out but whose yellow was never seen may have been executed: it is sent again, with the same seq (a repeat
+the robot confirms without driving), until a yellow resolves it (at most `resolve_attempts` more tries, then
+it fails as unconfirmed and robot_seq is unknown). While robot_seq is unknown (first contact, a restarted base
+station, an unresolved command) the next command is preceded by a sync: a 100 ms stop with seq 0, sent until
+its yellow shows that the robot holds seq 0 (it stops an idle robot for nothing).
 """
 from __future__ import annotations
 
@@ -16,13 +27,20 @@ from swarmlight import link as linkmod
 CHECKSUM = frozenset(colours.CHECKSUM_PALETTE)
 
 
+SYNC_COMMAND = linkmod.Command(0, 0, 100)    # the sync frame's command: a stop, harmless to an idle robot
+SYNC_SEQ = 0
+
+
 @dataclass
 class Pending:
     command_id: str
     command: linkmod.Command
     layout: linkmod.Layout
-    slots: list[int]
     expected: str
+    sync: bool = False
+    seq: int | None = None     # chosen when it becomes the exchange in progress
+    slots: list[int] = field(default_factory=list)
+    acks_sent: int = 0         # attempts whose ACK went out: the robot may have executed it
 
 
 @dataclass
@@ -42,7 +60,7 @@ class Attempt:
 
 class RobotLink:
     def __init__(self, robot: int, timing: linkmod.LinkTiming, checksum_frames: int = 1,
-                 min_confidence: float = 0.3):
+                 min_confidence: float = 0.3, resolve_attempts: int = 16):
         self.robot = robot
         self.t = timing
         self.checksum_frames = checksum_frames
@@ -53,15 +71,38 @@ class RobotLink:
         self.attempts_done = 0
         self.next_free_frame = 0           # no new header before this frame
         self.last_outcome = "idle"
+        self.resolve_attempts = resolve_attempts
+        self.robot_seq: int | None = None  # the seq the robot remembers, as its yellow showed; None = not known
+        self.syncs = 0
 
     # ------------------------------------------------------------ helpers
     def _event(self, event: str, p: Pending | None, attempt: int = 0, seen=None, reason=None) -> dict:
-        return {"robot": self.robot, "command_id": p.command_id if p else None, "event": event,
-                "attempt": attempt, "expected": p.expected if p else None, "seen": seen, "reason": reason}
+        ev = {"robot": self.robot, "command_id": p.command_id if p else None, "event": event,
+              "attempt": attempt, "expected": p.expected if p else None, "seen": seen, "reason": reason,
+              "seq": p.seq if p else None, "sync": bool(p and p.sync)}
+        if p is not None and event == "sent":
+            ev["command"] = p.command.as_dict()
+        return ev
 
     def enqueue(self, p: Pending) -> list[dict]:
         self.queue.append(p)
-        return [self._event("queued", p, reason=f"{linkmod.render(p.slots, p.layout)} ({len(self.queue)} queued)")]
+        c = p.command
+        return [self._event("queued", p, reason=f"left {c.left} right {c.right} {c.duration_ms} ms in {p.layout.name} "
+                                                f"({len(self.queue)} queued)")]
+
+    def _next(self) -> Pending:
+        """The next exchange: a sync while the robot's seq is unknown, else the next command, with the seq
+        the robot does not hold."""
+        if self.robot_seq is None:
+            self.syncs += 1
+            lay = self.queue[0].layout
+            p = Pending(f"sync:{self.robot}:{self.syncs}", SYNC_COMMAND, lay,
+                        colours.checksum_colour(linkmod.data_bits(SYNC_COMMAND, lay)), sync=True, seq=SYNC_SEQ)
+        else:
+            p = self.queue.popleft()
+            p.seq = 1 - self.robot_seq
+        p.slots = linkmod.encode(p.command, p.layout, p.seq)
+        return p
 
     def state(self, now_frame: int) -> str:
         a = self.attempt
@@ -98,10 +139,25 @@ class RobotLink:
         self.attempts_done = a.number
         if a.number < self.t.max_attempts:
             return [self._event("retried", p, a.number, reason=reason)]
+        unresolved = p.acks_sent > 0 and not p.sync
+        if unresolved and a.number < self.t.max_attempts + self.resolve_attempts:
+            return [self._event("retried", p, a.number, reason=f"unconfirmed: the ACK went out {p.acks_sent} time(s) "
+                                f"and no yellow was seen, so the robot may have executed it; sent again with the "
+                                f"same seq {p.seq} until it confirms (a repeat is not driven); last: {reason}")]
         self.current = None
         self.last_outcome = "failed"
         self.next_free_frame = max(self.next_free_frame, a.retry_frame)
-        return [self._event("failed", p, a.number, reason=f"{a.number} attempts; last: {reason}")]
+        if p.sync:       # the command waiting behind the sync was never sent
+            head = self.queue.popleft()
+            return [self._event("failed", p, a.number, reason=f"sync: {a.number} attempts; last: {reason}"),
+                    self._event("failed", head, 0, reason=f"not sent: the robot did not answer the sync "
+                                                          f"({a.number} attempts; last: {reason})")]
+        if unresolved:
+            self.robot_seq = None        # the robot may hold either seq: sync before the next command
+            return [self._event("failed", p, a.number, reason=f"unconfirmed after {a.number} attempts: the robot may "
+                                                              f"have executed it (once at most); last: {reason}")]
+        return [self._event("failed", p, a.number, reason=f"{a.number} attempts, no ACK sent: not executed; "
+                                                          f"last: {reason}")]
 
     # ------------------------------------------------------------ one detections message
     def step(self, now_ns: int, horizon: int, colour: str | None, confidence: float,
@@ -126,6 +182,7 @@ class RobotLink:
                                                  f"{fa + t.frames_per_bit}, the robot may give up at {a.last_ack_end}")
                         else:
                             a.ack_frame = fa
+                            p.acks_sent += 1
                             a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
                             entries.append({"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit,
                                             "bits": [1], "kind": "ack", "command_id": p.command_id})
@@ -137,7 +194,10 @@ class RobotLink:
                                      f"(last seen: {colour})")
         elif a is not None and a.ack_frame is not None:
             if now_ns >= a.ack_end_ns and sure and colour == "yellow" and now_ns < a.confirm_until_ns:
-                events.append(self._event("acked", p, a.number, colour, f"yellow after the ACK, attempt {a.number}"))
+                events.append(self._event("acked", p, a.number, colour, f"yellow after the ACK, attempt {a.number}"
+                                          + (f": the robot holds seq {p.seq}" if p.sync else
+                                             f" (executed once: seq {p.seq})")))
+                self.robot_seq = p.seq
                 self.next_free_frame = max(self.next_free_frame, a.ack_frame + 2 * t.frames_per_bit)
                 self.attempt, self.current, self.last_outcome = None, None, "acked"
             elif now_ns >= a.confirm_until_ns:
@@ -149,7 +209,7 @@ class RobotLink:
                 entries += e
                 events += v
             elif self.queue:
-                self.current = self.queue.popleft()
+                self.current = self._next()
                 self.attempts_done = 0
                 e, v = self._start(1, horizon)
                 entries += e
