@@ -1,9 +1,14 @@
 """The link figures of a session, from its messages: what the base station did (link events, projector frames)
-checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary."""
+checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary.
+
+A robot's execution is matched to the packet in flight to it then (the last one sent before): it is right
+when that packet is an application's command, the robot ran its command and seq, and it had not run that
+command before; a second execution of one command is wrong (and counted as repeated). Syncs (the base
+station's own 100 ms stops that learn a robot's seq) are counted apart, not as packets or commands."""
 from __future__ import annotations
 
 import statistics
-from collections import defaultdict
+from collections import Counter, defaultdict
 from typing import Iterable
 
 from . import link as linkmod
@@ -35,8 +40,10 @@ def _pct(xs: list[float], q: float) -> float | None:
 def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0) -> dict:
     requests: dict[str, dict] = {}             # request_id -> {robot, command, stamp_ns, layout}
     events: dict[str, list[dict]] = defaultdict(list)
-    sent_at: dict[int, list[tuple[int, str]]] = defaultdict(list)    # robot -> [(stamp, command_id)] of sends
+    sent_at: dict[int, list[tuple[int, str, dict]]] = defaultdict(list)   # robot -> [(stamp, command_id, sent)]
+    syncs: set[str] = set()
     executed: list[dict] = []
+    repeats = 0
     frames_with_spot: dict[int, int] = defaultdict(int)
     frames_per_bit = 1
     t_first, t_last = None, None
@@ -48,9 +55,12 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                                  "stamp_ns": m["stamp_ns"], "layout": c.get("layout") or "motion8"}
         elif topic == "swarm/protocol/link":
             cid = m.get("command_id")
-            events[cid].append(m)
+            if m.get("sync"):
+                syncs.add(cid)
             if m["event"] == "sent":
-                sent_at[m["robot"]].append((m["stamp_ns"], cid))
+                sent_at[m["robot"]].append((m["stamp_ns"], cid, m))
+            if not m.get("sync"):
+                events[cid].append(m)
         elif topic == "swarm/arena/truth":
             t = m["sim_time_ns"]
             t_first = t if t_first is None else min(t_first, t)
@@ -58,6 +68,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             for e in m.get("events", []):
                 if e.get("kind") == "executed":
                     executed.append(e)
+                repeats += e.get("kind") == "repeat"
         elif topic == "swarm/project/frame":
             for s in m.get("spots", []):
                 frames_with_spot[s["robot"]] += 1
@@ -68,7 +79,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                     | {e["robot"] for evs in events.values() for e in evs})
     per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
                                 "packets_failed": 0, "packets_in_flight": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
-                                "_lat": [], "_data_bits": 0} for r in robots}
+                                "commands_repeated": 0, "syncs_executed": 0, "_lat": [], "_data_bits": 0} for r in robots}
     for r, n in frames_with_spot.items():
         per[r]["bits_sent"] = n // max(1, frames_per_bit)
     data_bits = 0
@@ -94,6 +105,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
             if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:
                 steady_bits += bits
+    runs: Counter = Counter()                   # command_id -> executions so far
     for e in sorted(executed, key=lambda e: e["t_ns"]):
         r = e["robot"]
         if r not in per:
@@ -102,13 +114,19 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         got = e.get("command") or {}
         got_t = (got.get("left"), got.get("right"), got.get("duration_ms"))
         # the packet in flight to that robot when it started to move: the last one sent before
-        prior = [cid for s, cid in sent_at.get(r, []) if s <= e["t_ns"]]
-        req = requests.get(prior[-1]) if prior else None
-        if req is not None and req["command"] == got_t:
+        prior = [(cid, sent) for s, cid, sent in sent_at.get(r, []) if s <= e["t_ns"]]
+        cid, sent = prior[-1] if prior else (None, {})
+        same_seq = sent.get("seq") is None or e.get("seq") is None or sent["seq"] == e["seq"]
+        req = requests.get(cid)
+        if cid in syncs and same_seq and sent.get("command") == got:
+            per[r]["syncs_executed"] += 1
+        elif req is not None and req["command"] == got_t and same_seq and runs[cid] == 0:
             per[r]["commands_right"] += 1
             per[r]["_lat"].append((e["t_ns"] - req["stamp_ns"]) / 1e9)
         else:
             per[r]["commands_wrong"] += 1
+            per[r]["commands_repeated"] += runs[cid] > 0
+        runs[cid] += 1
     duration_s = (t_last - t_first) / 1e9 if t_first is not None and t_last > t_first else 0.0
     sending_s = {r: frames_with_spot.get(r, 0) / refresh_hz for r in per}
     out_robots, all_lat = {}, []
@@ -122,7 +140,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         out_robots[str(r)] = d
     keys = ("bits_sent", "packets_sent", "packets_acked", "packets_retried", "packets_failed", "packets_in_flight",
             "acked_within_3",
-            "commands_right", "commands_wrong")
+            "commands_right", "commands_wrong", "commands_repeated", "syncs_executed")
     total = {k: sum(d[k] for d in out_robots.values()) for k in keys}
     total["latency_s"] = {"median": statistics.median(all_lat) if all_lat else None, "p95": _pct(all_lat, 0.95)}
     sent_s = sum(sending_s.values())
@@ -130,6 +148,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     total["data_bps_aggregate"] = round(data_bits / duration_s, 3) if duration_s else 0.0
     steady_s = duration_s - STEADY_AFTER_S - STEADY_BEFORE_END_S
     total["data_bps_steady"] = round(steady_bits / steady_s, 3) if steady_s >= 1.0 else None
+    total["syncs_sent"] = len(syncs)
+    total["repeats_confirmed"] = repeats     # retries the robots confirmed without running them again
     total["duration_s"] = round(duration_s, 3)
     total["robots"] = len(out_robots)
     total["restarts"] = restarts

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from services.arena.core import FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
+from services.arena.core import CAMERA_TOPIC, FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
 from swarmlight import config as configmod
 from swarmlight import link
 
@@ -20,13 +20,16 @@ class Projector:
         self.core = core
         self.k = 0
         self.truths: list[dict] = [m for t, m in core.initial() if t == TRUTH_TOPIC]
+        self.frames: list[dict] = []         # camera frames after the first
 
     def show(self, levels: dict[int, int]) -> None:
         core = self.core
         spots = [{"robot": r, "level": lv, "outline": core.panel_outline_px(r).tolist()} for r, lv in levels.items()]
         msg = {"frame_index": self.k, "width": core.proj_size[0], "height": core.proj_size[1], "spots": spots,
                "stamp_ns": core.frame_start_ns(self.k)}
-        self.truths += [m for t, m in core.step(FRAME_TOPIC, msg) if t == TRUTH_TOPIC]
+        out = core.step(FRAME_TOPIC, msg)
+        self.truths += [m for t, m in out if t == TRUTH_TOPIC]
+        self.frames += [m for t, m in out if t == CAMERA_TOPIC]
         self.k += 1
 
     def dark(self, n: int) -> None:
@@ -109,3 +112,20 @@ def test_outputs_are_valid_messages_and_survive_msgpack():
         full = {**msg, "seq": i, "source": "arena"}
         messages.validate(topic, full)
         assert messages.decode(topic, messages.pack(full)) == full
+
+
+def test_led_miss_hides_the_chosen_colour_from_the_camera_only():
+    """[arena] led_miss: the camera misses a robot's LED (yellow only, here always): the robots do the same,
+    the camera frames are the same while robot 2's LED is not yellow, and differ while it is."""
+    runs = []
+    for sets in ((), ("arena.led_miss=1.0", 'arena.led_miss_colours=["yellow"]')):
+        p = Projector(make(*sets))
+        p.dark(20)
+        send(p, 2, link.Command(3, 3, 300))
+        p.dark(20)
+        runs.append(p)
+    a, b = runs
+    assert a.events() == b.events() and len(a.frames) == len(b.frames)
+    yellow = [m["robots"][2]["led_rgb"] == [255, 255, 0] for m in a.truths[1:]]
+    same = [x["data"] == y["data"] for x, y in zip(a.frames, b.frames)]
+    assert any(yellow) and all(s != y for s, y in zip(same, yellow))

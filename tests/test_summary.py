@@ -37,3 +37,25 @@ def test_steady_rate_leaves_out_the_start_up_and_the_end():
 
 def test_steady_rate_needs_a_session_long_enough_to_have_one():
     assert summarise(session([0.5, 1.0], 2.9))["total"]["data_bps_steady"] is None
+
+
+def executed(t_s: float, left: int, seq: int, kind: str = "executed") -> tuple[str, dict]:
+    return ("swarm/arena/truth", {"sim_time_ns": int(t_s * S), "robots": [], "events": [
+        {"robot": 0, "kind": kind, "t_ns": int(t_s * S), "seq": seq,
+         "command": {"left": left, "right": left, "duration_ms": 100}}]})
+
+
+def test_a_command_run_twice_is_wrong_and_a_sync_is_no_command():
+    """A retry that the robot ran again (its yellow missed, no seq) is a wrong command, though it is the
+    command asked for; the base station's sync (a stop) is counted apart; a repeat the robot confirmed without
+    running it is counted as such."""
+    msgs = session([1.0], 3.0)
+    sync = {"robot": 0, "command_id": "sync:0:1", "attempt": 1, "seq": 0, "sync": True}
+    msgs[:0] = [("swarm/protocol/link", {**sync, "stamp_ns": int(0.2 * S), "event": "sent",
+                                         "command": {"left": 0, "right": 0, "duration_ms": 100}}),
+                ("swarm/protocol/link", {**sync, "stamp_ns": int(0.5 * S), "event": "acked"})]
+    msgs += [executed(0.4, 0, 0), executed(0.8, 1, None), executed(1.5, 1, None), executed(1.7, 1, None, "repeat")]
+    t = summarise(msgs)["total"]
+    assert (t["commands_right"], t["commands_wrong"], t["commands_repeated"]) == (1, 1, 1)
+    assert (t["syncs_executed"], t["syncs_sent"], t["repeats_confirmed"]) == (1, 1, 1)
+    assert t["packets_sent"] == 1 and t["packets_acked"] == 1         # the sync is not a packet of the application

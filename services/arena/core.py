@@ -27,7 +27,7 @@ from .frontend import FrontEnd
 from .geometry import Pinhole, apply_h, mount_height, sunflower, tag_to_floor
 from services.project.image import render as render_projector
 from .render import CameraRenderer
-from .robots import Robots
+from .robots import LedMiss, Robots
 
 FRAME_TOPIC = "swarm/project/frame"
 CAMERA_TOPIC = "swarm/arena/frame"
@@ -87,6 +87,7 @@ class ArenaCore:
         link = config.get("link", {})
         self.robots = Robots(a, link, self.refresh, self.fps, self.n, np.random.default_rng([self.seed, 2]))
         self.front = FrontEnd(a, self.n, np.random.default_rng([self.seed, 3]))
+        self.led_miss = LedMiss(a, self.seed)
         self.renderer = CameraRenderer(a, self.camera, self.dist, (self.floor_w, self.floor_h), self.H_floor,
                                        self.proj_size, self.rt, self.top_m, dictionary, self.ids, self.seed)
         self.H_top = self.projector.plane_homography(self.top_m)     # panels (robot tops) -> projector px
@@ -247,6 +248,8 @@ class ArenaCore:
             if ov > 0 and self.exposure_ns > 0:
                 frames.append((ov / self.exposure_ns, img))
         led = self.robots.led_rgb(e0, t)
+        if self.led_miss.p > 0:
+            led = self.led_miss.apply(m, led, [fw.led((e0 + t) // 2) for fw in self.robots.fw])
         A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
         rng = np.random.default_rng([self.seed, 5, m])
         image = self.renderer.render(frames, self.front.ambient_level(t), self.ids, A,

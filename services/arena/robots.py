@@ -123,6 +123,30 @@ class Robots:
         return out
 
 
+class LedMiss:
+    """The camera misses a robot's LED in a frame with probability `led_miss` (glare on the dome, a cable, a
+    hand: the LED is not in the image), only while it shows one of `led_miss_colours` ([] = any colour). Raises
+    the link's error rate on cue: a missed checksum colour means no ACK, a missed yellow a retry. Seeded: one
+    draw per robot and camera frame, whatever the colours."""
+
+    def __init__(self, a: dict, seed: int):
+        self.p = float(a.get("led_miss", 0.0))
+        if not 0.0 <= self.p <= 1.0:
+            raise ValueError(f"[arena] led_miss = {self.p}: a probability, 0 .. 1")
+        only = a.get("led_miss_colours", []) or []
+        self.only = frozenset([only] if isinstance(only, str) else only)
+        self.seed = seed
+
+    def apply(self, m: int, led: list, names: list) -> list:
+        """The LED colours the camera gets in camera frame m: led (RGB or None per robot), names (each
+        LED's colour name in that frame)."""
+        if self.p <= 0.0:
+            return led
+        draw = np.random.default_rng([self.seed, 11, m]).random(len(led))
+        return [None if (draw[i] < self.p and (not self.only or names[i] in self.only)) else c
+                for i, c in enumerate(led)]
+
+
 def colour_rgb(colours, name: str):
     """RGB (0..255) the LED emits for a colour name (swarmlight.colours)."""
     return colours.rgb(name)
