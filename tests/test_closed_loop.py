@@ -53,6 +53,20 @@ def test_link_figures(session):
     assert t["restarts"] == 0
 
 
+def test_exactly_once_with_the_camera_missing_leds(tmp_path):
+    """The camera misses each robot's LED in half of its frames ([arena] led_miss = 0.5): retries are common,
+    many after a yellow the camera missed from a robot that had driven, and still no command runs twice or
+    wrong; every acked command ran exactly once."""
+    _, s, err = run_up(tmp_path, "miss", "--set", "arena.led_miss=0.5", robots=4, seconds=8, seed=2)
+    t = s["total"]
+    decided = t["packets_sent"] - t["packets_in_flight"]
+    assert decided >= 30 and t["packets_retried"] >= 0.15 * decided, t
+    assert t["repeats_confirmed"] >= 1, t                  # retries that would have run again without the seq
+    assert t["commands_wrong"] == 0 and t["commands_repeated"] == 0, t
+    assert t["packets_acked"] <= t["commands_right"] <= t["packets_acked"] + t["packets_in_flight"], t
+    assert t["syncs_executed"] <= t["syncs_sent"] and t["syncs_sent"] >= 4, t
+
+
 def test_lockstep_is_deterministic_and_replay_checks(session):
     tmp, rec_a, _, _ = session
     rec_b, _, _ = run_up(tmp, "b")

@@ -109,7 +109,7 @@ class Monitor:
             self.last_msg = time.monotonic()
         if topic == "swarm/arena/truth":
             self.sim_ns = max(self.sim_ns, msg["sim_time_ns"])
-        elif topic == "swarm/protocol/link":
+        elif topic == "swarm/protocol/link" and not msg.get("sync"):     # a sync carries no application data
             self.links[msg["event"]] += 1
         elif topic == "swarm/protocol/status":
             for r in msg.get("robots", []):   # a stale robot (no status pulse for two periods) is not counted
