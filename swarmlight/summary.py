@@ -116,7 +116,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         # the packet in flight to that robot when it started to move: the last one sent before
         prior = [(cid, sent) for s, cid, sent in sent_at.get(r, []) if s <= e["t_ns"]]
         cid, sent = prior[-1] if prior else (None, {})
-        same_seq = sent.get("seq") is None or e.get("seq") is None or sent["seq"] == e["seq"]
+        same_seq = sent.get("seq_bit") is None or e.get("seq_bit") is None or sent["seq_bit"] == e["seq_bit"]
         req = requests.get(cid)
         if cid in syncs and same_seq and sent.get("command") == got:
             per[r]["syncs_executed"] += 1

@@ -44,7 +44,7 @@ def test_robot_never_showing_the_colour_is_retried_then_failed():
     for m in range(400):
         outs += c.step(DETECTIONS, det(CAM_NS[m], {3: "green"}))
     sent = events(outs, "sent")
-    assert [e["attempt"] for e in sent] == [1, 2, 3, 4] and all(e["sync"] and e["seq"] == 0 for e in sent)
+    assert [e["attempt"] for e in sent] == [1, 2, 3, 4] and all(e["sync"] and e["seq_bit"] == 0 for e in sent)
     assert sent[0]["command"] == {"left": 0, "right": 0, "duration_ms": 100}
     assert [e["attempt"] for e in events(outs, "retried")] == [1, 2, 3]
     failed = events(outs, "failed")
@@ -81,7 +81,7 @@ def test_robot_showing_the_colour_gets_exactly_one_ack():
     acks = [e for t, m in outs if t == SCHEDULE for e in m["entries"] if e["kind"] == "ack"]
     assert [a["command_id"] for a in acks] == ["sync:1:1", "x"] and all(a["bits"] == [1] for a in acks)
     acked = events(outs, "acked")
-    assert [(e["command_id"], e["seq"]) for e in acked] == [("sync:1:1", 0), ("x", 1)]
+    assert [(e["command_id"], e["seq_bit"]) for e in acked] == [("sync:1:1", 0), ("x", 1)]
     assert events(outs, "retried") == []
     assert events(outs, "sent")[1]["command"] == {"left": -5, "right": -5, "duration_ms": 700}
 
@@ -272,7 +272,7 @@ def test_no_ack_ever_sent_fails_as_not_executed_and_keeps_the_seq():
     assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, 4, 4, 100, 0)]
     failed = [e for e in evs if e["command_id"] == "b" and e["event"] == "failed"]
     assert len(failed) == 1 and "no ACK sent: not executed" in failed[0]["reason"]
-    assert [e["seq"] for e in evs if e["command_id"] == "c" and e["event"] == "sent"] == [0]
+    assert [e["seq_bit"] for e in evs if e["command_id"] == "c" and e["event"] == "sent"] == [0]
 
 
 def test_ambiguous_failure_resolved_when_the_robot_had_executed_it():

@@ -41,7 +41,7 @@ def test_steady_rate_needs_a_session_long_enough_to_have_one():
 
 def executed(t_s: float, left: int, seq: int, kind: str = "executed") -> tuple[str, dict]:
     return ("swarm/arena/truth", {"sim_time_ns": int(t_s * S), "robots": [], "events": [
-        {"robot": 0, "kind": kind, "t_ns": int(t_s * S), "seq": seq,
+        {"robot": 0, "kind": kind, "t_ns": int(t_s * S), "seq_bit": seq,
          "command": {"left": left, "right": left, "duration_ms": 100}}]})
 
 
@@ -50,7 +50,7 @@ def test_a_command_run_twice_is_wrong_and_a_sync_is_no_command():
     command asked for; the base station's sync (a stop) is counted apart; a repeat the robot confirmed without
     running it is counted as such."""
     msgs = session([1.0], 3.0)
-    sync = {"robot": 0, "command_id": "sync:0:1", "attempt": 1, "seq": 0, "sync": True}
+    sync = {"robot": 0, "command_id": "sync:0:1", "attempt": 1, "seq_bit": 0, "sync": True}
     msgs[:0] = [("swarm/protocol/link", {**sync, "stamp_ns": int(0.2 * S), "event": "sent",
                                          "command": {"left": 0, "right": 0, "duration_ms": 100}}),
                 ("swarm/protocol/link", {**sync, "stamp_ns": int(0.5 * S), "event": "acked"})]

@@ -78,7 +78,8 @@ class Robots:
             cmd = cmd.as_dict()
         bits = ev.get("bits")
         return {"robot": robot, "kind": ev.get("kind"), "bits": None if bits is None else [int(b) for b in bits],
-                "command": cmd, "reason": ev.get("reason"), "t_ns": int(ev.get("t_ns", t_ns)), "seq": ev.get("seq")}
+                "command": cmd, "reason": ev.get("reason"), "t_ns": int(ev.get("t_ns", t_ns)),
+                "seq_bit": ev.get("seq")}
 
     def wheels(self, t_ns: int) -> np.ndarray:
         """(n, 2) commanded wheel speeds -7..7 at t."""

@@ -79,7 +79,7 @@ class RobotLink:
     def _event(self, event: str, p: Pending | None, attempt: int = 0, seen=None, reason=None) -> dict:
         ev = {"robot": self.robot, "command_id": p.command_id if p else None, "event": event,
               "attempt": attempt, "expected": p.expected if p else None, "seen": seen, "reason": reason,
-              "seq": p.seq if p else None, "sync": bool(p and p.sync)}
+              "seq_bit": p.seq if p else None, "sync": bool(p and p.sync)}
         if p is not None and event == "sent":
             ev["command"] = p.command.as_dict()
         return ev
