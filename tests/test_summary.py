@@ -49,3 +49,25 @@ def test_on_hardware_the_figures_are_the_base_stations_and_what_needs_the_truth_
     assert t["duration_s"] == pytest.approx(2.25)                  # first link event to the last
     r = summarise(session([1.0], 4.0))["total"]
     assert r["ground_truth"] is True and r["commands_wrong"] == 0
+
+
+def executed(t_s: float, left: int, seq: int, kind: str = "executed") -> tuple[str, dict]:
+    return ("swarm/arena/truth", {"sim_time_ns": int(t_s * S), "robots": [], "events": [
+        {"robot": 0, "kind": kind, "t_ns": int(t_s * S), "seq_bit": seq,
+         "command": {"left": left, "right": left, "duration_ms": 100}}]})
+
+
+def test_a_command_run_twice_is_wrong_and_a_sync_is_no_command():
+    """A retry that the robot ran again (its yellow missed, no seq) is a wrong command, though it is the
+    command asked for; the base station's sync (a stop) is counted apart; a repeat the robot confirmed without
+    running it is counted as such."""
+    msgs = session([1.0], 3.0)
+    sync = {"robot": 0, "command_id": "sync:0:1", "attempt": 1, "seq_bit": 0, "sync": True}
+    msgs[:0] = [("swarm/protocol/link", {**sync, "stamp_ns": int(0.2 * S), "event": "sent",
+                                         "command": {"left": 0, "right": 0, "duration_ms": 100}}),
+                ("swarm/protocol/link", {**sync, "stamp_ns": int(0.5 * S), "event": "acked"})]
+    msgs += [executed(0.4, 0, 0), executed(0.8, 1, None), executed(1.5, 1, None), executed(1.7, 1, None, "repeat")]
+    t = summarise(msgs)["total"]
+    assert (t["commands_right"], t["commands_wrong"], t["commands_repeated"]) == (1, 1, 1)
+    assert (t["syncs_executed"], t["syncs_sent"], t["repeats_confirmed"]) == (1, 1, 1)
+    assert t["packets_sent"] == 1 and t["packets_acked"] == 1         # the sync is not a packet of the application
