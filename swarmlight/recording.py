@@ -3,12 +3,14 @@
 A recording is MCAP: one channel per key expression, message encoding `msgpack`, schema encoding
 `jsonschema` holding the schema file's text, zstd-compressed chunks closed at least once a second (so a
 recorder killed with SIGKILL loses at most about the last second), log time = receive time, publish time =
-the message's `stamp_ns`. Reading goes record by record, so a truncated file is read up to where it breaks.
+the message's `stamp_ns`. Reading goes record by record, so a truncated file is read up to where it breaks
+(and says so on stderr); a file that is empty or does not start with MCAP's magic is a RecordingError.
 """
 from __future__ import annotations
 
 import json
 import os
+import sys
 from dataclasses import dataclass, field
 from typing import IO, Iterator
 
@@ -19,6 +21,11 @@ from mcap.writer import CompressionType, Writer
 from . import messages
 
 PROFILE = "swarmlight"
+MAGIC = b"\x89MCAP0\r\n"      # every MCAP file starts (and a complete one ends) with these 8 bytes
+
+
+class RecordingError(ValueError):
+    """A file that is not a recording at all (empty, or not MCAP)."""
 
 
 class RecordingWriter:
@@ -91,12 +98,14 @@ class RecordingReader:
     truncated: bool = False
     error: str | None = None
     end_offset: int = 0
+    warn: bool = True          # say on stderr where a truncated file ends
+    read_messages: int = 0
     schemas: dict[str, str] = field(default_factory=dict)   # topic -> schema text
 
     def __iter__(self) -> Iterator[Recorded]:
         chans: dict[int, Channel] = {}
         schs: dict[int, Schema] = {}
-        self.truncated, self.error, complete = False, None, False
+        self.truncated, self.error, complete, self.read_messages = False, None, False, 0
         with open(self.path, "rb") as f:
             reader = StreamReader(f, validate_crcs=True)
             try:
@@ -110,6 +119,7 @@ class RecordingReader:
                         self.schemas[rec.topic] = sch.data.decode() if sch else ""
                     elif isinstance(rec, Message):
                         ch = chans[rec.channel_id]
+                        self.read_messages += 1
                         sch = schs.get(ch.schema_id)
                         yield Recorded(ch.topic, sch.name if sch else "", rec.log_time, rec.publish_time, rec.data)
                     elif isinstance(rec, Footer):
@@ -120,12 +130,26 @@ class RecordingReader:
                 self.truncated = True
                 if self.error is None:
                     self.error = "no footer"
+                if self.warn:
+                    print(f"recording {self.path} is truncated: read {self.read_messages} messages, up to byte "
+                          f"{self.end_offset} ({self.error})", file=sys.stderr, flush=True)
 
 
-def read(path: str) -> RecordingReader:
+def read(path: str, warn: bool = True) -> RecordingReader:
+    """A reader of the recording at PATH; raises RecordingError when the file is not MCAP at all."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"recording {path} does not exist")
-    return RecordingReader(path)
+    if os.path.isdir(path):
+        raise RecordingError(f"recording {path} is a directory, not an MCAP file")
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC))
+    if not head:
+        raise RecordingError(f"recording {path} is empty (0 bytes)")
+    if len(head) < len(MAGIC) and MAGIC.startswith(head):
+        raise RecordingError(f"recording {path} ends within MCAP's magic ({len(head)} bytes): nothing to read")
+    if head != MAGIC:
+        raise RecordingError(f"recording {path} is not MCAP: it starts with {head!r}, not MCAP's magic {MAGIC!r}")
+    return RecordingReader(path, warn=warn)
 
 
 def schema_of(text: str) -> dict:

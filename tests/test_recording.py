@@ -149,3 +149,41 @@ def test_missing_files_are_clear_errors(tmp_path, capsys):
     bad.write_text("[arena\n")
     assert main(["up", "--config", str(bad), "--duration", "1"]) == 2
     assert "bad.toml is not valid TOML" in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_mcap_is_an_error_in_every_command(tmp_path, capsys):
+    from swarmlight.cli import main
+    empty, text, magic_only = tmp_path / "empty.mcap", tmp_path / "garbage.mcap", tmp_path / "short.mcap"
+    empty.write_bytes(b"")
+    text.write_bytes(b"time,robot,event\n0,1,sent\n")
+    magic_only.write_bytes(recording.MAGIC[:5])
+    good = tmp_path / "good.mcap"
+    _write(good, [("swarm/protocol/link", {"seq": i, "stamp_ns": i, "source": "t", "robot": 1, "event": "sent"})
+                  for i in range(5)])
+    why = {empty: "is empty (0 bytes)", text: "is not MCAP: it starts with b'time,rob'", magic_only: "ends within"}
+    for bad, what in why.items():
+        for argv in (["inspect", str(bad)], ["export", str(bad), "--foxglove", str(tmp_path / "out.mcap")],
+                     ["diff", str(bad), str(good)], ["diff", str(good), str(bad)], ["replay", str(bad), "--check"],
+                     ["replay", str(bad), "--max", "--no-multicast"]):
+            assert main(argv) == 2, argv
+            err = capsys.readouterr().err
+            assert f"recording {bad} {what}" in err, (argv, err)
+
+
+def test_a_truncated_file_is_read_and_said_so_by_every_command(tmp_path, capsys):
+    from swarmlight.cli import main
+    path = tmp_path / "t.mcap"
+    w = RecordingWriter(str(path), chunk_seconds=0.0)
+    for i in range(20):
+        w.write("swarm/protocol/link", messages.pack({"seq": i, "stamp_ns": i, "source": "t", "robot": 1,
+                                                      "event": "sent"}), i, i, i)
+    w.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    assert main(["inspect", str(cut)]) == 0
+    assert "truncated: read up to byte" in capsys.readouterr().out
+    assert main(["export", str(cut), "--foxglove", str(tmp_path / "out.mcap")]) == 0
+    assert f"recording {cut} is truncated: read " in capsys.readouterr().err
+    assert main(["diff", str(cut), str(path)]) == 1           # fewer messages: a count difference
+    out = capsys.readouterr()
+    assert "(count:" in out.out and f"recording {cut} is truncated" in out.err

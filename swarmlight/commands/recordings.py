@@ -17,7 +17,7 @@ NONDETERMINISTIC = ("swarm/telemetry/",)
 
 # ---------------------------------------------------------------------------------------------- inspect
 def inspect_recording(path: str) -> dict:
-    rec = recording.read(path)
+    rec = recording.read(path, warn=False)      # inspect says where a truncated file ends, on stdout
     topics: dict[str, dict] = {}
     for m in rec:
         t = topics.setdefault(m.topic, {"schema": m.schema, "count": 0, "first_stamp_ns": m.publish_time_ns,
