@@ -1,8 +1,21 @@
 """Configuration: one TOML file of defaults (config/swarmlight.toml), overridden by --config FILE and by
-`--set section.key=value` on the command line. The result is a plain dict, recorded as it is."""
+`--set section.key=value` on the command line. The result is a plain dict, recorded as it is.
+
+The defaults are the schema. Every section and key a --config file or a --set names must exist in
+config/swarmlight.toml (else a ConfigError names it and the closest known key), and its value must have the
+default's type: an integer where the default is an integer (a float where it is a float also takes an integer),
+a string, a boolean or an array likewise (an array's items are not checked here). The exceptions are the open
+tables (OPEN below), whose keys are names the user chooses and their consumer checks:
+  robot_types.NAME   any robot type; each takes robot_types.swarmbot's keys and types
+  roles              pi / pc service lists (checked by swarmlight/topology.py)
+  detect.aruco       any cv2.aruco.DetectorParameters field (checked by detect)
+  detect.tag_types   tag id -> robot type
+An open table may be given where the defaults have none; a table that is empty in the defaults is open too.
+"""
 from __future__ import annotations
 
 import copy
+import difflib
 import os
 import tomllib
 from pathlib import Path
@@ -26,6 +39,60 @@ def _read(path: Path) -> dict:
         raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
 
 
+OPEN = ("roles", "detect.aruco", "detect.tag_types")
+TEMPLATES = {"robot_types": "swarmbot"}     # open table -> the entry whose keys every new entry takes
+
+
+def _type_name(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _fits(default: Any, value: Any) -> bool:
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(default, bool) and isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    return isinstance(value, type(default))
+
+
+def _unknown(key: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(key, known, n=1, cutoff=0.0)
+    return f"unknown key {key}" + (f" (did you mean {close[0]}?)" if close else "")
+
+
+def check(over: dict, where: str, schema: dict | None = None, prefix: str = "") -> None:
+    """Raise ConfigError when OVER (a file's or a --set's tables) names a key the defaults do not have, or
+    gives a value of another type than the default's. WHERE says whose values these are."""
+    schema = _read(DEFAULT_FILE) if schema is None else schema
+    for k, v in over.items():
+        key = f"{prefix}{k}"
+        if key in OPEN and isinstance(v, dict):       # an open table, also where the defaults have none
+            continue
+        if k not in schema:
+            if not prefix:
+                close = difflib.get_close_matches(k, list(schema), n=1, cutoff=0.6)
+                raise ConfigError(f"{where}: unknown section {k}" + (f" (did you mean {close[0]}?)" if close else
+                                  f" (the sections are {', '.join(schema)})"))
+            raise ConfigError(f"{where}: {_unknown(key, [f'{prefix}{s}' for s in schema])}")
+        d = schema[k]
+        if isinstance(d, dict):
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}: {key} is a table (section), not {_type_name(v)} {v!r}")
+            if key in OPEN or not d:
+                continue
+            if key in TEMPLATES:
+                for name, entry in v.items():
+                    if not isinstance(entry, dict):
+                        raise ConfigError(f"{where}: {key}.{name} must be a table, not {_type_name(entry)}")
+                    check(entry, where, d[TEMPLATES[key]], f"{key}.{name}.")
+                continue
+            check(v, where, d, key + ".")
+        elif not _fits(d, v):
+            raise ConfigError(f"{where}: {key} must be {_type_name(d)} (like its default {d!r}), "
+                              f"not {_type_name(v)} {v!r}")
+
+
 def merge(base: dict, over: dict) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
@@ -40,11 +107,19 @@ def parse_value(text: str) -> Any:
         return text  # a bare word is a string
 
 
-def apply_set(cfg: dict, assignment: str) -> dict:
+def apply_set(cfg: dict, assignment: str, schema: dict | None = None) -> dict:
     if "=" not in assignment:
         raise ConfigError(f"--set {assignment!r}: expected section.key=value")
     key, _, value = assignment.partition("=")
     parts = key.strip().split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(f"--set {assignment}: expected section.key=value")
+    over: dict = {}
+    node = over
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = parse_value(value.strip())
+    check(over, f"--set {assignment}", schema)
     node = cfg
     for p in parts[:-1]:
         node = node.setdefault(p, {})
@@ -56,10 +131,13 @@ def apply_set(cfg: dict, assignment: str) -> dict:
 
 def load(path: str | None = None, sets: list[str] | None = None) -> dict:
     cfg = _read(DEFAULT_FILE)
+    schema = copy.deepcopy(cfg)
     if path:
-        cfg = merge(cfg, _read(Path(path)))
+        over = _read(Path(path))
+        check(over, f"config file {path}", schema)
+        cfg = merge(cfg, over)
     for s in sets or []:
-        apply_set(cfg, s)
+        apply_set(cfg, s, schema)
     return cfg
 
 
