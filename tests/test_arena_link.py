@@ -6,12 +6,9 @@ import math
 
 import pytest
 
-pytest.importorskip("services.arena.firmware")
-pytest.importorskip("swarmlight.colours")
-
-from services.arena.core import FRAME_TOPIC, TRUTH_TOPIC, ArenaCore  # noqa: E402
-from swarmlight import config as configmod  # noqa: E402
-from swarmlight import link  # noqa: E402
+from services.arena.core import FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
+from swarmlight import config as configmod
+from swarmlight import link
 
 
 def make(*sets: str) -> ArenaCore:

@@ -13,7 +13,9 @@ import pytest
 
 from swarmlight import calibration as cal
 
-DATA = Path("/work/shared/data/swarmbot-2017")
+from conftest import SHARED_DATA
+
+DATA = SHARED_DATA
 REPO = Path(__file__).resolve().parent.parent
 # the authors' homography (projector px -> camera px), from their repository
 H_AUTHORS = np.array([[0.350, -0.007, 157.8], [-0.019, 0.333, 68.7], [-5.7e-6, -7.6e-5, 1.0]])

@@ -11,9 +11,9 @@ from services.capture import sources
 from services.capture.core import FrameError, decode_frame, encode_frame
 from swarmlight import messages
 
-from conftest import write_mjpg
+from conftest import SHARED_DATA, write_mjpg
 
-SRC = Path("/work/shared/data/swarmbot-2017/srcImg.jpg")
+SRC = SHARED_DATA / "srcImg.jpg"
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,9 @@ from swarmlight import config as configmod
 from swarmlight import messages
 from swarmlight.calibration import embed_camera_calibration
 
-DATA = Path("/work/shared/data/swarmbot-2017")
+from conftest import SHARED_DATA
+
+DATA = SHARED_DATA
 SRC = DATA / "srcImg.jpg"
 REPO = Path(__file__).resolve().parent.parent
 PAPER_IDS = {1, 2, 4, 5, 6, 8, 9, 10}
@@ -152,7 +154,7 @@ def test_bad_config_is_named():
 
 
 def test_led_colour_names_once_colours_exist():
-    colours = pytest.importorskip("swarmlight.colours")
+    from swarmlight import colours
     cfg = configmod.load()
     robot = cfg["robot_types"]["swarmbot"]
     red = synth.SynthTag(1, (320.0, 240.0), 40.0, 0.0, (30, 30, 230))

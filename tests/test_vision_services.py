@@ -24,7 +24,6 @@ def _detections_from(procs, endpoint, hub, source_args):
     return got
 
 
-@pytest.mark.skipif(not SRC.exists(), reason="the authors' data is not beside the project")
 def test_images_folder_to_detections(procs, endpoint, hub, tmp_path):
     for i in range(3):
         shutil.copy(SRC, tmp_path / f"frame{i}.jpg")
@@ -34,7 +33,6 @@ def test_images_folder_to_detections(procs, endpoint, hub, tmp_path):
         assert m["width"] == 640 and m["height"] == 480
 
 
-@pytest.mark.skipif(not SRC.exists(), reason="the authors' data is not beside the project")
 def test_video_file_as_jpeg_to_detections(procs, endpoint, hub, tmp_path):
     img = cv2.imread(str(SRC))
     path = tmp_path / "arena.avi"
