@@ -248,32 +248,60 @@ class Bus:
         key = f"{ALIVE_PREFIX}/{service}/{socket.gethostname()}/{os.getpid()}/{self.started_ns}"
         self._token = self.session.liveliness().declare_token(key)
 
-    def alive(self, timeout_s: float = 1.0) -> list[dict]:
-        """Every live service: [{service, host, pid, started_ns, uptime_s}]."""
+    def alive(self, timeout_s: float = 1.0, want: list[str] | None = None) -> list[dict]:
+        """Every live service: [{service, host, pid, started_ns, uptime_s}], gathered for timeout_s (or until
+        every service in WANT is seen).
+
+        A liveliness subscriber with history (the tokens that exist, then their changes) beside a liveliness
+        query: a peer's query sent right after zenoh.open is answered from the token declarations the peer
+        has received so far, and those arrive after open returns (measured against `up`: 0 to 6 of 6 tokens
+        right after open, 6 of 6 once the subscriber has run). The subscriber's history is complete a moment
+        later; the query is what a client (whose router answers it at once) relies on."""
+        keys: set[str] = set()
+        lock = threading.Lock()
+
+        def on_token(sample: "zenoh.Sample") -> None:
+            with lock:
+                (keys.add if sample.kind == zenoh.SampleKind.PUT else keys.discard)(str(sample.key_expr))
+        sub = self.session.liveliness().declare_subscriber(f"{ALIVE_PREFIX}/**", on_token, history=True)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                with lock:
+                    have = {k.split("/")[2] for k in keys if k.count("/") == 5}
+                if want and set(want) <= have:
+                    break
+                time.sleep(0.02)
+            for reply in self.session.liveliness().get(f"{ALIVE_PREFIX}/**", timeout=min(timeout_s, 1.0)):
+                try:
+                    with lock:
+                        keys.add(str(reply.ok.key_expr))
+                except Exception:
+                    continue
+        finally:
+            sub.undeclare()
         out = []
-        for reply in self.session.liveliness().get(f"{ALIVE_PREFIX}/**", timeout=timeout_s):
-            try:
-                key = str(reply.ok.key_expr)
-            except Exception:
-                continue
+        for key in keys:
             parts = key.split("/")
             if len(parts) != 6:
                 continue
             _, _, service, host, pid, started = parts
-            out.append({"service": service, "host": host, "pid": int(pid), "started_ns": int(started),
-                        "uptime_s": max(0.0, (time.time_ns() - int(started)) / 1e9)})
+            try:
+                out.append({"service": service, "host": host, "pid": int(pid), "started_ns": int(started),
+                            "uptime_s": max(0.0, (time.time_ns() - int(started)) / 1e9)})
+            except ValueError:      # a token that is not ours (pid or stamp not a number)
+                continue
         return sorted(out, key=lambda r: (r["service"], r["host"], r["pid"]))
 
     def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
         """Wait until every named service is alive; return the ones still missing at the timeout."""
         deadline = time.monotonic() + timeout_s
-        missing = list(services)
         while True:
-            live = {r["service"] for r in self.alive(0.5)}
+            live = {r["service"] for r in self.alive(min(1.0, max(0.1, deadline - time.monotonic())), services)}
             missing = [s for s in services if s not in live]
             if not missing or time.monotonic() > deadline:
                 return missing
-            time.sleep(0.1)
+            time.sleep(0.05)
 
     def close(self) -> None:
         for s in self._subs:

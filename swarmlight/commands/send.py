@@ -10,16 +10,32 @@ import time
 from ..bus import Bus, add_bus_args, bus_config_from_args
 
 
+def robots_seen(status: dict) -> list[int]:
+    """The robots a swarm/protocol/status message counts as seen (not stale)."""
+    return sorted(r["robot"] for r in status.get("robots", []) if not r.get("stale"))
+
+
 def cmd_send(a) -> int:
     rid = f"send-{os.getpid()}-{time.time_ns()}"
     events: "queue.Queue[dict]" = queue.Queue()
+    status: "queue.Queue[dict]" = queue.Queue()
     with Bus(bus_config_from_args(a), "send") as bus:
         bus.subscribe("swarm/protocol/link", lambda t, m: events.put(m) if m.get("command_id") == rid else None)
+        bus.subscribe("swarm/protocol/status", lambda t, m: status.put(m))
         missing = bus.wait_for(["protocol"], a.wait)
         if missing:
             print("send: no protocol service is running on this bus", file=sys.stderr)
             return 2
-        time.sleep(0.2)
+        try:
+            seen = robots_seen(status.get(timeout=a.wait))
+        except queue.Empty:
+            print(f"send: no robot status from protocol within {a.wait}s (swarm/protocol/status)", file=sys.stderr)
+            return 2
+        if a.robot not in seen:
+            print(f"send: robot {a.robot} is not seen; the robots seen are "
+                  f"{', '.join(map(str, seen)) if seen else 'none'}", file=sys.stderr)
+            return 2
+        bus.publisher("swarm/app/command").wait_matched(a.wait)   # protocol's subscription has reached us
         bus.put("swarm/app/command", {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [
             {"robot": a.robot, "left": a.left, "right": a.right, "duration_ms": a.ms, "layout": a.layout,
              "request_id": rid}]})
