@@ -155,3 +155,37 @@ def test_closed_loop_survives_a_link_cut(tmp_path):
     log = (tmp_path / "pc" / "record.log").read_text()
     assert "; 0 missing by seq" in log, log          # the recorder lost nothing across the cut
     assert recorded(rec)["swarm/arena/truth"] >= 8 * 30  # every camera interval of the run
+
+
+STATUS_20 = """
+import json, sys
+from contextlib import redirect_stdout
+from io import StringIO
+from swarmlight.cli import main
+for _ in range(20):
+    out = StringIO()
+    with redirect_stdout(out):
+        main(["status", "--connect", sys.argv[1], "--no-multicast", "--json", "--timeout", "0.5"])
+    print(json.dumps(sorted({r["service"] for r in json.loads(out.getvalue())})), flush=True)
+"""
+
+
+def test_status_lists_every_service_from_either_side(tmp_path):
+    """`up --role pi` in one namespace, `up --role pc` in the other: status from each side, 20 calls, lists
+    all seven services (the recorder too) every time."""
+    import json
+    every = sorted(topology.services("pi") + topology.services("pc"))
+    with TwoHosts(tmp_path) as net:
+        ep = f"tcp/{net.ip['pi']}:{topology.ROUTER_PORT}"
+        pc_ep = f"tcp/127.0.0.1:{topology.ROUTER_PORT + 1}"
+        _up(net, "pi", "pi", ["--listen", ep], tmp_path, "pi", 0, "--no-record")
+        pc = _up(net, "pc", "pc", ["--connect", ep, "--listen", pc_ep], tmp_path, "pc", 0,
+                 "--record", str(tmp_path / "pc.mcap"))
+        wait_until(lambda: "services live" in net.output(pc) or pc.poll() is not None, 180, 0.5, what="the PC side")
+        assert pc.poll() is None, net.output(pc)
+        probes = {"pi": net.start("pi", "-c", STATUS_20, ep, name="status"),
+                  "pc": net.start("pc", "-c", STATUS_20, pc_ep, name="status")}
+        for side, p in probes.items():
+            assert p.wait(120) == 0, net.output(p)
+            answers = [json.loads(line) for line in net.output(p).splitlines() if line.startswith("[")]
+            assert answers == [every] * 20, (side, answers)
