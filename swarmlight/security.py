@@ -269,3 +269,31 @@ def make_keys(keys: str | Path, hosts: list[str] | None = None, apps: list[str] 
                                                                                  else DEFAULT_APPS)
     made = [add_identity(d, n, days) for n in dict.fromkeys(names)]
     return [write_zenoh_config(d, ROUTER), *made]
+
+
+# ---------------------------------------------------------------------------------------------- checks
+def router_names(keys: str | Path) -> list[str]:
+    """The names and addresses router.pem is valid for (its subject alternative names)."""
+    from cryptography import x509
+    cert = x509.load_pem_x509_certificate(Path(_need(Path(keys) / "router.pem")).read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    return [str(n.value) for n in san]
+
+
+def check_keys(keys: str | Path, identities: list[str], router: bool) -> None:
+    """Raise KeysError naming what KEYS lacks for a router (if ROUTER) and the client IDENTITIES."""
+    d = Path(keys)
+    if not d.is_dir():
+        raise KeysError(f"--secure {keys}: no such keys folder (make one with `swarmlight keys make {keys}`)")
+    need = ["ca.pem", *(["router.pem", "router-key.pem", "users.txt"] if router else [])]
+    for i in identities:
+        need += [f"{i}.pem", f"{i}-key.pem", f"{i}.secret"]
+    missing = [n for n in need if not (d / n).is_file()]
+    if missing:
+        raise KeysError(f"--secure {keys}: missing {', '.join(missing)} (make the keys with `swarmlight keys make "
+                        f"DIR`, one more identity with `swarmlight keys add {keys} NAME`)")
+    if router:
+        unknown = [i for i in identities if i not in read_users(d)]
+        if unknown:
+            raise KeysError(f"--secure {keys}: {', '.join(unknown)} not in users.txt: the router would refuse "
+                            f"{'them' if len(unknown) > 1 else 'it'} (`swarmlight keys add {keys} NAME`)")

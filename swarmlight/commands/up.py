@@ -160,6 +160,8 @@ def run_up(a) -> int:
     lockstep = not a.realtime
     stamp = time.strftime("%Y%m%d-%H%M%S")
     record = None if a.no_record else (a.record or str(ROOT / "recordings" / f"session-{stamp}.mcap"))
+    secure = a.secure and secure_bus(a, [n for n in topology.services(a.role, a.sim, topology.roles_from_config(cfg))
+                                         if record or n != "record"], lockstep)   # refused at once, before starting
     logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
     logdir.mkdir(parents=True, exist_ok=True)
     stop = Stop().install()
@@ -187,6 +189,8 @@ def run_up(a) -> int:
     if not listen:
         hub_cfg.listen = local
     child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in local), [])]
+    if secure:          # TLS only; every service a client with its own identity (secure_bus)
+        hub_cfg, child_bus = secure
     common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
     children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
                                                   display=a.display, jpeg=a.jpeg, record_path=record,
@@ -266,6 +270,44 @@ def run_up(a) -> int:
               f"{t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s, "
               f"{t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
     return 0
+
+
+def secure_bus(a, names: list[str], lossless: bool) -> tuple[BusConfig, list[str]]:
+    """--secure KEYS: the hub listens on TLS only, with the router's keys and access control (or, given only
+    --connect, joins that router as the client `up`), and every service, the recorder too, joins as a zenoh
+    client with its own identity. Returns the hub's config and the services' bus options."""
+    from .. import security
+    keys = str(Path(a.secure).resolve())
+    plain = [e for e in [*a.listen, *a.connect] if not e.startswith("tls/")]
+    if plain:
+        raise security.KeysError(f"--secure: {plain[0]} is not a tls/ endpoint; a secured bus has no plain path "
+                                 f"(give tls/HOST:PORT)")
+    if a.listen and a.connect:
+        raise security.KeysError("--secure: give --listen (this side hosts the router) or --connect (join the "
+                                 "other side's router), not both: a secured bus has one router, which enforces "
+                                 "its access control")
+    if a.connect:
+        security.check_keys(keys, [*names, "up"], router=False)
+        hub = BusConfig(mode="client", connect=list(a.connect), multicast=False, config_file=a.zenoh_config,
+                        lossless=lossless, secure=keys, identity="up")
+        targets = list(a.connect)
+    else:
+        security.check_keys(keys, names, router=True)
+        listen = list(a.listen) or [f"tls/127.0.0.1:{free_port()}"]
+        valid, targets = security.router_names(keys), []
+        for e in listen:
+            host, _, port = e[len("tls/"):].rpartition(":")
+            if host in ("0.0.0.0", "[::]"):
+                host = next((h for h in ("127.0.0.1", "localhost") if h in valid), "127.0.0.1")
+            if host.strip("[]") not in valid:
+                raise security.KeysError(f"--secure: {keys}/router.pem is not valid for {host} (only for "
+                                         f"{', '.join(valid)}), which the services connect to: make the keys "
+                                         f"with --host {host.strip('[]')}")
+            targets.append(f"tls/{host}:{port}")
+        hub = BusConfig(mode="router", listen=listen, multicast=False, config_file=a.zenoh_config,
+                        lossless=lossless, secure=keys)
+    return hub, ["--mode", "client", "--no-multicast", *sum((["--connect", e] for e in targets), []),
+                 "--secure", keys]
 
 
 def _stop_all(children: dict[str, Child]) -> None:
