@@ -4,7 +4,7 @@
 #
 # The services and their commands are the ones `swarmlight up --role pi` and `--role pc` run
 # (swarmlight/topology.py; tests/test_compose.py checks that the two agree). The label swarmlight.role says which
-# side of a two-machine site each service belongs to. For a secured bus see docs/security.md.
+# side of a two-machine site each service belongs to. The secured variant: compose.secure.yaml (docs/security.md).
 name: swarmlight
 
 x-service: &service

@@ -79,10 +79,13 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
     return ["service", name, *bus, *lossless, *common, *specs[name]]
 
 
-def bus_env(connect: list[str], mode: str = "peer", secure_config: str | None = None) -> dict[str, str]:
+def bus_env(connect: list[str], mode: str = "peer", secure_config: str | None = None,
+            secure_keys: str | None = None) -> dict[str, str]:
     """The SWARM_* variables (read by swarmlight.bus.add_bus_args) that join a service to the bus: what
-    compose.yaml sets on each container."""
+    compose.yaml sets on each container (compose.secure.yaml: a client of the TLS router, keys in a folder)."""
     env = {"SWARM_MODE": mode, "SWARM_CONNECT": ",".join(connect), "SWARM_MULTICAST": "0"}
     if secure_config:
         env["SWARM_ZENOH_CONFIG"] = secure_config
+    if secure_keys:
+        env["SWARM_SECURE"] = secure_keys
     return env

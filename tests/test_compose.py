@@ -118,3 +118,90 @@ def test_roles_split_every_service_once_and_a_config_moves_one():
         topology.services("laptop")
     with pytest.raises(ValueError, match="recording path"):
         topology.service_argv("record")
+
+
+# ---------------------------------------------------------------------------------------------- secured variant
+def compose_merge(base, over):
+    """compose's merge of an override file, for what these files use (compose-spec merge rules): mappings
+    merge key by key, command replaces, volumes and ports are unions (a volume by its target)."""
+    if not (isinstance(base, dict) and isinstance(over, dict)):
+        return over
+    out = dict(base)
+    for k, v in over.items():
+        if k not in base:
+            out[k] = v
+        elif k == "command":
+            out[k] = v
+        elif k == "volumes" and isinstance(v, list):
+            by_target = {x.split(":")[1]: x for x in base[k]}
+            by_target.update({x.split(":")[1]: x for x in v})
+            out[k] = list(by_target.values())
+        elif k == "ports":
+            out[k] = list(dict.fromkeys([*base[k], *v]))
+        else:
+            out[k] = compose_merge(base[k], v)
+    return out
+
+
+@pytest.fixture(scope="module")
+def secure_compose(compose) -> tuple[dict, dict]:
+    over = yaml.safe_load((ROOT / "compose.secure.yaml").read_text())
+    return over, compose_merge(compose, over)
+
+
+def test_secure_variant_validates_and_puts_every_service_behind_the_tls_router(secure_compose):
+    over, merged = secure_compose
+    schema = json.loads(SCHEMA.read_text())
+    cls = jsonschema.validators.validator_for(schema)
+    for doc in (over, merged):
+        errors = list(cls(schema).iter_errors(doc))
+        assert not errors, "\n".join(f"{'/'.join(map(str, e.path))}: {e.message}" for e in errors)
+    svcs = merged["services"]
+    cmd = svcs["router"]["command"]
+    listens = [cmd[i + 1] for i, x in enumerate(cmd) if x == "--listen"]
+    assert listens == [f"tls/0.0.0.0:{topology.ROUTER_PORT}"]          # TLS only: no plain listener
+    assert svcs["router"]["environment"] == {"SWARM_SECURE": "/keys"}
+    env = topology.bus_env([f"tls/router:{topology.ROUTER_PORT}"], mode="client", secure_keys="/keys")
+    pi, pc = topology.services("pi", sim=True), topology.services("pc", sim=True)
+    assert set(svcs) == {"router", "calibrate", *pi, *pc}
+    for name in pi + pc:
+        s = svcs[name]
+        assert s["environment"] == env, name
+        assert "./keys:/keys:ro" in s["volumes"], name
+        want = topology.service_argv(name, common=[] if name == "record" else CALIB, record_path=RECORDING)
+        assert s["command"] == ["swarmlight", *want], name                # the same commands as compose.yaml
+    assert "./recordings:/recordings" in svcs["record"]["volumes"]
+
+
+def test_secure_variant_commands_open_their_own_identity_from_the_keys(secure_compose, monkeypatch, tmp_path):
+    """Every container's command with its environment, the keys folder made as docs/security.md says: the bus
+    it opens is a TLS client with the service's own certificate and password (the router: the router's)."""
+    from swarmlight import security
+    _, merged = secure_compose
+    keys = tmp_path / "keys"
+    security.make_keys(keys)
+    assert "router" in security.router_names(keys)
+    for name, s in merged["services"].items():
+        if name == "calibrate":
+            continue
+        for k, v in s["environment"].items():
+            monkeypatch.setenv(k, str(keys) if k == "SWARM_SECURE" else v)
+        argv = s["command"][1:]
+        top = build_parser().parse_args(argv)
+        if argv[0] == "service":
+            p = service_parser(top.name)
+            shell_module(top.name).add_args(p)
+            args = p.parse_args(top.rest)
+        else:
+            args = top
+        bus = bus_config_from_args(args)
+        if name == "router":
+            assert (bus.mode, bus.listen, bus.secure) == ("router", ["tls/0.0.0.0:7447"], str(keys))
+            continue
+        assert (bus.mode, bus.connect, bus.secure, bus.lossless) == ("client", ["tls/router:7447"], str(keys), True)
+        inserts = security.secure_zenoh_config(keys, name)
+        assert json.loads(inserts["transport/auth/usrpwd/user"]) == name
+        assert json.loads(inserts["transport/link/protocols"]) == ["tls"]
+        bus.zenoh_config(name)                   # zenoh takes it
+        for k in ("SWARM_MODE", "SWARM_CONNECT", "SWARM_SECURE"):
+            monkeypatch.delenv(k, raising=False)
