@@ -30,6 +30,11 @@ TOPICS: dict[str, str] = {
     "swarm/arena/truth": "arena_truth",
 }
 SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")
+# The largest payload a topic takes, checked before it is unpacked: a camera frame (2560x1440 bgr8 is 11 MB),
+# anything else is small (a 256-robot detections message is tens of kB). What is over is rejected unread.
+MAX_FRAME_BYTES = 64 << 20
+MAX_PAYLOAD_BYTES = 4 << 20
+FRAME_TYPES = ("camera_frame",)
 
 
 class MessageError(ValueError):
@@ -107,9 +112,47 @@ def unpack(payload: bytes) -> Any:
         raise MessageError(f"not msgpack: {type(e).__name__}: {e}") from None
 
 
+# A msgpack float64 (0xcb) or float32 (0xca) whose exponent starts with all ones, as NaN and infinity do: a
+# scan of the payload at memchr speed; only where one is found (a real one, or those bytes inside a binary
+# field or another number) is the message walked.
+NON_FINITE_PREFIXES = (b"\xcb\x7f", b"\xcb\xff", b"\xca\x7f", b"\xca\xff")
+
+
+def max_payload(topic: str) -> int:
+    return MAX_FRAME_BYTES if TOPICS.get(topic) in FRAME_TYPES else MAX_PAYLOAD_BYTES
+
+
+def non_finite(x: Any, path: str = "") -> str | None:
+    """The path of the first NaN or infinity in a message, or None. JSON Schema's "number" takes them, and no
+    message of ours carries one (detect and the arena say None where a value is not known)."""
+    if isinstance(x, float):
+        return None if x - x == 0.0 else (path or "(value)")
+    if isinstance(x, dict):
+        for k, v in x.items():
+            if isinstance(v, (float, dict, list)) and (p := non_finite(v, f"{path}/{k}" if path else str(k))):
+                return p
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            if isinstance(v, (float, dict, list)) and (p := non_finite(v, f"{path}/{i}")):
+                return p
+    return None
+
+
 def decode(topic: str, payload: bytes) -> dict:
-    """Bytes from the bus -> a validated message (raises MessageError)."""
-    return validate(topic, unpack(payload))
+    """Bytes from the bus -> a validated message (raises MessageError): not over the topic's size, msgpack, its
+    schema, no NaN or infinity."""
+    if len(payload) > (limit := max_payload(topic)):
+        raise MessageError(f"{topic}: payload of {len(payload)} bytes is over the topic's limit of {limit}")
+    msg = validate(topic, unpack(payload))
+    if any(p in payload for p in NON_FINITE_PREFIXES) and (where := non_finite(msg)) is not None:
+        raise MessageError(f"{topic}: {where}: {msg_value(msg, where)} is not a finite number")
+    return msg
+
+
+def msg_value(msg: Any, path: str) -> Any:
+    for part in path.split("/"):
+        msg = msg[int(part)] if isinstance(msg, list) else msg[part]
+    return msg
 
 
 def strip_envelope(msg: dict) -> dict:

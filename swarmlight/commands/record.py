@@ -39,19 +39,17 @@ class Recorder:
             except queue.Empty:
                 self.writer.tick(time.time_ns())
                 continue
-            stamp, seq = recv_ns, 0
-            try:
-                m = messages.unpack(payload)
-                if isinstance(m, dict):
-                    stamp = int(m.get("stamp_ns", recv_ns))
-                    seq = int(m.get("seq", 0))
-                    key = (topic, str(m.get("source")))
-                    last = self._last_seq.get(key)
-                    if last is not None and seq > last + 1:
-                        self.gaps[topic] += seq - last - 1
-                    self._last_seq[key] = seq
-            except (messages.MessageError, TypeError, ValueError):
-                pass  # recorded as it came: inspect and diff will show it
+            try:    # what is not a valid message is counted and dropped, as every service does
+                m = messages.decode(topic, payload)
+            except messages.MessageError as e:
+                self.bus._reject(topic, str(e))
+                continue
+            stamp, seq = int(m["stamp_ns"]), int(m["seq"])
+            key = (topic, str(m.get("source")))
+            last = self._last_seq.get(key)
+            if last is not None and seq > last + 1:
+                self.gaps[topic] += seq - last - 1
+            self._last_seq[key] = seq
             self.writer.write(topic, payload, recv_ns, stamp, seq)
 
     def start(self) -> "Recorder":
@@ -72,12 +70,17 @@ def run(args) -> int:
         print(f"recording {', '.join(args.topics or ['swarm/**'])} into {args.path}", file=sys.stderr, flush=True)
         t_end = time.monotonic() + args.duration if args.duration else None
         while not stop and (t_end is None or time.monotonic() < t_end):
-            stop.wait(0.2)
+            if not stop.wait(1.0):
+                bus.put("swarm/telemetry/record", {"stamp_ns": time.time_ns(), "times_ms": {}, "ref_stamp_ns": None,
+                                                   "counters": {"received": rec.received, "written": rec.writer.written,
+                                                                **{f"rejected:{k}": n for k, n in bus.rejected.items()}}})
         rec.stop()
     lost = sum(rec.gaps.values())
     print(f"record: received {rec.received}, written {rec.writer.written} messages "
           f"({rec.writer.bytes / 1e6:.1f} MB); {lost} missing by seq"
-          + (f" ({dict(rec.gaps)})" if lost else ""), file=sys.stderr, flush=True)
+          + (f" ({dict(rec.gaps)})" if lost else "")
+          + (f"; {sum(bus.rejected.values())} malformed, dropped ({dict(bus.rejected)})" if bus.rejected else ""),
+          file=sys.stderr, flush=True)
     return 0
 
 

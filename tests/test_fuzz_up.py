@@ -1,0 +1,77 @@
+"""The bus boundary under fuzz: a running `up` (4 robots, lockstep) gets N malformed or schema-violating payloads
+on every topic (tests/fuzz.py: random bytes, truncated msgpack, wrong types, NaN, huge arrays, deep nesting,
+over the size limit): no service dies or restarts, every service counts in its telemetry exactly the bad
+payloads sent on each of its inputs, and the loop's figures hold: no packet failed, no wrong command, and
+`replay --check` finds every core's outputs again from the valid inputs recorded (the recorder drops the bad
+ones too), so the garbage changed nothing."""
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+from services.arena.core import ArenaCore
+from services.capture.core import CaptureCore
+from services.detect.core import DetectCore
+from services.mission.core import MissionCore
+from services.project.core import ProjectCore
+from services.protocol.core import ProtocolCore
+from swarmlight import messages
+from swarmlight.bus import Bus, BusConfig
+from swarmlight.commands.replay import check_recording
+
+from conftest import ROOT, free_port, wait_until
+
+N = 100          # bad payloads a topic (the measured run: 10,000; see the report)
+SECONDS = 4      # simulated: the run ends by itself, so the loop drains and every output is recorded
+INPUTS = {c.name: c.inputs for c in (ArenaCore, CaptureCore, DetectCore, MissionCore, ProjectCore, ProtocolCore)}
+INPUTS["record"] = tuple(messages.TOPICS)
+
+
+def test_fuzz_every_topic_of_a_running_up(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec, summ = tmp_path / "fuzz.mcap", tmp_path / "fuzz.json"
+    log = open(tmp_path / "up.log", "wb")
+    up = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--listen", ep,
+                           "--duration", str(SECONDS), "--record", str(rec), "--summary", str(summ), "--logs", str(tmp_path / "logs")],
+                          cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    text = lambda: (tmp_path / "up.log").read_text(errors="replace")   # noqa: E731
+    counters: dict[str, dict] = {}
+    lock = threading.Lock()
+
+    def on_telemetry(topic: str, msg: dict) -> None:
+        if msg["ref_stamp_ns"] is None:
+            with lock:
+                counters[topic.rsplit("/", 1)[1]] = msg["counters"]
+
+    def all_counted() -> bool:
+        with lock:
+            return all(counters.get(s, {}).get(f"rejected:{t}") == N for s, ins in INPUTS.items() for t in ins)
+    try:
+        wait_until(lambda: up.poll() is not None or "services live" in text(), 180, 0.5, what="up")
+        assert up.poll() is None, text()
+        with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
+            bus.subscribe("swarm/telemetry/*", on_telemetry)
+            fuzz = subprocess.run([sys.executable, "tests/fuzz.py", ep, str(N)], cwd=ROOT, capture_output=True,
+                                  text=True, timeout=300)
+            assert fuzz.returncode == 0, fuzz.stderr
+            report = json.loads(fuzz.stdout.splitlines()[-1])
+            assert report["sent"] == {t: N for t in messages.TOPICS}
+            wait_until(all_counted, 60, 0.5, what="every bad payload counted in telemetry")
+            with lock:
+                got = {s: {t: counters[s].get(f"rejected:{t}") for t in ins} for s, ins in INPUTS.items()}
+        assert up.wait(300) == 0, text()                      # the run ends by itself, after the fuzz
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGTERM)
+            up.wait(120)
+    print(json.dumps(report), json.dumps(got))
+    assert got == {s: {t: N for t in ins} for s, ins in INPUTS.items()}   # every one counted, by every service
+    assert "died" not in text(), text()
+    s = json.loads(summ.read_text())["total"]
+    assert s["restarts"] == 0 and s["packets_failed"] == 0 and s["commands_wrong"] == 0 and s["packets_acked"] > 0, s
+    check = check_recording(str(rec))
+    assert check["ok"] and set(check["cores"]) >= {"arena", "detect", "protocol", "project", "mission"}, check
