@@ -62,6 +62,17 @@ def test_services_are_the_roles_with_their_commands_and_endpoints(compose):
     assert "./recordings:/recordings" in svcs["record"]["volumes"]
 
 
+def container_bus(s: dict):
+    """The bus config a container's command opens, through the real parsers (its environment already set)."""
+    argv = s["command"][1:]
+    top = build_parser().parse_args(argv)
+    if argv[0] == "service":
+        p = service_parser(top.name)
+        shell_module(top.name).add_args(p)
+        return bus_config_from_args(p.parse_args(top.rest))
+    return bus_config_from_args(top)
+
+
 def test_commands_parse_and_join_the_router_from_the_environment(compose, monkeypatch):
     """Each container's command through the real parsers, with its environment: the bus it would open."""
     for name, s in compose["services"].items():
@@ -69,15 +80,7 @@ def test_commands_parse_and_join_the_router_from_the_environment(compose, monkey
             continue
         for k, v in s["environment"].items():
             monkeypatch.setenv(k, v)
-        argv = s["command"][1:]
-        top = build_parser().parse_args(argv)
-        if argv[0] == "service":
-            p = service_parser(top.name)
-            shell_module(top.name).add_args(p)
-            args = p.parse_args(top.rest)
-        else:
-            args = top
-        bus = bus_config_from_args(args)
+        bus = container_bus(s)
         assert (bus.mode, bus.connect, bus.multicast, bus.lossless) == ("peer", ["tcp/router:7447"], False, True), name
 
 
@@ -186,15 +189,7 @@ def test_secure_variant_commands_open_their_own_identity_from_the_keys(secure_co
             continue
         for k, v in s["environment"].items():
             monkeypatch.setenv(k, str(keys) if k == "SWARM_SECURE" else v)
-        argv = s["command"][1:]
-        top = build_parser().parse_args(argv)
-        if argv[0] == "service":
-            p = service_parser(top.name)
-            shell_module(top.name).add_args(p)
-            args = p.parse_args(top.rest)
-        else:
-            args = top
-        bus = bus_config_from_args(args)
+        bus = container_bus(s)
         if name == "router":
             assert (bus.mode, bus.listen, bus.secure) == ("router", ["tls/0.0.0.0:7447"], str(keys))
             continue

@@ -12,6 +12,8 @@ from ..bus import Bus, add_bus_args, bus_config_from_args
 from ..recording import RecordingWriter
 from ..service import Stop
 
+OWN_TELEMETRY = "swarm/telemetry/record"
+
 
 class Recorder:
     """Subscribes (raw) and hands every sample to one writer thread; counts what it received, wrote, and the
@@ -29,6 +31,8 @@ class Recorder:
             bus.subscribe(k, self._on_sample, raw=True)
 
     def _on_sample(self, topic: str, payload: bytes, sample) -> None:
+        if topic == OWN_TELEMETRY:      # the recorder's own counters: on the bus for others, not in its file
+            return
         self.received += 1
         self.q.put((topic, payload, time.time_ns()))
 
@@ -71,7 +75,7 @@ def run(args) -> int:
         t_end = time.monotonic() + args.duration if args.duration else None
         while not stop and (t_end is None or time.monotonic() < t_end):
             if not stop.wait(1.0):
-                bus.put("swarm/telemetry/record", {"stamp_ns": time.time_ns(), "times_ms": {}, "ref_stamp_ns": None,
+                bus.put(OWN_TELEMETRY, {"stamp_ns": time.time_ns(), "times_ms": {}, "ref_stamp_ns": None,
                                                    "counters": {"received": rec.received, "written": rec.writer.written,
                                                                 **{f"rejected:{k}": n for k, n in bus.rejected.items()}}})
         rec.stop()
