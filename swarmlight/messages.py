@@ -35,6 +35,11 @@ SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "rec
 MAX_FRAME_BYTES = 64 << 20
 MAX_PAYLOAD_BYTES = 4 << 20
 FRAME_TYPES = ("camera_frame",)
+# msgpack's own limits, checked as each header is read, before anything is allocated: a 4 MiB payload of one-byte
+# integers would otherwise unpack to a list of 4 million (and a frame topic's 64 MiB to 64 million). The largest
+# array of ours is a 1024-tag detections message's markers; a map's keys are a config section's.
+MAX_ARRAY = 16384
+MAX_MAP = 4096
 
 
 class MessageError(ValueError):
@@ -107,7 +112,8 @@ def pack(msg: dict) -> bytes:
 
 def unpack(payload: bytes) -> Any:
     try:
-        return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        return msgpack.unpackb(payload, raw=False, strict_map_key=False, max_array_len=MAX_ARRAY,
+                               max_map_len=MAX_MAP, max_str_len=len(payload), max_bin_len=len(payload))
     except Exception as e:  # msgpack raises several unrelated types on garbage
         raise MessageError(f"not msgpack: {type(e).__name__}: {e}") from None
 

@@ -113,3 +113,21 @@ def test_inbox_keeps_only_the_newest_frame_and_counts_the_skipped():
     assert box.get(0) == ("swarm/protocol/link", {"seq": 1})
     assert box.get(0) is None
     assert box.skipped["swarm/capture/frame"] == 4
+
+
+def test_the_boundary_rejects_nan_huge_and_deep_payloads_cheaply_and_says_what():
+    link = dict(GOOD["swarm/protocol/link"], attempt=1)
+    for v, shown in ((float("nan"), "nan"), (float("inf"), "inf"), (float("-inf"), "-inf")):
+        with pytest.raises(messages.MessageError, match=rf"swarm/protocol/link: extra/1/x: {shown} is not a finite"):
+            messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=[1.0, {"x": v}])))
+        with pytest.raises(messages.MessageError, match="is not a finite"):     # float32 too
+            messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=v), use_single_float=True))
+    assert messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=[1.5, -0.0, 1e308])))
+    with pytest.raises(messages.MessageError, match="over the topic's limit of 4194304"):
+        messages.decode("swarm/protocol/link", b"\x00" * (messages.MAX_PAYLOAD_BYTES + 1))
+    t0 = time.perf_counter()
+    with pytest.raises(messages.MessageError, match="exceeds max_array_len"):
+        messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=[0] * 1_000_000)))
+    assert time.perf_counter() - t0 < 5      # rejected at the header, not after a million integers
+    with pytest.raises(messages.MessageError, match="not msgpack"):
+        messages.decode("swarm/protocol/link", b"\x81\xa1x" + b"\x91" * 100_000 + b"\xc0")
