@@ -77,6 +77,7 @@ class BusConfig:
     validate_out: bool = True                # validate what we publish, too (cheap; catches our own bugs)
     secure: str | None = None                # a keys folder (`swarmlight keys make`): TLS, mTLS, user/password
     identity: str | None = None              # whose keys (default: the service's name; the router's for a router)
+    connect_timeout_s: float | None = None   # a client: wait this long for its router (zenoh's default: not at all)
 
     def zenoh_config(self, name: str | None = None) -> "zenoh.Config":
         cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
@@ -89,6 +90,8 @@ class BusConfig:
             cfg.insert_json5("listen/endpoints", json.dumps(self.listen))
         if not self.multicast:
             cfg.insert_json5("scouting/multicast/enabled", "false")
+        if self.connect_timeout_s is not None:
+            cfg.insert_json5("connect/timeout_ms", json.dumps(int(self.connect_timeout_s * 1000)))
         if self.secure:
             from .security import secure_zenoh_config
             who = "router" if self.mode == "router" else (self.identity or name)

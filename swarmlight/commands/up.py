@@ -289,7 +289,7 @@ def secure_bus(a, names: list[str], lossless: bool) -> tuple[BusConfig, list[str
     if a.connect:
         security.check_keys(keys, [*names, "up"], router=False)
         hub = BusConfig(mode="client", connect=list(a.connect), multicast=False, config_file=a.zenoh_config,
-                        lossless=lossless, secure=keys, identity="up")
+                        lossless=lossless, secure=keys, identity="up", connect_timeout_s=120)   # the other side
         targets = list(a.connect)
     else:
         security.check_keys(keys, names, router=True)
