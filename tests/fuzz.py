@@ -110,8 +110,9 @@ def main() -> None:
     frames_over = len(sys.argv) > 5 and sys.argv[5] == "frames"
     kinds: Counter = Counter()
     sent: Counter = Counter()
+    with Bus(BusConfig(connect=[endpoint], multicast=False), "fuzz-listen") as listen:   # closed: not our own
+        tpls = templates(listen, 10.0)
     with Bus(BusConfig(connect=[endpoint], multicast=False, lossless=True), "fuzz") as bus:
-        tpls = templates(bus, 10.0)
         pubs = {t: bus.publisher(t) for t in messages.TOPICS}
         time.sleep(0.5)
         t0 = time.monotonic()
