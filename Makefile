@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup system-deps run test clean
+.PHONY: setup system-deps node-deps run test clean
 
 setup: $(STAMP)
 
@@ -25,7 +25,14 @@ run: setup
 system-deps:
 	bash tools/system-deps.sh
 
-test: setup system-deps
+# the Foxglove client the view's test connects with (@foxglove/ws-protocol), from the npm registry when missing
+FOX_CLIENT := tools/foxglove-client
+node-deps: $(FOX_CLIENT)/node_modules/.package-lock.json
+
+$(FOX_CLIENT)/node_modules/.package-lock.json: $(FOX_CLIENT)/package-lock.json
+	npm ci --prefix $(FOX_CLIENT) --no-audit --no-fund
+
+test: setup system-deps node-deps
 	$(BIN)/python -m pytest -q
 
 clean:

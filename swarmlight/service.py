@@ -19,7 +19,7 @@ from typing import Any, Callable
 from . import config as configmod
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
 
-SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission")
+SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission", "view")
 STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
 
 
@@ -140,7 +140,12 @@ def main(name: str, argv: list[str] | None = None) -> int:
     mod = shell_module(name)
     p = service_parser(name)
     mod.add_args(p)
-    args = p.parse_args(argv)
+    return run_parsed(name, p.parse_args(argv))
+
+
+def run_parsed(name: str, args: argparse.Namespace) -> int:
+    """Start service NAME with its parsed options (service_parser's and its own)."""
+    mod = shell_module(name)
     cfg = configmod.load(args.config, args.set)
     stop = Stop(STOP_GRACE_S).install()
     bus_cfg: BusConfig = bus_config_from_args(args)

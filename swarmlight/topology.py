@@ -15,6 +15,11 @@ ROLES: dict[str, list[str]] = {
 SIM_ON = {"arena": "pi"}                       # with --sim: the arena, on the side of camera and projector
 ORDER = ("record", "arena", "capture", "detect", "protocol", "project", "mission")   # start order (record first)
 ROUTER_PORT = 7447
+VIEW_ON = "pc"              # the live view (`swarmlight view`, started by `up` unless --no-view): beside the operator
+
+
+def runs_view(role: str = "all") -> bool:
+    return role in ("all", VIEW_ON)
 
 
 def roles_from_config(cfg: dict | None) -> dict[str, list[str]]:
@@ -55,7 +60,8 @@ def awaited(record: bool = True) -> list[str]:
 
 def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lockstep: bool = True,
                  display: str = "null", jpeg: int | None = None, record_path: str | None = None,
-                 record: bool = True, sim: bool = True, source: str = "arena", monitor: int = 0) -> list[str]:
+                 record: bool = True, sim: bool = True, source: str = "arena", monitor: int = 0,
+                 view_port: int | None = None) -> list[str]:
     """The `swarmlight ...` arguments (without the program) that start service NAME, as `up` runs it.
     bus: the bus options (--mode/--connect/...; empty when they come from SWARM_* variables);
     common: --config/--set options every service gets."""
@@ -74,6 +80,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
         "project": ["--display", display, *(["--monitor", str(monitor)] if monitor else []), *mode,
                     *(["--epoch", "start"] if sim and not lockstep else [])],
         "mission": [],
+        "view": ["--port", str(view_port)] if view_port else [],
     }
     if name not in specs:
         raise ValueError(f"no service {name!r}: the services are {', '.join(ORDER)}")

@@ -5,12 +5,9 @@ import base64
 import json
 from collections import defaultdict
 
-import cv2
-import numpy as np
+from .. import recording
+from ..foxglove import SCHEMAS, foxglove_annotations, foxglove_image, scene_update, schema_text
 
-from .. import messages, recording
-
-FOXGLOVE_DIR = messages.SCHEMA_DIR / "foxglove"
 # Left out of diff and checked replay: measured wall-clock figures, never deterministic content.
 NONDETERMINISTIC = ("swarm/telemetry/",)
 
@@ -137,49 +134,6 @@ def cmd_diff(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- export
-def _time(ns: int) -> dict:
-    return {"sec": max(0, ns) // 1_000_000_000, "nsec": max(0, ns) % 1_000_000_000}
-
-
-def _color(r: float, g: float, b: float, a: float = 1.0) -> dict:
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
-def foxglove_image(msg: dict) -> dict:
-    if msg["encoding"] == "jpeg":
-        data, fmt = msg["data"], "jpeg"
-    else:
-        ch = 1 if msg["encoding"] == "mono8" else 3
-        img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], ch)
-        data, fmt = cv2.imencode(".png", img)[1].tobytes(), "png"
-    return {"timestamp": _time(msg["stamp_ns"]), "frame_id": "camera",
-            "data": base64.b64encode(data).decode(), "format": fmt}
-
-
-def foxglove_annotations(msg: dict) -> dict:
-    ts = _time(msg["stamp_ns"])
-    pts, texts, circles = [], [], []
-    for mk in msg.get("markers", []):
-        pts.append({"timestamp": ts, "type": 2, "points": [{"x": x, "y": y} for x, y in mk["corners"]],
-                    "outline_color": _color(0.1, 0.4, 1.0), "outline_colors": [], "fill_color": _color(0, 0, 0, 0),
-                    "thickness": 2, "metadata": []})
-        texts.append({"timestamp": ts, "position": {"x": mk["centre"][0], "y": mk["centre"][1]},
-                      "text": str(mk["id"]), "font_size": 14, "text_color": _color(1, 1, 0),
-                      "background_color": _color(0, 0, 0, 0.5), "metadata": []})
-        spot = mk.get("spot")
-        if spot:
-            pts.append({"timestamp": ts, "type": 2, "points": [{"x": x, "y": y} for x, y in spot["outline"]],
-                        "outline_color": _color(1, 1, 1), "outline_colors": [], "fill_color": _color(1, 1, 1, 0.2),
-                        "thickness": 1, "metadata": []})
-        led = mk.get("led")
-        if led and led.get("rgb"):
-            r, g, b = (min(1.0, max(0.0, c / 255)) for c in led["rgb"][:3])
-            circles.append({"timestamp": ts, "position": {"x": mk["centre"][0], "y": mk["centre"][1] + 18},
-                            "diameter": 8, "thickness": 1, "fill_color": _color(r, g, b), "outline_color": _color(1, 1, 1),
-                            "metadata": [{"key": "colour", "value": str(led.get("colour"))}]})
-    return {"circles": circles, "points": pts, "texts": texts}
-
-
 def _jsonable(x):
     if isinstance(x, (bytes, bytearray)):
         return base64.b64encode(x).decode()
@@ -193,7 +147,7 @@ def _jsonable(x):
 def export_foxglove(src: str, dst: str) -> dict:
     rec = recording.read(src)
     out = recording.JsonRecordingWriter(dst)
-    fox = {n: (FOXGLOVE_DIR / f"{n}.json").read_text() for n in ("CompressedImage", "ImageAnnotations")}
+    fox = {n: schema_text(n) for n in SCHEMAS}
     counts: dict[str, int] = defaultdict(int)
     for m in rec:
         msg = m.message()
@@ -205,6 +159,8 @@ def export_foxglove(src: str, dst: str) -> dict:
         elif m.topic == "swarm/detect/markers":
             out.write(m.topic + "/annotations", "foxglove.ImageAnnotations", fox["ImageAnnotations"],
                       foxglove_annotations(msg), m.log_time_ns, m.publish_time_ns)
+            out.write(m.topic + "/scene", "foxglove.SceneUpdate", fox["SceneUpdate"], scene_update(msg),
+                      m.log_time_ns, m.publish_time_ns)
             out.write(m.topic, m.schema, rec.schemas.get(m.topic, "{}"), _jsonable(msg), m.log_time_ns,
                       m.publish_time_ns)
         else:

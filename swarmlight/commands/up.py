@@ -70,6 +70,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def view_port_for(port: int) -> int:
+    """The live view's port: PORT, or any free one (said so) when PORT is taken."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+            return port
+        except OSError:
+            pass
+    other = free_port()
+    print(f"up: port {port} is taken: the live view uses {other} (--view-port P to choose)", file=sys.stderr)
+    return other
+
+
 def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
     """Project a ChArUco board in the simulated arena and find the projector->camera homography from the
     camera's view of it, exactly as `swarmlight calibrate projector` does with a real camera."""
@@ -186,6 +199,9 @@ def run_up(a) -> int:
     names = topology.services(a.role, sim=a.sim, roles=roles)
     if not record:
         names = [n for n in names if n != "record"]
+    view_port = None if a.no_view or not topology.runs_view(a.role) else view_port_for(a.view_port)
+    if view_port:
+        names.append("view")
     here = record if "record" in names else None     # the recording this side writes (the PC's, in two hosts)
     if a.role == "all" and not (a.listen or a.connect):
         listen = [f"tcp/127.0.0.1:{free_port()}"]
@@ -203,7 +219,7 @@ def run_up(a) -> int:
     children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
                                                   display=display, jpeg=a.jpeg, record_path=record,
                                                   record=bool(record), sim=a.sim, source=a.camera or "arena",
-                                                  monitor=a.monitor), logdir / f"{n}.log")
+                                                  monitor=a.monitor, view_port=view_port), logdir / f"{n}.log")
                 for n in names}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
@@ -239,6 +255,8 @@ def run_up(a) -> int:
                 return 1
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
+        if view_port:
+            print(f"up: live view at http://127.0.0.1:{view_port}/", file=sys.stderr, flush=True)
         wall0 = time.monotonic()
         last_print = 0.0
         tty = sys.stderr.isatty()
@@ -374,6 +392,8 @@ def register(sub) -> None:
     p.add_argument("--stall-timeout", type=float, default=60.0, metavar="S",
                    help="lockstep: give up (exit 1) when simulated time has not moved for S wall seconds")
     p.add_argument("--logs", metavar="DIR", help="where each service's log goes (default: a temp folder)")
+    p.add_argument("--view-port", type=int, default=8080, metavar="P", help="the live view's port (default 8080)")
+    p.add_argument("--no-view", action="store_true", help="do not start the live view (swarmlight view)")
     p.add_argument("--role", choices=("all", "pi", "pc"), default="all",
                    help="start only this side's services (see [roles] in the config): pi = camera and projector "
                         "side (and the arena with --sim), pc = detect, protocol, recorder, mission")

@@ -1,0 +1,85 @@
+"""`swarmlight view` (= `swarmlight service view`): the live view, a bus subscriber serving one web page.
+
+It follows the bus (a live system and a `replay` alike) and publishes only command requests, the ones sent from
+the page. It listens on 127.0.0.1 unless --host says otherwise; on another host the page and its API need a
+token (--token, or one is made and printed). With --foxglove the same data goes out over foxglove-sdk's
+WebSocket server too.
+"""
+from __future__ import annotations
+
+import asyncio
+import secrets
+import sys
+import threading
+
+from swarmlight.service import main
+
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+DEFAULT_PORT = 8080
+FOXGLOVE_PORT = 8765
+
+
+def add_args(p) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT)
+    p.add_argument("--token", help="the page and API need this token (made and printed when --host is not local)")
+    p.add_argument("--foxglove", action="store_true", help="serve the same data over Foxglove's WebSocket protocol")
+    p.add_argument("--foxglove-port", type=int, default=FOXGLOVE_PORT)
+
+
+def token_for(host: str, token: str | None) -> str | None:
+    """The token the API needs: the given one; a new one when the page is served beyond this machine."""
+    if token:
+        return token
+    return None if host in LOCAL_HOSTS else secrets.token_urlsafe(18)
+
+
+def run(args, cfg, bus, stop) -> int:
+    from .core import DETECTIONS, FRAME, ViewCore      # here, not above: `swarmlight --help` needs no web server
+    from .frames import Frames
+    from .server import ViewServer
+    core = ViewCore({"link": cfg.get("link", {})})
+    lock = threading.Lock()
+    token = token_for(args.host, args.token)
+    frames = Frames()
+    server = ViewServer(core, lock, frames, bus.put, token)
+    fox = None
+    if args.foxglove:
+        from .foxglove_live import FoxgloveLive
+        fox = FoxgloveLive(args.host, args.foxglove_port, frames, core, lock)
+    frames.on_new = server.notify if fox is None else (lambda: (server.notify(), fox.picture()))
+
+    def on_message(topic: str, msg: dict) -> None:
+        with lock:
+            core.step(topic, msg)
+            overlay = core.overlay() if topic == DETECTIONS else None
+        if overlay is not None:
+            frames.detections(msg["stamp_ns"], overlay)
+        if fox is not None:
+            fox.message(topic, msg)
+
+    bus.subscribe(FRAME, lambda t, m: frames.frame(m))
+    for topic in core.inputs:
+        bus.subscribe(topic, on_message)
+
+    def ready(url: str) -> None:
+        bus.announce("view")
+        print(f"view: {url}" + (f"?token={token}" if token else ""), file=sys.stderr, flush=True)
+        if fox is not None:
+            print(f"view: foxglove ws://{args.host}:{args.foxglove_port}/", file=sys.stderr, flush=True)
+
+    try:
+        asyncio.run(server.serve(args.host, args.port, lambda: bool(stop), ready))
+    except OSError as e:
+        print(f"view: cannot serve on {args.host}:{args.port}: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if fox is not None:
+            fox.stop()
+    print(f"view: stopped ({server.sent_pictures} pictures sent, {frames.encoded} encoded, "
+          f"{server.bad_requests} bad requests refused)", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main("view"))
