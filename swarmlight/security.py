@@ -44,7 +44,7 @@ APP_PUBLISHES = ["swarm/app/command"]
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 LIVELINESS = "swarm/alive"
 ROUTER = "router"
-DEFAULT_APPS = ("app",)
+DEFAULT_APPS = ("app", "view")     # view: the live view (`swarmlight view`) sends the page's commands
 
 
 class KeysError(ValueError):

@@ -65,7 +65,7 @@ def open_with(endpoint: str, inserts: dict[str, str]):
 
 def test_keys_make_every_identity_with_private_keys_and_acl(keys):
     users = security.read_users(keys)
-    assert set(users) == set(security.SERVICE_PUBLISHES) | {"app"}
+    assert set(users) == set(security.SERVICE_PUBLISHES) | {"app", "view"}
     for name in users:
         for f in (f"{name}-key.pem", f"{name}.secret", f"{name}.json5"):
             assert stat.S_IMODE(os.stat(keys / f).st_mode) == 0o600, f
@@ -89,7 +89,8 @@ def test_keys_make_every_identity_with_private_keys_and_acl(keys):
         return out
     assert who_may_put("swarm/protocol/schedule") == {"protocol"}
     assert who_may_put("swarm/project/frame") == {"project"}
-    assert who_may_put("swarm/app/command") == {"app", "mission"}
+    assert who_may_put("swarm/app/command") == {"app", "mission", "view"}
+    assert security.publishes("view") == ["swarm/app/command"]       # the live view: the page's commands only
     assert who_may_put("swarm/telemetry/detect") == {"detect"}
     assert who_may_put("swarm/capture/frame") == {"capture"}
     with pytest.raises(security.KeysError, match="exists"):

@@ -1,13 +1,16 @@
 // Connects to a Foxglove WebSocket server with @foxglove/ws-protocol's client (subprotocol foxglove.sdk.v1, the
 // one foxglove-sdk's server speaks), subscribes to every channel and prints one JSON line a message received:
 // {"topic", "schema", "encoding", "bytes", "message"} (the message parsed when JSON-encoded; an image's data cut).
-// Usage: node client.js ws://HOST:PORT [SECONDS]
+// Usage: node client.js ws://HOST:PORT [SECONDS [TOPIC...]]: ends after SECONDS, or once every TOPIC named has
+// given 3 messages.
 "use strict";
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
 const WebSocket = require("ws");
 
 const url = process.argv[2];
 const seconds = Number(process.argv[3] || 20);
+const wanted = process.argv.slice(4);
+const counts = new Map();
 const ws = new WebSocket(url, ["foxglove.sdk.v1"]);
 const client = new FoxgloveClient({ ws });
 const channels = new Map();
@@ -30,6 +33,8 @@ client.on("message", ({ subscriptionId, data }) => {
     out.message = msg;
   }
   console.log(JSON.stringify(out));
+  counts.set(ch.topic, (counts.get(ch.topic) || 0) + 1);
+  if (wanted.length && wanted.every(t => (counts.get(t) || 0) >= 3)) { client.close(); process.exit(0); }
 });
 client.on("error", e => { console.error(String(e && e.message || e)); });
 client.on("close", () => process.exit(0));

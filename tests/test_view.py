@@ -1,0 +1,226 @@
+"""The live view (`swarmlight view`, started by `swarmlight up`): its pure core; then, with `up --sim --robots 4`
+running as real processes, a real browser (Debian's chromium through chromedriver) watching and steering it, bad
+input to its API, its token rule, and its Foxglove server read by a client not written here (@foxglove/ws-protocol
+under node)."""
+from __future__ import annotations
+
+import http.client
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+from selenium import webdriver
+from selenium.webdriver.chrome.service import Service
+from selenium.webdriver.common.by import By
+
+from services.view.core import BadRequest, ViewCore
+from swarmlight import link
+
+from conftest import ROOT, Procs, free_port, wait_until
+
+FOX_CLIENT = ROOT / "tools" / "foxglove-client"
+
+
+# ---------------------------------------------------------------------------------------------- the core
+def _core() -> ViewCore:
+    core = ViewCore({"link": {"layout": "motion8"}})
+    core.step("swarm/protocol/status", {"stamp_ns": 10**9, "robots": [
+        {"robot": 0, "status": "idle", "link_state": "idle", "stale": False},
+        {"robot": 5, "status": "lost", "link_state": "idle", "stale": True}]})
+    return core
+
+
+def test_core_table_plots_and_commands():
+    core = _core()
+    core.step("swarm/app/command", {"stamp_ns": 10**9, "commands": [
+        {"robot": 0, "left": 3, "right": 3, "duration_ms": 300, "layout": "motion8", "request_id": "m0"}]})
+    for ev, t in (("queued", 1.0), ("sent", 1.1), ("checksum", 1.3), ("acked", 1.45)):
+        core.step("swarm/protocol/link", {"stamp_ns": int(t * 1e9), "robot": 0, "command_id": "m0", "event": ev,
+                                          "attempt": 1})
+    assert core.table() == [{"id": 0, "status": "idle", "link_state": "idle", "sent": 1, "acked": 1, "retried": 0,
+                             "failed": 0, "last_command": {"left": 3, "right": 3, "ms": 300},
+                             "latency_s": pytest.approx(0.45)}]          # robot 5 is stale: not in the table
+    p = core.plots()
+    assert sum(p["rate_bps"]) == link.get_layout("motion8").data_bits and len(p["rate_bps"]) == 60
+    assert p["latency"] == [[0.0, 0.45]]
+    core.step("swarm/detect/markers", {"stamp_ns": 70 * 10**9, "width": 64, "height": 48, "markers": [
+        {"id": 0, "corners": [[0, 0], [4, 0], [4, 4], [0, 4]], "centre": [2, 2], "led": {"rgb": [0, 255, 0],
+                                                                                         "colour": "green"}}]})
+    assert core.plots()["latency"] == [] and sum(core.plots()["rate_bps"]) == 0     # a minute later: gone
+    ov = core.overlay()
+    assert ov["markers"][0]["link_state"] == "acked" and ov["markers"][0]["led"]["colour"] == "green"
+
+    topic, msg = core.command({"robot": 0, "left": -2, "right": -2, "ms": 800}, "v1", 5)
+    assert topic == "swarm/app/command" and msg["commands"] == [
+        {"robot": 0, "left": -2, "right": -2, "duration_ms": 800, "layout": "motion8", "request_id": "v1"}]
+    core.step("swarm/protocol/link", {"stamp_ns": 71 * 10**9, "robot": 0, "command_id": "v1", "event": "failed",
+                                      "attempt": 3, "reason": "no checksum colour"})
+    assert core.outcomes["v1"]["event"] == "failed"
+
+
+@pytest.mark.parametrize("body, why", [
+    ({"robot": 5, "left": 1, "right": 1, "ms": 100}, "unknown robot 5"),
+    ({"robot": 0, "left": 8, "right": 8, "ms": 100}, "OutOfRange"),
+    ({"robot": 0, "left": 3, "right": 5, "ms": 300}, "NotExpressible"),
+    ({"robot": 0, "left": 3, "right": 3, "ms": 350}, "OutOfRange"),
+    ({"robot": 0, "left": 3, "right": 3}, "missing ms"),
+    ({"robot": "0", "left": 3, "right": 3, "ms": 300}, "robot must be an integer"),
+    ([1, 2], "JSON object"),
+])
+def test_core_refuses_what_packet_encode_refuses(body, why):
+    core = _core()
+    with pytest.raises(BadRequest, match=why) as e:
+        core.command(body, "x", 0)
+    if why in ("OutOfRange", "NotExpressible"):        # the very error `swarmlight packet encode` names
+        with pytest.raises(link.CommandError) as enc:
+            link.encode(link.Command(body["left"], body["right"], body["ms"]), "motion8")
+        assert str(e.value) == f"{type(enc.value).__name__}: {enc.value}"
+    assert "x" not in core.outcomes
+
+
+# ---------------------------------------------------------------------------------------------- a live system
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("view")
+    ps = Procs(tmp)
+    ep, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    up = ps.swarmlight("up", "--robots", "4", "--seed", "3", "--listen", ep, "--no-record", "--view-port", str(port),
+                       "--logs", str(tmp / "logs"))
+    try:
+        wait_until(lambda: "up: live view at" in ps.output(up) or up.poll() is not None, 120, 0.2, "up")
+        assert f"up: live view at http://127.0.0.1:{port}/" in ps.output(up), ps.output(up)
+        yield {"procs": ps, "up": up, "endpoint": ep, "port": port, "url": f"http://127.0.0.1:{port}/", "tmp": tmp}
+    finally:
+        ps.close()
+
+
+def api(port: int, method: str, path: str, body=None, host: str = "127.0.0.1", headers=None):
+    c = http.client.HTTPConnection(host, port, timeout=10)
+    c.request(method, path, body=body, headers=headers or {})
+    r = c.getresponse()
+    data = r.read()
+    c.close()
+    return r.status, json.loads(data) if data else None
+
+
+def robots(port: int) -> list[dict]:
+    return api(port, "GET", "/api/robots")[1]
+
+
+def chromium(tmp: Path) -> webdriver.Chrome:
+    o = webdriver.ChromeOptions()
+    o.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
+    for a in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+              "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1400,1000",
+              f"--user-data-dir={tempfile.mkdtemp(dir=tmp, prefix='chromium-')}"):
+        o.add_argument(a)
+    return webdriver.Chrome(options=o, service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver"))
+
+
+@pytest.mark.integration
+def test_a_browser_watches_and_steers(live):
+    port = live["port"]
+    wait_until(lambda: len(robots(port)) == 4, 120, 0.5, "four robots in the table")
+    d = chromium(live["tmp"])
+    try:
+        d.get(live["url"])
+        wait_until(lambda: d.execute_script("return window.viewStats.drawn") >= 2, 60, 0.2, "the camera drawn")
+        assert d.execute_script("return [camera.width, camera.height]") == [640, 480]
+        wait_until(lambda: len(d.find_elements(By.CSS_SELECTOR, "#robots tbody tr")) == 4, 10, 0.2, "four rows")
+        shot = "return document.getElementById('camera').toDataURL()"
+        before = d.execute_script(shot)
+        time.sleep(2)
+        assert d.execute_script(shot) != before, "the camera canvas did not change in two seconds"
+
+        # a command the layout cannot carry: the page shows packet encode's named error; nothing is sent
+        acked0 = {r["id"]: r["acked"] for r in robots(port)}[0]
+        d.find_element(By.CSS_SELECTOR, "#robots tbody tr[data-id='0']").click()
+        for k, v in (("left", 3), ("right", 5), ("ms", 300)):
+            el = d.find_element(By.ID, k)
+            el.clear()
+            el.send_keys(str(v))
+        d.find_element(By.ID, "send").click()
+        wait_until(lambda: "NotExpressible" in d.find_element(By.ID, "result").text, 10, 0.1, "the named error")
+        d.find_element(By.ID, "right").clear()
+        d.find_element(By.ID, "right").send_keys("3")
+        d.find_element(By.ID, "send").click()
+        wait_until(lambda: "acked after" in d.find_element(By.ID, "result").text, 120, 0.2, "the command acked")
+        assert re.match(r"robot 0: acked after \d+ tr", d.find_element(By.ID, "result").text)
+        wait_until(lambda: int(d.find_element(By.CSS_SELECTOR, "tr[data-id='0'] .acked").text) > acked0, 5, 0.2,
+                   "robot 0's acked count to grow")
+        stats = d.execute_script("return window.viewStats")
+        assert stats["repeated"] == 0 and stats["drawn"] >= 3, stats         # no picture drawn twice
+    finally:
+        d.quit()
+
+
+@pytest.mark.integration
+def test_bad_api_input_is_refused_and_costs_nothing(live):
+    port = live["port"]
+    wait_until(lambda: len(robots(port)) == 4, 120, 0.5, "four robots")
+    cases = [(b'{"robot": 99, "left": 1, "right": 1, "ms": 100}', 400, "unknown robot 99"),
+             (b'{"robot": 0, "left": 9, "right": 1, "ms": 100}', 400, "OutOfRange"),
+             (b'{"robot": 0, "left": 2, "right": 1, "ms": 100}', 400, "NotExpressible"),
+             (b'{"robot": 0, "left": ', 400, "malformed JSON"),
+             (b'\xff\xfe', 400, "malformed JSON"),
+             (b'{"robot": 0}', 400, "missing left, right, ms"),
+             (b"x" * 10000, 413, "request body over")]
+    for body, status, why in cases:
+        got, res = api(port, "POST", "/api/command", body)
+        assert got == status and res["ok"] is False and why in res["error"], (body[:40], got, res)
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    for i in range(1000):
+        body, status, _ = cases[i % len(cases)]
+        c.request("POST", "/api/command", body=body)
+        r = c.getresponse()
+        r.read()
+        assert r.status == status
+        if r.getheader("Connection", "").lower() == "close":
+            c.close()
+            c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    c.close()
+    assert live["up"].poll() is None
+    assert len(robots(port)) == 4                                      # the view still serves
+    assert "view died" not in live["procs"].output(live["up"])
+
+
+@pytest.mark.integration
+def test_token_rule_and_foxglove_live(live):
+    ps = live["procs"]
+    port, fport = free_port(), free_port()
+    host = "127.0.0.2"                 # not this machine's own address to the view: the page needs a token
+    view = ps.swarmlight("view", "--host", host, "--port", str(port), "--foxglove", "--foxglove-port", str(fport),
+                         "--connect", live["endpoint"], "--no-multicast", name="view2")
+    m = wait_until(lambda: re.search(r"view: http://127\.0\.0\.2:\d+/\?token=(\S+)", ps.output(view)), 60, 0.2,
+                   "the view's address and token")
+    token = m.group(1)
+    for headers, why in (({}, "a token is needed"), ({"Authorization": "Bearer nope"}, "wrong token")):
+        status, res = api(port, "GET", "/api/robots", host=host, headers=headers)
+        assert status == 401 and why in res["error"]
+        status, res = api(port, "POST", "/api/command", b'{"robot": 0, "left": 1, "right": 1, "ms": 100}', host,
+                          headers)
+        assert status == 401
+    wait_until(lambda: len(api(port, "GET", f"/api/robots?token={token}", host=host)[1]) == 4, 60, 0.5, "robots")
+    assert api(port, "GET", "/api/robots", host=host, headers={"Authorization": f"Bearer {token}"})[0] == 200
+
+    topics = ["/camera", "/camera/annotations", "/robots/scene", "/robots/table"]
+    out = subprocess.run(["node", str(FOX_CLIENT / "client.js"), f"ws://{host}:{fport}", "40", *topics], cwd=FOX_CLIENT,
+                         capture_output=True, text=True, timeout=60)
+    lines = [json.loads(x) for x in out.stdout.splitlines() if x.startswith("{")]
+    assert lines and lines[0].get("protocol") == "foxglove.sdk.v1", out.stdout[:500] + out.stderr
+    got = {}
+    for x in lines[1:]:
+        got.setdefault(x["topic"], []).append(x)
+    assert set(topics) <= set(got), (set(got), out.stderr)
+    img = got["/camera"][0]
+    assert img["schema"] == "foxglove.CompressedImage" and img["message"]["format"] == "jpeg"
+    ann = got["/camera/annotations"][-1]["message"]
+    assert ann["points"] and len(ann["points"][0]["points"]) == 4 and {c["metadata"][0]["key"] for c in
+                                                                      ann["circles"]} >= {"link_state"}
+    assert len(got["/robots/table"][-1]["message"]["robots"]) == 4
+    assert len(got["/camera"]) >= 3
