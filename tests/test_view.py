@@ -224,3 +224,35 @@ def test_token_rule_and_foxglove_live(live):
                                                                       ann["circles"]} >= {"link_state"}
     assert len(got["/robots/table"][-1]["message"]["robots"]) == 4
     assert len(got["/camera"]) >= 3
+
+
+# ---------------------------------------------------------------------------------------------- a secured bus
+from test_security import client, keys, router  # noqa: E402,F401  (the secured router and its keys)
+
+
+@pytest.mark.integration
+def test_on_a_secured_bus_the_view_sends_commands_as_itself(keys, router, procs):  # noqa: F811
+    endpoint, _ = router
+    port = free_port()
+    view = procs.swarmlight("view", "--port", str(port), "--mode", "client", "--connect", endpoint,
+                            "--no-multicast", "--secure", str(keys), name="view")
+    protocol = client(keys, "protocol", endpoint)
+    got: list[dict] = []
+    protocol.subscribe("swarm/app/command", lambda t, m: got.append(m))
+    try:
+        status = {"stamp_ns": 1, "robots": [{"robot": 0, "status": "idle", "link_state": "idle", "stale": False}]}
+        wait_until(lambda: view.poll() is None and protocol.put("swarm/protocol/status", status) and
+                   _robots_or_none(port), 60, 0.3, "the view to see robot 0 " + procs.output(view))
+        status_code, res = api(port, "POST", "/api/command", b'{"robot": 0, "left": 2, "right": 2, "ms": 200}')
+        assert status_code == 200 and res["ok"], res
+        wait_until(lambda: got, 10, 0.1, "the view's command at protocol")
+        assert got[0]["source"] == "view" and got[0]["commands"][0]["request_id"] == res["request_id"]
+    finally:
+        protocol.close()
+
+
+def _robots_or_none(port: int):
+    try:
+        return robots(port)
+    except OSError:
+        return None

@@ -76,8 +76,9 @@ def run(args, cfg, bus, stop) -> int:
     finally:
         if fox is not None:
             fox.stop()
-    print(f"view: stopped ({server.sent_pictures} pictures sent, {frames.encoded} encoded, "
-          f"{server.bad_requests} bad requests refused)", file=sys.stderr, flush=True)
+    print(f"view: stopped ({frames.received} camera frames in, {frames.seq} pictures, {server.sent_pictures} sent, "
+          f"{frames.encoded} encoded in {frames.encode_s:.2f} CPU s, {server.bad_requests} bad requests refused)",
+          file=sys.stderr, flush=True)
     return 0
 
 

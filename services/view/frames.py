@@ -7,6 +7,7 @@ newest picture and never a queue, and no picture is sent to it twice. A frame th
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 
 import cv2
@@ -35,11 +36,14 @@ class Frames:
         self._jpeg: tuple[int, bytes] | None = None
         self.seq = 0
         self.encoded = 0
+        self.received = 0
+        self.encode_s = 0.0                    # CPU seconds spent making JPEGs (the view's telemetry)
         self._unpaired = 0
         self.on_new = on_new or (lambda: None)
 
     def frame(self, msg: dict) -> None:
         with self._lock:
+            self.received += 1
             self._held[int(msg["stamp_ns"])] = msg
             while len(self._held) > HELD:
                 self._held.popitem(last=False)
@@ -70,7 +74,9 @@ class Frames:
             seq, msg, overlay = self._shown
         with self._encoding:
             if self._jpeg is None or self._jpeg[0] != seq:
+                t0 = time.thread_time()
                 self._jpeg = (seq, to_jpeg(msg))
+                self.encode_s += time.thread_time() - t0
                 self.encoded += 1
             jpeg = self._jpeg[1]
         meta = {"seq": seq, "stamp_ns": msg["stamp_ns"], "width": msg["width"], "height": msg["height"],

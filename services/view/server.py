@@ -10,6 +10,7 @@ GET  /api/projector    the spots the projector shows (projector pixels)
 POST /api/command      {"robot", "left", "right", "ms"} -> 200 {"ok": true, "request_id", ...} once queued,
                        4xx {"ok": false, "error"} otherwise (nothing is sent)
 GET  /api/command/ID   the outcome of a command sent from here (the link's last event for it)
+GET  /api/stats        camera frames in, pictures made, sent and encoded (JPEG CPU seconds), bad requests
 
 With a token every request needs it: `Authorization: Bearer TOKEN` or `?token=TOKEN` (the page passes it on).
 """
@@ -64,7 +65,8 @@ class ViewServer:
         app = web.Application(middlewares=[self._auth], client_max_size=MAX_BODY)
         app.add_routes([web.get("/", self._page), web.get("/ws", self._ws), web.get("/api/robots", self._robots),
                         web.get("/api/plots", self._plots), web.get("/api/projector", self._projector),
-                        web.post("/api/command", self._command), web.get("/api/command/{rid}", self._outcome)])
+                        web.post("/api/command", self._command), web.get("/api/command/{rid}", self._outcome),
+                        web.get("/api/stats", self._stats), web.get("/favicon.ico", lambda r: web.Response(status=204))])
         return app
 
     @web.middleware
@@ -117,6 +119,12 @@ class ViewServer:
         return web.json_response({"ok": True, "request_id": rid, "robot": c["robot"], "left": c["left"],
                                   "right": c["right"], "ms": c["duration_ms"], "layout": c["layout"]})
 
+    async def _stats(self, request):
+        f = self.frames
+        return web.json_response({"frames_in": f.received, "pictures": f.seq, "sent": self.sent_pictures,
+                                  "encoded": f.encoded, "encode_cpu_s": round(f.encode_s, 4),
+                                  "bad_requests": self.bad_requests})
+
     async def _outcome(self, request):
         rid = request.match_info["rid"]
         with self.lock:
@@ -126,7 +134,7 @@ class ViewServer:
         return web.json_response({"request_id": rid, **out})
 
     async def _ws(self, request):
-        ws = web.WebSocketResponse(heartbeat=20)
+        ws = web.WebSocketResponse(heartbeat=20, compress=False)     # JPEGs: deflate would only cost CPU
         await ws.prepare(request)
         async for m in ws:
             if m.type != web.WSMsgType.TEXT:
