@@ -7,20 +7,16 @@ from __future__ import annotations
 import http.client
 import json
 import re
-import shutil
 import subprocess
-import tempfile
 import time
-from pathlib import Path
 
 import pytest
-from selenium import webdriver
-from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 
 from services.view.core import BadRequest, ViewCore
 from swarmlight import link
 
+from browser import chromium
 from conftest import ROOT, Procs, free_port, wait_until
 
 FOX_CLIENT = ROOT / "tools" / "foxglove-client"
@@ -112,21 +108,11 @@ def robots(port: int) -> list[dict]:
     return api(port, "GET", "/api/robots")[1]
 
 
-def chromium(tmp: Path) -> webdriver.Chrome:
-    o = webdriver.ChromeOptions()
-    o.binary_location = shutil.which("chromium") or "/usr/bin/chromium"
-    for a in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-              "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1400,1000",
-              f"--user-data-dir={tempfile.mkdtemp(dir=tmp, prefix='chromium-')}"):
-        o.add_argument(a)
-    return webdriver.Chrome(options=o, service=Service(shutil.which("chromedriver") or "/usr/bin/chromedriver"))
-
-
 @pytest.mark.integration
 def test_a_browser_watches_and_steers(live):
     port = live["port"]
     wait_until(lambda: len(robots(port)) == 4, 120, 0.5, "four robots in the table")
-    d = chromium(live["tmp"])
+    d = chromium(live["tmp"], "--window-size=1400,1000")
     try:
         d.get(live["url"])
         wait_until(lambda: d.execute_script("return window.viewStats.drawn") >= 2, 60, 0.2, "the camera drawn")

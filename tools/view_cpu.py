@@ -4,9 +4,11 @@
 
 Records a short lockstep session of the simulated arena (`up --record`, camera frames raw, or JPEG with --jpeg),
 replays its camera frames, detections, link events, status and projector frames on a router of its own at FPS
-camera frames a second (`swarmlight replay --loop --speed`), starts `swarmlight view` on it and a headless
-chromium on the page, and after a warm-up reads the view's utime + stime from /proc over SECONDS. Prints the CPU
-share of one core, the pictures the page drew a second, and the JPEGs the view encoded a second.
+camera frames a second (`swarmlight replay --loop --speed`), starts `swarmlight view` on it and a watcher (a
+headless chromium on the page, or a websocket client asking for pictures as the page does, at FPS at most), and
+after a warm-up reads the view's utime + stime from /proc over SECONDS. Beside it runs a plain bus subscriber of the
+same topics (tests/subscriber.py: validates and counts), the floor the bus sets on this machine. Prints the CPU
+share of one core of both, the camera frames in, the pictures sent and the JPEGs the view encoded a second.
 """
 from __future__ import annotations
 
@@ -51,15 +53,8 @@ def sl(*args, log: Path, **kw) -> subprocess.Popen:
 
 class Chromium:
     def __init__(self, port: int, tmp: Path, fps: float):
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service
-        o = webdriver.ChromeOptions()
-        o.binary_location = shutil.which("chromium")
-        for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync", "--no-first-run",
-                    f"--user-data-dir={tmp / 'chromium'}"):
-            o.add_argument(arg)
-        self.d = webdriver.Chrome(options=o, service=Service(shutil.which("chromedriver")))
+        from browser import chromium
+        self.d = chromium(tmp)
         self.d.get(f"http://127.0.0.1:{port}/")
 
     def drawn(self) -> int:
@@ -154,6 +149,10 @@ def main() -> int:
         port = free_port()
         view = sl("view", "--port", str(port), *bus, log=tmp / "view.log")
         procs.append(view)
+        # beside it, the floor the bus sets: a subscriber that only validates and counts the same messages
+        floor = subprocess.Popen([sys.executable, str(ROOT / "tests" / "subscriber.py"), ep], cwd=ROOT,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        procs.append(floor)
         deadline = time.monotonic() + 60
         while stats(port) is None:
             assert time.monotonic() < deadline and view.poll() is None, (tmp / "view.log").read_text()
@@ -163,9 +162,9 @@ def main() -> int:
         watcher = {"chromium": Chromium, "ws": WsClient, "none": Nobody}[a.client](port, tmp, a.fps)
         try:
             time.sleep(10)                                           # warm-up
-            c0, n0, s0, t0 = cpu_s(view.pid), watcher.drawn(), stats(port), time.monotonic()
+            c0, f0, n0, s0, t0 = cpu_s(view.pid), cpu_s(floor.pid), watcher.drawn(), stats(port), time.monotonic()
             time.sleep(a.seconds)
-            c1, n1, s1, t1 = cpu_s(view.pid), watcher.drawn(), stats(port), time.monotonic()
+            c1, f1, n1, s1, t1 = cpu_s(view.pid), cpu_s(floor.pid), watcher.drawn(), stats(port), time.monotonic()
             repeated = watcher.repeated()
         finally:
             watcher.close()
@@ -177,7 +176,9 @@ def main() -> int:
               f"{d['frames_in'] / wall:.1f}/s, pictures sent {d['sent'] / wall:.1f}/s (drawn {(n1 - n0) / wall:.1f}/s, "
               f"none twice: {repeated == 0}), JPEGs encoded {d['encoded'] / wall:.1f}/s "
               f"({1e3 * d['encode_cpu_s'] / max(1, d['encoded']):.2f} ms CPU each)\n"
-              f"  per camera frame in {1e3 * cpu / max(1, d['frames_in']):.2f} ms CPU")
+              f"  per camera frame in {1e3 * cpu / max(1, d['frames_in']):.2f} ms CPU; beside it a bus subscriber "
+              f"that only counts the same messages: {100 * (f1 - f0) / wall:.1f} % "
+              f"({1e3 * (f1 - f0) / max(1, d['frames_in']):.2f} ms a camera frame)")
         view.terminate()
         view.wait(15)
         print((tmp / "view.log").read_text().strip().splitlines()[-1])

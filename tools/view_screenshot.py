@@ -16,6 +16,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
 from swarmlight.commands.up import free_port  # noqa: E402
 
@@ -32,9 +33,9 @@ def main() -> int:
                            "--view-port", str(port), "--logs", str(tmp / "logs")], cwd=ROOT,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service
         from selenium.webdriver.common.by import By
+
+        from browser import chromium
         deadline = time.monotonic() + 180
         while True:
             try:
@@ -45,13 +46,7 @@ def main() -> int:
                 pass
             assert time.monotonic() < deadline and up.poll() is None, "up did not come up"
             time.sleep(1)
-        o = webdriver.ChromeOptions()
-        o.binary_location = shutil.which("chromium")
-        for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1060,900",
-                    "--hide-scrollbars", f"--user-data-dir={tmp / 'chromium'}"):
-            o.add_argument(arg)
-        d = webdriver.Chrome(options=o, service=Service(shutil.which("chromedriver")))
+        d = chromium(tmp, "--window-size=1060,900", "--hide-scrollbars")
         try:
             d.get(f"http://127.0.0.1:{port}/")
             time.sleep(3)

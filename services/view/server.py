@@ -50,10 +50,11 @@ class ViewServer:
         self.n_commands = 0
         self.bad_requests = 0
         self.sent_pictures = 0
+        self.waiting = 0                 # pages waiting for a picture: nobody waiting, nobody woken
 
     # ------------------------------------------------------------ zenoh's threads -> the loop
     def notify(self) -> None:
-        if self.loop is not None:
+        if self.loop is not None and self.waiting:
             self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._notify()))
 
     async def _notify(self) -> None:
@@ -144,8 +145,12 @@ class ViewServer:
             except (ValueError, AttributeError, TypeError):
                 await ws.close(code=1003, message=b"send {\"after\": SEQ}")
                 break
-            async with self.new_picture:
-                await self.new_picture.wait_for(lambda: self.frames.seq > after or ws.closed)
+            self.waiting += 1
+            try:
+                async with self.new_picture:
+                    await self.new_picture.wait_for(lambda: self.frames.seq > after or ws.closed)
+            finally:
+                self.waiting -= 1
             pic = self.frames.latest()
             if ws.closed or pic is None:
                 break
