@@ -48,6 +48,9 @@ def test_core_table_plots_and_commands():
         {"id": 0, "corners": [[0, 0], [4, 0], [4, 4], [0, 4]], "centre": [2, 2], "led": {"rgb": [0, 255, 0],
                                                                                          "colour": "green"}}]})
     assert core.plots()["latency"] == [] and sum(core.plots()["rate_bps"]) == 0     # a minute later: gone
+    core.step("swarm/protocol/link", {"stamp_ns": 72 * 10**9, "robot": 0, "command_id": "m9", "event": "acked"})
+    core.step("swarm/protocol/status", {"stamp_ns": 10**9, "robots": []})     # a replay started over
+    assert core.plots()["now_s"] == 1.0 and sum(core.plots()["rate_bps"]) == 0
     ov = core.overlay()
     assert ov["markers"][0]["link_state"] == "acked" and ov["markers"][0]["led"]["colour"] == "green"
 

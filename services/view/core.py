@@ -130,6 +130,10 @@ class ViewCore:
         self._advance(stamp)
 
     def _advance(self, stamp: int) -> None:
+        if stamp < self.now_ns - WINDOW_NS:          # time went back a minute or more: a replay started over
+            self.acks.clear()
+            self.latencies.clear()
+            self.now_ns = stamp
         self.now_ns = max(self.now_ns, stamp)
         edge = self.now_ns - WINDOW_NS
         for q in (self.acks, self.latencies):
