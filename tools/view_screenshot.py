@@ -46,7 +46,7 @@ def main() -> int:
                 pass
             assert time.monotonic() < deadline and up.poll() is None, "up did not come up"
             time.sleep(1)
-        d = chromium(tmp, "--window-size=1060,900", "--hide-scrollbars")
+        d = chromium(tmp, "--window-size=1060,1000", "--hide-scrollbars")
         try:
             d.get(f"http://127.0.0.1:{port}/")
             time.sleep(3)
@@ -54,6 +54,9 @@ def main() -> int:
             d.find_element(By.ID, "send").click()              # robot 1: 3 3 300 ms, the form's default
             time.sleep(a.wait)
             d.save_screenshot(a.out)
+        import cv2
+        img = cv2.imread(a.out)
+        cv2.imwrite(a.out, img[:745], [cv2.IMWRITE_PNG_COMPRESSION, 9])     # the page, without the blank below
         finally:
             d.quit()
         print(f"screenshot -> {a.out}")
