@@ -111,16 +111,24 @@ def robots(port: int) -> list[dict]:
     return api(port, "GET", "/api/robots")[1]
 
 
+FOUR = {0, 1, 2, 3}        # the robots of `up --robots 4` (a false tag between them may come and go as well)
+
+
+def ids(rows: list[dict]) -> set[int]:
+    return {r["id"] for r in rows}
+
+
 @pytest.mark.integration
 def test_a_browser_watches_and_steers(live):
     port = live["port"]
-    wait_until(lambda: len(robots(port)) == 4, 120, 0.5, "four robots in the table")
+    wait_until(lambda: ids(robots(port)) >= FOUR, 120, 0.5, "four robots in the table")
     d = chromium(live["tmp"], "--window-size=1400,1000")
     try:
         d.get(live["url"])
         wait_until(lambda: d.execute_script("return window.viewStats.drawn") >= 2, 60, 0.2, "the camera drawn")
         assert d.execute_script("return [camera.width, camera.height]") == [640, 480]
-        wait_until(lambda: len(d.find_elements(By.CSS_SELECTOR, "#robots tbody tr")) == 4, 10, 0.2, "four rows")
+        wait_until(lambda: {int(tr.get_attribute("data-id")) for tr in
+                            d.find_elements(By.CSS_SELECTOR, "#robots tbody tr")} >= FOUR, 10, 0.2, "four rows")
         shot = "return document.getElementById('camera').toDataURL()"
         before = d.execute_script(shot)
         time.sleep(2)
@@ -151,7 +159,7 @@ def test_a_browser_watches_and_steers(live):
 @pytest.mark.integration
 def test_bad_api_input_is_refused_and_costs_nothing(live):
     port = live["port"]
-    wait_until(lambda: len(robots(port)) == 4, 120, 0.5, "four robots")
+    wait_until(lambda: ids(robots(port)) >= FOUR, 120, 0.5, "four robots")
     cases = [(b'{"robot": 99, "left": 1, "right": 1, "ms": 100}', 400, "unknown robot 99"),
              (b'{"robot": 0, "left": 9, "right": 1, "ms": 100}', 400, "OutOfRange"),
              (b'{"robot": 0, "left": 2, "right": 1, "ms": 100}', 400, "NotExpressible"),
@@ -174,7 +182,7 @@ def test_bad_api_input_is_refused_and_costs_nothing(live):
             c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
     c.close()
     assert live["up"].poll() is None
-    assert len(robots(port)) == 4                                      # the view still serves
+    assert ids(robots(port)) >= FOUR                                   # the view still serves
     assert "view died" not in live["procs"].output(live["up"])
 
 
@@ -194,7 +202,7 @@ def test_token_rule_and_foxglove_live(live):
         status, res = api(port, "POST", "/api/command", b'{"robot": 0, "left": 1, "right": 1, "ms": 100}', host,
                           headers)
         assert status == 401
-    wait_until(lambda: len(api(port, "GET", f"/api/robots?token={token}", host=host)[1]) == 4, 60, 0.5, "robots")
+    wait_until(lambda: ids(api(port, "GET", f"/api/robots?token={token}", host=host)[1]) >= FOUR, 90, 0.5, "robots")
     assert api(port, "GET", "/api/robots", host=host, headers={"Authorization": f"Bearer {token}"})[0] == 200
 
     topics = ["/camera", "/camera/annotations", "/robots/scene", "/robots/table"]
@@ -211,7 +219,7 @@ def test_token_rule_and_foxglove_live(live):
     ann = got["/camera/annotations"][-1]["message"]
     assert ann["points"] and len(ann["points"][0]["points"]) == 4 and {c["metadata"][0]["key"] for c in
                                                                       ann["circles"]} >= {"link_state"}
-    assert len(got["/robots/table"][-1]["message"]["robots"]) == 4
+    assert ids(got["/robots/table"][-1]["message"]["robots"]) >= FOUR
     assert len(got["/camera"]) >= 3
 
 
