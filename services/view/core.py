@@ -81,7 +81,7 @@ class ViewCore:
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         stamp = int(msg.get("stamp_ns") or 0)
         if topic == DETECTIONS:
-            self.markers = {"stamp_ns": stamp, "frame_seq": msg.get("frame_seq"), "width": msg.get("width", 0),
+            self.markers = {"stamp_ns": stamp, "frame_index": msg.get("frame_index"), "width": msg.get("width", 0),
                             "height": msg.get("height", 0), "markers": [_marker(m) for m in msg.get("markers", [])]}
             self._advance(stamp)
         elif topic == STATUS:
