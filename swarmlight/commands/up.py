@@ -179,7 +179,9 @@ def run_up(a) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     record = None if a.no_record else (a.record or str(ROOT / "recordings" / f"session-{stamp}.mcap"))
     secure = a.secure and secure_bus(a, [n for n in topology.services(a.role, a.sim, topology.roles_from_config(cfg))
-                                         if record or n != "record"], lockstep)   # refused at once, before starting
+                                         if record or n != "record"]
+                                  + (["view"] if not a.no_view and topology.runs_view(a.role) else []),
+                                  lockstep)   # refused at once, before starting
     logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
     logdir.mkdir(parents=True, exist_ok=True)
     stop = Stop().install()
