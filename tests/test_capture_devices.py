@@ -114,3 +114,17 @@ def test_camera_or_stream_that_does_not_open_is_a_named_error_before_it_is_live(
         assert time.monotonic() - t0 < 15
         out = procs.output(p)
         assert said in out and "Traceback" not in out
+
+
+def test_up_on_a_camera_that_does_not_open_says_so_at_once(tmp_path):
+    """`up --camera` on no camera: capture's named error, through up, within seconds (not up's 90 s wait)."""
+    import subprocess
+    import sys
+    from tests.conftest import ROOT
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--camera", "camera:57", "--display", "null",
+                        "--no-view", "--no-record", "--duration", "5", "--logs", str(tmp_path / "logs")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert "capture exited during its start-up (exit 2): capture: camera 57 does not open" in p.stderr, p.stderr
+    assert time.monotonic() - t0 < 60

@@ -229,9 +229,9 @@ def run_up(a) -> int:
         mon = Monitor(hub, keep=here is None, data_bits=get_layout(cfg["link"].get("layout", "motion8")).data_bits)
         if here:
             children["record"].start()
-            missing = hub.wait_for(["record"], 30)
-            if missing:
-                print(f"up: the recorder did not start (see {children['record'].log})", file=sys.stderr)
+            why = await_live(hub, children, ["record"], 30)
+            if why:
+                print(f"up: the recorder did not start: {why} (see {children['record'].log})", file=sys.stderr)
                 _stop_all(children)
                 return 1
         # on hardware the side that plans (protocol) first calibrates and measures the loop, then starts planning
@@ -250,9 +250,9 @@ def run_up(a) -> int:
                                               "--set", f"protocol.round_trip_s={lat['projector_to_camera_s']}"]
             for n in group:
                 children[n].start()
-            missing = hub.wait_for(group, 90)
-            if missing:
-                print(f"up: {', '.join(missing)} did not come up (logs in {logdir})", file=sys.stderr)
+            why = await_live(hub, children, group, 90)
+            if why:
+                print(f"up: {why} (logs in {logdir})", file=sys.stderr)
                 _stop_all(children)
                 return 1
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
@@ -352,6 +352,23 @@ def secure_bus(a, names: list[str], lossless: bool) -> tuple[BusConfig, list[str
                         lossless=lossless, secure=keys)
     return hub, ["--mode", "client", "--no-multicast", *sum((["--connect", e] for e in targets), []),
                  "--secure", keys]
+
+
+def await_live(hub: Bus, children: dict[str, Child], names: list[str], timeout_s: float) -> str | None:
+    """Wait until every named child is live on the bus. None when they are; else why not: a child that exited
+    during its start-up is said at once, with the last line of its log (its named error), not after the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        missing = hub.wait_for(names, min(1.0, max(0.1, deadline - time.monotonic())))
+        if not missing:
+            return None
+        dead = [children[n] for n in missing if not children[n].alive()]
+        if dead:
+            c = dead[0]
+            lines = [ln for ln in c.log.read_text(errors="replace").splitlines() if ln.strip()] if c.log.exists() else []
+            return f"{c.name} exited during its start-up (exit {c.proc.returncode})" + (f": {lines[-1]}" if lines else "")
+        if time.monotonic() > deadline:
+            return f"{', '.join(missing)} did not come up"
 
 
 def _stop_all(children: dict[str, Child]) -> None:
