@@ -111,6 +111,8 @@ class DetectCore:
         if not 1.0 <= self.spot_radius <= 2.0:
             raise DetectConfigError(f"detect.spot_radius = {self.spot_radius}: the spot's radius in panel radii, "
                                     f"within 1 .. 2")
+        # the spot is kept this much (in panel radii) off every other robot's panel; < 0: not clipped
+        self.spot_clearance = float(det.get("spot_clearance", 0.2))
         intr = cam.get("intrinsics") or None
         self.intrinsics = None
         if intr:
@@ -129,6 +131,13 @@ class DetectCore:
         if self.full_search_every < 1:
             raise DetectConfigError(f"detect.full_search_every = {self.full_search_every}: expected 1 or more")
         self.codes = tracking.TagCodes(aruco_dictionary(self.dictionary))
+        self.upsample = float(det.get("upsample", 2))
+        self.upsample_below_px = float(det.get("upsample_below_px", 48))
+        self.upsample_max_pixels = int(det.get("upsample_max_pixels", 1_000_000))
+        self.verify_bit_errors = int(det.get("verify_bit_errors", 1))
+        if self.upsample < 1:
+            raise DetectConfigError(f"detect.upsample = {self.upsample}: expected 1 (off) or more")
+        self.last_rejected = 0
         self._tracks: tuple | None = None        # (ids, corners, frame size) of the last frame
         self._last_stamp: int | None = None
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
@@ -150,14 +159,38 @@ class DetectCore:
         return self._pose_solvers[size]
 
     def find_tags(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order)."""
+        """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order).
+
+        The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`,
+        or none found) and the frame allows it (at most `upsample_max_pixels`), once more on the frame upsampled
+        `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
+        place of the first search's. Then every tag is verified (its border dark against its quiet zone, its
+        cells sampled at their sub-pixel centres read its own code word, tracking.verify) and an id found at two
+        places is dropped at both: one of them is false and nothing tells which."""
+        ids, c = self._search(gray)
+        if (self.upsample > 1 and gray.shape[0] * gray.shape[1] <= self.upsample_max_pixels
+                and (not len(ids) or float(np.median(geo.side_px(c))) < self.upsample_below_px)):
+            big = cv2.resize(gray, None, fx=self.upsample, fy=self.upsample, interpolation=cv2.INTER_CUBIC)
+            u_ids, u_c = self._search(big)
+            u_c = (u_c + 0.5) / self.upsample - 0.5
+            keep = ~np.isin(ids, u_ids)
+            ids, c = np.concatenate([u_ids, ids[keep]]), np.concatenate([u_c, c[keep]])
+        if len(ids):
+            ok = tracking.verify(gray, ids, c, self.codes, self.verify_bit_errors)
+            uniq, counts = np.unique(ids, return_counts=True)
+            ok &= ~np.isin(ids, uniq[counts > 1])
+            self.last_rejected = int((~ok).sum())
+            ids, c = ids[ok], c[ok]
+        if not len(ids):
+            return np.zeros(0, int), np.zeros((0, 4, 2))
+        order = np.lexsort((c[:, :, 1].mean(1), c[:, :, 0].mean(1), ids))
+        return ids[order], c[order]
+
+    def _search(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         corners, ids, _ = self.detector.detectMarkers(gray)
         if ids is None or len(ids) == 0:
             return np.zeros(0, int), np.zeros((0, 4, 2))
-        ids = ids.ravel().astype(int)
-        c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
-        order = np.lexsort((c[:, :, 1].mean(1), c[:, :, 0].mean(1), ids))
-        return ids[order], c[order]
+        return ids.ravel().astype(int), np.asarray(corners, np.float64).reshape(-1, 4, 2)
 
     def track_tags(self, gray: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """This frame's (ids, corners): tracked from the last frame's, or by a full search (see the module doc)."""
@@ -237,14 +270,18 @@ class DetectCore:
             mapped = geo.map_points(hs[sel], pts)
             spots[sel] = mapped[:, :-1]
             led_c[sel] = mapped[:, -1]
-        t2, c2 = time.perf_counter(), time.thread_time()
         sides = geo.side_px(corners) if n else np.zeros(0)
+        panel_r = np.array([g.panel_radius for g in geos])[kind] * sides if n else np.zeros(0)
+        if n > 1 and self.spot_clearance >= 0:   # a spot never reaches another robot's panel
+            spots[:, 1:] = geo.clip_spots(spots[:, 0], spots[:, 1:], panel_r, self.spot_clearance)
+        t2, c2 = time.perf_counter(), time.thread_time()
         radii = np.array([g.led_radius for g in geos])[kind] * sides if n else np.zeros(0)
         rgbs = geo.sample_discs_rgb(image, led_c, radii)
         seen = np.isfinite(rgbs[:, 0])
         colour_names, confs = colours.classify_many(rgbs[seen])
         t3, c3 = time.perf_counter(), time.thread_time()
-        markers = _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, colour_names, confs)
+        markers = _markers(ids, corners, centres, headings, poses, spots, panel_r, led_c, rgbs, seen, colour_names,
+                           confs)
         t4, c4 = time.perf_counter(), time.thread_time()
         self.last_times_ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "colour": (t3 - t2) * 1e3,
                               "message": (t4 - t3) * 1e3}
@@ -292,7 +329,8 @@ def _round(a, digits: int):
     return np.round(np.asarray(a, np.float64), digits).tolist()
 
 
-def _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, colour_names, confs) -> list[dict]:
+def _markers(ids, corners, centres, headings, poses, spots, panel_r, led_c, rgbs, seen, colour_names, confs
+             ) -> list[dict]:
     """The message's markers: plain lists rounded in bulk (the rounding is what makes repeated runs compare
     equal), the arrays of the same rounding as one, each field's lists made by one tolist.
 
@@ -313,6 +351,7 @@ def _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, c
         outline_l = r3[:, 12:12 + 2 * p].reshape(n, p, 2).tolist()
         led_c_l = r3[:, 12 + 2 * p:].tolist()
         headings_l = _round(headings, 6)
+        panel_l = _round(panel_r, 3)
         ids_l = ids.tolist()
         if poses is None:
             poses_l = [None] * n
@@ -325,9 +364,9 @@ def _markers(ids, corners, centres, headings, poses, spots, led_c, rgbs, seen, c
                                         confs.tolist()):
             leds_l[k] = {"rgb": rgb, "colour": colour, "confidence": conf, "centre": led_c_l[k]}
         return [{"id": i, "corners": c, "centre": ce, "heading_rad": hd, "pose": po,
-                 "spot": {"centre": sc, "outline": so}, "led": le}
-                for i, c, ce, hd, po, sc, so, le in zip(ids_l, corners_l, centres_l, headings_l, poses_l, spot_c_l,
-                                                        outline_l, leds_l)]
+                 "spot": {"centre": sc, "outline": so, "panel_radius": pr}, "led": le}
+                for i, c, ce, hd, po, sc, so, pr, le in zip(ids_l, corners_l, centres_l, headings_l, poses_l,
+                                                            spot_c_l, outline_l, panel_l, leds_l)]
     finally:
         if was_enabled:
             gc.enable()

@@ -306,3 +306,36 @@ def sample_discs_rgb(image: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
         px = image[ys, xs]                                                      # (S, channels)
         out[valid] = np.column_stack([np.bincount(m_i, weights=px[:, ch], minlength=m) / cnt for ch in (2, 1, 0)])
     return out
+
+
+def clip_spots(centres: np.ndarray, outlines: np.ndarray, panel_r: np.ndarray, clearance: float,
+               passes: int = 3) -> np.ndarray:
+    """Each spot outline (N,P,2) kept off every other robot's panel: for each neighbour j whose panel disc
+    (centre centres[j], radius panel_r[j] x (1 + clearance)) the spot of i reaches, the outline's points are
+    moved back onto the half-plane {p: (p - c_i) . u <= t}, u the unit vector c_i -> c_j and
+    t = max(d/2, d - r_j (1 + clearance)): the spot then ends before the neighbour's panel (or, for panels
+    closer than that allows, half way between the two). A convex outline stays convex and inside the
+    half-plane; with several neighbours the projections are repeated `passes` times (alternating projections
+    onto convex sets). The spot centre and the number of points are kept. Returns the new outlines."""
+    out = np.array(outlines, np.float64, copy=True)
+    n = len(centres)
+    if n < 2:
+        return out
+    c = np.asarray(centres, np.float64)
+    reach = np.sqrt(((out - c[:, None]) ** 2).sum(axis=2)).max(axis=1)          # spot radius, px
+    keep_off = np.asarray(panel_r, np.float64) * (1.0 + clearance)
+    d = np.sqrt(((c[:, None] - c[None]) ** 2).sum(axis=2))
+    near = d < reach[:, None] + keep_off[None, :]
+    np.fill_diagonal(near, False)
+    pairs = np.argwhere(near & (d > 1e-9))
+    if not len(pairs):
+        return out
+    i, j = pairs[:, 0], pairs[:, 1]
+    u = (c[j] - c[i]) / d[i, j][:, None]
+    t = np.maximum(d[i, j] / 2, d[i, j] - keep_off[j])
+    for _ in range(passes):
+        for k in range(len(pairs)):                  # pairs in order: several can act on the same spot
+            p = out[i[k]]
+            over = np.maximum(0.0, (p - c[i[k]]) @ u[k] - t[k])
+            out[i[k]] = p - over[:, None] * u[k]
+    return out

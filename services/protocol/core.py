@@ -213,23 +213,41 @@ def protocol_config(cfg: dict, lockstep: bool = False) -> dict:
 
 
 def overlapping_spots(markers: list[dict], margin: float = 1.0) -> set[int]:
-    """Ids whose panel spot (a disc around its outline, scaled by margin) touches another's: a bit meant for one
-    would light the other's panel, so neither gets a new packet until they are apart. (A false tag detection
-    between robots is the usual culprit; two robots touching the other.)"""
+    """Ids whose spot would light another robot's panel: a bit meant for one would light the other's panel, so
+    it gets no new packet until they are apart (a false tag detection between robots is the usual culprit).
+
+    Where detect gives the panel's radius (spot.panel_radius, camera px; detect clips each spot off the other
+    robots' panels, so robots that touch still get their packets), a spot is crowded when its outline comes
+    within panel_radius x margin of another robot's panel centre; without it, when the discs around two spot
+    outlines (their radius x margin) touch."""
+    import cv2
     import numpy as np
-    ids, cs, rs = [], [], []
+    ids, cs, rs, outs, prs = [], [], [], [], []
     for m in markers:
         spot = m.get("spot")
         if spot and spot.get("outline"):
             o = np.asarray(spot["outline"], float)
             c = o.mean(axis=0)
             ids.append(int(m["id"]))
-            cs.append(c)
+            cs.append(np.asarray(spot.get("centre") or c, float))
             rs.append(float(np.sqrt(((o - c) ** 2).sum(axis=1)).max()))
+            outs.append(o.astype(np.float32))
+            prs.append(spot.get("panel_radius"))
     if len(ids) < 2:
         return set()
-    c, r = np.asarray(cs), np.asarray(rs) * margin
+    c = np.asarray(cs)
     d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(axis=2))
+    if all(p is not None for p in prs):
+        pr = np.asarray(prs, float) * margin
+        near = d < np.asarray(rs)[:, None] + pr[None, :]
+        np.fill_diagonal(near, False)
+        hit = set()
+        for i, j in np.argwhere(near):
+            # signed distance of panel j's centre to spot i's outline (> 0 inside)
+            if cv2.pointPolygonTest(outs[i], (float(c[j, 0]), float(c[j, 1])), True) > -pr[j]:
+                hit.add(ids[i])
+        return hit
+    r = np.asarray(rs) * margin
     hit = d < (r[:, None] + r[None, :])
     np.fill_diagonal(hit, False)
     return {ids[i] for i in np.nonzero(hit.any(axis=1))[0]}

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import config as configmod
+from .. import scenes
 from .. import recording
 from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
@@ -164,6 +165,13 @@ class Monitor:
 
 def run_up(a) -> int:
     sets = list(a.set)
+    if a.sim and a.robots is not None and not a.config:   # a scene whose tags the camera reads (swarmlight/scenes.py)
+        try:
+            a.config, scene_sets = scenes.scene_for(a.robots)
+        except scenes.SceneError as e:
+            print(f"swarmlight up: {e}", file=sys.stderr)
+            return 2
+        sets = scene_sets + sets
     if a.robots is not None:
         sets.append(f"arena.robots={a.robots}")
     if a.seed is not None:

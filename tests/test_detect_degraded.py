@@ -1,0 +1,89 @@
+"""Detection of small and degraded tags (issue 13): the authors' real frame under sensor noise, heavy JPEG,
+defocus blur, rotation and gamma finds all eight tags; the arena's camera model at 2.3-4 px a cell; a spot kept
+off a touching neighbour's panel, and the protocol still serving both."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from services.detect import geometry as geo
+from services.detect.core import DetectCore
+from services.protocol.core import overlapping_spots
+from swarmlight import config as configmod
+from swarmlight.bench.detection import OpenCVDefaults, Ours, Scene, score
+from swarmlight.calibration import embed_camera_calibration
+
+from conftest import SHARED_DATA
+
+SRC = SHARED_DATA / "srcImg.jpg"
+PAPER_IDS = {1, 2, 4, 5, 6, 8, 9, 10}
+
+
+def perturbations(img: np.ndarray):
+    """(name, image): our own perturbations of a real frame, each seeded."""
+    rng = np.random.default_rng(13)
+    f = img.astype(np.float32)
+    yield "noise", np.clip(f + rng.normal(0, 12, f.shape), 0, 255).astype(np.uint8)
+    yield "jpeg", cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 12])[1], cv2.IMREAD_COLOR)
+    k = np.zeros((7, 7), np.float32)
+    cv2.circle(k, (3, 3), 3, 1.0, -1)                       # a defocus disc, radius 3 px
+    yield "defocus", cv2.filter2D(img, -1, k / k.sum())
+    for angle in (17.0, 45.0, 130.0):
+        m = cv2.getRotationMatrix2D((320, 240), angle, 0.85)
+        yield f"rotate{angle:.0f}", cv2.warpAffine(img, m, (640, 480), flags=cv2.INTER_LINEAR,
+                                                    borderMode=cv2.BORDER_REPLICATE)
+    for g in (0.45, 2.2):
+        lut = (255.0 * (np.arange(256) / 255.0) ** g).astype(np.uint8)
+        yield f"gamma{g}", cv2.LUT(img, lut)
+    both = cv2.GaussianBlur(img, (0, 0), 1.2).astype(np.float32) * 0.6 + rng.normal(0, 8, img.shape)
+    yield "dim_blur_noise_jpeg", cv2.imdecode(cv2.imencode(".jpg", np.clip(both, 0, 255).astype(np.uint8),
+                                                           [cv2.IMWRITE_JPEG_QUALITY, 25])[1], cv2.IMREAD_COLOR)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return embed_camera_calibration(configmod.load())
+
+
+def test_real_frame_perturbed_finds_all_eight_tags(cfg):
+    img = cv2.imread(str(SRC), cv2.IMREAD_COLOR)
+    core = DetectCore(cfg)
+    found = {name: sorted(m["id"] for m in core.detect_image(p)) for name, p in perturbations(img)}
+    assert found == {name: sorted(PAPER_IDS) for name in found}
+
+
+def test_small_tags_on_the_arena_camera_model():
+    """16 robots at 3 and 4 px a cell under the arena's lens, blur and noise: ours finds nearly all, with no
+    false identity, and more than OpenCV's defaults."""
+    for ppc, want in ((3.0, 0.9), (4.0, 0.99)):
+        sc = Scene(16, ppc, seed=5)
+        ours, cv = Ours(sc.cfg), OpenCVDefaults(sc.cfg["camera"]["dictionary"])
+        tot = np.zeros((2, 2), int)
+        for k in range(3):
+            img, truth = sc.frame()
+            tot[0] += score(*ours(img, k), truth)
+            tot[1] += score(*cv(img, k), truth)
+        assert tot[0, 1] == 0 and tot[0, 0] >= want * 48, (ppc, tot)
+        assert tot[0, 0] >= tot[1, 0], (ppc, tot)
+
+
+def test_touching_robots_spots_clipped_off_each_others_panels():
+    """Two robots whose spots overlap: detect clips each spot off the other's panel, and the protocol's guard
+    then lets both have packets; without the clip it would not."""
+    side = 24.0
+    r = 0.75 * side
+    c = np.array([[100.0, 100.0], [100.0 + 1.7 * side, 100.0]])       # panels 1.7 sides apart, spots 1.3 r
+    outl = np.stack([geo.circle(ci, 1.3 * r, 16) for ci in c])
+    clipped = geo.clip_spots(c, outl, np.array([r, r]), 0.2)
+    for i, j in ((0, 1), (1, 0)):
+        d = np.sqrt(((clipped[i] - c[j]) ** 2).sum(axis=1)).min()
+        assert d >= r * 1.0 - 1e-6                                   # no point of the spot on the other panel
+        own = np.sqrt(((clipped[i] - c[i]) ** 2).sum(axis=1))
+        assert own.min() >= 0.9 * r - 1e-6                            # its own panel still covered (but a sliver)
+
+    def markers(o):
+        return [{"id": k, "spot": {"centre": c[k].tolist(), "outline": o[k].tolist(), "panel_radius": r}}
+                for k in range(2)]
+    assert overlapping_spots(markers(outl)) == {0, 1}
+    assert overlapping_spots(markers(clipped)) == set()
