@@ -43,6 +43,12 @@ def test_bench_smoke_json_shape(tmp_path):
     [lk] = r["link"]
     assert lk["robots"] == 1 and "data_bps_aggregate" in lk
     assert (tmp_path / "plots" / "fig14_detection.png").stat().st_size > 1000
+    d = r["detection"]
+    [a] = d["arena"]
+    assert a["ours"]["found_rate"] >= a["opencv"]["found_rate"] and {"false", "frames_all_found"} <= set(a["ours"])
+    assert {x["perturbation"] for x in d["real"]} >= {"clean", "noise", "jpeg", "defocus", "gamma2.2"}
+    assert {"ours", "before", "opencv", "ratio_ours_before"} <= set(d["cost"])
+    assert (tmp_path / "plots" / "detection_found.png").stat().st_size > 1000
 
 
 def test_paper_pipeline_finds_the_tags_and_draws_spots():

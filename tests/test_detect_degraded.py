@@ -11,34 +11,13 @@ from services.detect import geometry as geo
 from services.detect.core import DetectCore
 from services.protocol.core import overlapping_spots
 from swarmlight import config as configmod
-from swarmlight.bench.detection import OpenCVDefaults, Ours, Scene, score
+from swarmlight.bench.detection import OpenCVDefaults, Ours, Scene, perturbations, score
 from swarmlight.calibration import embed_camera_calibration
 
 from conftest import SHARED_DATA
 
 SRC = SHARED_DATA / "srcImg.jpg"
 PAPER_IDS = {1, 2, 4, 5, 6, 8, 9, 10}
-
-
-def perturbations(img: np.ndarray):
-    """(name, image): our own perturbations of a real frame, each seeded."""
-    rng = np.random.default_rng(13)
-    f = img.astype(np.float32)
-    yield "noise", np.clip(f + rng.normal(0, 12, f.shape), 0, 255).astype(np.uint8)
-    yield "jpeg", cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 12])[1], cv2.IMREAD_COLOR)
-    k = np.zeros((7, 7), np.float32)
-    cv2.circle(k, (3, 3), 3, 1.0, -1)                       # a defocus disc, radius 3 px
-    yield "defocus", cv2.filter2D(img, -1, k / k.sum())
-    for angle in (17.0, 45.0, 130.0):
-        m = cv2.getRotationMatrix2D((320, 240), angle, 0.85)
-        yield f"rotate{angle:.0f}", cv2.warpAffine(img, m, (640, 480), flags=cv2.INTER_LINEAR,
-                                                    borderMode=cv2.BORDER_REPLICATE)
-    for g in (0.45, 2.2):
-        lut = (255.0 * (np.arange(256) / 255.0) ** g).astype(np.uint8)
-        yield f"gamma{g}", cv2.LUT(img, lut)
-    both = cv2.GaussianBlur(img, (0, 0), 1.2).astype(np.float32) * 0.6 + rng.normal(0, 8, img.shape)
-    yield "dim_blur_noise_jpeg", cv2.imdecode(cv2.imencode(".jpg", np.clip(both, 0, 255).astype(np.uint8),
-                                                           [cv2.IMWRITE_JPEG_QUALITY, 25])[1], cv2.IMREAD_COLOR)
 
 
 @pytest.fixture(scope="module")

@@ -175,7 +175,7 @@ class DetectCore:
             u_c = (u_c + 0.5) / self.upsample - 0.5
             keep = ~np.isin(ids, u_ids)
             ids, c = np.concatenate([u_ids, ids[keep]]), np.concatenate([u_c, c[keep]])
-        if len(ids):
+        if len(ids) and self.verify_bit_errors >= 0:
             ok = tracking.verify(gray, ids, c, self.codes, self.verify_bit_errors)
             uniq, counts = np.unique(ids, return_counts=True)
             ok &= ~np.isin(ids, uniq[counts > 1])

@@ -7,10 +7,17 @@ resolution is scaled so that its tags are px_per_cell pixels a cell at the floor
 every robot a little (a few mm, a few degrees) and draws fresh sensor noise and ambient light. A found tag is
 one with a true robot's id whose corners lie within a cell of that robot's true corners; any other detection
 is a false identity.
+
+Perturbed real frames: srcImg.jpg (../shared/data/swarmbot-2017, eight tags of ~31 px, 5.2 px a cell) scaled to
+each px a cell, then each of `perturbations` (sensor noise, heavy JPEG, defocus, rotation, gamma, all at once).
+Cost: CPU ms of DetectCore.detect_image a camera frame at 256 tags, 1920x1080 (the scaling section's moving scene,
+tracking on as there), now beside the same core without this section's additions (no upsampled search, no
+verification, spots not clipped: "before") and OpenCV's defaults' detectMarkers alone, interleaved frame by frame.
 """
 from __future__ import annotations
 
-import math
+import statistics
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +27,7 @@ from services.arena.geometry import tag_to_floor
 from services.detect.core import DetectCore
 from swarmlight.calibration import aruco_dictionary
 
-from .common import base_config
+from .common import Clock, base_config, scene, stats
 
 CELLS = 6                     # cells across a 4x4 tag: the bits and the black border
 
@@ -103,7 +110,7 @@ class OpenCVDefaults:
 
 
 class Ours:
-    """DetectCore's tags (tracking as configured)."""
+    """DetectCore's tags (tracking as configured; a frame without a stamp is a full search of it alone)."""
     name = "ours"
 
     def __init__(self, cfg: dict):
@@ -111,35 +118,200 @@ class Ours:
 
     def __call__(self, img, stamp):
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        if self.core.tracking:
+        if self.core.tracking and stamp is not None:
             return self.core.track_tags(gray, stamp)
         return self.core.find_tags(gray)
 
 
-def sweep(ppcs, n: int = 16, seeds=(1,), frames: int = 10, sets: list[str] | None = None,
-          detectors=("ours", "opencv")) -> list[dict]:
+
+SRC_IMG = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "swarmbot-2017" / "srcImg.jpg"
+SRC_IDS = (1, 2, 4, 5, 6, 8, 9, 10)
+SRC_PPC = 31.0 / CELLS
+BEFORE = ["detect.upsample=1", "detect.verify_bit_errors=-1", "detect.spot_clearance=-1"]
+
+
+def perturbations(img: np.ndarray, seed: int = 13):
+    """(name, image): our own perturbations of a real frame, each seeded."""
+    rng = np.random.default_rng(seed)
+    f = img.astype(np.float32)
+    h, w = img.shape[:2]
+    yield "noise", np.clip(f + rng.normal(0, 12, f.shape), 0, 255).astype(np.uint8)
+    yield "jpeg", cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 12])[1], cv2.IMREAD_COLOR)
+    k = np.zeros((7, 7), np.float32)
+    cv2.circle(k, (3, 3), 3, 1.0, -1)                       # a defocus disc, radius 3 px
+    yield "defocus", cv2.filter2D(img, -1, k / k.sum())
+    for angle in (17.0, 45.0, 130.0):
+        m = cv2.getRotationMatrix2D((w / 2, h / 2), angle, 0.85)
+        yield f"rotate{angle:.0f}", cv2.warpAffine(img, m, (w, h), flags=cv2.INTER_LINEAR,
+                                                    borderMode=cv2.BORDER_REPLICATE)
+    for g in (0.45, 2.2):
+        lut = (255.0 * (np.arange(256) / 255.0) ** g).astype(np.uint8)
+        yield f"gamma{g}", cv2.LUT(img, lut)
+    both = cv2.GaussianBlur(img, (0, 0), 1.2).astype(np.float32) * 0.6 + rng.normal(0, 8, img.shape)
+    yield "dim_blur_noise_jpeg", cv2.imdecode(cv2.imencode(".jpg", np.clip(both, 0, 255).astype(np.uint8),
+                                                           [cv2.IMWRITE_JPEG_QUALITY, 25])[1], cv2.IMREAD_COLOR)
+
+
+def detectors(cfg: dict, dictionary: str) -> dict:
+    return {"ours": Ours(cfg), "opencv": OpenCVDefaults(dictionary)}
+
+
+def arena_sweep(ppcs, n: int = 16, seeds=(1,), frames: int = 10, sets: list[str] | None = None) -> list[dict]:
+    """Found rate and false identities a px a cell on the arena's camera model, ours and OpenCV's defaults on
+    the same frames."""
     rows = []
     for ppc in ppcs:
+        tot: dict[str, list[int]] = {}
+        got = []
         for seed in seeds:
             sc = Scene(n, ppc, seed, sets)
-            dets = {}
-            for d in detectors:
-                dets[d] = Ours(sc.cfg) if d == "ours" else OpenCVDefaults(dictionary_for(n))
-            tot = {d: [0, 0] for d in dets}
+            got.append(sc.px_per_cell)
+            dets = detectors(sc.cfg, dictionary_for(n))
             for k in range(frames):
                 img, truth = sc.frame()
                 for d, f in dets.items():
                     fo, fa = score(*f(img, (k + 1) * 33_333_333), truth)
-                    tot[d][0] += fo
-                    tot[d][1] += fa
-            rows.append({"px_per_cell": round(sc.px_per_cell, 2), "size": sc.size, "seed": seed, "tags": n,
-                         "frames": frames, **{d: {"found_rate": round(v[0] / (n * frames), 4), "false": v[1]}
-                                              for d, v in tot.items()}})
+                    t = tot.setdefault(d, [0, 0, 0])
+                    t[0] += fo
+                    t[1] += fa
+                    t[2] += int(fo == n)
+        m = n * frames * len(seeds)
+        rows.append({"px_per_cell": round(float(np.mean(got)), 2), "tags": n, "frames": frames * len(seeds),
+                     **{d: {"found_rate": round(v[0] / m, 4), "false": v[1],
+                            "frames_all_found": round(v[2] / (frames * len(seeds)), 4)} for d, v in tot.items()}})
     return rows
 
 
-if __name__ == "__main__":
-    import sys
-    ppcs = [float(v) for v in sys.argv[1:]] or [2.5, 3, 3.5, 4, 5, 6, 8]
-    for r in sweep(ppcs, frames=5):
-        print(r)
+def real_sweep(ppcs, cfg: dict) -> list[dict]:
+    """srcImg.jpg scaled to each px a cell, each perturbation: tags found of its eight, ours and OpenCV's."""
+    img = cv2.imread(str(SRC_IMG), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FileNotFoundError(f"{SRC_IMG}: the authors' frame is not there")
+    dets = detectors(cfg, "DICT_4X4_50")
+    rows = []
+    for ppc in ppcs:
+        s = ppc / SRC_PPC
+        scaled = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        for name, p in [("clean", scaled), *perturbations(scaled)]:
+            row = {"px_per_cell": round(ppc, 2), "perturbation": name}
+            for d, f in dets.items():
+                ids, _ = f(p, None)
+                got = set(np.asarray(ids).tolist())
+                row[d] = {"found": len(got & set(SRC_IDS)), "false": len(got - set(SRC_IDS))}
+            rows.append(row)
+    return rows
+
+
+def false_identities(frames: int, n: int = 16, ppc: float = 3.0, seeds_every: int = 100, sets=None) -> dict:
+    """Ours over `frames` frames of the arena's camera model (a new scene every seeds_every frames): detections
+    that are not a true robot's tag where it is, and the found rate."""
+    found = false = 0
+    k = 0
+    seed = 0
+    while k < frames:
+        seed += 1
+        sc = Scene(n, ppc, 1000 + seed, sets)
+        ours = Ours(sc.cfg)
+        for _ in range(min(seeds_every, frames - k)):
+            img, truth = sc.frame()
+            fo, fa = score(*ours(img, (k + 1) * 33_333_333), truth)
+            found += fo
+            false += fa
+            k += 1
+    return {"frames": frames, "tags": n, "px_per_cell": ppc, "found_rate": round(found / (n * frames), 5),
+            "false_identities": false}
+
+
+def cost(cfg_sets: list[str], frames: int = 30, n: int = 256, size=(1920, 1080)) -> dict:
+    """CPU ms a camera frame: DetectCore.detect_image now and before this section's additions, OpenCV's defaults'
+    detectMarkers alone, interleaved on the same frames."""
+    sc = scene(n, size[0], size[1])
+    over = [f"detect.dictionary=\"{sc.dictionary}\""]
+    cores = {"ours": DetectCore(base_config(cfg_sets + over)),
+             "before": DetectCore(base_config(cfg_sets + over + BEFORE))}
+    cv = OpenCVDefaults(sc.dictionary)
+    out: dict[str, list[float]] = {k: [] for k in (*cores, "opencv")}
+    found: dict[str, list[int]] = {k: [] for k in out}
+    from services.capture.core import decode_frame
+    for k in range(frames + 2):
+        msg = sc.frame(k)
+        img = decode_frame(msg)
+        for name, core in cores.items():
+            with Clock() as c:
+                m = core.detect_image(img, msg["stamp_ns"])
+            if k >= 2:
+                out[name].append(c.cpu_ms)
+                found[name].append(len(m))
+        with Clock() as c:
+            ids, _ = cv(img, None)
+        if k >= 2:
+            out["opencv"].append(c.cpu_ms)
+            found["opencv"].append(len(ids))
+    res = {"tags": n, "size": list(size), "frames": frames, "tracking": cores["ours"].tracking,
+           **{k: {"cpu_ms": stats(v), "found_min": min(found[k]) / n} for k, v in out.items()}}
+    res["ratio_ours_before"] = round(statistics.fmean(out["ours"]) / statistics.fmean(out["before"]), 3)
+    res["within_camera_period"] = res["ours"]["cpu_ms"]["mean"] <= 1000.0 / 30.0
+    return res
+
+
+def run(plan: dict, sets: list[str]) -> dict:
+    cfg = base_config(sets)
+    return {"arena": arena_sweep(plan["ppcs"], plan["tags"], tuple(plan["seeds"]), plan["frames"], sets),
+            "real": real_sweep(plan["ppcs"], cfg),
+            "false_identities": false_identities(plan["false_frames"], sets=sets) if plan["false_frames"] else None,
+            "cost": cost(sets, plan["cost_frames"], plan["cost_tags"], tuple(plan["cost_size"]))
+            if plan["cost_frames"] else None}
+
+
+def print_table(r: dict) -> None:
+    print("\nDetection: tags found a frame against px a cell (ours / OpenCV's defaults)")
+    print("  arena camera model:")
+    for row in r["arena"]:
+        o, c = row["ours"], row["opencv"]
+        print(f"    {row['px_per_cell']:5.2f} px/cell, {row['tags']} tags x {row['frames']} frames: found "
+              f"{o['found_rate']:.4f} / {c['found_rate']:.4f}, every tag in {o['frames_all_found']:.2f} / "
+              f"{c['frames_all_found']:.2f} of frames, false {o['false']} / {c['false']}")
+    print("  srcImg.jpg perturbed (of 8 tags):")
+    for ppc in sorted({row["px_per_cell"] for row in r["real"]}):
+        rs = [row for row in r["real"] if row["px_per_cell"] == ppc]
+        print(f"    {ppc:5.2f} px/cell: " + " ".join(f"{row['perturbation']} {row['ours']['found']}/"
+                                                    f"{row['opencv']['found']}" for row in rs)
+              + f"; false {sum(row['ours']['false'] for row in rs)} / {sum(row['opencv']['false'] for row in rs)}")
+    if r.get("false_identities"):
+        f = r["false_identities"]
+        print(f"  {f['frames']} frames of {f['tags']} tags at {f['px_per_cell']} px/cell: found {f['found_rate']}, "
+              f"false identities {f['false_identities']}")
+    if r.get("cost"):
+        c = r["cost"]
+        print(f"  cost, {c['tags']} tags {c['size'][0]}x{c['size'][1]} (tracking {c['tracking']}), CPU ms a frame: "
+              f"ours {c['ours']['cpu_ms']['mean']}, before {c['before']['cpu_ms']['mean']} "
+              f"(ratio {c['ratio_ours_before']}), OpenCV's detectMarkers {c['opencv']['cpu_ms']['mean']}; "
+              f"found (min a frame) {c['ours']['found_min']} / {c['before']['found_min']} / {c['opencv']['found_min']}")
+
+
+def plot(r: dict, out: Path, plt) -> list[str]:
+    files = []
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    ax = axes[0]
+    xs = [row["px_per_cell"] for row in r["arena"]]
+    for d, fmt, lab in (("ours", "o-", "swarmlight"), ("opencv", "s--", "OpenCV defaults")):
+        ax.plot(xs, [row[d]["found_rate"] for row in r["arena"]], fmt, label=lab)
+    ax.set_title("arena camera model", fontsize=9)
+    ax = axes[1]
+    ppcs = sorted({row["px_per_cell"] for row in r["real"]})
+    for d, fmt, lab in (("ours", "o-", "swarmlight"), ("opencv", "s--", "OpenCV defaults")):
+        ax.plot(ppcs, [np.mean([row[d]["found"] / len(SRC_IDS) for row in r["real"] if row["px_per_cell"] == p])
+                       for p in ppcs], fmt, label=lab)
+    ax.set_title("srcImg.jpg, perturbed (mean of 10 versions)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("px a cell")
+        ax.set_ylabel("fraction of tags found a frame")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "detection_found.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    files.append(str(path))
+    return files

@@ -62,6 +62,9 @@ def write(result: dict, out_dir: str) -> list[str]:
         ax.axhline(1.0, color="k", lw=0.8, ls=":", label="deadline")
         files.append(_log_log(plt, fig, ax, "markers (hollow: < 95% found)", "busiest stage CPU / its deadline",
                               out / "scaling_load.png"))
+    if result.get("detection"):
+        from .detection import plot
+        files += plot(result["detection"], out, plt)
     return files
 
 

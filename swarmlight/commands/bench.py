@@ -3,7 +3,8 @@
 Sections (swarmlight/bench/): table1 (the paper's Table I, ours beside the paper pipeline), scaling (8..1024
 tags at 640x480..1920x1080 against the camera period and the refresh, refined where either pipeline's largest
 swarm steps from served to not), bus (zenoh frame latency, recorder throughput), link (lockstep simulations of
-1..256 robots). --quick runs a subset of each in under two minutes.
+1..256 robots), detection (tags found against px a cell, ours beside OpenCV's defaults; its cost at 256 tags).
+--quick runs a subset of each in under two minutes.
 Every ratio is measured side by side in the same run; OpenCV runs single-threaded so CPU time is all the CPU.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ import time
 
 from .. import config as configmod
 
-SECTIONS = ("table1", "scaling", "bus", "link")
+SECTIONS = ("table1", "scaling", "bus", "link", "detection")
 
 
 def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
@@ -27,7 +28,9 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                 "scaling": {"camera_frames": 4, "paper_bits": 2, "only": [[8, 640, 480]],
                             "workers": {"counts": [1, 2], "markers": 8, "size": [640, 480], "frames": 6}},
                 "bus": {"frames": 12, "sizes": [[640, 480]], "session_robots": 1, "session_s": 0.5},
-                "link": {"robots": [1], "seconds": 1.0}}
+                "link": {"robots": [1], "seconds": 1.0},
+                "detection": {"ppcs": [3.0], "tags": 4, "seeds": [1], "frames": 1, "false_frames": 0,
+                              "cost_frames": 1, "cost_tags": 8, "cost_size": [640, 480]}}
     if quick:
         return {"table1": {"markers": [1, 8], "messages": int(b.get("quick_messages", 4))},
                 # the points either pipeline's largest swarm is decided at in the full run, unrefined
@@ -36,7 +39,9 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                                      [256, 1920, 1080], [512, 1920, 1080], [640, 1920, 1080], [768, 1920, 1080]],
                             "workers": {"counts": [1, 2], "markers": 256, "size": [1920, 1080], "frames": 20}},
                 "bus": {"frames": 40, "sizes": [[640, 480]], "session_robots": 8, "session_s": 2.0},
-                "link": {"robots": [1, 8], "seconds": 4.0}}
+                "link": {"robots": [1, 8], "seconds": 4.0},
+                "detection": {"ppcs": [2.5, 3.0, 4.0, 6.0], "tags": 16, "seeds": [1], "frames": 3,
+                              "false_frames": 0, "cost_frames": 10, "cost_tags": 256, "cost_size": [1920, 1080]}}
     return {"table1": {"markers": list(range(1, 9)), "messages": int(b.get("messages", 10))},
             "scaling": {"markers": list(b.get("markers", [8, 16, 32, 64, 128, 256, 1024])),
                         "sizes": list(b.get("sizes", [[640, 480], [1280, 720], [1920, 1080]])),
@@ -46,7 +51,12 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                                     "frames": int(b.get("worker_frames", 90))}},
             "bus": {"frames": int(b.get("bus_frames", 200)), "sizes": [[640, 480], [1920, 1080]],
                     "session_robots": 64, "session_s": float(b.get("session_s", 4.0))},
-            "link": {"robots": list(b.get("link_robots", [1, 8, 64, 256])), "seconds": None}}
+            "link": {"robots": list(b.get("link_robots", [1, 8, 64, 256])), "seconds": None},
+            "detection": {"ppcs": list(b.get("detection_ppcs", [2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0])), "tags": 16,
+                          "seeds": [1, 2, 3], "frames": int(b.get("detection_frames", 20)),
+                          "false_frames": int(b.get("false_identity_frames", 10000)),
+                          "cost_frames": int(b.get("camera_frames", 60)), "cost_tags": 256,
+                          "cost_size": [1920, 1080]}}
 
 
 def run(a) -> int:
@@ -130,6 +140,10 @@ def run(a) -> int:
         link.print_table(lk)
         res["link"] = lk["rows"]
         res["link_summary"] = {k: v for k, v in lk.items() if k != "rows"}
+    if "detection" in sections:
+        from ..bench import detection
+        res["detection"] = detection.run(p["detection"], pipe_sets)
+        detection.print_table(res["detection"])
     res["seconds"] = round(time.perf_counter() - t_start, 1)
     print(f"\nbench: {res['seconds']} s")
     if a.json:
