@@ -386,3 +386,22 @@ def test_exactly_once_in_both_layouts_when_yellows_are_missed_at_random(layout):
     got = sorted(k[:4] for k in ran(fev) if k[1:4] != (0, 0, 100))
     assert got == sorted((r, c["left"], c["right"], c["duration_ms"]) for r, c in cms)
     assert ran(fev, "repeat")            # the camera's misses made the robot confirm repeats
+
+
+def test_a_tag_gets_packets_only_once_seen_steadily():
+    """[protocol] confirm_sightings = 3: a tag seen in one frame, or jumping about (a false tag that reads as the
+    id of a robot elsewhere), gets no packet; seen in three consecutive frames at one place, it does."""
+    c = core(lockstep=False, protocol={"confirm_sightings": 3})
+    c.step(COMMANDS, cmd_msg(4, 1, 1, 100))
+
+    def at(m, x):
+        return {"stamp_ns": CAM_NS[m], "frame_stamp_ns": CAM_NS[m],
+                "markers": [{"id": 4, "centre": [x, 50.0], "corners": [[x - 10, 40], [x + 10, 40], [x + 10, 60],
+                                                                        [x - 10, 60]], "led": None}]}
+    outs = []
+    for m, x in enumerate([100.0, 300.0, 100.0, 300.0, 100.0]):     # jumps a frame: never steady
+        outs += c.step(DETECTIONS, at(m, x))
+    assert events(outs, "sent") == []
+    for m in range(5, 8):                                           # steady, moving a little
+        outs += c.step(DETECTIONS, at(m, 100.0 + 3 * m))
+    assert len(events(outs, "sent")) == 1

@@ -33,7 +33,7 @@ KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames 
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
 PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
-                     "resolve_attempts": 16}
+                     "resolve_attempts": 16, "confirm_sightings": 1}
 
 
 class ProtocolCore:
@@ -54,6 +54,10 @@ class ProtocolCore:
         self.queue_limit = int(prot["queue_limit"])
         self.resolve_attempts = int(prot["resolve_attempts"])
         self.spot_margin = float(prot.get("spot_margin", 1.0))
+        # a tag is a robot to send to once seen in this many consecutive detections, each within a tag side of
+        # where it was in the one before: a false tag (a frame's misreading) never gets a packet
+        self.confirm_sightings = int(prot["confirm_sightings"])
+        self.sightings: dict[int, tuple[int, tuple[float, float]]] = {}   # robot -> (run length, last centre)
         self.links: dict[int, RobotLink] = {}
         self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
         self.pending_dets: dict[int, dict] = {}  # lockstep: detections waiting for their batch
@@ -175,6 +179,7 @@ class ProtocolCore:
             if name in STATUS_OF_COLOUR and conf >= self.min_conf:
                 r["last_pulse_ns"], r["status"] = S, STATUS_OF_COLOUR[name]
             self._link(int(m["id"]))
+        self._sighted(msg.get("markers", []))
         crowded = overlapping_spots(msg.get("markers", []), self.spot_margin)
         entries, out = [], []
         for robot in sorted(self.links):
@@ -183,13 +188,26 @@ class ProtocolCore:
             # showing a checksum colour we are not waiting for: it is waiting for an ACK (of a frame it made out
             # of stray light) and would take our header's 1 for it
             waiting = (colour in CHECKSUM_COLOURS and conf >= self.min_conf and self.links[robot].attempt is None)
-            clear = robot in seen and robot not in crowded and not waiting
+            clear = (robot in seen and robot not in crowded and not waiting
+                     and self.sightings.get(robot, (0,))[0] >= self.confirm_sightings)
             e, ev = self.links[robot].step(T, horizon, colour, conf, clear, self.stretched)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
         self.last_schedule = [(SCHEDULE, sched)]
         return [(SCHEDULE, sched)] + out + [(STATUS, self._status(S))]
+
+    def _sighted(self, markers: list[dict]) -> None:
+        """Each tag's run of consecutive sightings at a steady place (within its own side of the last centre)."""
+        runs = {}
+        for m in markers:
+            rid, c = int(m["id"]), m.get("centre") or [0.0, 0.0]
+            cs = m.get("corners") or [c, c]
+            side = max(1.0, ((cs[1][0] - cs[0][0]) ** 2 + (cs[1][1] - cs[0][1]) ** 2) ** 0.5)
+            n, last = self.sightings.get(rid, (0, None))
+            steady = last is not None and ((c[0] - last[0]) ** 2 + (c[1] - last[1]) ** 2) ** 0.5 <= side
+            runs[rid] = ((n + 1) if steady else 1, (float(c[0]), float(c[1])))
+        self.sightings = runs
 
     def _status(self, S: int) -> dict:
         period = int(self.timing.status_period_s * 1e9)
