@@ -139,6 +139,7 @@ class DetectCore:
             raise DetectConfigError(f"detect.upsample = {self.upsample}: expected 1 (off) or more")
         self.last_rejected = 0
         self._tracks: tuple | None = None        # (ids, corners, frame size) of the last frame
+        self._prev_tracks: tuple | None = None   # (ids, corners) of the frame before it, for the tags' motion
         self._last_stamp: int | None = None
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
@@ -203,9 +204,9 @@ class DetectCore:
             ids, corners = self.find_tags(gray)
             self._since_full = 0
         else:
-            t_ids, t_c = tr[0], tr[1]
+            t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
             ref = tracking.refine(gray, t_c, self.codes.m + 2)
-            ok = tracking.verify(gray, t_ids, ref, self.codes)
+            ok = tracking.verify(gray, t_ids, ref, self.codes) & tracking.consistent(t_c, ref, self.codes.m + 2)
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
             if not len(missing):     # every tag tracked (the common case): no lists to make
@@ -228,6 +229,7 @@ class DetectCore:
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
             self._since_full += 1
+        self._prev_tracks = None if full or tr is None else (tr[0], tr[1])
         self._tracks = (ids, corners, size)
         self._last_stamp = int(stamp_ns)
         self.last_counters = counts

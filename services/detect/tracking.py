@@ -71,6 +71,26 @@ class TagCodes:
         return b
 
 
+def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_across: int,
+            max_cells: float = 2.0) -> np.ndarray:
+    """Where each tag of the last frame is now: its last corners moved on by its move between the two frames
+    before (constant velocity; at most max_cells cells, no move for a tag not in the frame before)."""
+    out = np.asarray(corners, np.float64).copy()
+    if before is None or not len(out) or not len(before[0]):
+        return out
+    b_ids, b_c = np.asarray(before[0]), np.asarray(before[1], np.float64)
+    pos = {int(i): k for k, i in enumerate(b_ids.tolist())}
+    sel = [(k, pos[int(i)]) for k, i in enumerate(np.asarray(ids).tolist()) if int(i) in pos]
+    if not sel:
+        return out
+    k, j = (np.array(v) for v in zip(*sel))
+    move = out[k] - b_c[j]
+    cell = geo.side_px(out[k]) / cells_across
+    ok = np.abs(move).max(axis=(1, 2)) <= max_cells * cell
+    out[k[ok]] += move[ok]
+    return out
+
+
 def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=((1.2, 8, 0.05), (0.6, 10, 0.01))
            ) -> np.ndarray:
     """cornerSubPix of every corner; passes of (window half-width in cells of its tag, iterations, epsilon px)."""
@@ -87,6 +107,24 @@ def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=((1.
             cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), crit)
             out[sel] = pts.reshape(-1, 4, 2)
     return out.astype(np.float64)
+
+
+def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: float = 0.35) -> np.ndarray:
+    """(N,) bool: the refined corners moved together, as a tag moves between two frames: each corner's move
+    differs from the four corners' mean move (a shift) by at most `tolerance` cells plus what the turn of a
+    rigid square explains. A corner pulled onto an inner cell's corner (a refinement gone wrong, which the
+    code word may not show) fails."""
+    last, new = np.asarray(last, np.float64), np.asarray(new, np.float64)
+    if not len(last):
+        return np.zeros(0, bool)
+    cell = geo.side_px(last) / cells_across
+    a, b = last - last.mean(axis=1, keepdims=True), new - new.mean(axis=1, keepdims=True)
+    # the best rotation of the last square onto the new one (2-D Procrustes), then what is left over
+    ang = np.arctan2((a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(1), (a * b).sum(axis=(1, 2)))
+    c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    rot = np.stack([c * a[..., 0] - s * a[..., 1], s * a[..., 0] + c * a[..., 1]], axis=-1)
+    left = np.sqrt(((b - rot) ** 2).sum(axis=2)).max(axis=1)
+    return left <= tolerance * cell
 
 
 def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCodes, max_bit_errors: int = 1,

@@ -4,7 +4,8 @@ and on perturbed real frames (the authors' srcImg.jpg).
 
 A scene of the arena's camera model: `scene(n, px_per_cell, seed)` is the arena of n robots whose camera's
 resolution is scaled so that its tags are px_per_cell pixels a cell at the floor's centre; each frame moves
-every robot a little (a few mm, a few degrees) and draws fresh sensor noise and ambient light. A found tag is
+every robot as the arena's drive would (each its own speed, up to 0.12 tag sides a frame, and turn rate; three in
+ten stand still), drawing fresh sensor noise and ambient light. A found tag is
 one with a true robot's id whose corners lie within a cell of that robot's true corners; any other detection
 is a false identity.
 
@@ -22,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from services.arena import motion
 from services.arena.core import ArenaCore
 from services.arena.geometry import tag_to_floor
 from services.detect.core import DetectCore
@@ -67,11 +69,13 @@ class Scene:
     def frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The next frame (bgr8) and the true corners (n,4,2) of every robot's tag in it."""
         a, r = self.arena, self.rng
-        if self.k:
-            step = 0.1 * a.tag_m
-            a.x = np.clip(a.x + r.normal(0, step, a.n), a.body_r_m, a.floor_w - a.body_r_m)
-            a.y = np.clip(a.y + r.normal(0, step, a.n), a.body_r_m, a.floor_h - a.body_r_m)
-            a.h = a.h + r.normal(0, 0.05, a.n)
+        if self.k:      # each robot drives on at its own speed (up to 0.12 tag sides a frame) and turn rate
+            if self.k == 1:
+                self.speed = r.uniform(0, 0.12 * a.tag_m, a.n) * (r.random(a.n) < 0.7)
+                self.turn = r.uniform(-0.04, 0.04, a.n)
+            x, y = motion.separate(a.x + self.speed * np.cos(a.h), a.y + self.speed * np.sin(a.h), a.body_r_m)
+            a.x, a.y = motion.keep_inside(x, y, a.floor_w, a.floor_h, a.body_r_m)
+            a.h = a.h + self.turn
         self.k += 1
         A = tag_to_floor(a.x, a.y, a.h, a.tag_m)
         amb = a.front.ambient_level(int(self.k * 33e6)) * float(r.uniform(0.8, 1.2))
@@ -81,18 +85,32 @@ class Scene:
 
 
 def score(ids: np.ndarray, corners: np.ndarray, truth: np.ndarray) -> tuple[int, int]:
-    """(tags found, false identities): a detection is right when its id is a robot's and its corners are within
-    a cell of that robot's true corners."""
-    found = false = 0
+    """(tags found, false identities). Found: the id is a robot's and every corner within a cell of that robot's
+    true corners. False: the id is no robot's, or the tag is half a tag side or more away from that robot's
+    true tag (somewhere else), or the id is found twice. A right tag with a corner between a cell and half a
+    side off is neither (`misplaced`)."""
+    found, false, _ = score3(ids, corners, truth)
+    return found, false
+
+
+def score3(ids, corners, truth) -> tuple[int, int, int]:
+    """(found, false, misplaced): see score."""
+    found = false = misplaced = 0
     side = np.linalg.norm(truth - np.roll(truth, -1, axis=1), axis=2).mean(axis=1)
     seen = set()
     for i, c in zip(np.asarray(ids).tolist(), np.asarray(corners).reshape(-1, 4, 2)):
-        if 0 <= i < len(truth) and np.abs(c - truth[i]).max() < side[i] / CELLS and i not in seen:
+        if not 0 <= i < len(truth) or i in seen:
+            false += 1
+            continue
+        seen.add(i)
+        err = np.abs(c - truth[i]).max()
+        if err < side[i] / CELLS:
             found += 1
-            seen.add(i)
+        elif np.abs(c.mean(axis=0) - truth[i].mean(axis=0)).max() < side[i] / 2:
+            misplaced += 1
         else:
             false += 1
-    return found, false
+    return found, false, misplaced
 
 
 class OpenCVDefaults:
