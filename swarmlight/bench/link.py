@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from swarmlight import config as configmod
+from swarmlight import config as configmod, scenes
 from swarmlight.link import DEFAULT_LAYOUT, get_layout
 from swarmlight.inprocess import build_cores, core_configs, run as run_loop
 from swarmlight.summary import summarise
@@ -31,23 +31,16 @@ THEORY_BPS = round(get_layout(DEFAULT_LAYOUT).data_bits * 60.0 / get_layout(DEFA
 SATURATED_EXCHANGE_S = 0.25
 
 
-def scene_for(robots: int) -> str | None:
-    """The arena scene a swarm of this size needs for tags the simulated camera can read: the defaults up to 16
-    robots (640x480, 4 cm tags), config/arena64.toml up to 64 (1280x720, 5 cm tags), config/arena256.toml above
-    (2560x1440, 5 cm tags, DICT_4X4_1000)."""
-    if robots <= 16:
-        return None
-    return str(configmod.ROOT / "config" / ("arena64.toml" if robots <= 64 else "arena256.toml"))
-
-
 def camera_for(robots: int) -> tuple[int, int]:
-    cam = configmod.load(scene_for(robots))["camera"]
+    path, sets = scenes.scene_for(robots)
+    cam = configmod.load(path, sets)["camera"]
     return int(cam["width"]), int(cam["height"])
 
 
 def session(cfg_sets: list[str], robots: int, seconds: float, keep: bool = False) -> tuple[dict, list | None, float]:
     from swarmlight.commands.up import calibrate_sim_projector
-    cfg = configmod.load(scene_for(robots), [f"arena.robots={robots}", *cfg_sets])
+    path, sets = scenes.scene_for(robots)      # the scene `up --robots N` runs (swarmlight/scenes.py)
+    cfg = configmod.load(path, [*sets, f"arena.robots={robots}", *cfg_sets])
     with tempfile.TemporaryDirectory() as tmp:
         cal = calibrate_sim_projector(cfg, Path(tmp) / "projector.json")
     cores = build_cores(core_configs(cfg, cal["homography_cam_to_proj"]))
