@@ -13,7 +13,8 @@ from . import config as configmod
 # (most robots, config file or None, --set overrides, px a cell at that many robots)
 SCENES = (
     (8, None, [], 3.2),
-    (24, None, ['arena.robot_type="swarmbot5"', 'detect.robot_type="swarmbot5"'], 3.0),   # 5 cm tags: 16 at 3.7
+    # 5 cm tags, bodies on half the floor (as arena64.toml): 16 robots at 3.7 px a cell (2.9 at floor_fill 0.3)
+    (24, None, ['arena.robot_type="swarmbot5"', 'detect.robot_type="swarmbot5"', "arena.floor_fill=0.5"], 3.0),
     (64, "config/arena64.toml", [], 3.1),
     (256, "config/arena256.toml", [], 3.1),
 )

@@ -66,3 +66,22 @@ def test_touching_robots_spots_clipped_off_each_others_panels():
                 for k in range(2)]
     assert overlapping_spots(markers(outl)) == {0, 1}
     assert overlapping_spots(markers(clipped)) == set()
+
+
+def test_up_picks_a_scene_the_camera_reads_or_refuses():
+    """`up --sim --robots N`: the scene of N robots shows tags of at least 3 px a cell (the default arena shows 16
+    robots' at 2.3), and more robots than the largest scene are refused with what to use, before anything starts."""
+    import subprocess
+    import sys
+
+    from services.arena.core import ArenaCore
+    from swarmlight import scenes
+    from swarmlight.bench.detection import Scene as DetScene
+
+    for n in (8, 16, 24, 64):
+        path, sets = scenes.scene_for(n)
+        cfg = embed_camera_calibration(configmod.load(path, [*sets, f"arena.robots={n}"]))
+        assert DetScene._ppc(ArenaCore(cfg)) >= 3.0, n
+    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--sim", "--robots", "300", "--no-record"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "--robots 300" in p.stderr and "camera.width" in p.stderr
