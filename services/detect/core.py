@@ -4,11 +4,14 @@ Per tag: id, corners, centre and heading in the image; the pose on the arena pla
 intrinsics and the tag side); the panel spot (centre + outline, camera px) at the robot type's panel offset in
 the tag's own frame, its radius [detect] spot_radius panel radii, mapped through the tag's corner
 homography; the LED colour sampled at the LED offset, as raw RGB and as the nearest colour with a confidence
-(swarmlight.colours.classify_many).
+(swarmlight.colours.classify_many). Each spot is clipped off every other robot's panel ([detect] spot_clearance,
+geometry.clip_spots), and the message gives the panel's radius in camera px beside it (spot.panel_radius).
+Small tags are searched for once more on the frame upsampled ([detect] upsample); every tag found is verified by
+its own code word read at its cells' centres (`find_tags`).
 Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
 
-Tracking ([detect] tracking = true; off by default, `swarmlight bench` turns it on): `step` finds each tag of
-the last frame around its last corners (services/detect/tracking.py) and searches the whole frame only every
+Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
+moved on by its last move (services/detect/tracking.py) and searches the whole frame only every
 `full_search_every` frames, on the first frame, when no tag is left to track, and when a frame is not later
 than the last one (a replay restarting, a video looping). The detections are then a function of the config and
 the ordered sequence of frames (with several workers, [detect] worker = K of workers = N, of the frames this

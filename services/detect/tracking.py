@@ -2,13 +2,16 @@
 whole frame (pure: numpy and OpenCV on the images given, no state here; DetectCore keeps the tracks).
 
 For each tag of the last frame, in one batch:
-1. start from its last corners (no motion model: robots start, stop and turn from one frame to the next),
+1. start from its last corners moved on by its move between the two frames before (`predict`: constant
+   velocity, at most two cells; a tag new to the last frame starts where it was),
 2. refine them on the new frame with cv2.cornerSubPix, a pass with a window of 1.2 cells (it pulls in
    corners up to about a cell away) then one of 0.6 cells (accurate: the tag's inner cells stay out of it),
    one call per window size,
 3. verify: sample the tag's cells through the corners' homography (one cv2.remap for every tag) and
    check that the border is dark against the quiet zone around it and that the inner cells read the
-   tag's own code word (at most `max_bit_errors` cells wrong).
+   tag's own code word (at most `max_bit_errors` cells wrong), and that its four corners moved together
+   (`consistent`: a shift and a turn, each corner within a third of a cell of that; a corner pulled onto an
+   inner cell's corner can leave the code word readable).
 A tag that fails is searched for with the full ArUco detector in a small window around its predicted
 corners; one that is not there either is lost until the next full search (DetectCore: every
 `full_search_every` frames) finds it again, together with any tag that came into view.
