@@ -12,8 +12,8 @@ Every stage runs on all tags of the frame at once (numpy arrays; the message's l
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
 moved on by its last move (services/detect/tracking.py) and searches the whole frame only every
-`full_search_every` frames, on the first frame, when no tag is left to track, and when a frame is not later
-than the last one (a replay restarting, a video looping). The detections are then a function of the config and
+`full_search_every` frames, on the first frame, on the frame after one that lost a tag, when no tag is left to
+track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are then a function of the config and
 the ordered sequence of frames (with several workers, [detect] worker = K of workers = N, of the frames this
 worker takes: frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence);
 with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times (detect,
@@ -232,6 +232,8 @@ class DetectCore:
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
             self._since_full += 1
+            if counts["lost"]:      # a tag lost here and not found around where it was: the next frame searched whole
+                self._since_full = self.full_search_every
         self._prev_tracks = None if full or tr is None else (tr[0], tr[1])
         self._tracks = (ids, corners, size)
         self._last_stamp = int(stamp_ns)
