@@ -13,8 +13,8 @@ Every stage runs on all tags of the frame at once (numpy arrays; the message's l
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
 moved on by its last move (services/detect/tracking.py) and searches the whole frame only every
 `full_search_every` frames, on the first frame, on the frame after one that lost a tag, when no tag is left to
-track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are then a function of the config and
-the ordered sequence of frames (with several workers, [detect] worker = K of workers = N, of the frames this
+track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are
+then a function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of workers = N, of the frames this
 worker takes: frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence);
 with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times (detect,
 pose, colour, ms) are measured but kept out of the message: they are in `last_times_ms` for the shell's
