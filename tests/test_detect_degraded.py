@@ -1,11 +1,10 @@
 """Detection of small and degraded tags (issue 13): the authors' real frame under sensor noise, heavy JPEG,
-defocus blur, rotation and gamma finds all eight tags; the arena's camera model at 2.3-4 px a cell; a spot kept
+defocus blur, rotation and gamma finds all eight tags; the arena's camera model at 3 and 4 px a cell; a spot kept
 off a touching neighbour's panel, and the protocol still serving both."""
 from __future__ import annotations
 
 import cv2
 import numpy as np
-import pytest
 
 from services.detect import geometry as geo
 from services.detect.core import DetectCore
@@ -14,20 +13,14 @@ from swarmlight import config as configmod
 from swarmlight.bench.detection import OpenCVDefaults, Ours, Scene, perturbations, score
 from swarmlight.calibration import embed_camera_calibration
 
-from conftest import SHARED_DATA
+from swarmlight.bench.detection import SRC_IDS, SRC_IMG as SRC
 
-SRC = SHARED_DATA / "srcImg.jpg"
-PAPER_IDS = {1, 2, 4, 5, 6, 8, 9, 10}
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return embed_camera_calibration(configmod.load())
+PAPER_IDS = set(SRC_IDS)
 
 
-def test_real_frame_perturbed_finds_all_eight_tags(cfg):
+def test_real_frame_perturbed_finds_all_eight_tags():
     img = cv2.imread(str(SRC), cv2.IMREAD_COLOR)
-    core = DetectCore(cfg)
+    core = DetectCore(embed_camera_calibration(configmod.load()))
     found = {name: sorted(m["id"] for m in core.detect_image(p)) for name, p in perturbations(img)}
     assert found == {name: sorted(PAPER_IDS) for name in found}
 
