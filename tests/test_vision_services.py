@@ -44,4 +44,4 @@ def test_video_file_as_jpeg_to_detections(procs, endpoint, hub, tmp_path):
 def test_bad_source_is_a_clear_error(procs, endpoint):
     p = procs.swarmlight("service", "capture", *bus_args(endpoint), "--source", "webcam", name="capture")
     assert p.wait(30) == 2
-    assert "expected camera:N, video:PATH or images:GLOB" in procs.output(p)
+    assert "source 'webcam': expected camera:N, a stream URL (http://host:port/camera.mjpg), video:PATH or images:GLOB" in procs.output(p)
