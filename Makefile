@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup system-deps node-deps run test clean
+.PHONY: setup system-deps node-deps run test clean firmware flash
 
 setup: $(STAMP)
 
@@ -35,5 +35,12 @@ $(FOX_CLIENT)/node_modules/.package-lock.json: $(FOX_CLIENT)/package-lock.json
 test: setup system-deps node-deps
 	$(BIN)/python -m pytest -q
 
+# the robot firmware (firmware/README.md): the ELFs and .hex, the simavr shim; prints flash and RAM use
+firmware: setup
+	$(MAKE) -C firmware PYTHON=$(abspath $(BIN)/python)
+
+flash: firmware
+	$(MAKE) -C firmware flash
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info firmware/build

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 KEYS = ("clock_error_max", "wheel_speed_mps", "wheel_base_m", "wheel_gain_error", "status_pulse_period_s")
+FIRMWARES = ("model", "avr")    # [arena] firmware: the Python model, or the real ELF under simavr (services/arena/avr.py)
 
 
 def _firmware_api():
@@ -40,6 +41,11 @@ class Robots:
         self.rgb = {}
         if api is not None:
             Firmware, link, colours = api
+            kind = str(a.get("firmware", "model"))
+            if kind not in FIRMWARES:
+                raise ValueError(f"[arena] firmware = {kind!r}: one of {', '.join(FIRMWARES)}")
+            if kind == "avr":
+                from services.arena.avr import AvrFirmware as Firmware
             timing = link.LinkTiming.from_config(link_cfg, refresh_hz=float(refresh), camera_fps=float(fps))
             self.timing = timing
             self.fw = [Firmware(i, timing, layout=self.layout, clock_error=float(self.clock_error[i]),
@@ -58,6 +64,9 @@ class Robots:
             return events
         for i, fw in enumerate(self.fw):
             row = levels[i]
+            if hasattr(fw, "feed_levels"):         # the real firmware: the comparator's changes, run to t_end
+                events += [self._event(i, ev, t_end) for ev in fw.feed_levels(t_end, j0, dt_ns, row, prev[i])]
+                continue
             if steady is not None and steady[i] and hasattr(fw, "skip_polls_until"):
                 evs = fw.skip_polls_until(t_end, prev[i])
                 events += [self._event(i, ev, t_end) for ev in evs]

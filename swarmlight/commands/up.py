@@ -179,6 +179,8 @@ def run_up(a) -> int:
     a.sim = not a.camera                                # a camera: hardware (or `swarmlight emulate`)
     if a.camera_calib:
         sets.append(f"camera.calibration=\"{Path(a.camera_calib).resolve()}\"")
+    if a.firmware:
+        sets.append(f"arena.firmware={a.firmware}")
     if a.duration and not a.realtime and a.sim:
         sets.append(f"arena.duration_s={a.duration}")   # the arena ends the run: every run ends alike
     cfg = configmod.load(a.config, sets)
@@ -405,6 +407,8 @@ def register(sub) -> None:
     p.add_argument("--monitor", type=int, default=0, help="the projector's display index (--display window)")
     p.add_argument("--robots", type=int)
     p.add_argument("--seed", type=int)
+    p.add_argument("--firmware", choices=("model", "avr"),
+                   help="the robots' firmware: the Python model, or the real ELF under simavr (`make firmware`)")
     p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True,

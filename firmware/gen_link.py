@@ -1,0 +1,204 @@
+"""Generate firmware/build/link_gen.h: the link as the robot firmware needs it, from the one source of truth.
+
+Everything comes from the Python side of the link: the timing (`swarmlight.link.LinkTiming` from the [link],
+[projector] and [camera] sections of the config), every layout of `swarmlight.link.LAYOUTS` (header, field
+table, parity, the mapping of field values to wheel speeds and durations), the colours (`swarmlight.colours`)
+and the receiver's fit priors (services/arena/firmware.py). Nothing is copied by hand: the generator walks
+each layout's field table and asks the Python link itself what a frame means (which slots the parity covers,
+which checksum colour a data bit flips, which wheel speeds and duration a field value gives), so a new layout
+or a new field (such as `seq`) needs no change here.
+
+Usage: python firmware/gen_link.py OUT_DIR  (writes link_gen.h, link_gen.json, layouts.mk)
+"""
+from __future__ import annotations
+
+import json
+import sys
+from itertools import product
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from services.arena import firmware as model  # noqa: E402
+from swarmlight import colours, config, link  # noqa: E402
+
+SPECIAL = ("duration", "seq")      # fields the firmware treats by name; every other field selects the wheel speeds
+
+
+class LayoutError(ValueError):
+    pass
+
+
+def timing_from_config(cfg: dict | None = None) -> link.LinkTiming:
+    cfg = cfg if cfg is not None else config.load()
+    return link.LinkTiming.from_config(cfg.get("link", {}), refresh_hz=cfg["projector"]["refresh_hz"],
+                                       camera_fps=cfg["camera"]["fps"])
+
+
+def positions(lay: link.Layout) -> dict[str, tuple[int, int]]:
+    """Field name -> (first slot, width), slots counted from the first header slot."""
+    out, pos = {}, len(lay.header)
+    for f in lay.fields:
+        out[f.name] = (pos, f.width)
+        pos += f.width
+    return out
+
+
+def _frame(lay: link.Layout, data: list[int], parity: int) -> list[int]:
+    return list(lay.header) + data + [parity]
+
+
+def parity_mask(lay: link.Layout) -> int:
+    """The slots the parity bit covers: a data slot is covered if a frame with only it set fails parity."""
+    h, mask = len(lay.header), 0
+    for i in range(lay.data_bits):
+        e = [int(k == i) for k in range(lay.data_bits)]
+        try:
+            link.check_frame(_frame(lay, e, 0), lay)
+        except link.ParityError:
+            mask |= 1 << (h + i)
+    return mask
+
+
+def checksum_masks(lay: link.Layout) -> tuple[int, int]:
+    """The checksum colour index is linear over GF(2): bit b of the index is the parity of the frame's slots
+    under mask b. Each slot's column is what the model's receiver shows for a frame with only that slot set."""
+    h = len(lay.header)
+    masks = [0, 0]
+    pm = parity_mask(lay)
+    for i in range(lay.data_bits):
+        e = [int(k == i) for k in range(lay.data_bits)]
+        data = link.check_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
+        idx = colours.CHECKSUM_PALETTE.index(colours.checksum_colour(data))
+        for b in range(2):
+            if idx >> b & 1:
+                masks[b] |= 1 << (h + i)
+    return masks[0], masks[1]
+
+
+def wheel_tables(lay: link.Layout) -> dict[str, tuple[int, int, list[int]]]:
+    """Per wheel: (first slot, width, table of its speed -7..7 by the value of those slots). The slots a wheel's
+    speed depends on are found by flipping each slot of the fields other than duration and seq (the model's
+    own mapping, `link.command_from_values`); they must be adjacent (motion8: left on direction and speed,
+    right on kind too; wheels11: each on its own field)."""
+    pos = positions(lay)
+    sel = [f for f in lay.fields if f.name not in SPECIAL]
+    slots = [(f, i) for f in sel for i in range(f.width)]
+
+    def speeds(bits: dict[int, int]) -> tuple[int, int]:
+        vals = {f.name: 0 for f in lay.fields}
+        for k, (f, i) in enumerate(slots):
+            vals[f.name] |= bits.get(k, 0) << i
+        c = link.command_from_values(vals, lay)
+        return c.left, c.right
+
+    n = len(slots)
+    out = {}
+    for w, name in enumerate(("left", "right")):
+        dep = [k for k in range(n) if any(speeds({j: x >> j & 1 for j in range(n)})[w] !=
+                                          speeds({j: (x ^ (1 << k)) >> j & 1 for j in range(n)})[w]
+                                          for x in range(1 << n))]
+        slot_of = [pos[f.name][0] + i for f, i in slots]
+        ds = [slot_of[k] for k in dep]
+        if ds != list(range(ds[0], ds[0] + len(ds))) if ds else False:
+            raise LayoutError(f"{lay.name}: the {name} wheel depends on slots {ds}, which are not adjacent")
+        first, width = (ds[0], len(ds)) if ds else (0, 0)
+        table = []
+        for x in range(1 << width):
+            bits = {dep[j]: x >> j & 1 for j in range(width)}
+            table.append(speeds(bits)[w] & 0xFF)
+        out[name] = (first, width, table)
+    return out
+
+
+def duration_table(lay: link.Layout) -> list[int]:
+    w = positions(lay)["duration"][1]
+    return [link.command_from_values({**{f.name: 0 for f in lay.fields}, "duration": c}, lay).duration_ms
+            for c in range(1 << w)]
+
+
+def _rgb(name: str) -> str:
+    r, g, b = colours.rgb(name)
+    return f"{{{r}, {g}, {b}}}"
+
+
+def header_text(timing: link.LinkTiming) -> str:
+    t = timing
+    L = ["/* GENERATED by firmware/gen_link.py from swarmlight/link.py, swarmlight/colours.py, the config and the",
+         "   receiver model (services/arena/firmware.py). Do not edit: run `make firmware`. */",
+         "#ifndef LINK_GEN_H", "#define LINK_GEN_H", "",
+         "/* LinkTiming */",
+         f"#define BIT_US {t.bit_s * 1e6:.6f}f              /* one bit period (slot) */",
+         f"#define POLL_US {t.poll_ms * 1e3:.6f}f",
+         f"#define ACK_TIMEOUT_BITS {t.ack_timeout_bits}",
+         f"#define STATUS_PERIOD_MS {round(t.status_period_s * 1e3)}",
+         f"#define STATUS_ON_MS {round(t.status_on_s * 1e3)}",
+         "", "/* the receiver's fit priors (the model's) */",
+         f"#define FIT_SIGMA_EDGE_POLLS {model.SIGMA_EDGE_POLLS}f",
+         f"#define FIT_SIGMA_PERIOD {model.SIGMA_PERIOD}f",
+         f"#define FIT_SIGMA_ASYM_BITS {model.SIGMA_ASYM_BITS}f",
+         "", "/* colours (RGB as the LED emits them) */"]
+    for status, name in colours.STATUS_COLOURS.items():
+        L.append(f"#define STATUS_RGB_{status.upper()} {_rgb(name)}    /* {name} */")
+    L.append("#define CHECKSUM_RGB {" + ", ".join(_rgb(n) for n in colours.CHECKSUM_PALETTE) + "}    /* "
+             + ", ".join(colours.CHECKSUM_PALETTE) + " */")
+    L += ["", "/* layouts: slot k of a frame is bit k of a frame word; select one with -DLAYOUT_ID=n */"]
+    names = list(link.LAYOUTS)
+    for i, name in enumerate(names):
+        L.append(f"#define LAYOUT_{name.upper()} {i}")
+    L += ["#ifndef LAYOUT_ID", f"#define LAYOUT_ID LAYOUT_{link.DEFAULT_LAYOUT.upper()}", "#endif"]
+    for i, name in enumerate(names):
+        lay = link.LAYOUTS[name]
+        hdr = sum(b << k for k, b in enumerate(lay.header))
+        m0, m1 = checksum_masks(lay)
+        wheels = wheel_tables(lay)
+        pos = positions(lay)
+        L += ["", f"#{'if' if i == 0 else 'elif'} LAYOUT_ID == LAYOUT_{name.upper()}",
+              f"#define LAYOUT_NAME \"{name}\"",
+              f"#define FRAME_SLOTS {lay.frame_slots}          /* header + data + parity, before the ACK */",
+              f"#define HEADER_LEN {len(lay.header)}",
+              f"#define HEADER_BITS 0x{hdr:x}",
+              f"#define PARITY_MASK 0x{parity_mask(lay):x}     /* the slots the even parity covers */",
+              f"#define CHECKSUM_MASK0 0x{m0:x}", f"#define CHECKSUM_MASK1 0x{m1:x}"]
+        for f in lay.fields:
+            L.append(f"#define FIELD_{f.name.upper()}_POS {pos[f.name][0]}")
+            L.append(f"#define FIELD_{f.name.upper()}_WIDTH {pos[f.name][1]}")
+        for name, (first, width, table) in wheels.items():
+            L += [f"#define {name.upper()}_POS {first}", f"#define {name.upper()}_WIDTH {width}",
+                  f"#define {name.upper()}_TABLE {{" + ", ".join(str(v if v < 128 else v - 256) for v in table) +
+                  "}  /* speed by the value of those slots */"]
+        L.append("#define DURATIONS_MS {" + ", ".join(map(str, duration_table(lay))) + "}")
+    L += ["#else", "#error unknown LAYOUT_ID", "#endif", "", "#endif", ""]
+    return "\n".join(L)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1:
+        print(__doc__.strip().splitlines()[-1], file=sys.stderr)
+        return 2
+    out = Path(argv[0])
+    out.mkdir(parents=True, exist_ok=True)
+    timing = timing_from_config()
+    for name, lay in link.LAYOUTS.items():
+        for f in SPECIAL[:1]:
+            if f not in positions(lay):
+                raise LayoutError(f"{name}: the firmware needs a field named {f!r}")
+    text = header_text(timing)
+    p = out / "link_gen.h"
+    if not p.exists() or p.read_text() != text:     # unchanged: keep its time stamp, make rebuilds nothing
+        p.write_text(text)
+    meta = json.dumps({"timing": timing.as_dict(), "layouts": list(link.LAYOUTS),
+                       "default_layout": link.DEFAULT_LAYOUT}, indent=1, sort_keys=True) + "\n"
+    q = out / "link_gen.json"
+    if not q.exists() or q.read_text() != meta:
+        q.write_text(meta)
+    mk = f"LAYOUTS := {' '.join(link.LAYOUTS)}\nDEFAULT_LAYOUT := {link.DEFAULT_LAYOUT}\n"
+    r = out / "layouts.mk"
+    if not r.exists() or r.read_text() != mk:
+        r.write_text(mk)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

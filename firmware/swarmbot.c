@@ -1,0 +1,476 @@
+/* SwarmBot robot firmware: the receiver of docs/protocol.md on an ATtiny85 (Adafruit Trinket, 8 MHz RC clock).
+
+   The comparator's output on PB2 raises INT0 on every change; the interrupt stamps the edge with the robot's
+   own clock (Timer0, 8 us a count) into a small queue. The main loop takes edges in order and runs the same
+   receiver as the Python model (services/arena/firmware.py): hunt for the header 1; fit the eye centre C, the
+   bit period P and the front end's edge asymmetry a to the frame's edges (weighted least squares with priors);
+   sample each slot at C + kP; slot 1 must be 0; parity; show the checksum colour and wait, on its own clock, a
+   bounded time for the ACK; with it drive for the duration (LED yellow), without it discard. A 1 ms tick
+   (Timer0 compare A) times the samples, the ACK wait, the motion, the servo pulses and the status pulse
+   (1 s in 5 s); between ticks and edges the CPU sleeps.
+
+   Decisions are also written to GPIOR0..2 (a trace for the simulator; three cycles, nothing on the pins). */
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/pgmspace.h>
+#include <avr/sleep.h>
+#include <stdint.h>
+#include <util/delay_basic.h>
+
+#include "config.h"
+#include "link_gen.h"
+
+/* ------------------------------------------------------------------ the trace (GPIOR2:GPIOR1 = frame word) */
+enum { EV_DECODED = 1, EV_EXECUTED = 2, EV_DISCARDED = 3, EV_FINISHED = 4, EV_REPEAT = 5 };
+enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, WHY_NO_ACK = 4,
+       WHY_DONE = 0, WHY_REPLACED = 1 };
+
+static void trace(uint8_t kind, uint8_t why, uint16_t word)
+{
+    GPIOR1 = (uint8_t)word;
+    GPIOR2 = (uint8_t)(word >> 8);
+    GPIOR0 = (uint8_t)(kind | (why << 3));
+}
+
+/* ------------------------------------------------------------------ the clock */
+static volatile uint32_t tick_counts;      /* Timer0 counts at the last tick */
+static volatile uint16_t status_ms;        /* ms into the status period */
+static volatile uint8_t ticked;
+
+#define EDGE_QUEUE 8
+static volatile uint32_t edge_t[EDGE_QUEUE];
+static volatile uint8_t edge_level[EDGE_QUEUE];
+static volatile uint8_t edge_head, edge_tail;
+
+/* servos: widths in us, the 20 ms frame counter, a request to start a frame at the next tick */
+static volatile uint16_t servo_us[2] = {SERVO_STOP_US, SERVO_STOP_US};
+static volatile uint8_t servo_ms, servo_restart, servo_pin;
+static volatile uint8_t servo_rem;
+
+static inline void spin_us(uint8_t us)
+{
+    if (us)
+        _delay_loop_2((uint16_t)us * (F_CPU / 4000000UL));   /* 4 cycles an iteration */
+}
+
+ISR(TIMER0_COMPB_vect)
+{
+    spin_us(servo_rem);
+    PORTB &= ~servo_pin;
+    TIMSK &= ~_BV(OCIE0B);
+}
+
+/* end a servo pulse 1000 + r us after it began (at the previous tick) */
+static inline void servo_end(uint8_t pin, uint16_t width)
+{
+    uint16_t r = width - 1000;
+    uint8_t counts = (uint8_t)(r / US_PER_COUNT);
+    servo_pin = pin;
+    servo_rem = (uint8_t)(r % US_PER_COUNT);
+    if (counts < 4) {                       /* too near the tick for compare B: end it here */
+        spin_us((uint8_t)r);
+        PORTB &= ~pin;
+        return;
+    }
+    OCR0B = counts;
+    TIFR = _BV(OCF0B);
+    TIMSK |= _BV(OCIE0B);
+}
+
+ISR(TIMER0_COMPA_vect)
+{
+    uint8_t s = servo_ms;
+    if (s == 0)
+        PORTB |= _BV(PIN_SERVO_LEFT);
+    else if (s == 2)
+        PORTB |= _BV(PIN_SERVO_RIGHT);
+    tick_counts += COUNTS_PER_MS;
+    if (s == 1)
+        servo_end(_BV(PIN_SERVO_LEFT), servo_us[0]);
+    else if (s == 3)
+        servo_end(_BV(PIN_SERVO_RIGHT), servo_us[1]);
+    if (++s >= SERVO_PERIOD_MS || (servo_restart && s > 4 && s < SERVO_PERIOD_MS - 1)) {
+        s = 0;
+        servo_restart = 0;
+    }
+    servo_ms = s;
+    if (++status_ms >= STATUS_PERIOD_MS)
+        status_ms = 0;
+    ticked = 1;
+}
+
+/* the robot's clock in counts; call with interrupts off */
+static uint32_t now_counts(void)
+{
+    uint8_t c = TCNT0;
+    uint32_t t = tick_counts;
+    if ((TIFR & _BV(OCF0A)) && c < COUNTS_PER_MS / 2)   /* the tick is due but its interrupt has not run */
+        t += COUNTS_PER_MS;
+    return t + c;
+}
+
+ISR(INT0_vect)
+{
+    uint8_t h = edge_head, n = (uint8_t)((h + 1) % EDGE_QUEUE);
+    uint8_t level = (PINB >> PIN_COMPARATOR) & 1;
+    if (n == edge_tail)
+        return;                             /* full: cannot happen at 60 bps (8 edges in under 2 ms) */
+    edge_t[h] = now_counts();
+    edge_level[h] = level;
+    edge_head = n;
+}
+
+/* ------------------------------------------------------------------ the LED (WS2812b, 8 MHz, 10 cycles a bit) */
+static uint8_t led_now[3] = {1, 1, 1};      /* what the LED shows (RGB); not off, so the first update is sent */
+
+static void ws2812_send(const uint8_t *rgb)
+{
+    uint8_t grb[3] = {rgb[1], rgb[0], rgb[2]};
+    uint8_t sreg = SREG;
+    cli();
+    uint8_t hi = PORTB | _BV(PIN_LED), lo = PORTB & ~_BV(PIN_LED);
+    for (uint8_t i = 0; i < 3; i++) {
+        uint8_t byte = grb[i], bits;
+        asm volatile(
+            "   ldi  %[bits], 8      \n"
+            "1: out  %[port], %[hi]  \n"    /* 0: high */
+            "   nop                  \n"    /* 1 */
+            "   sbrs %[byte], 7      \n"    /* 2 */
+            "   out  %[port], %[lo]  \n"    /* 3: a 0 is high for 3 cycles (375 ns) */
+            "   lsl  %[byte]         \n"    /* 4 */
+            "   nop                  \n"    /* 5 */
+            "   out  %[port], %[lo]  \n"    /* 6: a 1 is high for 6 cycles (750 ns) */
+            "   dec  %[bits]         \n"    /* 7 */
+            "   brne 1b              \n"    /* 8, 9 */
+            : [byte] "+r"(byte), [bits] "=&d"(bits)
+            : [port] "I"(_SFR_IO_ADDR(PORTB)), [hi] "r"(hi), [lo] "r"(lo));
+    }
+    SREG = sreg;
+}
+
+static const uint8_t RGB_CHECKSUM[4][3] PROGMEM = CHECKSUM_RGB;
+static const uint8_t RGB_IDLE[3] PROGMEM = STATUS_RGB_IDLE;
+static const uint8_t RGB_LOW_BATTERY[3] PROGMEM = STATUS_RGB_LOW_BATTERY;
+static const uint8_t RGB_ACTION[3] PROGMEM = STATUS_RGB_DOING_ACTION;
+static const uint8_t RGB_OFF[3] PROGMEM = {0, 0, 0};
+
+/* ------------------------------------------------------------------ the receiver */
+enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };
+
+#define PN ((float)(BIT_US / US_PER_COUNT))                       /* nominal bit period, counts */
+#define SIGMA_EDGE (FIT_SIGMA_EDGE_POLLS * (float)(POLL_US / US_PER_COUNT))
+#define RP ((SIGMA_EDGE / (FIT_SIGMA_PERIOD * PN)) * (SIGMA_EDGE / (FIT_SIGMA_PERIOD * PN)))
+#define RA ((SIGMA_EDGE / (FIT_SIGMA_ASYM_BITS * PN)) * (SIGMA_EDGE / (FIT_SIGMA_ASYM_BITS * PN)))
+#define P_LO (PN * (1.0f - 3 * FIT_SIGMA_PERIOD))
+#define P_HI (PN * (1.0f + 3 * FIT_SIGMA_PERIOD))
+#define ACK_SPAN ((FRAME_SLOTS - 0.5f + ACK_TIMEOUT_BITS) * PN)   /* header centre -> end of the ACK wait */
+
+static uint8_t state = HUNT;
+static uint8_t line;                        /* the comparator's level after the last edge taken */
+static uint32_t origin;                     /* the header's rising edge: frame times count from it */
+static uint16_t word;                       /* the slots sampled so far, slot k = bit k */
+static uint8_t nbits, nedges;
+/* the fit's sums over the edges (time y in counts, boundary index j, s = +1 fall / -1 rise), with h = 2j - 1:
+   all integers, so adding an edge costs no float arithmetic */
+static int16_t sh, shh, ss, shs;
+static int32_t sy, shy, ssy;
+static float fc, fp, fa;                    /* the fit: eye centre of slot 0, bit period, asymmetry */
+static float c0;                            /* centre of the header 1 */
+static int32_t sample_at, deadline;         /* counts after origin */
+static uint8_t checksum;
+
+static uint8_t moving;
+static uint32_t motion_end;                 /* the yellow confirmation and the motion end here */
+static uint8_t low_battery;
+#ifdef FIELD_SEQ_POS
+static uint8_t last_seq = 0xff;             /* the seq of the last command executed; none after reset */
+#endif
+
+/* solve the normal equations (symmetric positive definite: Gauss-Jordan without pivoting, as a loop: small) */
+static void fit(void)
+{
+    float m[3][4] = {
+        {nedges, 0.5f * sh, ss, sy},
+        {0.5f * sh, 0.25f * shh + RP, 0.5f * shs, 0.5f * shy + RP * PN},
+        {ss, 0.5f * shs, nedges + RA, ssy},
+    };
+    for (uint8_t c = 0; c < 3; c++)
+        for (uint8_t r = 0; r < 3; r++)
+            if (r != c) {
+                float f = m[r][c] / m[c][c];
+                for (uint8_t k = c; k < 4; k++)
+                    m[r][k] -= f * m[c][k];
+            }
+    fc = m[0][3] / m[0][0];
+    fp = m[1][3] / m[1][1];
+    fa = m[2][3] / m[2][2];
+    if (fp < P_LO)
+        fp = P_LO;
+    if (fp > P_HI)
+        fp = P_HI;
+}
+
+static void add_edge(int32_t y, int8_t s, int8_t j)
+{
+    int8_t h = (int8_t)(2 * j - 1);
+    nedges++;
+    sh += h;
+    shh += h * h;
+    ss += s;
+    shs += h * s;
+    sy += y;
+    shy += h * y;
+    ssy += s > 0 ? y : -y;
+    fit();
+}
+
+static void schedule_sample(void)
+{
+    sample_at = (int32_t)(fc + nbits * fp);
+}
+
+static uint8_t parity16(uint16_t x)
+{
+    x ^= x >> 8;
+    x ^= x >> 4;
+    x ^= x >> 2;
+    x ^= x >> 1;
+    return x & 1;
+}
+
+static uint8_t field(uint8_t pos, uint8_t width)
+{
+    return (uint8_t)((word >> pos) & ((1u << width) - 1));
+}
+
+static void end_frame(void)
+{
+    if ((word & ((1u << HEADER_LEN) - 1)) != HEADER_BITS) {
+        trace(EV_DISCARDED, WHY_BAD_HEADER, word);
+        state = line ? WAIT_LOW : HUNT;
+        return;
+    }
+    if (parity16(word & (PARITY_MASK | (1u << (FRAME_SLOTS - 1))))) {
+        trace(EV_DISCARDED, WHY_PARITY, word);
+        state = line ? WAIT_LOW : HUNT;
+        return;
+    }
+    checksum = parity16(word & CHECKSUM_MASK0) | (uint8_t)(parity16(word & CHECKSUM_MASK1) << 1);
+    if (nedges < 2)
+        c0 = fc;
+    deadline = (int32_t)(c0 + ACK_SPAN);
+    trace(EV_DECODED, 0, word);
+    state = line ? ACK_LOW : ACK_HIGH;
+}
+
+static void take_sample(void)
+{
+    word |= (uint16_t)line << nbits;
+    nbits++;
+    if (nbits == 2 && line != ((HEADER_BITS >> 1) & 1)) {
+        trace(EV_DISCARDED, WHY_HEADER_SLOT, word);
+        state = WAIT_LOW;
+        return;
+    }
+    if (nbits == FRAME_SLOTS) {
+        end_frame();
+        return;
+    }
+    schedule_sample();
+}
+
+static const int8_t LEFT[] PROGMEM = LEFT_TABLE;
+static const int8_t RIGHT[] PROGMEM = RIGHT_TABLE;
+static const uint16_t DURATIONS[] PROGMEM = DURATIONS_MS;
+
+static void set_servos(int8_t left, int8_t right)
+{
+    uint16_t l = (uint16_t)(SERVO_STOP_US + SERVO_US_PER_SPEED * left);
+    uint16_t r = (uint16_t)(SERVO_STOP_US - SERVO_US_PER_SPEED * right);
+    cli();
+    servo_us[0] = l;
+    servo_us[1] = r;
+    servo_restart = 1;
+    sei();
+}
+
+static void execute(uint32_t t)
+{
+    uint16_t ms = pgm_read_word(&DURATIONS[field(FIELD_DURATION_POS, FIELD_DURATION_WIDTH)]);
+#ifdef FIELD_SEQ_POS
+    uint8_t seq = field(FIELD_SEQ_POS, FIELD_SEQ_WIDTH);
+    if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
+        trace(EV_REPEAT, 0, word);
+        if (!moving || (int32_t)(t + (uint32_t)ms * COUNTS_PER_MS - motion_end) > 0)
+            motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
+        moving |= 2;
+        state = WAIT_LOW;
+        return;
+    }
+    last_seq = seq;
+#endif
+    if (moving)
+        trace(EV_FINISHED, WHY_REPLACED, 0);
+    set_servos((int8_t)pgm_read_byte(&LEFT[field(LEFT_POS, LEFT_WIDTH)]),
+               (int8_t)pgm_read_byte(&RIGHT[field(RIGHT_POS, RIGHT_WIDTH)]));
+    moving = 1;
+    motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
+    trace(EV_EXECUTED, 0, word);
+    state = WAIT_LOW;
+}
+
+/* everything due by time t (samples, the ACK deadline, the motion's end), with the line as it was */
+static void advance(uint32_t t)
+{
+    if (moving && (int32_t)(t - motion_end) >= 0) {
+        if (moving & 1) {
+            set_servos(0, 0);
+            trace(EV_FINISHED, WHY_DONE, 0);
+        }
+        moving = 0;
+    }
+    int32_t rel = (int32_t)(t - origin);
+    while (state == FRAME && rel >= sample_at)
+        take_sample();
+    if ((state == ACK_LOW || state == ACK_HIGH) && rel >= deadline) {
+        trace(EV_DISCARDED, WHY_NO_ACK, word);
+        state = line ? WAIT_LOW : HUNT;
+    }
+}
+
+static void on_edge(uint32_t t, uint8_t level)
+{
+    advance(t);
+    if (level == line)
+        return;                             /* two changes inside the interrupt's latency */
+    line = level;
+    switch (state) {
+    case HUNT:
+        if (level) {
+            origin = t;
+            word = 1;
+            nbits = 1;
+            nedges = 0;
+            sh = shh = ss = shs = 0;
+            sy = shy = ssy = 0;
+            add_edge(0, -1, 0);
+            schedule_sample();
+            state = FRAME;
+        }
+        break;
+    case FRAME: {
+        int32_t y = (int32_t)(t - origin);
+        int8_t s = level ? -1 : 1;
+        float x = ((float)y - (s > 0 ? fa : -fa) - fc) / fp + 0.5f;
+        int8_t j = (int8_t)(x >= 0 ? (int16_t)(x + 0.5f) : -(int16_t)(0.5f - x));
+        if (nedges == 1 && y < 0.5f * PN) {
+            trace(EV_DISCARDED, WHY_GLITCH, word);
+            state = HUNT;
+            break;
+        }
+        add_edge(y, s, j);
+        if (nedges == 2)
+            c0 = 0.5f * (float)y;
+        schedule_sample();
+        break;
+    }
+    case ACK_LOW:
+        if (!level)
+            state = ACK_HIGH;
+        break;
+    case ACK_HIGH:
+        if (level)
+            execute(t);
+        break;
+    case WAIT_LOW:
+        if (!level)
+            state = HUNT;
+        break;
+    }
+}
+
+static void read_battery(void)
+{
+    ADCSRA |= _BV(ADSC);
+    while (ADCSRA & _BV(ADSC))
+        ;
+    low_battery = ADC < BATTERY_LOW_ADC;
+}
+
+static void show_led(void)
+{
+    const uint8_t *c;
+    if (state == ACK_LOW || state == ACK_HIGH)
+        c = RGB_CHECKSUM[checksum];
+    else if (moving)
+        c = RGB_ACTION;
+    else if (status_ms < STATUS_ON_MS)
+        c = low_battery ? RGB_LOW_BATTERY : RGB_IDLE;
+    else
+        c = RGB_OFF;
+    uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
+    if (rgb[0] == led_now[0] && rgb[1] == led_now[1] && rgb[2] == led_now[2])
+        return;
+    /* 30 us with interrupts off: not while a servo pulse is high nor just before a tick */
+    if ((PORTB & (_BV(PIN_SERVO_LEFT) | _BV(PIN_SERVO_RIGHT))) || TCNT0 > COUNTS_PER_MS - 12)
+        return;                             /* try again at the next wake */
+    ws2812_send(rgb);
+    led_now[0] = rgb[0];
+    led_now[1] = rgb[1];
+    led_now[2] = rgb[2];
+}
+
+int main(void)
+{
+    DDRB = _BV(PIN_LED) | _BV(PIN_SERVO_LEFT) | _BV(PIN_SERVO_RIGHT);
+    PORTB = 0;
+    ADMUX = _BV(REFS1) | ADC_BATTERY;       /* internal 1.1 V reference, ADC3 */
+    ADCSRA = _BV(ADEN) | _BV(ADPS2) | _BV(ADPS1);   /* 125 kHz ADC clock */
+    DIDR0 = _BV(ADC3D);
+    read_battery();
+    TCCR0A = _BV(WGM01);                    /* CTC */
+    OCR0A = COUNTS_PER_MS - 1;
+    TCCR0B = _BV(CS01) | _BV(CS00);         /* clk / 64 */
+    TIMSK = _BV(OCIE0A);
+    MCUCR = (MCUCR & ~(_BV(ISC01) | _BV(ISC00))) | _BV(ISC00);   /* INT0 on any change */
+    GIFR = _BV(INTF0);
+    GIMSK = _BV(INT0);
+    line = (PINB >> PIN_COMPARATOR) & 1;
+    set_sleep_mode(SLEEP_MODE_IDLE);        /* Timer0 keeps running */
+    sei();
+    for (;;) {
+        cli();
+        if (edge_tail == edge_head && !ticked) {
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
+        while (edge_tail != edge_head) {
+            uint8_t i = edge_tail;
+            cli();
+            uint32_t t = edge_t[i];
+            uint8_t level = edge_level[i];
+            edge_tail = (uint8_t)((i + 1) % EDGE_QUEUE);
+            sei();
+            on_edge(t, level);
+        }
+        if (ticked) {
+            cli();
+            ticked = 0;
+            uint8_t quiet = edge_tail == edge_head;
+            uint32_t t = now_counts();
+            uint16_t sms = status_ms;
+            sei();
+            if (quiet) {
+                advance(t);
+                if (state == WAIT_LOW && !line)
+                    state = HUNT;
+                if (sms == 0)
+                    read_battery();
+            }
+        }
+        show_led();
+    }
+}
