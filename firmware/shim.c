@@ -10,6 +10,7 @@
 #include <string.h>
 
 #include <simavr/avr_adc.h>
+#include <simavr/avr_extint.h>
 #include <simavr/avr_ioport.h>
 #include <simavr/sim_avr.h>
 #include <simavr/sim_cycle_timers.h>
@@ -144,7 +145,9 @@ shim_t *shim_new(const char *elf, uint32_t frequency, uint32_t adc3_mv)
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), pins[i]), on_pin, s);
     avr_register_io_write(avr, GPIOR0_ADDR, on_trace, s);
     avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC3), adc3_mv);
-    avr_raise_irq(s->comparator, 0);
+    /* PB2 starts low without raising it: a low raised before the firmware has set INT0 to any change would
+       start simavr's low-level polling (every cycle, until the pin goes high); and no level polling at all */
+    avr_extint_set_strict_lvl_trig(avr, 0, 0);
     return s;
 }
 

@@ -42,10 +42,10 @@ static volatile uint32_t edge_t[EDGE_QUEUE];
 static volatile uint8_t edge_level[EDGE_QUEUE];
 static volatile uint8_t edge_head, edge_tail;
 
-/* servos: widths in us, the 20 ms frame counter, a request to start a frame at the next tick */
-static volatile uint16_t servo_us[2] = {SERVO_STOP_US, SERVO_STOP_US};
-static volatile uint8_t servo_ms, servo_restart, servo_pin;
-static volatile uint8_t servo_rem;
+/* servos: each pulse ends 1000 us + cnt counts + rem us after it began; the 20 ms frame counter; a request to
+   start a frame at the next tick (a new motion shows on the wheels within a few ms) */
+static volatile uint8_t servo_cnt[2], servo_rem[2];
+static volatile uint8_t servo_ms, servo_restart, servo_pin, servo_spin;
 
 static inline void spin_us(uint8_t us)
 {
@@ -55,40 +55,33 @@ static inline void spin_us(uint8_t us)
 
 ISR(TIMER0_COMPB_vect)
 {
-    spin_us(servo_rem);
+    spin_us(servo_spin);
     PORTB &= ~servo_pin;
     TIMSK &= ~_BV(OCIE0B);
-}
-
-/* end a servo pulse 1000 + r us after it began (at the previous tick) */
-static inline void servo_end(uint8_t pin, uint16_t width)
-{
-    uint16_t r = width - 1000;
-    uint8_t counts = (uint8_t)(r / US_PER_COUNT);
-    servo_pin = pin;
-    servo_rem = (uint8_t)(r % US_PER_COUNT);
-    if (counts < 4) {                       /* too near the tick for compare B: end it here */
-        spin_us((uint8_t)r);
-        PORTB &= ~pin;
-        return;
-    }
-    OCR0B = counts;
-    TIFR = _BV(OCF0B);
-    TIMSK |= _BV(OCIE0B);
 }
 
 ISR(TIMER0_COMPA_vect)
 {
     uint8_t s = servo_ms;
-    if (s == 0)
-        PORTB |= _BV(PIN_SERVO_LEFT);
-    else if (s == 2)
-        PORTB |= _BV(PIN_SERVO_RIGHT);
+    if (s < 4) {
+        uint8_t k = s >> 1, pin = k ? _BV(PIN_SERVO_RIGHT) : _BV(PIN_SERVO_LEFT);
+        if (!(s & 1)) {
+            PORTB |= pin;                   /* the pulse begins */
+        } else {                            /* and ends in this ms */
+            uint8_t cnt = servo_cnt[k];
+            if (cnt < 4) {                  /* too near the tick for compare B: end it here */
+                spin_us((uint8_t)(cnt * US_PER_COUNT + servo_rem[k]));
+                PORTB &= ~pin;
+            } else {
+                servo_pin = pin;
+                servo_spin = servo_rem[k];
+                OCR0B = cnt;
+                TIFR = _BV(OCF0B);
+                TIMSK |= _BV(OCIE0B);
+            }
+        }
+    }
     tick_counts += COUNTS_PER_MS;
-    if (s == 1)
-        servo_end(_BV(PIN_SERVO_LEFT), servo_us[0]);
-    else if (s == 3)
-        servo_end(_BV(PIN_SERVO_RIGHT), servo_us[1]);
     if (++s >= SERVO_PERIOD_MS || (servo_restart && s > 4 && s < SERVO_PERIOD_MS - 1)) {
         s = 0;
         servo_restart = 0;
@@ -121,7 +114,6 @@ ISR(INT0_vect)
 }
 
 /* ------------------------------------------------------------------ the LED (WS2812b, 8 MHz, 10 cycles a bit) */
-static uint8_t led_now[3] = {1, 1, 1};      /* what the LED shows (RGB); not off, so the first update is sent */
 
 static void ws2812_send(const uint8_t *rgb)
 {
@@ -285,11 +277,13 @@ static const uint16_t DURATIONS[] PROGMEM = DURATIONS_MS;
 
 static void set_servos(int8_t left, int8_t right)
 {
-    uint16_t l = (uint16_t)(SERVO_STOP_US + SERVO_US_PER_SPEED * left);
-    uint16_t r = (uint16_t)(SERVO_STOP_US - SERVO_US_PER_SPEED * right);
+    uint16_t r[2] = {(uint16_t)(SERVO_STOP_US - 1000 + SERVO_US_PER_SPEED * left),
+                     (uint16_t)(SERVO_STOP_US - 1000 - SERVO_US_PER_SPEED * right)};
     cli();
-    servo_us[0] = l;
-    servo_us[1] = r;
+    for (uint8_t k = 0; k < 2; k++) {
+        servo_cnt[k] = (uint8_t)(r[k] / US_PER_COUNT);
+        servo_rem[k] = (uint8_t)(r[k] % US_PER_COUNT);
+    }
     servo_restart = 1;
     sei();
 }
@@ -397,27 +391,31 @@ static void read_battery(void)
     low_battery = ADC < BATTERY_LOW_ADC;
 }
 
-static void show_led(void)
+/* what the LED should show: a checksum colour 0..3, or one of these */
+enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
+static uint8_t led_shown = LED_UNKNOWN;
+
+static uint8_t led_wanted(uint16_t sms)
 {
-    const uint8_t *c;
     if (state == ACK_LOW || state == ACK_HIGH)
-        c = RGB_CHECKSUM[checksum];
-    else if (moving)
-        c = RGB_ACTION;
-    else if (status_ms < STATUS_ON_MS)
-        c = low_battery ? RGB_LOW_BATTERY : RGB_IDLE;
-    else
-        c = RGB_OFF;
-    uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
-    if (rgb[0] == led_now[0] && rgb[1] == led_now[1] && rgb[2] == led_now[2])
-        return;
+        return checksum;
+    if (moving)
+        return LED_ACTION;
+    if (sms < STATUS_ON_MS)
+        return low_battery ? LED_LOW_BATTERY : LED_STATUS;
+    return LED_OFF;
+}
+
+static void show_led(uint8_t want)
+{
     /* 30 us with interrupts off: not while a servo pulse is high nor just before a tick */
     if ((PORTB & (_BV(PIN_SERVO_LEFT) | _BV(PIN_SERVO_RIGHT))) || TCNT0 > COUNTS_PER_MS - 12)
         return;                             /* try again at the next wake */
+    const uint8_t *c = want < 4 ? RGB_CHECKSUM[want] : want == LED_ACTION ? RGB_ACTION
+                     : want == LED_STATUS ? RGB_IDLE : want == LED_LOW_BATTERY ? RGB_LOW_BATTERY : RGB_OFF;
+    uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
     ws2812_send(rgb);
-    led_now[0] = rgb[0];
-    led_now[1] = rgb[1];
-    led_now[2] = rgb[2];
+    led_shown = want;
 }
 
 int main(void)
@@ -428,6 +426,7 @@ int main(void)
     ADCSRA = _BV(ADEN) | _BV(ADPS2) | _BV(ADPS1);   /* 125 kHz ADC clock */
     DIDR0 = _BV(ADC3D);
     read_battery();
+    set_servos(0, 0);
     TCCR0A = _BV(WGM01);                    /* CTC */
     OCR0A = COUNTS_PER_MS - 1;
     TCCR0B = _BV(CS01) | _BV(CS00);         /* clk / 64 */
@@ -464,13 +463,16 @@ int main(void)
             uint16_t sms = status_ms;
             sei();
             if (quiet) {
-                advance(t);
+                if (state != HUNT || moving)
+                    advance(t);
                 if (state == WAIT_LOW && !line)
                     state = HUNT;
                 if (sms == 0)
                     read_battery();
             }
         }
-        show_led();
+        uint8_t want = led_wanted(status_ms);
+        if (want != led_shown)
+            show_led(want);
     }
 }

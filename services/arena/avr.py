@@ -97,7 +97,8 @@ _RECS = (_Rec * 512)()
 
 class AvrFirmware:
     def __init__(self, robot_id: int, timing, layout="motion8", clock_error: float = 0.0, phase_s: float = 0.0,
-                 status: str = "idle", pulse_phase_s: float = 0.0, elf: str | Path | None = None):
+                 status: str = "idle", pulse_phase_s: float = 0.0, elf: str | Path | None = None,
+                 log: list | None = None):
         self.robot_id = int(robot_id)
         self.timing = timing if isinstance(timing, linkmod.LinkTiming) else linkmod.LinkTiming.from_config(timing)
         self.layout = linkmod.get_layout(layout)
@@ -119,6 +120,7 @@ class AvrFirmware:
         # changes: times (true ns) and values, the LED's colour name (None = off) and each wheel's speed
         self.hist: list[tuple[list[int], list]] = [([-1], [None]), ([-1], [0]), ([-1], [0])]
         self.motion_cmd: dict | None = None
+        self.log = log            # when a list: every change of the LED (0), left (1) and right (2) wheel, (k, t, v)
         self._run([], self.pre)
         self._collect()          # boot: the LED's first frame, the first pulses
 
@@ -239,6 +241,8 @@ class AvrFirmware:
         if vs[-1] != v:
             ts.append(t)
             vs.append(v)
+            if self.log is not None:
+                self.log.append((k, t, v))
 
     def _prune(self) -> None:
         cut = self.fed_ns - HISTORY_NS

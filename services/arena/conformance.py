@@ -1,0 +1,233 @@
+"""The differential test of the robot's receiver: the Python model (services/arena/firmware.py) and the real
+firmware (the ELF under simavr, services/arena/avr.py) fed the same comparator streams must decide the same.
+
+One robot pair per (layout, clock error, phase, front end) receives a stream of frames, one after another with
+the base station's spacing (the next header after every robot has given up on the ACK): every command of the
+layout, and, after every fourth, a corrupted exchange in turn: bad parity, a missing ACK, a stray 1 while idle
+(one slot: it reads as a valid all-zero frame, never ACKed), a glitch (a 1 of 3 ms). The front end is ideal
+(levels switch at the projector frame) or skewed as the arena's (rises 0.5 ms late, falls 2.9 ms late).
+
+Per exchange both must give the same decisions (decoded / executed / discarded, the same command), the ELF's
+LED on PB1 must show exactly the model's checksum colour, the ELF must start within one slot of the model, and
+its servo pulses must carry the command's wheel speeds.
+
+`python -m services.arena.conformance` runs the full set (every command of both layouts at clock errors -5, 0
+and +5 % and two phases, both front ends: over 10,000 frames) and prints the tally; the test suite runs a sample.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from bisect import bisect_right
+from dataclasses import dataclass, field
+
+from swarmlight import colours
+from swarmlight import link as linkmod
+
+from .avr import AvrFirmware
+from .firmware import Firmware
+
+CORRUPTIONS = ("parity", "no_ack", "stray", "glitch")
+SKEWS = {"ideal": (0, 0), "frontend": (500_000, 2_900_000)}     # (rise, fall) delays, ns
+F_FIRST = 6
+
+
+def every_command(layout: str):
+    for left in range(-7, 8):
+        for right in range(-7, 8):
+            for ms in linkmod.DURATIONS_MS:
+                cmd = linkmod.Command(left, right, ms)
+                try:
+                    linkmod.encode(cmd, layout)
+                except linkmod.CommandError:
+                    continue
+                yield cmd
+
+
+@dataclass
+class Exchange:
+    kind: str                  # "command" or a corruption
+    command: linkmod.Command | None
+    first: int                 # projector frame of the first slot
+    slots: list[int]           # projected from `first`, one a frame
+    ack: int | None            # projector frame of the ACK
+    end: int                   # the next exchange starts here
+
+
+@dataclass
+class Tally:
+    frames: int = 0
+    executed: int = 0
+    discarded: int = 0
+    mismatches: list = field(default_factory=list)
+
+
+def plan(layout: str, commands, timing: linkmod.LinkTiming) -> list[Exchange]:
+    lay = linkmod.get_layout(layout)
+    n = lay.frame_slots
+    gap = timing.retry_frame(0, n) + 3                  # every robot has given up on the ACK by then
+    ack_last = timing.last_ack_end_frame(0, n) - 1      # the latest ACK the base station sends
+    out, f = [], F_FIRST
+    for k, cmd in enumerate(commands):
+        slots = linkmod.encode(cmd, lay)
+        ack = n + 4 + k % max(1, min(4, ack_last - n - 3))
+        out.append(Exchange("command", cmd, f, slots, f + ack, f + gap))
+        f += gap
+        if k % 4 == 3:
+            bad = CORRUPTIONS[(k // 4) % len(CORRUPTIONS)]
+            if bad == "parity":
+                s = list(slots)
+                s[-1] ^= 1
+                out.append(Exchange(bad, cmd, f, s, None, f + gap))   # the base station sees no colour: no ACK
+            elif bad == "no_ack":
+                out.append(Exchange(bad, cmd, f, slots, None, f + gap))
+            elif bad == "stray":
+                out.append(Exchange(bad, None, f, [1], None, f + gap))
+            else:
+                out.append(Exchange(bad, None, f, [], None, f + gap))
+            f += gap
+    return out
+
+
+def stream(exchanges: list[Exchange], timing: linkmod.LinkTiming, skew: tuple[int, int]) -> list[tuple[int, int]]:
+    """The comparator's changes (t_ns, level) for the exchanges."""
+    rise, fall = skew
+    out: list[tuple[int, int]] = []
+    level = 0
+    for ex in exchanges:
+        lit = {ex.first + i: b for i, b in enumerate(ex.slots)}
+        if ex.ack is not None:
+            lit[ex.ack] = 1
+        for fr in range(ex.first, ex.end):
+            v = lit.get(fr, 0)
+            if v != level:
+                t = timing.frame_start_ns(fr)
+                out.append((t + (rise if v else fall), v))
+                level = v
+        if ex.kind == "glitch":
+            t = timing.frame_start_ns(ex.first) + timing.frame_start_ns(1) // 3
+            out += [(t + rise, 1), (t + 3_000_000 + fall, 0)]
+    return out
+
+
+def run_model(fw: Firmware, changes, t_end: int) -> list[dict]:
+    ev, level = [], 0
+    for t, v in changes:
+        ev += fw.skip_polls_until(t, level)
+        level = v
+    return ev + fw.skip_polls_until(t_end, level)
+
+
+def run_elf(fw: AvrFirmware, changes, t_end: int, chunk_ns: int = 100_000_000) -> list[dict]:
+    ev, i = [], 0
+    t = 0
+    while t < t_end:
+        t = min(t + chunk_ns, t_end)
+        j = bisect_right([c[0] for c in changes[i:i + 200]], t - 1) + i
+        ev += fw.feed(t, changes[i:j])
+        i = j
+    return ev
+
+
+def _decisions(evs: list[dict]) -> list[tuple]:
+    return [(e["kind"], None if e["kind"] == "discarded" and e["command"] is None else
+             tuple(sorted((e["command"] or {}).items()))) for e in evs if e["kind"] != "finished"]
+
+
+def compare(layout, clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> Tally:
+    tally = Tally()
+    changes = stream(exchanges, timing, SKEWS[skew_name])
+    t_end = timing.frame_start_ns(exchanges[-1].end)
+    model = Firmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
+    log: list = []
+    avr = AvrFirmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
+                      elf=elf, log=log)
+    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
+    leds = [(t, v) for k, t, v in log if k == 0]
+    wheels = {1: [(t, v) for k, t, v in log if k == 1], 2: [(t, v) for k, t, v in log if k == 2]}
+    bit_ns = timing.bit_s * 1e9
+    where = f"{layout} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
+
+    def window(evs, ex):
+        a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
+        return [e for e in evs if a <= e["t_ns"] < b]
+
+    def at(hist, t):
+        i = bisect_right([h[0] for h in hist], t) - 1
+        return hist[i][1] if i >= 0 else 0
+
+    for ex in exchanges:
+        tally.frames += 1
+        wm, wa = window(em, ex), window(ea, ex)
+        why = []
+        if _decisions(wm) != _decisions(wa):
+            why.append(f"decisions: model {_decisions(wm)}, ELF {_decisions(wa)}")
+        dec = [e for e in wm if e["kind"] == "decoded"]
+        a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
+        shown = [v for t, v in leds if a <= t < b and v in colours.CHECKSUM_PALETTE]
+        want = [e["reason"].split()[-1] for e in dec]
+        if shown != want:
+            why.append(f"checksum colour: model {want}, ELF's LED {shown}")
+        xm = [e for e in wm if e["kind"] == "executed"]
+        xa = [e for e in wa if e["kind"] == "executed"]
+        if xm and xa:
+            tm, ta = xm[0]["t_ns"], xa[0]["t_ns"]
+            yellow = [t for t, v in leds if t >= ta - bit_ns and v == "yellow"]
+            if abs(tm - ta) > bit_ns or not yellow or abs(yellow[0] - tm) > bit_ns:
+                why.append(f"start: model {tm / 1e6:.1f} ms, ELF {ta / 1e6:.1f} ms, yellow from "
+                           f"{yellow[0] / 1e6 if yellow else None} ms")
+            c = xm[0]["command"]
+            got = (at(wheels[1], ta + 8_000_000), at(wheels[2], ta + 8_000_000))
+            if got != (c["left"], c["right"]):
+                why.append(f"servo pulses give {got}, the command {c}")
+            tally.executed += 1
+        elif not xm:
+            tally.discarded += 1
+        if why:
+            tally.mismatches.append(f"{where} frame {ex.first} {ex.kind} {ex.command}: " + "; ".join(why))
+    return tally
+
+
+def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=None, elf=None,
+        out=None) -> Tally:
+    timing = timing or linkmod.LinkTiming()
+    total = Tally()
+    for layout in layouts:
+        cmds = list(every_command(layout))
+        for ci, err in enumerate(clock_errors):
+            for pi, ph in enumerate(phases):
+                for si, skew in enumerate(skews):
+                    chosen = cmds
+                    if sample:
+                        k = ci * 7 + pi * 3 + si
+                        chosen = [cmds[(k + i * (len(cmds) // sample)) % len(cmds)] for i in range(sample)]
+                    t0 = time.perf_counter()
+                    r = compare(layout, err, ph * timing.bit_s, skew, plan(layout, chosen, timing), timing, elf)
+                    total.frames += r.frames
+                    total.executed += r.executed
+                    total.discarded += r.discarded
+                    total.mismatches += r.mismatches
+                    if out:
+                        print(f"{layout} {err:+.0%} phase {ph:.2f} bit {skew}: {r.frames} frames, "
+                              f"{r.executed} executed, {r.discarded} discarded, {len(r.mismatches)} mismatches "
+                              f"({time.perf_counter() - t0:.1f} s)", file=out, flush=True)
+    return total
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sample", type=int, help="commands per robot (default: every command)")
+    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 0.5], help="robot phases, in bits")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    r = run(list(linkmod.LAYOUTS), (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, out=sys.stdout)
+    for m in r.mismatches[:20]:
+        print("MISMATCH", m)
+    print(f"{r.frames} frames: {r.executed} executed, {r.discarded} discarded, {len(r.mismatches)} mismatches "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 1 if r.mismatches else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
