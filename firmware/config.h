@@ -18,6 +18,8 @@
 #define SERVO_STOP_US 1500
 #define SERVO_US_PER_SPEED 70
 #define SERVO_PERIOD_MS 20
+/* compare B's interrupt ends a pulse this long after its match (47 cycles: its entry and the spin's set-up) */
+#define SERVO_LATENCY_US 6
 
 /* battery: 4 x NiMH (4.8 V nominal) through 39k over 10k, read against the internal 1.1 V reference;
    the status colour is red below BATTERY_LOW_MV */

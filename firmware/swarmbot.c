@@ -281,8 +281,9 @@ static void set_servos(int8_t left, int8_t right)
                      (uint16_t)(SERVO_STOP_US - 1000 - SERVO_US_PER_SPEED * right)};
     cli();
     for (uint8_t k = 0; k < 2; k++) {
-        servo_cnt[k] = (uint8_t)(r[k] / US_PER_COUNT);
-        servo_rem[k] = (uint8_t)(r[k] % US_PER_COUNT);
+        uint16_t x = r[k] >= 4 * US_PER_COUNT + SERVO_LATENCY_US ? r[k] - SERVO_LATENCY_US : r[k];
+        servo_cnt[k] = (uint8_t)(x / US_PER_COUNT);
+        servo_rem[k] = (uint8_t)(x % US_PER_COUNT);
     }
     servo_restart = 1;
     sei();

@@ -120,7 +120,9 @@ class AvrFirmware:
         # changes: times (true ns) and values, the LED's colour name (None = off) and each wheel's speed
         self.hist: list[tuple[list[int], list]] = [([-1], [None]), ([-1], [0]), ([-1], [0])]
         self.motion_cmd: dict | None = None
-        self.log = log            # when a list: every change of the LED (0), left (1) and right (2) wheel, (k, t, v)
+        # when a list: every change of the LED (k = 0), the left (1) and right (2) wheel speed, as (k, t, v), and
+        # every servo pulse, left (3) and right (4), as (k, t at its end, width in us)
+        self.log = log
         self._run([], self.pre)
         self._collect()          # boot: the LED's first frame, the first pulses
 
@@ -190,6 +192,8 @@ class AvrFirmware:
                     self._change(0, t, _RGB_NAME.get(rgb))
                 elif r.kind == REC_SERVO:
                     us = r.value * 1e6 / F_NOMINAL
+                    if self.log is not None:
+                        self.log.append((3 + r.a, t, us))
                     speed = round((us - SERVO_STOP_US) / SERVO_US_PER_SPEED)
                     self._change(1 + r.a, t, speed if r.a == 0 else -speed)
                 elif r.kind == REC_TRACE:

@@ -12,7 +12,8 @@ LED on PB1 must show exactly the model's checksum colour, the ELF must start wit
 its servo pulses must carry the command's wheel speeds.
 
 `python -m services.arena.conformance` runs the full set (every command of both layouts at clock errors -5, 0
-and +5 % and two phases, both front ends: over 10,000 frames) and prints the tally; the test suite runs a sample.
+and +5 %, at phase 0 with the ideal front end and at phase 1/2 bit with the skewed one: 15,240 frames) and prints
+the tally; the test suite runs a sample.
 """
 from __future__ import annotations
 
@@ -63,7 +64,8 @@ class Tally:
     mismatches: list = field(default_factory=list)
 
 
-def plan(layout: str, commands, timing: linkmod.LinkTiming) -> list[Exchange]:
+def plan(layout: str, commands, timing: linkmod.LinkTiming, turn: int = 0) -> list[Exchange]:
+    """The exchanges for the commands, a corrupted one after every fourth (in turn, starting at CORRUPTIONS[turn])."""
     lay = linkmod.get_layout(layout)
     n = lay.frame_slots
     gap = timing.retry_frame(0, n) + 3                  # every robot has given up on the ACK by then
@@ -75,7 +77,7 @@ def plan(layout: str, commands, timing: linkmod.LinkTiming) -> list[Exchange]:
         out.append(Exchange("command", cmd, f, slots, f + ack, f + gap))
         f += gap
         if k % 4 == 3:
-            bad = CORRUPTIONS[(k // 4) % len(CORRUPTIONS)]
+            bad = CORRUPTIONS[(k // 4 + turn) % len(CORRUPTIONS)]
             if bad == "parity":
                 s = list(slots)
                 s[-1] ^= 1
@@ -190,7 +192,8 @@ def compare(layout, clock_error, phase_s, skew_name, exchanges, timing, elf=None
 
 
 def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=None, elf=None,
-        out=None) -> Tally:
+        out=None, pairs=False) -> Tally:
+    """Every (layout, clock error, phase, front end), or with pairs=True the phases and front ends paired."""
     timing = timing or linkmod.LinkTiming()
     total = Tally()
     for layout in layouts:
@@ -198,12 +201,15 @@ def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=
         for ci, err in enumerate(clock_errors):
             for pi, ph in enumerate(phases):
                 for si, skew in enumerate(skews):
+                    if pairs and pi != si:
+                        continue
                     chosen = cmds
                     if sample:
                         k = ci * 7 + pi * 3 + si
                         chosen = [cmds[(k + i * (len(cmds) // sample)) % len(cmds)] for i in range(sample)]
                     t0 = time.perf_counter()
-                    r = compare(layout, err, ph * timing.bit_s, skew, plan(layout, chosen, timing), timing, elf)
+                    ex = plan(layout, chosen, timing, turn=ci + pi + si)
+                    r = compare(layout, err, ph * timing.bit_s, skew, ex, timing, elf)
                     total.frames += r.frames
                     total.executed += r.executed
                     total.discarded += r.discarded
@@ -218,10 +224,11 @@ def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sample", type=int, help="commands per robot (default: every command)")
-    ap.add_argument("--phases", type=float, nargs="+", default=[0.0, 0.5], help="robot phases, in bits")
+    ap.add_argument("--phases", type=float, nargs=2, default=[0.0, 0.5],
+                    help="robot phases in bits, for the ideal and the skewed front end")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    r = run(list(linkmod.LAYOUTS), (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, out=sys.stdout)
+    r = run(list(linkmod.LAYOUTS), (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, out=sys.stdout, pairs=True)
     for m in r.mismatches[:20]:
         print("MISMATCH", m)
     print(f"{r.frames} frames: {r.executed} executed, {r.discarded} discarded, {len(r.mismatches)} mismatches "

@@ -1,0 +1,198 @@
+"""The robot firmware (firmware/swarmbot.c) as built: sizes, the generated link header, the ELF under simavr
+driven by a harness that is not the arena, the differential test against the Python model, and the arena and
+the closed loop running the ELF for every robot."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.arena import conformance
+from services.arena.avr import AvrFirmware
+from swarmlight import colours, link
+
+from conftest import ROOT
+from test_arena_link import Projector, make, send
+
+sys.path.insert(0, str(ROOT / "firmware"))
+import gen_link  # noqa: E402
+
+T = link.LinkTiming()
+F0 = 6
+FLASH_MAX, RAM_MAX = 5310, 400
+
+
+@pytest.fixture(autouse=True)
+def _built(firmware_build):
+    return firmware_build
+
+
+def sizes(elf) -> tuple[int, int]:
+    out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True, check=True).stdout
+    sec = {ln.split()[0]: int(ln.split()[1]) for ln in out.splitlines() if ln.startswith(".")}
+    return sec.get(".text", 0) + sec.get(".data", 0), sec.get(".data", 0) + sec.get(".bss", 0) + sec.get(".noinit", 0)
+
+
+def test_every_layout_builds_within_the_trinkets_flash_and_ram(firmware_build):
+    for name in link.LAYOUTS:
+        flash, ram = sizes(firmware_build / f"swarmbot-{name}.elf")
+        assert 1000 < flash <= FLASH_MAX and 0 < ram <= RAM_MAX, (name, flash, ram)
+    assert (firmware_build / "swarmbot.hex").read_text().startswith(":")
+    meta = json.loads((firmware_build / "link_gen.json").read_text())
+    assert meta["timing"] == gen_link.timing_from_config().as_dict()
+
+
+# ---------------------------------------------------------------- the harness: an ideal comparator stream
+def drive(slots, ack_frame, err, layout="motion8", frames=130, elf=None):
+    """The ELF fed one frame (slot per projector frame from F0) and an ACK; its LED changes and servo pulses."""
+    log: list = []
+    fw = AvrFirmware(0, T, layout=layout, clock_error=err, phase_s=0.004, pulse_phase_s=2.004, elf=elf, log=log)
+    lit = {F0 + i: b for i, b in enumerate(slots)}
+    if ack_frame is not None:
+        lit[F0 + ack_frame] = 1
+    changes, level = [], 0
+    for f in range(frames):
+        if lit.get(f, 0) != level:
+            level = lit.get(f, 0)
+            changes.append((T.frame_start_ns(f), level))
+    events = fw.feed(T.frame_start_ns(frames), changes)
+    leds = [(t, v) for k, t, v in log if k == 0 and t >= 0]        # from t = 0 (the robot ran before)
+    pulses = {w: [(t, us) for k, t, us in log if k == 3 + w and t >= 0] for w in (0, 1)}
+    return events, leds, pulses
+
+
+def servo_us(speed: int, wheel: int) -> float:
+    return 1500 + 70 * speed if wheel == 0 else 1500 - 70 * speed
+
+
+@pytest.mark.parametrize("err", [-0.04, 0.04])
+@pytest.mark.parametrize("layout,cmd", [("motion8", link.Command(-5, -5, 700)), ("motion8", link.Command(7, -7, 300)),
+                                        ("wheels11", link.Command(6, -2, 400)), ("wheels11", link.Command(-7, 0, 200))])
+def test_a_frame_shows_its_checksum_colour_then_yellow_and_drives_for_its_duration(layout, cmd, err):
+    slots = link.encode(cmd, layout)
+    ack = len(slots) + 5
+    events, leds, pulses = drive(slots, ack, err, layout)
+    t_ack = T.frame_start_ns(F0 + ack)
+    t_end = t_ack + cmd.duration_ms * 1e6 / (1 + err)          # the robot times the duration by its own clock
+    want = colours.checksum_colour(link.check_frame(slots, layout))
+    lit = [(t, v) for t, v in leds if v is not None]
+    assert [v for _, v in lit][:2] == [want, "yellow"], leds
+    assert T.frame_start_ns(F0 + len(slots) - 1) < lit[0][0] < t_ack < lit[1][0] < t_ack + 3e6
+    assert abs(next(t for t, v in leds if t > lit[1][0] and v != "yellow") - t_end) < 3e6
+    for w in (0, 1):
+        speed = cmd.left if w == 0 else cmd.right
+        during = [us for t, us in pulses[w] if t_ack + 6e6 < t < t_end]
+        before = [us for t, us in pulses[w] if t < t_ack]
+        after = [us for t, us in pulses[w] if t > t_end + 25e6]
+        assert len(during) >= cmd.duration_ms / 20 - 2
+        assert all(abs(us - servo_us(speed, w)) <= 3 for us in during), (w, during)
+        assert before and after and all(abs(us - 1500) <= 3 for us in before + after)
+        gaps = [b - a for (a, _), (b, _) in zip(pulses[w], pulses[w][1:]) if a > t_end + 25e6]
+        assert all(abs(g / 1e6 * (1 + err) - 20) < 0.1 for g in gaps)        # 50 Hz by its clock
+    assert [e["kind"] for e in events] == ["decoded", "executed", "finished"]
+    assert events[1]["command"] == cmd.as_dict()
+
+
+@pytest.mark.parametrize("err", [-0.04, 0.04])
+def test_bad_parity_or_no_ack_never_drives(err):
+    cmd = link.Command(4, 4, 500)
+    bad = link.encode(cmd)
+    bad[-1] ^= 1
+    t_ack = T.frame_start_ns(F0 + len(bad) + 5)
+    for slots, ack, colour in ((bad, len(bad) + 5, False), (link.encode(cmd), None, True)):
+        events, leds, pulses = drive(slots, ack, err)
+        assert all(abs(us - 1500) <= 3 for w in (0, 1) for _, us in pulses[w])
+        assert "yellow" not in [v for _, v in leds] and "executed" not in [e["kind"] for e in events]
+        shown = [v for t, v in leds if v in colours.CHECKSUM_PALETTE and t < t_ack]
+        assert shown == ([colours.checksum_colour(link.check_frame(slots))] if colour else []), shown
+        # bad parity: discarded at once (the ACK then reads as a lone header 1: an all-zero frame, never ACKed)
+        assert events[0]["kind"] == ("decoded" if colour else "discarded") and events[-1]["kind"] == "discarded"
+
+
+# ---------------------------------------------------------------- the model and the ELF decide alike
+def test_the_elf_decides_as_the_model_does():
+    """A sample of the full differential run (`python -m services.arena.conformance`: over 10,000 frames)."""
+    r = conformance.run(list(link.LAYOUTS), (-0.05, 0.0, 0.05), (0.3,), list(conformance.SKEWS), sample=8)
+    assert r.frames >= 120 and r.mismatches == [], r.mismatches[:5]
+    assert r.executed >= 8 * 12 and r.discarded >= 2 * 12
+
+
+# ---------------------------------------------------------------- the generator follows the layout table
+def seq_layout(name="motion8"):
+    base = link.LAYOUTS[name]
+    return link.Layout(name, base.header, base.fields + (link.Field("seq", 1),), base.mapping)
+
+
+def test_the_generated_header_follows_the_field_table_and_a_seq_field_gives_exactly_once(tmp_path, monkeypatch):
+    """A layout with one more 1-bit field `seq` (after the data, under the parity): the generator needs no change,
+    and the firmware built from it executes a command once: an ACKed repeat of the last seq shows yellow but does
+    not drive; the next seq drives again."""
+    lay = seq_layout()
+    monkeypatch.setitem(link.LAYOUTS, "motion8", lay)
+    monkeypatch.setitem(colours.CHECKSUM_COLUMNS, 9, colours.CHECKSUM_COLUMNS[8] + (1,))
+    text = gen_link.header_text(T)
+    assert "#define FIELD_SEQ_POS 10" in text and "#define FRAME_SLOTS 12" in text
+    assert "#define PARITY_MASK 0x7fc" in text            # data and seq
+    (tmp_path / "link_gen.h").write_text(text)
+    elf = tmp_path / "seq.elf"
+    fw_dir = ROOT / "firmware"
+    subprocess.run(["avr-gcc", "-mmcu=attiny85", "-DF_CPU=8000000UL", "-Os", "-std=gnu99", "-Wall", "-Werror",
+                    f"-I{tmp_path}", f"-I{fw_dir}", "-DLAYOUT_ID=LAYOUT_MOTION8", "-o", str(elf),
+                    str(fw_dir / "swarmbot.c"), "-lm"], check=True)
+    assert sizes(elf)[0] <= FLASH_MAX
+
+    cmd = link.Command(3, 3, 100)
+    data = link.data_bits(cmd, "wheels11" if False else link.Layout("m", lay.header, lay.fields[:-1], lay.mapping))
+
+    def frame(seq):
+        d = data + [seq]
+        return list(lay.header) + d + [sum(d) & 1]
+
+    log: list = []
+    fw = AvrFirmware(0, T, layout=lay, clock_error=0.03, phase_s=0.002, pulse_phase_s=2.002, elf=elf, log=log)
+    gap, ack = 60, 17
+    lit = {}
+    for k, seq in enumerate((0, 0, 1)):
+        lit.update({F0 + k * gap + i: b for i, b in enumerate(frame(seq))})
+        lit[F0 + k * gap + ack] = 1
+    changes, level = [], 0
+    for f in range(F0 + 3 * gap):
+        if lit.get(f, 0) != level:
+            level = lit.get(f, 0)
+            changes.append((T.frame_start_ns(f), level))
+    events = fw.feed(T.frame_start_ns(F0 + 3 * gap), changes)
+    assert [e["kind"] for e in events if e["kind"] != "decoded"] == ["executed", "finished", "repeated", "executed",
+                                                                      "finished"]
+    assert all(e["command"] == cmd.as_dict() for e in events)
+    moving = [(t, v) for k, t, v in log if k == 1 and t >= 0]
+    starts = [t for t, v in moving if v == 3]
+    assert len(starts) == 2 and starts[1] > T.frame_start_ns(F0 + 2 * gap)     # the repeat did not drive
+    yellow = [t for k, t, v in log if k == 0 and v == "yellow" and t >= 0]
+    assert len(yellow) == 3                                                      # ... but confirmed it
+
+
+# ---------------------------------------------------------------- the arena runs the ELF for every robot
+def test_the_arena_runs_the_elf_a_packet_drives_only_its_robot_and_runs_repeat():
+    runs = []
+    for _ in range(2):
+        core = make("arena.firmware=avr", "arena.robots=3")
+        assert all(isinstance(fw, AvrFirmware) for fw in core.robots.fw)
+        p = Projector(core)
+        p.dark(20)
+        cmd = link.Command(4, 4, 300)
+        x0, y0 = core.x[1], core.y[1]
+        send(p, 1, cmd)
+        p.dark(30)
+        ev = p.events(1)
+        assert [e["kind"] for e in ev] == ["decoded", "executed", "finished"] and ev[1]["command"] == cmd.as_dict()
+        assert p.events(0) == [] and p.events(2) == []
+        assert ((core.x[1] - x0) ** 2 + (core.y[1] - y0) ** 2) ** 0.5 > 0.01
+        runs.append((p.truths, core.x.tolist(), core.y.tolist()))
+    assert runs[0] == runs[1]
+
+
+def test_an_unknown_firmware_is_a_named_config_error():
+    with pytest.raises(ValueError, match="firmware"):
+        make("arena.firmware=arduino")
