@@ -221,12 +221,71 @@ def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=
     return total
 
 
+def bench(seconds: float, robots: int = 8, layout: str = "motion8", out=sys.stdout) -> dict:
+    """The cost of a robot's receiver, the ELF under simavr beside the model: `robots` robots each receiving
+    commands back to back at the base station's pace (every exchange ACKed) for `seconds` simulated seconds, fed
+    by projector frame as the arena does. CPU time per simulated second per robot, and what one core keeps up with
+    at real-time pace (lockstep runs slower than real time, so at least that many there)."""
+    timing = linkmod.LinkTiming()
+    cmds = list(every_command(layout))
+    per_ex = plan(layout, cmds[:1], timing)[0].end - F_FIRST
+    n_ex = int(seconds * timing.refresh_hz / per_ex) + 1
+    res = {}
+    for kind in ("avr", "model"):
+        fws, streams = [], []
+        for i in range(robots):
+            err, ph = (i / max(1, robots - 1) - 0.5) * 0.06, (i % 4) / 4 * timing.bit_s
+            ex = plan(layout, [cmds[(i * 37 + k * 11) % len(cmds)] for k in range(n_ex)], timing)
+            ex = [e for e in ex if e.kind == "command"]
+            streams.append(stream(ex, timing, SKEWS["frontend"]))
+            fws.append(AvrFirmware(i, timing, layout, err, ph, pulse_phase_s=ph) if kind == "avr" else
+                       Firmware(i, timing, layout, err, ph, pulse_phase_s=ph))
+        steps0 = sum(fw.steps for fw in fws) if kind == "avr" else 0
+        frames = int(seconds * timing.refresh_hz)
+        idx = [0] * robots
+        levels = [0] * robots
+        executed = 0
+        c0 = time.process_time()
+        for f in range(frames):
+            t1 = timing.frame_start_ns(f + 1)
+            for i, fw in enumerate(fws):
+                ch, j = streams[i], idx[i]
+                k = j
+                while k < len(ch) and ch[k][0] < t1:
+                    k += 1
+                if kind == "avr":
+                    ev = fw.feed(t1, ch[j:k])
+                else:
+                    ev = []
+                    for t, v in ch[j:k]:
+                        ev += fw.skip_polls_until(t, levels[i])
+                        levels[i] = v
+                    ev += fw.skip_polls_until(t1, levels[i])
+                idx[i] = k
+                executed += sum(e["kind"] == "executed" for e in ev)
+        cpu = time.process_time() - c0
+        per = cpu / seconds / robots
+        res[kind] = {"cpu_s_per_sim_s_per_robot": round(per, 5), "robots_per_core_real_time": round(1 / per, 1),
+                     "executed": executed}
+        if kind == "avr":
+            res[kind]["steps_per_sim_ms"] = round((sum(fw.steps for fw in fws) - steps0) / seconds / 1e3 / robots, 1)
+        print(f"{kind}: {robots} robots x {seconds:g} s: {cpu:.2f} s CPU, {per * 1e3:.2f} ms CPU per simulated s per "
+              f"robot, {1 / per:.0f} robots per core at real-time pace, {executed} commands executed"
+              + (f", {res[kind]['steps_per_sim_ms']} simavr steps per simulated ms" if kind == "avr" else ""),
+              file=out, flush=True)
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bench", type=float, metavar="SECONDS", help="measure the cost instead (simulated seconds)")
     ap.add_argument("--sample", type=int, help="commands per robot (default: every command)")
     ap.add_argument("--phases", type=float, nargs=2, default=[0.0, 0.5],
                     help="robot phases in bits, for the ideal and the skewed front end")
     a = ap.parse_args(argv)
+    if a.bench:
+        bench(a.bench)
+        return 0
     t0 = time.perf_counter()
     r = run(list(linkmod.LAYOUTS), (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, out=sys.stdout, pairs=True)
     for m in r.mismatches[:20]:
