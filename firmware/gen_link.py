@@ -26,6 +26,16 @@ from swarmlight import colours, config, link  # noqa: E402
 SPECIAL = ("duration", "seq")      # fields the firmware treats by name; every other field selects the wheel speeds
 
 
+def all_fields(lay: link.Layout) -> tuple:
+    """The frame's fields in slot order: the command's data fields, then the link's control fields (seq)."""
+    return tuple(lay.fields) + tuple(getattr(lay, "control", ()))
+
+
+def covered_bits(lay: link.Layout) -> int:
+    """The slots between the header and the parity slot (data and control)."""
+    return lay.frame_slots - len(lay.header) - 1
+
+
 class LayoutError(ValueError):
     pass
 
@@ -39,7 +49,7 @@ def timing_from_config(cfg: dict | None = None) -> link.LinkTiming:
 def positions(lay: link.Layout) -> dict[str, tuple[int, int]]:
     """Field name -> (first slot, width), slots counted from the first header slot."""
     out, pos = {}, len(lay.header)
-    for f in lay.fields:
+    for f in all_fields(lay):
         out[f.name] = (pos, f.width)
         pos += f.width
     return out
@@ -51,9 +61,9 @@ def _frame(lay: link.Layout, data: list[int], parity: int) -> list[int]:
 
 def parity_mask(lay: link.Layout) -> int:
     """The slots the parity bit covers: a data slot is covered if a frame with only it set fails parity."""
-    h, mask = len(lay.header), 0
-    for i in range(lay.data_bits):
-        e = [int(k == i) for k in range(lay.data_bits)]
+    h, mask, n = len(lay.header), 0, covered_bits(lay)
+    for i in range(n):
+        e = [int(k == i) for k in range(n)]
         try:
             link.check_frame(_frame(lay, e, 0), lay)
         except link.ParityError:
@@ -64,11 +74,11 @@ def parity_mask(lay: link.Layout) -> int:
 def checksum_masks(lay: link.Layout) -> tuple[int, int]:
     """The checksum colour index is linear over GF(2): bit b of the index is the parity of the frame's slots
     under mask b. Each slot's column is what the model's receiver shows for a frame with only that slot set."""
-    h = len(lay.header)
+    h, n = len(lay.header), covered_bits(lay)
     masks = [0, 0]
     pm = parity_mask(lay)
-    for i in range(lay.data_bits):
-        e = [int(k == i) for k in range(lay.data_bits)]
+    for i in range(n):
+        e = [int(k == i) for k in range(n)]
         data = link.check_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
         idx = colours.CHECKSUM_PALETTE.index(colours.checksum_colour(data))
         for b in range(2):
@@ -87,7 +97,7 @@ def wheel_tables(lay: link.Layout) -> dict[str, tuple[int, int, list[int]]]:
     slots = [(f, i) for f in sel for i in range(f.width)]
 
     def speeds(bits: dict[int, int]) -> tuple[int, int]:
-        vals = {f.name: 0 for f in lay.fields}
+        vals = {f.name: 0 for f in all_fields(lay)}
         for k, (f, i) in enumerate(slots):
             vals[f.name] |= bits.get(k, 0) << i
         c = link.command_from_values(vals, lay)
@@ -114,7 +124,7 @@ def wheel_tables(lay: link.Layout) -> dict[str, tuple[int, int, list[int]]]:
 
 def duration_table(lay: link.Layout) -> list[int]:
     w = positions(lay)["duration"][1]
-    return [link.command_from_values({**{f.name: 0 for f in lay.fields}, "duration": c}, lay).duration_ms
+    return [link.command_from_values({**{f.name: 0 for f in all_fields(lay)}, "duration": c}, lay).duration_ms
             for c in range(1 << w)]
 
 
@@ -161,7 +171,7 @@ def header_text(timing: link.LinkTiming) -> str:
               f"#define HEADER_BITS 0x{hdr:x}",
               f"#define PARITY_MASK 0x{parity_mask(lay):x}     /* the slots the even parity covers */",
               f"#define CHECKSUM_MASK0 0x{m0:x}", f"#define CHECKSUM_MASK1 0x{m1:x}"]
-        for f in lay.fields:
+        for f in all_fields(lay):
             L.append(f"#define FIELD_{f.name.upper()}_POS {pos[f.name][0]}")
             L.append(f"#define FIELD_{f.name.upper()}_WIDTH {pos[f.name][1]}")
         for name, (first, width, table) in wheels.items():

@@ -176,6 +176,8 @@ static uint32_t motion_end;                 /* the yellow confirmation and the m
 static uint8_t low_battery;
 #ifdef FIELD_SEQ_POS
 static uint8_t last_seq = 0xff;             /* the seq of the last command executed; none after reset */
+static uint8_t confirming;                  /* a repeat's yellow, until its ACK wait would have ended */
+static uint32_t confirm_end;
 #endif
 
 /* solve the normal equations (symmetric positive definite: Gauss-Jordan without pivoting, as a loop: small) */
@@ -296,9 +298,8 @@ static void execute(uint32_t t)
     uint8_t seq = field(FIELD_SEQ_POS, FIELD_SEQ_WIDTH);
     if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
         trace(EV_REPEAT, 0, word);
-        if (!moving || (int32_t)(t + (uint32_t)ms * COUNTS_PER_MS - motion_end) > 0)
-            motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
-        moving |= 2;
+        confirming = 1;
+        confirm_end = origin + (uint32_t)deadline;
         state = WAIT_LOW;
         return;
     }
@@ -318,12 +319,14 @@ static void execute(uint32_t t)
 static void advance(uint32_t t)
 {
     if (moving && (int32_t)(t - motion_end) >= 0) {
-        if (moving & 1) {
-            set_servos(0, 0);
-            trace(EV_FINISHED, WHY_DONE, 0);
-        }
+        set_servos(0, 0);
+        trace(EV_FINISHED, WHY_DONE, 0);
         moving = 0;
     }
+#ifdef FIELD_SEQ_POS
+    if (confirming && (int32_t)(t - confirm_end) >= 0)
+        confirming = 0;
+#endif
     int32_t rel = (int32_t)(t - origin);
     while (state == FRAME && rel >= sample_at)
         take_sample();
@@ -402,6 +405,10 @@ static uint8_t led_wanted(uint16_t sms)
         return checksum;
     if (moving)
         return LED_ACTION;
+#ifdef FIELD_SEQ_POS
+    if (confirming)
+        return LED_ACTION;
+#endif
     if (sms < STATUS_ON_MS)
         return low_battery ? LED_LOW_BATTERY : LED_STATUS;
     return LED_OFF;
@@ -464,7 +471,11 @@ int main(void)
             uint16_t sms = status_ms;
             sei();
             if (quiet) {
+#ifdef FIELD_SEQ_POS
+                if (state != HUNT || moving || confirming)
+#else
                 if (state != HUNT || moving)
+#endif
                     advance(t);
                 if (state == WAIT_LOW && !line)
                     state = HUNT;

@@ -121,7 +121,10 @@ def test_the_elf_decides_as_the_model_does():
 
 # ---------------------------------------------------------------- the generator follows the layout table
 def seq_layout(name="motion8"):
+    """The layout with a seq: the table's own (the exactly-once protocol), else one made for the test."""
     base = link.LAYOUTS[name]
+    if any(f.name == "seq" for f in getattr(base, "control", ())):
+        return base
     return link.Layout(name, base.header, base.fields + (link.Field("seq", 1),), base.mapping)
 
 
@@ -129,9 +132,12 @@ def test_the_generated_header_follows_the_field_table_and_a_seq_field_gives_exac
     """A layout with one more 1-bit field `seq` (after the data, under the parity): the generator needs no change,
     and the firmware built from it executes a command once: an ACKed repeat of the last seq shows yellow but does
     not drive; the next seq drives again."""
+    cmd = link.Command(3, 3, 100)
+    data = link.data_bits(cmd, "motion8")
     lay = seq_layout()
     monkeypatch.setitem(link.LAYOUTS, "motion8", lay)
-    monkeypatch.setitem(colours.CHECKSUM_COLUMNS, 9, colours.CHECKSUM_COLUMNS[8] + (1,))
+    if lay.data_bits not in colours.CHECKSUM_COLUMNS:       # the seq made a field of the test's layout
+        monkeypatch.setitem(colours.CHECKSUM_COLUMNS, 9, colours.CHECKSUM_COLUMNS[8] + (1,))
     text = gen_link.header_text(T)
     assert "#define FIELD_SEQ_POS 10" in text and "#define FRAME_SLOTS 12" in text
     assert "#define PARITY_MASK 0x7fc" in text            # data and seq
@@ -142,9 +148,6 @@ def test_the_generated_header_follows_the_field_table_and_a_seq_field_gives_exac
                     f"-I{tmp_path}", f"-I{fw_dir}", "-DLAYOUT_ID=LAYOUT_MOTION8", "-o", str(elf),
                     str(fw_dir / "swarmbot.c"), "-lm"], check=True)
     assert sizes(elf)[0] <= FLASH_MAX
-
-    cmd = link.Command(3, 3, 100)
-    data = link.data_bits(cmd, "wheels11" if False else link.Layout("m", lay.header, lay.fields[:-1], lay.mapping))
 
     def frame(seq):
         d = data + [seq]
@@ -163,14 +166,19 @@ def test_the_generated_header_follows_the_field_table_and_a_seq_field_gives_exac
             level = lit.get(f, 0)
             changes.append((T.frame_start_ns(f), level))
     events = fw.feed(T.frame_start_ns(F0 + 3 * gap), changes)
-    assert [e["kind"] for e in events if e["kind"] != "decoded"] == ["executed", "finished", "repeated", "executed",
+    assert [e["kind"] for e in events if e["kind"] != "decoded"] == ["executed", "finished", "repeat", "executed",
                                                                       "finished"]
     assert all(e["command"] == cmd.as_dict() for e in events)
+    assert [e["seq"] for e in events if e["kind"] != "finished"] == [0, 0, 0, 0, 1, 1]
     moving = [(t, v) for k, t, v in log if k == 1 and t >= 0]
     starts = [t for t, v in moving if v == 3]
     assert len(starts) == 2 and starts[1] > T.frame_start_ns(F0 + 2 * gap)     # the repeat did not drive
-    yellow = [t for k, t, v in log if k == 0 and v == "yellow" and t >= 0]
-    assert len(yellow) == 3                                                      # ... but confirmed it
+    yellow = [(t, v) for k, t, v in log if k == 0 and t >= 0]
+    on = [t for t, v in yellow if v == "yellow"]
+    assert len(on) == 3                                                          # ... but confirmed it
+    off = next(t for t, v in yellow if t > on[1] and v != "yellow")
+    wait_end = T.frame_start_ns(F0 + gap) + T.ack_deadline_bits(lay.frame_slots)[0] * T.bit_s * 1e9
+    assert abs(off - wait_end) < 0.07 * T.bit_s * 1e9 * (lay.frame_slots + T.ack_timeout_bits)  # until the wait's end
 
 
 # ---------------------------------------------------------------- the arena runs the ELF for every robot
@@ -196,3 +204,19 @@ def test_the_arena_runs_the_elf_a_packet_drives_only_its_robot_and_runs_repeat()
 def test_an_unknown_firmware_is_a_named_config_error():
     with pytest.raises(ValueError, match="firmware"):
         make("arena.firmware=arduino")
+
+
+# ---------------------------------------------------------------- the closed loop with the ELF for every robot
+@pytest.mark.integration
+def test_the_closed_loop_runs_on_the_elf_and_replay_checks_it(tmp_path):
+    """`swarmlight up --firmware avr`: real services over real zenoh, every robot the ELF under simavr; checked
+    replay re-runs the arena (the ELFs with it) on the recorded inputs and must give every recorded output."""
+    from swarmlight.commands.replay import check_recording
+    from test_closed_loop import run_up
+
+    rec, s, err = run_up(tmp_path, "avr", "--firmware", "avr", robots=3, seconds=5)
+    t = s["total"]
+    assert t["commands_right"] >= 6 and t["commands_wrong"] == 0, (t, err)
+    assert t["packets_acked"] >= t["packets_sent"] - t["packets_in_flight"] - 1
+    rep = check_recording(str(rec))
+    assert "arena" in rep["cores"] and rep["ok"], rep

@@ -213,25 +213,28 @@ class AvrFirmware:
         def cmd():
             return linkmod.decode(bits, self.layout).as_dict()
 
+        seq = frame_seq(bits, self.layout) if kind in (EV_DECODED, EV_EXECUTED, EV_REPEAT) or \
+            (kind == EV_DISCARDED and why == 4) else None
         if kind == EV_DECODED:
             data = linkmod.check_frame(bits, self.layout)
-            return _ev("decoded", t, bits, cmd(), f"checksum colour {colours.checksum_colour(data)}")
+            return _ev("decoded", t, bits, cmd(), f"checksum colour {colours.checksum_colour(data)}", seq)
         if kind == EV_EXECUTED:
             self.motion_cmd = cmd()
-            return _ev("executed", t, bits, self.motion_cmd, "ACK")
+            return _ev("executed", t, bits, self.motion_cmd, "ACK", seq)
         if kind == EV_REPEAT:
-            return _ev("repeated", t, bits, cmd(), "ACK of the command executed last: not driven again")
+            return _ev("repeat", t, bits, cmd(), f"ACK of a repeat: seq {seq} was executed last; not driven", seq)
         if kind == EV_FINISHED:
             done, self.motion_cmd = self.motion_cmd, None
             return {"kind": "finished", "t_ns": t, "bits": None, "command": done,
-                    "reason": "replaced" if why else "done"}
+                    "reason": "replaced" if why else "done", "seq": None}
         if kind == EV_DISCARDED:
             if why == 0:
                 return _ev("discarded", t, bits[:1], None, "header: the 1 lasted under half a bit: a glitch")
             if why == 1:
                 return _ev("discarded", t, bits[:2], None, "header: slot 2 read 1, expected 0")
             if why == 4:
-                return _ev("discarded", t, bits, cmd(), f"no ACK within {self.timing.ack_timeout_bits} bit periods")
+                return _ev("discarded", t, bits, cmd(), f"no ACK within {self.timing.ack_timeout_bits} bit periods",
+                           seq)
             try:
                 linkmod.check_frame(bits, self.layout)
                 reason = "discarded by the firmware"
@@ -267,5 +270,15 @@ class AvrFirmware:
         return self._at(1, t_ns), self._at(2, t_ns)
 
 
-def _ev(kind, t, bits, command, reason) -> dict:
-    return {"kind": kind, "t_ns": int(t), "bits": list(bits), "command": command, "reason": reason}
+def _ev(kind, t, bits, command, reason, seq=None) -> dict:
+    return {"kind": kind, "t_ns": int(t), "bits": list(bits), "command": command, "reason": reason, "seq": seq}
+
+
+def frame_seq(bits: list[int], layout: linkmod.Layout) -> int | None:
+    """The frame's seq field, None for a layout without one."""
+    pos = len(layout.header)
+    for f in tuple(layout.fields) + tuple(getattr(layout, "control", ())):
+        if f.name == "seq":
+            return sum(b << i for i, b in enumerate(bits[pos:pos + f.width]))
+        pos += f.width
+    return None

@@ -3,8 +3,9 @@ firmware (the ELF under simavr, services/arena/avr.py) fed the same comparator s
 
 One robot pair per (layout, clock error, phase, front end) receives a stream of frames, one after another with
 the base station's spacing (the next header after every robot has given up on the ACK): every command of the
-layout, and, after every fourth, a corrupted exchange in turn: bad parity, a missing ACK, a stray 1 while idle
-(one slot: it reads as a valid all-zero frame, never ACKed), a glitch (a 1 of 3 ms). The front end is ideal
+layout (each with the other seq, where the layout has one), and, after every fourth, a corrupted exchange in turn:
+bad parity, a missing ACK, a stray 1 while idle (one slot: it reads as a valid all-zero frame, never ACKed), a
+glitch (a 1 of 3 ms), and with a seq a repeat (the last frame again, ACKed: confirmed, not driven). The front end is ideal
 (levels switch at the projector frame) or skewed as the arena's (rises 0.5 ms late, falls 2.9 ms late).
 
 Per exchange both must give the same decisions (decoded / executed / discarded, the same command), the ELF's
@@ -29,9 +30,17 @@ from swarmlight import link as linkmod
 from .avr import AvrFirmware
 from .firmware import Firmware
 
-CORRUPTIONS = ("parity", "no_ack", "stray", "glitch")
+CORRUPTIONS = ("parity", "no_ack", "stray", "glitch", "repeat")   # repeat: only in a layout with a seq
 SKEWS = {"ideal": (0, 0), "frontend": (500_000, 2_900_000)}     # (rise, fall) delays, ns
 F_FIRST = 6
+
+
+def has_seq(layout) -> bool:
+    return any(f.name == "seq" for f in getattr(linkmod.get_layout(layout), "control", ()))
+
+
+def encode(cmd, layout, seq: int) -> list[int]:
+    return linkmod.encode(cmd, layout, seq=seq) if has_seq(layout) else linkmod.encode(cmd, layout)
 
 
 def every_command(layout: str):
@@ -71,13 +80,14 @@ def plan(layout: str, commands, timing: linkmod.LinkTiming, turn: int = 0) -> li
     gap = timing.retry_frame(0, n) + 3                  # every robot has given up on the ACK by then
     ack_last = timing.last_ack_end_frame(0, n) - 1      # the latest ACK the base station sends
     out, f = [], F_FIRST
+    kinds = CORRUPTIONS if has_seq(lay) else CORRUPTIONS[:-1]
     for k, cmd in enumerate(commands):
-        slots = linkmod.encode(cmd, lay)
+        slots = encode(cmd, lay, k % 2)        # each command the other seq: each is new
         ack = n + 4 + k % max(1, min(4, ack_last - n - 3))
         out.append(Exchange("command", cmd, f, slots, f + ack, f + gap))
         f += gap
         if k % 4 == 3:
-            bad = CORRUPTIONS[(k // 4 + turn) % len(CORRUPTIONS)]
+            bad = kinds[(k // 4 + turn) % len(kinds)]
             if bad == "parity":
                 s = list(slots)
                 s[-1] ^= 1
@@ -86,8 +96,10 @@ def plan(layout: str, commands, timing: linkmod.LinkTiming, turn: int = 0) -> li
                 out.append(Exchange(bad, cmd, f, slots, None, f + gap))
             elif bad == "stray":
                 out.append(Exchange(bad, None, f, [1], None, f + gap))
-            else:
+            elif bad == "glitch":
                 out.append(Exchange(bad, None, f, [], None, f + gap))
+            else:                              # the same frame again, ACKed: the base station missed the yellow
+                out.append(Exchange(bad, cmd, f, slots, f + ack, f + gap))
             f += gap
     return out
 
