@@ -37,7 +37,7 @@ test: setup system-deps node-deps
 
 # the robot firmware (firmware/README.md): the ELFs and .hex, the simavr shim; prints flash and RAM use
 firmware: setup
-	$(MAKE) -C firmware PYTHON=$(abspath $(BIN)/python)
+	$(MAKE) -C firmware PYTHON=$(abspath $(BIN)/python) $(if $(CONFIG),CONFIG=$(abspath $(CONFIG)))
 
 flash: firmware
 	$(MAKE) -C firmware flash

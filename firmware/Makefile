@@ -2,6 +2,7 @@
 # `make` here (or `make firmware` at the top): build/swarmbot-<layout>.elf for every layout of swarmlight/link.py,
 # build/swarmbot.elf and .hex (the default layout), build/libswarmshim.so; prints the sizes, fails over the limits.
 PYTHON ?= python3
+CONFIG ?=                  # a config file over config/swarmlight.toml: the link timing the firmware is built for
 B := build
 FLASH_MAX := 5310          # what the Trinket's bootloader leaves
 RAM_MAX := 400             # static RAM (.data + .bss); the rest of the 512 B is the stack
@@ -10,7 +11,7 @@ AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=8000000UL -Os -std=gnu99 -Wall -Wextra -Werro
 	-fdata-sections -I. -I$(B)
 AVR_LDFLAGS := -Wl,--gc-sections -lm
 GEN_FROM := gen_link.py ../swarmlight/link.py ../swarmlight/colours.py ../services/arena/firmware.py \
-	../config/swarmlight.toml
+	../config/swarmlight.toml $(CONFIG)
 
 .PHONY: all sizes flash clean
 
@@ -18,7 +19,7 @@ all: sizes $(B)/libswarmshim.so
 
 $(B)/link_gen.h $(B)/link_gen.json $(B)/layouts.mk: $(GEN_FROM)
 	@mkdir -p $(B)
-	$(PYTHON) gen_link.py $(B)
+	$(PYTHON) gen_link.py $(B) $(CONFIG)
 	@touch $(B)/link_gen.h $(B)/link_gen.json $(B)/layouts.mk
 
 -include $(B)/layouts.mk

@@ -8,7 +8,8 @@ each layout's field table and asks the Python link itself what a frame means (wh
 which checksum colour a data bit flips, which wheel speeds and duration a field value gives), so a new layout
 or a new field (such as `seq`) needs no change here.
 
-Usage: python firmware/gen_link.py OUT_DIR  (writes link_gen.h, link_gen.json, layouts.mk)
+Usage: python firmware/gen_link.py OUT_DIR [CONFIG.toml]  (writes link_gen.h, link_gen.json, layouts.mk; the
+timing from config/swarmlight.toml, overridden by CONFIG.toml)
 """
 from __future__ import annotations
 
@@ -184,12 +185,12 @@ def header_text(timing: link.LinkTiming) -> str:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 1:
-        print(__doc__.strip().splitlines()[-1], file=sys.stderr)
+    if len(argv) not in (1, 2):
+        print("\n".join(__doc__.strip().splitlines()[-2:]), file=sys.stderr)
         return 2
     out = Path(argv[0])
     out.mkdir(parents=True, exist_ok=True)
-    timing = timing_from_config()
+    timing = timing_from_config(config.load(argv[1]) if len(argv) == 2 and argv[1] else None)
     for name, lay in link.LAYOUTS.items():
         for f in SPECIAL[:1]:
             if f not in positions(lay):

@@ -220,3 +220,8 @@ def test_the_closed_loop_runs_on_the_elf_and_replay_checks_it(tmp_path):
     assert t["packets_acked"] >= t["packets_sent"] - t["packets_in_flight"] - 1
     rep = check_recording(str(rec))
     assert "arena" in rep["cores"] and rep["ok"], rep
+
+
+def test_an_elf_built_for_another_link_timing_is_refused():
+    with pytest.raises(ValueError, match="ack_timeout_bits 16 \\(built\\) vs 20"):
+        AvrFirmware(0, link.LinkTiming(ack_timeout_bits=20))

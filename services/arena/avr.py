@@ -88,7 +88,7 @@ def check_timing(timing: linkmod.LinkTiming) -> None:
     if diff:
         raise ValueError("the firmware was built for another link timing: " +
                          ", ".join(f"{k} {a} (built) vs {b}" for k, (a, b) in sorted(diff.items())) +
-                         ": run `make firmware` with this config")
+                         ": rebuild it for this timing (`make firmware CONFIG=your.toml`)")
 
 
 _RGB_NAME = {v: k for k, v in colours.RGB.items()}
