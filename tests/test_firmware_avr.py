@@ -182,7 +182,7 @@ def test_the_generated_header_follows_the_field_table_and_a_seq_field_gives_exac
 
 
 # ---------------------------------------------------------------- the arena runs the ELF for every robot
-def test_the_arena_runs_the_elf_a_packet_drives_only_its_robot_and_runs_repeat():
+def test_the_arena_runs_the_elf_a_packet_drives_only_its_robot_and_two_runs_agree():
     runs = []
     for _ in range(2):
         core = make("arena.firmware=avr", "arena.robots=3")

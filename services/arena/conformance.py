@@ -5,8 +5,8 @@ One robot pair per (layout, clock error, phase, front end) receives a stream of 
 the base station's spacing (the next header after every robot has given up on the ACK): every command of the
 layout (each with the other seq, where the layout has one), and, after every fourth, a corrupted exchange in turn:
 bad parity, a missing ACK, a stray 1 while idle (one slot: it reads as a valid all-zero frame, never ACKed), a
-glitch (a 1 of 3 ms), and with a seq a repeat (the last frame again, ACKed: confirmed, not driven). The front end is ideal
-(levels switch at the projector frame) or skewed as the arena's (rises 0.5 ms late, falls 2.9 ms late).
+glitch (a 1 of 3 ms), and with a seq a repeat (the last frame again, ACKed: confirmed, not driven). The front end
+is ideal (levels switch at the projector frame) or skewed as the arena's (rises 0.5 ms late, falls 2.9 ms late).
 
 Per exchange both must give the same decisions (decoded / executed / discarded, the same command), the ELF's
 LED on PB1 must show exactly the model's checksum colour, the ELF must start within one slot of the model, and
