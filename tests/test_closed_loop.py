@@ -30,6 +30,15 @@ def run_up(tmp, name, *extra, seed=3, robots=ROBOTS, seconds=SECONDS, timeout=40
     return rec, json.loads(summ.read_text()), p.stderr
 
 
+def detect_once_acking(bus) -> tuple[int, list]:
+    """detect's pid, once the loop on this bus has acked its first packets; and the acked events, still growing."""
+    det = wait_until(lambda: [r for r in bus.alive(0.5) if r["service"] == "detect"], timeout=90, what="detect alive")
+    acked: list = []
+    bus.subscribe("swarm/protocol/link", lambda t, m: acked.append(m) if m["event"] == "acked" else None)
+    wait_until(lambda: len(acked) >= 3, timeout=120, what="first acks")
+    return det[0]["pid"], acked
+
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("loop")
@@ -79,17 +88,13 @@ def test_lockstep_is_deterministic_and_replay_checks(session):
                           "--logs", str(tmp / "b")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
-            det = wait_until(lambda: [r for r in bus.alive(0.5) if r["service"] == "detect"], timeout=90,
-                             what="detect alive")
-            acked = []
-            bus.subscribe("swarm/protocol/link", lambda t, m: acked.append(m) if m["event"] == "acked" else None)
-            wait_until(lambda: len(acked) >= 3, timeout=120, what="first acks")
-            os.kill(det[0]["pid"], signal.SIGSTOP)
+            pid, _ = detect_once_acking(bus)
+            os.kill(pid, signal.SIGSTOP)
             try:
                 wait_until(lambda: "again" in (tmp / "b" / "arena.log").read_text(), timeout=30,
                            what="the arena to send its frame again")
             finally:
-                os.kill(det[0]["pid"], signal.SIGCONT)
+                os.kill(pid, signal.SIGCONT)
         out, _ = p.communicate(timeout=400)
     finally:
         if p.poll() is None:
@@ -110,12 +115,8 @@ def test_sigkill_one_service_and_the_session_recovers(tmp_path):
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
-            det = wait_until(lambda: [r for r in bus.alive(0.5) if r["service"] == "detect"], timeout=90,
-                             what="detect alive")
-            acked = []
-            bus.subscribe("swarm/protocol/link", lambda t, m: acked.append(m) if m["event"] == "acked" else None)
-            wait_until(lambda: len(acked) >= 3, timeout=90, what="first acks")
-            os.kill(det[0]["pid"], signal.SIGKILL)
+            pid, acked = detect_once_acking(bus)
+            os.kill(pid, signal.SIGKILL)
             n_at_kill = len(acked)
             wait_until(lambda: len(acked) >= n_at_kill + 5, timeout=120, what="acks after the restart")
         out, _ = p.communicate(timeout=300)
