@@ -130,3 +130,23 @@ def test_unknown_source_is_named():
         sources.open_source("tape:1")
     with pytest.raises(sources.SourceError, match="integer"):
         sources.open_source("camera:front")
+
+
+def test_a_live_source_gives_its_newest_frame_never_a_backlog(tmp_path):
+    """A camera faster than its reader (a file read as fast as it decodes, standing in for a stream whose frames
+    pile up in the socket): the reader gets the frame of now, the ones in between are dropped and counted, and
+    the source's failure still reaches the reader."""
+    path = str(tmp_path / "cam.avi")
+    frames = [np.full((24, 32, 3), i, np.uint8) for i in range(200)]
+    write_mjpg(path, frames, 30.0)
+    opts = sources.SourceOptions(stamps="sim", fps=30.0, max_reconnects=0)
+    live = sources.NewestOnly(sources.camera_source(0, opts, opener=lambda i: cv2.VideoCapture(path),
+                                                    say=lambda s: None))
+    first = next(x for x in live if x is not None)
+    time.sleep(0.5)                     # the reader is busy: the camera goes on
+    index = round(next(live)[1] * 30.0 / 1e9)
+    assert index >= 150 and index > round(first[1] * 30.0 / 1e9) + 100, index   # now, not the next in line
+    assert live.dropped >= 100
+    with pytest.raises(sources.SourceError, match="gave up"):
+        for _ in live:
+            pass

@@ -16,6 +16,7 @@ from __future__ import annotations
 import glob as globmod
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -184,6 +185,52 @@ def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[
         say(f"{name} back after {attempts} attempt(s): {_describe(cap, state, img)}")
 
 
+class NewestOnly:
+    """A live source read in a grabber thread that keeps only the newest frame: the device or stream is drained as
+    fast as it delivers, so a reader slower than the camera gets the present, never a backlog (frames queued in the
+    driver or, for a stream, seconds of JPEG in the socket's receive buffer). Iterating yields each newest
+    (image, stamp) once, None while the source waits to reconnect (and every `idle_s` with no frame, so the caller
+    can report and stop); the source's end or SourceError comes through. `dropped` counts the frames never taken."""
+
+    def __init__(self, frames: Iterator, idle_s: float = WAIT_SLICE_S):
+        self.frames, self.idle_s = frames, idle_s
+        self.cond = threading.Condition()
+        self.item, self.fresh, self.done, self.error = None, False, False, None
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._grab, name="capture-grabber", daemon=True)
+        self.thread.start()
+
+    def _grab(self) -> None:
+        try:
+            for item in self.frames:
+                with self.cond:
+                    if item is not None and self.fresh and self.item is not None:
+                        self.dropped += 1
+                    self.item, self.fresh = item, True
+                    self.cond.notify()
+        except Exception as e:       # noqa: BLE001 (handed to the reader, raised there)
+            self.error = e
+        finally:
+            with self.cond:
+                self.done = True
+                self.cond.notify()
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        with self.cond:
+            self.cond.wait_for(lambda: self.fresh or self.done, timeout=self.idle_s)
+            if self.fresh:
+                self.fresh = False
+                return self.item
+            if self.done:
+                if self.error is not None:
+                    raise self.error
+                raise StopIteration
+            return None
+
+
 def video_source(path: str, opts: SourceOptions, sleep: Callable[[float], None] = time.sleep
                  ) -> Iterator[tuple[np.ndarray, int]]:
     """Opens the file now (SourceError if it cannot), plays it lazily."""
@@ -240,19 +287,18 @@ def _read_images(files: list[str], opts: SourceOptions, sleep) -> Iterator[tuple
 def open_source(spec: str, opts: SourceOptions | None = None, wait: Callable[[float], bool] = _no_stop,
                 state: SourceState | None = None) -> Iterator[tuple[np.ndarray, int] | None]:
     """'camera:N', a stream URL (http://host:port/camera.mjpg, rtsp://...), 'video:PATH', 'images:GLOB' -> an
-    iterator of (image, capture_stamp_ns); a camera or stream yields None while it waits to reconnect."""
+    iterator of (image, capture_stamp_ns); a camera or stream is live (NewestOnly: its newest frame, never a
+    backlog) and yields None while it waits to reconnect."""
     opts = opts or SourceOptions()
-    if is_stream(spec):
-        return camera_source(spec, opts, wait=wait, state=state)
+    if is_stream(spec):      # a network camera (an MJPEG stream, swarmlight emulate's camera): the newest frame
+        return NewestOnly(camera_source(spec, opts, wait=wait, state=state))
     kind, _, arg = spec.partition(":")
-    if kind in ("http", "https", "rtsp"):       # a network camera (an MJPEG stream, swarmlight emulate's camera)
-        return camera_source(spec, opts)
     if kind == "camera":
         try:
             index = int(arg or 0)
         except ValueError:
             raise SourceError(f"source {spec!r}: camera index must be an integer") from None
-        return camera_source(index, opts, wait=wait, state=state)
+        return NewestOnly(camera_source(index, opts, wait=wait, state=state))
     if kind == "video" and arg:
         return video_source(arg, opts)
     if kind == "images" and arg:

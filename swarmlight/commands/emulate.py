@@ -97,7 +97,7 @@ class CameraServer:
 
 class ScreenGrabber:
     """The projector's light: the top-left WxH of an X display's screen (where the full-screen project window is),
-    as a uint8 grey image, through mss (XShmGetImage)."""
+    as a uint8 grey image (the window's green channel), through mss (XShmGetImage)."""
 
     def __init__(self, display: str, size: tuple[int, int]):
         import mss
@@ -113,10 +113,18 @@ class ScreenGrabber:
 
     def grab(self) -> np.ndarray:
         g = self.sct.grab(self.region)
-        return cv2.cvtColor(np.frombuffer(g.raw, np.uint8).reshape(g.height, g.width, 4), cv2.COLOR_BGRA2GRAY)
+        # the project window is grey (a palette of i, i, i): its green channel is the level, taken in one pass
+        # (0.8 ms for 1024x768 where BGRA->GRAY took 1.7)
+        return cv2.extractChannel(np.frombuffer(g.raw, np.uint8).reshape(g.height, g.width, 4), 1)
 
     def close(self) -> None:
         self.sct.close()
+
+
+def loop_times(spent: dict, grabs: int, refreshes: int) -> str:
+    """The refresh loop's mean wall ms per part: the grab (per grab), the physics and the camera hand-over."""
+    return (f"grab {1e3 * spent['grab'] / max(grabs, 1):.1f} ms, physics {1e3 * spent['physics'] / max(refreshes, 1):.1f}"
+            f" ms, camera {1e3 * spent['camera'] / max(refreshes, 1):.1f} ms")
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -128,11 +136,12 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 
 def run_emulate(a) -> int:
-    from services.arena.core import ArenaCore, CAMERA_TOPIC
+    from services.arena.core import ArenaCore
     from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px
     from services.project.image import frame_code_box, read_frame_code
     from ..calibration import embed_camera_calibration, projector_calibration_path
     from ..service import Stop
+    from services.arena.emulated_camera import CameraProcess
 
     sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
     cfg = configmod.load(a.config, sets)
@@ -142,53 +151,29 @@ def run_emulate(a) -> int:
     core = ArenaCore(conf)
     cv2.setNumThreads(1)
     stop = Stop().install()
-    server = CameraServer(host, port).start()
+    camera = CameraProcess(conf, host, port, int(a.jpeg_quality))     # render, JPEG, HTTP: beside the refresh loop
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)))
     codes = FrameCodeLog()
     code_w, code_h = frame_code_box()
-    quality = int(a.jpeg_quality)
     print(f"emulate: {core.n} robots (seed {core.seed}), camera at http://{host}:{port}{STREAM_PATH} "
           f"({core.cam_size[0]}x{core.cam_size[1]} at {float(core.fps):g} fps), projector light from display "
           f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz)",
           file=sys.stderr, flush=True)
-
-    todo = {"state": None, "done": False}       # the camera frame to render next: always the newest
-    cond = threading.Condition()
-    dropped = [0]
-
-    def render_loop() -> None:          # the camera, beside the physics: cv2 lets go of the GIL while it renders
-        while True:
-            with cond:
-                cond.wait_for(lambda: todo["state"] is not None or todo["done"])
-                if todo["done"]:
-                    return
-                state, todo["state"] = todo["state"], None
-            for topic, msg in core.render_camera(state):
-                if topic == CAMERA_TOPIC:
-                    img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
-                    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                    server.publish(buf.tobytes())
 
     def emit(outs) -> None:
         for topic, state in outs:
             for e in state["truth"]["events"]:
                 if e.get("kind") == "executed":
                     light.executed(e)
-            if not server.clients:       # nobody watching: the camera's frame is not made
-                continue
-            with cond:
-                if todo["state"] is not None:   # the renderer is behind: the older frame is never taken
-                    dropped[0] += 1
-                todo["state"] = state
-                cond.notify()
+            if camera.clients:       # nobody watching: the camera's frame is not made
+                camera.put(state)
 
     core.defer_camera = True
-    renderer = threading.Thread(target=render_loop, daemon=True)
-    renderer.start()
     emit([("camera_state", core.camera_state(0))])
     img = np.zeros(core.proj_size[::-1], np.uint8)
     late = grabs = late_run = slipped = 0
+    spent = {"grab": 0.0, "physics": 0.0, "camera": 0.0}     # wall s in the refresh loop's parts
     cpu0, t_start = time.process_time(), time.monotonic()
     end = time.monotonic() + a.duration if a.duration else None
     last_print = time.monotonic()
@@ -207,8 +192,10 @@ def run_emulate(a) -> int:
             wait = (due - time.time_ns()) / 1e9
             if wait > 0:
                 time.sleep(wait)
+            t_a = time.perf_counter()
             if time.time_ns() - due < period_ns // 2 or late_run >= MAX_LATE_RUN:   # look at frame k0 + j
                 img = grabber.grab()
+                spent["grab"] += time.perf_counter() - t_a
                 grabs += 1
                 late_run = 0
                 codes.saw(read_frame_code(img))
@@ -216,22 +203,24 @@ def run_emulate(a) -> int:
             else:                                                 # we fell behind: the light as last seen
                 late += 1
                 late_run += 1
+            t_b = time.perf_counter()
             t_ns = core.frame_start_ns(j)
             light.step(core.panel_light(img) > 0.5, t_ns)
-            emit(core.show(img))
+            outs = core.show(img)
+            t_c = time.perf_counter()
+            emit(outs)
+            spent["physics"] += t_c - t_b
+            spent["camera"] += time.perf_counter() - t_c
             j += 1
             if time.monotonic() - last_print > 10:
                 last_print = time.monotonic()
                 r = codes.report()
                 print(f"emulate: {j / float(core.refresh):.0f} s, {grabs} grabs ({late} late), projector frames "
                       f"seen {r['frames_seen']} repeated {r['repeats']} missing {r['missing']}, packets by light "
-                      f"{light.packets}, commands right {light.right} wrong {light.wrong}", file=sys.stderr, flush=True)
+                      f"{light.packets}, commands right {light.right} wrong {light.wrong}; a refresh: "
+                      f"{loop_times(spent, grabs, j)}", file=sys.stderr, flush=True)
     finally:
-        with cond:
-            todo["done"] = True
-            cond.notify()
-        renderer.join(5)
-        server.close()
+        camera.close()
         grabber.close()
     cpu = time.process_time() - cpu0
     wall = time.monotonic() - t_start
@@ -244,8 +233,8 @@ def run_emulate(a) -> int:
                                          (core.floor_w, core.floor_h)), 4)
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
               "projector": codes.report(), "calibration_error_px": err}
-    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {dropped[0]} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
-          f"frame code; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
+    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
+          f"frame code; a refresh: {loop_times(spent, grabs, j)}; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
           f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
     if a.report:
         Path(a.report).parent.mkdir(parents=True, exist_ok=True)
