@@ -71,7 +71,7 @@ class Session:
         self.watch_frames = True
         self.show(board)
         try:
-            first = self.first_board_frame(wait)["stamp_ns"]
+            first = on_screen_ns(self.first_board_frame(wait))
             results, deadline = [], time.monotonic() + wait
             while len(results) < frames and time.monotonic() < deadline:
                 try:
@@ -128,7 +128,9 @@ class Session:
         finally:
             self.watch_frames = False
             self.show(None)
-        return latency_from_levels(float(np.median(base[-5:])), shown["stamp_ns"], after, self.markers, refresh_hz,
+        # from when the board went on screen (a projector behind its timeline presents frames after their stamp:
+        # measured 12 s behind on a loaded machine, all of it counted as the camera's lag)
+        return latency_from_levels(float(np.median(base[-5:])), on_screen_ns(shown), after, self.markers, refresh_hz,
                                    camera_fps)
 
 
@@ -142,6 +144,11 @@ class Latency:
         return {"projector_to_camera_s": round(self.projector_to_camera_s, 4),
                 "camera_to_detections_s": None if self.camera_to_detections_s is None
                 else round(self.camera_to_detections_s, 4), "lead_frames": self.lead_frames}
+
+
+def on_screen_ns(frame: dict) -> int:
+    """When a projector frame went on screen: presented_ns (real time), else its stamp (frame time)."""
+    return int(frame.get("presented_ns") or frame["stamp_ns"])
 
 
 def _level(img: np.ndarray) -> float:

@@ -80,14 +80,16 @@ class FrontEnd:
         a = p["highpass_tau_s"] / (p["highpass_tau_s"] + self.dt_ns * 1e-9)
         on = p["comparator_ref_v"] + 0.5 * p["comparator_hysteresis_v"]
         off = p["comparator_ref_v"] - 0.5 * p["comparator_hysteresis_v"]
-        out = np.empty((self.n, len(t)), bool)
-        y, vp, o = self.y, self.v_prev, self.out
-        for j in range(len(t)):
-            vj = v[:, j]
-            y = a * (y + vj - vp)
-            vp = vj
-            yn = y + noise[:, j]
-            o = np.where(o, yn > off, yn > on)
-            out[:, j] = o
-        self.y, self.v_prev, self.out = y, vp, o
+        # the high-pass y[j] = a * (y[j-1] + v[j] - v[j-1]) in closed form over the frame's samples (a ** -T stays
+        # near 1: T ~ 67, a = 0.9995), and the comparator with hysteresis: on past `on`, off at `off` or below, else
+        # as before (the last such crossing decides). Vectorized: the per-sample loop was 5 ms of a 60 Hz frame.
+        T = len(t)
+        d = np.diff(v, axis=1, prepend=self.v_prev[:, None])
+        i = np.arange(T)
+        y = a ** (i + 1) * (self.y[:, None] + np.cumsum(d * a ** -i, axis=1))
+        yn = y + noise
+        up, down = yn > on, ~(yn > off)
+        last = np.maximum.accumulate(np.where(up | down, i, -1), axis=1)
+        out = np.where(last >= 0, np.take_along_axis(up, np.maximum(last, 0), axis=1), self.out[:, None])
+        self.y, self.v_prev, self.out = y[:, -1].copy(), v[:, -1].copy(), out[:, -1].copy()
         return t, out, before

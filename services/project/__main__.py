@@ -57,6 +57,7 @@ class DisplayError(RuntimeError):
 OFFSCREEN_DRIVERS = ("dummy", "offscreen", "evdev")   # SDL video drivers that show nothing
 
 
+VSYNC_TOLERANCE = 0.05   # a measured refresh period this close to the nominal one is vsync (if steady)
 TILE = 32   # px: the window without vsync updates the tiles that changed since the last frame
 
 
@@ -133,7 +134,10 @@ class Window:
             times.append(time.monotonic_ns())
         dts = sorted(b - a for a, b in zip(times[2:], times[3:]))
         median = dts[len(dts) // 2]
-        if 0.5 * nominal_ns < median < 1.5 * nominal_ns:
+        # vsync: every flip a refresh, near [projector] refresh_hz (59.94 Hz for 60 is 0.1 % off) and steady. A
+        # loaded machine drawing without vsync (Xvfb at load 7 on 2 cores) took 17.7 ms a flip: it must not pass
+        # for a 56.6 Hz display, or the frames are paced by slow drawing, not by the clock
+        if abs(median / nominal_ns - 1) < VSYNC_TOLERANCE and dts[-1] - dts[0] < 0.25 * median:
             return float(median)
         # no vsync: a plain window surface (no scaling renderer, and SDL's own X framebuffer rather than one drawn
         # through a renderer: llvmpipe on Xvfb took 80 ms a frame), updated tile by tile
@@ -170,6 +174,20 @@ def run(args, cfg, bus, stop) -> int:
     return run_realtime(args, bus, stop, core, window, draw, vsync)
 
 
+REALTIME_NICE = -10   # the presentation loop's priority where allowed (root, CAP_SYS_NICE)
+
+
+def raise_priority() -> None:
+    """Measured: on a loaded machine (load 6 on 2 cores) the loop woke late for 1597 of 4388 refreshes (show itself
+    3-7 ms), each a stretched bit. A projector is a real-time output: run before the rest where the system lets us;
+    where it does not, the missed refreshes are counted and published as before."""
+    import os
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
+    except OSError:
+        pass
+
+
 def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float | None) -> int:
     """One frame a refresh, each index exactly once; each published with when it went on screen and the refreshes
     the display missed before it (the protocol retries a packet whose bits were stretched). vsync: the display's
@@ -181,6 +199,7 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
               f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
     print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}",
           file=sys.stderr, flush=True)
+    raise_priority()
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
     t0 = time.time_ns() if args.epoch == "start" else 0

@@ -11,6 +11,7 @@ projector frames seen twice or never, and how far `up`'s projector calibration i
 from __future__ import annotations
 
 import json
+import os
 import socket
 import sys
 import threading
@@ -27,6 +28,7 @@ BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
 SEND_BUFFER = 64 * 1024   # bytes: about one JPEG frame
 MAX_BEHIND = 30          # refreshes: further behind than this, the world's clock slips forward (counted)
+WORLD_NICE = -10          # the refresh loop's priority where allowed (root, CAP_SYS_NICE): physics is never late
 MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
 
 
@@ -152,6 +154,10 @@ def run_emulate(a) -> int:
     cv2.setNumThreads(1)
     stop = Stop().install()
     camera = CameraProcess(conf, host, port, int(a.jpeg_quality))     # render, JPEG, HTTP: beside the refresh loop
+    try:     # after the camera process is made: it renders at the ordinary priority, dropping frames when it must
+        os.setpriority(os.PRIO_PROCESS, 0, WORLD_NICE)
+    except OSError:      # not allowed: the loop counts what it could not keep (late, slipped)
+        pass
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)))
     codes = FrameCodeLog()
