@@ -162,3 +162,12 @@ def test_a_calibration_message_that_is_not_3x3_is_refused_by_name():
     with pytest.raises(ValueError, match="homography_cam_to_proj must be 3x3"):
         c.step("swarm/app/calibration", {"stamp_ns": 1, "homography_cam_to_proj": [[1, 0], [0, 1]]})
     assert np.allclose(c.H, np.asarray(H))                      # the old one stays
+
+
+def test_vsync_is_a_steady_period_near_the_nominal_one():
+    from services.project.core import vsync_period
+    nominal = 1e9 / 60
+    assert vsync_period([16_683_350] * 7, nominal) == 16_683_350           # a 59.94 Hz panel
+    assert vsync_period([17_680_000, 17_650_000, 17_700_000] * 2, nominal) is None   # slow drawing, no vsync
+    assert vsync_period([16_700_000, 9_000_000, 24_000_000, 16_600_000, 16_700_000], nominal) is None  # unsteady
+    assert vsync_period([100_000] * 7, nominal) is None                     # flip returns at once (Xvfb)

@@ -14,7 +14,7 @@ import time
 from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
-from .core import Pacer, ProjectCore, render
+from .core import Pacer, ProjectCore, render, vsync_period
 from .image import draw_frame_code
 
 
@@ -57,7 +57,6 @@ class DisplayError(RuntimeError):
 OFFSCREEN_DRIVERS = ("dummy", "offscreen", "evdev")   # SDL video drivers that show nothing
 
 
-VSYNC_TOLERANCE = 0.05   # a measured refresh period this close to the nominal one is vsync (if steady)
 TILE = 32   # px: the window without vsync updates the tiles that changed since the last frame
 
 
@@ -132,13 +131,9 @@ class Window:
         for _ in range(flips):
             self.show(black)
             times.append(time.monotonic_ns())
-        dts = sorted(b - a for a, b in zip(times[2:], times[3:]))
-        median = dts[len(dts) // 2]
-        # vsync: every flip a refresh, near [projector] refresh_hz (59.94 Hz for 60 is 0.1 % off) and steady. A
-        # loaded machine drawing without vsync (Xvfb at load 7 on 2 cores) took 17.7 ms a flip: it must not pass
-        # for a 56.6 Hz display, or the frames are paced by slow drawing, not by the clock
-        if abs(median / nominal_ns - 1) < VSYNC_TOLERANCE and dts[-1] - dts[0] < 0.25 * median:
-            return float(median)
+        period = vsync_period([b - a for a, b in zip(times[2:], times[3:])], nominal_ns)
+        if period is not None:
+            return period
         # no vsync: a plain window surface (no scaling renderer, and SDL's own X framebuffer rather than one drawn
         # through a renderer: llvmpipe on Xvfb took 80 ms a frame), updated tile by tile
         import os

@@ -150,6 +150,21 @@ class ProjectCore:
         return first if self.next_frame is None else self.next_frame
 
 
+VSYNC_TOLERANCE = 0.05   # a measured refresh period this close to the nominal one is vsync (if steady)
+
+
+def vsync_period(intervals_ns: list, nominal_ns: float) -> float | None:
+    """The display's refresh period from the intervals between flips, or None when flip() did not wait for a
+    refresh. Vsync: near [projector] refresh_hz (59.94 Hz for 60 is 0.1 % off) and steady. A loaded machine
+    drawing without vsync (Xvfb at load 7 on 2 cores) took 17.7 ms a flip: that is no 56.6 Hz display, or the
+    frames would be paced by slow drawing instead of the clock."""
+    dts = sorted(intervals_ns)
+    median = dts[len(dts) // 2]
+    if abs(median / nominal_ns - 1) < VSYNC_TOLERANCE and dts[-1] - dts[0] < 0.25 * median:
+        return float(median)
+    return None
+
+
 class Pacer:
     """When each frame goes on screen, and which refreshes the display missed: pure, fed with measured times.
 
