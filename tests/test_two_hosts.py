@@ -172,9 +172,9 @@ for _ in range(20):
 
 def test_status_lists_every_service_from_either_side(tmp_path):
     """`up --role pi` in one namespace, `up --role pc` in the other: status from each side, 20 calls, lists
-    all seven services (the recorder too) every time."""
+    every service (the recorder and the PC's live view too) every time."""
     import json
-    every = sorted(topology.services("pi") + topology.services("pc"))
+    every = sorted(topology.services("pi") + topology.services("pc") + (["view"] if topology.runs_view("pc") else []))
     with TwoHosts(tmp_path) as net:
         ep = f"tcp/{net.ip['pi']}:{topology.ROUTER_PORT}"
         pc_ep = f"tcp/127.0.0.1:{topology.ROUTER_PORT + 1}"
