@@ -46,7 +46,7 @@ def test_a_bad_config_file_is_named(tmp_path, capsys):
 def test_open_tables_take_their_own_names_and_every_config_file_loads():
     cfg = config.load(sets=["detect.aruco.adaptiveThreshWinSizeStep=20", "robot_types.big.tag_size_m=0.1",
                             'roles.pi=["detect"]', "detect.tag_types.7=\"swarmbot5\"", "projector.refresh_hz=120",
-                            'projector.calibration="/tmp/p.json"'])
+                            'projector.calibration="calibration/p.json"'])
     assert cfg["detect"]["aruco"]["adaptiveThreshWinSizeStep"] == 20
     assert cfg["robot_types"]["big"]["tag_size_m"] == 0.1 and cfg["projector"]["refresh_hz"] == 120
     for f in sorted((ROOT / "config").glob("*.toml")):
