@@ -171,3 +171,15 @@ def test_vsync_is_a_steady_period_near_the_nominal_one():
     assert vsync_period([17_680_000, 17_650_000, 17_700_000] * 2, nominal) is None   # slow drawing, no vsync
     assert vsync_period([16_700_000, 9_000_000, 24_000_000, 16_600_000, 16_700_000], nominal) is None  # unsteady
     assert vsync_period([100_000] * 7, nominal) is None                     # flip returns at once (Xvfb)
+
+
+def test_a_schedule_sent_twice_before_it_was_shown_does_not_hold_the_next_back():
+    """Lockstep: the schedule for S arrives twice (a re-send crossed the first) before S's detections; once S is
+    shown, the copy is dropped and the schedule for S + 1 is shown when its detections come (it stalled for ever)."""
+    c = core()
+    S, T = 500_000_000, 533_333_333
+    assert c.step("swarm/protocol/schedule", schedule(S, 32, [])) == []
+    assert c.step("swarm/protocol/schedule", schedule(S, 32, [])) == []
+    assert [m["frame_index"] for _, m in c.step("swarm/detect/markers", markers(S))] == [30, 31]
+    c.step("swarm/protocol/schedule", schedule(T, 34, []))
+    assert [m["frame_index"] for _, m in c.step("swarm/detect/markers", markers(T))] == [32, 33]

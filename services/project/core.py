@@ -73,9 +73,16 @@ class ProjectCore:
 
     def _drain(self) -> list[tuple[str, dict]]:
         out = []
-        while self.pending and self.pending[0].get("based_on_stamp_ns") in self.markers_by_stamp:
+        # a schedule sent twice before the first was shown (a re-send that crossed it) waits behind nothing:
+        # its interval is shown already, and left at the head it would hold every later schedule back for ever
+        while self.pending:
+            stamp = self.pending[0].get("based_on_stamp_ns")
+            if self.done_stamp is not None and stamp is not None and stamp <= self.done_stamp:
+                self.pending.pop(0)
+                continue
+            if stamp not in self.markers_by_stamp:
+                break
             sched = self.pending.pop(0)
-            stamp = sched["based_on_stamp_ns"]
             self.done_stamp = stamp
             self._take_spots(self.markers_by_stamp.pop(stamp))
             for s in [s for s in self.markers_by_stamp if s < stamp]:
