@@ -23,7 +23,10 @@ def grab(display: str) -> np.ndarray:
 def test_window_shows_a_frame_on_a_real_x_server(xvfb, monkeypatch):
     monkeypatch.setenv("DISPLAY", xvfb)
     w = Window(0, (1024, 768))
-    assert w.vsync_period_ns(1e9 / 60) is None          # Xvfb has no vsync: the clock paces the frames
+    # Xvfb has no vsync, so the clock paces the frames; where the GL stack throttles its flips to the refresh, they
+    # count as vsync, and only then: a steady period within 5 % of the nominal one
+    period = w.vsync_period_ns(1e9 / 60)
+    assert period is None or abs(period * 60 / 1e9 - 1) < 0.05, period
     msg = {"frame_index": 0, "width": 1024, "height": 768,
            "spots": [{"robot": 1, "level": 1, "outline": [[100, 100], [200, 100], [200, 200], [100, 200]]}]}
     for k in (41, 42):
