@@ -97,12 +97,12 @@ def process_gone(pid: int) -> bool:
 
 
 def write_mjpg(path, frames, fps: float) -> None:
-    """A MJPG .avi of the given BGR frames; skips the test where this OpenCV cannot write one."""
+    """A MJPG .avi of the given BGR frames; fails the test where this OpenCV cannot write one."""
     import cv2
     first = frames[0]
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (first.shape[1], first.shape[0]))
     if not w.isOpened():
-        pytest.skip("this OpenCV build cannot write MJPG video")
+        pytest.fail("this OpenCV build cannot write MJPG video (opencv-python-headless can: is it installed?)")
     for f in frames:
         w.write(f)
     w.release()

@@ -1,6 +1,6 @@
 """Two hosts on one machine: two network namespaces joined by a veth pair (iproute2).
 
-    with TwoHosts() as net:            # skips the test (pytest.skip) with the reason where the machine cannot
+    with TwoHosts() as net:            # fails the test (pytest.fail) with the reason where the machine cannot
         p = net.start("pi", "-m", "swarmlight.cli", "router", "--listen", f"tcp/{net.ip['pi']}:7447")
         net.cut(2.0)                   # the link down for 2 s, then up again
 
@@ -55,7 +55,7 @@ class TwoHosts:
         why = unavailable()
         if why:
             import pytest
-            pytest.skip(why)
+            pytest.fail(f"two hosts need network namespaces (run as root, iproute2): {why}")
         try:
             a, b = self.roles
             for n in self.roles:
