@@ -2,6 +2,7 @@
 server by a screen grab (mss); and `--display window` with no display, a named error."""
 import json
 import os
+import re
 import time
 
 import mss
@@ -64,7 +65,11 @@ def test_realtime_window_presents_every_index_once(xvfb, hub, endpoint, procs, t
     assert all(m["missed"] >= 0 for m in frames)
     seen = [c for c in codes if c is not None]
     assert len(seen) >= 15 and set(seen) <= set(idx) and seen == sorted(seen)
-    assert "paced by the clock at 60 Hz" in procs.output(p)
+    # Xvfb has no vsync; where its GL stack throttles flips to a steady period near the refresh, that counts as vsync
+    # (the first test's rule), and the frames follow it
+    paced = re.search(r"paced by (the clock at 60 Hz|vsync at ([0-9.]+) Hz)", procs.output(p))
+    assert paced, procs.output(p)
+    assert paced.group(2) is None or abs(float(paced.group(2)) / 60 - 1) < 0.05, paced.group(0)
 
 
 def test_window_without_a_display_is_a_named_error_before_it_is_live(hub, endpoint, procs, tmp_path, monkeypatch):
