@@ -144,7 +144,10 @@ def xvfb():
 def firmware_build():
     """The robot firmware (firmware/build: the ELFs, link_gen.h, the simavr shim), built when stale: `make` in
     firmware/ is a no-op when everything is up to date."""
-    p = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}"], capture_output=True,
-                       text=True)
+    import fcntl
+    with open(ROOT / "firmware" / ".build.lock", "w") as lock:     # test workers side by side build it once
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        p = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}"], capture_output=True,
+                           text=True)
     assert p.returncode == 0, p.stdout + p.stderr
     return ROOT / "firmware" / "build"

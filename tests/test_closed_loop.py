@@ -161,6 +161,7 @@ def test_a_shutdown_that_hangs_still_ends_the_process():
     assert err.startswith("Timeout") and 'File "<string>", line 2' in err, err   # where it hung
 
 
+@pytest.mark.realtime
 def test_realtime_mode_runs_the_loop(tmp_path):
     """--realtime: the projector clocks frames out at its refresh and everything follows the wall clock. On a
     loaded machine late bits are dropped and retried, so this checks only that the loop works, never a rate."""

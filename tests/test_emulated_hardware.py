@@ -7,8 +7,11 @@ itself well, the loop clocks bits to the robots, the summary has no ground truth
 the rates and latencies are measured by the script, not asserted here."""
 import importlib.util
 import json
+import pytest
 
 from conftest import ROOT
+
+pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests
 
 spec = importlib.util.spec_from_file_location("emulated_run", ROOT / "tools" / "emulated_run.py")
 emulated_run = importlib.util.module_from_spec(spec)

@@ -12,6 +12,8 @@ from swarmlight import link as linkmod
 from swarmlight.commands.emulate import STREAM_PATH, CameraServer
 from swarmlight.commands.up import free_port
 
+pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests
+
 
 def test_frame_codes_count_repeats_and_missing_across_the_wrap():
     log = FrameCodeLog()

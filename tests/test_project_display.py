@@ -7,11 +7,14 @@ import time
 
 import mss
 import numpy as np
+import pytest
 
 from services.project.__main__ import Window
 from services.project.core import render
 from services.project.image import draw_frame_code, read_frame_code
 from tests.conftest import bus_args, wait_until
+
+pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests
 
 IDENTITY = {"homography_cam_to_proj": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}
 
