@@ -297,6 +297,22 @@ class Bus:
                 continue
         return sorted(out, key=lambda r: (r["service"], r["host"], r["pid"]))
 
+    def watch_alive(self, service: str, on_change: Callable[[bool], None]) -> None:
+        """on_change(alive) whenever the number of live instances of SERVICE goes from none to some or back (the
+        tokens that exist first): how an application learns at once that the protocol, or its router, is gone."""
+        live: set[str] = set()
+        lock = threading.Lock()
+
+        def on_token(sample: "zenoh.Sample") -> None:
+            with lock:
+                before = bool(live)
+                (live.add if sample.kind == zenoh.SampleKind.PUT else live.discard)(str(sample.key_expr))
+                now = bool(live)
+            if now != before:
+                on_change(now)
+        self._subs.append(self.session.liveliness().declare_subscriber(f"{ALIVE_PREFIX}/{service}/**", on_token,
+                                                                       history=True))
+
     def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
         """Wait until every named service is alive; return the ones still missing at the timeout."""
         deadline = time.monotonic() + timeout_s

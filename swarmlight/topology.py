@@ -53,15 +53,16 @@ def services(role: str = "all", sim: bool = True, roles: dict[str, list[str]] | 
     return [n for n in ORDER if n in names]
 
 
-def awaited(record: bool = True) -> list[str]:
+def awaited(record: bool = True, mission: bool = True) -> list[str]:
     """What the lockstep arena waits for before its first frame: every other service of the loop."""
-    return ["capture", "detect", "protocol", "project", "mission"] + (["record"] if record else [])
+    return ["capture", "detect", "protocol", "project"] + (["mission"] if mission else []) + \
+        (["record"] if record else [])
 
 
 def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lockstep: bool = True,
                  display: str = "null", jpeg: int | None = None, record_path: str | None = None,
                  record: bool = True, sim: bool = True, source: str = "arena", monitor: int = 0,
-                 view_port: int | None = None) -> list[str]:
+                 view_port: int | None = None, mission: bool = True) -> list[str]:
     """The `swarmlight ...` arguments (without the program) that start service NAME, as `up` runs it.
     bus: the bus options (--mode/--connect/...; empty when they come from SWARM_* variables);
     common: --config/--set options every service gets."""
@@ -73,10 +74,11 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
             raise ValueError("the recorder needs a recording path")
         return ["record", record_path, *bus, *lossless]
     specs = {
-        "arena": ["--await", ",".join(awaited(record))],
+        "arena": ["--await", ",".join(awaited(record, mission))],
         "capture": ["--source", source, *(["--jpeg", str(jpeg)] if jpeg else [])],
         "detect": [],
-        "protocol": [*mode, *(["--epoch", "start"] if sim and not lockstep else [])],
+        "protocol": [*mode, *(["--epoch", "start"] if sim and not lockstep else []),
+                     *([] if mission else ["--set", "protocol.join_commands=false"])],
         "project": ["--display", display, *(["--monitor", str(monitor)] if monitor else []), *mode,
                     *(["--epoch", "start"] if sim and not lockstep else [])],
         "mission": [],

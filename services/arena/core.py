@@ -99,6 +99,8 @@ class ArenaCore:
         self.next_camera = 1             # the camera frame to render next (frame 0 comes from initial())
         self.history: list = []          # (t0, t1, image) of recent projector frames, for the exposure
         self.events: list[dict] = []     # firmware events since the last truth message
+        self.contacts: set = set()       # pairs of robots whose bodies touched since the last truth message
+        self.walls: set = set()          # robots pushed back onto the floor since the last truth message
         self.counters: Counter = Counter()
         self.calib_views = 0
         self.defer_camera = False        # True: _apply returns ("camera_state", state) for render_camera to do
@@ -235,7 +237,9 @@ class ArenaCore:
             if np.any(vl != 0) or np.any(vr != 0):
                 self.x, self.y, self.h = motion.drive(self.x, self.y, self.h, vl, vr, self.robots.wheel_base,
                                                       (b - a) * 1e-9)
+                self.contacts |= motion.touching(self.x, self.y, self.body_r_m)
                 self.x, self.y = motion.separate(self.x, self.y, self.body_r_m)
+                self.walls |= motion.outside(self.x, self.y, self.floor_w, self.floor_h, self.body_r_m)
                 self.x, self.y = motion.keep_inside(self.x, self.y, self.floor_w, self.floor_h, self.body_r_m)
         self.history.append((t0, t1, image))
         while self.history and self.history[0][1] <= t1 - self.exposure_ns - (t1 - t0):
@@ -273,8 +277,10 @@ class ArenaCore:
         robots = [{"id": int(i), "x_m": float(self.x[i]), "y_m": float(self.y[i]), "heading_rad": float(self.h[i]),
                    "led_rgb": None if true_led[i] is None else list(true_led[i]), "moving": bool(moving[i])}
                   for i in range(self.n)]
-        truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events}
-        self.events = []
+        truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events,
+                 "floor_m": [self.floor_w, self.floor_h], "collisions": sorted(map(list, self.contacts)),
+                 "off_floor": sorted(self.walls)}
+        self.events, self.contacts, self.walls = [], set(), set()
         return {"m": m, "t": t, "frames": frames, "led": led, "A": A, "ambient": self.front.ambient_level(t),
                 "truth": truth}
 

@@ -70,5 +70,20 @@ def separate(x, y, radius: float, iterations: int = 3):
     return x, y
 
 
+def touching(x, y, radius: float) -> set[tuple[int, int]]:
+    """Pairs (i < j) of robots whose bodies overlap: a collision (separate() then pushes them apart)."""
+    if len(x) < 2:
+        return set()
+    d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    i, j = np.nonzero(np.triu(d < 2 * radius, 1))
+    return {(int(a), int(b)) for a, b in zip(i, j)}
+
+
+def outside(x, y, width: float, height: float, radius: float) -> set[int]:
+    """Robots whose body reaches past the floor's edge (keep_inside() then puts them back)."""
+    out = (x < radius) | (x > width - radius) | (y < radius) | (y > height - radius)
+    return {int(i) for i in np.nonzero(out)[0]}
+
+
 def keep_inside(x, y, width: float, height: float, radius: float):
     return np.clip(x, radius, width - radius), np.clip(y, radius, height - radius)

@@ -48,6 +48,9 @@ class ProtocolCore:
         self.timing = linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0))
         self.layout = linkmod.get_layout(link.get("layout", linkmod.DEFAULT_LAYOUT))
         self.lockstep = bool(config.get("lockstep", prot.get("lockstep", False)))
+        # lockstep: each camera frame waits for the mission's batch answering it; false (`up --no-mission`): no
+        # batch answers the frames, an application's commands are applied as they arrive
+        self.join = self.lockstep and bool(prot.get("join_commands", True))
         self.lead = 0 if self.lockstep else int(prot["lead_frames"])
         self.min_conf = float(prot["min_confidence"])
         self.checksum_frames = int(prot["checksum_frames"])
@@ -91,7 +94,7 @@ class ProtocolCore:
                 return list(self.last_schedule) if topic == DETECTIONS and stamp == self.last_stamp else []
         if topic == COMMANDS:
             tick = msg.get("tick_stamp_ns")
-            if not self.lockstep or tick is None:
+            if not self.join or tick is None:
                 return self._commands(msg, self._now(msg))
             if tick in self.pending_dets:
                 det = self.pending_dets.pop(tick)
@@ -100,7 +103,7 @@ class ProtocolCore:
             return []
         if topic == DETECTIONS:
             stamp = int(msg["stamp_ns"])
-            if not self.lockstep:
+            if not self.join:
                 if self.last_stamp is not None and stamp <= self.last_stamp:
                     self.repeated += 1   # several detect workers: an older frame overtaken by a newer one
                     return []

@@ -211,6 +211,8 @@ def run_up(a) -> int:
     names = topology.services(a.role, sim=a.sim, roles=roles)
     if not record:
         names = [n for n in names if n != "record"]
+    if a.no_mission:                                   # an application owns the robots
+        names = [n for n in names if n != "mission"]
     view_port = None if a.no_view or not topology.runs_view(a.role) else view_port_for(a.view_port)
     if view_port:
         names.append("view")
@@ -231,7 +233,8 @@ def run_up(a) -> int:
     children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
                                                   display=display, jpeg=a.jpeg, record_path=record,
                                                   record=bool(record), sim=a.sim, source=a.camera or "arena",
-                                                  monitor=a.monitor, view_port=view_port), logdir / f"{n}.log")
+                                                  monitor=a.monitor, view_port=view_port,
+                                                  mission=not a.no_mission), logdir / f"{n}.log")
                 for n in names}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
@@ -416,6 +419,8 @@ def register(sub) -> None:
     g.add_argument("--realtime", action="store_true")
     p.add_argument("--record", metavar="PATH.mcap", help="recording path (default recordings/session-<time>.mcap)")
     p.add_argument("--no-record", action="store_true")
+    p.add_argument("--no-mission", action="store_true", help="start everything but the default mission: an "
+                   "application (swarmlight.Swarm, examples/) owns the robots")
     p.add_argument("--summary", metavar="PATH.json")
     p.add_argument("--display", choices=("window", "null"), help="the projector: a full-screen window (default "
                    "with --camera) or none (default on the simulated arena)")

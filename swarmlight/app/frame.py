@@ -1,0 +1,155 @@
+"""The arena frame: poses in metres on the floor, the frame of the simulator's ground truth.
+
+A floor calibration fits one homography from the camera's undistorted pixels to the plane of the robots' tags,
+in floor metres, from reference tags at known floor positions (`swarmlight calibrate arena`: on hardware a file
+of where the user put them; on the simulated arena the arena's own ground truth, which is what a user's tape
+measure is on the real floor). Saved as JSON (calibration/arena.json, like calibration/projector.json) and
+reused. A tag's pose: its corners undistorted, mapped, the centre where the diagonals cross, the heading from
+the tag's bottom edge to its top edge (the robot drives along the tag's -y, config [robot_types]).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import NoArenaFrame
+
+# tag corners in the tag's own frame (tag-side units), ArUco order: as services/arena/geometry.tag_to_floor
+TAG_CORNERS = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A robot on the floor: metres in the arena frame, heading in radians (0 along +x, counter-clockwise),
+    stamp_ns the camera frame's stamp (simulated time on the simulated arena)."""
+    x_m: float
+    y_m: float
+    heading_rad: float
+    stamp_ns: int
+
+
+@dataclass
+class ArenaFrame:
+    homography: np.ndarray            # undistorted camera px -> floor m (the tags' plane)
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size: tuple[int, int]       # the camera frame size the pixels are of
+    floor: tuple[float, float, float, float]   # x0, y0, x1, y1: where bodies may be, metres
+    rms_m: float = 0.0
+    points: int = 0
+    source: str = ""
+
+    # -- mapping
+    def undistort(self, px) -> np.ndarray:
+        p = np.asarray(px, np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(p, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix).reshape(-1, 2)
+
+    def to_floor(self, px) -> np.ndarray:
+        """Camera px (distorted, as detect gives them) -> floor metres, (N, 2)."""
+        u = self.undistort(px)
+        return cv2.perspectiveTransform(u.reshape(-1, 1, 2), self.homography).reshape(-1, 2)
+
+    def pose(self, corners, stamp_ns: int) -> Pose:
+        c = self.to_floor(corners)
+        centre = _diagonals(c)
+        top, bottom = (c[0] + c[1]) / 2, (c[2] + c[3]) / 2
+        return Pose(float(centre[0]), float(centre[1]), math.atan2(top[1] - bottom[1], top[0] - bottom[0]),
+                    int(stamp_ns))
+
+    def poses(self, detections: dict) -> dict[int, Pose]:
+        return {int(m["id"]): self.pose(m["corners"], detections["stamp_ns"]) for m in detections.get("markers", [])
+                if m.get("corners")}
+
+    def inside(self, x: float, y: float, radius: float) -> bool:
+        x0, y0, x1, y1 = self.floor
+        return x0 + radius <= x <= x1 - radius and y0 + radius <= y <= y1 - radius
+
+    # -- files
+    def to_json(self) -> dict:
+        return {"kind": "swarmlight arena frame", "homography": self.homography.tolist(),
+                "camera_matrix": self.camera_matrix.tolist(), "dist_coeffs": self.dist_coeffs.ravel().tolist(),
+                "image_size": list(self.image_size), "floor_m": list(self.floor), "rms_m": self.rms_m,
+                "points": self.points, "source": self.source}
+
+    @classmethod
+    def from_json(cls, d: dict, where: str = "arena frame") -> "ArenaFrame":
+        try:
+            H = np.asarray(d["homography"], np.float64).reshape(3, 3)
+            K = np.asarray(d["camera_matrix"], np.float64).reshape(3, 3)
+            dist = np.asarray(d.get("dist_coeffs", []), np.float64).ravel()
+            size = tuple(int(v) for v in d["image_size"])
+            floor = tuple(float(v) for v in d["floor_m"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise NoArenaFrame(f"{where}: not an arena frame ({type(e).__name__}: {e}); make one with "
+                               f"`swarmlight calibrate arena`") from None
+        if len(size) != 2 or len(floor) != 4 or not np.all(np.isfinite(H)):
+            raise NoArenaFrame(f"{where}: image_size needs 2 numbers, floor_m 4, the homography finite numbers")
+        return cls(H, K, dist, size, floor, float(d.get("rms_m", 0.0)), int(d.get("points", 0)),
+                   str(d.get("source", "")))
+
+    def save(self, path: str | Path) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
+
+
+def load_arena_frame(path: str | Path) -> ArenaFrame:
+    p = Path(path)
+    if not p.is_file():
+        raise NoArenaFrame(f"arena frame {p} does not exist: make it with `swarmlight calibrate arena`")
+    try:
+        d = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise NoArenaFrame(f"arena frame {p} is not valid JSON: {e}") from None
+    return ArenaFrame.from_json(d, str(p))
+
+
+def _diagonals(c: np.ndarray) -> np.ndarray:
+    """Where the quadrilateral's diagonals (0-2, 1-3) cross: the centre of a square seen in perspective."""
+    p, r = c[0], c[2] - c[0]
+    q, s = c[1], c[3] - c[1]
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) < 1e-15:
+        return c.mean(axis=0)
+    t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / den
+    return p + t * r
+
+
+def tag_corners_on_floor(x: float, y: float, heading: float, tag_m: float) -> np.ndarray:
+    """A tag's 4 corners on the floor (m) for a robot at x, y facing heading: as the arena draws it."""
+    fx, fy = math.cos(heading), math.sin(heading)
+    rx, ry = fy, -fx
+    return np.array([[x + tag_m * (rx * u - fx * v), y + tag_m * (ry * u - fy * v)] for u, v in TAG_CORNERS])
+
+
+def fit_arena_frame(pairs, camera_matrix, dist_coeffs, image_size, floor, tag_m: float | None = None,
+                    source: str = "") -> ArenaFrame:
+    """The arena frame from reference sightings: pairs of (detected corners (4, 2) px, (x, y[, heading]) on the
+    floor). With a heading and the tag size, all four corners are reference points; else the centre."""
+    img, flo = [], []
+    K, dist = np.asarray(camera_matrix, float), np.asarray(dist_coeffs, float).ravel()
+    frame = ArenaFrame(np.eye(3), K, dist, tuple(image_size), tuple(floor))
+    for corners, ref in pairs:
+        u = frame.undistort(corners)
+        if len(ref) >= 3 and tag_m:
+            img += list(u)
+            flo += list(tag_corners_on_floor(ref[0], ref[1], ref[2], tag_m))
+        else:
+            img.append(_diagonals(u))
+            flo.append(ref[:2])
+    if len(img) < 4:
+        raise NoArenaFrame(f"arena calibration: {len(img)} reference points; at least 4 (4 tags without a "
+                           f"heading, 1 with one) are needed")
+    img, flo = np.asarray(img, float), np.asarray(flo, float)
+    H, _ = cv2.findHomography(img, flo, 0)
+    if H is None:
+        raise NoArenaFrame("arena calibration: the reference points are degenerate (all on a line?)")
+    frame.homography = H
+    res = cv2.perspectiveTransform(img.reshape(-1, 1, 2), H).reshape(-1, 2) - flo
+    frame.rms_m = float(np.sqrt((res ** 2).sum(axis=1).mean()))
+    frame.points, frame.source = len(img), source
+    return frame
