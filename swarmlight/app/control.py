@@ -38,10 +38,13 @@ class Plant:
     layout: str = "motion8"
     margin_m: float = 0.025              # clearance kept between bodies, beyond touching
     wall_margin_m: float = 0.01
+    close_margin_m: float = 0.008        # ... within close_m of the goal, where the moves are short
+    close_m: float = 0.15
     settle_ns: int = 70_000_000          # after a move's end: a camera frame (30 fps) that shows where it ended
     link_timeout_ns: int = 6_000_000_000  # a move that has no outcome by then is taken as failed
     lost_ns: int = 2_000_000_000         # a robot not seen this long is lost
     blocked_ns: int = 3_000_000_000      # blocked this long: a step back or aside is allowed
+    max_failures: int = 6                # moves in a row the link failed: the goal fails
 
     @property
     def spin_rate(self) -> float:
@@ -111,9 +114,7 @@ def seg_dist(p1, p2, q1, q2) -> float:
 
     def cross(o, a, b):
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    d1, d2 = cross(q1, q2, p1), cross(q1, q2, p2)
-    d3, d4 = cross(p1, p2, q1), cross(p1, p2, q2)
-    if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and d1 * d2 < 0 and d3 * d4 < 0:
+    if cross(q1, q2, p1) * cross(q1, q2, p2) < 0 and cross(p1, p2, q1) * cross(p1, p2, q2) < 0:
         return 0.0
     return min(pt_seg(p1, q1, q2), pt_seg(p2, q1, q2), pt_seg(q1, p1, p2), pt_seg(q2, p1, p2))
 
@@ -227,7 +228,7 @@ class GoalSet:
                 seen = "never seen" if st.last_seen_ns is None else \
                     f"last seen {(stamp_ns - st.last_seen_ns) / 1e9:.1f} s ago"
                 ended.append(Ended(g.group, rid, False, "lost", f"robot {rid} is lost ({seen})", pose))
-            elif st.failures >= linkmod.LinkTiming.max_attempts + 2:
+            elif st.failures >= p.max_failures:
                 ended.append(Ended(g.group, rid, False, "link", f"robot {rid}: {st.failures} moves in a row failed "
                                    f"on the link", pose))
             elif stamp_ns > g.deadline_ns:
@@ -257,9 +258,23 @@ class GoalSet:
             return st.move.start, st.move.end
         return (pose.x_m, pose.y_m), (pose.x_m, pose.y_m)
 
-    def _clear(self, rid: int, a, b, regions: dict) -> bool:
-        need = 2 * self.plant.body_radius_m + self.plant.margin_m
-        return all(seg_dist(a, b, q1, q2) >= need for j, (q1, q2) in regions.items() if j != rid)
+    def _clear(self, a, b, near: list, final: bool = False) -> bool:
+        """The move a-b keeps clear of the other robots' regions NEAR: by body + margin (a final approach to a
+        goal: body + close_margin, its moves are short), or, where a robot is nearer than that already, by what
+        there is now (it moves away from it, or along it)."""
+        need = 2 * self.plant.body_radius_m + (self.plant.close_margin_m if final else self.plant.margin_m)
+        touch = 2 * self.plant.body_radius_m + 0.002
+        for q1, q2 in near:
+            d = seg_dist(a, b, q1, q2)
+            if d < touch or (d < need and d < seg_dist(a, a, q1, q2) - 1e-4):
+                return False
+        return True
+
+    def _near(self, rid: int, here, regions: dict) -> list:
+        """The regions of the other robots a move from HERE could reach."""
+        reach = self.plant.max_step_m + 2 * self.plant.body_radius_m + self.plant.margin_m
+        return [(q1, q2) for j, (q1, q2) in regions.items()
+                if j != rid and seg_dist(here, here, q1, q2) < reach]
 
     def _plan(self, stamp_ns: int) -> list[Move]:
         p = self.plant
@@ -302,6 +317,7 @@ class GoalSet:
         if blocked:
             offsets += [-1.57, 1.57, -2.3, 2.3, math.pi]
         best = None
+        near = self._near(rid, here, regions)
         for k, off in enumerate(offsets):
             th = want + off
             reach = min(p.max_step_m, dist) if off == 0 else p.max_step_m * 0.6
@@ -310,7 +326,7 @@ class GoalSet:
                 end = (here[0] + L * math.cos(th), here[1] + L * math.sin(th))
                 if not self.inside(*end) and not (off == 0 and self.inside(g.x, g.y) and L >= dist - 1e-9):
                     continue
-                if self._clear(rid, here, end, regions):
+                if self._clear(here, end, near, final=dist < p.close_m):
                     progress = dist - math.hypot(g.x - end[0], g.y - end[1])
                     if progress > 1e-4 or blocked:
                         best = (th, L, off)

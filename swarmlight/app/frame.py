@@ -153,3 +153,43 @@ def fit_arena_frame(pairs, camera_matrix, dist_coeffs, image_size, floor, tag_m:
     frame.rms_m = float(np.sqrt((res ** 2).sum(axis=1).mean()))
     frame.points, frame.source = len(img), source
     return frame
+
+
+def pairs_from_truth(dets: dict[int, dict], truths: dict[int, dict]) -> tuple[list, tuple[float, float] | None]:
+    """Reference sightings from the simulated arena: each tag seen in a camera frame, with where the arena's
+    ground truth says it was at that frame's stamp (its centre: whatever the tag size). Returns (pairs, floor
+    width and height)."""
+    pairs, floor = [], None
+    for s in sorted(set(dets) & set(truths)):
+        truth = {r["id"]: r for r in truths[s]["robots"]}
+        floor = truths[s].get("floor_m") or floor
+        for m in dets[s].get("markers", []):
+            r = truth.get(int(m["id"]))
+            if r is not None and m.get("corners"):
+                pairs.append((m["corners"], (r["x_m"], r["y_m"])))
+    return pairs, (tuple(floor) if floor else None)
+
+
+def pairs_from_reference(dets: list[dict], reference: dict[int, tuple]) -> list:
+    """Reference sightings on hardware: the tags of REFERENCE ({id: (x, y[, heading])}, where the user put
+    them) in every camera frame."""
+    return [(m["corners"], tuple(reference[int(m["id"])])) for d in dets for m in d.get("markers", [])
+            if int(m["id"]) in reference and m.get("corners")]
+
+
+def load_reference(path: str | Path) -> tuple[dict[int, tuple], tuple[float, float] | None]:
+    """A reference file: {"tags": {"ID": [x, y] or [x, y, heading]}, "floor_m": [width, height]} (JSON)."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+        tags = {int(k): tuple(float(v) for v in xy) for k, xy in d["tags"].items()}
+        floor = tuple(float(v) for v in d["floor_m"]) if d.get("floor_m") else None
+    except FileNotFoundError:
+        raise NoArenaFrame(f"reference file {p} does not exist") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise NoArenaFrame(f"reference file {p}: expected {{\"tags\": {{\"ID\": [x, y]}}, \"floor_m\": [w, h]}}, "
+                           f"({type(e).__name__}: {e})") from None
+    bad = [k for k, v in tags.items() if len(v) not in (2, 3)]
+    if bad:
+        raise NoArenaFrame(f"reference file {p}: tag {bad[0]} needs [x, y] or [x, y, heading]")
+    return tags, floor

@@ -34,11 +34,12 @@ from swarmlight.bus import Bus, BusConfig
 from . import control
 from .errors import (BusGone, CommandRejected, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame,
                      RobotLost, RobotNotSeen, SwarmError)
-from .frame import ArenaFrame, Pose, fit_arena_frame, load_arena_frame
+from .frame import ArenaFrame, Pose, fit_arena_frame, load_arena_frame, pairs_from_truth
 
 DETECTIONS, LINK, STATUS, TRUTH = ("swarm/detect/markers", "swarm/protocol/link", "swarm/protocol/status",
                                    "swarm/arena/truth")
 COMMANDS = "swarm/app/command"
+SEEN_NS = 1_000_000_000      # a robot counts as seen when the camera had it within this (system time)
 GOAL_ERRORS = {"unreachable": GoalUnreachable, "timeout": GoalTimeout, "lost": RobotLost, "link": LinkFailed}
 
 
@@ -92,6 +93,18 @@ class Swarm:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.bus: Bus | None = None
+
+    @classmethod
+    def from_args(cls, a, **kw) -> "Swarm":
+        """A Swarm from a command line's bus and config options (swarmlight.bus.add_bus_args,
+        swarmlight.config.add_config_args): the bus options every service takes."""
+        from swarmlight.bus import bus_config_from_args
+        bus = bus_config_from_args(a)
+        identity = getattr(a, "identity", None) or "app"
+        if bus.secure:
+            bus.identity = identity
+        return cls(bus=bus, identity=identity, config=getattr(a, "config", None), sets=getattr(a, "set", []) or [],
+                   **kw)
 
     # ------------------------------------------------------------------ life
     def __enter__(self) -> "Swarm":
@@ -156,25 +169,20 @@ class Swarm:
                 self.frame = load_arena_frame(default)
         if self.frame is not None:
             with self._lock:
+                for d in sorted(self._dets.values(), key=lambda m: m["stamp_ns"]):
+                    self._poses.update(self.frame.poses(d))
                 self._truth.clear()
                 self._dets.clear()
                 self._planner = control.GoalSet(self.plant())
 
     def _frame_from_truth(self, frames: int = 3) -> ArenaFrame | None:
-        stamps = sorted(set(self._truth) & set(self._dets))
+        stamps = sorted(set(self._truth) & set(self._dets))[-frames:]
         if len(stamps) < frames:
             return None
-        pairs, floor = [], None
-        for s in stamps[-frames:]:
-            truth = {r["id"]: r for r in self._truth[s]["robots"]}
-            floor = self._truth[s].get("floor_m")
-            for m in self._dets[s].get("markers", []):
-                r = truth.get(int(m["id"]))
-                if r is not None and m.get("corners"):
-                    pairs.append((m["corners"], (r["x_m"], r["y_m"])))   # centres: whatever the tag size
+        pairs, floor = pairs_from_truth({s: self._dets[s] for s in stamps}, {s: self._truth[s] for s in stamps})
         if floor is None:
             raise NoArenaFrame(f"{TRUTH} carries no floor_m: this arena is too old to calibrate from")
-        return fit_arena_frame(pairs, *camera_intrinsics(self.cfg), floor=(0.0, 0.0, *floor), tag_m=self.tag_m,
+        return fit_arena_frame(pairs, *camera_intrinsics(self.cfg), floor=(0.0, 0.0, *floor),
                                source=f"the simulated arena's ground truth, {frames} camera frames")
 
     def plant(self) -> control.Plant:
@@ -193,7 +201,7 @@ class Swarm:
             raise NoArenaFrame("no arena frame: poses in metres need `swarmlight calibrate arena` "
                                "(or the simulated arena's ground truth)")
         with self._lock:
-            return {r: p for r, p in self._poses.items() if self._seen_ns.get(r) == self._stamp_ns}
+            return {r: p for r, p in self._poses.items() if self._recent(r)}
 
     def statuses(self) -> dict[int, str]:
         with self._lock:
@@ -287,11 +295,15 @@ class Swarm:
         if self.bus is None:
             raise BusGone("the swarm is not open (use it in a `with`)")
 
+    def _recent(self, robot: int) -> bool:
+        last = self._seen_ns.get(robot)
+        return last is not None and self._stamp_ns is not None and self._stamp_ns - last <= SEEN_NS
+
     def _check_seen(self, robot: int) -> None:
         with self._lock:
             last, now = self._seen_ns.get(robot), self._stamp_ns
-        if last is None or now is None or now - last > 1_000_000_000:
-            seen = sorted(r for r, s in self._seen_ns.items() if now is not None and now - s <= 1_000_000_000)
+        if last is None or now is None or now - last > SEEN_NS:
+            seen = sorted(r for r, s in self._seen_ns.items() if now is not None and now - s <= SEEN_NS)
             raise RobotNotSeen(f"robot {robot} is not seen" + ("" if last is None else
                                f" (last seen {(now - last) / 1e9:.1f} s ago)") +
                                f"; the robots seen are {', '.join(map(str, seen)) or 'none'}")
@@ -397,29 +409,33 @@ class Swarm:
             print(f"[swarm] on_status callback failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
 
     def _ended(self, ended: list[control.Ended]) -> None:
-        for e in ended:
-            with self._lock:
+        """Goals that ended: a failed one fails its whole request (the rest of it is called off); a request
+        whose goals are all reached resolves with every robot's pose."""
+        done: list[tuple[Future, object]] = []
+        with self._lock:
+            for e in ended:
                 fut = self._goals.get(e.group)
                 if fut is None:
                     continue
-                if not e.ok:
-                    self._goals.pop(e.group)
-                    self._group_poses.pop(e.group, None)
-                    if self._planner is not None:
-                        self._planner.cancel(e.group)
-                else:
-                    got = self._group_poses[e.group]
-                    got[e.robot] = e.pose
-                    if any(g.group == e.group for g in self._planner.goals.values()):
-                        continue
-                    self._goals.pop(e.group)
-                    self._group_poses.pop(e.group)
+                if e.ok:
+                    self._group_poses[e.group][e.robot] = e.pose
+                    continue
+                self._goals.pop(e.group)
+                self._group_poses.pop(e.group, None)
+                if self._planner is not None:
+                    self._planner.cancel(e.group)
+                done.append((fut, GOAL_ERRORS[e.kind](e.reason)))
+            for group in {e.group for e in ended if e.ok}:
+                if group in self._goals and not any(g.group == group for g in self._planner.goals.values()):
+                    fut, got = self._goals.pop(group), self._group_poses.pop(group)
+                    done.append((fut, next(iter(got.values())) if group.startswith("goto-") else dict(got)))
+        for fut, value in done:
             if fut.done():
                 continue
-            if e.ok:
-                fut.set_result(got[e.robot] if e.group.startswith("goto-") else dict(got))
+            if isinstance(value, SwarmError):
+                fut.set_exception(value)
             else:
-                fut.set_exception(GOAL_ERRORS[e.kind](e.reason))
+                fut.set_result(value)
 
     def _watchdog(self) -> None:
         now = time.monotonic()

@@ -14,6 +14,7 @@ import time
 import cv2
 
 from .. import calibration as cal
+from .. import config as configmod
 from ..bus import add_bus_args
 from ..startup import LIVE_BOARD, OFFLINE_BOARD
 
@@ -81,8 +82,8 @@ def run_projector(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="camera intrinsics, or the projector-to-camera homography")
-    s = p.add_subparsers(dest="what", metavar="camera|projector", required=True)
+    p = sub.add_parser("calibrate", help="camera intrinsics, the projector-to-camera homography, or the arena frame")
+    s = p.add_subparsers(dest="what", metavar="camera|projector|arena", required=True)
     c = s.add_parser("camera", help="intrinsics and distortion from images of a board")
     c.add_argument("--images", required=True, metavar="GLOB")
     c.add_argument("--board", required=True,
@@ -102,3 +103,15 @@ def register(sub) -> None:
     j.add_argument("--wait", type=float, default=20.0, help="live: seconds to wait for services and frames")
     add_bus_args(j)
     j.set_defaults(func=run_projector)
+    f = s.add_parser("arena", help="the arena frame (poses in metres on the floor) from tags at known positions")
+    g = f.add_mutually_exclusive_group(required=True)
+    g.add_argument("--reference", metavar="REF.json", help='{"tags": {"ID": [x, y]}, "floor_m": [w, h]}: where '
+                   "the tags lie on the floor, metres")
+    g.add_argument("--truth", action="store_true", help="the simulated arena: its ground truth is the reference")
+    f.add_argument("--floor", type=float, nargs=2, metavar=("W", "H"), help="the floor's size, metres")
+    f.add_argument("-o", "--output", metavar="arena.json", help="default [app] arena_frame")
+    f.add_argument("--frames", type=int, default=10, help="camera frames to fit")
+    f.add_argument("--wait", type=float, default=20.0)
+    configmod.add_config_args(f)
+    add_bus_args(f)
+    f.set_defaults(func=lambda a: __import__("swarmlight.app.calibrate", fromlist=["run_arena"]).run_arena(a))

@@ -1,0 +1,67 @@
+"""A formation: the robots seen line up on a grid (or a circle) in the arena frame, without touching.
+
+    swarmlight up --robots 16 --no-mission --listen tcp/127.0.0.1:7447 &
+    python examples/formation.py --connect tcp/127.0.0.1:7447 --shape circle
+
+Prints each robot's place and how far it ended from it; exit 1 with the reason if the formation failed.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from swarmlight import Swarm, SwarmError
+from swarmlight.bus import add_bus_args
+from swarmlight.config import add_config_args
+
+
+def grid(floor, n: int, margin: float) -> list[tuple[float, float]]:
+    """n places on a grid from edge to edge of the floor less margin (m), its columns and rows the ones that
+    keep the places farthest apart."""
+    x0, y0, x1, y1 = floor
+    w, h = x1 - x0 - 2 * margin, y1 - y0 - 2 * margin
+
+    def gap(cols):
+        rows = math.ceil(n / cols)
+        return min(w / (cols - 1) if cols > 1 else math.inf, h / (rows - 1) if rows > 1 else math.inf)
+    cols = max(range(1, n + 1), key=gap)
+    rows = math.ceil(n / cols)
+    at = lambda i, k, L: L / 2 if k == 1 else L * i / (k - 1)   # noqa: E731
+    return [(x0 + margin + at(i % cols, cols, w), y0 + margin + at(i // cols, rows, h)) for i in range(n)]
+
+
+def circle(floor, n: int, margin: float) -> list[tuple[float, float]]:
+    x0, y0, x1, y1 = floor
+    cx, cy, r = (x0 + x1) / 2, (y0 + y1) / 2, min(x1 - x0, y1 - y0) / 2 - margin
+    return [(cx + r * math.cos(2 * math.pi * k / n), cy + r * math.sin(2 * math.pi * k / n)) for k in range(n)]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--shape", choices=("grid", "circle"), default="grid")
+    p.add_argument("--place", type=float, nargs=2, action="append", metavar=("X", "Y"),
+                   help="a place (m, arena frame), repeatable: these instead of a shape")
+    p.add_argument("--tol", type=float, default=0.02)
+    p.add_argument("--timeout", type=float, default=90.0, help="seconds of the system's time")
+    add_config_args(p)
+    add_bus_args(p)
+    a = p.parse_args(argv)
+    with Swarm.from_args(a) as swarm:
+        robots = sorted(swarm.poses())
+        margin = swarm.body_radius_m + 0.02
+        places = [tuple(p) for p in a.place] if a.place else \
+            (grid if a.shape == "grid" else circle)(swarm.frame.floor, len(robots), margin)
+        try:
+            reached = swarm.formation(places, tol=a.tol, timeout_s=a.timeout, robots=robots).result()
+        except SwarmError as e:
+            print(f"formation: {type(e).__name__}: {e}", file=sys.stderr)
+            return 1
+    for r, pose in sorted(reached.items()):
+        print(f"robot {r}: ({pose.x_m:.3f}, {pose.y_m:.3f}) m at {pose.stamp_ns / 1e9:.1f} s")
+    print(f"formation: {len(reached)} robots in place")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""The go-to planner's pure core (swarmlight/app/control.py) on the arena's own motion model (services/arena/
+motion.py), with the link's latency and its quantised commands: goals reached, no two bodies ever touch, named
+failures for goals that cannot be reached."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.arena import motion
+from swarmlight.app import control
+from swarmlight.app.frame import Pose
+
+LATENCY_NS = 330_000_000          # decided -> executed: the packet, its checksum colour, the ACK
+FRAME_NS = 33_333_333
+
+
+def run(plant, starts, goals, seconds=90.0, seed=0, tol=0.02, gain_error=0.03):
+    """Drive the core against the arena's motion model; returns (ended, collisions, off-floor, final x, y, t)."""
+    rng = np.random.default_rng(seed)
+    n = len(starts)
+    x, y, h = (np.array([s[i] for s in starts], float) for i in range(3))
+    gain = 1 + rng.uniform(-gain_error, gain_error, (n, 2))
+    core = control.GoalSet(plant)
+    ended = core.add([control.Goal(r, gx, gy, tol, None, int(seconds * 1e9), "f") for r, (gx, gy) in goals.items()])
+    wheels = np.zeros((n, 2))
+    until = np.zeros(n, dtype=np.int64)
+    pending = []                  # (start_ns, move)
+    collisions = off = 0
+    t = 0
+    while t < seconds * 1e9 and not any(e.group == "f" and (e.ok or not e.ok) for e in ended if e.robot >= 0) \
+            or (t == 0):
+        poses = {i: Pose(float(x[i]), float(y[i]), float(h[i]), t) for i in range(n)}
+        moves, done = core.step(t, poses)
+        ended += done
+        if done:
+            break
+        for mv in moves:
+            pending.append((t + LATENCY_NS, mv))
+        for start, mv in list(pending):
+            if start <= t:
+                pending.remove((start, mv))
+                wheels[mv.robot] = (mv.left, mv.right)
+                until[mv.robot] = start + mv.duration_ms * 1_000_000
+                core.link_event(mv.robot, mv.request_id, "acked", t)
+        for _ in range(8):
+            dt = FRAME_NS / 8
+            w = np.where((until > t)[:, None], wheels, 0) * plant.wheel_speed_mps * gain
+            x, y, h = motion.drive(x, y, h, w[:, 0], w[:, 1], plant.wheel_base_m, dt * 1e-9)
+            collisions += len(motion.touching(x, y, plant.body_radius_m))
+            off += len(motion.outside(x, y, plant.floor[2], plant.floor[3], plant.body_radius_m))
+            x, y = motion.separate(x, y, plant.body_radius_m)
+            x, y = motion.keep_inside(x, y, plant.floor[2], plant.floor[3], plant.body_radius_m)
+        t += FRAME_NS
+    return ended, collisions, off, x, y, t
+
+
+def grid(n, w, h, r, rng):
+    return motion.place(n, w, h, r, rng)
+
+
+def test_one_robot_reaches_its_goal_within_tol():
+    plant = control.Plant(floor=(0, 0, 1.2, 0.9))
+    ended, col, off, x, y, t = run(plant, [(0.2, 0.2, 0.0)], {0: (0.9, 0.6)})
+    assert [e.ok for e in ended] == [True], ended
+    assert math.hypot(x[0] - 0.9, y[0] - 0.6) <= 0.02
+    assert col == 0 and off == 0
+
+
+def test_sixteen_robots_form_a_grid_without_touching():
+    w, h = 1.4, 1.05
+    plant = control.Plant(floor=(0, 0, w, h))
+    rng = np.random.default_rng(4)
+    sx, sy, sh = motion.place(16, w, h, plant.body_radius_m, rng)
+    targets = [(0.25 + 0.3 * i, 0.2 + 0.22 * j) for i in range(4) for j in range(4)]
+    poses = {i: Pose(float(sx[i]), float(sy[i]), float(sh[i]), 0) for i in range(16)}
+    goals = control.assign(list(range(16)), targets, poses)
+    ended, col, off, x, y, t = run(plant, list(zip(sx, sy, sh)), goals)
+    assert ended and all(e.ok for e in ended), [(e.robot, e.kind, e.reason) for e in ended if not e.ok][:3]
+    err = [math.hypot(x[r] - g[0], y[r] - g[1]) for r, g in goals.items()]
+    assert max(err) <= 0.03, err
+    assert col == 0, col
+    assert off == 0
+    print(f"16 robots: {t / 1e9:.1f} s, worst error {max(err) * 1000:.1f} mm")
+
+
+def test_goal_outside_the_arena_or_on_another_goal_is_unreachable_at_once():
+    plant = control.Plant(floor=(0, 0, 1.0, 1.0))
+    core = control.GoalSet(plant)
+    out = core.add([control.Goal(0, 0.05, 0.5, 0.02, None, 10**10, "a"),
+                    control.Goal(1, 0.5, 0.5, 0.02, None, 10**10, "b"),
+                    control.Goal(2, 0.55, 0.5, 0.02, None, 10**10, "b")])
+    assert [(e.robot, e.kind) for e in out] == [(0, "unreachable"), (2, "unreachable")]
+    assert "outside the arena" in out[0].reason and "robot 1's goal" in out[1].reason
+
+
+def test_a_robot_never_seen_again_is_lost_and_a_blocked_goal_times_out():
+    plant = control.Plant(floor=(0, 0, 1.0, 1.0))
+    core = control.GoalSet(plant)
+    core.add([control.Goal(0, 0.5, 0.5, 0.02, None, 5 * 10**9, "a")])
+    core.step(0, {0: Pose(0.2, 0.2, 0.0, 0)})
+    _, ended = core.step(3 * 10**9, {})
+    assert [(e.robot, e.kind) for e in ended] == [(0, "lost")]
+    # a goal where another robot stands (not one of ours): timeout, with the distance left
+    core = control.GoalSet(plant)
+    core.add([control.Goal(0, 0.5, 0.5, 0.02, None, 2 * 10**9, "a")])
+    ended = []
+    for k in range(80):
+        t = k * FRAME_NS
+        _, e = core.step(t, {0: Pose(0.2, 0.5, 0.0, t), 1: Pose(0.5, 0.5, 0.0, t)})
+        ended += e
+    assert [(e.robot, e.kind) for e in ended] == [(0, "timeout")] and "0.300 m away" in ended[0].reason
+
+
+def test_hungarian_assignment_is_the_least_total_cost():
+    import itertools
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        c = rng.uniform(0, 1, (5, 6)).tolist()
+        col = control.hungarian(c)
+        best = min(sum(c[i][p[i]] for i in range(5)) for p in itertools.permutations(range(6), 5))
+        assert len(set(col)) == 5 and abs(sum(c[i][col[i]] for i in range(5)) - best) < 1e-9

@@ -1,0 +1,135 @@
+"""swarmlight.Swarm against a running `up --no-mission` (4 robots on the simulated arena, its own tcp/ endpoint):
+poses in the arena frame agree with the ground truth; drive to a robot not seen, a command the layout cannot
+carry, a goal off the floor and a bus that goes away each end in their named error, never a hang; `swarmlight
+goto` and examples/formation.py bring robots within 3 cm of places the test chose (the truth says), no two
+bodies touching, every move through the link."""
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from swarmlight import BusGone, CommandRejected, GoalUnreachable, RobotNotSeen, Swarm
+from swarmlight.bus import Bus, BusConfig
+from swarmlight.cli import main
+
+from conftest import ROOT, free_port, wait_until
+
+
+class Truth:
+    def __init__(self, ep: str):
+        self.bus = Bus(BusConfig(mode="peer", connect=[ep], multicast=False), "test-truth")
+        self.last: dict = {}
+        self.by_stamp: dict[int, dict] = {}
+        self.collisions = 0
+        self.off_floor = 0
+        self.lock = threading.Lock()
+        self.bus.subscribe("swarm/arena/truth", self.on)
+
+    def on(self, _t, m):
+        with self.lock:
+            self.last = {r["id"]: (r["x_m"], r["y_m"]) for r in m["robots"]}
+            self.by_stamp[m["stamp_ns"]] = self.last
+            self.collisions += len(m.get("collisions", []))
+            self.off_floor += len(m.get("off_floor", []))
+
+    def at(self, stamp: int) -> dict:
+        return wait_until(lambda: self.by_stamp.get(stamp), 10, what=f"the truth at {stamp}")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("app")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = open(tmp / "up.log", "wb")
+    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--listen", ep,
+                          "--no-mission", "--no-record", "--no-view", "--logs", str(tmp / "logs")], cwd=ROOT,
+                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    text = lambda: (tmp / "up.log").read_text(errors="replace")   # noqa: E731
+    try:
+        wait_until(lambda: p.poll() is not None or re.search(r"robots 4 \|", text()), 180, 0.5,
+                   what="up with its 4 robots seen")
+        assert p.poll() is None, text()
+        assert "mission" not in (tmp / "logs").iterdir().__repr__() and not (tmp / "logs" / "mission.log").exists()
+        truth = Truth(ep)
+        yield ep, p, truth
+    finally:
+        p.terminate()
+        p.wait(60)
+        truth.bus.close()
+
+
+def test_poses_agree_with_truth_and_drive_ends_in_its_outcome(live):
+    ep, _, truth = live
+    with Swarm(connect=ep) as swarm:
+        poses = swarm.poses()
+        assert sorted(poses) == [0, 1, 2, 3]
+        stamp = max(p.stamp_ns for p in poses.values())
+        t = truth.at(stamp)
+        err = [math.hypot(p.x_m - t[r][0], p.y_m - t[r][1]) for r, p in poses.items() if p.stamp_ns == stamp]
+        assert err and max(err) < 0.01, err           # the arena frame: metres on the floor, as the truth
+        t0 = time.monotonic()
+        with pytest.raises(RobotNotSeen, match=r"robot 9 is not seen; the robots seen are 0, 1, 2, 3"):
+            swarm.drive(9, 3, 3, 300).result(5)
+        with pytest.raises(CommandRejected, match="arc"):
+            swarm.drive(1, 3, 2, 300).result(5)
+        with pytest.raises(CommandRejected, match="duration_ms=900"):
+            swarm.drive(1, 3, 3, 900).result(5)
+        assert time.monotonic() - t0 < 2
+        assert swarm.drive(1, 2, -2, 200).result(60).robot == 1
+        with pytest.raises(GoalUnreachable, match="outside the arena"):
+            swarm.go_to(2, 5.0, 0.2).result(5)
+
+
+def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys):
+    ep, _, truth = live
+    with Swarm(connect=ep) as swarm:
+        floor, poses = swarm.frame.floor, swarm.poses()
+    x1, y1 = floor[2], floor[3]
+    # four places in the floor's corners, a body and a margin in from its edges (chosen here, not by the API)
+    m = 0.13
+    places = [(m, m), (x1 - m, m), (m, y1 - m), (x1 - m, y1 - m)]
+    n0 = truth.collisions
+    p = subprocess.run([sys.executable, "examples/formation.py", "--connect", ep, "--no-multicast", "--timeout", "90",
+                        *sum((["--place", f"{x:.4f}", f"{y:.4f}"] for x, y in places), [])],
+                       cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "formation: 4 robots in place" in p.stdout
+    ends = {int(r): float(s) for r, s in re.findall(r"robot (\d+): \(-?[\d.]+, -?[\d.]+\) m at ([\d.]+) s", p.stdout)}
+    assert sorted(ends) == [0, 1, 2, 3]
+    # the robots stand once in place (nothing else drives them): the latest truth is where they ended
+    t = dict(truth.last)
+    for g in places:
+        assert min(math.hypot(x - g[0], y - g[1]) for x, y in t.values()) <= 0.03, (g, t)
+    assert truth.collisions == n0 and truth.off_floor == 0
+    # swarmlight goto: robot 0 to the middle of the floor's bottom edge (a place the test chose), by the truth
+    goal = (x1 / 2, m)
+    assert main(["goto", "0", f"{goal[0]:.3f}", f"{goal[1]:.3f}", "--connect", ep, "--no-multicast"]) == 0
+    out = capsys.readouterr().out
+    assert "robot 0: reached" in out
+    stamp = float(re.search(r"at ([\d.]+) s", out).group(1))
+    with Swarm(connect=ep) as swarm:
+        s = swarm.poses()[0].stamp_ns
+    tt = truth.at(s)
+    assert math.hypot(tt[0][0] - goal[0], tt[0][1] - goal[1]) <= 0.03, (tt[0], goal, stamp)
+    assert truth.collisions == n0
+
+
+def test_a_bus_that_goes_away_fails_a_pending_goal_with_bus_gone(live):
+    ep, up, _ = live
+    with Swarm(connect=ep) as swarm:
+        floor = swarm.frame.floor
+        fut = swarm.go_to(3, floor[2] / 2, floor[3] / 2, timeout_s=600)
+        time.sleep(0.5)
+        up.terminate()                 # the router (and every service) goes
+        t0 = time.monotonic()
+        with pytest.raises(BusGone):
+            fut.result(60)
+        assert time.monotonic() - t0 < 30
+        with pytest.raises(BusGone):
+            swarm.drive(3, 2, 2, 200).result(5)
