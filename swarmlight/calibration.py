@@ -457,14 +457,20 @@ class ProjectorHomography:
     rms_px: float | None
 
 
-def load_projector_calibration(path: str | Path) -> ProjectorHomography:
+def read_json_file(path: str | Path, what: str, error: type[Exception] = CalibrationError):
+    """The JSON document of a calibration file, or `error` naming the file and what is wrong with it."""
     p = Path(path)
     if not p.is_file():
-        raise CalibrationError(f"projector calibration file {p} does not exist")
+        raise error(f"{what} {p} does not exist")
     try:
-        doc = json.loads(p.read_text())
+        return json.loads(p.read_text())
     except json.JSONDecodeError as e:
-        raise CalibrationError(f"projector calibration file {p} is not valid JSON: {e}") from None
+        raise error(f"{what} {p} is not valid JSON: {e}") from None
+
+
+def load_projector_calibration(path: str | Path) -> ProjectorHomography:
+    p = Path(path)
+    doc = read_json_file(p, "projector calibration file")
     if not isinstance(doc, dict):
         raise CalibrationError(f"projector calibration file {p}: top level is not an object")
     for f in ("homography_proj_to_cam", "projector_size"):

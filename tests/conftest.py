@@ -151,3 +151,24 @@ def firmware_build():
                            text=True)
     assert p.returncode == 0, p.stdout + p.stderr
     return ROOT / "firmware" / "build"
+
+
+def start_up(tmp: Path, robots: int, seed: int, *extra: str):
+    """`swarmlight up --robots N --seed K` on its own tcp/ endpoint, waited for until it sees its N robots.
+    Returns (endpoint, process, its output so far as a function); the caller stops it."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = open(tmp / "up.log", "wb")
+    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(robots), "--seed", str(seed),
+                          "--listen", ep, "--no-record", "--logs", str(tmp / "logs"), *extra], cwd=ROOT, stdout=log,
+                         stderr=subprocess.STDOUT, start_new_session=True)
+    text = lambda: (tmp / "up.log").read_text(errors="replace")   # noqa: E731
+    import re
+    try:
+        wait_until(lambda: p.poll() is not None or re.search(rf"robots {robots} \|", text()), 180, 0.5,
+                   what=f"up with its {robots} robots seen")
+    except AssertionError:
+        p.terminate()
+        p.wait(60)
+        raise
+    assert p.poll() is None, text()
+    return ep, p, text

@@ -18,7 +18,7 @@ from swarmlight import BusGone, CommandRejected, GoalUnreachable, RobotNotSeen, 
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.cli import main
 
-from conftest import ROOT, free_port, wait_until
+from conftest import ROOT, start_up, wait_until
 
 
 class Truth:
@@ -45,18 +45,10 @@ class Truth:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("app")
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    log = open(tmp / "up.log", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--listen", ep,
-                          "--no-mission", "--no-record", "--no-view", "--logs", str(tmp / "logs")], cwd=ROOT,
-                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    text = lambda: (tmp / "up.log").read_text(errors="replace")   # noqa: E731
+    ep, p, _ = start_up(tmp, 4, 3, "--no-mission", "--no-view")
+    truth = Truth(ep)
     try:
-        wait_until(lambda: p.poll() is not None or re.search(r"robots 4 \|", text()), 180, 0.5,
-                   what="up with its 4 robots seen")
-        assert p.poll() is None, text()
-        assert "mission" not in (tmp / "logs").iterdir().__repr__() and not (tmp / "logs" / "mission.log").exists()
-        truth = Truth(ep)
+        assert not (tmp / "logs" / "mission.log").exists()       # everything but the default mission
         yield ep, p, truth
     finally:
         p.terminate()
@@ -107,6 +99,12 @@ def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys)
     for g in places:
         assert min(math.hypot(x - g[0], y - g[1]) for x, y in t.values()) <= 0.03, (g, t)
     assert truth.collisions == n0 and truth.off_floor == 0
+    # the arena frame out of sample (fitted where the robots started, they are elsewhere now): as the truth
+    with Swarm(connect=ep) as swarm:
+        now = swarm.poses()
+    stamp = max(p.stamp_ns for p in now.values())
+    tn = truth.at(stamp)
+    assert max(math.hypot(p.x_m - tn[r][0], p.y_m - tn[r][1]) for r, p in now.items() if p.stamp_ns == stamp) < 0.01
     # swarmlight goto: robot 0 to the middle of the floor's bottom edge (a place the test chose), by the truth
     goal = (x1 / 2, m)
     assert main(["goto", "0", f"{goal[0]:.3f}", f"{goal[1]:.3f}", "--connect", ep, "--no-multicast"]) == 0

@@ -306,3 +306,14 @@ def test_no_false_tag_around_a_real_one():
     assert len(frames) >= 95
     assert all({mk["id"] for mk in m["markers"]} <= set(range(8)) for m in frames)
     assert sum(len(m["markers"]) for m in frames) >= 0.99 * 8 * len(frames)
+
+
+def test_truth_says_the_floor_and_counts_bodies_that_touch_or_leave_it():
+    from services.arena import motion
+    core = make("arena.robots=3")
+    truth = [m for t, m in core.initial() if t == TRUTH_TOPIC][0]
+    assert truth["floor_m"] == [core.floor_w, core.floor_h] and truth["collisions"] == [] == truth["off_floor"]
+    r = core.body_r_m
+    x, y = np.array([0.5, 0.5 + 1.9 * r, 2.0]), np.array([0.5, 0.5, 0.5])
+    assert motion.touching(x, y, r) == {(0, 1)}
+    assert motion.outside(np.array([r * 0.5, 0.5]), np.array([0.5, 0.5]), 1.0, 1.0, r) == {0}

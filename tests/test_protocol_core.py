@@ -136,6 +136,15 @@ def test_lockstep_join_either_order_gives_same_outputs():
     assert core().step(DETECTIONS, d) == []          # held until its batch arrives
 
 
+def test_lockstep_without_a_mission_answers_every_frame_and_takes_commands_as_they_come():
+    c = core(protocol={"join_commands": False})      # `up --no-mission`: no batch answers the camera frames
+    out = c.step(DETECTIONS, det(CAM_NS[4], {2: None}))
+    assert [t for t, _ in out][0] == SCHEDULE and any(t == STATUS for t, _ in out)
+    assert events(c.step(COMMANDS, cmd_msg(2, 3, 3, 200, "app-1")), "queued")[0]["command_id"] == "app-1"
+    out = c.step(DETECTIONS, det(CAM_NS[5], {2: None}))
+    assert [m for t, m in out if t == SCHEDULE][0]["entries"]       # the sync, then the application's command
+
+
 def test_schedule_per_detections_and_stale_status():
     c = core(lockstep=False)
     outs = [c.step(DETECTIONS, det(CAM_NS[m], {7: "green" if m == 0 else None})) for m in range(400)]

@@ -4,32 +4,21 @@ from __future__ import annotations
 
 import json
 import re
-import sys
 import time
 
 import pytest
 
 from swarmlight.cli import main
 
-from conftest import ROOT, free_port, wait_until
+from conftest import start_up
 
 SERVICES = {"arena", "capture", "detect", "protocol", "project", "mission"}
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    import subprocess
-    tmp = tmp_path_factory.mktemp("live")
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    log = open(tmp / "up.log", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--listen", ep,
-                          "--no-record", "--logs", str(tmp / "logs")], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                         start_new_session=True)
-    text = lambda: (tmp / "up.log").read_text(errors="replace")   # noqa: E731
+    ep, p, _ = start_up(tmp_path_factory.mktemp("live"), 4, 3)
     try:
-        wait_until(lambda: p.poll() is not None or re.search(r"robots 4 \|", text()), 180, 0.5,
-                   what="up with its 4 robots seen")
-        assert p.poll() is None, text()
         yield ep
     finally:
         p.terminate()

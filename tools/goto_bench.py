@@ -214,6 +214,13 @@ def main(argv=None) -> int:
                            "sim_s": summary([x["sim_s"] for x in ok]),
                            "distance_m": summary([x["distance_m"] for x in ok]),
                            "failures": [x for x in results if not x["ok"]][:10]}
+            # the arena frame again, out of sample: the robots are elsewhere than where it was fitted
+            errs = []
+            for r, pose in swarm.poses().items():
+                t = truth.at(pose.stamp_ns, r)
+                if t:
+                    errs.append(math.hypot(pose.x_m - t[0], pose.y_m - t[1]))
+            out["pose_error_after_m"] = summary(errs)
             out["collisions"] = truth.collision_events
             out["off_floor"] = truth.off_floor
             out["moves_acked_by_the_link"] = truth.acked

@@ -98,14 +98,11 @@ class ArenaFrame:
 
 
 def load_arena_frame(path: str | Path) -> ArenaFrame:
-    p = Path(path)
-    if not p.is_file():
-        raise NoArenaFrame(f"arena frame {p} does not exist: make it with `swarmlight calibrate arena`")
-    try:
-        d = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise NoArenaFrame(f"arena frame {p} is not valid JSON: {e}") from None
-    return ArenaFrame.from_json(d, str(p))
+    from swarmlight.calibration import read_json_file
+    d = read_json_file(path, "arena frame (`swarmlight calibrate arena` makes it)", NoArenaFrame)
+    if not isinstance(d, dict):
+        raise NoArenaFrame(f"arena frame {path}: top level is not an object")
+    return ArenaFrame.from_json(d, str(path))
 
 
 def _diagonals(c: np.ndarray) -> np.ndarray:
