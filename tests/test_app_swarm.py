@@ -83,9 +83,9 @@ def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys)
     with Swarm(connect=ep) as swarm:
         floor, poses = swarm.frame.floor, swarm.poses()
     x1, y1 = floor[2], floor[3]
-    # four places in the floor's corners, a body and a margin in from its edges (chosen here, not by the API)
-    m = 0.13
-    places = [(m, m), (x1 - m, m), (m, y1 - m), (x1 - m, y1 - m)]
+    # four places on a square around the floor's centre, chosen here (not by the API), a body and more apart
+    cx, cy = x1 / 2, y1 / 2
+    places = [(cx - 0.13, cy - 0.12), (cx + 0.13, cy - 0.12), (cx - 0.13, cy + 0.12), (cx + 0.13, cy + 0.12)]
     n0 = truth.collisions
     p = subprocess.run([sys.executable, "examples/formation.py", "--connect", ep, "--no-multicast", "--timeout", "90",
                         *sum((["--place", f"{x:.4f}", f"{y:.4f}"] for x, y in places), [])],
@@ -105,8 +105,9 @@ def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys)
     stamp = max(p.stamp_ns for p in now.values())
     tn = truth.at(stamp)
     assert max(math.hypot(p.x_m - tn[r][0], p.y_m - tn[r][1]) for r, p in now.items() if p.stamp_ns == stamp) < 0.01
-    # swarmlight goto: robot 0 to the middle of the floor's bottom edge (a place the test chose), by the truth
-    goal = (x1 / 2, m)
+    # swarmlight goto: robot 0 12 cm out from the square along x, away from the centre (a place the test chose)
+    here = t[0]
+    goal = (here[0] + math.copysign(0.12, here[0] - cx), here[1])
     assert main(["goto", "0", f"{goal[0]:.3f}", f"{goal[1]:.3f}", "--connect", ep, "--no-multicast"]) == 0
     out = capsys.readouterr().out
     assert "robot 0: reached" in out
