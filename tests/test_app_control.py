@@ -120,3 +120,13 @@ def test_hungarian_assignment_is_the_least_total_cost():
         col = control.hungarian(c)
         best = min(sum(c[i][p[i]] for i in range(5)) for p in itertools.permutations(range(6), 5))
         assert len(set(col)) == 5 and abs(sum(c[i][col[i]] for i in range(5)) - best) < 1e-9
+
+
+def test_robots_swapping_places_head_on_pass_each_other_without_touching():
+    plant = control.Plant(floor=(0, 0, 1.2, 0.9))
+    starts = [(0.25, 0.45, 0.0), (0.95, 0.45, math.pi)]
+    goals = {0: (0.95, 0.45), 1: (0.25, 0.45)}
+    ended, col, off, x, y, t = run(plant, starts, goals)
+    assert ended and all(e.ok for e in ended), [(e.robot, e.kind, e.reason) for e in ended if not e.ok]
+    assert max(math.hypot(x[r] - g[0], y[r] - g[1]) for r, g in goals.items()) <= 0.02
+    assert col == 0 and off == 0

@@ -118,7 +118,11 @@ def main(argv=None) -> int:
             truth = Truth(bus)
             out["arena_frame"] = {"rms_m": swarm.frame.rms_m, "points": swarm.frame.points,
                                   "floor_m": list(swarm.frame.floor)}
-            # the arena frame against the truth: every robot's pose now
+            # the arena frame against the truth: every robot's pose now (once the truth is flowing to us too)
+            wait = time.monotonic() + 30
+            while not truth.by_stamp and time.monotonic() < wait:
+                time.sleep(0.05)
+            time.sleep(0.5)
             poses = swarm.poses()
             errs = []
             for r, pose in poses.items():
@@ -192,9 +196,11 @@ def main(argv=None) -> int:
                         t = truth.at(pose.stamp_ns, r)
                         results.append({"robot": r, "ok": True, "true_error_m": math.hypot(t[0] - g[0], t[1] - g[1]),
                                         "sim_s": (pose.stamp_ns - p0.stamp_ns) / 1e9,
-                                        "distance_m": math.hypot(g[0] - p0.x_m, g[1] - p0.y_m)})
+                                        "distance_m": math.hypot(g[0] - p0.x_m, g[1] - p0.y_m),
+                                        "goal": g, "from": (p0.x_m, p0.y_m, p0.stamp_ns), "to": (pose.x_m, pose.y_m)})
                     except SwarmError as e:
                         results.append({"robot": r, "ok": False, "error": type(e).__name__, "reason": str(e)})
+                    print(json.dumps(results[-1]), flush=True)
                     if len(results) % 10 == 0:
                         print(f"{len(results)} goals ended, {sum(x['ok'] for x in results)} reached "
                               f"({time.monotonic() - wall0:.0f} s wall)", flush=True)

@@ -311,14 +311,15 @@ class GoalSet:
             return None
         want = math.atan2(dy, dx)
         blocked = st.blocked_since is not None and stamp_ns - st.blocked_since > p.blocked_ns
-        # directions to try: straight at the goal, then to either side (right-hand side first: head-on pairs
-        # both pass on their right), then, blocked for long, back and sideways
-        offsets = [0.0, -0.35, 0.35, -0.7, 0.7, -1.1, 1.1]
+        # directions to try: straight at the goal, then ever more to its right (a rule of the road: robots that
+        # meet pass on their right, several go round each other as on a roundabout), then, blocked for long,
+        # to the left, back and sideways
+        offsets = [0.0, -0.35, -0.7, -1.1, -1.57]
         if blocked:
-            offsets += [-1.57, 1.57, -2.3, 2.3, math.pi]
+            offsets += [0.35, 0.7, 1.1, 1.57, -2.3, 2.3, math.pi]
         best = None
         near = self._near(rid, here, regions)
-        for k, off in enumerate(offsets):
+        for off in offsets:
             th = want + off
             reach = min(p.max_step_m, dist) if off == 0 else p.max_step_m * 0.6
             for frac in (1.0, 0.6, 0.35):
@@ -329,7 +330,7 @@ class GoalSet:
                 if self._clear(here, end, near, final=dist < p.close_m):
                     progress = dist - math.hypot(g.x - end[0], g.y - end[1])
                     if progress > 1e-4 or blocked:
-                        best = (th, L, off)
+                        best = (th, L, progress)
                     break
             if best is not None:
                 break
@@ -337,8 +338,8 @@ class GoalSet:
             if st.blocked_since is None:
                 st.blocked_since = stamp_ns
             return None
-        th, L, off = best
-        if off == 0 and not blocked:
+        th, L, progress = best
+        if progress > 1e-4:          # on its way again
             st.blocked_since = None
         # forwards or backwards, whichever needs the smaller turn
         e_fwd = wrap(th - pose.heading_rad)
