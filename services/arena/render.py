@@ -1,9 +1,14 @@
 """The arena's camera: what the C270 sees of the floor, the projected light, the robots, their tags and LEDs.
 
-Rendered in linear light on an ideal pinhole image (a little larger than the sensor), then through the true
-lens (distortion, cv2.remap with maps made once), blur, exposure, gamma and sensor noise, to bgr8.
-Robots are drawn per robot in small regions (the tag is one small cv2.warpPerspective), so the cost grows
-slowly with the number of robots; only the projected light is a whole-image warp.
+Rendered in linear light straight in the camera's own (distorted) image, at the camera's size. What never moves is
+made once: the floor's albedo through the lens, where the projector reaches, and the lens map of each camera pixel
+onto the projector's image. Per frame: the exposure's projector frames summed on the projector's side, then remapped
+through that map only where a lit projector tile reaches (a few spots, not the whole image); the robots drawn where
+the true lens puts them (each tag one small cv2.warpPerspective, the lens a homography over a tag); then blur,
+exposure and gamma (a table on square-root-encoded 8-bit linear light) and sensor noise (its level-dependent sigma
+a table too).
+Measured (tools/render_cost.py, 8 robots, 640x480, CPU ms a frame on the loaded 2-core machine): 25 where the
+ideal-image pipeline (render it padded, then remap the whole float image through the lens, blur, pow) took 42.
 """
 from __future__ import annotations
 
@@ -18,6 +23,9 @@ PARAMS = ("floor_albedo", "floor_texture", "surround_albedo", "body_albedo", "pa
           "tag_white", "tag_quiet_zone", "led_brightness", "exposure", "gamma", "blur_sigma_px",
           "noise_read", "noise_shot", "camera_ambient")
 CIRCLE_POINTS = 28
+PROJECTOR_TILE = 64       # px: the projector image's lit parts are found by tiles of this side ...
+CAMERA_TILE = 32          # ... and only camera tiles reading them are remapped
+TEX_CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])   # a tag texture's corners, in its sides
 
 
 def _circle(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> np.ndarray:
@@ -33,20 +41,22 @@ class CameraRenderer:
             raise KeyError(f"[arena] config lacks camera-render key(s): {', '.join(missing)}")
         self.p = p
         self.w, self.h = camera.width, camera.height
-        self.m1, self.m2, pad = distortion_maps(camera.K, dist, self.w, self.h)
-        self.iw, self.ih = self.w + 2 * pad, self.h + 2 * pad
-        K = camera.K.copy()
-        K[0, 2] += pad
-        K[1, 2] += pad
-        ideal = Pinhole(K, camera.R, camera.t, self.iw, self.ih)
-        self.g_top = ideal.plane_homography(robot_height_m)        # robot tops (tags, panels, LEDs)
+        self.K, self.dist = np.asarray(camera.K, float), np.asarray(dist, float)
+        self.K_inv = np.linalg.inv(self.K)
+        ideal = Pinhole(self.K, camera.R, camera.t, self.w, self.h)     # the pinhole the lens distorts
+        self.g_top = ideal.plane_homography(robot_height_m)            # robot tops (tags, panels, LEDs) -> ideal px
         g_floor = ideal.floor_homography()
-        self.proj_to_ideal = g_floor @ np.linalg.inv(projector_h)   # projector px -> ideal camera px
+        # once: each camera pixel's ideal (pinhole) position, then where on the floor and the projector image it is
+        m1, m2, pad = distortion_maps(self.K, self.dist, self.w, self.h)
+        fx, fy = cv2.convertMaps(m1, m2, cv2.CV_32FC1)
+        ideal_xy = np.stack([fx - pad, fy - pad], -1).astype(np.float64)
+        to_proj = projector_h @ np.linalg.inv(g_floor)                  # ideal camera px -> projector px (floor)
+        pq = apply_h(to_proj, ideal_xy).astype(np.float32)
+        self.proj_map = cv2.convertMaps(pq[..., 0], pq[..., 1], cv2.CV_16SC2)
         self.proj_size = tuple(int(v) for v in projector_size)
-        cover = cv2.warpPerspective(np.full(self.proj_size[::-1], 255, np.uint8), self.proj_to_ideal,
-                                    (self.iw, self.ih), flags=cv2.INTER_LINEAR)
-        self.cover = cover.astype(np.float32) / 255.0                # where the projector reaches
-        self.floor_albedo = self._floor(g_floor, floor_size, seed)
+        self._tiles(pq)
+        self.cover = self._from_projector(np.full(self.proj_size[::-1], 255, np.uint8)) * np.float32(1 / 255)
+        self.floor_albedo = self._floor(g_floor, floor_size, seed, m1, m2, pad)
         ts = float(robot_type["tag_size_m"])
         self.tag_size = ts
         self.body = _circle(0, 0, float(robot_type["body_radius"]))
@@ -63,23 +73,80 @@ class CameraRenderer:
         npx = self.tags[int(ids[0])].shape[0] if len(ids) else 1
         s = q / npx                                                   # texture px -> tag units
         self.tex_to_tag = np.array([[s, 0, -q / 2 + s / 2], [0, s, -q / 2 + s / 2], [0, 0, 1]])
+        self._tables()
         n = self.w * self.h * 3
         self.noise_pool = np.random.default_rng([seed, 71]).standard_normal(n + 65536, dtype=np.float32)
 
-    # ---- fixed textures
-    def _floor(self, g_floor, floor_size, seed) -> np.ndarray:
+    # ---- fixed parts
+    def _tables(self) -> None:
+        """Exposure and gamma as a table on 8-bit square-root-encoded linear light (as fine as the 8-bit gamma
+        output it maps to); the sensor noise's sigma (8-bit levels) per output level."""
         p = self.p
-        img = np.full((self.ih, self.iw, 3), float(p["surround_albedo"]), np.float32)
+        s = np.arange(256, dtype=np.float64) / 255.0                        # sqrt of linear light
+        self.gamma_lut = np.clip(np.round(255.0 * (s * s) ** (1.0 / float(p["gamma"]))), 0, 255).astype(np.uint8)
+        level = np.arange(256, dtype=np.float64)
+        shot2, read2 = float(p["noise_shot"]) ** 2, float(p["noise_read"]) ** 2
+        self.sigma_lut = np.sqrt(read2 + shot2 * level).astype(np.float32)
+        sig = float(p["blur_sigma_px"])
+        self.blur_ksize = 2 * max(1, int(math.ceil(3 * sig))) + 1 if sig > 0 else 0
+
+    def _tiles(self, pq: np.ndarray) -> None:
+        """Which camera tiles (CAMERA_TILE px) read which projector tiles (PROJECTOR_TILE px): a projector image is
+        mostly dark (a few spots), and only the camera tiles that read a lit projector tile are remapped."""
+        pw, ph = self.proj_size
+        self.prow = np.arange(0, ph, PROJECTOR_TILE)
+        self.pcol = np.arange(0, pw, PROJECTOR_TILE)
+        self.crow = np.arange(0, self.h, CAMERA_TILE)
+        self.ccol = np.arange(0, self.w, CAMERA_TILE)
+        yy, xx = np.mgrid[0:self.h, 0:self.w]
+        cam_tile = (yy // CAMERA_TILE) * len(self.ccol) + xx // CAMERA_TILE
+        reads = np.zeros((len(self.crow) * len(self.ccol), len(self.prow) * len(self.pcol)), bool)
+        for dx in (0, 1):            # bilinear: the pixel at floor(x) and the one after it
+            for dy in (0, 1):
+                u, v = np.floor(pq[..., 0]) + dx, np.floor(pq[..., 1]) + dy
+                inside = (u >= 0) & (u < pw) & (v >= 0) & (v < ph)
+                pt = (v[inside] // PROJECTOR_TILE).astype(int) * len(self.pcol) + (u[inside] // PROJECTOR_TILE).astype(int)
+                reads[cam_tile[inside], pt] = True
+        self.tile_reads = reads.astype(np.float32)
+
+    def _from_projector(self, img: np.ndarray, into: np.ndarray | None = None, gain: float = 1.0) -> np.ndarray:
+        """A projector image (uint8, the projector's size) as the camera sees it on the floor: a uint8 image, or
+        added (times gain) into the float image `into`, only where a lit projector tile reaches."""
+        m1, m2 = self.proj_map
+        if into is None:
+            return cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        th, tw, t = len(self.prow), len(self.pcol), PROJECTOR_TILE
+        if img.shape != (th * t, tw * t):        # a projector size that is no multiple of the tile
+            img = np.pad(img, ((0, th * t - img.shape[0]), (0, tw * t - img.shape[1])))
+        lit = img.reshape(th, t, tw * t).max(axis=1).reshape(th, tw, t).max(axis=2)
+        cams = (self.tile_reads @ (lit.ravel() > 0).astype(np.float32)).reshape(len(self.crow), len(self.ccol)) > 0
+        edges = np.diff(np.pad(cams.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+        for r, c0 in zip(*np.nonzero(edges == 1)):          # runs of lit tiles in a row: one remap each
+            c1 = c0 + int(np.argmax(edges[r, c0 + 1:] == -1)) + 1
+            y0, y1 = self.crow[r], min(self.crow[r] + CAMERA_TILE, self.h)
+            x0, x1 = self.ccol[c0], min(self.ccol[c0] + CAMERA_TILE * (c1 - c0), self.w)
+            seen = cv2.remap(img, m1[y0:y1, x0:x1], m2[y0:y1, x0:x1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            roi = into[y0:y1, x0:x1]
+            cv2.scaleAdd(seen.astype(np.float32), gain, roi, dst=roi)
+        return into
+
+    def _floor(self, g_floor, floor_size, seed, m1, m2, pad) -> np.ndarray:
+        """The floor's albedo through the lens (made once on the ideal image, a little larger, then remapped)."""
+        p = self.p
+        iw, ih = self.w + 2 * pad, self.h + 2 * pad
+        shift = np.array([[1, 0, pad], [0, 1, pad], [0, 0, 1]], float)
+        img = np.full((ih, iw, 3), float(p["surround_albedo"]), np.float32)
         fw, fh = floor_size
-        corners = apply_h(g_floor, np.array([[0, 0], [fw, 0], [fw, fh], [0, fh]], float))
-        mask = np.zeros((self.ih, self.iw), np.uint8)
+        corners = apply_h(shift @ g_floor, np.array([[0, 0], [fw, 0], [fw, fh], [0, fh]], float))
+        mask = np.zeros((ih, iw), np.uint8)
         cv2.fillPoly(mask, [np.round(corners * 16).astype(np.int32)], 255, cv2.LINE_AA, 4)
         rng = np.random.default_rng([seed, 73])
-        tex = cv2.resize(rng.standard_normal((24, 32)).astype(np.float32), (self.iw, self.ih),
-                         interpolation=cv2.INTER_CUBIC)
+        tex = cv2.resize(rng.standard_normal((24, 32)).astype(np.float32), (iw, ih), interpolation=cv2.INTER_CUBIC)
         floor = float(p["floor_albedo"]) * (1.0 + float(p["floor_texture"]) * tex)
         a = (mask.astype(np.float32) / 255.0)[..., None]
-        return img * (1 - a) + floor[..., None] * a
+        ideal = img * (1 - a) + floor[..., None] * a
+        return cv2.remap(ideal, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def _tag_texture(self, dictionary, marker_id: int, texel_per_unit: float) -> np.ndarray:
         """(value, alpha) premultiplied float texture of the marker in its white quiet zone, area-filtered to
@@ -98,26 +165,48 @@ class CameraRenderer:
         v = float(p["tag_black"]) + (float(p["tag_white"]) - float(p["tag_black"])) * (img.astype(np.float32) / 255)
         return np.dstack([v, np.ones_like(v)])
 
+    def lens(self, ideal_px: np.ndarray) -> np.ndarray:
+        """Ideal (pinhole) camera px (..., 2) -> where the true lens puts them in the image."""
+        pts = np.asarray(ideal_px, np.float64)
+        flat = pts.reshape(-1, 2)
+        if not len(flat):
+            return pts.copy()
+        rays = np.column_stack([flat, np.ones(len(flat))]) @ self.K_inv.T
+        uv, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), self.K, self.dist)
+        return uv.reshape(pts.shape)
+
     # ---- one frame
     def illumination(self, proj_frames, ambient: float) -> np.ndarray:
-        """Light on the floor per ideal pixel: ambient + projector (frames: list of (weight, uint8 image))."""
+        """Light on the floor per camera pixel: ambient + projector (frames: list of (weight, uint8 image))."""
         p = self.p
         inten, black = float(p["projector_intensity"]), float(p["projector_black"])
         illum = cv2.addWeighted(self.cover, inten * black, self.cover, 0.0, ambient * float(p["camera_ambient"]))
-        for wgt, img in proj_frames:
-            if wgt <= 0 or not img.any():
-                continue
-            warped = cv2.warpPerspective(img, self.proj_to_ideal, (self.iw, self.ih), flags=cv2.INTER_LINEAR)
-            cv2.scaleAdd(warped.astype(np.float32), wgt * inten * (1 - black) / 255.0, illum, dst=illum)
+        lit = [(wgt, img) for wgt, img in proj_frames if wgt > 0 and img.any()]
+        if len(lit) == 1:
+            self._from_projector(lit[0][1], illum, lit[0][0] * inten * (1 - black) / 255.0)
+        elif lit:                # the exposure's frames summed on the projector's side first: one remap
+            total, mix, acc = lit[0][0], lit[0][1], lit[0][0]
+            for wgt, img in lit[1:]:
+                total += wgt
+                mix = cv2.addWeighted(mix, acc / total, img, wgt / total, 0.0)    # uint8, rounded
+                acc = total
+            self._from_projector(mix, illum, total * inten * (1 - black) / 255.0)
         return illum
 
     def draw_robots(self, albedo: np.ndarray, emissive: list, ids, A: np.ndarray, led_rgb) -> None:
         """Paint bodies, panels and tags into the albedo image; collect LED sprites. A: tag->floor per robot."""
         p = self.p
         H = self.g_top[None] @ A                                    # tag units -> ideal px, per robot
-        body = self._proj(H, self.body)
-        panel = self._proj(H, self.panel)
-        led = self._proj(H, self.led_offset[None])[:, 0]
+        n = len(ids)
+        tex_n = next(iter(self.tags.values())).shape[0] if self.tags else 1
+        corners = TEX_CORNERS * tex_n - 0.5
+        Ht = H @ self.tex_to_tag                                    # texture px -> ideal px, per robot
+        pts = np.concatenate([self._proj(H, self.body), self._proj(H, self.panel), self._proj(H, self.led_offset[None]),
+                              self._proj(Ht, corners)], axis=1)
+        pts = self.lens(pts)                                        # one call: every point through the lens
+        nb, npn = len(self.body), len(self.panel)
+        body, panel, led = pts[:, :nb], pts[:, nb:nb + npn], pts[:, nb + npn]
+        tag = pts[:, nb + npn + 1:]
         body_c = (float(p["body_albedo"]),) * 3
         panel_c = tuple(float(v) for v in p["panel_bgr"])
         for i, rid in enumerate(ids):
@@ -125,42 +214,44 @@ class CameraRenderer:
                 continue
             cv2.fillPoly(albedo, [np.round(body[i] * 16).astype(np.int32)], body_c, cv2.LINE_8, 4)
             cv2.fillPoly(albedo, [np.round(panel[i] * 16).astype(np.int32)], panel_c, cv2.LINE_8, 4)
-            self._draw_tag(albedo, self.tags[int(rid)], H[i] @ self.tex_to_tag)
+            self._draw_tag(albedo, self.tags[int(rid)], corners, tag[i])
             if led_rgb[i] is not None:
                 emissive.append((led[i], led_rgb[i]))
         self.led_px = float(np.linalg.norm(body[:, 0] - body[:, CIRCLE_POINTS // 2], axis=1).mean()) \
-            * self.led_radius / (2 * float(np.abs(self.body[0, 0]))) if len(ids) else 1.0
+            * self.led_radius / (2 * float(np.abs(self.body[0, 0]))) if n else 1.0
 
     @staticmethod
     def _proj(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
         q = np.einsum("nij,pj->npi", H[:, :, :2], pts) + H[:, None, :, 2]
         return q[..., :2] / q[..., 2:3]
 
-    def _draw_tag(self, albedo, tex, Ht) -> None:
-        n = tex.shape[0]
-        c = apply_h(Ht, np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]]))
+    def _draw_tag(self, albedo, tex, src: np.ndarray, c: np.ndarray) -> None:
+        """The tag's texture, its corners `src` (texture px) seen at `c` (camera px, through the lens): over a tag
+        the lens is a homography too."""
+        if not np.all(np.isfinite(c)):
+            return
         x0, y0 = np.floor(c.min(axis=0)).astype(int) - 1
         x1, y1 = np.ceil(c.max(axis=0)).astype(int) + 2
         x0, y0 = max(x0, 0), max(y0, 0)
-        x1, y1 = min(x1, self.iw), min(y1, self.ih)
+        x1, y1 = min(x1, self.w), min(y1, self.h)
         if x1 <= x0 or y1 <= y0:
             return
-        T = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], float) @ Ht
+        T = cv2.getPerspectiveTransform(src.astype(np.float32), (c - [x0, y0]).astype(np.float32))
         va = cv2.warpPerspective(tex, T, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         roi = albedo[y0:y1, x0:x1]
-        a = va[..., 1:2]
-        roi *= 1 - a
-        roi += va[..., 0:1]
+        v, a = cv2.split(va)
+        cv2.multiply(roi, cv2.merge([1 - a] * 3), dst=roi)
+        cv2.add(roi, cv2.merge([v] * 3), dst=roi)
 
-    def add_leds(self, lit: np.ndarray, emissive: list) -> None:
+    def add_leds(self, lit: np.ndarray, emissive: list, gain: float = 1.0) -> None:
         """Each LED: a small bright disc with a soft halo, its colour (linear RGB 0..1) times led_brightness."""
         if not emissive:
             return
         r = max(self.led_px, 0.6)
         k = int(math.ceil(3 * r + 2))
         yy, xx = np.mgrid[-k:k + 1, -k:k + 1].astype(np.float32)
-        gain = float(self.p["led_brightness"])
+        gain *= float(self.p["led_brightness"])
         for (u, v), rgb in emissive:
             if not (np.isfinite(u) and np.isfinite(v)):
                 continue
@@ -169,7 +260,7 @@ class CameraRenderer:
             spr = np.clip(1.2 - np.sqrt(d2) / r, 0, 1) ** 0.7 + 0.25 * np.exp(-d2 / (2 * (1.8 * r) ** 2))
             x0, y0, x1, y1 = cu - k, cv_ - k, cu + k + 1, cv_ + k + 1
             sx0, sy0 = max(0, -x0), max(0, -y0)
-            x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, self.iw), min(y1, self.ih)
+            x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, self.w), min(y1, self.h)
             if x1c <= x0c or y1c <= y0c:
                 continue
             s = spr[sy0:sy0 + (y1c - y0c), sx0:sx0 + (x1c - x0c)]
@@ -177,31 +268,27 @@ class CameraRenderer:
             lit[y0c:y1c, x0c:x1c] += s[..., None] * bgr
 
     def finish(self, lit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Ideal linear image -> the camera's bgr8: lens distortion, blur, exposure, gamma, noise."""
+        """Linear image (the camera's pixels, exposure applied) -> bgr8: blur, gamma, noise."""
         p = self.p
-        img = cv2.remap(lit, self.m1, self.m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        sig = float(p["blur_sigma_px"])
-        if sig > 0:
-            img = cv2.GaussianBlur(img, (0, 0), sig)
-        h, w = img.shape[:2]
-        v = img.reshape(h, -1)           # one channel: cv2's scalar arithmetic then applies to every value
-        cv2.multiply(v, float(p["exposure"]), dst=v)
-        cv2.min(v, 1.0, dst=v)
-        cv2.pow(v, 1.0 / float(p["gamma"]), dst=v)                      # gamma-encoded, 0..1
-        shot2, read2 = float(p["noise_shot"]) ** 2, float(p["noise_read"]) ** 2
-        sigma = cv2.addWeighted(v, 255.0 * shot2, v, 0.0, read2)        # variance, in 8-bit levels^2
-        cv2.sqrt(sigma, dst=sigma)
+        h, w = lit.shape[:2]
+        v = lit.reshape(h, -1)           # one channel: cv2's scalar arithmetic then applies to every value
+        cv2.sqrt(cv2.max(v, 0.0, dst=v), dst=v)
+        enc = cv2.convertScaleAbs(v, alpha=255.0)                        # sqrt-encoded, rounds, saturates at white
+        if self.blur_ksize:
+            enc = cv2.GaussianBlur(enc.reshape(h, w, 3), (self.blur_ksize, self.blur_ksize),
+                                   float(p["blur_sigma_px"])).reshape(h, -1)
+        level = cv2.LUT(enc, self.gamma_lut)                            # gamma-encoded, 8 bit
         off = int(rng.integers(0, len(self.noise_pool) - v.size))
-        cv2.multiply(sigma, self.noise_pool[off:off + v.size].reshape(v.shape), dst=sigma)
-        out = cv2.scaleAdd(v, 255.0, sigma)
-        return cv2.convertScaleAbs(out).reshape(h, w, 3)   # rounds, saturates (|x| for the rare x < 0)
+        noise = cv2.LUT(level, self.sigma_lut)                          # sigma, 8-bit levels
+        cv2.multiply(noise, self.noise_pool[off:off + v.size].reshape(v.shape), dst=noise)
+        return cv2.add(level, noise, dtype=cv2.CV_8U).reshape(h, w, 3)  # rounds, saturates
 
     def render(self, proj_frames, ambient: float, ids, A, led_rgb, rng) -> np.ndarray:
         albedo = self.floor_albedo.copy()
         emissive: list = []
         if len(ids):
             self.draw_robots(albedo, emissive, ids, A, led_rgb)
-        lit = albedo
-        np.multiply(albedo, self.illumination(proj_frames, ambient)[..., None], out=lit)
-        self.add_leds(lit, emissive)
+        illum = self.illumination(proj_frames, ambient)
+        lit = cv2.multiply(albedo, cv2.cvtColor(illum, cv2.COLOR_GRAY2BGR), dst=albedo, scale=float(self.p["exposure"]))
+        self.add_leds(lit, emissive, float(self.p["exposure"]))
         return self.finish(lit, rng)
