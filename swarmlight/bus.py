@@ -357,6 +357,10 @@ class Inbox:
                 msg = self._latest.pop(topic)
         return topic, msg
 
+    def waiting(self) -> int:
+        """How many messages are queued (a snapshot)."""
+        return self._q.qsize()
+
     def __iter__(self) -> Iterator[tuple[str, dict]]:
         while True:
             item = self.get()

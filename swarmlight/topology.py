@@ -73,7 +73,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
             raise ValueError("the recorder needs a recording path")
         return ["record", record_path, *bus, *lossless]
     specs = {
-        "arena": ["--await", ",".join(awaited(record))],
+        "arena": ["--await", ",".join(awaited(record)), *mode],
         "capture": ["--source", source, *(["--jpeg", str(jpeg)] if jpeg else [])],
         "detect": [],
         "protocol": [*mode, *(["--epoch", "start"] if sim and not lockstep else [])],

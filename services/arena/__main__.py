@@ -3,14 +3,20 @@
 Lockstep (default): it waits until the services named by --await are alive, publishes camera frame 0, and
 then advances simulated time only as the projector frames arrive, so the closed loop is the same on every run.
 If no projector frame comes for --stall-s (a service died and is being restarted), it sends its last camera
-frame again, so the loop picks up where it stopped."""
+frame again, so the loop picks up where it stopped.
+
+Real time (--realtime): the projector's frames come at its refresh, whatever the machine can do. Every one is
+applied (the robots need every bit), but a camera frame is rendered only when it is the newest due: frames
+the arena could not render in time are dropped (their truth is still published), as a slow camera drops frames,
+so what the camera shows is never older than one render. Measured with `up --realtime` on a loaded 2-core
+machine: rendering every camera frame behind the projector left the camera seconds behind it, every packet late."""
 import sys
 import time
 
 from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
-from .core import ArenaCore
+from .core import TRUTH_TOPIC as TRUTH, ArenaCore
 
 
 def add_args(p) -> None:
@@ -18,6 +24,8 @@ def add_args(p) -> None:
                    help="comma-separated services to wait for before the first frame")
     p.add_argument("--await-timeout", type=float, default=60.0)
     p.add_argument("--stall-s", type=float, default=5.0)
+    p.add_argument("--realtime", action="store_true", help="the projector's frames come at its refresh: camera "
+                   "frames the arena cannot render in time are dropped")
     p.add_argument("--robots", type=int)
     p.add_argument("--seed", type=int)
 
@@ -63,8 +71,45 @@ def run(args, cfg, bus, stop) -> int:
             return list(state["last"])
         return []
 
-    run_core(bus, core, stop, on_idle=on_idle, on_output=on_output)
+    if args.realtime:
+        run_realtime(bus, core, stop)
+    else:
+        run_core(bus, core, stop, on_idle=on_idle, on_output=on_output)
     return 0
+
+
+def run_realtime(bus, core: ArenaCore, stop) -> None:
+    """Apply every projector frame waiting; render the newest camera frame due, drop the older ones (counted)."""
+    inbox = bus.inbox(list(core.inputs))
+    core.defer_camera = True
+    counters = {"camera_frames": 0, "camera_dropped": 0}
+    last_tel, render_ms = time.monotonic(), 0.0
+    while not stop:
+        item = inbox.get(timeout=0.1)
+        states, more = [], inbox.waiting()     # what waits now (more keeps coming while we work)
+        while item is not None:
+            for topic, out in core.step(*item):
+                if topic == "camera_state":
+                    states.append(out)
+                else:
+                    bus.put(topic, out)
+            item = inbox.get(timeout=0) if more > 0 else None
+            more -= 1
+        for i, state in enumerate(states):
+            if i < len(states) - 1:
+                bus.put(TRUTH, state["truth"])
+                counters["camera_dropped"] += 1
+                continue
+            t0 = time.perf_counter()
+            for topic, out in core.render_camera(state):
+                bus.put(topic, out)
+            render_ms = (time.perf_counter() - t0) * 1e3
+            counters["camera_frames"] += 1
+        if time.monotonic() - last_tel >= 1.0:
+            last_tel = time.monotonic()
+            bus.put("swarm/telemetry/arena", {"stamp_ns": time.time_ns(), "ref_stamp_ns": None,
+                                              "counters": {**counters, **dict(core.counters)},
+                                              "times_ms": {"render": render_ms}})
 
 
 if __name__ == "__main__":

@@ -47,7 +47,8 @@ def run(args, cfg, bus, stop) -> int:
     source = args.source or (cfg.get("capture") or {}).get("source") or "arena"
     if source == "arena":
         publish_config(bus, "capture", {**conf, "source": "arena"})
-        run_core(bus, CaptureCore(conf), stop)
+        # real time: a frame is worth nothing once a newer one is here (lockstep: every frame, in order)
+        run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else ("swarm/arena/frame",))
         return 0
     opts = source_options(args, cfg)
     state = SourceState()
