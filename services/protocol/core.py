@@ -15,6 +15,14 @@ missed before it. A camera stamp is placed on the frames' timeline through the l
 follow the panel's own refresh and the missed refreshes, not a fixed 60 Hz from an epoch), and a packet inside
 which a refresh was missed (a bit stretched, the rest shifted) gets no ACK: it is retried. "frames" (the simulated
 arena, lit by the frame messages, its stamps in frame time): frame index and time are the same thing.
+
+Real time, either clock: the projector's own frames also say where it is now, and no new bit is planned before
+the latest frame it presented + `lead_frames` + 1 (the schedule's way to the projector), however old the
+detections are. Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
+had every entry reach the projector after its first frame: all dropped as late, nothing acked.
+`round_trip_s` (measured by `up` on hardware: a pattern on screen to the first camera frame stamped showing it) is
+how much older than its stamp the light in a camera frame is: stamps are moved back by it, so the checksum window
+is judged on the light the robot really showed.
 """
 from __future__ import annotations
 
@@ -32,7 +40,7 @@ PROJECTED = "swarm/project/frame"
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 
@@ -70,14 +78,18 @@ class ProtocolCore:
         if clock not in ("frames", "presented"):
             raise ValueError(f"protocol: projector_clock {clock!r}: expected frames or presented")
         self.follow_presented = clock == "presented" and not self.lockstep
-        if self.follow_presented:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
+        if not self.lockstep:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
             self.inputs = (DETECTIONS, COMMANDS, PROJECTED)
+        self.round_trip_ns = 0 if self.lockstep else int(round(float(prot["round_trip_s"]) * 1e9))
         self.presented_ref: tuple[int, int] | None = None   # (frame index, wall ns it went on screen), latest
+        self.projected: int | None = None                   # real time: the latest frame index the projector showed
         self.stretched: list[int] = []   # frames k whose previous frame stayed on screen longer (missed refreshes)
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic == PROJECTED:
+            if not self.lockstep:
+                self.projected = max(int(msg["frame_index"]), self.projected if self.projected is not None else -1)
             if self.follow_presented:
                 self._presented(msg)
             return []
@@ -125,9 +137,9 @@ class ProtocolCore:
         """A camera stamp on the frames' timeline (frame k starts at frame_start_ns(k)): the same in frame time;
         through the latest presented frame when following the screen."""
         if not self.follow_presented or self.presented_ref is None:
-            return stamp_ns
+            return stamp_ns - self.round_trip_ns
         k, presented = self.presented_ref
-        return self.timing.frame_start_ns(k) + (stamp_ns - presented)
+        return self.timing.frame_start_ns(k) + (stamp_ns - self.round_trip_ns - presented)
 
     def _now(self, msg: dict) -> int:
         s = msg.get("tick_stamp_ns")
@@ -168,6 +180,8 @@ class ProtocolCore:
         self.last_stamp = S
         T = self.frame_time(S)
         horizon = t.frame_of(T + t.camera_period_ns) + self.lead
+        if self.projected is not None:     # real time: never before the projector's present frame + the lead
+            horizon = max(horizon, self.projected + self.lead + 1)
         seen: dict[int, tuple[str | None, float]] = {}
         for m in msg.get("markers", []):
             led = m.get("led") or {}
