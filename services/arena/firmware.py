@@ -142,19 +142,33 @@ class Firmware:
         return ev
 
     def skip_polls_until(self, t_ns: int, level: int) -> list[dict]:
-        """Same as waking at every poll before t_ns with the comparator at `level`, in O(1) while hunting."""
+        """Same as waking at every poll before t_ns with the comparator at `level`; polls that cannot change
+        anything (the line as it was, no sample, deadline or motion end due) are skipped in O(1)."""
         ev: list[dict] = []
         while self.next_wake_ns() < t_ns:
-            if self.state == HUNT and not level and self.prev_level == 0:
-                stop = t_ns if self.motion_end_ns is None else min(t_ns, self.motion_end_ns)
+            until = self._quiet_until(level)
+            if until is not None:
+                stop = min(t_ns, until) if self.motion_end_ns is None else min(t_ns, until, self.motion_end_ns)
                 k = max(self.k, math.floor(self._local(stop) / self.poll) - 1)
                 while self._true_ns(k * self.poll) < stop:
                     k += 1
-                if k > self.k:                      # polls k_old .. k-1 read 0 and change nothing
-                    self.k, self.prev_L = k, (k - 1) * self.poll
+                if k > self.k:                      # polls k_old .. k-1 read `level` and change nothing
+                    self.k, self.prev_L = k, self._local(self._true_ns((k - 1) * self.poll))
                     continue
             ev += self.wake(self.next_wake_ns(), level)
         return ev
+
+    def _quiet_until(self, level: int) -> float | int | None:
+        """With the line at `level` as at the last poll: until when (true ns) polls change nothing, else None."""
+        if self.prev_level is None or level != self.prev_level:
+            return None
+        if self.state in (HUNT, WAIT_LOW):
+            return math.inf if (self.state == HUNT or level) else None
+        if self.state == FRAME:
+            return self.sample_ns if self.sample_ns is not None else None
+        if (self.state == ACK_LOW) == bool(level):   # waiting for the ACK's 0 (ACK_LOW) or its 1 (ACK_HIGH)
+            return self._true_ns(self.deadline) if math.isfinite(self.deadline) else None
+        return None
 
     def led(self, t_ns: int) -> str | None:
         if self.state in (ACK_LOW, ACK_HIGH):

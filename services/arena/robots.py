@@ -67,9 +67,21 @@ class Robots:
             if hasattr(fw, "feed_levels"):         # the real firmware: the comparator's changes, run to t_end
                 events += [self._event(i, ev, t_end) for ev in fw.feed_levels(t_end, j0, dt_ns, row, prev[i])]
                 continue
-            if steady is not None and steady[i] and hasattr(fw, "skip_polls_until"):
-                evs = fw.skip_polls_until(t_end, prev[i])
-                events += [self._event(i, ev, t_end) for ev in evs]
+            if hasattr(fw, "skip_polls_until"):    # run by run of the comparator's output: the fast path
+                if steady is not None and steady[i]:
+                    runs = [(t_end, prev[i])]
+                else:
+                    runs, j = [], 0
+                    while j < nj:
+                        j1 = j + 1
+                        while j1 < nj and row[j1] == row[j]:
+                            j1 += 1
+                        runs.append((t_end if j1 == nj else min(t_end, (j0 + j1) * dt_ns), row[j]))
+                        j = j1
+                    if j0 * dt_ns > 0:        # polls before the first grid time read prev[i]
+                        runs.insert(0, (min(t_end, j0 * dt_ns), prev[i]))
+                for t_run, c in runs:
+                    events += [self._event(i, ev, t_end) for ev in fw.skip_polls_until(t_run, c)]
                 continue
             while True:
                 tw = int(fw.next_wake_ns())
