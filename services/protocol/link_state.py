@@ -3,7 +3,7 @@
 idle -> sending (the packet's slots are on the projector) -> awaiting_checksum (a window of camera frames
 for the checksum colour) -> ack_sent (confirm the robot turned yellow before it could have given up) ->
 idle; any failure -> retry (after every robot has given up on the ACK, plus a bounded back-off) or, after
-max_attempts, failed. Every time is a projector frame index or a detections stamp: pure, no clock.
+max_attempts, failed. The checksum window counts the camera frames that came (real time drops some: see step). Every time is a projector frame index or a detections stamp: pure, no clock.
 
 Exactly once (docs/protocol.md "Exactly once"): every frame carries a seq bit, and the robot does not run a
 frame whose seq is that of the command it executed last. The link keeps `robot_seq`, the seq the robot
@@ -56,6 +56,7 @@ class Attempt:
     ack_end_ns: int = 0
     matches: int = 0
     seen: list = field(default_factory=list)
+    frames_after: int = 0      # camera frames (detections) stamped after the packet, judged so far
 
 
 class RobotLink:
@@ -168,7 +169,13 @@ class RobotLink:
         a, p, t = self.attempt, self.current, self.t
         sure = colour is not None and confidence >= self.min_confidence
         if a is not None and a.ack_frame is None and now_ns >= a.end_ns:
-            if sure and colour in CHECKSUM and now_ns < a.window_end_ns:
+            # the window: checksum_window_frames camera frames after the packet. Real time drops camera frames a
+            # loaded machine cannot make or read: then it lasts until that many have come, as long as the robot
+            # still shows the colour (it gives up on the ACK at confirm_until_ns at the earliest)
+            short = a.frames_after < t.checksum_window_frames and now_ns < a.confirm_until_ns
+            in_window = now_ns < a.window_end_ns or short
+            a.frames_after += 1
+            if sure and colour in CHECKSUM and in_window:
                 a.seen.append(colour)
                 if colour != p.expected:
                     events.append(self._event("checksum", p, a.number, colour, "mismatch: no ACK"))
@@ -193,7 +200,7 @@ class RobotLink:
                             entries.append({"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit,
                                             "bits": [1], "kind": "ack", "command_id": p.command_id})
                             events.append(self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"))
-            elif now_ns >= a.window_end_ns:
+            elif not in_window:
                 last = a.seen[-1] if a.seen else colour
                 events.append(self._event("checksum", p, a.number, last, "no checksum colour in the window"))
                 events += self._fail(f"no checksum colour within {t.checksum_window_frames} camera frames "
