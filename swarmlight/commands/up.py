@@ -47,6 +47,9 @@ class Child:
         # SWARM_PARENT_PID: the child ties its life to ours (swarmlight.service.die_with_parent)
         env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_PARENT_PID=str(os.getpid()))
         env.setdefault("OPENBLAS_NUM_THREADS", "1")   # seven processes share the cores: no spinning BLAS threads
+        # ... nor OpenCV's thread pool: a parallel loop waits for its slowest thread, and on a loaded machine that
+        # one is descheduled (measured: detect's step took 100-150 ms for 18 ms of CPU, the loop's latency)
+        env.setdefault("OPENCV_FOR_THREADS_NUM", "1")
         self.proc = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *self.argv], stdout=f,
                                      stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True)
         self.started = time.monotonic()
