@@ -68,6 +68,21 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+REALTIME_NICE = -10   # the real-time loop's priority where allowed (root, CAP_SYS_NICE)
+
+
+def raise_priority() -> None:
+    """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
+    before the rest where the system lets us; where it does not, late frames and bits are counted as before.
+    Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
+    refreshes, each a stretched bit. The loop's latency (camera frame to schedule, 265 ms median at load 9) is the
+    queueing of five processes behind the others: a robot waits only 16 bit periods for its ACK."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
+    except OSError:
+        pass
+
+
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     """Once at startup; waits (a little) for a subscriber such as the recorder, so the config is not lost."""
     bus.publisher(f"swarm/{name}/config").wait_matched(wait_s)

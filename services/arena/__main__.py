@@ -14,7 +14,7 @@ import sys
 import time
 
 from swarmlight import config as configmod
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import TRUTH_TOPIC as TRUTH, ArenaCore
 
@@ -80,6 +80,7 @@ def run(args, cfg, bus, stop) -> int:
 
 def run_realtime(bus, core: ArenaCore, stop) -> None:
     """Apply every projector frame waiting; render the newest camera frame due, drop the older ones (counted)."""
+    raise_priority()
     inbox = bus.inbox(list(core.inputs))
     core.defer_camera = True
     counters = {"camera_frames": 0, "camera_dropped": 0}

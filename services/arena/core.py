@@ -229,8 +229,9 @@ class ArenaCore:
         j0 = int(grid[0]) // dt if len(grid) else 0
         levels, prev = comp.astype(np.int8).tolist(), before.astype(np.int8).tolist()
         steady = (np.all(comp == before[:, None], axis=1)).tolist()
+        changes = [np.flatnonzero(c[1:] != c[:-1]) + 1 for c in comp] if comp.shape[1] else None
         for a, b in zip(edges[:-1], edges[1:]):
-            self.events += self.robots.poll(b, j0, dt, levels, prev, steady)
+            self.events += self.robots.poll(b, j0, dt, levels, prev, steady, changes)
             vl, vr = self.robots.wheel_speeds((a + b) // 2)
             if np.any(vl != 0) or np.any(vr != 0):
                 self.x, self.y, self.h = motion.drive(self.x, self.y, self.h, vl, vr, self.robots.wheel_base,

@@ -53,11 +53,13 @@ class Robots:
                                 pulse_phase_s=float(self.pulse_phase_s[i])) for i in range(n)]
             self.colours = colours
 
-    def poll(self, t_end: int, j0: int, dt_ns: int, levels: list, prev: list, steady=None) -> list[dict]:
+    def poll(self, t_end: int, j0: int, dt_ns: int, levels: list, prev: list, steady=None,
+             changes=None) -> list[dict]:
         """Wake every robot's firmware at each of its polls before t_end, with its comparator output then:
         the output at the last front-end grid time (j * dt_ns) at or before the poll. levels[i] holds robot
         i's outputs at grid j0, j0 + 1, ...; prev[i] its output before j0. steady[i]: robot i's output is
-        prev[i] throughout, so its firmware may take its fast path (skip_polls_until)."""
+        prev[i] throughout, so its firmware may take its fast path (skip_polls_until); changes[i] (optional): the
+        grid indices where robot i's output differs from the one before (the runs of that path)."""
         events: list[dict] = []
         nj = len(levels[0]) if levels else 0
         if nj == 0:
@@ -71,13 +73,10 @@ class Robots:
                 if steady is not None and steady[i]:
                     runs = [(t_end, prev[i])]
                 else:
-                    runs, j = [], 0
-                    while j < nj:
-                        j1 = j + 1
-                        while j1 < nj and row[j1] == row[j]:
-                            j1 += 1
-                        runs.append((t_end if j1 == nj else min(t_end, (j0 + j1) * dt_ns), row[j]))
-                        j = j1
+                    cuts = changes[i].tolist() if changes is not None else \
+                        [j for j in range(1, nj) if row[j] != row[j - 1]]
+                    runs = [(min(t_end, (j0 + j1) * dt_ns), row[j]) for j, j1 in zip([0] + cuts, cuts)]
+                    runs.append((t_end, row[cuts[-1] if cuts else 0]))
                     if j0 * dt_ns > 0:        # polls before the first grid time read prev[i]
                         runs.insert(0, (min(t_end, j0 * dt_ns), prev[i]))
                 for t_run, c in runs:

@@ -8,7 +8,7 @@ service is announced; one lost mid-run is reconnected with back-off, shown on sw
 import sys
 import time
 
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import CaptureCore, encode_frame
 from .sources import SourceError, SourceState, open_source, options_from_config
@@ -48,6 +48,8 @@ def run(args, cfg, bus, stop) -> int:
     if source == "arena":
         publish_config(bus, "capture", {**conf, "source": "arena"})
         # real time: a frame is worth nothing once a newer one is here (lockstep: every frame, in order)
+        if not bus.config.lossless:
+            raise_priority()
         run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else ("swarm/arena/frame",))
         return 0
     opts = source_options(args, cfg)
@@ -57,6 +59,7 @@ def run(args, cfg, bus, stop) -> int:
     except SourceError as e:
         print(f"capture: {e}", file=sys.stderr, flush=True)
         return 2
+    raise_priority()         # a camera: real time, part of the loop's latency
     publish_config(bus, "capture", {**conf, "source": source, "width": state.width, "height": state.height,
                                     "fps": state.fps, "requested": {k: v for k, v in vars(opts).items()}})
     bus.announce("capture")

@@ -7,7 +7,7 @@ joins detections by their stamp. The frames of the other workers are dropped as 
 service's inbox, so a worker that falls behind skips only its own frames (newest kept)."""
 from swarmlight.bus import Inbox
 from swarmlight.calibration import embed_camera_calibration
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import DetectCore, parse_worker
 
@@ -56,6 +56,8 @@ def run(args, cfg, bus, stop) -> int:
     core = DetectCore(conf)
     publish_config(bus, "detect", conf)
     latest = () if bus.config.lossless else ("swarm/capture/frame",)
+    if latest:               # real time: part of the loop's latency
+        raise_priority()
     run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest)
     return 0
 

@@ -12,7 +12,7 @@ import sys
 import time
 
 from swarmlight import config as configmod
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import Pacer, ProjectCore, render, vsync_period
 from .image import draw_frame_code
@@ -167,20 +167,6 @@ def run(args, cfg, bus, stop) -> int:
         run_core(bus, core, stop, on_output=show)
         return 0
     return run_realtime(args, bus, stop, core, window, draw, vsync)
-
-
-REALTIME_NICE = -10   # the presentation loop's priority where allowed (root, CAP_SYS_NICE)
-
-
-def raise_priority() -> None:
-    """Measured: on a loaded machine (load 6 on 2 cores) the loop woke late for 1597 of 4388 refreshes (show itself
-    3-7 ms), each a stretched bit. A projector is a real-time output: run before the rest where the system lets us;
-    where it does not, the missed refreshes are counted and published as before."""
-    import os
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
-    except OSError:
-        pass
 
 
 def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float | None) -> int:

@@ -1,6 +1,6 @@
 """`swarmlight service protocol`: detections + command requests -> bit schedule, link events, robot status."""
 from swarmlight import config as configmod
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import ProtocolCore
 
@@ -23,6 +23,8 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args)
     core = ProtocolCore(conf)
     publish_config(bus, "protocol", conf)
+    if args.realtime:
+        raise_priority()
     run_core(bus, core, stop)
     return 0
 
