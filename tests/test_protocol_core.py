@@ -405,3 +405,35 @@ def test_a_tag_gets_packets_only_once_seen_steadily():
     for m in range(5, 8):                                           # steady, moving a little
         outs += c.step(DETECTIONS, at(m, 100.0 + 3 * m))
     assert len(events(outs, "sent")) == 1
+
+
+# ---------------------------------------------------------------- real time on a loaded machine
+def test_real_time_plans_after_the_projector_present_frame_however_old_the_detections():
+    """Detections 10 s behind the projector (a loaded machine): new bits start after the latest frame the projector
+    showed + lead_frames + 1, not at the old camera frame's (every such entry reached the projector late)."""
+    c = core(lockstep=False)
+    c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": 600})
+    c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+    outs = c.step(DETECTIONS, det(CAM_NS[3], {1: "green"}))
+    [entry] = [e for t, m in outs if t == SCHEDULE for e in m["entries"]]
+    assert entry["first_frame"] >= 600 + 3 + 1
+    assert core(lockstep=False, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 9 * 10**8
+    assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
+
+
+def test_checksum_window_waits_for_camera_frames_that_were_dropped():
+    """Real time drops camera frames: the first frame after the packet may come after the 3-frame window. While the
+    robot still shows its colour (and an ACK can still reach it) that frame counts: the colour is acked."""
+    c = core(lockstep=False)
+    c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+    outs, m = [], 0
+    while not [e for t, x in outs if t == SCHEDULE for e in x["entries"]]:
+        outs = c.step(DETECTIONS, det(CAM_NS[m], {1: "green"}))
+        m += 1
+    [packet] = [e for t, x in outs if t == SCHEDULE for e in x["entries"]]
+    end = T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
+    late = next(k for k in range(m, 2000) if CAM_NS[k] >= end + 3 * T.camera_period_ns + 10**7)
+    colour = colours.checksum_colour(link.read_frame(packet["bits"])[0])
+    outs = c.step(DETECTIONS, det(CAM_NS[late], {1: colour}))
+    assert [e["kind"] for t, x in outs if t == SCHEDULE for e in x["entries"]] == ["ack"], events(outs)
+    assert not events(outs, "retried")
