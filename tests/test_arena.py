@@ -306,3 +306,22 @@ def test_no_false_tag_around_a_real_one():
     assert len(frames) >= 95
     assert all({mk["id"] for mk in m["markers"]} <= set(range(8)) for m in frames)
     assert sum(len(m["markers"]) for m in frames) >= 0.99 * 8 * len(frames)
+
+
+def test_projector_light_remapped_tile_by_tile_equals_the_whole_remap():
+    """The camera remaps the projector's light only where a lit projector tile reaches: the same light as remapping
+    the whole image, for spots anywhere (an edge, a corner, straddling tiles) and for a full-screen board."""
+    core = make()
+    r = core.renderer
+    rng = np.random.default_rng(3)
+    h, w = core.proj_size[::-1]
+    sparse = np.zeros((h, w), np.uint8)
+    for x, y in [(0, 0), (w - 5, h - 5), (63, 64), (w // 2, h // 3), (200, 500)]:
+        sparse[max(0, y - 6):y + 6, max(0, x - 6):x + 6] = rng.integers(1, 256)
+    full = (rng.random((h, w)) > 0.5).astype(np.uint8) * 255
+    for img in (sparse, full):
+        into = np.zeros((r.h, r.w), np.float32)
+        r._from_projector(img, into, 1.0)
+        assert np.array_equal(into, r._from_projector(img).astype(np.float32))
+    dark = np.zeros((r.h, r.w), np.float32)
+    assert not r._from_projector(np.zeros((h, w), np.uint8), dark, 1.0).any()

@@ -1,4 +1,5 @@
 """The robot's receiver driven with sampled comparator levels (the scheduled bit of each projector frame)."""
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from services.arena.firmware import Firmware
@@ -180,3 +181,31 @@ def test_a_frame_without_its_ack_is_not_remembered():
     assert kinds(evs) == ["decoded", "executed", "finished", "decoded", "discarded", "decoded", "executed",
                           "finished"]
     assert evs[6]["command"] == {"left": 4, "right": 4, "duration_ms": 100} and evs[6]["seq"] == 1
+
+
+def drive_by_runs(slots, clock_error, phase, ack_frame=None, frames=120):
+    """As drive, but the comparator given run by run (a frame's level at once), as the arena does."""
+    fw = Firmware(0, T, clock_error=clock_error, phase_s=phase)
+    seq = {F0 + i: b for i, b in enumerate(slots)}
+    if ack_frame is not None:
+        seq[F0 + ack_frame] = 1
+    evs, wakes, wake = [], [0], fw.wake
+
+    def counted(*a):
+        wakes[0] += 1
+        return wake(*a)
+    fw.wake = counted
+    for f in range(frames):
+        evs += fw.skip_polls_until(T.frame_start_ns(f + 1), seq.get(f, 0))
+    return evs, wakes[0]
+
+
+@pytest.mark.parametrize("ack_frame", [16, None, 40])
+def test_skipping_quiet_polls_in_every_state_equals_polling(ack_frame):
+    """The fast path skips polls that change nothing in the frame, the ACK wait and while driving, not only while
+    hunting: the same events, to the ns, as a poll every millisecond (executed, no ACK, an ACK too late)."""
+    slots = link.encode(link.Command(4, -4, 600))
+    _, polled, _, _ = drive(slots, 0.02, 0.003, ack_frame=ack_frame, frames=120)
+    runs, wakes = drive_by_runs(slots, 0.02, 0.003, ack_frame)
+    assert runs == polled and "decoded" in kinds(polled)
+    assert wakes < 150        # of 2000 polls: the edges, the samples, the deadline and the ends of runs
