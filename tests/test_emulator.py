@@ -50,6 +50,22 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     assert (rx.right, rx.wrong) == (1, 2)
 
 
+def test_the_packet_after_an_unacknowledged_one_is_seen():
+    """A packet the robot decoded but the base station never acknowledged, then (at retry_frame, when every robot
+    has given up waiting) a different command, acknowledged and executed: the light carried it, so it is right."""
+    T = linkmod.LinkTiming()
+    rx = LightReceiver(1, timing=T)
+    a, b = linkmod.Command(2, 2, 200), linkmod.Command(-4, 4, 300)
+    first = linkmod.encode(a, "motion8", 0)
+    gap = T.retry_frame(0, len(first)) - len(first)
+    bits = first + [0] * gap + linkmod.encode(b, "motion8", 1) + [0, 1] + [0] * 30
+    for k, bit in enumerate(bits):
+        rx.step(np.array([bit], bool), k * 16_666_667)
+    assert rx.packets == 2
+    t_ack = (len(first) + gap + len(first) + 1) * 16_666_667
+    assert rx.executed({"robot": 0, "t_ns": t_ack, "command": b.as_dict()}) is True
+
+
 def test_a_frame_with_a_parity_error_carries_no_packet():
     rx = LightReceiver(1)
     slots = linkmod.encode(linkmod.Command(2, 2, 200))

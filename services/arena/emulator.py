@@ -11,6 +11,8 @@ sent that robot; an executed command is right when it equals the last such packe
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -66,14 +68,19 @@ class LightReceiver:
     """Every robot's ideal receiver, one bit a projector frame: which packets the light carried.
 
     After a frame that passes parity the robot waits for the ACK; a lit frame in that time is the ACK, not a new
-    header. frames_per_bit projector frames make a bit (read at the middle one)."""
+    header. That time is the robot's: until the latest a robot gives up (LinkTiming.ack_deadline_bits), after which
+    the base station may send the next header (retry_frame). Waiting longer (it waited 37 bits, the robots ~17)
+    took the header of the packet after an unacknowledged one for an ACK and missed that packet: a robot that then
+    executed it was judged wrong (4-8 "wrong" commands in loaded runs, each the command after a failed one).
+    frames_per_bit projector frames make a bit (read at the middle one)."""
 
     def __init__(self, n: int, layout: str = linkmod.DEFAULT_LAYOUT, frames_per_bit: int = 1,
-                 ack_wait_bits: int = 24):
+                 timing: linkmod.LinkTiming | None = None):
         self.layout = linkmod.get_layout(layout)
         self.fpb = max(1, int(frames_per_bit))
         self.slots = self.layout.frame_slots
-        self.ack_wait = self.slots + int(ack_wait_bits)
+        timing = timing or linkmod.LinkTiming()
+        self.ack_wait = math.ceil(timing.ack_deadline_bits(self.slots)[1]) - self.slots     # bits after the frame
         self.frame = 0
         self.bits: list[list[int]] = [[] for _ in range(n)]     # slots of the frame being received
         self.wait: list[int] = [0] * n                           # bits left to wait for the ACK

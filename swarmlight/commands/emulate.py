@@ -159,7 +159,8 @@ def run_emulate(a) -> int:
     except OSError:      # not allowed: the loop counts what it could not keep (late, slipped)
         pass
     link = cfg.get("link", {})
-    light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)))
+    light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)),
+                          getattr(core.robots, "timing", None))
     codes = FrameCodeLog()
     code_w, code_h = frame_code_box()
     print(f"emulate: {core.n} robots (seed {core.seed}), camera at http://{host}:{port}{STREAM_PATH} "
