@@ -284,7 +284,7 @@ class LinkTiming:
     frames_per_bit: int = 1             # bit period in projector frames
     poll_ms: float = 1.0                # robot: comparator poll period (its own clock)
     clock_tolerance: float = 0.06       # largest robot clock error the budgets allow, +-fraction
-    ack_timeout_bits: int = 16          # robot: waits this long after the parity slot for the ACK
+    ack_timeout_bits: int = 40          # robot: waits this long after the parity slot for the ACK
     checksum_window_frames: int = 3     # base: camera frames after the packet for the checksum colour
     confirm_frames: int = 2             # base: camera frames after the ACK that must fit before the timeout
     max_attempts: int = 4

@@ -223,5 +223,5 @@ def test_the_closed_loop_runs_on_the_elf_and_replay_checks_it(tmp_path):
 
 
 def test_an_elf_built_for_another_link_timing_is_refused():
-    with pytest.raises(ValueError, match="ack_timeout_bits 16 \\(built\\) vs 20"):
+    with pytest.raises(ValueError, match="ack_timeout_bits 40 \\(built\\) vs 20"):
         AvrFirmware(0, link.LinkTiming(ack_timeout_bits=20))
