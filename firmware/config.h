@@ -21,11 +21,10 @@
 /* compare B's interrupt ends a pulse this long after its match (47 cycles: its entry and the spin's set-up) */
 #define SERVO_LATENCY_US 6
 
-/* battery: 4 x NiMH (4.8 V nominal) through 39k over 10k, read against the internal 1.1 V reference;
-   the status colour is red below BATTERY_LOW_MV */
+/* battery: a 3.7 V LiPo (4.2 V full) through 39k over 10k, read against the internal 1.1 V reference;
+   the status colour is red below BATTERY_LOW_MV (generated: [arena] battery_low_v) */
 #define BATTERY_R_TOP 39
 #define BATTERY_R_BOTTOM 10
-#define BATTERY_LOW_MV 4400UL
 #define ADC_REF_MV 1100UL
 #define BATTERY_LOW_ADC (BATTERY_LOW_MV * BATTERY_R_BOTTOM * 1024UL / ((BATTERY_R_TOP + BATTERY_R_BOTTOM) * ADC_REF_MV))
 

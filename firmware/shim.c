@@ -151,6 +151,12 @@ shim_t *shim_new(const char *elf, uint32_t frequency, uint32_t adc3_mv)
     return s;
 }
 
+/* the battery sense pin (ADC3) now reads mv millivolts: the next conversion the firmware starts sees it */
+void shim_set_adc3(shim_t *s, uint32_t mv)
+{
+    avr_raise_irq(avr_io_getirq(s->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC3), mv);
+}
+
 static void run_to(shim_t *s, uint64_t cycle)
 {
     avr_t *avr = s->avr;

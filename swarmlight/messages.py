@@ -29,6 +29,7 @@ TOPICS: dict[str, str] = {
     "swarm/app/board": "board_request",
     "swarm/app/calibration": "calibration",
     "swarm/arena/truth": "arena_truth",
+    "swarm/app/oven": "oven_command",
 }
 SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")
 # The largest payload a topic takes, checked before it is unpacked: a camera frame (2560x1440 bgr8 is 11 MB),

@@ -11,7 +11,8 @@ One folder of keys (made by `swarmlight keys make DIR`) holds everything:
 
 An identity is a service name (SERVICE_PUBLISHES) or an application (any other name). The router's access
 control lets each identity publish only its own topics (PUBLISHES below): only protocol the bit schedule and
-robot commands (swarm/protocol/**), only project the projector frames, applications only command requests.
+robot commands (swarm/protocol/**), only project the projector frames, applications only command requests and
+the charging zone's switch (swarm/app/oven).
 Everyone authenticated may subscribe to swarm/** and use liveliness; anything else is denied.
 
 Checked against eclipse-zenoh 1.10's config (zenoh.Config().get_json of "transport/link/tls",
@@ -40,7 +41,7 @@ SERVICE_PUBLISHES: dict[str, list[str]] = {
     "up": ["swarm/up/**"],
     "calibrate": ["swarm/app/board"],           # `calibrate projector --live` has the projector show a board
 }
-APP_PUBLISHES = ["swarm/app/command"]
+APP_PUBLISHES = ["swarm/app/command", "swarm/app/oven"]   # commands; the charging zone (the oven) on/off
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 LIVELINESS = "swarm/alive"
 ROUTER = "router"

@@ -26,7 +26,7 @@ BUILD = ROOT / "firmware" / "build"
 SHIM = BUILD / "libswarmshim.so"
 F_NOMINAL = 8_000_000                # the Trinket's clock, Hz
 SERVO_STOP_US, SERVO_US_PER_SPEED = 1500, 70
-BATTERY_MV = {"idle": 4800, "low_battery": 4000}      # what the battery reads for a status
+BATTERY_MV = {"idle": 4000, "low_battery": 3500}      # what the battery reads at boot for a status (a 3.7 V LiPo)
 BATTERY_DIVIDER = 10 / 49                             # firmware/config.h: 39k over 10k
 REC_LED, REC_SERVO, REC_TRACE = 1, 2, 3
 EV_DECODED, EV_EXECUTED, EV_DISCARDED, EV_FINISHED, EV_REPEAT = 1, 2, 3, 4, 5
@@ -71,6 +71,7 @@ def shim():
             getattr(lib, f).restype = ctypes.c_uint64
             getattr(lib, f).argtypes = [ctypes.c_void_p]
         lib.shim_free.argtypes = [ctypes.c_void_p]
+        lib.shim_set_adc3.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
         lib.shim_record_size.restype = ctypes.c_int
         if lib.shim_record_size() != ctypes.sizeof(_Rec):
             raise RuntimeError(f"{SHIM}: record size {lib.shim_record_size()} != {ctypes.sizeof(_Rec)}: rebuild it")
@@ -112,7 +113,8 @@ class AvrFirmware:
         pulse_ms = round(float(pulse_phase_s) * 1e3) * 1e-3      # the firmware's status pulse starts on a tick
         self.pre = round(((float(phase_s) - pulse_ms) % period) * F_NOMINAL)   # cycles run before t = 0
         self.lib = shim()
-        self.h = self.lib.shim_new(str(path).encode(), self.freq, round(BATTERY_MV[status] * BATTERY_DIVIDER))
+        self.adc_mv = round(BATTERY_MV[status] * BATTERY_DIVIDER)
+        self.h = self.lib.shim_new(str(path).encode(), self.freq, self.adc_mv)
         if not self.h:
             raise RuntimeError(f"simavr could not load {path}")
         self.level = 0
@@ -130,6 +132,13 @@ class AvrFirmware:
         if getattr(self, "h", None):
             self.lib.shim_free(self.h)
             self.h = None
+
+    def set_battery_v(self, volts: float) -> None:
+        """The battery's voltage from now on, as its sense pin (ADC3, through the divider) reads it."""
+        mv = max(0, round(volts * 1e3 * BATTERY_DIVIDER))
+        if mv != self.adc_mv:
+            self.adc_mv = mv
+            self.lib.shim_set_adc3(self.h, mv)
 
     # ---------------------------------------------------------- clocks
     def cycle_of(self, t_ns: int) -> int:

@@ -1,6 +1,7 @@
 """The simulated arena: stands in for the projector, the floor, the robots and the camera.
 
-Input `swarm/project/frame` (what the projector showed, one message per refresh, in order); outputs
+Input `swarm/project/frame` (what the projector showed, one message per refresh, in order) and `swarm/app/oven`
+(the base station switching the charging zone on or off, applied from the next projector frame); outputs
 `swarm/arena/frame` (camera frames, bgr8, stamped in simulated time) and `swarm/arena/truth` (true poses,
 LED colours and every firmware event). Simulated time: projector frame k covers [k/refresh, (k+1)/refresh);
 camera frame m is taken at m/fps, once the projector frames up to that time have been applied (lockstep).
@@ -27,11 +28,13 @@ from .frontend import FrontEnd
 from .geometry import Pinhole, apply_h, mount_height, sunflower, tag_to_floor
 from services.project.image import render as render_projector
 from .render import CameraRenderer
+from .battery import FLAT, Batteries
 from .robots import LedMiss, Robots
 
 FRAME_TOPIC = "swarm/project/frame"
 CAMERA_TOPIC = "swarm/arena/frame"
 TRUTH_TOPIC = "swarm/arena/truth"
+OVEN_TOPIC = "swarm/app/oven"
 PANEL_SAMPLES = 48
 
 
@@ -51,7 +54,7 @@ def _get(sec: dict, key: str, where: str):
 
 class ArenaCore:
     name = "arena"
-    inputs = (FRAME_TOPIC,)
+    inputs = (FRAME_TOPIC, OVEN_TOPIC)
     outputs = (CAMERA_TOPIC, TRUTH_TOPIC)
 
     def __init__(self, config: dict):
@@ -88,6 +91,14 @@ class ArenaCore:
         self.robots = Robots(a, link, self.refresh, self.fps, self.n, np.random.default_rng([self.seed, 2]))
         self.front = FrontEnd(a, self.n, np.random.default_rng([self.seed, 3]))
         self.led_miss = LedMiss(a, self.seed)
+        self.batteries = Batteries(a, self.n, np.random.default_rng([self.seed, 12]))
+        oc = [float(v) for v in _get(a, "oven_centre", "arena")]
+        self.oven_xy = np.array([oc[0] * self.floor_w, oc[1] * self.floor_h])
+        self.oven_r = float(_get(a, "oven_radius_m", "arena"))
+        self.oven_w = float(_get(a, "oven_w", "arena"))
+        self.oven_on = bool(_get(a, "oven_on", "arena"))
+        self.charged_ns = 0              # the batteries are stepped to this time
+        self._set_status()
         self.renderer = CameraRenderer(a, self.camera, self.dist, (self.floor_w, self.floor_h), self.H_floor,
                                        self.proj_size, self.rt, self.top_m, dictionary, self.ids, self.seed)
         self.H_top = self.projector.plane_homography(self.top_m)     # panels (robot tops) -> projector px
@@ -163,6 +174,10 @@ class ArenaCore:
         return self._camera_outputs(0)
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == OVEN_TOPIC:
+            self.oven_on = bool(msg["on"])
+            self.counters["oven_switched"] += 1
+            return []
         if topic != FRAME_TOPIC:
             self.counters["ignored_topic"] += 1
             return []
@@ -253,6 +268,32 @@ class ArenaCore:
             self.next_camera += 1
         return out
 
+    def panels_xy(self) -> np.ndarray:
+        """Each panel's centre on the floor (m), (n, 2)."""
+        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
+        po = np.array(self.rt["panel_offset"], float)
+        return A[:, :2, :2] @ po + A[:, :2, 2]
+
+    def under_oven(self) -> np.ndarray:
+        return np.hypot(*(self.panels_xy() - self.oven_xy).T) <= self.oven_r if self.n else np.zeros(0, bool)
+
+    def _charge(self, t: int, wheels: np.ndarray, led: list) -> None:
+        """The batteries over the camera period up to t (the last camera frame's time): the load now (wheel
+        speeds, LED colours), the light on each panel (the projector's after its rise time, ambient, the oven's),
+        then each robot's status and power."""
+        dt = t - self.charged_ns
+        self.charged_ns = t
+        if self.n == 0 or dt <= 0:
+            return
+        b = self.batteries
+        light = self.front.projector_light(self.front.light) + self.front.ambient(np.array([t]))[:, 0]
+        oven = np.where(self.under_oven(), self.oven_w, 0.0) if self.oven_on else 0.0
+        b.step(dt * 1e-9, b.load(wheels, led), b.panel_power(light, oven))
+        self._set_status()
+
+    def _set_status(self) -> None:
+        self.robots.power(self.batteries.status(), self.batteries.voltage())
+
     # ------------------------------------------------------------------ outputs
     def _camera_outputs(self, m: int) -> list:
         return self.render_camera(self.camera_state(m))
@@ -272,14 +313,23 @@ class ArenaCore:
         if self.led_miss.p > 0:
             led = self.led_miss.apply(m, led, [fw.led((e0 + t) // 2) for fw in self.robots.fw])
         A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
-        moving = self.robots.moving(t)
+        wheels = self.robots.wheels(t)
+        moving = np.any(wheels != 0, axis=1)
         true_led = self.robots.led_now(t)
+        self._charge(t, wheels, true_led)
+        b = self.batteries
+        volts, status, charging = b.voltage(), b.status(), b.charging()
         robots = [{"id": int(i), "x_m": float(self.x[i]), "y_m": float(self.y[i]), "heading_rad": float(self.h[i]),
-                   "led_rgb": None if true_led[i] is None else list(true_led[i]), "moving": bool(moving[i])}
+                   "led_rgb": None if true_led[i] is None else list(true_led[i]), "moving": bool(moving[i]),
+                   "battery_v": round(float(volts[i]), 4), "soc": round(float(b.soc[i]), 5),
+                   "charging": bool(charging[i]), "flat": status[i] == FLAT, "power_w": round(float(b.load_w[i]), 5),
+                   "charge_w": round(float(b.charge_w[i]), 5)}
                   for i in range(self.n)]
+        oven = {"on": self.oven_on, "x_m": float(self.oven_xy[0]), "y_m": float(self.oven_xy[1]),
+                "radius_m": self.oven_r}
         truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events,
                  "floor_m": [self.floor_w, self.floor_h], "collisions": sorted(map(list, self.contacts)),
-                 "off_floor": sorted(self.walls)}
+                 "off_floor": sorted(self.walls), "oven": oven}
         self.events, self.contacts, self.walls = [], set(), set()
         return {"m": m, "t": t, "frames": frames, "led": led, "A": A, "ambient": self.front.ambient_level(t),
                 "truth": truth}

@@ -1,6 +1,6 @@
 """The robots' brains and motors: one firmware receiver per robot, on its own clock, polled at its own wake
 times with its comparator output; its wheel commands become wheel speeds (with per-wheel gain errors), its
-LED colour name becomes an RGB colour."""
+LED colour name becomes an RGB colour. A robot whose battery is empty is off: not polled, no LED, no motion."""
 from __future__ import annotations
 
 import numpy as np
@@ -39,6 +39,7 @@ class Robots:
         api = _firmware_api()
         self.fw = []
         self.rgb = {}
+        self.off = np.zeros(n, bool)           # browned out (its battery is empty)
         if api is not None:
             Firmware, link, colours = api
             kind = str(a.get("firmware", "model"))
@@ -63,6 +64,8 @@ class Robots:
         if nj == 0:
             return events
         for i, fw in enumerate(self.fw):
+            if self.off[i]:
+                continue
             row = levels[i]
             if hasattr(fw, "feed_levels"):         # the real firmware: the comparator's changes, run to t_end
                 events += [self._event(i, ev, t_end) for ev in fw.feed_levels(t_end, j0, dt_ns, row, prev[i])]
@@ -80,6 +83,19 @@ class Robots:
                 events += [self._event(i, ev, tw) for ev in fw.wake(tw, c) or []]
         return events
 
+    def power(self, status: list[str], volts) -> None:
+        """Each robot's battery status (battery.py: idle, low_battery, charging, flat) and voltage: the model's
+        firmware shows the status; the real firmware reads the voltage on its battery sense (ADC3)."""
+        if status == getattr(self, "_status", None) and not hasattr(self.fw[0] if self.fw else None, "set_battery_v"):
+            return
+        self._status = status
+        for i, fw in enumerate(self.fw):
+            self.off[i] = status[i] == "flat"
+            if hasattr(fw, "set_battery_v"):
+                fw.set_battery_v(float(volts[i]))
+            elif not self.off[i]:
+                fw.status_colour = self.colours.status_colour(status[i])
+
     @staticmethod
     def _event(robot: int, ev: dict, t_ns: int) -> dict:
         cmd = ev.get("command")
@@ -94,7 +110,8 @@ class Robots:
         """(n, 2) commanded wheel speeds -7..7 at t."""
         w = np.zeros((self.n, 2))
         for i, fw in enumerate(self.fw):
-            w[i] = fw.wheels(t_ns)
+            if not self.off[i]:
+                w[i] = fw.wheels(t_ns)
         return w
 
     def wheel_speeds(self, t_ns: int):
@@ -109,8 +126,8 @@ class Robots:
         if not self.fw:
             return [None] * self.n
         out = []
-        for fw in self.fw:
-            name = fw.led(t_ns)
+        for i, fw in enumerate(self.fw):
+            name = None if self.off[i] else fw.led(t_ns)
             lit = name and name != self.colours.OFF
             out.append(tuple(int(v) for v in colour_rgb(self.colours, name)) if lit else None)
         return out
@@ -119,11 +136,11 @@ class Robots:
         """Each LED's mean colour (RGB 0..255) over the exposure [t0, t1), or None when it is off throughout."""
         out: list = []
         ts = [t0 + (t1 - t0) * (2 * s + 1) // (2 * samples) for s in range(samples)]
-        for fw in self.fw:
+        for i, fw in enumerate(self.fw):
             acc = np.zeros(3)
             lit = 0
             for t in ts:
-                name = fw.led(t)
+                name = None if self.off[i] else fw.led(t)
                 if name and name != self.colours.OFF:
                     acc += np.asarray(colour_rgb(self.colours, name), float)
                     lit += 1
