@@ -9,7 +9,7 @@ def add_args(p) -> None:
 
 
 def core_config(cfg: dict) -> dict:
-    return {k: cfg.get(k, {}) for k in ("mission", "arena", "link")}
+    return {k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol")}
 
 
 def run(args, cfg, bus, stop) -> int:

@@ -3,11 +3,14 @@
 It answers each detections message with one command batch (possibly empty) stamped with the detections'
 stamp, so in lockstep the protocol can join the two and a run is the same on every replay. Each robot's
 commands come from its own seeded generator, so the stream does not depend on which robots are seen when.
+A robot seen showing the low-battery status (red) is left alone until it is seen idle (green) again: it is the
+base station's to charge (the keep-alive policy, swarmlight/apps/keep_alive.py), and back to its task after.
 """
 from __future__ import annotations
 
 import random
 
+from swarmlight import colours
 from swarmlight.lockstep import LatestAnswer
 
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
@@ -39,6 +42,9 @@ class MissionCore:
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
         self.latest = LatestAnswer()
+        self.leave_low = bool(m.get("leave_low_battery", True))
+        self.min_conf = float(config.get("protocol", {}).get("min_confidence", 0.3))
+        self.left_alone: set[int] = set()        # robots seen red, not yet seen green again
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -59,15 +65,29 @@ class MissionCore:
         return {"robot": robot, "left": left, "right": right, "duration_ms": ms, "layout": self.layout,
                 "request_id": f"m{robot}-{n}"}, ms
 
+    def _statuses(self, markers: list[dict]) -> None:
+        for mk in markers:
+            led = mk.get("led") or {}
+            if float(led.get("confidence") or 0.0) < self.min_conf:
+                continue
+            if led.get("colour") == colours.STATUS_COLOURS["low_battery"]:
+                self.left_alone.add(int(mk["id"]))
+            elif led.get("colour") == colours.STATUS_COLOURS["idle"]:
+                if int(mk["id"]) in self.left_alone:
+                    self.left_alone.discard(int(mk["id"]))
+                    self.next_ns.pop(int(mk["id"]), None)       # settles again before its next command
+
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         now = msg["stamp_ns"]
         if (again := self.latest.again(now)) is not None:
             return again
         cmds = []
         ids = {mk["id"] for mk in msg.get("markers", [])}
+        if self.leave_low:
+            self._statuses(msg.get("markers", []))
         self.recent = (self.recent + [ids])[-self.window:]
         for rid in sorted(ids):
-            if sum(rid in f for f in self.recent) < self.min_sightings:
+            if sum(rid in f for f in self.recent) < self.min_sightings or rid in self.left_alone:
                 continue
             if rid not in self.next_ns:
                 self.next_ns[rid] = now + self.settle_ns

@@ -1,0 +1,189 @@
+"""The robots' batteries (services/arena/battery.py): the model alone, in the arena's core, and over the real bus."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from services.arena.battery import CHARGING, FLAT, IDLE, LOW, Batteries
+from services.arena.core import ArenaCore
+from services.mission.core import MissionCore
+from swarmlight import config as configmod
+from swarmlight import recording
+from swarmlight.bus import Bus, BusConfig
+
+from conftest import ROOT, free_port, wait_until
+
+ARENA = configmod.load()["arena"]
+
+
+def batteries(n=1, **over) -> Batteries:
+    a = {**ARENA, **over}
+    return Batteries(a, n, np.random.default_rng(0))
+
+
+def test_the_energy_drawn_is_the_servos_the_led_and_the_mcu():
+    b = batteries(3)
+    w = b.load(np.array([[0, 0], [7, 7], [7, -3]]), [None, None, (255, 0, 0)])
+    idle = ARENA["mcu_w"] + 2 * ARENA["servo_idle_w"]
+    assert w[0] == pytest.approx(idle)
+    assert w[1] == pytest.approx(idle + 2 * ARENA["servo_w"])
+    assert w[2] == pytest.approx(idle + ARENA["servo_w"] * 10 / 7 + ARENA["led_w"] / 3)
+    # 300 mAh at 3.7 V is 3996 J: an hour at 0.1 W takes 360 J, 9 % of the charge
+    b = batteries(1, battery_soc_initial=[0.8, 0.8])
+    assert b.capacity_j == pytest.approx(3996.0)
+    for _ in range(3600):
+        b.step(1.0, np.array([0.1]), np.array([0.0]))
+    assert b.soc[0] == pytest.approx(0.8 - 360 / 3996, abs=1e-9)
+
+
+def test_the_panel_charges_in_proportion_to_its_light_and_the_voltage_follows():
+    b = batteries(2, battery_soc_initial=[0.5, 0.5])
+    p = b.panel_power(np.array([0.25, 0.25]), np.array([0.0, ARENA["oven_w"]]))
+    assert p[0] == pytest.approx(0.5 * 0.02 * 0.25)            # ambient: a few mW
+    assert p[1] == pytest.approx(p[0] + 0.1)                     # under the oven: ~0.1 W more
+    assert b.panel_power(np.array([0.0]), np.array([5.0]))[0] == ARENA["panel_w"]   # never over its rating
+    rest = b.voltage().copy()
+    b.step(1.0, np.array([0.05, 0.05]), p)
+    v = b.voltage()
+    assert v[0] < rest[0] < v[1]                   # sags while it drains, rises while it charges
+    assert b.charging().tolist() == [False, True]
+    assert b.status() == [IDLE, CHARGING]
+
+
+def test_red_below_the_threshold_with_hysteresis_orange_while_charging_flat_when_empty():
+    b = batteries(1, battery_soc_initial=[0.25, 0.25], battery_capacity_mah=0.1)
+    seen = []
+    for _ in range(400):            # drain at 0.1 W for 20 s: 2 J, the 0.33 J left at 25 % and more
+        b.step(0.05, np.array([0.1]), np.array([0.0]))
+        seen.append((b.status()[0], float(b.voltage()[0])))
+    st = [s for s, _ in seen]
+    first_low = st.index(LOW)
+    assert all(s == IDLE for s in st[:first_low]) and seen[first_low][1] < ARENA["battery_low_v"]
+    assert st[-1] == FLAT and b.soc[0] == 0.0
+    assert b.load(np.array([[7, 7]]), [(255, 0, 0)])[0] == 0.0        # browned out: draws nothing
+    # charged under the oven: stays off until battery_restart_soc, orange while charging, red no more
+    # once over battery_low_v + hysteresis, green once over battery_charged_v
+    after = []
+    for _ in range(2000):
+        b.step(0.05, b.load(np.zeros((1, 2)), [None]), np.array([0.1]))
+        after.append(b.status()[0])
+    assert after[0] == FLAT and CHARGING in after and after[-1] == IDLE
+    assert after.index(CHARGING) > 0 and b.voltage()[0] >= ARENA["battery_charged_v"]
+    # hysteresis: a voltage just over the threshold keeps red
+    h = batteries(1, battery_soc_initial=[0.1, 0.1])
+    assert h.status() == [LOW]
+    h.soc[:] = np.interp(ARENA["battery_low_v"] + 0.01, h.ocv_v, h.ocv_soc)
+    h.step(0.0, np.zeros(1), np.zeros(1))
+    assert h.status() == [LOW]
+    h.soc[:] = np.interp(ARENA["battery_low_v"] + ARENA["battery_hysteresis_v"] + 0.01, h.ocv_v, h.ocv_soc)
+    h.step(0.0, np.zeros(1), np.zeros(1))
+    assert h.status() == [IDLE]
+
+
+def test_bad_battery_config_is_a_named_error():
+    with pytest.raises(ValueError, match="battery_ocv"):
+        batteries(1, battery_ocv=[[0.0, 3.0], [0.5, 3.8]])
+    with pytest.raises(ValueError, match="battery_soc_initial"):
+        batteries(1, battery_soc_initial=[0.5, 1.5])
+    with pytest.raises(KeyError, match="battery_capacity_mah"):
+        Batteries({k: v for k, v in ARENA.items() if k != "battery_capacity_mah"}, 1, np.random.default_rng(0))
+
+
+def run_core(core: ArenaCore, seconds: float) -> list[dict]:
+    dark = np.zeros(core.proj_size[::-1], np.uint8)
+    core.defer_camera = True
+    truths = []
+    for _ in range(int(seconds * 60)):
+        truths += [s["truth"] for _, s in core._apply(core.next_frame, dark)]
+    return truths
+
+
+def test_the_oven_charges_the_robot_under_it_only_while_switched_on():
+    sets = ["arena.robots=3", "arena.seed=4", "arena.battery_soc_initial=[0.5, 0.5]", "arena.battery_capacity_mah=1.0"]
+    probe = ArenaCore(configmod.load(sets=sets))
+    x, y = probe.panels_xy()[1]
+    core = ArenaCore(configmod.load(sets=sets + [f"arena.oven_centre=[{x / probe.floor_w}, {y / probe.floor_h}]",
+                                                 "arena.oven_radius_m=0.03"]))
+    assert core.under_oven().tolist() == [False, True, False]
+    off = run_core(core, 2.0)
+    assert not any(r["charging"] for t in off for r in t["robots"]) and not off[-1]["oven"]["on"]
+    core.step("swarm/app/oven", {"on": True, "stamp_ns": 0})
+    on = run_core(core, 4.0)
+    assert on[-1]["oven"]["on"]
+    soc = lambda t, i: t["robots"][i]["soc"]    # noqa: E731
+    assert soc(on[-1], 1) > soc(off[-1], 1) + 0.005                     # robot 1 charges (net 37 mW)...
+    assert all(soc(on[-1], i) < soc(off[-1], i) for i in (0, 2))        # ... the others drain
+    assert on[-1]["robots"][1]["charging"] and not on[-1]["robots"][0]["charging"]
+    assert on[-1]["robots"][1]["charge_w"] == pytest.approx(ARENA["charger_efficiency"] * (0.1 + 0.5 * 0.02 * 0.25),
+                                                           rel=0.2)
+    core.step("swarm/app/oven", {"on": False, "stamp_ns": 0})
+    again = run_core(core, 1.0)
+    assert not again[-1]["robots"][1]["charging"]
+
+
+def test_the_mission_leaves_a_red_robot_alone_until_it_is_green_again():
+    m = MissionCore({"mission": {"seed": 1, "settle_s": 0.0, "min_sightings": 1}, "link": {"layout": "motion8"}})
+
+    def frame(i, colour):
+        led = {"colour": colour, "confidence": 0.9} if colour else None
+        (_, batch), = m.step("swarm/detect/markers", {"stamp_ns": i * 33_333_334,
+                                                       "markers": [{"id": 1, "led": led}, {"id": 2}]})
+        return {c["robot"] for c in batch["commands"]}
+
+    before = set().union(*(frame(i, None) for i in range(60)))
+    red = set().union(*(frame(i, "red" if i == 60 else "orange" if i > 100 else None) for i in range(60, 200)))
+    back = set().union(*(frame(i, "green" if i == 200 else None) for i in range(200, 260)))
+    assert before == {1, 2} and red == {2} and back == {1, 2}
+
+
+def test_red_and_orange_reach_the_camera_and_the_bus_and_the_oven_switched_on_the_bus_charges(tmp_path):
+    """`up --sim` with two robots whose batteries start low: their red status pulse reaches the camera (detect's
+    LED colour) and the bus (swarm/protocol/status); the test, as the base station, switches the oven on over
+    the bus once it sees red; the robots under it charge (truth) and show orange, on the camera and the bus."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec = tmp_path / "b.mcap"
+    sets = ["arena.battery_capacity_mah=1.0", "arena.battery_soc_initial=[0.15, 0.15]", "arena.oven_radius_m=10.0",
+            "arena.oven_w=0.3"]
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "2", "--seed", "3", "--duration", "12",
+           "--listen", ep, "--record", str(rec), "--logs", str(tmp_path / "logs"), "--no-view",
+           *sum((["--set", s] for s in sets), [])]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with Bus(BusConfig(connect=[ep], multicast=False), "base") as bus:
+            seen: dict[int, set] = {0: set(), 1: set()}
+
+            def on_status(topic, msg):
+                for r in msg["robots"]:
+                    seen.setdefault(r["robot"], set()).add(r["status"])
+            bus.subscribe("swarm/protocol/status", on_status)
+            wait_until(lambda: any("low_battery" in s for s in seen.values()), timeout=240, what="a red robot")
+            bus.put("swarm/app/oven", {"stamp_ns": time.time_ns(), "on": True, "reason": "a robot is red"})
+            wait_until(lambda: any("charging" in s for s in seen.values()), timeout=240, what="an orange robot")
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, out
+    leds, truths, oven = set(), [], []
+    for m in recording.read(str(rec)):
+        msg = m.message()
+        if m.topic == "swarm/detect/markers":
+            leds |= {(mk["id"], (mk.get("led") or {}).get("colour")) for mk in msg["markers"]}
+        elif m.topic == "swarm/arena/truth":
+            truths.append(msg)
+        elif m.topic == "swarm/app/oven":
+            oven.append(msg)
+    assert len(oven) == 1 and oven[0]["on"]
+    red = {i for i, c in leds if c == "red"}
+    assert red and {c for _, c in leds} >= {"red", "orange"}, leds
+    on = next(i for i, t in enumerate(truths) if t["oven"]["on"])
+    assert not any(r["charging"] for t in truths[:on] for r in t["robots"])
+    assert all(r["charging"] for r in truths[-1]["robots"])
+    # a robot seen red is left alone by the mission: under the oven it charges (0.2 W net, 1.5 % a second)
+    low = {i: min(t["robots"][i]["soc"] for t in truths[max(0, on - 3):on + 3]) for i in red}
+    assert all(truths[-1]["robots"][i]["soc"] > low[i] + 0.03 for i in red), truths[-1]["robots"]
+    assert not any(r["flat"] for t in truths for r in t["robots"])
