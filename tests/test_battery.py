@@ -187,3 +187,22 @@ def test_red_and_orange_reach_the_camera_and_the_bus_and_the_oven_switched_on_th
     low = {i: min(t["robots"][i]["soc"] for t in truths[max(0, on - 3):on + 3]) for i in red}
     assert all(truths[-1]["robots"][i]["soc"] > low[i] + 0.03 for i in red), truths[-1]["robots"]
     assert not any(r["flat"] for t in truths for r in t["robots"])
+
+
+def test_the_real_firmware_reads_its_battery_on_adc3_and_goes_red_when_low(firmware_build):
+    """The ELF under simavr for each robot: the battery model's voltage on its battery sense pin (ADC3). A battery
+    that drains through the firmware's threshold (generated from [arena] battery_low_v) turns its status pulse
+    from green to red."""
+    core = ArenaCore(configmod.load(sets=["arena.firmware=avr", "arena.robots=1", "arena.seed=2",
+                                          "arena.battery_capacity_mah=0.4", "arena.battery_soc_initial=[0.25, 0.25]"]))
+    truths = run_core(core, 13.0)
+    # each status pulse: its colour and the battery's voltage as it began (the firmware reads ADC3 then)
+    pulses, lit = [], False
+    for t in truths:
+        c = t["robots"][0]["led_rgb"]
+        if c and not lit:
+            pulses.append((tuple(c), t["robots"][0]["battery_v"]))
+        lit = bool(c)
+    green, red = (0, 255, 0), (255, 0, 0)
+    assert pulses[0][0] == green and pulses[-1][0] == red and {c for c, _ in pulses} == {green, red}, pulses
+    assert all((c == red) == (v < ARENA["battery_low_v"]) for c, v in pulses), pulses
