@@ -12,7 +12,7 @@ One folder of keys (made by `swarmlight keys make DIR`) holds everything:
 An identity is a service name (SERVICE_PUBLISHES) or an application (any other name). The router's access
 control lets each identity publish only its own topics (PUBLISHES below): only protocol the bit schedule and
 robot commands (swarm/protocol/**), only project the projector frames, applications only command requests and
-the charging zone's switch (swarm/app/oven).
+the charging zone's switch (swarm/app/oven; the live view only commands).
 Everyone authenticated may subscribe to swarm/** and use liveliness; anything else is denied.
 
 Checked against eclipse-zenoh 1.10's config (zenoh.Config().get_json of "transport/link/tls",
@@ -56,6 +56,8 @@ def publishes(identity: str) -> list[str]:
     """The key expressions IDENTITY may publish on."""
     if identity in SERVICE_PUBLISHES:
         return SERVICE_PUBLISHES[identity] + [f"swarm/telemetry/{identity}"]
+    if identity == "view":          # the live view sends the page's commands, nothing else
+        return ["swarm/app/command"]
     return list(APP_PUBLISHES)
 
 

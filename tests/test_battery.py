@@ -206,3 +206,27 @@ def test_the_real_firmware_reads_its_battery_on_adc3_and_goes_red_when_low(firmw
     green, red = (0, 255, 0), (255, 0, 0)
     assert pulses[0][0] == green and pulses[-1][0] == red and {c for c, _ in pulses} == {green, red}, pulses
     assert all((c == red) == (v < ARENA["battery_low_v"]) for c, v in pulses), pulses
+
+
+def test_the_keep_alive_policy_sends_red_robots_to_the_oven_one_at_a_time_and_releases_them_charged():
+    from swarmlight.app.keep_alive import KeepAlive
+    k = KeepAlive((1.0, 0.5))
+    assert k.status(3, "low_battery") == [("go_to", 3, 1.0, 0.5, 0.03)]
+    assert k.status(5, "low_battery") == []                 # the oven is taken: 5 waits
+    assert k.status(3, "doing_action") == [] and k.status(3, "low_battery") == []
+    assert k.goal(3, True) == [("oven", True)]
+    assert k.status(3, "charging") == []
+    assert k.status(3, "idle") == [("released", 3), ("oven", False), ("go_to", 5, 1.0, 0.5, 0.03)]
+    # a blocked trip is tried again, then given up; a robot red again later goes again
+    assert k.goal(5, False, "GoalTimeout") == [("go_to", 5, 1.0, 0.5, 0.03)]
+    k.goal(5, False, "GoalTimeout")
+    assert k.goal(5, False, "GoalTimeout") == [] and k.given_up == {5}
+    assert k.status(3, "low_battery") == [("go_to", 3, 1.0, 0.5, 0.03)]
+    assert [e for e, r, _ in k.log if r == 3] == ["red", "docked", "charging", "charged", "red"]
+
+
+def test_only_applications_switch_the_oven_on_a_secured_bus():
+    from swarmlight import security
+    assert "swarm/app/oven" in security.publishes("app") and "swarm/app/oven" in security.publishes("alice")
+    assert "swarm/app/oven" not in security.publishes("view")
+    assert not any("swarm/app/oven" in security.publishes(s) for s in security.SERVICE_PUBLISHES)

@@ -1,0 +1,158 @@
+"""The keep-alive policy, the paper's charging workflow as an application on the Swarm API: a robot that shows the
+low-battery status (red) is sent to the charging zone (the authors' LED "oven"), the oven is switched on while a
+robot is docked under it, the robot charges (orange) until it shows idle (green), and is then back to its task
+(the default mission leaves a red robot alone until it is green again: services/mission/core.py).
+
+`KeepAlive` is the policy, pure: status changes and goal outcomes in, actions out (go to the oven, oven on/off,
+released). `run(swarm, ...)` is its shell: Swarm's status callbacks and go_to futures in, actions done through
+the Swarm (go_to) and the bus (`swarm/app/oven`, which an application identity may publish on a secured bus).
+
+The oven takes `slots` robots at a time (one by default: a robot's body is about the oven's size); the others
+wait where they turned red, parked (the mission sends them nothing), in the order they turned red.
+"""
+from __future__ import annotations
+
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+
+OVEN = "swarm/app/oven"
+WORKING, QUEUED, GOING, DOCKED, CHARGING = "working", "queued", "going", "docked", "charging"
+
+
+@dataclass
+class KeepAlive:
+    oven_xy: tuple[float, float]
+    slots: int = 1
+    tol_m: float = 0.03
+    max_tries: int = 3                      # go_to failures (blocked, timed out) before a robot is given up
+    phase: dict[int, str] = field(default_factory=dict)
+    waiting: list[int] = field(default_factory=list)
+    tries: dict[int, int] = field(default_factory=dict)
+    given_up: set[int] = field(default_factory=set)
+    oven_on: bool = False
+    last: dict[int, str] = field(default_factory=dict)      # each robot's latest status
+    log: list[tuple[str, int, str]] = field(default_factory=list)     # (event, robot, detail), in order
+
+    def at_oven(self) -> list[int]:
+        return [r for r, p in self.phase.items() if p in (GOING, DOCKED, CHARGING)]
+
+    def status(self, robot: int, status: str) -> list[tuple]:
+        """A robot's status changed (the status colours: low_battery, charging, idle, doing_action, ...)."""
+        ph = self.phase.get(robot, WORKING)
+        self.last[robot] = status
+        out: list[tuple] = []
+        if status == "low_battery" and ph == WORKING and robot not in self.given_up:
+            self.phase[robot] = QUEUED
+            self.waiting.append(robot)
+            self.log.append(("red", robot, ""))
+        elif status == "charging" and ph == DOCKED:
+            self.phase[robot] = CHARGING
+            self.log.append(("charging", robot, ""))
+        elif status == "idle" and ph in (DOCKED, CHARGING):
+            self.phase[robot] = WORKING
+            self.tries.pop(robot, None)
+            self.log.append(("charged", robot, ph))
+            out.append(("released", robot))
+        elif status == "idle" and ph == QUEUED:      # a sag under load that recovered: back to work, no oven
+            self.phase[robot] = WORKING
+            self.waiting.remove(robot)
+            self.log.append(("recovered", robot, ""))
+        return out + self._oven() + self._dispatch()
+
+    def goal(self, robot: int, ok: bool, why: str = "") -> list[tuple]:
+        """The go_to to the oven ended: reached (ok) or failed with `why`."""
+        if self.phase.get(robot) != GOING:
+            return []
+        if ok:
+            self.phase[robot] = DOCKED
+            self.log.append(("docked", robot, ""))
+            if self.last.get(robot) == "idle":       # green already on the way (a sag that recovered)
+                return self.status(robot, "idle")
+            return self._oven() + self._dispatch()
+        self.tries[robot] = self.tries.get(robot, 0) + 1
+        self.log.append(("blocked", robot, why))
+        if self.tries[robot] >= self.max_tries:
+            self.phase[robot] = WORKING
+            self.given_up.add(robot)
+            self.log.append(("given_up", robot, why))
+        else:
+            self.phase[robot] = QUEUED
+            self.waiting.insert(0, robot)
+        return self._oven() + self._dispatch()
+
+    def _dispatch(self) -> list[tuple]:
+        out = []
+        while self.waiting and len(self.at_oven()) < self.slots:
+            r = self.waiting.pop(0)
+            self.phase[r] = GOING
+            out.append(("go_to", r, self.oven_xy[0], self.oven_xy[1], self.tol_m))
+        return out
+
+    def _oven(self) -> list[tuple]:
+        want = any(p in (DOCKED, CHARGING) for p in self.phase.values())
+        if want == self.oven_on:
+            return []
+        self.oven_on = want
+        return [("oven", want)]
+
+
+def oven_xy(swarm) -> tuple[float, float]:
+    """Where the oven is in the arena frame: [keep_alive] oven_xy_m, else the simulated arena's [arena] oven_centre
+    on the floor of the Swarm's arena frame."""
+    cfg = swarm.cfg
+    xy = cfg.get("keep_alive", {}).get("oven_xy_m") or []
+    if xy:
+        return float(xy[0]), float(xy[1])
+    x0, y0, x1, y1 = swarm.frame.floor
+    fx, fy = (float(v) for v in cfg["arena"]["oven_centre"])
+    return x0 + fx * (x1 - x0), y0 + fy * (y1 - y0)
+
+
+def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, stop=None, say=print) -> KeepAlive:
+    """The keep-alive loop on an open Swarm until `seconds` (wall) pass or `stop` is set; returns the policy."""
+    policy = policy or KeepAlive(oven_xy(swarm), **_settings(swarm.cfg))
+    goal_timeout_s = float(swarm.cfg.get("keep_alive", {}).get("goal_timeout_s", 120.0))
+    events: "queue.Queue[tuple]" = queue.Queue()
+    swarm.on_status(lambda r, s: events.put(("status", r, s)))
+    end = None if seconds is None else time.monotonic() + seconds
+    while (end is None or time.monotonic() < end) and not (stop is not None and stop.is_set()):
+        try:
+            ev = events.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        acts = policy.status(ev[1], ev[2]) if ev[0] == "status" else policy.goal(ev[1], ev[2], ev[3])
+        for a in acts:
+            _do(swarm, a, events, goal_timeout_s, say)
+    if policy.oven_on:
+        _do(swarm, ("oven", False), events, goal_timeout_s, say)
+    return policy
+
+
+def _settings(cfg: dict) -> dict:
+    k = cfg.get("keep_alive", {})
+    return {"slots": int(k.get("slots", 1)), "tol_m": float(k.get("tol_m", 0.03)),
+            "max_tries": int(k.get("max_tries", 3))}
+
+
+def _do(swarm, act: tuple, events: queue.Queue, goal_timeout_s: float, say) -> None:
+    kind = act[0]
+    if kind == "go_to":
+        _, r, x, y, tol = act
+        say(f"[keep_alive] robot {r} is red: to the oven at ({x:.3f}, {y:.3f})")
+        fut = swarm.go_to(r, x, y, tol=tol, timeout_s=goal_timeout_s)
+
+        def done(f, r=r):
+            e = f.exception()
+            events.put(("goal", r, e is None, "" if e is None else f"{type(e).__name__}: {e}"))
+        fut.add_done_callback(done)
+    elif kind == "oven":
+        say(f"[keep_alive] oven {'on' if act[1] else 'off'}")
+        try:
+            swarm.bus.put(OVEN, {"stamp_ns": time.time_ns(), "on": bool(act[1]),
+                                 "reason": "a robot is docked" if act[1] else "no robot docked"})
+        except Exception as e:       # the bus went away: Swarm's own requests fail with BusGone
+            print(f"[keep_alive] cannot switch the oven: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+    elif kind == "released":
+        say(f"[keep_alive] robot {act[1]} charged: back to its task")
