@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -230,3 +231,40 @@ def test_only_applications_switch_the_oven_on_a_secured_bus():
     assert "swarm/app/oven" in security.publishes("app") and "swarm/app/oven" in security.publishes("alice")
     assert "swarm/app/oven" not in security.publishes("view")
     assert not any("swarm/app/oven" in security.publishes(s) for s in security.SERVICE_PUBLISHES)
+
+
+def test_keep_alive_sends_the_red_robot_to_the_oven_charges_it_and_returns_it_to_the_mission(tmp_path):
+    """The keep-alive policy on the Swarm API against `up --sim` (the default mission): robot 1 of four starts
+    red (its battery small and low); it is sent to the oven, the oven is switched on, it charges (orange) until
+    green, the oven goes off, and the mission drives it again. No robot runs flat."""
+    from swarmlight import Swarm
+    from swarmlight.app import keep_alive
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec = tmp_path / "k.mcap"
+    sets = ["arena.battery_capacity_mah=1.0", "arena.battery_soc_initial=[0.25, 0.9]", "arena.battery_low_v=3.77",
+            "arena.battery_charged_v=3.9", "arena.oven_centre=[0.495, 0.78]", "arena.oven_w=0.5"]
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "2", "--duration", "45",
+           "--listen", ep, "--record", str(rec), "--logs", str(tmp_path / "logs"), "--no-view",
+           *sum((["--set", s] for s in sets), [])]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    stop, said = threading.Event(), []
+    try:
+        with Swarm(ep, sets=sets, wait_s=300, stale_s=300) as swarm:
+            done: dict = {}
+            th = threading.Thread(target=lambda: done.update(p=keep_alive.run(swarm, stop=stop, say=said.append)))
+            th.start()
+            out, _ = p.communicate(timeout=900)
+            stop.set()
+            th.join(30)
+    finally:
+        stop.set()
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, out
+    fig = keep_alive.figures(str(rec))
+    assert [e for e, r, _ in done["p"].log if r == 1][:3] == ["red", "docked", "charging"], done["p"].log
+    assert fig["red_episodes"] >= 1 and fig["robots_flat"] == 0, fig
+    ep1 = fig["per_robot"][1]["episodes"][0]
+    assert ep1["charging_s"] is not None and ep1["returned"], fig["per_robot"][1]
+    oven = [m.message()["on"] for m in recording.read(str(rec)) if m.topic == "swarm/app/oven"]
+    assert oven[:2] == [True, False], oven

@@ -22,66 +22,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from swarmlight import recording  # noqa: E402
+from swarmlight.app.keep_alive import figures  # noqa: E402
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def figures(path: str, policy_log: list | None = None) -> dict:
-    """Per-robot time in each battery status (truth), red episodes and whether each was charged and returned."""
-    prev_t, seconds, per = None, 0.0, {}
-    executed: dict[int, list[int]] = {}
-    for m in recording.read(path):
-        if m.topic != "swarm/arena/truth":
-            continue
-        t = m.message()
-        for e in t["events"]:
-            if e["kind"] == "executed":
-                executed.setdefault(e["robot"], []).append(e["t_ns"])
-        dt = 0.0 if prev_t is None else (t["sim_time_ns"] - prev_t) / 1e9
-        prev_t = t["sim_time_ns"]
-        seconds += dt
-        for r in t["robots"]:
-            p = per.setdefault(r["id"], {"s": {"idle": 0.0, "low_battery": 0.0, "charging": 0.0, "flat": 0.0},
-                                         "episodes": [], "state": None, "min_soc": 1.0})
-            st = r["battery_status"]
-            p["s"][st] += dt
-            p["min_soc"] = min(p["min_soc"], r["soc"])
-            if st == "low_battery" and p["state"] != "low_battery" and not (p["episodes"] and
-                                                                               p["episodes"][-1]["open"]):
-                p["episodes"].append({"red_ns": t["sim_time_ns"], "charging_ns": None, "green_ns": None,
-                                      "open": True})
-            ep = p["episodes"][-1] if p["episodes"] else None
-            if ep and ep["open"]:
-                if st == "charging" and ep["charging_ns"] is None:
-                    ep["charging_ns"] = t["sim_time_ns"]
-                if st == "idle" and ep["charging_ns"] is not None:
-                    ep["green_ns"], ep["open"] = t["sim_time_ns"], False
-            p["state"] = st
-    robots, red_total, charged, returned = {}, 0, 0, 0
-    for rid, p in sorted(per.items()):
-        eps = []
-        for ep in p["episodes"]:
-            back = ep["green_ns"] is not None and any(t > ep["green_ns"] for t in executed.get(rid, []))
-            red_total += 1
-            charged += ep["green_ns"] is not None
-            returned += back
-            eps.append({"red_s": round(ep["red_ns"] / 1e9, 1),
-                        "to_charging_s": None if ep["charging_ns"] is None else
-                        round((ep["charging_ns"] - ep["red_ns"]) / 1e9, 1),
-                        "charging_s": None if ep["green_ns"] is None else
-                        round((ep["green_ns"] - ep["charging_ns"]) / 1e9, 1), "returned": back})
-        robots[rid] = {"working_s": round(p["s"]["idle"], 1), "red_s": round(p["s"]["low_battery"], 1),
-                       "charging_s": round(p["s"]["charging"], 1), "flat_s": round(p["s"]["flat"], 1),
-                       "min_soc": round(p["min_soc"], 4), "episodes": eps}
-    tot = {k: round(sum(r[k] for r in robots.values()), 1) for k in ("working_s", "red_s", "charging_s", "flat_s")}
-    return {"seconds": round(seconds, 1), "robots": len(robots), "red_episodes": red_total, "charged": charged,
-            "returned": returned, "robots_flat": sum(r["flat_s"] > 0 for r in robots.values()), "total": tot,
-            "per_robot": robots, "policy_log": policy_log}
 
 
 def main(argv=None) -> int:
@@ -110,7 +57,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     result: dict = {}
     try:
-        with Swarm(ep, sets=a.set, wait_s=300.0) as swarm:
+        with Swarm(ep, sets=a.set, wait_s=600.0, stale_s=300.0) as swarm:
             th = threading.Thread(target=lambda: result.update(policy=keep_alive.run(swarm, stop=stop)))
             th.start()
             up.wait()
