@@ -40,6 +40,8 @@ class Robots:
         self.fw = []
         self.rgb = {}
         self.off = np.zeros(n, bool)           # browned out (its battery is empty)
+        self.last_status: list[str] | None = None
+        self.reads_battery = False
         if api is not None:
             Firmware, link, colours = api
             kind = str(a.get("firmware", "model"))
@@ -53,6 +55,7 @@ class Robots:
                                 phase_s=float(self.phase_s[i]), status="idle",
                                 pulse_phase_s=float(self.pulse_phase_s[i])) for i in range(n)]
             self.colours = colours
+        self.reads_battery = bool(self.fw) and hasattr(self.fw[0], "set_battery_v")   # the real firmware's ADC3
 
     def poll(self, t_end: int, j0: int, dt_ns: int, levels: list, prev: list, steady=None) -> list[dict]:
         """Wake every robot's firmware at each of its polls before t_end, with its comparator output then:
@@ -86,9 +89,9 @@ class Robots:
     def power(self, status: list[str], volts) -> None:
         """Each robot's battery status (battery.py: idle, low_battery, charging, flat) and voltage: the model's
         firmware shows the status; the real firmware reads the voltage on its battery sense (ADC3)."""
-        if status == getattr(self, "_status", None) and not hasattr(self.fw[0] if self.fw else None, "set_battery_v"):
-            return
-        self._status = status
+        if status == self.last_status and not self.reads_battery:
+            return                              # nothing changed for the model firmware
+        self.last_status = status
         for i, fw in enumerate(self.fw):
             self.off[i] = status[i] == "flat"
             if hasattr(fw, "set_battery_v"):

@@ -178,6 +178,9 @@ def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, st
             ev = events.get(timeout=0.2)
         except queue.Empty:
             continue
+        if ev[0] == "goal" and ev[3].startswith("BusGone"):
+            say(f"[keep_alive] the bus went away: {ev[3]}")
+            break
         acts = policy.status(ev[1], ev[2]) if ev[0] == "status" else policy.goal(ev[1], ev[2], ev[3])
         for a in acts:
             _do(swarm, a, events, goal_timeout_s, say)
