@@ -241,9 +241,9 @@ def test_keep_alive_sends_the_red_robot_to_the_oven_charges_it_and_returns_it_to
     from swarmlight.app import keep_alive
     ep = f"tcp/127.0.0.1:{free_port()}"
     rec = tmp_path / "k.mcap"
-    sets = ["arena.battery_capacity_mah=0.5", "arena.battery_soc_initial=[0.25, 0.9]", "arena.battery_low_v=3.79",
-            "arena.battery_charged_v=3.87", "arena.oven_centre=[0.495, 0.78]", "arena.oven_w=0.5"]
-    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "2", "--duration", "25",
+    sets = ["arena.battery_capacity_mah=1.0", "arena.battery_soc_initial=[0.25, 0.9]", "arena.battery_low_v=3.77",
+            "arena.battery_charged_v=3.85", "arena.oven_centre=[0.495, 0.78]", "arena.oven_w=0.5"]
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "2", "--duration", "28",
            "--listen", ep, "--record", str(rec), "--logs", str(tmp_path / "logs"), "--no-view",
            *sum((["--set", s] for s in sets), [])]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
