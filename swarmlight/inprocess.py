@@ -20,7 +20,7 @@ def core_configs(cfg: dict, homography_cam_to_proj) -> dict[str, dict]:
     full = embed_camera_calibration(cfg)
     return {
         "arena": arena_cc(full),
-        "capture": {"encoding": "bgr8", "jpeg_quality": 90},
+        "capture": {"encoding": "as_received", "jpeg_quality": 90},
         "detect": detect_cc(full),
         "protocol": protocol_cc(full),
         "project": {**configmod.core_sections(full, ("projector",)), "homography_cam_to_proj": homography_cam_to_proj,

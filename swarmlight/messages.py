@@ -56,6 +56,8 @@ def schema_name(topic: str) -> str:
             return "telemetry"
         if parts[2] == "config":
             return "service_config"
+        if parts[2] == "inputs":
+            return "input_log"
     raise MessageError(f"no message type for key expression {topic!r}")
 
 

@@ -3,7 +3,7 @@
 A recording is MCAP: one channel per key expression, message encoding `msgpack`, schema encoding
 `jsonschema` holding the schema file's text, zstd-compressed chunks closed at least once a second (so a
 recorder killed with SIGKILL loses at most about the last second), log time = receive time, publish time =
-the message's `stamp_ns`. Reading goes record by record, so a truncated file is read up to where it breaks
+the message's `stamp_ns`; a camera frame passed on unchanged is stored once (FramesOnce). Reading goes record by record, so a truncated file is read up to where it breaks
 (and says so on stderr); a file that is empty or does not start with MCAP's magic is a RecordingError.
 """
 from __future__ import annotations
@@ -28,6 +28,65 @@ class RecordingError(ValueError):
     """A file that is not a recording at all (empty, or not MCAP)."""
 
 
+# ---------------------------------------------------------------------------------------------- frames once
+# A camera frame passed on unchanged (capture passing the arena's JPEG on) is the same bytes on two topics. The
+# writer keeps the pixels once: the second message is written with empty `data` and `data_of` = [topic, seq] of
+# the message that holds them; the reader puts them back, so every reader gets the payload as it was published,
+# byte for byte. The reference always points back (to a frame written before it, a few frames at most).
+FRAME_REF = "data_of"
+FRAMES_KEPT = 16            # frames per topic the writer compares with (and the reader keeps to restore from)
+
+
+def _is_frame_topic(topic: str) -> bool:
+    return messages.TOPICS.get(topic) in messages.FRAME_TYPES
+
+
+class FramesOnce:
+    """The writer's side: the recent frames' data by (stamp, frame_index), to find a frame seen already."""
+
+    def __init__(self) -> None:
+        self.recent: dict[tuple[int, int], tuple[str, int, bytes]] = {}
+
+    def stored(self, topic: str, payload: bytes) -> bytes:
+        try:
+            msg = messages.unpack(payload)
+            key, data = (int(msg["stamp_ns"]), int(msg["frame_index"])), msg["data"]
+        except (messages.MessageError, KeyError, TypeError, ValueError):
+            return payload
+        seen = self.recent.get(key)
+        if seen is not None and seen[0] != topic and seen[2] == data and len(data) > 256:
+            return messages.pack({**msg, "data": b"", FRAME_REF: [seen[0], seen[1]]})
+        self.recent[key] = (topic, int(msg.get("seq", 0)), data)
+        while len(self.recent) > FRAMES_KEPT * 2:
+            del self.recent[next(iter(self.recent))]
+        return payload
+
+
+class FramesRestored:
+    """The reader's side: the recent frames' data by (topic, seq), to put a referenced frame's pixels back."""
+
+    def __init__(self) -> None:
+        self.recent: dict[tuple[str, int], bytes] = {}
+
+    def restored(self, topic: str, payload: bytes) -> bytes:
+        if len(payload) < 512 and FRAME_REF.encode() in payload:
+            try:
+                msg = messages.unpack(payload)
+                ref = msg.pop(FRAME_REF)
+                msg["data"] = self.recent[(str(ref[0]), int(ref[1]))]
+                return messages.pack(msg)
+            except (messages.MessageError, KeyError, TypeError, ValueError, IndexError):
+                return payload     # a reference to a frame not in the file: left as it is (empty data)
+        try:
+            msg = messages.unpack(payload)
+            self.recent[(topic, int(msg["seq"]))] = msg["data"]
+        except (messages.MessageError, KeyError, TypeError, ValueError):
+            return payload
+        while len(self.recent) > FRAMES_KEPT * 4:
+            del self.recent[next(iter(self.recent))]
+        return payload
+
+
 class RecordingWriter:
     """Writes messages to an MCAP file. Not thread-safe: one writer thread calls it."""
 
@@ -43,6 +102,7 @@ class RecordingWriter:
         self._chunk_opened: int | None = None   # receive time of the first message of the open chunk
         self.written = 0
         self.bytes = 0
+        self._frames = FramesOnce()
 
     def _channel(self, topic: str) -> int:
         if topic not in self._channels:
@@ -57,10 +117,12 @@ class RecordingWriter:
         return self._channels[topic]
 
     def write(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int, seq: int = 0) -> None:
+        self.bytes += len(payload)
+        if _is_frame_topic(topic):
+            payload = self._frames.stored(topic, payload)
         self._w.add_message(self._channel(topic), log_time=log_time_ns, data=payload,
                             publish_time=publish_time_ns, sequence=seq & 0xFFFFFFFF)
         self.written += 1
-        self.bytes += len(payload)
         if self._chunk_opened is None:
             self._chunk_opened = log_time_ns
         self.tick(log_time_ns)
@@ -105,6 +167,7 @@ class RecordingReader:
     def __iter__(self) -> Iterator[Recorded]:
         chans: dict[int, Channel] = {}
         schs: dict[int, Schema] = {}
+        frames = FramesRestored()
         self.truncated, self.error, complete, self.read_messages = False, None, False, 0
         with open(self.path, "rb") as f:
             reader = StreamReader(f, validate_crcs=True)
@@ -121,7 +184,8 @@ class RecordingReader:
                         ch = chans[rec.channel_id]
                         self.read_messages += 1
                         sch = schs.get(ch.schema_id)
-                        yield Recorded(ch.topic, sch.name if sch else "", rec.log_time, rec.publish_time, rec.data)
+                        data = frames.restored(ch.topic, rec.data) if _is_frame_topic(ch.topic) else rec.data
+                        yield Recorded(ch.topic, sch.name if sch else "", rec.log_time, rec.publish_time, data)
                     elif isinstance(rec, Footer):
                         complete = True
             except Exception as e:  # EndOfFile, struct errors, CRC errors: the file ends here

@@ -18,6 +18,7 @@ from typing import Any, Callable
 
 from . import config as configmod
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
+from .inputlog import InputLog
 
 SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission", "view")
 STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
@@ -77,8 +78,10 @@ def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
 def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
              on_idle: Callable[[], list] | None = None, idle_s: float = 0.1,
              on_output: Callable[[str, dict], None] | None = None) -> Counter:
-    """The loop of a message-driven service. Returns its counters."""
+    """The loop of a message-driven service. Returns its counters. In real time (a bus that is not lossless: no
+    lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py)."""
     name = core.name
+    log = None if bus.config.lossless else InputLog(bus, name)
     inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
     bus.announce(name)
     counters: Counter = Counter()
@@ -90,6 +93,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
         if item is not None:
             topic, msg = item
             counters[f"in:{topic}"] += 1
+            if log is not None:
+                log.took(topic, msg)
             t0 = time.perf_counter()
             try:
                 outs = core.step(topic, msg)
@@ -106,6 +111,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
                                                     "times_ms": dict(times), "ref_stamp_ns": msg.get("stamp_ns")})
         elif on_idle is not None:
             outs = on_idle()
+        if outs and log is not None:
+            log.publish()       # before the outputs: a recording holds the inputs of every output it holds
         for out_topic, out in outs:
             if on_output is not None:
                 on_output(out_topic, out)

@@ -10,6 +10,7 @@ import pytest
 from services.arena import motion
 from services.arena.core import CAMERA_TOPIC, FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
 from services.arena.frontend import FrontEnd
+from services.capture.core import decode_frame
 from services.arena.geometry import apply_h
 from services.project.image import render
 from swarmlight import config as configmod
@@ -26,7 +27,7 @@ def frame_msg(core: ArenaCore, k: int, levels: dict[int, int]) -> dict:
 
 
 def image(msg: dict) -> np.ndarray:
-    return np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
+    return decode_frame(msg)
 
 
 def detector(dictionary=cv2.aruco.DICT_4X4_50):
@@ -81,7 +82,8 @@ def test_camera_frames_are_stamped_in_simulated_time():
     assert [m["stamp_ns"] for m in cams] == [0, 33_333_334, 66_666_667]
     truths = [m for t, m in outs if t == TRUTH_TOPIC]
     assert [m["sim_time_ns"] for m in truths] == [m["stamp_ns"] for m in cams]
-    assert cams[0]["encoding"] == "bgr8" and len(cams[0]["data"]) == 640 * 480 * 3
+    # a JPEG, as a C270 in MJPG mode gives it ([arena] camera_encoding), of the camera's size
+    assert cams[0]["encoding"] == "jpeg" and decode_frame(cams[0]).shape == (480, 640, 3)
 
 
 def test_skipped_and_repeated_frames_are_counted():
@@ -99,6 +101,7 @@ def test_skipped_and_repeated_frames_are_counted():
 
 def test_all_eight_tags_are_detected_where_the_robots_are():
     core = make()
+    core.camera_encoding = "bgr8"      # the render itself, not its JPEG
     img = image(core.initial()[0][1])
     corners, ids, _ = detector().detectMarkers(img)
     assert ids is not None and sorted(ids.ravel().tolist()) == list(range(8))

@@ -2,7 +2,8 @@
 
 Input `swarm/project/frame` (what the projector showed, one message per refresh, in order); outputs
 `swarm/arena/frame` (camera frames, bgr8, stamped in simulated time) and `swarm/arena/truth` (true poses,
-LED colours and every firmware event). Simulated time: projector frame k covers [k/refresh, (k+1)/refresh);
+LED colours and every firmware event); the camera frames are JPEG as a C270's in MJPG mode (`[arena] camera_encoding`,
+bgr8 for raw). Simulated time: projector frame k covers [k/refresh, (k+1)/refresh);
 camera frame m is taken at m/fps, once the projector frames up to that time have been applied (lockstep).
 `initial()` gives camera frame 0 and the truth at t = 0, which start the loop.
 
@@ -25,6 +26,7 @@ from swarmlight.config import resolve_path
 from . import motion
 from .frontend import FrontEnd
 from .geometry import Pinhole, apply_h, mount_height, sunflower, tag_to_floor
+from services.capture.core import encode_frame
 from services.project.image import render as render_projector
 from .render import CameraRenderer
 from .robots import LedMiss, Robots
@@ -94,6 +96,10 @@ class ArenaCore:
         po = np.array(self.rt["panel_offset"], float)
         self.panel_pts = sunflower(PANEL_SAMPLES) * float(self.rt["panel_radius"]) + po
         self.exposure_ns = int(round(float(_get(a, "exposure_time_s", "arena")) * 1e9))
+        # the camera's frames as a C270 in MJPG mode gives them (JPEG bytes: the recorded input, so a replay is
+        # exact), or raw bgr8
+        self.camera_encoding = str(a.get("camera_encoding", "bgr8"))
+        self.camera_quality = int(a.get("camera_jpeg_quality", 90))
         self.motion_substeps = int(_get(a, "motion_substeps", "arena"))
         self.next_frame = 0              # the projector frame index expected next
         self.next_camera = 1             # the camera frame to render next (frame 0 comes from initial())
@@ -290,8 +296,7 @@ class ArenaCore:
         rng = np.random.default_rng([self.seed, 5, m])
         image = self.renderer.render(state["frames"], state["ambient"], self.ids, state["A"],
                                      [None if c is None else np.asarray(c) / 255.0 for c in state["led"]], rng)
-        frame = {"stamp_ns": t, "frame_index": m, "width": self.cam_size[0], "height": self.cam_size[1],
-                 "encoding": "bgr8", "data": image.tobytes()}
+        frame = encode_frame(image, t, m, self.camera_encoding, self.camera_quality)
         return [(CAMERA_TOPIC, frame), (TRUTH_TOPIC, state["truth"])]
 
     # ------------------------------------------------------------------ for tests and tools

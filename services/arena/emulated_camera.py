@@ -24,6 +24,7 @@ def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> Non
     cv2.setNumThreads(1)
     try:
         core = ArenaCore(conf)
+        core.camera_encoding = "bgr8"     # rendered raw, made a JPEG of --quality here
         server = CameraServer(host, port).start()
     except (OSError, ValueError, KeyError) as e:
         conn.send(("error", f"emulate: the camera at {host}:{port} cannot start: {e}"))

@@ -10,7 +10,7 @@ import time
 
 from swarmlight.service import main, publish_config, run_core
 
-from .core import CaptureCore, encode_frame
+from .core import AS_RECEIVED, CaptureCore, encode_frame
 from .sources import SourceError, SourceState, open_source, options_from_config
 
 
@@ -46,6 +46,8 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(args, cfg)
     source = args.source or (cfg.get("capture") or {}).get("source") or "arena"
     if source == "arena":
+        if not (args.jpeg or args.mono):
+            conf["encoding"] = AS_RECEIVED       # the arena's JPEG (or raw) frames passed on as they come
         publish_config(bus, "capture", {**conf, "source": "arena"})
         run_core(bus, CaptureCore(conf), stop)
         return 0

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 ENCODINGS = ("mono8", "bgr8", "jpeg")
+AS_RECEIVED = "as_received"      # the arena source's default: its frames passed on in their own encoding
 
 
 class FrameError(ValueError):
@@ -79,21 +80,21 @@ def decode_frame(msg: dict) -> np.ndarray:
 
 
 class CaptureCore:
-    """The `arena` source as a core: the simulated camera's frames passed on as the camera's, re-encoded when
-    asked (JPEG for a slow link), keeping the capture stamp and frame index."""
+    """The `arena` source as a core: the simulated camera's frames passed on as the camera's (as they come, a JPEG
+    as it is), re-encoded only when asked (--jpeg, --mono), keeping the capture stamp and frame index."""
     name = "capture"
     inputs = ("swarm/arena/frame",)
     outputs = ("swarm/capture/frame",)
 
     def __init__(self, config: dict):
-        self.encoding = config.get("encoding", "bgr8")
+        self.encoding = config.get("encoding", "bgr8")    # AS_RECEIVED: each frame passed on in its own encoding
         self.quality = int(config.get("jpeg_quality", 90))
         source = config.get("source", "arena")
         self.replayable = source == "arena"          # a camera's frames were read from the device, not the bus
         self.replayable_why = f"capture read {source}: its input is the device"
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
-        if msg["encoding"] == self.encoding:
+        if self.encoding in (AS_RECEIVED, msg["encoding"]):     # a JPEG passed on as it is, never re-encoded
             out = {k: msg[k] for k in ("stamp_ns", "frame_index", "width", "height", "encoding", "data")}
         else:
             out = encode_frame(decode_frame(msg), msg["stamp_ns"], msg["frame_index"], self.encoding, self.quality)

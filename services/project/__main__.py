@@ -14,7 +14,9 @@ import time
 from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, run_core
 
-from .core import Pacer, ProjectCore, render, vsync_period
+from swarmlight.inputlog import InputLog
+
+from .core import TICK, Pacer, ProjectCore, render, vsync_period
 from .image import draw_frame_code
 
 
@@ -200,10 +202,13 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     t0 = time.time_ns() if args.epoch == "start" else 0
     first = core.frame_of(time.time_ns() - t0) + 1
     last_tel, show_ms = time.monotonic(), 0.0
+    log = InputLog(bus, "project")     # the inputs and each tick, in order: replay --check feeds them again
     while not stop:
         while (item := inbox.get(timeout=0)) is not None:
+            log.took(*item)
             core.step(*item)
-        [(topic, msg)] = core.tick(core.next_index(first))
+        [(topic, msg)] = core.step(TICK, log.tick(TICK, {"frame_index": core.next_index(first)}))
+        log.publish()
         img = draw(msg) if window is not None else None
         if not vsync and pacer.due_ns is not None:
             time.sleep(max(0.0, (pacer.due_ns - time.monotonic_ns()) / 1e9))

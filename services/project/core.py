@@ -7,9 +7,11 @@ The bit clock is the projector refresh. The schedule names absolute projector fr
 timeline a robot (frame index -> level) and turns it into frames:
 - lockstep: a schedule planned from detections S is final up to its `horizon_frame`; once the detections S are
   here too (either may arrive first), the frames up to the horizon are emitted;
-- real time: the shell calls `tick(frame_index)` at each refresh, the next index every time (exactly once: an index
-  is never skipped or shown twice), and reports when the frame went on screen through the `Pacer`, which counts
-  the refreshes the display missed before it (the frame before stayed on screen that much longer).
+- real time: at each refresh the shell steps the core with a tick, `swarm/project/tick` `{frame_index}` (the clock
+  reading as a message, logged with the other inputs: swarmlight/inputlog.py), the next index every time (exactly
+  once: an index is never skipped or shown twice), and adds when the frame went on screen (`presented_ns`, and
+  `missed` from the `Pacer`, which counts the refreshes the display missed before it: the frame before stayed on
+  screen that much longer); those two fields are the shell's measurements (`SHELL_FIELDS`), not the core's.
 An entry whose first frame has already been shown is late: it is dropped whole (a partial packet would only
 corrupt the robot's frame) and counted; the protocol sees no checksum and retries.
 """
@@ -22,11 +24,14 @@ from .image import render  # the one definition of the projector image
 
 __all__ = ["Pacer", "ProjectCore", "render"]
 
+TICK = "swarm/project/tick"      # real time: the refresh, a clock reading the shell hands the core as a message
+
 
 class ProjectCore:
     name = "project"
     inputs = ("swarm/protocol/schedule", "swarm/detect/markers", "swarm/app/board", "swarm/app/calibration")
     outputs = ("swarm/project/frame",)
+    shell_fields = {"swarm/project/frame": ("presented_ns", "missed")}   # measured by the shell, added after
 
     def __init__(self, config: dict):
         proj = config["projector"]
@@ -47,6 +52,8 @@ class ProjectCore:
 
     # -- inputs
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == TICK:
+            return self.tick(int(msg["frame_index"]))
         if topic == "swarm/app/board":
             self.board = msg.get("board")   # shown in place of the spots until a request with board null
             return []

@@ -1,32 +1,17 @@
-"""`swarmlight replay PATH`: live replay on zenoh at the recorded pace, or `--check`: feed the recorded inputs
-of every service core in the recording through that core, in-process, and compare each output."""
+"""`swarmlight replay PATH`: live replay on zenoh at the recorded pace (never dropping a message: a file has no
+stale frames), or `--check`: feed the recorded inputs of every service core in the recording through that core,
+in-process, and compare each output (swarmlight/replaycheck.py; `--set` what-if, `--write` the result)."""
 from __future__ import annotations
 
 import fnmatch
-import importlib
 import sys
 import time
-from collections import defaultdict
 
 from .. import recording
 from ..bus import Bus, add_bus_args, bus_config_from_args
+from ..config import ConfigError
+from ..replaycheck import CORES, Session, check_recording, check_session, load_core, write_session  # noqa: F401
 from ..service import Stop
-from .recordings import NONDETERMINISTIC, first_difference, without_resends
-
-# service name -> its pure core
-CORES = {
-    "capture": "services.capture.core:CaptureCore",
-    "detect": "services.detect.core:DetectCore",
-    "protocol": "services.protocol.core:ProtocolCore",
-    "project": "services.project.core:ProjectCore",
-    "arena": "services.arena.core:ArenaCore",
-    "mission": "services.mission.core:MissionCore",
-}
-
-
-def load_core(name: str, config: dict):
-    mod, _, cls = CORES[name].partition(":")
-    return getattr(importlib.import_module(mod), cls)(config)
 
 
 def _selected(topic: str, globs: list[str] | None) -> bool:
@@ -45,7 +30,9 @@ def live_replay(a) -> int:
     hi = t0 + int(a.end * 1e9) if a.end is not None else None
     msgs = [m for m in msgs if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]
     sent = 0
-    with Bus(bus_config_from_args(a), "replay") as bus:
+    bus_cfg = bus_config_from_args(a)
+    bus_cfg.lossless = True     # every message arrives: camera frames block rather than drop, --max too
+    with Bus(bus_cfg, "replay") as bus:
         bus.announce("replay")
         time.sleep(a.settle)  # let subscribers' declarations reach us before the first message
         while not stop:
@@ -68,77 +55,57 @@ def live_replay(a) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- check
-def check_recording(path: str) -> dict:
-    """Rebuild every core from its recorded config, feed it its recorded inputs, compare its outputs."""
-    recs = list(recording.read(path))
-    configs: dict[str, dict] = {}
-    for m in recs:
-        if m.topic.endswith("/config"):
-            msg = m.message()
-            if msg.get("service") in CORES and msg["service"] not in configs:
-                configs[msg["service"]] = msg["config"]
-    report: dict = {"cores": {}, "ok": True}
-    for name, cfg in sorted(configs.items()):
-        core = load_core(name, cfg)
-        if not getattr(core, "replayable", True):   # it read a device (a camera): its inputs are not recorded
-            report["cores"][name] = {"inputs": 0, "outputs": 0, "mismatch": None, "skipped": core.replayable_why}
+def print_check(rep: dict) -> None:
+    if rep["truncated"]:
+        print(f"recording truncated: {rep['truncated']}; checked what is there")
+    for name, r in rep["cores"].items():
+        how = " (in the order its input log gives)" if r.get("input_log") else ""
+        if r.get("skipped"):
+            print(f"{name}: not checked: {r['skipped']}" + (f" [{r['config']}]" if r.get("config") else ""))
             continue
-        recorded = defaultdict(list)
-        for m in recs:
-            if m.topic in core.outputs and not m.topic.startswith(NONDETERMINISTIC):
-                msg = m.message()
-                if msg.get("source") == name:
-                    recorded[m.topic].append(msg)
-        for v in recorded.values():
-            v.sort(key=lambda x: x["seq"])
-        produced = defaultdict(list)
-        if hasattr(core, "initial"):
-            for t, out in core.initial():
-                produced[t].append(out)
-        fed = 0
-        for m in recs:
-            if m.topic in core.inputs:
-                fed += 1
-                for t, out in core.step(m.topic, m.message()):
-                    produced[t].append(out)
-        result = {"inputs": fed, "outputs": sum(len(v) for v in produced.values()), "mismatch": None}
-        for topic in sorted(set(recorded) | set(produced)):
-            # a healed stall's re-sends left out of both: the shell re-sends (the arena's stalled frame), the
-            # cores answer again; neither is part of what the run computed
-            got, want = without_resends(produced.get(topic, [])), without_resends(recorded.get(topic, []))
-            for i, (g, w) in enumerate(zip(got, want)):
-                w2 = {k: v for k, v in w.items() if k not in ("seq", "source")}
-                g2 = {k: v for k, v in g.items() if k not in ("seq", "source")}
-                d = first_difference(w2, g2)
-                if d:
-                    result["mismatch"] = {"topic": topic, "seq": w["seq"], "field": d}
-                    break
-            if result["mismatch"] is None and len(got) != len(want):
-                result["mismatch"] = {"topic": topic, "seq": min(len(got), len(want)),
-                                      "field": f"(count: recorded {len(want)}, replayed {len(got)})"}
-            if result["mismatch"]:
-                report["ok"] = False
-                break
-        report["cores"][name] = result
-    return report
+        if rep["whatif"]:
+            parts = []
+            for topic, t in r["topics"].items():
+                if t["changed"]:
+                    f = t["first"]
+                    parts.append(f"{topic}: {t['changed']} of {max(t['recorded'], t['replayed'])} messages changed, "
+                                 f"first at seq {f['seq']}, field {f['field']}")
+                else:
+                    parts.append(f"{topic}: unchanged ({t['compared']} messages)")
+            print(f"{name}: " + ("; ".join(parts) or "no outputs"))
+        elif r["mismatch"]:
+            mm = r["mismatch"]
+            print(f"{name}: DIVERGES at {mm['topic']} seq {mm['seq']}, field {mm['field']} "
+                  f"({r['inputs']} inputs fed{how})")
+        else:
+            lost = sum(t.get("not_recorded", 0) for t in r["topics"].values())
+            print(f"{name}: {r['inputs']} inputs{how}, {r['outputs']} outputs, all match"
+                  + (f" ({lost} lost before the recorder got them: not compared)" if lost else ""))
+        if r.get("stopped"):
+            print(f"{name}: checked up to where its input ends: {r['stopped']}")
 
 
 def cmd_replay(a) -> int:
     if not a.check:
+        if a.set or a.write:
+            print("replay: --set and --write go with --check", file=sys.stderr)
+            return 2
         return live_replay(a)
-    rep = check_recording(a.path)
+    try:
+        s = Session.read(a.path)
+        rep = check_session(s, a.set)
+    except ConfigError as e:
+        print(f"replay --check: {e}", file=sys.stderr)
+        return 2
     if not rep["cores"]:
         print(f"replay --check: no service core config in {a.path}", file=sys.stderr)
         return 1
-    for name, r in rep["cores"].items():
-        if r["mismatch"]:
-            mm = r["mismatch"]
-            print(f"{name}: DIVERGES at {mm['topic']} seq {mm['seq']}, field {mm['field']} "
-                  f"({r['inputs']} inputs fed)")
-        elif r.get("skipped"):
-            print(f"{name}: not checked: {r['skipped']}")
-        else:
-            print(f"{name}: {r['inputs']} inputs, {r['outputs']} outputs, all match")
+    if rep["whatif"]:
+        print(f"what-if {' '.join(rep['whatif'])}: where the outputs change (the world replayed as recorded)")
+    print_check(rep)
+    if a.write:
+        n = write_session(s, rep, a.write)
+        print(f"wrote {n} messages to {a.write}")
     return 0 if rep["ok"] else 1
 
 
@@ -153,6 +120,9 @@ def register(sub) -> None:
     p.add_argument("--start", type=float, help="seconds from the recording's start")
     p.add_argument("--end", type=float, help="seconds from the recording's start")
     p.add_argument("--check", action="store_true", help="feed recorded inputs through the cores and compare")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="with --check: run the cores with this config value instead (what-if; repeatable)")
+    p.add_argument("--write", metavar="OUT.mcap", help="with --check: write the recomputed session")
     p.add_argument("--settle", type=float, default=0.5, help=argparse_hide())
     add_bus_args(p)
     p.set_defaults(func=cmd_replay)
