@@ -54,6 +54,7 @@ class Session:
     configs: dict[str, dict] = field(default_factory=dict)
     index: dict[tuple[str, str, int], int] = field(default_factory=dict)   # (topic, source, seq) -> position
     decoded: dict[int, dict] = field(default_factory=dict)
+    realtime: bool = False      # its shells logged their cores' inputs (real time; lockstep ones need not)
 
     @classmethod
     def read(cls, path: str) -> "Session":
@@ -69,6 +70,7 @@ class Session:
                     s.configs[msg["service"]] = msg["config"]
             src, seq = _envelope(m, msg)
             s.index[(m.topic, src, seq)] = i
+            s.realtime = s.realtime or m.topic.endswith("/inputs")
         return s
 
     def message(self, i: int) -> dict:
@@ -121,7 +123,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
     produced = list(core.initial()) if hasattr(core, "initial") else []
     logs = s.stream(log_topic(name), name)
     fed, stopped = 0, None
-    if logs:
+    if s.realtime:      # a core with no log took nothing the recording shows outputs of
         for log in logs:
             for e in log["inputs"]:
                 if "tick" in e:
@@ -201,7 +203,7 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
         if whatif and name in WORLD:
             report["cores"][name] = {"skipped": "the world: replayed as recorded (what-if is open loop)"}
             continue
-        lockstep = not s.stream(log_topic(name), name)
+        lockstep = not s.realtime
         produced, stopped, fed = feed(core, name, s, current)
         partial = bool(stopped or s.truncated)
         topics = compare(name, core, s, produced, lockstep, partial)

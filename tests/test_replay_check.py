@@ -1,0 +1,104 @@
+"""Checked replay of a real-time recording: every core fed again from the recording (its input log and its ticks),
+a tampered copy caught, what-if (--set) and --write, a truncated file checked up to where it ends."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from swarmlight import messages, recording
+from swarmlight.commands.replay import check_recording
+
+from conftest import ROOT
+
+pytestmark = pytest.mark.integration
+
+CORES = {"capture", "detect", "mission", "protocol", "project", "arena"}
+
+
+def swarmlight(*args, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swarmlight.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def realtime(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rt")
+    rec = tmp / "rt.mcap"
+    p = swarmlight("up", "--realtime", "--robots", "2", "--seed", "4", "--duration", "6", "--record", str(rec),
+                   "--no-view", "--logs", str(tmp / "logs"))
+    assert p.returncode == 0, p.stdout + p.stderr
+    return tmp, rec
+
+
+def rewrite(src, dst, change) -> None:
+    """A copy of the recording with change(topic, msg) applied to every message (returns the message to write)."""
+    w = recording.RecordingWriter(str(dst))
+    for m in recording.read(str(src)):
+        msg = change(m.topic, m.message())
+        w.write(m.topic, messages.pack(msg), m.log_time_ns, m.publish_time_ns, msg.get("seq", 0))
+    w.close()
+
+
+def test_every_core_of_a_realtime_recording_checks(realtime):
+    _, rec = realtime
+    p = swarmlight("replay", str(rec), "--check")
+    assert p.returncode == 0, p.stdout + p.stderr
+    rep = check_recording(str(rec))
+    assert set(rep["cores"]) == CORES and rep["ok"], rep["cores"]
+    for name, r in rep["cores"].items():
+        assert r["input_log"] and r["mismatch"] is None and not r["stopped"], (name, r)
+    assert rep["cores"]["project"]["outputs"] > 100            # a frame a tick: the clock, replayed from the log
+
+
+def test_a_tampered_copy_names_core_topic_seq_and_field(realtime):
+    tmp, rec = realtime
+    bad = tmp / "tampered.mcap"
+
+    def change(topic, msg):
+        if topic == "swarm/protocol/schedule" and msg["seq"] == 7:
+            msg["horizon_frame"] += 1
+        return msg
+    rewrite(rec, bad, change)
+    p = swarmlight("replay", str(bad), "--check")
+    assert p.returncode == 1
+    assert "protocol: DIVERGES at swarm/protocol/schedule seq 7, field horizon_frame" in p.stdout, p.stdout
+
+
+def test_what_if_reports_where_outputs_change_and_writes_a_session_that_checks(realtime):
+    """A detect threshold no tag passes: detect finds nothing, so the mission sends nothing and the protocol plans
+    no packet; the report names each change; the written session checks, and diff and export take it."""
+    tmp, rec = realtime
+    out = tmp / "whatif.mcap"
+    p = swarmlight("replay", str(rec), "--check", "--set", "detect.aruco.minMarkerPerimeterRate=0.3",
+                   "--write", str(out))
+    assert p.returncode == 0, p.stdout + p.stderr
+    lines = {ln.split(":")[0]: ln for ln in p.stdout.splitlines()}
+    assert "swarm/detect/markers: " in lines["detect"] and "first at seq 0, field markers (length 2 vs 0)" in \
+        lines["detect"], p.stdout
+    assert "swarm/protocol/status: " in lines["protocol"] and "messages changed" in lines["protocol"], p.stdout
+    assert "swarm/capture/frame: unchanged" in lines["capture"], p.stdout
+    assert "replayed as recorded" in lines["arena"]
+    p = swarmlight("replay", str(out), "--check")
+    assert p.returncode == 0, p.stdout + p.stderr
+    rep = check_recording(str(out))
+    assert rep["configs"]["detect"]["detect"]["aruco"]["minMarkerPerimeterRate"] == 0.3
+    assert all(not m["markers"] for m in (x.message() for x in recording.read(str(out)))
+               if "markers" in m)
+    p = swarmlight("diff", str(rec), str(out))
+    assert p.returncode == 1 and "swarm/detect/config" in p.stdout, p.stdout
+    assert swarmlight("export", str(out), "--foxglove", str(tmp / "fox.mcap")).returncode == 0
+    p = swarmlight("replay", str(rec), "--check", "--set", "detect.no_such_key=1")
+    assert p.returncode == 2 and "no_such_key" in p.stderr
+
+
+def test_a_truncated_recording_is_checked_up_to_where_it_ends(realtime):
+    tmp, rec = realtime
+    cut = tmp / "cut.mcap"
+    data = rec.read_bytes()
+    cut.write_bytes(data[:len(data) * 3 // 5])
+    p = swarmlight("replay", str(cut), "--check")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.startswith("recording truncated: the file ends at byte "), p.stdout
+    assert "DIVERGES" not in p.stdout and "checked what is there" in p.stdout
