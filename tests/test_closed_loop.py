@@ -159,19 +159,3 @@ def test_a_shutdown_that_hangs_still_ends_the_process():
     _, err = p.communicate(timeout=60)
     assert p.returncode != 0
     assert err.startswith("Timeout") and 'File "<string>", line 2' in err, err   # where it hung
-
-
-@pytest.mark.realtime
-def test_realtime_mode_runs_the_loop(tmp_path):
-    """--realtime: the projector clocks frames out at its refresh and everything follows the wall clock. On a
-    loaded machine late bits are dropped and retried, so this checks only that the loop works, never a rate."""
-    summ = tmp_path / "rt.json"
-    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--realtime", "--robots", "2", "--seed", "4",
-                        "--duration", "10", "--no-record", "--summary", str(summ), "--logs", str(tmp_path / "logs")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    t = json.loads(summ.read_text())["total"]
-    # the protocol plans for the robots the camera sees, and nothing wrong is executed. That it acks is not
-    # asserted: on this 2-core machine the simulated real-time loop acks nothing at present (the open figure of
-    # issue 16: the projector presents ~45 of 60 frames a second and the arena falls behind)
-    assert t["packets_sent"] + t["packets_failed"] > 0 and t["commands_wrong"] == 0, t

@@ -1,35 +1,54 @@
-"""Checked replay of a real-time recording: every core fed again from the recording (its input log and its ticks),
-a tampered copy caught, what-if (--set) and --write, a truncated file checked up to where it ends."""
+"""The real-time loop, recorded, and checked replay of it: every core fed again from the recording (its input log
+and its ticks), a tampered copy caught, what-if (--set) and --write, a truncated file checked up to where it ends."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 
 from swarmlight import messages, recording
+from swarmlight.cli import main
 from swarmlight.commands.replay import check_recording
 
 from conftest import ROOT
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the recording is of the real-time loop
 
 CORES = {"capture", "detect", "mission", "protocol", "project", "arena"}
 
 
-def swarmlight(*args, timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarmlight.cli", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+@pytest.fixture
+def swarmlight(capsys):
+    """The CLI in this process (each command in a subprocess would cost its imports again)."""
+    def run(*args):
+        code = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
+    return run
 
 
 @pytest.fixture(scope="module")
 def realtime(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rt")
-    rec = tmp / "rt.mcap"
-    p = swarmlight("up", "--realtime", "--robots", "2", "--seed", "4", "--duration", "6", "--record", str(rec),
-                   "--no-view", "--logs", str(tmp / "logs"))
+    rec, summ = tmp / "rt.mcap", tmp / "rt.json"
+    p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--realtime", "--robots", "2", "--seed", "4",
+                        "--duration", "10", "--record", str(rec), "--summary", str(summ), "--no-view",
+                        "--logs", str(tmp / "logs")], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
-    return tmp, rec
+    return tmp, rec, json.loads(summ.read_text())["total"]
+
+
+def test_realtime_mode_runs_the_loop(realtime):
+    """--realtime: the projector clocks frames out at its refresh and everything follows the wall clock. On a
+    loaded machine late bits are dropped and retried, so this checks only that the loop works, never a rate."""
+    t = realtime[2]
+    # the protocol plans for the robots the camera sees, and nothing wrong is executed. That it acks is not
+    # asserted: on this 2-core machine the simulated real-time loop acks nothing at present (the open figure of
+    # issue 16: the projector presents ~45 of 60 frames a second and the arena falls behind)
+    assert t["packets_sent"] + t["packets_failed"] > 0 and t["commands_wrong"] == 0, t
 
 
 def rewrite(src, dst, change) -> None:
@@ -41,8 +60,8 @@ def rewrite(src, dst, change) -> None:
     w.close()
 
 
-def test_every_core_of_a_realtime_recording_checks(realtime):
-    _, rec = realtime
+def test_every_core_of_a_realtime_recording_checks(realtime, swarmlight):
+    _, rec, _ = realtime
     p = swarmlight("replay", str(rec), "--check")
     assert p.returncode == 0, p.stdout + p.stderr
     rep = check_recording(str(rec))
@@ -52,24 +71,24 @@ def test_every_core_of_a_realtime_recording_checks(realtime):
     assert rep["cores"]["project"]["outputs"] > 100            # a frame a tick: the clock, replayed from the log
 
 
-def test_a_tampered_copy_names_core_topic_seq_and_field(realtime):
-    tmp, rec = realtime
+def test_a_tampered_copy_names_core_topic_seq_and_field(realtime, swarmlight):
+    tmp, rec, _ = realtime
     bad = tmp / "tampered.mcap"
 
     def change(topic, msg):
-        if topic == "swarm/protocol/schedule" and msg["seq"] == 7:
-            msg["horizon_frame"] += 1
+        if topic == "swarm/project/frame" and msg["seq"] == 7:      # a frame a tick: there is always a 7th
+            msg["frame_index"] += 1
         return msg
     rewrite(rec, bad, change)
     p = swarmlight("replay", str(bad), "--check")
     assert p.returncode == 1
-    assert "protocol: DIVERGES at swarm/protocol/schedule seq 7, field horizon_frame" in p.stdout, p.stdout
+    assert "project: DIVERGES at swarm/project/frame seq 7, field frame_index" in p.stdout, p.stdout
 
 
-def test_what_if_reports_where_outputs_change_and_writes_a_session_that_checks(realtime):
+def test_what_if_reports_where_outputs_change_and_writes_a_session_that_checks(realtime, swarmlight):
     """A detect threshold no tag passes: detect finds nothing, so the mission sends nothing and the protocol plans
     no packet; the report names each change; the written session checks, and diff and export take it."""
-    tmp, rec = realtime
+    tmp, rec, _ = realtime
     out = tmp / "whatif.mcap"
     p = swarmlight("replay", str(rec), "--check", "--set", "detect.aruco.minMarkerPerimeterRate=0.3",
                    "--write", str(out))
@@ -93,8 +112,8 @@ def test_what_if_reports_where_outputs_change_and_writes_a_session_that_checks(r
     assert p.returncode == 2 and "no_such_key" in p.stderr
 
 
-def test_a_truncated_recording_is_checked_up_to_where_it_ends(realtime):
-    tmp, rec = realtime
+def test_a_truncated_recording_is_checked_up_to_where_it_ends(realtime, swarmlight):
+    tmp, rec, _ = realtime
     cut = tmp / "cut.mcap"
     data = rec.read_bytes()
     cut.write_bytes(data[:len(data) * 3 // 5])
