@@ -37,6 +37,7 @@ CORES = {
     "arena": "services.arena.core:ArenaCore",
 }
 WORLD = ("arena",)          # what-if replays it as recorded
+OPEN_LOOP = "what_if_open_loop"     # in a world core's config written by --write: its outputs were not re-run
 ENVELOPE = ("seq", "source")
 
 
@@ -184,7 +185,7 @@ def compare(name: str, core, s: Session, produced: list, lockstep: bool, partial
 def check_session(s: Session, sets: list[str] | None = None) -> dict:
     """The report: {"ok", "truncated", "cores": {name: {...}}, "produced": {name: [(topic, msg)...]}}."""
     whatif = bool(sets)
-    configs = apply_overrides(s.configs, sets) if whatif else s.configs
+    configs = apply_overrides(s.configs, sets) if whatif else dict(s.configs)
     report: dict = {"ok": True, "truncated": s.truncated, "whatif": list(sets or []), "cores": {}, "produced": {}}
     recomputed: dict[tuple[str, str], list[dict]] = {}     # what-if: (topic, source) -> the new messages by seq
 
@@ -202,6 +203,11 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
             continue
         if whatif and name in WORLD:
             report["cores"][name] = {"skipped": "the world: replayed as recorded (what-if is open loop)"}
+            configs[name] = {**configs[name], OPEN_LOOP: True}      # so says a session --write writes
+            continue
+        if configs[name].get(OPEN_LOOP):
+            report["cores"][name] = {"skipped": "the world of a what-if session (--write): its camera frames are "
+                                                "the recorded ones, not made from this session's projector frames"}
             continue
         lockstep = not s.realtime
         produced, stopped, fed = feed(core, name, s, current)
@@ -228,6 +234,9 @@ def as_published(name: str, core, s: Session, produced: list) -> dict[tuple[str,
     seq."""
     drop = getattr(core, "shell_fields", {})
     per: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for t in core.outputs:      # a topic it gave nothing on now is recomputed too: empty
+        if not t.startswith(NONDETERMINISTIC):
+            per[(t, name)] = []
     for t, out in produced:
         v = per[(t, name)]
         msg = {"seq": len(v), "stamp_ns": out.get("stamp_ns"), "source": name, **out}

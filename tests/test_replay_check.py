@@ -101,12 +101,13 @@ def test_what_if_reports_where_outputs_change_and_writes_a_session_that_checks(r
     assert "replayed as recorded" in lines["arena"]
     p = swarmlight("replay", str(out), "--check")
     assert p.returncode == 0, p.stdout + p.stderr
+    assert "arena: not checked: the world of a what-if session" in p.stdout, p.stdout
     rep = check_recording(str(out))
     assert rep["configs"]["detect"]["detect"]["aruco"]["minMarkerPerimeterRate"] == 0.3
     assert all(not m["markers"] for m in (x.message() for x in recording.read(str(out)))
                if "markers" in m)
     p = swarmlight("diff", str(rec), str(out))
-    assert p.returncode == 1 and "swarm/detect/config" in p.stdout, p.stdout
+    assert p.returncode == 1 and p.stdout.startswith("first difference: topic "), p.stdout
     assert swarmlight("export", str(out), "--foxglove", str(tmp / "fox.mcap")).returncode == 0
     p = swarmlight("replay", str(rec), "--check", "--set", "detect.no_such_key=1")
     assert p.returncode == 2 and "no_such_key" in p.stderr
