@@ -14,9 +14,10 @@ import sys
 import time
 
 from swarmlight import config as configmod
+from swarmlight.inputlog import InputLog
 from swarmlight.service import main, publish_config, raise_priority, run_core
 
-from .core import TRUTH_TOPIC as TRUTH, ArenaCore
+from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore
 
 
 def add_args(p) -> None:
@@ -37,6 +38,8 @@ def core_config(cfg: dict, args=None) -> dict:
         conf["arena"]["robots"] = args.robots
     if args is not None and args.seed is not None:
         conf["arena"]["seed"] = args.seed
+    if args is not None and args.realtime:
+        conf["realtime"] = True      # recorded with the config: a checked replay drives the core as live
     return conf
 
 
@@ -79,38 +82,32 @@ def run(args, cfg, bus, stop) -> int:
 
 
 def run_realtime(bus, core: ArenaCore, stop) -> None:
-    """Apply every projector frame waiting; render the newest camera frame due, drop the older ones (counted)."""
+    """Apply every projector frame waiting, then open the shutter: the newest camera frame due is rendered, the
+    older ones dropped (the core counts them). The shutter is a clock reading, logged as such with the inputs."""
     raise_priority()
     inbox = bus.inbox(list(core.inputs))
-    core.defer_camera = True
-    counters = {"camera_frames": 0, "camera_dropped": 0}
+    log = InputLog(bus, core.name)
     last_tel, render_ms = time.monotonic(), 0.0
     while not stop:
         item = inbox.get(timeout=0.1)
-        states, more = [], inbox.waiting()     # what waits now (more keeps coming while we work)
+        outs, more = [], inbox.waiting()     # what waits now (more keeps coming while we work)
         while item is not None:
-            for topic, out in core.step(*item):
-                if topic == "camera_state":
-                    states.append(out)
-                else:
-                    bus.put(topic, out)
+            log.took(*item)
+            outs += core.step(*item)
             item = inbox.get(timeout=0) if more > 0 else None
             more -= 1
-        for i, state in enumerate(states):
-            if i < len(states) - 1:
-                bus.put(TRUTH, state["truth"])
-                counters["camera_dropped"] += 1
-                continue
+        if core.due:
             t0 = time.perf_counter()
-            for topic, out in core.render_camera(state):
-                bus.put(topic, out)
+            outs += core.step(SHUTTER, log.tick(SHUTTER, {}))
             render_ms = (time.perf_counter() - t0) * 1e3
-            counters["camera_frames"] += 1
+        if outs:
+            log.publish()       # before the outputs: a recording holds the inputs of every output it holds
+        for topic, out in outs:
+            bus.put(topic, out)
         if time.monotonic() - last_tel >= 1.0:
             last_tel = time.monotonic()
             bus.put("swarm/telemetry/arena", {"stamp_ns": time.time_ns(), "ref_stamp_ns": None,
-                                              "counters": {**counters, **dict(core.counters)},
-                                              "times_ms": {"render": render_ms}})
+                                              "counters": dict(core.counters), "times_ms": {"render": render_ms}})
 
 
 if __name__ == "__main__":

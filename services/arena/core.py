@@ -37,6 +37,7 @@ FRAME_TOPIC = "swarm/project/frame"
 CAMERA_TOPIC = "swarm/arena/frame"
 TRUTH_TOPIC = "swarm/arena/truth"
 OVEN_TOPIC = "swarm/app/oven"
+SHUTTER_TOPIC = "swarm/arena/shutter"   # real time: the camera takes its frame now (a tick, never on the bus)
 PANEL_SAMPLES = 48
 
 
@@ -121,6 +122,10 @@ class ArenaCore:
         self.counters: Counter = Counter()
         self.calib_views = 0
         self.defer_camera = False        # True: _apply returns ("camera_state", state) for render_camera to do
+        # real time: camera frames due wait for the shutter (a clock reading the shell gives the core, logged as
+        # such), which renders the newest and drops the older, as a camera too slow for its rate drops frames
+        self.realtime = bool(config.get("realtime", False))
+        self.due: list[dict] = []
         end = float(a.get("duration_s", 0) or 0)     # simulated seconds to run; 0 = for ever
         self.end_ns = int(round(end * 1e9)) if end > 0 else None
 
@@ -180,6 +185,29 @@ class ArenaCore:
         return self._camera_outputs(0)
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == SHUTTER_TOPIC:
+            return self.shutter()
+        if self.realtime:
+            out = []
+            for t, m in self._step(topic, msg):
+                (self.due.append(m) if t == "camera_state" else out.append((t, m)))
+            return out
+        return self._step(topic, msg)
+
+    def shutter(self) -> list[tuple[str, dict]]:
+        """Real time: the newest camera frame due is rendered; the older ones were not taken in time (dropped and
+        counted), their truth still published."""
+        due, self.due = self.due, []
+        out = []
+        for state in due[:-1]:
+            self.counters["camera_dropped"] += 1
+            out.append((TRUTH_TOPIC, state["truth"]))
+        if due:
+            self.counters["camera_frames"] += 1
+            out += self.render_camera(due[-1])
+        return out
+
+    def _step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic == OVEN_TOPIC:
             self.oven_on = bool(msg["on"])
             self.counters["oven_switched"] += 1
@@ -270,7 +298,7 @@ class ArenaCore:
         out = []
         while self.camera_time_ns(self.next_camera) <= t1 and (
                 self.end_ns is None or self.camera_time_ns(self.next_camera) <= self.end_ns):
-            out += [("camera_state", self.camera_state(self.next_camera))] if self.defer_camera else \
+            out += [("camera_state", self.camera_state(self.next_camera))] if self.defer_camera or self.realtime else \
                 self._camera_outputs(self.next_camera)
             self.next_camera += 1
         return out
