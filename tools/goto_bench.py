@@ -5,7 +5,7 @@
 Starts `swarmlight up --no-mission` (lockstep, real processes over zenoh), then, through swarmlight.Swarm:
 1. a formation: every robot from its random start to a grid place chosen here (tol 2 cm), timed in simulated s;
 2. go-to-pose: each robot, whenever its last goal ended, gets a new random goal on the floor (kept a body and a
-   margin clear of the other robots' goals), until --goals goals have ended.
+X --goals goals have ended.
 Every error is the TRUE distance (swarm/arena/truth at the stamp the goal ended) to the goal; collisions and robots
 off the floor are the arena's own counts (truth `collisions`, `off_floor`); every move went through the link
 (swarm/app/command -> protocol -> projector -> the robots' receivers), counted from the link's events.
@@ -86,6 +86,15 @@ def summary(xs):
             "mean": sum(xs) / len(xs) if xs else None}
 
 
+def hist(xs, step=0.1):
+    """Counts of move lengths in bins of `step` m: {"0.0-0.1": n, ...}."""
+    out: dict = {}
+    for x in xs:
+        k = int(x / step)
+        out[k] = out.get(k, 0) + 1
+    return {f"{k * step:.1f}-{(k + 1) * step:.1f}": out[k] for k in sorted(out)}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", type=int, default=16)
@@ -94,6 +103,7 @@ def main(argv=None) -> int:
     p.add_argument("--tol", type=float, default=0.02)
     p.add_argument("--timeout", type=float, default=90.0, help="simulated s a goal may take")
     p.add_argument("--no-formation", action="store_true")
+    p.add_argument("--wall-limit", type=float, default=0.0, help="wall s after which no new goal starts (0: none)")
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--set", action="append", default=[])
     a = p.parse_args(argv)
@@ -133,6 +143,7 @@ def main(argv=None) -> int:
             rng = random.Random(a.seed)
             x0, y0, x1, y1 = swarm.frame.floor
             r_body = swarm.body_radius_m
+            margin = r_body + swarm.plant().wall_margin_m     # where the planner lets a body stand (Planner.inside)
             truth.counting = True
             if not a.no_formation:
                 robots = sorted(poses)
@@ -160,30 +171,33 @@ def main(argv=None) -> int:
                 out["formation"]["off_floor"] = truth.off_floor
                 print("formation:", json.dumps(out["formation"]), flush=True)
             # go-to-pose: random goals, each robot a new one when its last ended
-            goals: dict[int, tuple] = {}
             running: dict[int, tuple] = {}
             results = []
             started = 0
 
-            def pick(robot):
-                for _ in range(500):
-                    g = (rng.uniform(x0 + 1.3 * r_body, x1 - 1.3 * r_body), rng.uniform(y0 + 1.3 * r_body,
-                                                                                      y1 - 1.3 * r_body))
-                    others = [v for k, v in goals.items() if k != robot]
-                    if all(math.hypot(g[0] - o[0], g[1] - o[1]) > 2 * r_body + 0.05 for o in others):
+            def pick(robot, now):
+                """A goal drawn uniformly from the free floor: the floor less a body's margin, and clear (by two
+                bodies, so the bodies do not overlap) of every other robot's current body and pending goal."""
+                taken = [(p.x_m, p.y_m) for k, p in now.items() if k != robot]
+                taken += [g for k, (_, g, _) in running.items() if k != robot]
+                for _ in range(2000):
+                    g = (rng.uniform(x0 + margin, x1 - margin), rng.uniform(y0 + margin, y1 - margin))
+                    if all(math.hypot(g[0] - o[0], g[1] - o[1]) > 2 * r_body for o in taken):
                         return g
                 return None
             robots = sorted(swarm.poses())
-            while len(results) < a.goals:
+            def out_of_time():
+                return a.wall_limit and time.monotonic() - wall0 > a.wall_limit
+            while len(results) < a.goals and not out_of_time():
                 for r in robots:
                     if r in running or started >= a.goals:
                         continue
-                    g = pick(r)
-                    if g is None:
-                        continue
-                    goals[r] = g
-                    p0 = swarm.poses().get(r)
+                    now = swarm.poses()
+                    p0 = now.get(r)
                     if p0 is None:
+                        continue
+                    g = pick(r, now)
+                    if g is None:
                         continue
                     running[r] = (swarm.go_to(r, g[0], g[1], tol=a.tol, timeout_s=a.timeout), g, p0)
                     started += 1
@@ -199,19 +213,24 @@ def main(argv=None) -> int:
                                         "distance_m": math.hypot(g[0] - p0.x_m, g[1] - p0.y_m),
                                         "goal": g, "from": (p0.x_m, p0.y_m, p0.stamp_ns), "to": (pose.x_m, pose.y_m)})
                     except SwarmError as e:
-                        results.append({"robot": r, "ok": False, "error": type(e).__name__, "reason": str(e)})
+                        results.append({"robot": r, "ok": False, "error": type(e).__name__, "reason": str(e),
+                                        "distance_m": math.hypot(g[0] - p0.x_m, g[1] - p0.y_m), "goal": g})
                     print(json.dumps(results[-1]), flush=True)
                     if len(results) % 10 == 0:
                         print(f"{len(results)} goals ended, {sum(x['ok'] for x in results)} reached "
                               f"({time.monotonic() - wall0:.0f} s wall)", flush=True)
                 time.sleep(0.05)
+            unfinished = len(running) if out_of_time() else 0
             for f, _, _ in running.values():
+                if unfinished:
+                    f.cancel()
+                    continue
                 try:
                     f.result()
                 except SwarmError:
                     pass
             ok = [x for x in results if x["ok"]]
-            out["goto"] = {"goals": len(results), "reached": len(ok),
+            out["goto"] = {"goals": len(results), "reached": len(ok), "unfinished_at_wall_limit": unfinished,
                            "failed": {k: sum(1 for x in results if not x["ok"] and x["error"] == k)
                                       for k in sorted({x["error"] for x in results if not x["ok"]})},
                            "true_error_m": summary([x["true_error_m"] for x in ok]),
@@ -219,6 +238,8 @@ def main(argv=None) -> int:
                            "within_3cm": sum(1 for x in ok if x["true_error_m"] <= 0.03),
                            "sim_s": summary([x["sim_s"] for x in ok]),
                            "distance_m": summary([x["distance_m"] for x in ok]),
+                           "distance_all_m": summary([x["distance_m"] for x in results]),
+                           "distance_hist_m": hist([x["distance_m"] for x in results]),
                            "failures": [x for x in results if not x["ok"]][:10]}
             # the arena frame again, out of sample: the robots are elsewhere than where it was fitted
             errs = []
