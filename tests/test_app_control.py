@@ -4,6 +4,7 @@ failures for goals that cannot be reached."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
@@ -92,6 +93,10 @@ def test_goal_outside_the_arena_or_on_another_goal_is_unreachable_at_once():
                     control.Goal(2, 0.55, 0.5, 0.02, None, 10**10, "b")])
     assert [(e.robot, e.kind) for e in out] == [(0, "unreachable"), (2, "unreachable")]
     assert "outside the arena" in out[0].reason and "robot 1's goal" in out[1].reason
+    # the bounds the reason gives are the ones checked: just inside them is taken, just outside is not
+    lo = float(re.search(r"fits within x ([0-9.]+)\.\.", out[0].reason).group(1))
+    assert core.add([control.Goal(3, lo + 0.001, 0.2, 0.02, None, 10**10, "c")]) == []
+    assert core.add([control.Goal(4, lo - 0.001, 0.8, 0.02, None, 10**10, "d")])[0].kind == "unreachable"
 
 
 def test_a_robot_never_seen_again_is_lost_and_a_blocked_goal_times_out():

@@ -170,9 +170,11 @@ class GoalSet:
         for i, g in enumerate(goals):
             if not self.inside(g.x, g.y):
                 x0, y0, x1, y1 = self.plant.floor
+                m = r + self.plant.wall_margin_m         # the bound inside() checks: the body and the wall margin
                 out.append(Ended(g.group, g.robot, False, "unreachable",
                                  f"goal ({g.x:.3f}, {g.y:.3f}) m is outside the arena: a body of radius {r:.3f} m "
-                                 f"fits within x {x0 + r:.3f}..{x1 - r:.3f}, y {y0 + r:.3f}..{y1 - r:.3f}"))
+                                 f"{self.plant.wall_margin_m:.3f} m from the walls fits within x {x0 + m:.3f}.."
+                                 f"{x1 - m:.3f}, y {y0 + m:.3f}..{y1 - m:.3f}"))
                 continue
             clash = [h for h in goals[:i] if math.hypot(h.x - g.x, h.y - g.y) < 2 * r]
             if clash:
