@@ -50,6 +50,7 @@ QOS: dict[str, QoS] = {
     "swarm/app/command": QoS("block", "INTERACTIVE_LOW", why="a command request must not vanish"),
     "swarm/app/board": QoS("block", "INTERACTIVE_LOW", why="calibration: show or hide the board, once"),
     "swarm/app/calibration": QoS("block", "INTERACTIVE_LOW", why="a new projector calibration, once"),
+    "swarm/app/oven": QoS("block", "INTERACTIVE_LOW", why="the charging zone on or off: a robot docked for it"),
     "swarm/arena/truth": QoS("block", "DATA", why="ground truth: every link figure is checked against it"),
 }
 TELEMETRY_QOS = QoS("drop", "DATA_LOW", why="measurements: a skipped sample costs nothing")

@@ -66,7 +66,10 @@ def test_exactly_once_with_the_camera_missing_leds(tmp_path):
     """The camera misses each robot's LED in half of its frames ([arena] led_miss = 0.5): retries are common,
     many after a yellow the camera missed from a robot that had driven, and still no command runs twice or
     wrong; every acked command ran exactly once."""
-    _, s, err = run_up(tmp_path, "miss", "--set", "arena.led_miss=0.5", robots=4, seconds=8, seed=2)
+    # the robots' ACK wait as short as the checks allow (16 bits): the camera then misses the colour or the yellow
+    # often enough for retries to be common (at the default 40 bits it has time to see them: 2 retries of 34)
+    _, s, err = run_up(tmp_path, "miss", "--set", "arena.led_miss=0.5", "--set", "link.ack_timeout_bits=16",
+                       robots=4, seconds=8, seed=2)
     t = s["total"]
     decided = t["packets_sent"] - t["packets_in_flight"]
     assert decided >= 30 and t["packets_retried"] >= 0.1 * decided, t      # 5 of 34 in this seeded run

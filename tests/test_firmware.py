@@ -177,7 +177,7 @@ def test_a_frame_without_its_ack_is_not_remembered():
     """Only an executed command sets the seq: a frame discarded for want of the ACK leaves it, so the same seq
     executes when it comes with its ACK."""
     a, b = link.encode(link.Command(2, 2, 100), seq=0), link.encode(link.Command(4, 4, 100), seq=1)
-    _, evs, _ = run([(6, a, 22), (50, b, None), (100, b, 116)])
+    _, evs, _ = run([(6, a, 22), (50, b, None), (120, b, 136)])     # the wait for b's ACK over by 108 (retry_frame)
     assert kinds(evs) == ["decoded", "executed", "finished", "decoded", "discarded", "decoded", "executed",
                           "finished"]
     assert evs[6]["command"] == {"left": 4, "right": 4, "duration_ms": 100} and evs[6]["seq"] == 1

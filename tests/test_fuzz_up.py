@@ -26,7 +26,7 @@ from swarmlight.commands.replay import check_recording
 from conftest import ROOT, free_port, wait_until
 
 N = 100          # bad payloads a topic (the measured run: 10,000; see the report)
-SECONDS = 4      # simulated: the run ends by itself, so the loop drains and every output is recorded
+SECONDS = 15     # simulated: the run ends by itself (after the fuzz is counted), so the loop drains and every output is recorded
 INPUTS = {c.name: c.inputs for c in (ArenaCore, CaptureCore, DetectCore, MissionCore, ProjectCore, ProtocolCore)}
 INPUTS["record"] = tuple(messages.TOPICS)
 
@@ -47,9 +47,13 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
             with lock:
                 counters[topic.rsplit("/", 1)[1]] = msg["counters"]
 
-    def all_counted() -> bool:
+    def uncounted() -> dict:
         with lock:
-            return all(counters.get(s, {}).get(f"rejected:{t}") == N for s, ins in INPUTS.items() for t in ins)
+            return {(s, t): counters.get(s, {}).get(f"rejected:{t}") for s, ins in INPUTS.items() for t in ins
+                    if counters.get(s, {}).get(f"rejected:{t}") != N}
+
+    def all_counted() -> bool:
+        return not uncounted()
     try:
         wait_until(lambda: up.poll() is not None or "services live" in text(), 180, 0.5, what="up")
         assert up.poll() is None, text()
@@ -60,7 +64,10 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
             assert fuzz.returncode == 0, fuzz.stderr
             report = json.loads(fuzz.stdout.splitlines()[-1])
             assert report["sent"] == {t: N for t in messages.TOPICS}
-            wait_until(all_counted, 60, 0.5, what="every bad payload counted in telemetry")
+            try:
+                wait_until(all_counted, 60, 0.5, what="every bad payload counted in telemetry")
+            except AssertionError as e:
+                raise AssertionError(f"{e}: not counted {N} times (service, topic): counted {uncounted()}") from None
             with lock:
                 got = {s: {t: counters[s].get(f"rejected:{t}") for t in ins} for s, ins in INPUTS.items()}
         assert up.wait(300) == 0, text()                      # the run ends by itself, after the fuzz

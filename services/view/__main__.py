@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import socket
 import sys
 import threading
 
@@ -22,6 +23,8 @@ FOXGLOVE_PORT = 8765
 def add_args(p) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT)
+    p.add_argument("--listen-fd", type=int, help="serve on this socket, already bound to --port (`up` binds it and "
+                   "hands it over, so no other process can take the port in between)")
     p.add_argument("--token", help="the page and API need this token (made and printed when --host is not local)")
     p.add_argument("--foxglove", action="store_true", help="serve the same data over Foxglove's WebSocket protocol")
     p.add_argument("--foxglove-port", type=int, default=FOXGLOVE_PORT)
@@ -69,7 +72,8 @@ def run(args, cfg, bus, stop) -> int:
             print(f"view: foxglove ws://{args.host}:{args.foxglove_port}/", file=sys.stderr, flush=True)
 
     try:
-        asyncio.run(server.serve(args.host, args.port, lambda: bool(stop), ready))
+        sock = socket.socket(fileno=args.listen_fd) if args.listen_fd is not None else None
+        asyncio.run(server.serve(args.host, args.port, lambda: bool(stop), ready, sock))
     except OSError as e:
         print(f"view: cannot serve on {args.host}:{args.port}: {e}", file=sys.stderr)
         return 1

@@ -163,12 +163,13 @@ class ViewServer:
         return ws
 
     # ------------------------------------------------------------ running
-    async def serve(self, host: str, port: int, stopped: Callable[[], bool], ready: Callable[[str], None]) -> None:
+    async def serve(self, host: str, port: int, stopped: Callable[[], bool], ready: Callable[[str], None],
+                    sock=None) -> None:
         self.loop = asyncio.get_running_loop()
         self.new_picture = asyncio.Condition()
         runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
         await runner.setup()
-        site = web.TCPSite(runner, host, port)
+        site = web.SockSite(runner, sock) if sock is not None else web.TCPSite(runner, host, port)
         await site.start()
         ready(f"http://{host}:{port}/")
         try:

@@ -41,6 +41,7 @@ class Child:
     proc: subprocess.Popen | None = None
     restarts: int = 0
     started: float = 0.0
+    fds: tuple[int, ...] = ()       # sockets the child inherits (the view's, bound here)
 
     def start(self) -> None:
         f = open(self.log, "ab")
@@ -51,7 +52,8 @@ class Child:
         # one is descheduled (measured: detect's step took 100-150 ms for 18 ms of CPU, the loop's latency)
         env.setdefault("OPENCV_FOR_THREADS_NUM", "1")
         self.proc = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *self.argv], stdout=f,
-                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True)
+                                     stderr=subprocess.STDOUT, env=env, cwd=ROOT, start_new_session=True,
+                                     pass_fds=self.fds)
         self.started = time.monotonic()
 
     def alive(self) -> bool:
@@ -74,17 +76,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def view_port_for(port: int) -> int:
-    """The live view's port: PORT, or any free one (said so) when PORT is taken."""
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-            return port
-        except OSError:
-            pass
-    other = free_port()
-    print(f"up: port {port} is taken: the live view uses {other} (--view-port P to choose)", file=sys.stderr)
-    return other
+def view_socket(port: int) -> socket.socket:
+    """The live view's socket, bound here and inherited by the view (so two `up`s started together cannot both
+    take the port): PORT, or any free one (said so) when PORT is taken."""
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        s.bind(("127.0.0.1", 0))
+        print(f"up: port {port} is taken: the live view uses {s.getsockname()[1]} (--view-port P to choose)",
+              file=sys.stderr)
+    return s
 
 
 def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
@@ -216,7 +218,8 @@ def run_up(a) -> int:
         names = [n for n in names if n != "record"]
     if a.no_mission:                                   # an application owns the robots
         names = [n for n in names if n != "mission"]
-    view_port = None if a.no_view or not topology.runs_view(a.role) else view_port_for(a.view_port)
+    view_sock = None if a.no_view or not topology.runs_view(a.role) else view_socket(a.view_port)
+    view_port = view_sock.getsockname()[1] if view_sock else None
     if view_port:
         names.append("view")
     here = record if "record" in names else None     # the recording this side writes (the PC's, in two hosts)
@@ -239,6 +242,9 @@ def run_up(a) -> int:
                                                   monitor=a.monitor, view_port=view_port,
                                                   mission=not a.no_mission), logdir / f"{n}.log")
                 for n in names}
+    if view_sock:
+        children["view"].argv += ["--listen-fd", str(view_sock.fileno())]
+        children["view"].fds = (view_sock.fileno(),)
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
     with Bus(hub_cfg, "up") as hub:
