@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.client
 import json
 import re
+import socket
 import subprocess
 import time
 
@@ -189,13 +190,15 @@ def test_bad_api_input_is_refused_and_costs_nothing(live):
 @pytest.mark.integration
 def test_token_rule_and_foxglove_live(live):
     ps = live["procs"]
-    port, fport = free_port(), free_port()
     host = "127.0.0.2"                 # not this machine's own address to the view: the page needs a token
-    view = ps.swarmlight("view", "--host", host, "--port", str(port), "--foxglove", "--foxglove-port", str(fport),
+    # port 0: each server binds a free port itself and the view says which (a port picked here could be taken
+    # by another test's process before the view binds it)
+    view = ps.swarmlight("view", "--host", host, "--port", "0", "--foxglove", "--foxglove-port", "0",
                          "--connect", live["endpoint"], "--no-multicast", name="view2")
-    m = wait_until(lambda: re.search(r"view: http://127\.0\.0\.2:\d+/\?token=(\S+)", ps.output(view)), 60, 0.2,
-                   "the view's address and token")
-    token = m.group(1)
+    said = r"view: http://127\.0\.0\.2:(\d+)/\?token=(\S+)\n.*view: foxglove ws://127\.0\.0\.2:(\d+)/"
+    m = wait_until(lambda: view.poll() is None and re.search(said, ps.output(view), re.S), 60, 0.2,
+                   "the view's addresses and token")
+    port, token, fport = int(m.group(1)), m.group(2), int(m.group(3))
     for headers, why in (({}, "a token is needed"), ({"Authorization": "Bearer nope"}, "wrong token")):
         status, res = api(port, "GET", "/api/robots", host=host, headers=headers)
         assert status == 401 and why in res["error"]
@@ -221,6 +224,17 @@ def test_token_rule_and_foxglove_live(live):
                                                                       ann["circles"]} >= {"link_state"}
     assert ids(got["/robots/table"][-1]["message"]["robots"]) >= FOUR
     assert len(got["/camera"]) >= 3
+
+
+def test_a_foxglove_port_taken_is_a_named_error(procs, endpoint):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        view = procs.swarmlight("view", "--port", "0", "--foxglove", "--foxglove-port", str(taken.getsockname()[1]),
+                                "--connect", endpoint, "--no-multicast", name="view")
+        assert view.wait(60) == 1
+    out = procs.output(view)
+    assert "cannot serve Foxglove on 127.0.0.1:" in out and "Traceback" not in out, out
 
 
 # ---------------------------------------------------------------------------------------------- a secured bus

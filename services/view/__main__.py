@@ -49,7 +49,11 @@ def run(args, cfg, bus, stop) -> int:
     fox = None
     if args.foxglove:
         from .foxglove_live import FoxgloveLive
-        fox = FoxgloveLive(args.host, args.foxglove_port, frames, core, lock)
+        try:
+            fox = FoxgloveLive(args.host, args.foxglove_port, frames, core, lock)
+        except RuntimeError as e:          # foxglove-sdk's bind error (the port taken): named, not a traceback
+            print(f"view: cannot serve Foxglove on {args.host}:{args.foxglove_port}: {e}", file=sys.stderr)
+            return 1
     frames.on_new = server.notify if fox is None else (lambda: (server.notify(), fox.picture()))
 
     def on_message(topic: str, msg: dict) -> None:
@@ -69,7 +73,7 @@ def run(args, cfg, bus, stop) -> int:
         bus.announce("view")
         print(f"view: {url}" + (f"?token={token}" if token else ""), file=sys.stderr, flush=True)
         if fox is not None:
-            print(f"view: foxglove ws://{args.host}:{args.foxglove_port}/", file=sys.stderr, flush=True)
+            print(f"view: foxglove ws://{args.host}:{fox.server.port}/", file=sys.stderr, flush=True)
 
     try:
         sock = socket.socket(fileno=args.listen_fd) if args.listen_fd is not None else None

@@ -171,6 +171,7 @@ class ViewServer:
         await runner.setup()
         site = web.SockSite(runner, sock) if sock is not None else web.TCPSite(runner, host, port)
         await site.start()
+        port = runner.addresses[0][1] if runner.addresses else port     # the port bound (--port 0: any free one)
         ready(f"http://{host}:{port}/")
         try:
             while not stopped():
