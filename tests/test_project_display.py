@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.project.__main__ import Window
-from services.project.core import render
+from services.project.core import VSYNC_TOLERANCE, render
 from services.project.image import draw_frame_code, read_frame_code
 from tests.conftest import bus_args, wait_until
 
@@ -30,7 +30,7 @@ def test_window_shows_a_frame_on_a_real_x_server(xvfb, monkeypatch):
     # Xvfb has no vsync, so the clock paces the frames; where the GL stack throttles its flips to the refresh, they
     # count as vsync, and only then: a steady period within 5 % of the nominal one
     period = w.vsync_period_ns(1e9 / 60)
-    assert period is None or abs(period * 60 / 1e9 - 1) < 0.05, period
+    assert period is None or abs(period * 60 / 1e9 - 1) < VSYNC_TOLERANCE, period
     msg = {"frame_index": 0, "width": 1024, "height": 768,
            "spots": [{"robot": 1, "level": 1, "outline": [[100, 100], [200, 100], [200, 200], [100, 200]]}]}
     for k in (41, 42):
@@ -69,10 +69,10 @@ def test_realtime_window_presents_every_index_once(xvfb, hub, endpoint, procs, t
     seen = [c for c in codes if c is not None]
     assert len(seen) >= 15 and set(seen) <= set(idx) and seen == sorted(seen)
     # Xvfb has no vsync; where its GL stack throttles flips to a steady period near the refresh, that counts as vsync
-    # (the first test's rule), and the frames follow it
+    # (the first test's rule: its period within VSYNC_TOLERANCE of the nominal one), and the frames follow it
     paced = re.search(r"paced by (the clock at 60 Hz|vsync at ([0-9.]+) Hz)", procs.output(p))
     assert paced, procs.output(p)
-    assert paced.group(2) is None or abs(float(paced.group(2)) / 60 - 1) < 0.05, paced.group(0)
+    assert paced.group(2) is None or abs(60 / float(paced.group(2)) - 1) < VSYNC_TOLERANCE, paced.group(0)  # a period
 
 
 def test_window_without_a_display_is_a_named_error_before_it_is_live(hub, endpoint, procs, tmp_path, monkeypatch):
