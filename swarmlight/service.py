@@ -90,6 +90,17 @@ def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     bus.put(f"swarm/{name}/config", {"stamp_ns": 0, "service": name, "config": cfg})
 
 
+def step_or_count(core: Any, topic: str, msg: dict, counters) -> list:
+    """core.step, where a bad input costs one message, not the service: counted (step_errors), said, no outputs."""
+    try:
+        return core.step(topic, msg)
+    except Exception as e:
+        counters["step_errors"] += 1
+        print(f"[{core.name}] step failed on {topic} seq {msg.get('seq')}: {type(e).__name__}: {e}",
+              file=sys.stderr, flush=True)
+        return []
+
+
 def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
              on_idle: Callable[[], list] | None = None, idle_s: float = 0.1,
              on_output: Callable[[str, dict], None] | None = None) -> Counter:
@@ -111,13 +122,7 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
             if log is not None:
                 log.took(topic, msg)
             t0 = time.perf_counter()
-            try:
-                outs = core.step(topic, msg)
-            except Exception as e:  # a bad input must cost one message, not the service
-                counters["step_errors"] += 1
-                print(f"[{name}] step failed on {topic} seq {msg.get('seq')}: {type(e).__name__}: {e}",
-                      file=sys.stderr, flush=True)
-                outs = []
+            outs = step_or_count(core, topic, msg, counters)
             times["step_ms"] = (time.perf_counter() - t0) * 1e3
             stage = getattr(core, "last_times_ms", None)
             if stage:   # a core that times its stages (detect): one telemetry message per input, by its stamp

@@ -15,7 +15,7 @@ import time
 
 from swarmlight import config as configmod
 from swarmlight.inputlog import InputLog
-from swarmlight.service import main, publish_config, raise_priority, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core, step_or_count
 
 from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore
 
@@ -93,7 +93,7 @@ def run_realtime(bus, core: ArenaCore, stop) -> None:
         outs, more = [], inbox.waiting()     # what waits now (more keeps coming while we work)
         while item is not None:
             log.took(*item)
-            outs += core.step(*item)
+            outs += step_or_count(core, *item, core.counters)
             item = inbox.get(timeout=0) if more > 0 else None
             more -= 1
         if core.due:
