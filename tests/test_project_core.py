@@ -137,6 +137,30 @@ def test_pacer_counts_missed_refreshes_and_follows_a_5994_hz_display():
     assert v.presented(int(5e9 + 2001 * panel)) == 1
 
 
+def test_pacer_without_vsync_keeps_frames_on_the_refresh_grid():
+    """The clock as the display: frame k in its slot whatever the start phase; a late frame lands in the next slot
+    and the frames after it keep to the grid, so a look in the middle of every slot sees each frame once."""
+    from services.project.core import Pacer
+    period = 1e9 / 60
+    origin = 1_000_000_007
+    p = Pacer(period, origin_ns=origin)
+    p.start(100)
+    assert p.due_ns == origin + round(100 * period)
+    shown = {}                         # slot -> frame shown there
+    for frame in range(100, 160):
+        late = 9.5e6 if frame == 120 else 2e6 + (frame % 5) * 1e6     # frame 120: past the middle of its slot
+        t = int(p.due_ns + late)
+        missed = p.presented(t)
+        assert missed == (1 if frame == 120 else 0)
+        shown[p.slot] = frame
+        assert p.due_ns == origin + round((p.slot + 1) * period)       # on the grid, not timed from t
+    mids = [origin + (s + 0.5) * period for s in range(100, 161)]
+    seen = [shown.get(s) for s, _ in zip(range(100, 161), mids)]
+    # slot 120 shows frame 119 still (a stretched bit, announced as missed), then 120..159 one a slot
+    assert seen[20] is None and [f for f in seen if f is not None] == list(range(100, 160))
+    assert p.missed_total == 1 and p.presented_total == 60
+
+
 def test_next_index_is_one_after_the_last_shown():
     c = core(lockstep=False)
     assert c.next_index(7) == 7

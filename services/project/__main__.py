@@ -176,7 +176,9 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     the display missed before it (the protocol retries a packet whose bits were stretched). vsync: the display's
     measured refresh period (ns), None when the clock paces the frames."""
     nominal = 1e9 / core.refresh_hz
-    pacer = Pacer(vsync or nominal, measure=vsync is not None)
+    t0 = time.time_ns() if args.epoch == "start" else 0
+    # without vsync the clock is the display: refresh slots from the epoch, frame index k due in slot k at first
+    pacer = Pacer(vsync or nominal, measure=vsync is not None, origin_ns=None if vsync else t0)
     if vsync and abs(vsync / nominal - 1) > 0.002:
         print(f"[project] the display refreshes at {1e9 / vsync:.3f} Hz, [projector] refresh_hz is "
               f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
@@ -185,8 +187,9 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     raise_priority()
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
-    t0 = time.time_ns() if args.epoch == "start" else 0
     first = core.frame_of(time.time_ns() - t0) + 1
+    if not vsync:
+        pacer.start(first)
     last_tel, show_ms = time.monotonic(), 0.0
     log = InputLog(bus, "project")     # the inputs and each tick, in order: replay --check feeds them again
     while not stop:
@@ -197,13 +200,13 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
         log.publish()
         img = draw(msg) if window is not None else None
         if not vsync and pacer.due_ns is not None:
-            time.sleep(max(0.0, (pacer.due_ns - time.monotonic_ns()) / 1e9))
+            time.sleep(max(0.0, (pacer.due_ns - time.time_ns()) / 1e9))
         t_show = time.perf_counter()
         if window is not None:
             window.show(img)   # with vsync: returns at the refresh
         show_ms = (time.perf_counter() - t_show) * 1e3
         msg["presented_ns"] = time.time_ns()
-        msg["missed"] = pacer.presented(time.monotonic_ns())
+        msg["missed"] = pacer.presented(msg["presented_ns"])
         bus.put(topic, msg)
         if time.monotonic() - last_tel >= 1.0:
             last_tel = time.monotonic()

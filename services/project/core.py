@@ -17,6 +17,8 @@ corrupt the robot's frame) and counted; the protocol sees no checksum and retrie
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -183,24 +185,44 @@ class Pacer:
     """When each frame goes on screen, and which refreshes the display missed: pure, fed with measured times.
 
     Frames are shown one after another, each index exactly once. `due_ns` is when the next frame should go on
-    screen: one period after the last one (the clock paces the frames when the display has no vsync).
-    `presented(t)` takes when it really went on screen and returns the refreshes missed before it: 0 when it came
-    within half a period of its time; else the frame before stayed on screen that many periods longer (a stretched
-    bit), and the next frames are timed from this one. With vsync the period is measured from the display: the
-    median of the intervals between presentations one refresh apart, so a 59.94 Hz panel paces at 59.94 Hz."""
+    screen. `presented(t)` takes when it really went on screen and returns the refreshes missed before it: 0 when it
+    came within half a period of its time; else the frame before stayed on screen that many periods longer (a
+    stretched bit).
+
+    With vsync (`measure`) the display quantises the times: the period is measured from the display, the median of
+    the intervals between presentations one refresh apart (a 59.94 Hz panel paces at 59.94 Hz), and after a miss
+    the next frames are timed from this one. Without vsync (`origin_ns` given) the clock is the display: refresh
+    slot s starts at origin_ns + s periods, a frame is due at the start of its slot and is on screen in the first
+    slot whose middle it came before; a late one lands in a later slot and the frames after it keep to the grid.
+    Whoever looks at the light once a refresh, in the middle of the slot (a camera, the emulator's grab), sees
+    every frame once, whatever the phase the service started at (timed from the last presentation instead, one
+    late frame moved every later one to wherever it happened to land: grabs in mid-refresh then raced the
+    window, 620 repeats and 440 missing in a 60 s emulated run)."""
 
     WINDOW = 240          # intervals in the period's median
 
-    def __init__(self, period_ns: float, measure: bool = False):
+    def __init__(self, period_ns: float, measure: bool = False, origin_ns: int | None = None):
         self.period_ns = float(period_ns)
         self.measure = measure
+        self.origin_ns = None if measure else origin_ns
         self.due_ns: float | None = None
         self.last_ns: int | None = None
+        self.slot: int | None = None            # without vsync: the refresh slot of the last frame
         self.intervals: list[float] = []
         self.missed_total = 0
         self.presented_total = 0
 
+    def start(self, slot: int) -> None:
+        """Without vsync: the first frame is due at the start of refresh slot `slot`."""
+        self.slot = slot - 1
+        self.due_ns = self.slot_ns(slot)
+
+    def slot_ns(self, slot: int) -> int:
+        return self.origin_ns + int(round(slot * self.period_ns))
+
     def presented(self, t_ns: int) -> int:
+        if self.origin_ns is not None:
+            return self._on_grid(t_ns)
         p = self.period_ns
         missed = 0
         if self.last_ns is not None:
@@ -215,6 +237,21 @@ class Pacer:
             if late >= 0.5 * p:
                 missed = max(1, int(round(late / p)))
         self.due_ns = t_ns + p if missed or self.due_ns is None else self.due_ns + p
+        return self._count(t_ns, missed)
+
+    def _on_grid(self, t_ns: int) -> int:
+        p = self.period_ns
+        landed = math.ceil((t_ns - self.origin_ns - 0.5 * p) / p)      # the first slot whose middle is after t
+        if self.slot is None:
+            missed = 0
+        else:
+            landed = max(landed, self.slot + 1)
+            missed = landed - self.slot - 1
+        self.slot = landed
+        self.due_ns = self.slot_ns(landed + 1)
+        return self._count(t_ns, missed)
+
+    def _count(self, t_ns: int, missed: int) -> int:
         self.last_ns = t_ns
         self.missed_total += missed
         self.presented_total += 1
