@@ -72,15 +72,29 @@ def die_with_parent() -> None:
 REALTIME_NICE = -10   # the real-time loop's priority where allowed (root, CAP_SYS_NICE)
 
 
-def raise_priority() -> None:
+def raise_priority(pid: int = 0) -> None:
     """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
     before the rest where the system lets us; where it does not, late frames and bits are counted as before.
     Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
     refreshes, each a stretched bit. The loop's latency (camera frame to schedule, 265 ms median at load 9) is the
-    queueing of five processes behind the others: a robot waits only 16 bit periods for its ACK."""
+    queueing of five processes behind the others.
+
+    A process's nice ranks it only inside its session's autogroup (Linux with sched_autogroup_enabled, the default
+    on Debian and Ubuntu): across sessions the kernel shares the CPU out per session. `up` starts each service in
+    a session of its own, so there nice -10 alone bought nothing against the rest of the machine (the emulator's
+    refresh loop got 20 % of a core at load 12 and slipped 49 s in 75). A process that leads its own session sets
+    its session's nice too; one started inside someone else's session (a shell) leaves that session alone.
+    pid: another process (0: this one)."""
+    pid = pid or os.getpid()
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
+        os.setpriority(os.PRIO_PROCESS, pid, REALTIME_NICE)
     except OSError:
+        pass
+    try:
+        if os.getsid(pid) == pid:
+            with open(f"/proc/{pid}/autogroup", "w") as f:
+                f.write(str(REALTIME_NICE))
+    except OSError:         # no autogroup (another kernel, the sysctl off) or not allowed
         pass
 
 

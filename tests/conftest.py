@@ -110,34 +110,14 @@ def write_mjpg(path, frames, fps: float) -> None:
 
 @pytest.fixture
 def xvfb():
-    """A real X server (Xvfb, 1024x768) on a display number it picks itself (-displayfd), so tests run side by
-    side; yields the DISPLAY value (':N') and stops the server after the test."""
-    import select
-    r, w = os.pipe()
-    p = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                         pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    os.close(w)
-    got = b""
-    deadline = time.monotonic() + 15
-    while not got.endswith(b"\n") and time.monotonic() < deadline:
-        if select.select([r], [], [], 0.5)[0]:
-            chunk = os.read(r, 16)
-            if not chunk:
-                break
-            got += chunk
-    os.close(r)
-    if not got.strip():
-        p.kill()
-        raise AssertionError("Xvfb did not report its display")
+    """A real X server (Xvfb, 1024x768) on a display number it picks itself (swarmlight/xvfb.py), so tests run side
+    by side; yields the DISPLAY value (':N') and stops the server after the test."""
+    from swarmlight.xvfb import start_xvfb, stop
+    p, display = start_xvfb()
     try:
-        yield f":{got.decode().strip()}"
+        yield display
     finally:
-        p.terminate()
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+        stop(p)
 
 
 @pytest.fixture(scope="session")

@@ -21,6 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from swarmlight.bench.workers import process_cpu_s  # noqa: E402
+from swarmlight.xvfb import start_xvfb, stop as stop_xvfb  # noqa: E402
 SWARMLIGHT = [sys.executable, "-m", "swarmlight.cli"]
 
 
@@ -28,20 +29,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def start_xvfb(size: str = "1024x768x24") -> tuple[subprocess.Popen, str]:
-    """Xvfb on a display it picks itself (-displayfd)."""
-    r, w = os.pipe()
-    x = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", size, "-nolisten", "tcp"], pass_fds=(w,),
-                         stderr=subprocess.DEVNULL)
-    os.close(w)
-    with os.fdopen(r) as f:
-        display = f.readline().strip()
-    if not display:
-        x.kill()
-        raise RuntimeError("Xvfb did not start")
-    return x, f":{display}"
 
 
 def wait_for_camera(url: str, proc: subprocess.Popen, timeout: float) -> None:
@@ -128,7 +115,8 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
                                   "--camera-listen", f"127.0.0.1:{port}", "--display", display,
                                   "--duration", str(world_s or 0), "--report", str(report),
                                   "--calibration", str(calib)], cwd=ROOT, env=env,
-                                 stdout=open(out / "emulate.log", "w"), stderr=subprocess.STDOUT)
+                                 stdout=open(out / "emulate.log", "w"), stderr=subprocess.STDOUT,
+                                 start_new_session=True)     # a session of its own, as up's services have
         procs.append(world)
         wait_for_camera(url, world, 60)
         t0 = time.monotonic()
@@ -160,8 +148,7 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
                     p.wait(20)
                 except subprocess.TimeoutExpired:
                     p.kill()
-        xvfb.terminate()
-        xvfb.wait(10)
+        stop_xvfb(xvfb)
 
 
 def main() -> int:

@@ -11,7 +11,6 @@ projector frames seen twice or never, and how far `up`'s projector calibration i
 from __future__ import annotations
 
 import json
-import os
 import socket
 import sys
 import threading
@@ -28,7 +27,6 @@ BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
 SEND_BUFFER = 64 * 1024   # bytes: about one JPEG frame
 MAX_BEHIND = 30          # refreshes: further behind than this, the world's clock slips forward (counted)
-WORLD_NICE = -10          # the refresh loop's priority where allowed (root, CAP_SYS_NICE): physics is never late
 MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
 
 
@@ -142,7 +140,7 @@ def run_emulate(a) -> int:
     from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px
     from services.project.image import frame_code_box, read_frame_code
     from ..calibration import embed_camera_calibration, projector_calibration_path
-    from ..service import Stop
+    from ..service import Stop, raise_priority
     from services.arena.emulated_camera import CameraProcess
 
     sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
@@ -154,10 +152,9 @@ def run_emulate(a) -> int:
     cv2.setNumThreads(1)
     stop = Stop().install()
     camera = CameraProcess(conf, host, port, int(a.jpeg_quality))     # render, JPEG, HTTP: beside the refresh loop
-    try:     # after the camera process is made: it renders at the ordinary priority, dropping frames when it must
-        os.setpriority(os.PRIO_PROCESS, 0, WORLD_NICE)
-    except OSError:      # not allowed: the loop counts what it could not keep (late, slipped)
-        pass
+    # after the camera process is made: it renders at the ordinary priority inside the session, dropping frames
+    # when it must; the refresh loop (physics is never late) first where allowed, else it counts what it could not keep
+    raise_priority()
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)),
                           getattr(core.robots, "timing", None))
