@@ -70,9 +70,10 @@ def die_with_parent() -> None:
 
 
 REALTIME_NICE = -10   # the real-time loop's priority where allowed (root, CAP_SYS_NICE)
+DEADLINE_PRIORITY = 10   # SCHED_FIFO priority of the loops with a deadline every refresh (1..99; audio servers use ~20)
 
 
-def raise_priority(pid: int = 0) -> None:
+def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0) -> None:
     """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
     before the rest where the system lets us; where it does not, late frames and bits are counted as before.
     Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
@@ -84,8 +85,21 @@ def raise_priority(pid: int = 0) -> None:
     a session of its own, so there nice -10 alone bought nothing against the rest of the machine (the emulator's
     refresh loop got 20 % of a core at load 12 and slipped 49 s in 75). A process that leads its own session sets
     its session's nice too; one started inside someone else's session (a shell) leaves that session alone.
-    pid: another process (0: this one)."""
+
+    deadline: a loop that must make every refresh (the projector's presentation, the emulated world's, the X
+    server showing them) and sleeps between them: SCHED_FIFO where allowed, so it runs the moment it wakes. A fair
+    share, even at nice -10, still left it behind runnable work for more than half a refresh now and then (343 of
+    2929 refreshes missed at load 12). Linux applies it to the calling thread (and the threads it starts later);
+    the kernel's real-time throttling (95 % of each second by default) keeps a runaway loop from taking a core.
+    fifo_priority: below DEADLINE_PRIORITY for deadline work the refresh loops may preempt (the emulated camera's
+    render). pid: another process (0: this one)."""
     pid = pid or os.getpid()
+    if deadline:
+        try:
+            os.sched_setscheduler(0 if pid == os.getpid() else pid, os.SCHED_FIFO,
+                                  os.sched_param(fifo_priority or DEADLINE_PRIORITY))
+        except (OSError, AttributeError):     # not allowed (no CAP_SYS_NICE, a container's RT budget) or not Linux
+            pass
     try:
         os.setpriority(os.PRIO_PROCESS, pid, REALTIME_NICE)
     except OSError:

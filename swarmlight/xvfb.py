@@ -3,8 +3,8 @@ side by side: where the emulated hardware path (tools/emulated_run.py) and the w
 
 Xvfb stands in for the display hardware (a GPU scanning frames out to the projector), which on a real table takes
 no CPU from the base station; here it is a process like the others, and one that waits behind a loaded machine
-stalls both the window's frames and the emulator's grabs of them. It runs at the real-time loop's priority where
-the system lets us (swarmlight.service.raise_priority)."""
+stalls both the window's frames and the emulator's grabs of them. It serves the two loops with a deadline every refresh
+(the project window's frames, the emulator's grabs of them) and runs with them (swarmlight.service.raise_priority)."""
 from __future__ import annotations
 
 import os
@@ -36,7 +36,7 @@ def start_xvfb(size: str = "1024x768x24", timeout_s: float = 15.0) -> tuple[subp
         p.kill()
         p.wait()
         raise RuntimeError(f"Xvfb did not report its display within {timeout_s:g} s (exit {p.poll()})")
-    raise_priority(p.pid)
+    raise_priority(p.pid, deadline=True)
     return p, f":{got.decode().strip()}"
 
 

@@ -13,6 +13,8 @@ import multiprocessing as mp
 import signal
 import threading
 
+from swarmlight.service import DEADLINE_PRIORITY, raise_priority
+
 
 def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> None:
     """The child: an ArenaCore of the same config (the same renderer), the HTTP server, one render a state."""
@@ -30,6 +32,9 @@ def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> Non
         conn.send(("error", f"emulate: the camera at {host}:{port} cannot start: {e}"))
         return
     conn.send(("ready", None))
+    # a camera is hardware: its frames come at its rate whatever the base station's load. The world's render runs
+    # before the base station where allowed, below the refresh loops (the emulator's, the window's, the X server)
+    raise_priority(deadline=True, fifo_priority=DEADLINE_PRIORITY - 5)
     stop = threading.Event()
 
     def count_clients() -> None:
@@ -93,6 +98,7 @@ class CameraProcess:
             self.cond.notify()
 
     def _send(self) -> None:
+        raise_priority(deadline=True, fifo_priority=DEADLINE_PRIORITY - 5)   # this thread: the camera's, not the loop's
         while True:
             with self.cond:
                 self.cond.wait_for(lambda: self.todo is not None or self.done)

@@ -184,7 +184,7 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
               f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
     print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}",
           file=sys.stderr, flush=True)
-    raise_priority()
+    raise_priority(deadline=True)      # a frame every refresh: SCHED_FIFO where allowed
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
     first = core.frame_of(time.time_ns() - t0) + 1

@@ -152,9 +152,9 @@ def run_emulate(a) -> int:
     cv2.setNumThreads(1)
     stop = Stop().install()
     camera = CameraProcess(conf, host, port, int(a.jpeg_quality))     # render, JPEG, HTTP: beside the refresh loop
-    # after the camera process is made: it renders at the ordinary priority inside the session, dropping frames
-    # when it must; the refresh loop (physics is never late) first where allowed, else it counts what it could not keep
-    raise_priority()
+    # the refresh loop (physics is never late) runs first where allowed, else it counts what it could not keep
+    # (late, slipped); the camera (its process and sender thread) just below it, dropping frames when it must
+    raise_priority(deadline=True)
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)),
                           getattr(core.robots, "timing", None))
