@@ -106,6 +106,23 @@ def test_stream_lost_mid_run_reconnects_and_sigterm_ends_the_wait(hub, endpoint,
             server.stop()
 
 
+def test_sigterm_while_the_stream_delivers_ends_capture_cleanly(hub, endpoint, procs):
+    """Stopped mid-stream, the grabber thread is inside OpenCV's read: it is ended and the device released before
+    the interpreter exits (torn down in the read, glibc aborted the service: "FATAL: exception not rethrown")."""
+    server = MjpegServer(free_port()).start()
+    frames = []
+    hub.subscribe("swarm/capture/frame", lambda t, m: frames.append(m))
+    try:
+        p = procs.swarmlight("service", "capture", *bus_args(endpoint), "--source",
+                             f"http://127.0.0.1:{server.port}/camera.mjpg", name="capture")
+        assert hub.wait_for(["capture"], 60) == [], procs.output(p)
+        wait_until(lambda: len(frames) >= 10, 30, what="frames from the stream")
+        assert procs.stop(p) == 0, procs.output(p)
+        assert "exception not rethrown" not in procs.output(p) and "Traceback" not in procs.output(p)
+    finally:
+        server.stop()
+
+
 def test_camera_or_stream_that_does_not_open_is_a_named_error_before_it_is_live(hub, endpoint, procs):
     for source, said in (("camera:57", "camera 57 does not open"),
                          (f"http://127.0.0.1:{free_port()}/camera.mjpg", "does not open (is anything serving it?)")):

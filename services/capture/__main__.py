@@ -85,6 +85,8 @@ def run(args, cfg, bus, stop) -> int:
     except SourceError as e:
         print(f"capture: {e}", file=sys.stderr, flush=True)
         return 2
+    finally:
+        frames.close()       # the device released before exit (sources.NewestOnly.close)
     return 0
 
 

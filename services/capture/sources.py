@@ -151,38 +151,42 @@ def _describe(cap, state: SourceState, img) -> str:
 
 def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[np.ndarray, int] | None]:
     name, n = state.name, 0
-    while True:
-        while img is not None:
-            stamp = int(round(n * 1e9 / opts.fps)) if opts.stamps == "sim" else time.time_ns()
-            n += 1
-            yield img, stamp
-            ok, img = cap.read()
-            if not ok:
-                img = None
-        cap.release()
-        state.connected, state.lost = False, state.lost + 1
-        say(f"{name} lost (read failed): reconnecting")
-        delay, attempts = opts.reconnect_min_s, 0
-        while cap is None or img is None:
-            attempts += 1
-            if opts.max_reconnects is not None and attempts > opts.max_reconnects:
-                raise SourceError(f"{name}: gave up after {attempts - 1} attempts to reconnect")
-            say(f"{name}: reconnecting in {delay:g} s (attempt {attempts})")
-            slices = max(1, math.ceil(delay / WAIT_SLICE_S))
-            for _ in range(slices):
-                if wait(delay / slices):
-                    return
-                yield None
-            cap = _open_device(target, opts, opener)
-            ok, img = cap.read() if cap is not None else (False, None)
-            if not ok:
-                img = None
-                if cap is not None:
-                    cap.release()
-                cap = None
-            delay = min(delay * 2.0, opts.reconnect_max_s)
-        state.connected, state.reconnects = True, state.reconnects + 1
-        say(f"{name} back after {attempts} attempt(s): {_describe(cap, state, img)}")
+    try:
+        while True:
+            while img is not None:
+                stamp = int(round(n * 1e9 / opts.fps)) if opts.stamps == "sim" else time.time_ns()
+                n += 1
+                yield img, stamp
+                ok, img = cap.read()
+                if not ok:
+                    img = None
+            cap.release()
+            state.connected, state.lost = False, state.lost + 1
+            say(f"{name} lost (read failed): reconnecting")
+            delay, attempts = opts.reconnect_min_s, 0
+            while cap is None or img is None:
+                attempts += 1
+                if opts.max_reconnects is not None and attempts > opts.max_reconnects:
+                    raise SourceError(f"{name}: gave up after {attempts - 1} attempts to reconnect")
+                say(f"{name}: reconnecting in {delay:g} s (attempt {attempts})")
+                slices = max(1, math.ceil(delay / WAIT_SLICE_S))
+                for _ in range(slices):
+                    if wait(delay / slices):
+                        return
+                    yield None
+                cap = _open_device(target, opts, opener)
+                ok, img = cap.read() if cap is not None else (False, None)
+                if not ok:
+                    img = None
+                    if cap is not None:
+                        cap.release()
+                    cap = None
+                delay = min(delay * 2.0, opts.reconnect_max_s)
+            state.connected, state.reconnects = True, state.reconnects + 1
+            say(f"{name} back after {attempts} attempt(s): {_describe(cap, state, img)}")
+    finally:                 # closed (the service stopping) or ended: the device is released
+        if cap is not None:
+            cap.release()
 
 
 class NewestOnly:
@@ -197,12 +201,15 @@ class NewestOnly:
         self.cond = threading.Condition()
         self.item, self.fresh, self.done, self.error = None, False, False, None
         self.dropped = 0
+        self.stopping = False
         self.thread = threading.Thread(target=self._grab, name="capture-grabber", daemon=True)
         self.thread.start()
 
     def _grab(self) -> None:
         try:
             for item in self.frames:
+                if self.stopping:
+                    break
                 with self.cond:
                     if item is not None and self.fresh and self.item is not None:
                         self.dropped += 1
@@ -211,9 +218,19 @@ class NewestOnly:
         except Exception as e:       # noqa: BLE001 (handed to the reader, raised there)
             self.error = e
         finally:
+            close = getattr(self.frames, "close", None)
+            if close is not None:        # the source's own finally releases the device, in the thread that reads it
+                close()
             with self.cond:
                 self.done = True
                 self.cond.notify()
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Stop reading: the grabber ends after the read under way (a frame period; a stalled stream's read
+        timeout at most) and releases the device. Left reading when the service exits, the thread was torn down
+        inside OpenCV's read at interpreter shutdown: glibc's "FATAL: exception not rethrown", an abort."""
+        self.stopping = True
+        self.thread.join(timeout_s)
 
     def __iter__(self):
         return self
