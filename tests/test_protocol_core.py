@@ -418,14 +418,16 @@ def test_a_tag_gets_packets_only_once_seen_steadily():
 
 # ---------------------------------------------------------------- real time on a loaded machine
 def test_real_time_plans_after_the_projector_present_frame_however_old_the_detections():
-    """Detections 10 s behind the projector (a loaded machine): new bits start after the latest frame the projector
-    showed + lead_frames + 1, not at the old camera frame's (every such entry reached the projector late)."""
-    c = core(lockstep=False)
-    c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": 600})
-    c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
-    outs = c.step(DETECTIONS, det(CAM_NS[3], {1: "green"}))
-    [entry] = [e for t, m in outs if t == SCHEDULE for e in m["entries"]]
-    assert entry["first_frame"] >= 600 + 3 + 1
+    """Detections 10 s behind the projector (a loaded machine): new bits start at the latest frame the projector
+    showed + projector_margin_frames, not at the old camera frame's (every such entry reached the projector late),
+    and not a lead later again: the lead is for the camera's horizon, the present frame has it behind it already."""
+    for lead, margin in ((3, 3), (7, 3), (3, 5)):
+        c = core(lockstep=False, protocol={"lead_frames": lead, "projector_margin_frames": margin})
+        c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": 600})
+        c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+        outs = c.step(DETECTIONS, det(CAM_NS[3], {1: "green"}))
+        [entry] = [e for t, m in outs if t == SCHEDULE for e in m["entries"]]
+        assert entry["first_frame"] == 600 + margin, (lead, margin, entry)
     assert core(lockstep=False, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 9 * 10**8
     assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
 

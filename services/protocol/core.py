@@ -17,8 +17,10 @@ which a refresh was missed (a bit stretched, the rest shifted) gets no ACK: it i
 arena, lit by the frame messages, its stamps in frame time): frame index and time are the same thing.
 
 Real time, either clock: the projector's own frames also say where it is now, and no new bit is planned before
-the latest frame it presented + `lead_frames` + 1 (the schedule's way to the projector), however old the
-detections are. Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
+the latest frame it presented + `projector_margin_frames` (the schedule's way to the projector), however old the
+detections are. The margin is not the lead: `lead_frames` makes up for a camera frame's detections coming after its
+stamp, which the projector's present frame already has behind it (planned at the present + lead + 1, a measured
+lead of 7 frames kept every bit and every ACK 8 frames out, 130 ms an exchange twice over). Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
 had every entry reach the projector after its first frame: all dropped as late, nothing acked.
 `round_trip_s` (measured by `up` on hardware: a pattern on screen to the first camera frame stamped showing it) is
 how much older than its stamp the light in a camera frame is: stamps are moved back by it, so the checksum window
@@ -40,7 +42,7 @@ PROJECTED = "swarm/project/frame"
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 3, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 
@@ -60,6 +62,7 @@ class ProtocolCore:
         # batch answers the frames, an application's commands are applied as they arrive
         self.join = self.lockstep and bool(prot.get("join_commands", True))
         self.lead = 0 if self.lockstep else int(prot["lead_frames"])
+        self.margin = int(prot["projector_margin_frames"])
         self.min_conf = float(prot["min_confidence"])
         self.checksum_frames = int(prot["checksum_frames"])
         self.queue_limit = int(prot["queue_limit"])
@@ -183,8 +186,8 @@ class ProtocolCore:
         self.last_stamp = S
         T = self.frame_time(S)
         horizon = t.frame_of(T + t.camera_period_ns) + self.lead
-        if self.projected is not None:     # real time: never before the projector's present frame + the lead
-            horizon = max(horizon, self.projected + self.lead + 1)
+        if self.projected is not None:     # real time: never before the projector's present frame + the margin
+            horizon = max(horizon, self.projected + self.margin)
         seen: dict[int, tuple[str | None, float]] = {}
         for m in msg.get("markers", []):
             led = m.get("led") or {}
