@@ -150,3 +150,15 @@ def test_a_live_source_gives_its_newest_frame_never_a_backlog(tmp_path):
     with pytest.raises(sources.SourceError, match="gave up"):
         for _ in live:
             pass
+
+
+def test_jpeg_size_reads_the_frame_header_without_decoding():
+    from services.capture.core import jpeg_frame, jpeg_size
+    for w, h, params in ((640, 480, []), (33, 17, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]), (1920, 1080, [])):
+        data = cv2.imencode(".jpg", np.zeros((h, w, 3), np.uint8), params)[1]
+        assert jpeg_size(data.tobytes()) == (w, h) and jpeg_size(data.reshape(1, -1)) == (w, h)
+        msg = jpeg_frame(data.reshape(1, -1), 5, 2)
+        assert (msg["width"], msg["height"], msg["encoding"]) == (w, h, "jpeg") and msg["data"] == data.tobytes()
+        assert jpeg_size(data.tobytes()[:20]) is None                 # cut before its frame header
+    assert jpeg_size(b"\x00\x00\x01\x67" + bytes(100)) is None     # an H.264 packet: no JPEG
+    assert jpeg_frame(b"not a jpeg", 0, 0) is None

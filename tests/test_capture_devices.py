@@ -22,6 +22,7 @@ class MjpegServer:
 
     def __init__(self, port: int):
         self.port, self.sent, self.httpd = port, 0, None
+        self.jpegs: set[bytes] = set()
 
     def start(self) -> "MjpegServer":
         owner = self
@@ -41,6 +42,7 @@ class MjpegServer:
                     while owner.httpd is not None and not owner.stopping:
                         img = np.full((48, 64, 3), owner.sent % 200 + 20, np.uint8)
                         jpg = cv2.imencode(".jpg", img)[1].tobytes()
+                        owner.jpegs.add(jpg)
                         self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: "
                                          f"{len(jpg)}\r\n\r\n".encode() + jpg + b"\r\n")
                         owner.sent += 1
@@ -80,6 +82,8 @@ def test_stream_lost_mid_run_reconnects_and_sigterm_ends_the_wait(hub, endpoint,
         wait_until(lambda: len(frames) >= 10, 30, what="frames from the stream")
         img = decode_frame(frames[-1])
         assert img.shape == (48, 64, 3)
+        # the stream's JPEGs passed on as it sent them (FFmpeg's raw packets), never decoded and encoded again
+        assert frames[-1]["encoding"] == "jpeg" and frames[-1]["data"] in server.jpegs
         assert configs and configs[0]["source"] == url and (configs[0]["width"], configs[0]["height"]) == (64, 48)
         assert configs[0]["requested"]["fourcc"] == "MJPG" and configs[0]["requested"]["buffer_size"] == 1
         server.stop()                                    # the camera is lost

@@ -10,8 +10,8 @@ import time
 
 from swarmlight.service import main, publish_config, raise_priority, run_core
 
-from .core import AS_RECEIVED, CaptureCore, encode_frame
-from .sources import SourceError, SourceState, open_source, options_from_config
+from .core import AS_RECEIVED, CaptureCore, encode_frame, jpeg_frame
+from .sources import SourceError, SourceState, encoded_packet, open_source, options_from_config
 
 
 def add_args(p) -> None:
@@ -55,6 +55,10 @@ def run(args, cfg, bus, stop) -> int:
         run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else ("swarm/arena/frame",))
         return 0
     opts = source_options(args, cfg)
+    # as received (the default): a stream's JPEGs are passed on as it sent them, never decoded and encoded again;
+    # frames that come as pixels (a camera, a file) go as bgr8
+    opts.encoded = conf["encoding"] == AS_RECEIVED
+    pixels = "bgr8" if conf["encoding"] == AS_RECEIVED else conf["encoding"]
     state = SourceState()
     try:
         frames = open_source(source, opts, wait=stop.wait, state=state)
@@ -73,8 +77,8 @@ def run(args, cfg, bus, stop) -> int:
                 break
             if item is not None:
                 image, stamp_ns = item
-                pub.put(encode_frame(image, stamp_ns, index, conf["encoding"], conf["jpeg_quality"],
-                                     conf["jpeg_colour"]))
+                msg = jpeg_frame(image, stamp_ns, index) if encoded_packet(image) else None
+                pub.put(msg or encode_frame(image, stamp_ns, index, pixels, conf["jpeg_quality"], conf["jpeg_colour"]))
                 index += 1
             if time.monotonic() - last_tel >= (1.0 if state.connected else 0.25):
                 last_tel = time.monotonic()

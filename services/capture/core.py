@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 
 ENCODINGS = ("mono8", "bgr8", "jpeg")
-AS_RECEIVED = "as_received"      # the arena source's default: its frames passed on in their own encoding
+AS_RECEIVED = "as_received"      # frames passed on in their own encoding: the arena's, a stream's JPEG
+JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}   # start-of-frame markers
 
 
 class FrameError(ValueError):
@@ -55,6 +56,36 @@ def encode_frame(image: np.ndarray, stamp_ns: int, frame_index: int, encoding: s
         data = np.ascontiguousarray(img).tobytes()
     return {"stamp_ns": int(stamp_ns), "frame_index": int(frame_index), "width": int(img.shape[1]),
             "height": int(img.shape[0]), "encoding": encoding, "data": data}
+
+
+def jpeg_size(data) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's frame header, without decoding it; None when `data` is no JPEG (a camera's
+    encoded packet of another codec) or its header is cut short."""
+    b = memoryview(data).cast("B") if not isinstance(data, bytes) else data
+    if len(b) < 4 or b[0] != 0xFF or b[1] != 0xD8:
+        return None
+    i = 2
+    while i + 9 <= len(b):
+        if b[i] != 0xFF:
+            return None
+        marker = b[i + 1]
+        if marker == 0xFF:           # fill byte
+            i += 1
+            continue
+        if marker in JPEG_SOF:
+            return (b[i + 7] << 8) | b[i + 8], (b[i + 5] << 8) | b[i + 6]
+        i += 2 + ((b[i + 2] << 8) | b[i + 3])
+    return None
+
+
+def jpeg_frame(data: bytes, stamp_ns: int, frame_index: int) -> dict | None:
+    """A camera's own JPEG as a camera_frame message, passed on as it is (never decoded and encoded again);
+    None when it is not a JPEG."""
+    size = jpeg_size(data)
+    if size is None:
+        return None
+    return {"stamp_ns": int(stamp_ns), "frame_index": int(frame_index), "width": size[0], "height": size[1],
+            "encoding": "jpeg", "data": bytes(data)}
 
 
 def decode_frame(msg: dict) -> np.ndarray:

@@ -13,6 +13,7 @@ Stamps: `stamps="wall"` (default) is time.time_ns() at the grab; `stamps="sim"` 
 """
 from __future__ import annotations
 
+import dataclasses
 import glob as globmod
 import math
 import sys
@@ -23,6 +24,8 @@ from typing import Callable, Iterator
 
 import cv2
 import numpy as np
+
+from .core import jpeg_size
 
 
 class SourceError(ValueError):
@@ -48,6 +51,7 @@ class SourceOptions:
     fourcc: str = ""               # camera pixel format asked for, e.g. MJPG ("" = the driver's)
     buffer_size: int = 0           # frames the driver queues (CAP_PROP_BUFFERSIZE; 1 = the newest only; 0 = driver's)
     open_timeout_s: float = 5.0    # a stream that does not open or send a frame within this is an error
+    encoded: bool = False          # a stream: its frames as it sends them (an MJPEG stream's JPEGs), not decoded
 
 
 class _Clock:
@@ -106,6 +110,8 @@ def _open_device(target, opts: SourceOptions, opener: Callable):
         if cap is not None:
             cap.release()
         return None
+    if opts.encoded and isinstance(target, str):   # FFmpeg's raw mode: each read is the packet the stream sent
+        cap.set(cv2.CAP_PROP_FORMAT, -1)
     if opts.fourcc:       # before the size: V4L2 picks the sizes a pixel format offers
         cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*opts.fourcc))
     if opts.width:
@@ -135,18 +141,30 @@ def camera_source(target, opts: SourceOptions, opener: Callable = cv2.VideoCaptu
         raise SourceError(f"{name} does not open" + (" (is anything serving it?)" if isinstance(target, str) else
                                                     f" (no such device, or busy: /dev/video{target})"))
     ok, img = cap.read()
-    if not ok or img is None:
+    if ok and opts.encoded and encoded_packet(img) and jpeg_size(img) is None:   # not JPEG (H.264 RTSP): decoded
         cap.release()
+        opts = dataclasses.replace(opts, encoded=False)
+        cap = _open_device(target, opts, opener)
+        ok, img = cap.read() if cap is not None else (False, None)
+    if not ok or img is None:
+        if cap is not None:
+            cap.release()
         raise SourceError(f"{name} opened but gave no frame within {opts.open_timeout_s:g} s")
     say(f"{name} open: {_describe(cap, state, img)}")
     state.connected = True
     return _stream(target, cap, img, opts, opener, wait, say, state)
 
 
+def encoded_packet(img) -> bool:
+    """A read in FFmpeg's raw mode: the stream's packet as one row of bytes, not an image."""
+    return img is not None and img.ndim == 2 and img.shape[0] == 1 and img.dtype == np.uint8
+
+
 def _describe(cap, state: SourceState, img) -> str:
-    state.height, state.width = img.shape[:2]
+    packet = encoded_packet(img) and jpeg_size(img)
+    state.width, state.height = packet if packet else (img.shape[1], img.shape[0])
     state.fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    return f"{state.width}x{state.height} at {state.fps:g} fps"
+    return f"{state.width}x{state.height} at {state.fps:g} fps" + (", its JPEGs passed on as sent" if packet else "")
 
 
 def _stream(target, cap, img, opts, opener, wait, say, state) -> Iterator[tuple[np.ndarray, int] | None]:
