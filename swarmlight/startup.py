@@ -57,11 +57,19 @@ class Session:
             while not q.empty():
                 q.get_nowait()
 
-    def first_board_frame(self, wait: float) -> dict:
-        try:
-            return self.shown.get(timeout=wait)
-        except queue.Empty:
-            raise cal.CalibrationError("the project service never showed the board") from None
+    def first_board_frame(self, wait: float, since_ns: int) -> dict:
+        """The first projector frame with the board on screen at or after since_ns (when it was asked for): frames
+        of an earlier board still on their way are not it (the calibration's board, still coming in when the
+        latency's was asked for, made the latency measured 1.4 s where the light came back in 70-100 ms). Frames
+        in frame time (lockstep: no presented_ns, no wall clock to compare) are taken as they come."""
+        end = time.monotonic() + wait
+        while True:
+            try:
+                m = self.shown.get(timeout=max(0.0, end - time.monotonic()))
+            except queue.Empty:
+                raise cal.CalibrationError("the project service never showed the board") from None
+            if shown_since(m, since_ns):
+                return m
 
     def fit_projector(self, board: "cal.BoardSpec", size: tuple[int, int], frames: int = 5,
                       wait: float = 20.0) -> "cal.ProjectorCalibration":
@@ -69,9 +77,10 @@ class Session:
         back-projection error; then the board goes away."""
         self._drain()
         self.watch_frames = True
+        asked = time.time_ns()
         self.show(board)
         try:
-            first = on_screen_ns(self.first_board_frame(wait))
+            first = on_screen_ns(self.first_board_frame(wait, asked))
             results, deadline = [], time.monotonic() + wait
             while len(results) < frames and time.monotonic() < deadline:
                 try:
@@ -106,17 +115,23 @@ class Session:
         self._drain()
         self.watch_frames = True
         try:
-            base = []         # the dark level: at least a second, and until it is steady (a board just taken away)
-            t_min, t_end = time.monotonic() + 1.0, time.monotonic() + wait
-            while time.monotonic() < t_min or len(base) < 5 or np.ptp(base[-5:]) > 2.0:
+            # the dark level: camera frames taken from now on (by their stamps: frames still queued from before
+            # may show the board just taken away) for at least a second, and until it is steady
+            base, t0 = [], time.time_ns()
+            t_end = time.monotonic() + wait
+            while not base or base[-1][0] < t0 + 10 ** 9 or len(base) < 5 or np.ptp([v for _, v in base[-5:]]) > 2.0:
                 try:
-                    base.append(_level(self.decode(self.frames.get(timeout=wait))))
+                    m = self.frames.get(timeout=wait)
                 except queue.Empty:
                     raise cal.CalibrationError(f"no camera frame within {wait}s") from None
+                if m["stamp_ns"] >= t0:
+                    base.append((m["stamp_ns"], _level(self.decode(m))))
                 if time.monotonic() > t_end:
                     raise cal.CalibrationError(f"the camera's image did not settle within {wait}s")
+            base = [v for _, v in base]
+            asked = time.time_ns()
             self.show(board)
-            shown = self.first_board_frame(wait)
+            shown = self.first_board_frame(wait, asked)
             after: list[tuple[dict, float]] = []       # until AFTER_FRAMES frames taken after the pattern
             t_end = time.monotonic() + wait
             while time.monotonic() < t_end and sum(m["stamp_ns"] >= shown["stamp_ns"] for m, _ in after) < AFTER_FRAMES:
@@ -149,6 +164,11 @@ class Latency:
 def on_screen_ns(frame: dict) -> int:
     """When a projector frame went on screen: presented_ns (real time), else its stamp (frame time)."""
     return int(frame.get("presented_ns") or frame["stamp_ns"])
+
+
+def shown_since(frame: dict, since_ns: int) -> bool:
+    """A projector frame went on screen at or after since_ns (wall clock); frame time (lockstep) cannot say: yes."""
+    return frame.get("presented_ns") is None or int(frame["presented_ns"]) >= since_ns
 
 
 def _level(img: np.ndarray) -> float:

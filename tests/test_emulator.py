@@ -168,3 +168,11 @@ def test_up_on_hardware_gives_capture_the_camera_and_project_its_monitor():
     assert proj[proj.index("--display") + 1] == "window" and proj[proj.index("--monitor") + 1] == "1"
     assert "--epoch" not in proj                    # hardware: frame 0 at the Unix epoch, stamps are wall clock
     assert topology.services("all", sim=False) == ["record", "capture", "detect", "protocol", "project", "mission"]
+
+
+def test_the_latency_is_timed_from_the_board_asked_for_not_an_earlier_one_still_coming_in():
+    from swarmlight.startup import shown_since
+    asked = 5_000_000_000
+    assert not shown_since({"frame_index": 1, "stamp_ns": 0, "presented_ns": asked - 1, "board": {}}, asked)
+    assert shown_since({"frame_index": 2, "stamp_ns": 0, "presented_ns": asked + 16_666_667, "board": {}}, asked)
+    assert shown_since({"frame_index": 3, "stamp_ns": 50, "board": {}}, asked)      # lockstep: frame time
