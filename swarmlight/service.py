@@ -73,7 +73,7 @@ REALTIME_NICE = -10   # the real-time loop's priority where allowed (root, CAP_S
 DEADLINE_PRIORITY = 10   # SCHED_FIFO priority of the loops with a deadline every refresh (1..99; audio servers use ~20)
 
 
-def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0) -> None:
+def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0) -> str:
     """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
     before the rest where the system lets us; where it does not, late frames and bits are counted as before.
     Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
@@ -92,24 +92,29 @@ def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0)
     2929 refreshes missed at load 12). Linux applies it to the calling thread (and the threads it starts later);
     the kernel's real-time throttling (95 % of each second by default) keeps a runaway loop from taking a core.
     fifo_priority: below DEADLINE_PRIORITY for deadline work the refresh loops may preempt (the emulated camera's
-    render). pid: another process (0: this one)."""
+    render). pid: another process (0: this one). Returns what it got, for the service's log."""
     pid = pid or os.getpid()
+    got = []
     if deadline:
+        prio = fifo_priority or DEADLINE_PRIORITY
         try:
-            os.sched_setscheduler(0 if pid == os.getpid() else pid, os.SCHED_FIFO,
-                                  os.sched_param(fifo_priority or DEADLINE_PRIORITY))
+            os.sched_setscheduler(0 if pid == os.getpid() else pid, os.SCHED_FIFO, os.sched_param(prio))
+            got.append(f"SCHED_FIFO {prio}")
         except (OSError, AttributeError):     # not allowed (no CAP_SYS_NICE, a container's RT budget) or not Linux
-            pass
+            got.append("no SCHED_FIFO (not allowed: CAP_SYS_NICE or an rtprio limit gives it)")
     try:
         os.setpriority(os.PRIO_PROCESS, pid, REALTIME_NICE)
+        got.append(f"nice {REALTIME_NICE}")
     except OSError:
-        pass
+        got.append("nice 0 (not allowed)")
     try:
         if os.getsid(pid) == pid:
             with open(f"/proc/{pid}/autogroup", "w") as f:
                 f.write(str(REALTIME_NICE))
+            got.append("its session too")
     except OSError:         # no autogroup (another kernel, the sysctl off) or not allowed
         pass
+    return ", ".join(got)
 
 
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:

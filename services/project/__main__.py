@@ -182,9 +182,9 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     if vsync and abs(vsync / nominal - 1) > 0.002:
         print(f"[project] the display refreshes at {1e9 / vsync:.3f} Hz, [projector] refresh_hz is "
               f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
-    print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}",
-          file=sys.stderr, flush=True)
-    raise_priority(deadline=True)      # a frame every refresh: SCHED_FIFO where allowed
+    got = raise_priority(deadline=True)      # a frame every refresh: SCHED_FIFO where allowed
+    print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}"
+          f"; the presentation loop at {got}", file=sys.stderr, flush=True)
     inbox = bus.inbox(list(core.inputs))
     bus.announce("project")
     first = core.frame_of(time.time_ns() - t0) + 1

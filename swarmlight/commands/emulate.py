@@ -154,7 +154,7 @@ def run_emulate(a) -> int:
     camera = CameraProcess(conf, host, port, int(a.jpeg_quality))     # render, JPEG, HTTP: beside the refresh loop
     # the refresh loop (physics is never late) runs first where allowed, else it counts what it could not keep
     # (late, slipped); the camera (its process and sender thread) just below it, dropping frames when it must
-    raise_priority(deadline=True)
+    got = raise_priority(deadline=True)
     link = cfg.get("link", {})
     light = LightReceiver(core.n, link.get("layout", "motion8"), int(link.get("frames_per_bit", 1)),
                           getattr(core.robots, "timing", None))
@@ -162,7 +162,7 @@ def run_emulate(a) -> int:
     code_w, code_h = frame_code_box()
     print(f"emulate: {core.n} robots (seed {core.seed}), camera at http://{host}:{port}{STREAM_PATH} "
           f"({core.cam_size[0]}x{core.cam_size[1]} at {float(core.fps):g} fps), projector light from display "
-          f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz)",
+          f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz); the refresh loop at {got}",
           file=sys.stderr, flush=True)
 
     def emit(outs) -> None:
