@@ -2,9 +2,9 @@
 projector's light grabbed from the screen), and `swarmlight up --camera http://.../camera.mjpg --display window`
 with no projector calibration, so up makes its own (tools/emulated_run.py, the script the figures come from).
 
-Real time on a shared machine: the test holds what must be true however loaded the machine is (up calibrates
-itself well, the loop clocks bits to the robots, the summary has no ground truth);
-the rates and latencies are measured by the script, not asserted here."""
+Real time: the test holds what must be true on any machine that runs the suite (up calibrates itself well, packets
+are acked, nothing wrong is executed, the summary has no ground truth); the rates and latencies are measured by the
+script, not asserted here."""
 import importlib.util
 import json
 import pytest
@@ -28,12 +28,10 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     assert report["robots"] == 4
     assert report["calibration_error_px"] is not None and report["calibration_error_px"] <= 1.5, report
     assert report["projector"]["frames_seen"] > 0, report
-    # report["commands_wrong"] is issue 16's open figure, not asserted: with the window presenting ~45 of its 60
-    # frames a second on this 2-core machine (repeats in the hundreds), the emulator has judged 4-8 commands wrong
     # the loop runs on the emulated devices: packets planned for the robots the camera sees, put on the floor by the
-    # window. That they are acked is issue 16's open figure: on a loaded 2-core machine the window presents ~45 of
-    # its 60 frames a second and no checksum colour is seen in time (tools/emulated_run.py measures it)
-    assert total["bits_sent"] > 0, (total, logs)
+    # window, their checksum colours read back by the camera and acked; nothing executed that was not sent
+    assert total["bits_sent"] > 0 and total["packets_acked"] >= 1, (total, logs)
+    assert report["commands_wrong"] == 0 and report["commands_right"] >= 1, report
     assert total["ground_truth"] is False and total["commands_wrong"] is None
     saved = json.loads((tmp_path / "projector.json").read_text())
     assert len(saved["homography_cam_to_proj"]) == 3
