@@ -428,6 +428,12 @@ def test_real_time_plans_after_the_projector_present_frame_however_old_the_detec
         outs = c.step(DETECTIONS, det(CAM_NS[3], {1: "green"}))
         [entry] = [e for t, m in outs if t == SCHEDULE for e in m["entries"]]
         assert entry["first_frame"] == 600 + margin, (lead, margin, entry)
+    # detections fresh, a long lead (a start-up that measured detect slow): the present frame still rules
+    c = core(lockstep=False, protocol={"lead_frames": 36})
+    c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": T.frame_of(CAM_NS[3]) + 1})
+    c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+    [entry] = [e for t, m in c.step(DETECTIONS, det(CAM_NS[3], {1: "green"})) if t == SCHEDULE for e in m["entries"]]
+    assert entry["first_frame"] == T.frame_of(CAM_NS[3]) + 1 + 3
     assert core(lockstep=False, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 9 * 10**8
     assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
 

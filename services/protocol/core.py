@@ -4,7 +4,8 @@ One `RobotLink` per robot, all independent: each robot has its own spot, so a hu
 the same projector frames. Per detections message (stamp S, the stamp of its camera frame) it emits one
 `swarm/protocol/schedule` (possibly with no entries), the link events that happened, and one
 `swarm/protocol/status`. New bits start at or after `horizon_frame` = the projector frame of the next camera
-frame's stamp (plus `lead_frames` in real time): frames before it are final.
+frame's stamp (plus `lead_frames` in real time, until the projector's frames say where it is): frames before it
+are final.
 
 Lockstep (config `lockstep`): detections stamped S are processed only together with the command batch whose
 `tick_stamp_ns` is S, whichever arrives first; batches with a null tick are applied as they arrive.
@@ -18,9 +19,10 @@ arena, lit by the frame messages, its stamps in frame time): frame index and tim
 
 Real time, either clock: the projector's own frames also say where it is now, and no new bit is planned before
 the latest frame it presented + `projector_margin_frames` (the schedule's way to the projector), however old the
-detections are. The margin is not the lead: `lead_frames` makes up for a camera frame's detections coming after its
-stamp, which the projector's present frame already has behind it (planned at the present + lead + 1, a measured
-lead of 7 frames kept every bit and every ACK 8 frames out, 130 ms an exchange twice over). Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
+detections are, and no later: the camera's horizon + `lead_frames` (the lead makes up for a camera frame's
+detections coming after its stamp) is where bits start only until the projector is heard from. Both at once kept
+every bit and every ACK a lead beyond the present: `up`'s lead, measured in a loaded start-up (36 frames), put
+every ACK past the robot's deadline ("checksum colour seen too late"), where the present frame + 3 was in time. Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
 had every entry reach the projector after its first frame: all dropped as late, nothing acked.
 `round_trip_s` (measured by `up` on hardware: a pattern on screen to the first camera frame stamped showing it) is
 how much older than its stamp the light in a camera frame is: stamps are moved back by it, so the checksum window
@@ -186,8 +188,8 @@ class ProtocolCore:
         self.last_stamp = S
         T = self.frame_time(S)
         horizon = t.frame_of(T + t.camera_period_ns) + self.lead
-        if self.projected is not None:     # real time: never before the projector's present frame + the margin
-            horizon = max(horizon, self.projected + self.margin)
+        if self.projected is not None:     # real time: the projector says where it is: its present frame + the margin
+            horizon = self.projected + self.margin
         seen: dict[int, tuple[str | None, float]] = {}
         for m in msg.get("markers", []):
             led = m.get("led") or {}
