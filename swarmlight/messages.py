@@ -6,6 +6,7 @@ type (TOPICS below); `swarm/telemetry/<service>` and `swarm/<service>/config` ar
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -122,10 +123,12 @@ def unpack(payload: bytes) -> Any:
         raise MessageError(f"not msgpack: {type(e).__name__}: {e}") from None
 
 
-# A msgpack float64 (0xcb) or float32 (0xca) whose exponent starts with all ones, as NaN and infinity do: a
-# scan of the payload at memchr speed; only where one is found (a real one, or those bytes inside a binary
-# field or another number) is the message walked.
-NON_FINITE_PREFIXES = (b"\xcb\x7f", b"\xcb\xff", b"\xca\x7f", b"\xca\xff")
+# A msgpack float64 (0xcb) or float32 (0xca) whose exponent bits are all ones, as NaN and infinity have (float64:
+# 0x7ff / 0xfff in the first 12 bits, float32: 0x7f8 / 0xff8 in the first 9; one pattern for both, the lower bound of
+# float32's): a scan of the payload; only where one is found (a real one, or those bytes inside another number) is the
+# message walked. A message with a binary field (a camera frame: a JPEG is full of these bytes) is walked instead: it
+# is a few fields and the binary one, which the walk does not enter.
+NON_FINITE = re.compile(rb"[\xca\xcb][\x7f\xff][\x80-\xff]")
 
 
 def max_payload(topic: str) -> int:
@@ -154,7 +157,7 @@ def decode(topic: str, payload: bytes) -> dict:
     if len(payload) > (limit := max_payload(topic)):
         raise MessageError(f"{topic}: payload of {len(payload)} bytes is over the topic's limit of {limit}")
     msg = validate(topic, unpack(payload))
-    if any(p in payload for p in NON_FINITE_PREFIXES) and (where := non_finite(msg)) is not None:
+    if (schema_for(topic).bin_fields or NON_FINITE.search(payload)) and (where := non_finite(msg)) is not None:
         raise MessageError(f"{topic}: {where}: {msg_value(msg, where)} is not a finite number")
     return msg
 

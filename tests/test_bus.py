@@ -123,6 +123,12 @@ def test_the_boundary_rejects_nan_huge_and_deep_payloads_cheaply_and_says_what()
         with pytest.raises(messages.MessageError, match="is not a finite"):     # float32 too
             messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=v), use_single_float=True))
     assert messages.decode("swarm/protocol/link", msgpack.packb(dict(link, extra=[1.5, -0.0, 1e308])))
+    # a camera frame: its JPEG's bytes look like NaN and are not one; a NaN beside them is
+    frame = {"seq": 0, "stamp_ns": 0, "source": "x", "frame_index": 0, "width": 1, "height": 1, "encoding": "jpeg",
+             "data": b"\xcb\x7f\xf8" * 1000 + b"\xca\xff\x80"}
+    assert messages.decode("swarm/capture/frame", msgpack.packb(frame, use_bin_type=True))["data"] == frame["data"]
+    with pytest.raises(messages.MessageError, match="swarm/capture/frame: exposure: nan is not a finite"):
+        messages.decode("swarm/capture/frame", msgpack.packb(dict(frame, exposure=float("nan")), use_bin_type=True))
     with pytest.raises(messages.MessageError, match="over the topic's limit of 4194304"):
         messages.decode("swarm/protocol/link", b"\x00" * (messages.MAX_PAYLOAD_BYTES + 1))
     t0 = time.perf_counter()

@@ -46,6 +46,15 @@ def cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def profile(pid: int, seconds: float, path: str) -> list[subprocess.Popen]:
+    """py-spy on the view over the measured seconds, its samples as collapsed stacks (one line a stack and its
+    count; idle stacks left out). It reads the view's memory from outside: the view's own CPU time is not raised."""
+    spy = shutil.which("py-spy", path=str(Path(sys.executable).parent)) or "py-spy"
+    return [subprocess.Popen([spy, "record", "--pid", str(pid), "--duration", str(int(seconds)), "--rate", "100",
+                              "--nonblocking", "--threads", "--format", "raw", "--output", path],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+
+
 def sl(*args, log: Path, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "swarmlight.cli", *args], cwd=ROOT, stdout=open(log, "wb"),
                             stderr=subprocess.STDOUT, start_new_session=True, **kw)
@@ -131,6 +140,8 @@ def main() -> int:
                    help="who watches: a headless chromium on the page, a websocket client pulling pictures as the "
                         "page does but at --fps at most (what a browser drawing at that rate asks), or nobody")
     p.add_argument("--keep", metavar="PATH.mcap", help="record here once and reuse it on the next runs")
+    p.add_argument("--profile", metavar="PATH", help="also sample the view with py-spy over the measured seconds "
+                   "into PATH (collapsed stacks, one line a stack: `sort -t' ' -k2 -n` shows the costliest)")
     a = p.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="view-cpu-"))
     procs: list[subprocess.Popen] = []
@@ -141,7 +152,11 @@ def main() -> int:
                                                                                   else [])],
                            cwd=ROOT, capture_output=True, text=True)
         assert r.returncode == 0, r.stderr[-2000:]
-        frames = [m.log_time_ns for m in recording.read(str(rec)) if m.topic == "swarm/capture/frame"]
+        frames, encoding = [], None
+        for m in recording.read(str(rec)):
+            if m.topic == "swarm/capture/frame":
+                frames.append(m.log_time_ns)
+                encoding = encoding or m.message()["encoding"]
         rec_fps = (len(frames) - 1) / ((frames[-1] - frames[0]) / 1e9)
         ep = f"tcp/127.0.0.1:{free_port()}"
         bus = ["--connect", ep, "--no-multicast"]
@@ -162,15 +177,18 @@ def main() -> int:
         watcher = {"chromium": Chromium, "ws": WsClient, "none": Nobody}[a.client](port, tmp, a.fps)
         try:
             time.sleep(10)                                           # warm-up
+            spy = profile(view.pid, a.seconds, a.profile) if a.profile else []
             c0, f0, n0, s0, t0 = cpu_s(view.pid), cpu_s(floor.pid), watcher.drawn(), stats(port), time.monotonic()
             time.sleep(a.seconds)
+            for sp in spy:
+                sp.wait(60)
             c1, f1, n1, s1, t1 = cpu_s(view.pid), cpu_s(floor.pid), watcher.drawn(), stats(port), time.monotonic()
             repeated = watcher.repeated()
         finally:
             watcher.close()
         wall, cpu = t1 - t0, c1 - c0
         d = {k: s1[k] - s0[k] for k in s0}
-        print(f"camera frames {'JPEG' if a.jpeg else 'raw bgr8'}, {a.robots} robots, replayed for {a.fps:.0f} fps; "
+        print(f"camera frames {encoding} (as recorded; the view encodes {'none' if encoding == 'jpeg' else 'each it sends'}), {a.robots} robots, replayed for {a.fps:.0f} fps; "
               f"watcher {a.client}, {wall:.0f} s:\n"
               f"  view CPU {cpu:.2f} s = {100 * cpu / wall:.1f} % of one core; camera frames in "
               f"{d['frames_in'] / wall:.1f}/s, pictures sent {d['sent'] / wall:.1f}/s (drawn {(n1 - n0) / wall:.1f}/s, "
