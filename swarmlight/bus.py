@@ -210,9 +210,10 @@ class Bus:
         return self.publisher(topic).put(msg)
 
     # -- subscribe
-    def subscribe(self, keyexpr: str, handler: Callable[[str, dict], None], raw: bool = False) -> None:
+    def subscribe(self, keyexpr: str, handler: Callable[[str, dict], None], raw: bool = False) -> object:
         """handler(topic, message) for every valid message; invalid ones are counted and dropped.
-        raw=True: handler(topic, payload_bytes, sample) without decoding (the recorder)."""
+        raw=True: handler(topic, payload_bytes, sample) without decoding (the recorder).
+        Returns the subscription, for `unsubscribe` (else it lasts as long as the bus)."""
         def on_sample(sample: "zenoh.Sample") -> None:
             topic = str(sample.key_expr)
             payload = sample.payload.to_bytes()
@@ -228,7 +229,14 @@ class Bus:
                 handler(topic, msg)
             except Exception as e:  # a handler bug must not kill zenoh's thread silently
                 self._reject(topic, f"handler failed: {type(e).__name__}: {e}")
-        self._subs.append(self.session.declare_subscriber(keyexpr, on_sample))
+        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        self._subs.append(sub)
+        return sub
+
+    def unsubscribe(self, sub: object) -> None:
+        """End a subscription made by `subscribe`: the router stops sending its messages here."""
+        self._subs.remove(sub)
+        sub.undeclare()
 
     def inbox(self, keyexprs: list[str], latest_only: tuple[str, ...] = ()) -> "Inbox":
         """One queue over several subscriptions: the service's single loop reads it."""

@@ -4,6 +4,7 @@ input to its API, its token rule, and its Foxglove server read by a client not w
 under node)."""
 from __future__ import annotations
 
+import asyncio
 import http.client
 import json
 import re
@@ -155,6 +156,52 @@ def test_a_browser_watches_and_steers(live):
         assert stats["repeated"] == 0 and stats["drawn"] >= 3, stats         # no picture drawn twice
     finally:
         d.quit()
+
+
+def stats(port: int) -> dict:
+    return api(port, "GET", "/api/stats")[1]
+
+
+def no_frames_in(port: int) -> bool:
+    n = stats(port)["frames_in"]
+    time.sleep(1.0)
+    return stats(port)["frames_in"] == n
+
+
+def pictures(port: int, n: int) -> list[tuple[dict, bytes]]:
+    """N pictures pulled as the page pulls them: {"after": seq} -> one message, the JSON's length, JSON, JPEG."""
+    import aiohttp
+
+    async def pull():
+        out, after = [], 0
+        async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
+            while len(out) < n:
+                await ws.send_json({"after": after})
+                m = await asyncio.wait_for(ws.receive_bytes(), 30)
+                k = int.from_bytes(m[:4], "big")
+                meta = json.loads(m[4:4 + k])
+                out.append((meta, m[4 + k:]))
+                after = meta["seq"]
+        return out
+    return asyncio.run(pull())
+
+
+@pytest.mark.integration
+def test_camera_frames_are_taken_only_while_a_page_watches(live):
+    port = live["port"]
+    wait_until(lambda: ids(robots(port)) >= FOUR, 120, 0.5, "four robots")
+    # no page (the browser test's is gone): no camera frame comes in
+    wait_until(lambda: no_frames_in(port), 15, 0.1, "camera frames to stop coming in with no page connected")
+    idle = stats(port)["frames_in"]
+    got = pictures(port, 5)
+    seqs = [meta["seq"] for meta, _ in got]
+    assert seqs == sorted(set(seqs)), seqs                                  # each newer than the last, none twice
+    for meta, jpeg in got:
+        assert jpeg[:2] == b"\xff\xd8" and jpeg[-2:] == b"\xff\xd9"       # the camera's JPEG, whole
+        assert (meta["width"], meta["height"]) == (640, 480) and "projector" in meta
+    assert any(meta["overlay"] and ids(meta["overlay"]["markers"]) >= FOUR for meta, _ in got)
+    assert stats(port)["frames_in"] >= idle + 3        # (the first picture may be the one held from before)
+    wait_until(lambda: no_frames_in(port), 15, 0.1, "camera frames to stop coming in once the page is gone")
 
 
 @pytest.mark.integration

@@ -92,14 +92,16 @@ class WsClient:
             print(f"ws client: {type(e).__name__}: {e}", file=sys.stderr)
 
     async def loop(self) -> None:
+        import json
+
         import aiohttp
         last = 0
         async with aiohttp.ClientSession() as s, s.ws_connect(self.url) as ws:
             while not self.stop:
                 t = time.monotonic()
                 await ws.send_json({"after": last})
-                meta = await ws.receive_json()
-                await ws.receive_bytes()
+                m = await ws.receive_bytes()
+                meta = json.loads(m[4:4 + int.from_bytes(m[:4], "big")])
                 self.rep += meta["seq"] <= last
                 last, self.n = meta["seq"], self.n + 1
                 await asyncio.sleep(max(0.0, self.period - (time.monotonic() - t)))

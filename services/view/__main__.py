@@ -45,7 +45,18 @@ def run(args, cfg, bus, stop) -> int:
     lock = threading.Lock()
     token = token_for(args.host, args.token)
     frames = Frames()
-    server = ViewServer(core, lock, frames, bus.put, token)
+    watched: list = []                 # the subscriptions a picture needs, held while someone watches
+
+    def watch(on: bool) -> None:
+        """Camera frames and detections only while a page (or, with --foxglove, the Foxglove server) shows them."""
+        if on and not watched:
+            watched.append(bus.subscribe(FRAME, lambda t, m: frames.frame(m)))
+            watched.append(bus.subscribe(DETECTIONS, on_message))
+        elif not on:
+            while watched:
+                bus.unsubscribe(watched.pop())
+
+    server = ViewServer(core, lock, frames, bus.put, token, watch if not args.foxglove else lambda on: None)
     fox = None
     if args.foxglove:
         from .foxglove_live import FoxgloveLive
@@ -65,9 +76,11 @@ def run(args, cfg, bus, stop) -> int:
         if fox is not None:
             fox.message(topic, msg)
 
-    bus.subscribe(FRAME, lambda t, m: frames.frame(m))
     for topic in core.inputs:
-        bus.subscribe(topic, on_message)
+        if topic != DETECTIONS:
+            bus.subscribe(topic, on_message)
+    if fox is not None:
+        watch(True)
 
     def ready(url: str) -> None:
         bus.announce("view")

@@ -1,9 +1,11 @@
 """The live view's web server (aiohttp): one page, the pictures over a websocket, a small JSON API.
 
 GET  /                 the page
-GET  /ws               websocket: the page sends {"after": SEQ}; the answer is the newest picture after SEQ (a
-                       JSON text with its overlay, then the JPEG as binary), sent when there is one. One request
-                       in flight a page: a slow page gets the newest picture, never a queue.
+GET  /ws               websocket: the page sends {"after": SEQ}; the answer is the newest picture after SEQ, sent
+                       when there is one, as one binary message: a 4-byte big-endian length, that many bytes of
+                       JSON (seq, stamp, size, the overlay, the projector's spots), then the JPEG. One request
+                       in flight a page: a slow page gets the newest picture, never a queue. While no page is
+                       connected the view does not take camera frames and detections from the bus at all.
 GET  /api/robots       the robot table: a JSON list, one object a robot
 GET  /api/plots        link rate and latency over the last minute
 GET  /api/projector    the spots the projector shows (projector pixels)
@@ -41,25 +43,50 @@ def _error(status: int, reason: str) -> web.Response:
 
 class ViewServer:
     def __init__(self, core: ViewCore, lock: threading.Lock, frames: Frames, publish: Callable[[str, dict], None],
-                 token: str | None = None):
+                 token: str | None = None, watch: Callable[[bool], None] = lambda on: None):
         self.core, self.lock, self.frames, self.publish, self.token = core, lock, frames, publish, token
+        self.watch = watch               # watch(True) when the first page connects, watch(False) when the last leaves
         self.page = (resources.files(__package__).joinpath("page.html").read_text()
                      .replace("__RING_RGB__", json.dumps(RING_RGB)).replace("__STATUS_RGB__", json.dumps({s: STATUS_RGB[c] for s, c in STATUS_COLOURS.items()})))
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.new_picture: asyncio.Condition | None = None
         self.n_commands = 0
         self.bad_requests = 0
         self.sent_pictures = 0
-        self.waiting = 0                 # pages waiting for a picture: nobody waiting, nobody woken
+        self.pages = 0                   # pages connected
+        self._waiting: list[asyncio.Future] = []     # pages waiting for a picture: nobody waiting, nobody woken
+        self._message: tuple[int, bytes] = (0, b"")  # the newest picture as sent (several pages: made once)
 
     # ------------------------------------------------------------ zenoh's threads -> the loop
     def notify(self) -> None:
-        if self.loop is not None and self.waiting:
-            self.loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self._notify()))
+        if self.loop is not None and self._waiting:
+            self.loop.call_soon_threadsafe(self._wake)
 
-    async def _notify(self) -> None:
-        async with self.new_picture:
-            self.new_picture.notify_all()
+    def _wake(self) -> None:
+        waiting, self._waiting = self._waiting, []
+        for f in waiting:
+            if not f.done():
+                f.set_result(None)
+
+    async def _newer(self, after: int) -> None:
+        """Until there is a picture after AFTER (registered before the check: a picture made in between wakes it)."""
+        while self.frames.seq <= after:
+            f = self.loop.create_future()
+            self._waiting.append(f)
+            if self.frames.seq > after:
+                break
+            await f
+
+    def _picture_message(self) -> bytes | None:
+        pic = self.frames.latest()
+        if pic is None:
+            return None
+        seq, meta, jpeg = pic
+        if self._message[0] != seq:
+            with self.lock:
+                meta["projector"] = self.core.projector
+            head = json.dumps(meta, separators=(",", ":")).encode()
+            self._message = (seq, b"".join((len(head).to_bytes(4, "big"), head, jpeg)))
+        return self._message[1]
 
     # ------------------------------------------------------------ the app
     def app(self) -> web.Application:
@@ -137,36 +164,34 @@ class ViewServer:
     async def _ws(self, request):
         ws = web.WebSocketResponse(heartbeat=20, compress=False)     # JPEGs: deflate would only cost CPU
         await ws.prepare(request)
-        async for m in ws:
-            if m.type != web.WSMsgType.TEXT:
-                break
-            try:
-                after = int(json.loads(m.data).get("after", 0))
-            except (ValueError, AttributeError, TypeError):
-                await ws.close(code=1003, message=b"send {\"after\": SEQ}")
-                break
-            self.waiting += 1
-            try:
-                async with self.new_picture:
-                    await self.new_picture.wait_for(lambda: self.frames.seq > after or ws.closed)
-            finally:
-                self.waiting -= 1
-            pic = self.frames.latest()
-            if ws.closed or pic is None:
-                break
-            seq, meta, jpeg = pic
-            with self.lock:
-                meta["projector"] = self.core.projector
-            await ws.send_str(json.dumps(meta))
-            await ws.send_bytes(jpeg)
-            self.sent_pictures += 1
+        self.pages += 1
+        if self.pages == 1:
+            self.watch(True)
+        try:
+            async for m in ws:
+                if m.type != web.WSMsgType.TEXT:
+                    break
+                try:
+                    after = int(json.loads(m.data).get("after", 0))
+                except (ValueError, AttributeError, TypeError):
+                    await ws.close(code=1003, message=b"send {\"after\": SEQ}")
+                    break
+                await self._newer(after)
+                message = self._picture_message()
+                if ws.closed or message is None:
+                    break
+                await ws.send_bytes(message)
+                self.sent_pictures += 1
+        finally:
+            self.pages -= 1
+            if self.pages == 0:
+                self.watch(False)
         return ws
 
     # ------------------------------------------------------------ running
     async def serve(self, host: str, port: int, stopped: Callable[[], bool], ready: Callable[[str], None],
                     sock=None) -> None:
         self.loop = asyncio.get_running_loop()
-        self.new_picture = asyncio.Condition()
         runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
         await runner.setup()
         site = web.SockSite(runner, sock) if sock is not None else web.TCPSite(runner, host, port)
