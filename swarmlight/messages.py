@@ -93,9 +93,10 @@ def schema_for(topic: str) -> Schema:
     return load_schema(schema_name(topic))
 
 
-def validate(topic: str, msg: Any) -> dict:
-    """Return msg if it is a valid message of topic, else raise MessageError saying what is wrong."""
-    sch = schema_for(topic)
+def validate(topic: str, msg: Any, sch: Schema | None = None) -> dict:
+    """Return msg if it is a valid message of topic (of schema SCH, found from the topic if not given), else raise
+    MessageError saying what is wrong."""
+    sch = sch or schema_for(topic)
     if not isinstance(msg, dict):
         raise MessageError(f"{topic}: payload is {type(msg).__name__}, not a map")
     try:
@@ -124,11 +125,12 @@ def unpack(payload: bytes) -> Any:
 
 
 # A msgpack float64 (0xcb) or float32 (0xca) whose exponent bits are all ones, as NaN and infinity have (float64:
-# 0x7ff / 0xfff in the first 12 bits, float32: 0x7f8 / 0xff8 in the first 9; one pattern for both, the lower bound of
-# float32's): a scan of the payload; only where one is found (a real one, or those bytes inside another number) is the
-# message walked. A message with a binary field (a camera frame: a JPEG is full of these bytes) is walked instead: it
-# is a few fields and the binary one, which the walk does not enter.
-NON_FINITE = re.compile(rb"[\xca\xcb][\x7f\xff][\x80-\xff]")
+# 0x7ff / 0xfff in the first 12 bits, float32: 0x7f8 / 0xff8 in the first 9): a scan of the payload, one pattern a
+# sign and width (a literal prefix: the regex engine searches it at memchr speed); only where one is found (a real
+# one, or those bytes inside another number) is the message walked. A message with a binary field (a camera frame: a
+# JPEG is full of these bytes) is walked instead: it is a few fields and the binary one, which the walk does not enter.
+NON_FINITE = tuple(re.compile(p) for p in (rb"\xcb\x7f[\xf0-\xff]", rb"\xcb\xff[\xf0-\xff]", rb"\xca\x7f[\x80-\xff]",
+                                           rb"\xca\xff[\x80-\xff]"))
 
 
 def max_payload(topic: str) -> int:
@@ -156,8 +158,9 @@ def decode(topic: str, payload: bytes) -> dict:
     schema, no NaN or infinity."""
     if len(payload) > (limit := max_payload(topic)):
         raise MessageError(f"{topic}: payload of {len(payload)} bytes is over the topic's limit of {limit}")
-    msg = validate(topic, unpack(payload))
-    if (schema_for(topic).bin_fields or NON_FINITE.search(payload)) and (where := non_finite(msg)) is not None:
+    sch = schema_for(topic)
+    msg = validate(topic, unpack(payload), sch)
+    if (sch.bin_fields or any(p.search(payload) for p in NON_FINITE)) and (where := non_finite(msg)) is not None:
         raise MessageError(f"{topic}: {where}: {msg_value(msg, where)} is not a finite number")
     return msg
 
