@@ -1,14 +1,16 @@
 """What the live view costs: its process's CPU time over a minute while one headless chromium watches the page.
 
-    .venv/bin/python tools/view_cpu.py [--fps 30] [--seconds 60] [--jpeg QUALITY] [--robots 4]
+    .venv/bin/python tools/view_cpu.py [--fps 30] [--seconds 60] [--jpeg QUALITY] [--robots 4] [--profile OUT]
 
-Records a short lockstep session of the simulated arena (`up --record`, camera frames raw, or JPEG with --jpeg),
+Records a short lockstep session of the simulated arena (`up --record`: camera frames as the arena makes them,
+JPEG by default ([arena] camera_encoding), or as capture re-encodes them with --jpeg; the first line says which),
 replays its camera frames, detections, link events, status and projector frames on a router of its own at FPS
 camera frames a second (`swarmlight replay --loop --speed`), starts `swarmlight view` on it and a watcher (a
 headless chromium on the page, or a websocket client asking for pictures as the page does, at FPS at most), and
 after a warm-up reads the view's utime + stime from /proc over SECONDS. Beside it runs a plain bus subscriber of the
 same topics (tests/subscriber.py: validates and counts), the floor the bus sets on this machine. Prints the CPU
 share of one core of both, the camera frames in, the pictures sent and the JPEGs the view encoded a second.
+--profile OUT samples the view with py-spy (dev dependency) over the same seconds: where its time goes.
 """
 from __future__ import annotations
 
