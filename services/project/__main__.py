@@ -171,6 +171,13 @@ def run(args, cfg, bus, stop) -> int:
     return run_realtime(args, bus, stop, core, window, draw, vsync)
 
 
+# A frame is made (inputs taken, image drawn) twice its mean making time + this before it is due. Made right after the
+# frame before went on screen, a frame took only the schedules that had come a whole refresh before it was shown:
+# the protocol's at the present frame + 3 came too late for 132 of 3695 frames in an emulated run at load 17.
+BUILD_GUARD_NS = 1_000_000
+BUILD_START_NS = 4_000_000
+
+
 def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float | None) -> int:
     """One frame a refresh, each index exactly once; each published with when it went on screen and the refreshes
     the display missed before it (the protocol retries a packet whose bits were stretched). vsync: the display's
@@ -191,14 +198,19 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     if not vsync:
         pacer.start(first)
     last_tel, show_ms = time.monotonic(), 0.0
+    build_ns = float(BUILD_START_NS)   # mean time to take the inputs, make the frame and draw it
     log = InputLog(bus, "project")     # the inputs and each tick, in order: replay --check feeds them again
     while not stop:
+        if pacer.due_ns is not None:     # made just before it is due, so a schedule that comes meanwhile is in it
+            time.sleep(max(0.0, (pacer.due_ns - 2 * build_ns - BUILD_GUARD_NS - time.time_ns()) / 1e9))
+        t_build = time.perf_counter_ns()
         while (item := inbox.get(timeout=0)) is not None:
             log.took(*item)
             core.step(*item)
         [(topic, msg)] = core.step(TICK, log.tick(TICK, {"frame_index": core.next_index(first)}))
         log.publish()
         img = draw(msg) if window is not None else None
+        build_ns += 0.1 * ((time.perf_counter_ns() - t_build) - build_ns)
         if not vsync and pacer.due_ns is not None:
             time.sleep(max(0.0, (pacer.due_ns - time.time_ns()) / 1e9))
         t_show = time.perf_counter()
@@ -214,7 +226,7 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
                 "stamp_ns": time.time_ns(), "ref_stamp_ns": None,
                 "counters": {"presented": pacer.presented_total, "missed_refreshes": pacer.missed_total,
                              "late_entries": core.late_entries},
-                "times_ms": {"refresh_period": pacer.period_ns / 1e6, "show": show_ms}})
+                "times_ms": {"refresh_period": pacer.period_ns / 1e6, "show": show_ms, "build": build_ns / 1e6}})
     if window is not None:
         window.close()
     return 0
