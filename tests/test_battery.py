@@ -1,6 +1,7 @@
 """The robots' batteries (services/arena/battery.py): the model alone, in the arena's core, and over the real bus."""
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import threading
@@ -268,3 +269,30 @@ def test_keep_alive_sends_the_red_robot_to_the_oven_charges_it_and_returns_it_to
     assert ep1["charging_s"] is not None and ep1["returned"], fig["per_robot"][1]
     oven = [m.message()["on"] for m in recording.read(str(rec)) if m.topic == "swarm/app/oven"]
     assert oven[:2] == [True, False], oven
+
+
+def test_on_a_crowded_floor_the_red_robot_nearest_the_oven_goes_first_to_the_nearest_free_dock():
+    """More slots: one dock each, a body apart inside the oven (its centre last: robots docked round it would shut
+    it in), on the floor only; the waiting robot nearest the oven goes first; a dock another robot stands on is
+    not given until it is free again; a failed trip frees its dock."""
+    from swarmlight.app.keep_alive import KeepAlive, dock_spots
+    docks = dock_spots((0.6, 0.5), 0.23, 0.096, 6, (0.0, 0.0, 1.2, 1.0))
+    assert len(docks) == 6 and (0.6, 0.5) not in docks
+    assert all(abs(math.hypot(x - 0.6, y - 0.5) - 0.222) < 1e-3 for x, y in docks)
+    assert dock_spots((0.6, 0.5), 0.23, 0.096, 7, (0.0, 0.0, 1.2, 1.0))[-1] == (0.6, 0.5)
+    near_wall = dock_spots((1.05, 0.5), 0.23, 0.096, 6, (0.0, 0.0, 1.2, 1.0))
+    assert len(near_wall) == 4 and near_wall[-1] == (1.05, 0.5)        # no room past the wall: the centre too
+    assert all(x <= 1.2 - 0.106 for x, _ in near_wall)
+    assert dock_spots((0.6, 0.5), 0.23, 0.096, 1, (0.0, 0.0, 1.2, 1.0)) == [(0.6, 0.5)]
+    left, right = (0.378, 0.5), (0.822, 0.5)
+    k = KeepAlive((0.6, 0.5), slots=2, docks=[left, right])
+    k.poses = {3: (0.1, 0.5), 5: (1.0, 0.55), 7: (0.83, 0.45)}        # 7 (working) stands on the right dock
+    assert k.status(3, "low_battery") == [("go_to", 3, *left, 0.03)]
+    assert k.status(5, "low_battery") == []                            # the only free dock is taken by 3's trip
+    assert k.see({3: (0.3, 0.5), 5: (1.0, 0.55), 7: (1.0, 0.2)}) == [("go_to", 5, *right, 0.03)]   # 7 moved off
+    assert k.goal(5, False, "GoalTimeout") == [("go_to", 5, *right, 0.03)]     # freed: it goes again
+    k2 = KeepAlive((0.6, 0.5), slots=1, docks=[(0.6, 0.5)])
+    k2.poses = {1: (0.1, 0.1), 2: (0.45, 0.5)}
+    k2.status(1, "low_battery")
+    assert k2.waiting == [1] and k2.phase[1] == "queued"         # robot 2 stands on the only dock: 1 waits ...
+    assert k2.status(2, "low_battery") == [("go_to", 2, 0.6, 0.5, 0.03)]   # ... and 2, red too and nearest, goes

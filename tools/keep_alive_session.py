@@ -43,8 +43,9 @@ def main(argv=None) -> int:
     if a.figures_only:
         print(json.dumps(figures(a.figures_only), indent=1))
         return 0
-    from swarmlight import Swarm
+    from swarmlight import Swarm, scenes
     from swarmlight.app import keep_alive
+    scene, scene_sets = scenes.scene_for(a.robots)     # what `up --robots N` runs: the Swarm reads the same
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     result: dict = {}
     try:
-        with Swarm(ep, sets=a.set, wait_s=600.0, stale_s=300.0) as swarm:
+        with Swarm(ep, config=scene, sets=[*scene_sets, *a.set], wait_s=600.0, stale_s=300.0) as swarm:
             th = threading.Thread(target=lambda: result.update(policy=keep_alive.run(swarm, stop=stop)))
             th.start()
             up.wait()

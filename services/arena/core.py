@@ -88,8 +88,6 @@ class ArenaCore:
         self._floor(a)
         self._devices(a, cam)
 
-        rng_place = np.random.default_rng([self.seed, 1])
-        self.x, self.y, self.h = motion.place(self.n, self.floor_w, self.floor_h, self.body_r_m, rng_place)
         link = config.get("link", {})
         self.robots = Robots(a, link, self.refresh, self.fps, self.n, np.random.default_rng([self.seed, 2]))
         self.front = FrontEnd(a, self.n, np.random.default_rng([self.seed, 3]))
@@ -100,6 +98,9 @@ class ArenaCore:
         self.oven_r = float(_get(a, "oven_radius_m", "arena"))
         self.oven_w = float(_get(a, "oven_w", "arena"))
         self.oven_on = bool(_get(a, "oven_on", "arena"))
+        rng_place = np.random.default_rng([self.seed, 1])
+        keep_out = (*self.oven_xy, self.oven_r) if a.get("oven_clear_start", False) else None
+        self.x, self.y, self.h = motion.place(self.n, self.floor_w, self.floor_h, self.body_r_m, rng_place, keep_out)
         self.charged_ns = 0              # the batteries are stepped to this time
         self._set_status()
         self.renderer = CameraRenderer(a, self.camera, self.dist, (self.floor_w, self.floor_h), self.H_floor,

@@ -6,9 +6,12 @@ import math
 import numpy as np
 
 
-def place(n: int, width: float, height: float, radius: float, rng: np.random.Generator):
+def place(n: int, width: float, height: float, radius: float, rng: np.random.Generator, keep_out=None):
     """n non-overlapping discs of `radius` inside the floor: at random (rejection sampling), or, on a crowded
-    floor, on randomly chosen sites of a jittered hexagonal grid. Returns x, y, heading."""
+    floor, on randomly chosen sites of a jittered hexagonal grid; none within `keep_out` ((x, y, r): a disc no
+    body may overlap, e.g. the charging zone) if given. Returns x, y, heading."""
+    def clear(x, y):
+        return keep_out is None or (x - keep_out[0]) ** 2 + (y - keep_out[1]) ** 2 >= (keep_out[2] + radius) ** 2
     if n == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
     gap = 0.25 * radius
@@ -18,7 +21,7 @@ def place(n: int, width: float, height: float, radius: float, rng: np.random.Gen
         for _ in range(2000):
             x = rng.uniform(radius, width - radius)
             y = rng.uniform(radius, height - radius)
-            if all((x - a) ** 2 + (y - b) ** 2 >= (2 * radius + gap) ** 2 for a, b in zip(xs, ys)):
+            if clear(x, y) and all((x - a) ** 2 + (y - b) ** 2 >= (2 * radius + gap) ** 2 for a, b in zip(xs, ys)):
                 xs.append(x)
                 ys.append(y)
                 break
@@ -27,7 +30,8 @@ def place(n: int, width: float, height: float, radius: float, rng: np.random.Gen
     if len(xs) < n:
         step = 2 * radius + gap
         sites = [(x, y) for j, y in enumerate(np.arange(radius, height - radius + 1e-9, step * math.sqrt(3) / 2))
-                 for x in np.arange(radius + (step / 2 if j % 2 else 0), width - radius + 1e-9, step)]
+                 for x in np.arange(radius + (step / 2 if j % 2 else 0), width - radius + 1e-9, step)
+                 if clear(x, y)]
         if len(sites) < n:
             raise ValueError(f"arena: cannot place {n} robots of body radius {radius:.3f} m on a "
                              f"{width:.2f} x {height:.2f} m floor (room for {len(sites)}); make the floor larger")

@@ -7,11 +7,15 @@ robot is docked under it, the robot charges (orange) until it shows idle (green)
 released). `run(swarm, ...)` is its shell: Swarm's status callbacks and go_to futures in, actions done through
 the Swarm (go_to) and the bus (`swarm/app/oven`, which an application identity may publish on a secured bus).
 
-The oven takes `slots` robots at a time (one by default: a robot's body is about the oven's size); the others
-wait where they turned red, parked (the mission sends them nothing), in the order they turned red.
+The oven takes `slots` robots at a time (one by default: a robot's body is about the oven's size), each on its
+own dock (`dock_spots`: the oven's centre, or with more slots the sites a body apart inside it); the others wait
+where they turned red, parked (the mission sends them nothing). On a crowded floor the order matters: the waiting
+robot nearest the oven goes first (it is the one in the others' way, and its trip is the shortest), to the nearest
+dock no other robot stands on; with no pose known, in the order they turned red.
 """
 from __future__ import annotations
 
+import math
 import queue
 import sys
 import time
@@ -34,6 +38,10 @@ class KeepAlive:
     oven_on: bool = False
     last: dict[int, str] = field(default_factory=dict)      # each robot's latest status
     log: list[tuple[str, int, str]] = field(default_factory=list)     # (event, robot, detail), in order
+    docks: list[tuple[float, float]] = field(default_factory=list)    # [] = the oven's centre
+    body_radius_m: float = 0.096            # a dock another robot's centre is closer to than two of these is taken
+    poses: dict[int, tuple[float, float]] = field(default_factory=dict)   # the latest (x, y) of every robot seen
+    dock_of: dict[int, tuple[float, float]] = field(default_factory=dict)  # robot -> its dock, while at the oven
 
     def at_oven(self) -> list[int]:
         return [r for r, p in self.phase.items() if p in (GOING, DOCKED, CHARGING)]
@@ -53,6 +61,7 @@ class KeepAlive:
         elif status == "idle" and ph in (DOCKED, CHARGING):
             self.phase[robot] = WORKING
             self.tries.pop(robot, None)
+            self.dock_of.pop(robot, None)
             self.log.append(("charged", robot, ph))
             out.append(("released", robot))
         elif status == "idle" and ph == QUEUED:      # a sag under load that recovered: back to work, no oven
@@ -60,6 +69,11 @@ class KeepAlive:
             self.waiting.remove(robot)
             self.log.append(("recovered", robot, ""))
         return out + self._oven() + self._dispatch()
+
+    def see(self, poses: dict[int, tuple[float, float]]) -> list[tuple]:
+        """The robots' latest positions (x, y in the arena frame): a dock that was taken may be free now."""
+        self.poses = dict(poses)
+        return self._dispatch()
 
     def goal(self, robot: int, ok: bool, why: str = "") -> list[tuple]:
         """The go_to to the oven ended: reached (ok) or failed with `why`."""
@@ -72,6 +86,7 @@ class KeepAlive:
                 return self.status(robot, "idle")
             return self._oven() + self._dispatch()
         self.tries[robot] = self.tries.get(robot, 0) + 1
+        self.dock_of.pop(robot, None)
         self.log.append(("blocked", robot, why))
         if self.tries[robot] >= self.max_tries:
             self.phase[robot] = WORKING
@@ -85,10 +100,26 @@ class KeepAlive:
     def _dispatch(self) -> list[tuple]:
         out = []
         while self.waiting and len(self.at_oven()) < self.slots:
-            r = self.waiting.pop(0)
-            self.phase[r] = GOING
-            out.append(("go_to", r, self.oven_xy[0], self.oven_xy[1], self.tol_m))
+            r = min(self.waiting, key=lambda q: (self._dist(q, self.oven_xy), self.waiting.index(q)))
+            free = self._free_docks(r)
+            if not free:
+                break
+            dock = min(free, key=lambda d: (self._dist(r, d), free.index(d)))
+            self.waiting.remove(r)
+            self.phase[r], self.dock_of[r] = GOING, dock
+            out.append(("go_to", r, dock[0], dock[1], self.tol_m))
         return out
+
+    def _dist(self, robot: int, xy) -> float:
+        p = self.poses.get(robot)
+        return math.inf if p is None else math.hypot(p[0] - xy[0], p[1] - xy[1])
+
+    def _free_docks(self, robot: int) -> list[tuple[float, float]]:
+        """The docks no robot is sent to and no robot but ROBOT stands on."""
+        taken = set(self.dock_of.values())
+        return [d for d in (self.docks or [tuple(self.oven_xy)]) if d not in taken and
+                all(math.hypot(p[0] - d[0], p[1] - d[1]) >= 2 * self.body_radius_m
+                    for q, p in self.poses.items() if q != robot)]
 
     def _oven(self) -> list[tuple]:
         want = any(p in (DOCKED, CHARGING) for p in self.phase.values())
@@ -154,6 +185,28 @@ def figures(path: str, policy_log: list | None = None) -> dict:
             "per_robot": robots, "policy_log": policy_log}
 
 
+def dock_spots(centre, reach_m: float, body_radius_m: float, slots: int, floor, wall_m: float = 0.01,
+               gap_m: float = 0.03) -> list[tuple[float, float]]:
+    """Where `slots` robots charge at once: the oven's centre, then the sites of a hexagonal grid a body apart
+    (2 radii + gap) within `reach_m` of it (a robot centred there has its panel under the oven) and on the floor:
+    with more than one slot the centre last (docked robots around it would shut it in), the others nearest the
+    centre first. Fewer than `slots` if the oven has no room for more."""
+    step = 2 * body_radius_m + gap_m
+    n = int(reach_m // step) + 1
+    x0, y0, x1, y1 = floor
+    m = body_radius_m + wall_m
+    sites = []
+    for j in range(-n, n + 1):
+        for i in range(-n, n + 1):
+            x = centre[0] + step * (i + 0.5 * j)
+            y = centre[1] + step * j * math.sqrt(3) / 2
+            d = math.hypot(x - centre[0], y - centre[1])
+            if d <= reach_m + 1e-9 and x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m:
+                sites.append((d, round(x, 4), round(y, 4)))
+    sites.sort(key=lambda s: (slots > 1 and s[0] < 1e-9, s))
+    return [(x, y) for _, x, y in sites[:max(1, slots)]]
+
+
 def oven_xy(swarm) -> tuple[float, float]:
     """Where the oven is in the arena frame: [keep_alive] oven_xy_m, else the simulated arena's [arena] oven_centre
     on the floor of the Swarm's arena frame."""
@@ -168,7 +221,7 @@ def oven_xy(swarm) -> tuple[float, float]:
 
 def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, stop=None, say=print) -> KeepAlive:
     """The keep-alive loop on an open Swarm until `seconds` (wall) pass or `stop` is set; returns the policy."""
-    policy = policy or KeepAlive(oven_xy(swarm), **_settings(swarm.cfg))
+    policy = policy or _policy(swarm)
     goal_timeout_s = float(swarm.cfg.get("keep_alive", {}).get("goal_timeout_s", 120.0))
     events: "queue.Queue[tuple]" = queue.Queue()
     swarm.on_status(lambda r, s: events.put(("status", r, s)))
@@ -177,16 +230,35 @@ def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, st
         try:
             ev = events.get(timeout=0.2)
         except queue.Empty:
+            ev = ("see",)
+        if ev[0] == "see":
+            if policy.waiting:
+                for a in policy.see({r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}):
+                    _do(swarm, a, events, goal_timeout_s, say)
             continue
         if ev[0] == "goal" and ev[3].startswith("BusGone"):
             say(f"[keep_alive] the bus went away: {ev[3]}")
             break
+        policy.poses = {r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}
         acts = policy.status(ev[1], ev[2]) if ev[0] == "status" else policy.goal(ev[1], ev[2], ev[3])
         for a in acts:
             _do(swarm, a, events, goal_timeout_s, say)
     if policy.oven_on:
         _do(swarm, ("oven", False), events, goal_timeout_s, say)
     return policy
+
+
+def _policy(swarm) -> KeepAlive:
+    """The policy for a Swarm: its oven, and with more than one slot the docks in it (the panel's offset from the
+    body's centre taken off the oven's radius, so a docked robot's panel is under the oven whatever its heading)."""
+    cfg, xy, k = swarm.cfg, oven_xy(swarm), _settings(swarm.cfg)
+    docks = [xy]
+    if k["slots"] > 1:
+        rt = cfg["robot_types"][cfg.get("detect", {}).get("robot_type") or "swarmbot"]
+        panel = math.hypot(*(float(v) for v in rt["panel_offset"])) * swarm.tag_m
+        reach = float(cfg["keep_alive"].get("oven_radius_m") or cfg["arena"]["oven_radius_m"]) - panel - k["tol_m"]
+        docks = dock_spots(xy, reach, swarm.body_radius_m, k["slots"], swarm.frame.floor)
+    return KeepAlive(xy, docks=docks, body_radius_m=swarm.body_radius_m, **k)
 
 
 def _settings(cfg: dict) -> dict:
