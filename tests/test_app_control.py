@@ -16,13 +16,14 @@ LATENCY_NS = 330_000_000          # decided -> executed: the packet, its checksu
 FRAME_NS = 33_333_333
 
 
-def run(plant, starts, goals, seconds=90.0, seed=0, tol=0.02, gain_error=0.03):
+def run(plant, starts, goals, seconds=90.0, seed=0, tol=0.02, gain_error=0.03, give_way=()):
     """Drive the core against the arena's motion model; returns (ended, collisions, off-floor, final x, y, t)."""
     rng = np.random.default_rng(seed)
     n = len(starts)
     x, y, h = (np.array([s[i] for s in starts], float) for i in range(3))
     gain = 1 + rng.uniform(-gain_error, gain_error, (n, 2))
     core = control.GoalSet(plant)
+    core.give_way = set(give_way)
     ended = core.add([control.Goal(r, gx, gy, tol, None, int(seconds * 1e9), "f") for r, (gx, gy) in goals.items()])
     wheels = np.zeros((n, 2))
     until = np.zeros(n, dtype=np.int64)
@@ -115,6 +116,19 @@ def test_a_robot_never_seen_again_is_lost_and_a_blocked_goal_times_out():
         _, e = core.step(t, {0: Pose(0.2, 0.5, 0.0, t), 1: Pose(0.5, 0.5, 0.0, t)})
         ended += e
     assert [(e.robot, e.kind) for e in ended] == [(0, "timeout")] and "0.300 m away" in ended[0].reason
+
+
+def test_a_robot_walled_in_by_robots_that_give_way_pushes_through_them_the_others_it_does_not():
+    """A wall of five parked robots (not ours) across a 1 m floor: the goal behind it is not reached, unless they give
+    way (a priority: the keep-alive's trip to the oven through the mission's robots); then, blocked for longer than
+    blocked_ns, the robot pushes through (they are shoved aside: bodies touch) and reaches its goal."""
+    plant = control.Plant(floor=(0, 0, 1.0, 1.0))
+    starts = [(0.3, 0.4, 0.0)] + [(0.5, y, 1.0) for y in (0.1, 0.3, 0.5, 0.7, 0.9)]
+    ended, touched, _, x, _, t = run(plant, starts, {0: (0.7, 0.4)}, seconds=8.0)
+    assert ended == [] and touched == 0 and x[0] < 0.5
+    ended, touched, _, x, _, t = run(plant, starts, {0: (0.7, 0.4)}, seconds=20.0, give_way={1, 2, 3, 4, 5})
+    assert [e.ok for e in ended] == [True] and x[0] > 0.68 and touched > 0
+    assert t > plant.blocked_ns                   # it went round (and waited) before it pushed
 
 
 def test_hungarian_assignment_is_the_least_total_cost():

@@ -13,7 +13,9 @@ Collisions: reservations, in priority order (robots farthest from their goal fir
 region it may occupy until its next plan: its disc if it stands, the capsule swept by its straight move
 (radius: body + margin). A straight move is planned only if its capsule clears every other robot's region and
 stays on the floor; when the way to the goal is blocked, directions to either side of it are tried, and a
-robot blocked for long takes a step back or aside. Spins never sweep more than the disc the robot stands on.
+robot blocked for long takes a step back or aside, or, if nothing is clear, pushes through the robots that give
+way (`give_way`: a priority, for robots another application drives blind). Spins never sweep more than the disc
+the robot stands on.
 
 `GoalSet.step(stamp, poses)` returns the moves to send and the goals that ended (reached, or failed with a
 reason); `link_event` and `sent` feed the link's outcomes back.
@@ -161,6 +163,7 @@ class GoalSet:
         self.robots: dict[int, RobotState] = {}
         self.poses: dict[int, Pose] = {}
         self.n_moves = 0
+        self.give_way: set[int] = set()      # robots a goal robot blocked for long may push through
 
     # ------------------------------------------------------------------ requests
     def add(self, goals: list[Goal]) -> list[Ended]:
@@ -303,6 +306,25 @@ class GoalSet:
         self.n_moves += 1
         return Move(rid, left, right, ms, f"goto-{rid}-{self.n_moves}", start, end)
 
+    def _direction(self, g: Goal, here, dist: float, want: float, offsets: list, near: list, blocked: bool):
+        """(heading, length, progress) of the first move along want + offsets that keeps clear of NEAR (and
+        makes progress unless BLOCKED), longest first; None if none does."""
+        p = self.plant
+        for off in offsets:
+            th = want + off
+            reach = min(p.max_step_m, dist) if off == 0 else p.max_step_m * 0.6
+            for frac in (1.0, 0.6, 0.35):
+                L = reach * frac
+                end = (here[0] + L * math.cos(th), here[1] + L * math.sin(th))
+                if not self.inside(*end) and not (off == 0 and self.inside(g.x, g.y) and L >= dist - 1e-9):
+                    continue
+                if self._clear(here, end, near, final=dist < p.close_m):
+                    progress = dist - math.hypot(g.x - end[0], g.y - end[1])
+                    if progress > 1e-4 or blocked:
+                        return th, L, progress
+                    break
+        return None
+
     def _plan_one(self, rid: int, g: Goal, pose: Pose, regions: dict, stamp_ns: int) -> Move | None:
         p, st = self.plant, self.robots[rid]
         here = (pose.x_m, pose.y_m)
@@ -319,29 +341,21 @@ class GoalSet:
         offsets = [0.0, -0.35, -0.7, -1.1, -1.57]
         if blocked:
             offsets += [0.35, 0.7, 1.1, 1.57, -2.3, 2.3, math.pi]
-        best = None
         near = self._near(rid, here, regions)
-        for off in offsets:
-            th = want + off
-            reach = min(p.max_step_m, dist) if off == 0 else p.max_step_m * 0.6
-            for frac in (1.0, 0.6, 0.35):
-                L = reach * frac
-                end = (here[0] + L * math.cos(th), here[1] + L * math.sin(th))
-                if not self.inside(*end) and not (off == 0 and self.inside(g.x, g.y) and L >= dist - 1e-9):
-                    continue
-                if self._clear(here, end, near, final=dist < p.close_m):
-                    progress = dist - math.hypot(g.x - end[0], g.y - end[1])
-                    if progress > 1e-4 or blocked:
-                        best = (th, L, progress)
-                    break
-            if best is not None:
-                break
+        best = push = None
+        if blocked and self.give_way:      # no way round: through the robots that give way, before a step aside
+            firm = {j: q for j, q in regions.items() if j not in self.give_way}
+            best = self._direction(g, here, dist, want, offsets[:5], near, False)
+            if best is None:
+                best = push = self._direction(g, here, dist, want, [0.0, -0.35, 0.35], self._near(rid, here, firm),
+                                              False)
+        best = best or self._direction(g, here, dist, want, offsets, near, blocked)
         if best is None:
             if st.blocked_since is None:
                 st.blocked_since = stamp_ns
             return None
         th, L, progress = best
-        if progress > 1e-4:          # on its way again
+        if progress > 1e-4 and push is None:          # on its way again (pushing: still blocked)
             st.blocked_since = None
         # forwards or backwards, whichever needs the smaller turn
         e_fwd = wrap(th - pose.heading_rad)

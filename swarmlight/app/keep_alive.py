@@ -11,7 +11,8 @@ The oven takes `slots` robots at a time (one by default: a robot's body is about
 own dock (`dock_spots`: the oven's centre, or with more slots the sites a body apart inside it); the others wait
 where they turned red, parked (the mission sends them nothing). On a crowded floor the order matters: the waiting
 robot nearest the oven goes first (it is the one in the others' way, and its trip is the shortest), to the nearest
-dock no other robot stands on; with no pose known, in the order they turned red.
+dock no other robot stands on; with no pose known, in the order they turned red. On its way it has priority: the
+robots working or waiting give way (`Swarm.give_way`), so one blocked for long pushes through them.
 """
 from __future__ import annotations
 
@@ -109,6 +110,10 @@ class KeepAlive:
             self.phase[r], self.dock_of[r] = GOING, dock
             out.append(("go_to", r, dock[0], dock[1], self.tol_m))
         return out
+
+    def give_way(self) -> set[int]:
+        """The robots seen that give way to a trip to the oven: all but those going there or on it."""
+        return {r for r in self.poses if self.phase.get(r, WORKING) not in (GOING, DOCKED, CHARGING)}
 
     def _dist(self, robot: int, xy) -> float:
         p = self.poses.get(robot)
@@ -232,15 +237,17 @@ def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, st
         except queue.Empty:
             ev = ("see",)
         if ev[0] == "see":
-            if policy.waiting:
-                for a in policy.see({r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}):
-                    _do(swarm, a, events, goal_timeout_s, say)
+            acts = policy.see({r: (p.x_m, p.y_m) for r, p in swarm.poses().items()})
+            swarm.give_way(policy.give_way())
+            for a in acts:
+                _do(swarm, a, events, goal_timeout_s, say)
             continue
         if ev[0] == "goal" and ev[3].startswith("BusGone"):
             say(f"[keep_alive] the bus went away: {ev[3]}")
             break
         policy.poses = {r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}
         acts = policy.status(ev[1], ev[2]) if ev[0] == "status" else policy.goal(ev[1], ev[2], ev[3])
+        swarm.give_way(policy.give_way())
         for a in acts:
             _do(swarm, a, events, goal_timeout_s, say)
     if policy.oven_on:

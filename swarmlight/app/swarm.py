@@ -84,6 +84,7 @@ class Swarm:
         self._goals: dict[str, Future] = {}         # group -> future
         self._group_poses: dict[str, dict[int, Pose]] = {}
         self._planner: control.GoalSet | None = None
+        self._give_way: set[int] = set()
         self._n = 0
         self._alive = True
         self._gone: str | None = None
@@ -174,6 +175,7 @@ class Swarm:
                 self._truth.clear()
                 self._dets.clear()
                 self._planner = control.GoalSet(self.plant())
+                self._planner.give_way = set(self._give_way)
 
     def _frame_from_truth(self, frames: int = 3) -> ArenaFrame | None:
         stamps = sorted(set(self._truth) & set(self._dets))[-frames:]
@@ -239,6 +241,15 @@ class Swarm:
         except SwarmError as e:
             fut.set_exception(e)
         return fut
+
+    def give_way(self, robots) -> None:
+        """Robots that give way to this Swarm's goals (a priority): a robot blocked for long on its way
+        (control.Plant.blocked_ns) may push through them; every other robot it goes round. For robots another
+        application drives blind (the default mission's bump into each other anyway)."""
+        with self._lock:
+            self._give_way = set(robots)
+            if self._planner is not None:
+                self._planner.give_way = set(robots)
 
     def go_to(self, robot: int, x: float, y: float, tol: float = 0.02, timeout_s: float = 60.0) -> Future:
         """Drive ROBOT to (x, y) m in the arena frame, closed loop; the Future ends with its Pose within tol, or
