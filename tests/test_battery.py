@@ -291,6 +291,10 @@ def test_on_a_crowded_floor_the_red_robot_nearest_the_oven_goes_first_to_the_nea
     assert k.status(5, "low_battery") == []                            # the only free dock is taken by 3's trip
     assert k.see({3: (0.3, 0.5), 5: (1.0, 0.55), 7: (1.0, 0.2)}) == [("go_to", 5, *right, 0.03)]   # 7 moved off
     assert k.goal(5, False, "GoalTimeout") == [("go_to", 5, *right, 0.03)]     # freed: it goes again
+    k3 = KeepAlive((0.6, 0.5), slots=2, docks=[left, right])             # the far dock behind a taken one:
+    k3.poses = {3: (0.3, 0.5), 5: (0.1, 0.5), 8: (1.1, 0.5)}             # 5 waits, 8 on the far side goes
+    assert k3.status(3, "low_battery") == [("go_to", 3, *left, 0.03)]
+    assert k3.status(5, "low_battery") == [] and k3.status(8, "low_battery") == [("go_to", 8, *right, 0.03)]
     k2 = KeepAlive((0.6, 0.5), slots=1, docks=[(0.6, 0.5)])
     k2.poses = {1: (0.1, 0.1), 2: (0.45, 0.5)}
     k2.status(1, "low_battery")

@@ -11,7 +11,7 @@ The oven takes `slots` robots at a time (one by default: a robot's body is about
 own dock (`dock_spots`: the oven's centre, or with more slots the sites a body apart inside it); the others wait
 where they turned red, parked (the mission sends them nothing). On a crowded floor the order matters: the waiting
 robot nearest the oven goes first (it is the one in the others' way, and its trip is the shortest), to the nearest
-dock no other robot stands on; with no pose known, in the order they turned red. On its way it has priority: the
+dock no other robot stands on and no taken dock hides; with no pose known, in the order they turned red. On its way it has priority: the
 robots working or waiting give way (`Swarm.give_way`), so one blocked for long pushes through them.
 """
 from __future__ import annotations
@@ -21,6 +21,8 @@ import queue
 import sys
 import time
 from dataclasses import dataclass, field
+
+from .control import seg_dist
 
 OVEN = "swarm/app/oven"
 WORKING, QUEUED, GOING, DOCKED, CHARGING = "working", "queued", "going", "docked", "charging"
@@ -101,9 +103,11 @@ class KeepAlive:
     def _dispatch(self) -> list[tuple]:
         out = []
         while self.waiting and len(self.at_oven()) < self.slots:
-            r = min(self.waiting, key=lambda q: (self._dist(q, self.oven_xy), self.waiting.index(q)))
-            free = self._free_docks(r)
-            if not free:
+            for r in sorted(self.waiting, key=lambda q: (self._dist(q, self.oven_xy), self.waiting.index(q))):
+                free = self._free_docks(r)
+                if free:
+                    break
+            else:
                 break
             dock = min(free, key=lambda d: (self._dist(r, d), free.index(d)))
             self.waiting.remove(r)
@@ -120,11 +124,14 @@ class KeepAlive:
         return math.inf if p is None else math.hypot(p[0] - xy[0], p[1] - xy[1])
 
     def _free_docks(self, robot: int) -> list[tuple[float, float]]:
-        """The docks no robot is sent to and no robot but ROBOT stands on."""
+        """The docks no robot is sent to and no robot but ROBOT stands on, and that ROBOT can reach: none behind a
+        taken dock (the robots docked there do not give way)."""
         taken = set(self.dock_of.values())
+        here = self.poses.get(robot)
         return [d for d in (self.docks or [tuple(self.oven_xy)]) if d not in taken and
                 all(math.hypot(p[0] - d[0], p[1] - d[1]) >= 2 * self.body_radius_m
-                    for q, p in self.poses.items() if q != robot)]
+                    for q, p in self.poses.items() if q != robot) and
+                (here is None or all(seg_dist(here, d, t, t) >= 2 * self.body_radius_m for t in taken))]
 
     def _oven(self) -> list[tuple]:
         want = any(p in (DOCKED, CHARGING) for p in self.phase.values())
