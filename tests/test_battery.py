@@ -300,3 +300,10 @@ def test_on_a_crowded_floor_the_red_robot_nearest_the_oven_goes_first_to_the_nea
     k2.status(1, "low_battery")
     assert k2.waiting == [1] and k2.phase[1] == "queued"         # robot 2 stands on the only dock: 1 waits ...
     assert k2.status(2, "low_battery") == [("go_to", 2, 0.6, 0.5, 0.03)]   # ... and 2, red too and nearest, goes
+    k2.goal(2, True)
+    # charged: back where it turned red (off the dock) before it is released; 1 goes once the dock is clear
+    assert k2.status(2, "idle") == [("return", 2, 0.45, 0.5, 0.1), ("oven", False)] and k2.waiting == [1]
+    assert k2.see({1: (0.1, 0.1), 2: (0.45, 0.5)}) == []
+    assert k2.goal(2, False, "GoalTimeout") == [("released", 2)]
+    assert k2.see({1: (0.1, 0.1), 2: (0.3, 0.6)}) == [("go_to", 1, 0.6, 0.5, 0.03)]
+    assert [e for e, r, _ in k2.log if r == 2] == ["red", "docked", "charged", "returned"]

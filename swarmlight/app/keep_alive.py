@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from .control import seg_dist
 
 OVEN = "swarm/app/oven"
-WORKING, QUEUED, GOING, DOCKED, CHARGING = "working", "queued", "going", "docked", "charging"
+RETURN_TIMEOUT_S = 30.0      # the trip back (the mission drives the robot too, once it is green): then released
+WORKING, QUEUED, GOING, DOCKED, CHARGING, RETURNING = "working", "queued", "going", "docked", "charging", "returning"
 
 
 @dataclass
@@ -45,6 +46,8 @@ class KeepAlive:
     body_radius_m: float = 0.096            # a dock another robot's centre is closer to than two of these is taken
     poses: dict[int, tuple[float, float]] = field(default_factory=dict)   # the latest (x, y) of every robot seen
     dock_of: dict[int, tuple[float, float]] = field(default_factory=dict)  # robot -> its dock, while at the oven
+    home: dict[int, tuple[float, float]] = field(default_factory=dict)    # where each robot turned red: its task
+    return_tol_m: float = 0.1
 
     def at_oven(self) -> list[int]:
         return [r for r, p in self.phase.items() if p in (GOING, DOCKED, CHARGING)]
@@ -57,16 +60,23 @@ class KeepAlive:
         if status == "low_battery" and ph == WORKING and robot not in self.given_up:
             self.phase[robot] = QUEUED
             self.waiting.append(robot)
+            if robot in self.poses:
+                self.home[robot] = self.poses[robot]
             self.log.append(("red", robot, ""))
         elif status == "charging" and ph == DOCKED:
             self.phase[robot] = CHARGING
             self.log.append(("charging", robot, ""))
         elif status == "idle" and ph in (DOCKED, CHARGING):
-            self.phase[robot] = WORKING
             self.tries.pop(robot, None)
             self.dock_of.pop(robot, None)
             self.log.append(("charged", robot, ph))
-            out.append(("released", robot))
+            home = self.home.pop(robot, None)
+            if home is None:
+                self.phase[robot] = WORKING
+                out.append(("released", robot))
+            else:       # back where it turned red, off the dock (the mission's robots wander near where they are)
+                self.phase[robot] = RETURNING
+                out.append(("return", robot, home[0], home[1], self.return_tol_m))
         elif status == "idle" and ph == QUEUED:      # a sag under load that recovered: back to work, no oven
             self.phase[robot] = WORKING
             self.waiting.remove(robot)
@@ -79,7 +89,11 @@ class KeepAlive:
         return self._dispatch()
 
     def goal(self, robot: int, ok: bool, why: str = "") -> list[tuple]:
-        """The go_to to the oven ended: reached (ok) or failed with `why`."""
+        """The go_to to the oven (or back from it) ended: reached (ok) or failed with `why`."""
+        if self.phase.get(robot) == RETURNING:       # released either way: the mission drives it again
+            self.phase[robot] = WORKING
+            self.log.append(("returned", robot, "" if ok else why))
+            return [("released", robot)] + self._dispatch()
         if self.phase.get(robot) != GOING:
             return []
         if ok:
@@ -283,10 +297,11 @@ def _settings(cfg: dict) -> dict:
 
 def _do(swarm, act: tuple, events: queue.Queue, goal_timeout_s: float, say) -> None:
     kind = act[0]
-    if kind == "go_to":
+    if kind in ("go_to", "return"):
         _, r, x, y, tol = act
-        say(f"[keep_alive] robot {r} is red: to the oven at ({x:.3f}, {y:.3f})")
-        fut = swarm.go_to(r, x, y, tol=tol, timeout_s=goal_timeout_s)
+        say(f"[keep_alive] robot {r} is red: to the oven at ({x:.3f}, {y:.3f})" if kind == "go_to" else
+            f"[keep_alive] robot {r} charged: back to ({x:.3f}, {y:.3f}), where it turned red")
+        fut = swarm.go_to(r, x, y, tol=tol, timeout_s=goal_timeout_s if kind == "go_to" else RETURN_TIMEOUT_S)
 
         def done(f, r=r):
             e = f.exception()
