@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 
 from .control import seg_dist
+from .errors import BusGone
 
 OVEN = "swarm/app/oven"
 RETURN_TIMEOUT_S = 30.0      # the trip back (the mission drives the robot too, once it is green): then released
@@ -257,8 +258,13 @@ def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, st
             ev = events.get(timeout=0.2)
         except queue.Empty:
             ev = ("see",)
+        try:
+            poses = {r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}
+        except BusGone as e:
+            say(f"[keep_alive] the bus went away: {e}")
+            break
         if ev[0] == "see":
-            acts = policy.see({r: (p.x_m, p.y_m) for r, p in swarm.poses().items()})
+            acts = policy.see(poses)
             swarm.give_way(policy.give_way())
             for a in acts:
                 _do(swarm, a, events, goal_timeout_s, say)
@@ -266,7 +272,7 @@ def run(swarm, policy: KeepAlive | None = None, seconds: float | None = None, st
         if ev[0] == "goal" and ev[3].startswith("BusGone"):
             say(f"[keep_alive] the bus went away: {ev[3]}")
             break
-        policy.poses = {r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}
+        policy.poses = poses
         acts = policy.status(ev[1], ev[2]) if ev[0] == "status" else policy.goal(ev[1], ev[2], ev[3])
         swarm.give_way(policy.give_way())
         for a in acts:
