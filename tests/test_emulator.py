@@ -48,6 +48,11 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     assert rx.executed({"robot": 0, "t_ns": t, "command": {"left": -3, "right": 3, "duration_ms": 400}}) is False
     assert rx.executed({"robot": 1, "t_ns": t, "command": cmd.as_dict()}) is False    # nothing sent to robot 1
     assert (rx.right, rx.wrong) == (1, 2)
+    # a wrong one is described: what ran, against the packets the light had carried to that robot
+    assert rx.wrongs[0] == {"robot": 0, "t_s": round(t / 1e9, 3), "executed": {"left": -3, "right": 3, "duration_ms": 400},
+                            "light_carried": [{"t_s": rx.wrongs[0]["light_carried"][0]["t_s"], "left": 3, "right": 3,
+                                               "duration_ms": 400}]}
+    assert rx.wrongs[1]["light_carried"] == []
 
 
 def test_the_packet_after_an_unacknowledged_one_is_seen():

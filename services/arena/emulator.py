@@ -20,6 +20,7 @@ from swarmlight import link as linkmod
 from services.project.image import FRAME_CODE_BITS
 
 CODE_SPAN = 1 << FRAME_CODE_BITS
+WRONG_KEPT = 20          # wrong executions described in the report
 
 
 class FrameCodeLog:
@@ -87,6 +88,7 @@ class LightReceiver:
         self.sent: list[list[tuple[int, linkmod.Command]]] = [[] for _ in range(n)]   # (t_ns, packet) by light
         self.right = 0
         self.wrong = 0
+        self.wrongs: list[dict] = []       # the first WRONG_KEPT wrong executions, with the light's last packets
         self.packets = 0
         self.acks = 0
 
@@ -131,6 +133,11 @@ class LightReceiver:
             self.right += 1
         else:
             self.wrong += 1
+            if len(self.wrongs) < WRONG_KEPT:
+                self.wrongs.append({"robot": r, "t_s": round(t / 1e9, 3), "executed": got,
+                                    "light_carried": [{"t_s": round(s / 1e9, 3), "left": c.left, "right": c.right,
+                                                       "duration_ms": c.duration_ms}
+                                                      for s, c in self.sent[r] if s <= t][-3:]})
         return ok
 
 

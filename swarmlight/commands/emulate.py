@@ -27,6 +27,11 @@ BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
 SEND_BUFFER = 64 * 1024   # bytes: about one JPEG frame
 MAX_BEHIND = 30          # refreshes: further behind than this, the world's clock slips forward (counted)
+# the ideal receiver's bit: a panel more than this fraction lit. A spot is never on another robot's panel (spots are
+# clipped apart), but it trails a moving robot by the camera's latency: half a disc lit was read dark where the
+# robot's front end (a step of light through its RC high-pass) saw the bit, and 10 commands the base station had
+# sent and acked were judged wrong (each found in the recording: sent, checksum matched, acked)
+LIT_FRACTION = 0.2
 MAX_LATE_RUN = 3          # behind: at most this many refreshes in a row lit as last seen, then a grab all the same
 
 
@@ -209,7 +214,7 @@ def run_emulate(a) -> int:
                 late_run += 1
             t_b = time.perf_counter()
             t_ns = core.frame_start_ns(j)
-            light.step(core.panel_light(img) > 0.5, t_ns)
+            light.step(core.panel_light(img) > LIT_FRACTION, t_ns)
             outs = core.show(img)
             t_c = time.perf_counter()
             emit(outs)
@@ -236,7 +241,7 @@ def run_emulate(a) -> int:
         err = round(calibration_error_px(h, core.truth_homography(), core.camera_pixels,
                                          (core.floor_w, core.floor_h)), 4)
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
-              "projector": codes.report(), "calibration_error_px": err}
+              "projector": codes.report(), "calibration_error_px": err, "wrong_commands": light.wrongs}
     print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
           f"frame code; a refresh: {loop_times(spent, grabs, j)}; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
           f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
