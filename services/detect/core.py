@@ -208,8 +208,7 @@ class DetectCore:
             self._since_full = 0
         else:
             t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
-            ref = tracking.refine(gray, t_c, self.codes.m + 2)
-            ok = tracking.verify(gray, t_ids, ref, self.codes) & tracking.consistent(t_c, ref, self.codes.m + 2)
+            ref, ok = tracking.follow(gray, t_ids, t_c, self.codes)
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
             if not len(missing):     # every tag tracked (the common case): no lists to make

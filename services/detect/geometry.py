@@ -308,6 +308,34 @@ def sample_discs_rgb(image: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
     return out
 
 
+def near_pairs(points: np.ndarray, reach: np.ndarray, keep_off: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                     np.ndarray]:
+    """(i, j, d): every pair of distinct points (N,2) with 1e-9 < d = |p_i - p_j| < reach[i] + keep_off[j], in the
+    order np.argwhere gives (by i, then j). A sweep along x over the points sorted by it: only the points within
+    max(reach) + max(keep_off) in x are compared, not all N^2 pairs (256 spots: 5 ms of a frame on their own)."""
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    n = len(p)
+    empty = np.zeros(0, np.int64)
+    if n < 2:
+        return empty, empty, np.zeros(0)
+    reach, keep_off = np.asarray(reach, np.float64), np.asarray(keep_off, np.float64)
+    r = float(reach.max() + keep_off.max())
+    if not np.isfinite(r):
+        r = np.inf
+    order = np.argsort(p[:, 0], kind="stable")
+    xs = p[order, 0]
+    lo = np.searchsorted(xs, p[:, 0] - r, side="left")
+    hi = np.searchsorted(xs, p[:, 0] + r, side="right")
+    cnt = hi - lo
+    i = np.repeat(np.arange(n), cnt)
+    j = order[np.repeat(lo, cnt) + np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)]
+    d = np.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1])
+    ok = (i != j) & (d > 1e-9) & (d < reach[i] + keep_off[j])
+    i, j, d = i[ok], j[ok], d[ok]
+    k = np.lexsort((j, i))
+    return i[k], j[k], d[k]
+
+
 def clip_spots(centres: np.ndarray, outlines: np.ndarray, panel_r: np.ndarray, clearance: float,
                passes: int = 3) -> np.ndarray:
     """Each spot outline (N,P,2) kept off every other robot's panel: for each neighbour j whose panel disc
@@ -324,18 +352,20 @@ def clip_spots(centres: np.ndarray, outlines: np.ndarray, panel_r: np.ndarray, c
     c = np.asarray(centres, np.float64)
     reach = np.sqrt(((out - c[:, None]) ** 2).sum(axis=2)).max(axis=1)          # spot radius, px
     keep_off = np.asarray(panel_r, np.float64) * (1.0 + clearance)
-    d = np.sqrt(((c[:, None] - c[None]) ** 2).sum(axis=2))
-    near = d < reach[:, None] + keep_off[None, :]
-    np.fill_diagonal(near, False)
-    pairs = np.argwhere(near & (d > 1e-9))
-    if not len(pairs):
+    i, j, dij = near_pairs(c, reach, keep_off)
+    if not len(i):
         return out
-    i, j = pairs[:, 0], pairs[:, 1]
-    u = (c[j] - c[i]) / d[i, j][:, None]
-    t = np.maximum(d[i, j] / 2, d[i, j] - keep_off[j])
+    u = (c[j] - c[i]) / dij[:, None]
+    t = np.maximum(dij / 2, dij - keep_off[j])
+    # pairs act on their spot in order (argwhere: by i, then j); the spots are independent of each other, so
+    # round r applies the r-th pair of every spot at once
+    first = np.searchsorted(i, i)
+    rank = np.arange(len(i)) - first
+    rounds = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)]
     for _ in range(passes):
-        for k in range(len(pairs)):                  # pairs in order: several can act on the same spot
-            p = out[i[k]]
-            over = np.maximum(0.0, (p - c[i[k]]) @ u[k] - t[k])
-            out[i[k]] = p - over[:, None] * u[k]
+        for sel in rounds:
+            si, su = i[sel], u[sel][:, None, :]
+            p = out[si]                                                          # (M,P,2)
+            over = np.maximum(0.0, ((p - c[si][:, None, :]) * su).sum(axis=2) - t[sel][:, None])
+            out[si] = p - over[..., None] * su
     return out

@@ -4,9 +4,10 @@ whole frame (pure: numpy and OpenCV on the images given, no state here; DetectCo
 For each tag of the last frame, in one batch:
 1. start from its last corners moved on by its move between the two frames before (`predict`: constant
    velocity, at most two cells; a tag new to the last frame starts where it was),
-2. refine them on the new frame with cv2.cornerSubPix, a pass with a window of 1.2 cells (it pulls in
-   corners up to about a cell away) then one of 0.6 cells (accurate: the tag's inner cells stay out of it),
-   one call per window size,
+2. refine them on the new frame with cv2.cornerSubPix (`follow`): a pass with a window of 0.6 cells
+   (accurate: the tag's inner cells stay out of it); a tag that then fails step 3 (its prediction more than
+   about half a cell off) again from its prediction, a pass with a window of 1.2 cells (it pulls in corners up
+   to about a cell away) then the fine one; one call per window size,
 3. verify: sample the tag's cells through the corners' homography (one cv2.remap for every tag) and
    check that the border is dark against the quiet zone around it and that the inner cells read the
    tag's own code word (at most `max_bit_errors` cells wrong), and that its four corners moved together
@@ -94,8 +95,28 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
     return out
 
 
-def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=((1.2, 8, 0.05), (0.6, 10, 0.01))
-           ) -> np.ndarray:
+# cornerSubPix passes: (window half-width in cells of its tag, iterations, epsilon px)
+FINE = ((0.6, 10, 0.01),)          # accurate: the tag's inner cells stay out of the window
+COARSE = ((1.2, 8, 0.05),)         # pulls in corners up to about a cell away
+
+
+def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "TagCodes"
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """(corners (N,4,2), ok (N,)): each tag refined from its predicted corners and checked (`verify`,
+    `consistent`). The fine pass alone first (most tags are where they were predicted, within its window); a
+    tag that fails it is refined again from its prediction by the coarse pass, then the fine one."""
+    cells = codes.m + 2
+    ref = refine(gray, predicted, cells, FINE)
+    ok = verify(gray, ids, ref, codes) & consistent(predicted, ref, cells)
+    bad = np.flatnonzero(~ok)
+    if len(bad):
+        again = refine(gray, predicted[bad], cells, COARSE + FINE)
+        ref[bad] = again
+        ok[bad] = verify(gray, ids[bad], again, codes) & consistent(predicted[bad], again, cells)
+    return ref, ok
+
+
+def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=COARSE + FINE) -> np.ndarray:
     """cornerSubPix of every corner; passes of (window half-width in cells of its tag, iterations, epsilon px)."""
     out = np.asarray(corners, np.float32).copy()
     if not len(out):
