@@ -11,11 +11,12 @@ its own code word read at its cells' centres (`find_tags`).
 Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
-moved on by its last move (services/detect/tracking.py) and searches the whole frame only every
-`full_search_every` frames, on the first frame, on the frame after one that lost a tag, when no tag is left to
-track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are
-then a function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of workers = N, of the frames this
-worker takes: frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence);
+moved on by its last move (services/detect/tracking.py); every `full_search_every` frames it searches the frame
+for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), and it searches
+the whole frame on the first frame, on the frame after one that lost a tag, when no tag is left to track, and
+when a frame is not later than the last one (a replay restarting, a video looping). The detections are then a
+function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of
+workers = N, of the frames this worker takes: frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence);
 with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times (detect,
 pose, colour, ms) are measured but kept out of the message: they are in `last_times_ms` for the shell's
 telemetry.
@@ -146,6 +147,7 @@ class DetectCore:
         self._last_stamp: int | None = None
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
+        self._search_whole = False
         self.last_counters: dict[str, int] = {}
         # several workers sharing the frames: this one takes the frames with frame_index % workers == worker
         self.worker, self.workers = parse_worker(det.get("worker", 0), det.get("workers", 1))
@@ -162,18 +164,19 @@ class DetectCore:
             self._pose_solvers[size] = geo.PoseSolver(scaled_intrinsics(k, csize, size), dist, self.extrinsics)
         return self._pose_solvers[size]
 
-    def find_tags(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def find_tags(self, gray: np.ndarray, side_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order).
 
-        The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`,
-        or none found) and the frame allows it (at most `upsample_max_pixels`), once more on the frame upsampled
-        `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
+        The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`;
+        where it finds none, `side_px`, the tags' side if known, else always) and the frame allows it (at most
+        `upsample_max_pixels`), once more on the frame upsampled `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
         place of the first search's. Then every tag is verified (its border dark against its quiet zone, its
         cells sampled at their sub-pixel centres read its own code word, tracking.verify) and an id found at two
         places is dropped at both: one of them is false and nothing tells which."""
         ids, c = self._search(gray)
+        side = float(np.median(geo.side_px(c))) if len(ids) else side_px
         if (self.upsample > 1 and gray.shape[0] * gray.shape[1] <= self.upsample_max_pixels
-                and (not len(ids) or float(np.median(geo.side_px(c))) < self.upsample_below_px)):
+                and (side is None or side < self.upsample_below_px)):
             big = cv2.resize(gray, None, fx=self.upsample, fy=self.upsample, interpolation=cv2.INTER_CUBIC)
             u_ids, u_c = self._search(big)
             u_c = (u_c + 0.5) / self.upsample - 0.5
@@ -197,15 +200,20 @@ class DetectCore:
         return ids.ravel().astype(int), np.asarray(corners, np.float64).reshape(-1, 4, 2)
 
     def track_tags(self, gray: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        """This frame's (ids, corners): tracked from the last frame's, or by a full search (see the module doc)."""
+        """This frame's (ids, corners): tracked from the last frame's, or by a whole search (see the module doc).
+
+        Every `full_search_every` frames the frame is searched for new tags with the tracked ones filled in
+        (tracking.mask_tags); an id found there that is also tracked is dropped at both places (one of them is
+        false), and, as after a tag lost, the next frame is searched whole."""
         size = gray.shape[:2]
         tr = self._tracks
-        full = (tr is None or not len(tr[0]) or tr[2] != size or self._last_stamp is None
-                or stamp_ns <= self._last_stamp or self._since_full + 1 >= self.full_search_every)
-        counts = {"full_search": int(full), "tracked": 0, "recovered": 0, "lost": 0}
-        if full:
+        whole = (tr is None or not len(tr[0]) or tr[2] != size or self._last_stamp is None
+                 or stamp_ns <= self._last_stamp or self._search_whole)
+        new_search = not whole and self._since_full + 1 >= self.full_search_every
+        counts = {"full_search": int(whole), "new_search": int(new_search), "tracked": 0, "recovered": 0, "lost": 0,
+                  "new": 0}
+        if whole:
             ids, corners = self.find_tags(gray)
-            self._since_full = 0
         else:
             t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
             ref, ok = tracking.follow(gray, t_ids, t_c, self.codes)
@@ -227,13 +235,22 @@ class DetectCore:
                 counts["lost"] = len(missing) - counts["recovered"]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
+            if new_search:
+                n_ids, n_c = self.find_tags(tracking.mask_tags(gray, corners, self.codes),
+                                            float(np.median(geo.side_px(corners))) if len(ids) else None)
+                twice = np.isin(ids, n_ids)
+                counts["lost"] += int(twice.sum())
+                counts["new"] = int((~np.isin(n_ids, ids)).sum())
+                keep = ~np.isin(n_ids, ids)
+                ids = np.concatenate([ids[~twice], n_ids[keep]])
+                corners = np.concatenate([corners[~twice], n_c[keep]]).reshape(-1, 4, 2)
             if len(ids):
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
-            self._since_full += 1
-            if counts["lost"]:      # a tag lost here and not found around where it was: the next frame searched whole
-                self._since_full = self.full_search_every
-        self._prev_tracks = None if full or tr is None else (tr[0], tr[1])
+        self._since_full = 0 if whole or new_search else self._since_full + 1
+        # a tag lost here and not found around where it was (or found twice): the next frame searched whole
+        self._search_whole = bool(counts["lost"])
+        self._prev_tracks = None if whole or tr is None else (tr[0], tr[1])
         self._tracks = (ids, corners, size)
         self._last_stamp = int(stamp_ns)
         self.last_counters = counts

@@ -14,8 +14,9 @@ For each tag of the last frame, in one batch:
    (`consistent`: a shift and a turn, each corner within a third of a cell of that; a corner pulled onto an
    inner cell's corner can leave the code word readable).
 A tag that fails is searched for with the full ArUco detector in a small window around its predicted
-corners; one that is not there either is lost until the next full search (DetectCore: every
-`full_search_every` frames) finds it again, together with any tag that came into view.
+corners; one that is not there either is lost, and DetectCore searches the next frame whole. Tags that come
+into view are found by DetectCore's search every `full_search_every` frames, of the frame with the tracked tags
+filled in (`mask_tags`: the search then costs a fraction of a whole one).
 """
 from __future__ import annotations
 
@@ -48,6 +49,7 @@ class TagCodes:
                                        np.column_stack([np.full_like(ring, q), ring]),
                                        np.column_stack([-ring, np.full_like(ring, q)]),
                                        np.column_stack([np.full_like(ring, -q), -ring])])
+        self.sample_points = np.vstack([self.cell_points, self.quiet_points])
         border = np.zeros((n, n), bool)
         border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
         self.border = border.ravel()
@@ -151,21 +153,26 @@ def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: 
     return left <= tolerance * cell
 
 
+def sample(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> tuple[np.ndarray, np.ndarray]:
+    """(cells (N, cells), quiet (N, Q)): each tag's cells (the mean of four samples about each cell's centre) and
+    its quiet zone's ring of samples, through the corners' homography (one cv2.remap for every tag)."""
+    n = len(corners)
+    hs = geo.tag_homographies(corners)
+    x, y = geo.map_points_xy(hs, codes.sample_points)                  # (N, P) each
+    vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    vals = vals.reshape(n, -1).astype(np.float32)
+    nc = codes.n_cells * 4
+    return vals[:, :nc].reshape(n, codes.n_cells, 4).mean(axis=2), vals[:, nc:]
+
+
 def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCodes, max_bit_errors: int = 1,
            min_contrast: float = 12.0) -> np.ndarray:
     """(N,) bool: the tag with this id is at these corners (border dark against the quiet zone, code word read)."""
     n = len(ids)
     if n == 0:
         return np.zeros(0, bool)
-    hs = geo.tag_homographies(corners)
-    pts = np.vstack([codes.cell_points, codes.quiet_points])
-    x, y = geo.map_points_xy(hs, pts)                                  # (N, P) each
-    vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-    vals = vals.reshape(n, -1).astype(np.float32)
-    nc = codes.n_cells * 4
-    cells = vals[:, :nc].reshape(n, codes.n_cells, 4).mean(axis=2)      # (N, cells)
-    quiet = vals[:, nc:]
+    cells, quiet = sample(gray, corners, codes)
     black = cells[:, codes.border].mean(axis=1)
     white = np.median(quiet, axis=1)
     thr = 0.5 * (black + white)
@@ -177,6 +184,23 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
     inside = np.all((corners[..., 0] >= 0) & (corners[..., 0] <= gray.shape[1] - 1) &
                     (corners[..., 1] >= 0) & (corners[..., 1] <= gray.shape[0] - 1), axis=1)
     return ok & inside
+
+
+def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes, grow: float = 1.2) -> np.ndarray:
+    """A copy of the frame with each of these tags filled with its quiet zone's level (the median of its ring of
+    samples), over its square grown `grow` times about its centre (its black border and the inner part of its
+    white quiet zone, blur included): a search of it finds only the tags that are not these. ArUco's cost is
+    mostly its candidates': at 256 tags 1920x1080, 140 ms a search, with all of them filled 18 ms."""
+    out = gray.copy()
+    if not len(corners):
+        return out
+    _, quiet = sample(gray, corners, codes)
+    level = np.round(np.median(quiet, axis=1)).astype(int).tolist()
+    c = np.asarray(corners, np.float64)
+    ctr = c.mean(axis=1, keepdims=True)
+    for poly, v in zip(np.round(ctr + (c - ctr) * grow).astype(np.int32), level):
+        cv2.fillConvexPoly(out, poly, v)
+    return out
 
 
 def window(corners: np.ndarray, shape, margin: float = 1.0) -> tuple[int, int, int, int]:
