@@ -78,3 +78,46 @@ def test_up_picks_a_scene_the_camera_reads_or_refuses():
     p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--sim", "--robots", "300", "--no-record"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "--robots 300" in p.stderr and "camera.width" in p.stderr
+
+
+def test_near_pairs_are_the_pairs_all_distances_give():
+    """The sweep over x finds exactly the pairs (in argwhere's order) that all N^2 distances give."""
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 40, 300):
+        p = rng.uniform(0, 600, (n, 2))
+        p[1] = p[0]                                      # a point twice: no pair with itself's twin at d = 0
+        reach, keep = rng.uniform(5, 40, n), rng.uniform(5, 30, n)
+        d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(axis=2))
+        want = np.argwhere((d < reach[:, None] + keep[None, :]) & (d > 1e-9))
+        i, j, dij = geo.near_pairs(p, reach, keep)
+        assert np.array_equal(np.column_stack([i, j]), want.reshape(-1, 2)), n
+        assert np.allclose(dij, d[i, j])
+
+
+def test_tags_coming_into_view_are_found_by_the_search_with_tracked_tags_filled_in():
+    """Tracking: every full_search_every frames the frame is searched with the tracked tags filled in (none of
+    them found again there), and a tag that came into view is found by that search, where it is."""
+    from services.detect import synth, tracking
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "full_search_every": 4}})
+    tags = synth.grid_tags(8, (640, 480), seed=1)
+    core = DetectCore(cfg)
+    seen = []
+    for k in range(10):
+        now = synth.moved(tags if k >= 5 else tags[:7], k, seed=2)      # tag 7 comes into view at frame 5
+        img = synth.render_tag_frame(now)
+        ids = [m["id"] for m in core.detect_image(img, stamp_ns=k + 1)]
+        c = core.last_counters
+        seen.append((ids, c["full_search"], c["new_search"], c["new"]))
+        if k == 8:
+            got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=k + 1)}
+            truth = {t.id: synth.tag_corners(t) for t in now}
+            assert np.abs(got[7] - truth[7]).max() < 0.5
+    assert seen[0] == (list(range(7)), 1, 0, 0)
+    assert [s[1:] for s in seen[1:]] == [(0, 0, 0)] * 3 + [(0, 1, 0)] + [(0, 0, 0)] * 3 + [(0, 1, 1), (0, 0, 0)]
+    assert all(s[0] == list(range(7)) for s in seen[:8]) and all(s[0] == list(range(8)) for s in seen[8:])
+    # the search's own frame: the tracked tags filled in, none of them is there to find
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    ids, corners = core.find_tags(gray)
+    assert list(ids) == list(range(8))
+    assert len(core.find_tags(tracking.mask_tags(gray, corners, core.codes))[0]) == 0

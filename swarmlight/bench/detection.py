@@ -220,9 +220,12 @@ def real_sweep(ppcs, cfg: dict) -> list[dict]:
     return rows
 
 
-def false_identities(frames: int, n: int = 16, ppc: float = 3.0, seeds_every: int = 100, sets=None) -> dict:
-    """Ours over `frames` frames of the arena's camera model (a new scene every seeds_every frames): detections
-    that are not a true robot's tag where it is, and the found rate."""
+def false_identities(frames: int, n: int = 16, ppc: float = 3.0, seeds_every: int = 1000, sets=None,
+                     progress=None) -> dict:
+    """Ours over `frames` frames of the arena's camera model (a new scene every seeds_every frames, its robots
+    driving on and its sensor noise and ambient light drawn afresh every frame): detections that are not a true
+    robot's tag where it is, and the found rate. A frame costs the arena's render (most of it) and ours; a new
+    scene two arenas built (about a second): 10,000 frames in ten scenes."""
     found = false = 0
     k = 0
     seed = 0
@@ -236,6 +239,8 @@ def false_identities(frames: int, n: int = 16, ppc: float = 3.0, seeds_every: in
             found += fo
             false += fa
             k += 1
+        if progress:         # after each scene: the figures so far
+            progress({"frames": k, "found_rate": round(found / (n * k), 5), "false_identities": false})
     return {"frames": frames, "tags": n, "px_per_cell": ppc, "found_rate": round(found / (n * frames), 5),
             "false_identities": false}
 
