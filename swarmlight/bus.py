@@ -332,6 +332,11 @@ class Bus:
                 return missing
             time.sleep(0.05)
 
+    def connected(self) -> int:
+        """How many routers and peers this session is connected to now (0: the bus went away)."""
+        info = self.session.info
+        return len(list(info.routers_zid())) + len(list(info.peers_zid()))
+
     def close(self) -> None:
         for s in self._subs:
             try:

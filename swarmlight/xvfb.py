@@ -12,6 +12,7 @@ import select
 import subprocess
 import time
 
+from . import procs
 from .service import raise_priority
 
 
@@ -41,9 +42,4 @@ def start_xvfb(size: str = "1024x768x24", timeout_s: float = 15.0) -> tuple[subp
 
 
 def stop(p: subprocess.Popen) -> None:
-    p.terminate()
-    try:
-        p.wait(5)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
+    procs.stop(p, 5)

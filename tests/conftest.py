@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from swarmlight import procs
 from swarmlight.bus import Bus, BusConfig
-from swarmlight.commands.up import free_port  # noqa: F401  (the tests' free port is up's)
+from swarmlight.procs import free_port  # noqa: F401  (the tests' free port is up's)
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_DATA = (ROOT.parent / "shared" / "data" / "swarmbot-2017")
@@ -52,14 +53,7 @@ class Procs:
         return self.start("-m", "swarmlight.cli", *args, name=name or args[0])
 
     def stop(self, p: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10) -> int:
-        if p.poll() is None:
-            p.send_signal(sig)
-            try:
-                p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-        return p.returncode
+        return procs.stop(p, timeout, sig)
 
     def output(self, p: subprocess.Popen) -> str:
         return Path(p.log_path).read_text(errors="replace")
@@ -134,21 +128,7 @@ def firmware_build():
 
 
 def start_up(tmp: Path, robots: int, seed: int, *extra: str):
-    """`swarmlight up --robots N --seed K` on its own tcp/ endpoint, waited for until it sees its N robots.
-    Returns (endpoint, process, its output so far as a function); the caller stops it."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    log = open(tmp / "up.log", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(robots), "--seed", str(seed),
-                          "--listen", ep, "--no-record", "--logs", str(tmp / "logs"), *extra], cwd=ROOT, stdout=log,
-                         stderr=subprocess.STDOUT, start_new_session=True)
-    text = lambda: (tmp / "up.log").read_text(errors="replace")   # noqa: E731
-    import re
-    try:
-        wait_until(lambda: p.poll() is not None or re.search(rf"robots {robots} \|", text()), 180, 0.5,
-                   what=f"up with its {robots} robots seen")
-    except AssertionError:
-        p.terminate()
-        p.wait(60)
-        raise
-    assert p.poll() is None, text()
-    return ep, p, text
+    """`swarmlight up --robots N --seed K` on its own tcp/ endpoint, waited for until it sees its N robots
+    (swarmlight.procs.start_up, which tools/goto_bench.py uses too). Returns (endpoint, process, its output so far
+    as a function); the caller stops it (procs.stop)."""
+    return procs.start_up(tmp, robots, seed, *extra)

@@ -10,6 +10,7 @@ import pytest
 
 from swarmlight.cli import main
 
+from swarmlight import procs
 from conftest import start_up
 
 SERVICES = {"arena", "capture", "detect", "protocol", "project", "mission"}
@@ -21,8 +22,7 @@ def live(tmp_path_factory):
     try:
         yield ep
     finally:
-        p.terminate()
-        p.wait(60)
+        procs.stop(p, 60)
 
 
 def test_status_lists_every_service_in_20_calls_of_20(live, capsys):

@@ -16,9 +16,7 @@ import argparse
 import json
 import math
 import random
-import re
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from swarmlight import Swarm, SwarmError  # noqa: E402
 from swarmlight.bus import Bus, BusConfig  # noqa: E402
-from swarmlight.commands.up import free_port  # noqa: E402
+from swarmlight import procs  # noqa: E402
 sys.path.insert(0, str(ROOT / "examples"))
 from formation import grid  # noqa: E402
 
@@ -108,21 +106,16 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[])
     a = p.parse_args(argv)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))     # stop `up` on the way out (finally)
-    ep = f"tcp/127.0.0.1:{free_port()}"
     logs = Path(tempfile.mkdtemp(prefix="goto-bench-"))
-    up = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(a.robots), "--seed",
-                           str(a.seed), "--no-mission", "--no-record", "--no-view", "--listen", ep, "--logs",
-                           str(logs), *sum((["--set", s] for s in a.set), [])], cwd=ROOT,
-                          stdout=open(logs / "up.log", "wb"), stderr=subprocess.STDOUT, start_new_session=True)
     out: dict = {"robots": a.robots, "seed": a.seed, "tol_m": a.tol, "logs": str(logs)}
     wall0 = time.monotonic()
     try:
-        deadline = time.monotonic() + 300
-        while not re.search(rf"robots {a.robots} \|", (logs / "up.log").read_text(errors="replace")):
-            if up.poll() is not None or time.monotonic() > deadline:
-                print((logs / "up.log").read_text(errors="replace")[-2000:], file=sys.stderr)
-                return 1
-            time.sleep(0.5)
+        ep, up, _ = procs.start_up(logs, a.robots, a.seed, "--no-mission", "--no-view",
+                                   *sum((["--set", s] for s in a.set), []), timeout_s=300)
+    except RuntimeError as e:
+        print(e, file=sys.stderr)
+        return 1
+    try:
         with Bus(BusConfig(mode="peer", connect=[ep], multicast=False), "bench") as bus, \
                 Swarm(connect=ep, sets=a.set, wait_s=30) as swarm:
             truth = Truth(bus)
@@ -254,11 +247,7 @@ def main(argv=None) -> int:
             out["moves_executed_by_the_robots"] = truth.executed
             out["wall_s"] = time.monotonic() - wall0
     finally:
-        up.terminate()
-        try:
-            up.wait(60)
-        except subprocess.TimeoutExpired:
-            up.kill()
+        procs.stop(up, 60)
     text = json.dumps(out, indent=2)
     print(text)
     if a.json:

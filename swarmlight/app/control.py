@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 from swarmlight import link as linkmod
 
+from . import paths
 from .frame import Pose
 
 
@@ -46,6 +47,8 @@ class Plant:
     link_timeout_ns: int = 6_000_000_000  # a move that has no outcome by then is taken as failed
     lost_ns: int = 2_000_000_000         # a robot not seen this long is lost
     blocked_ns: int = 3_000_000_000      # blocked this long: a step back or aside is allowed
+    retry_ns: int = 100_000_000          # blocked: planned again after this (the way round is a search)
+    far_heading_rad: float = 0.17        # the heading error a move may keep that is not the last (~10 degrees)
     max_failures: int = 6                # moves in a row the link failed: the goal fails
 
     @property
@@ -88,6 +91,7 @@ class RobotState:
     sent_ns: int = 0
     end_ns: int = 0
     blocked_since: int | None = None
+    retry_ns: int = 0                    # blocked: not planned again before this
     failures: int = 0
     last_seen_ns: int | None = None
 
@@ -263,15 +267,19 @@ class GoalSet:
             return st.move.start, st.move.end
         return (pose.x_m, pose.y_m), (pose.x_m, pose.y_m)
 
-    def _clear(self, a, b, near: list, final: bool = False) -> bool:
-        """The move a-b keeps clear of the other robots' regions NEAR: by body + margin (a final approach to a
-        goal: body + close_margin, its moves are short), or, where a robot is nearer than that already, by what
-        there is now (it moves away from it, or along it)."""
-        need = 2 * self.plant.body_radius_m + (self.plant.close_margin_m if final else self.plant.margin_m)
-        touch = 2 * self.plant.body_radius_m + 0.002
+    def _clear(self, a, b, near: list, goal=None) -> bool:
+        """The move a-b keeps clear of the other robots' regions NEAR: by body + margin (a move that ends within
+        close_m of the GOAL: body + close_margin, its moves are short, and never more than the goal itself keeps
+        from that region, else a goal beside a robot could not be reached), or, where a robot is nearer than that
+        already, by what there is now (it moves away from it, or along it)."""
+        p = self.plant
+        final = goal is not None and math.hypot(b[0] - goal[0], b[1] - goal[1]) < p.close_m
+        need = 2 * p.body_radius_m + (p.close_margin_m if final else p.margin_m)
+        least = 2 * p.body_radius_m + 0.006
         for q1, q2 in near:
             d = seg_dist(a, b, q1, q2)
-            if d < touch or (d < need and d < seg_dist(a, a, q1, q2) - 1e-4):
+            need_q = need if goal is None else max(least, min(need, seg_dist(goal, goal, q1, q2) - 0.001))
+            if d < need_q and d < seg_dist(a, a, q1, q2) - 1e-4:
                 return False
         return True
 
@@ -289,7 +297,7 @@ class GoalSet:
         ready = []
         for rid, g in self.goals.items():
             st, pose = self.robots[rid], self.poses.get(rid)
-            if st.phase != "idle" or pose is None or pose.stamp_ns < st.end_ns or g.reached:
+            if st.phase != "idle" or pose is None or pose.stamp_ns < st.end_ns or g.reached or stamp_ns < st.retry_ns:
                 continue
             ready.append((-math.hypot(g.x - pose.x_m, g.y - pose.y_m), rid))
         moves = []
@@ -318,11 +326,33 @@ class GoalSet:
                 end = (here[0] + L * math.cos(th), here[1] + L * math.sin(th))
                 if not self.inside(*end) and not (off == 0 and self.inside(g.x, g.y) and L >= dist - 1e-9):
                     continue
-                if self._clear(here, end, near, final=dist < p.close_m):
+                if self._clear(here, end, near, (g.x, g.y)):
                     progress = dist - math.hypot(g.x - end[0], g.y - end[1])
                     if progress > 1e-4 or blocked:
                         return th, L, progress
                     break
+        return None
+
+    def _detour(self, rid: int, here, goal, regions: dict, near: list):
+        """The first leg of the shortest way round the others (paths.find_path): a straight move to the
+        farthest point of the path in sight, at most one step long. Its progress is the path's."""
+        p = self.plant
+        others = [reg for j, reg in regions.items() if j != rid]
+        path = paths.find_path(here, goal, others, p.floor, p.body_radius_m + p.wall_margin_m,
+                               2 * p.body_radius_m + p.margin_m, 2 * p.body_radius_m + p.close_margin_m, p.close_m)
+        if path is None or len(path) < 2:
+            return None
+        for k in range(len(path) - 1, 0, -1):
+            q = path[k]
+            far = math.hypot(q[0] - here[0], q[1] - here[1])
+            if far < 1e-3 or far > 2 * p.max_step_m:
+                continue
+            th = math.atan2(q[1] - here[1], q[0] - here[0])
+            for frac in (1.0, 0.6, 0.35):
+                L = min(p.max_step_m, far) * frac
+                end = (here[0] + L * math.cos(th), here[1] + L * math.sin(th))
+                if (self.inside(*end) or k == len(path) - 1) and self._clear(here, end, near, goal):
+                    return th, L, L
         return None
 
     def _plan_one(self, rid: int, g: Goal, pose: Pose, regions: dict, stamp_ns: int) -> Move | None:
@@ -342,17 +372,26 @@ class GoalSet:
         if blocked:
             offsets += [0.35, 0.7, 1.1, 1.57, -2.3, 2.3, math.pi]
         near = self._near(rid, here, regions)
+        goal = (g.x, g.y)
         best = push = None
         if blocked and self.give_way:      # no way round: through the robots that give way, before a step aside
             firm = {j: q for j, q in regions.items() if j not in self.give_way}
             best = self._direction(g, here, dist, want, offsets[:5], near, False)
             if best is None:
+                best = self._detour(rid, here, goal, regions, near)
+            if best is None:
                 best = push = self._direction(g, here, dist, want, [0.0, -0.35, 0.35], self._near(rid, here, firm),
                                               False)
-        best = best or self._direction(g, here, dist, want, offsets, near, blocked)
+        if best is None:
+            best = self._direction(g, here, dist, want, [0.0], near, blocked)
+        if best is None:                 # the straight way is not clear: a way round, on the grid
+            best = self._detour(rid, here, goal, regions, near)
+        if best is None:
+            best = self._direction(g, here, dist, want, offsets[1:], near, blocked)
         if best is None:
             if st.blocked_since is None:
                 st.blocked_since = stamp_ns
+            st.retry_ns = stamp_ns + p.retry_ns
             return None
         th, L, progress = best
         if progress > 1e-4 and push is None:          # on its way again (pushing: still blocked)
@@ -361,19 +400,26 @@ class GoalSet:
         e_fwd = wrap(th - pose.heading_rad)
         e_rev = wrap(th + math.pi - pose.heading_rad)
         sign, err = (1, e_fwd) if abs(e_fwd) <= abs(e_rev) else (-1, e_rev)
-        # the heading error a straight move may keep: its side miss at the goal at most a third of tol
+        # the heading error a straight move may keep: its side miss at the goal at most a third of tol; a move
+        # with more of the way after it may keep far_heading_rad (the moves after it correct it, a spin costs a
+        # cycle) if the way it will really go, along its heading, is clear too
         allow = max(math.radians(2.0), math.atan2(g.tol / 3, max(L, 1e-3)))
-        if abs(err) > allow:
-            spin = quantise_spin(err, p)
-            if spin is not None:
-                left, right, ms, _ = spin
-                return self._move(rid, left, right, ms, here, here)
         q = quantise_straight(L, p)
-        if q is None:
-            return None
-        s, ms, d = q
-        end = (here[0] + d * math.cos(th), here[1] + d * math.sin(th))
-        return self._move(rid, sign * s, sign * s, ms, here, end)
+        if q is not None:
+            s, ms, d = q
+            way = pose.heading_rad + (0.0 if sign > 0 else math.pi)
+            real = (here[0] + d * math.cos(way), here[1] + d * math.sin(way))
+            if abs(err) <= allow:
+                return self._move(rid, sign * s, sign * s, ms, here, (here[0] + d * math.cos(th),
+                                                                    here[1] + d * math.sin(th)))
+            if dist - L > p.close_m / 3 and abs(err) <= p.far_heading_rad and self.inside(*real) and \
+                    self._clear(here, real, near, goal):
+                return self._move(rid, sign * s, sign * s, ms, here, real)
+        spin = quantise_spin(err, p)
+        if spin is not None:
+            left, right, ms, _ = spin
+            return self._move(rid, left, right, ms, here, here)
+        return None
 
 
 def assign(robots: list[int], targets: list[tuple[float, float]], poses: dict[int, Pose]) -> dict[int, tuple]:

@@ -152,10 +152,11 @@ def fit_arena_frame(pairs, camera_matrix, dist_coeffs, image_size, floor, tag_m:
     return frame
 
 
-def pairs_from_truth(dets: dict[int, dict], truths: dict[int, dict]) -> tuple[list, tuple[float, float] | None]:
+def pairs_from_truth(dets: dict[int, dict], truths: dict[int, dict],
+                     heading: bool = False) -> tuple[list, tuple[float, float] | None]:
     """Reference sightings from the simulated arena: each tag seen in a camera frame, with where the arena's
-    ground truth says it was at that frame's stamp (its centre: whatever the tag size). Returns (pairs, floor
-    width and height)."""
+    ground truth says it was at that frame's stamp: its centre (whatever the tag size), or with HEADING its pose
+    (x, y, heading: its four corners, for fewer than 4 robots). Returns (pairs, floor width and height)."""
     pairs, floor = [], None
     for s in sorted(set(dets) & set(truths)):
         truth = {r["id"]: r for r in truths[s]["robots"]}
@@ -163,7 +164,8 @@ def pairs_from_truth(dets: dict[int, dict], truths: dict[int, dict]) -> tuple[li
         for m in dets[s].get("markers", []):
             r = truth.get(int(m["id"]))
             if r is not None and m.get("corners"):
-                pairs.append((m["corners"], (r["x_m"], r["y_m"])))
+                ref = (r["x_m"], r["y_m"], r["heading_rad"]) if heading and "heading_rad" in r else (r["x_m"], r["y_m"])
+                pairs.append((m["corners"], ref))
     return pairs, (tuple(floor) if floor else None)
 
 

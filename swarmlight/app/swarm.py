@@ -57,7 +57,7 @@ class Swarm:
                  multicast: bool | None = None, secure: str | None = None, identity: str = "app",
                  zenoh_config: str | None = None, bus: BusConfig | None = None, config: str | None = None,
                  sets: list[str] = (), arena_frame: str | ArenaFrame | None = None, wait_s: float = 5.0,
-                 outcome_timeout_s: float = 15.0, stale_s: float = 15.0):
+                 outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0):
         if bus is None:
             eps = [connect] if isinstance(connect, str) else list(connect or [])
             bus = BusConfig(mode=mode, connect=eps, listen=list(listen),
@@ -66,7 +66,9 @@ class Swarm:
         self.bus_config = bus
         self.identity = identity
         self.cfg = configmod.load(config, list(sets))
-        self.wait_s, self.outcome_timeout_s, self.stale_s = wait_s, outcome_timeout_s, stale_s
+        self.wait_s, self.outcome_timeout_s, self.stale_s, self.alone_s = wait_s, outcome_timeout_s, stale_s, alone_s
+        self._links_checked = 0.0
+        self._alone_since: float | None = None       # connected to no router and no peer since (monotonic)
         self.frame_arg = arena_frame
         self.frame: ArenaFrame | None = arena_frame if isinstance(arena_frame, ArenaFrame) else None
         rt = self.cfg["robot_types"][self.cfg.get("detect", {}).get("robot_type") or "swarmbot"]
@@ -178,14 +180,27 @@ class Swarm:
                 self._planner.give_way = set(self._give_way)
 
     def _frame_from_truth(self, frames: int = 3) -> ArenaFrame | None:
+        """The arena frame from FRAMES camera frames and the truth at their stamps: the tags' centres where 4
+        robots or more are seen (4 points not on a line; robots that stand give the same point in every frame),
+        else every tag's 4 corners from its true pose (a robot's heading and the tag's size); None while the
+        camera sees no robot yet."""
         stamps = sorted(set(self._truth) & set(self._dets))[-frames:]
         if len(stamps) < frames:
             return None
-        pairs, floor = pairs_from_truth({s: self._dets[s] for s in stamps}, {s: self._truth[s] for s in stamps})
+        dets, truths = {s: self._dets[s] for s in stamps}, {s: self._truth[s] for s in stamps}
+        seen = {int(m["id"]) for d in dets.values() for m in d.get("markers", []) if m.get("corners")}
+        if not seen:
+            return None
+        few = len(seen) < 4
+        pairs, floor = pairs_from_truth(dets, truths, heading=few)
         if floor is None:
             raise NoArenaFrame(f"{TRUTH} carries no floor_m: this arena is too old to calibrate from")
-        return fit_arena_frame(pairs, *camera_intrinsics(self.cfg), floor=(0.0, 0.0, *floor),
-                               source=f"the simulated arena's ground truth, {frames} camera frames")
+        if few and not any(len(ref) == 3 for _, ref in pairs):
+            raise NoArenaFrame(f"{TRUTH} gives no heading_rad, and {len(seen)} robot(s) seen give "
+                               f"{len(seen)} tag centre(s): the arena frame needs 4 points not on a line")
+        return fit_arena_frame(pairs, *camera_intrinsics(self.cfg), floor=(0.0, 0.0, *floor), tag_m=self.tag_m,
+                               source=f"the simulated arena's ground truth, {frames} camera frames, "
+                                      f"{len(seen)} robots' tag {'corners' if few else 'centres'}")
 
     def plant(self) -> control.Plant:
         a = self.cfg.get("arena", {})
@@ -457,8 +472,20 @@ class Swarm:
         for rid, f, robot in late:
             f.set_exception(LinkFailed(f"robot {robot}: no outcome from the link within "
                                        f"{self.outcome_timeout_s:.0f} s"))
+        # the bus is gone when the session is connected to nothing (the router died, the network went): at once,
+        # whatever the system's pace; a system still connected but silent has stalled: only after stale_s (a
+        # loaded start-up, a service being restarted, lockstep waiting on a slow one go quiet for many seconds)
+        if self._gone is None and now - self._links_checked >= 0.5 and self.bus is not None:
+            self._links_checked = now
+            alone = self.bus.connected() == 0
+            self._alone_since = (self._alone_since or now) if alone else None
+            if alone and now - self._alone_since >= self.alone_s:
+                self._gone = (f"the bus went away: connected to no router and no peer for {self.alone_s:.0f} s "
+                              f"({', '.join(self.bus_config.connect) or 'peer discovery'})")
+                self._fail_all(BusGone(self._gone))
         if self._gone is None and now - self._last_msg > self.stale_s:
-            self._gone = f"no message from the system for {self.stale_s:.0f} s: the bus went away"
+            self._gone = (f"no message from the system for {self.stale_s:.0f} s though the bus is connected: the "
+                          f"system has stalled")
             self._fail_all(BusGone(self._gone))
 
     def _fail_all(self, err: SwarmError) -> None:

@@ -27,7 +27,8 @@ from ..link import get_layout
 from ..calibration import CalibrationError, projector_calibration_path
 from ..startup import first_run
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
-from .. import topology
+from .. import procs, topology
+from ..procs import free_port  # noqa: F401  (tests and tools take it from here)
 
 ROOT = configmod.ROOT
 MAX_RESTARTS = 3
@@ -60,20 +61,7 @@ class Child:
         return self.proc is not None and self.proc.poll() is None
 
     def stop(self, timeout: float = 10.0) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        procs.stop(self.proc, timeout)
 
 
 def view_socket(port: int) -> socket.socket:
