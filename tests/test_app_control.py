@@ -149,3 +149,16 @@ def test_robots_swapping_places_head_on_pass_each_other_without_touching():
     assert ended and all(e.ok for e in ended), [(e.robot, e.kind, e.reason) for e in ended if not e.ok]
     assert max(math.hypot(x[r] - g[0], y[r] - g[1]) for r, g in goals.items()) <= 0.02
     assert col == 0 and off == 0
+
+
+
+def test_a_robot_walled_off_from_its_goal_finds_the_way_round():
+    """Three robots that are not ours stand in a row between a robot and its goal, the gaps between them too
+    narrow for a body: the way is round the row's end. Trying directions around the goal's bearing (and, blocked
+    for long, to the sides and back) leaves it at the row; the way round on the grid (paths.py) reaches the goal."""
+    plant = control.Plant(floor=(0, 0, 1.2, 1.2))
+    starts = [(0.3, 0.55, 0.0), (0.55, 0.35, 1.0), (0.55, 0.55, 1.0), (0.55, 0.75, 1.0)]
+    ended, col, off, x, y, t = run(plant, starts, {0: (0.85, 0.55)}, seconds=60)
+    assert [(e.robot, e.ok) for e in ended] == [(0, True)], [(e.kind, e.reason) for e in ended]
+    assert math.hypot(x[0] - 0.85, y[0] - 0.55) <= 0.02 and col == 0 and off == 0
+    print(f"reached in {t / 1e9:.1f} s")

@@ -59,3 +59,36 @@ def test_broken_files_are_named_with_what_is_wrong(tmp_path):
         load_reference(tmp_path / "ref.json")
     with pytest.raises(NoArenaFrame, match="at least 4"):
         fit_arena_frame([(np.zeros((4, 2)), (0.1, 0.1))], np.eye(3), [], (640, 480), (0, 0, 1, 1))
+
+
+def test_the_frame_from_the_truth_with_fewer_than_four_robots():
+    """Swarm fits the simulated arena's frame from the tags it sees and where the truth says they are. With 4
+    robots or more, their centres; with fewer (the centres of robots that stand are the same point in every
+    frame: fewer than the homography's 4), each tag's 4 corners from its true pose. Poses of tags elsewhere on the floor,
+    against their truth (the corners as the arena's camera sees them, with 0.1 px
+    of noise: detect's corners are sub-pixel). One tag's corners are a small base: one robot's frame is worse
+    (within 2 cm) than two robots' (1 cm) or four's (tests/test_app_swarm.py)."""
+    from swarmlight.app.swarm import Swarm
+    rng = np.random.default_rng(7)
+    for n in (1, 2):
+        cfg = embed_camera_calibration(configmod.load(sets=[f"arena.robots={n}"]))
+        core = ArenaCore(cfg)
+        w, h = core.floor_w, core.floor_h
+        swarm = Swarm(sets=[f"arena.robots={n}"])
+        for k in range(3):
+            s = (k + 1) * 33_333_333
+            swarm._dets[s] = {"stamp_ns": s, "markers": [
+                {"id": i, "corners": (core.camera_pixels(core.tag_corners_world(i)) +
+                                      rng.normal(0, 0.1, (4, 2))).tolist()} for i in range(n)]}
+            swarm._truth[s] = {"stamp_ns": s, "floor_m": [w, h], "robots": [
+                {"id": i, "x_m": float(core.x[i]), "y_m": float(core.y[i]), "heading_rad": float(core.h[i])}
+                for i in range(n)]}
+        frame = swarm._frame_from_truth()
+        assert frame is not None and frame.points == 12 * n and "corners" in frame.source
+        errs = []
+        for _ in range(30):
+            x, y, hd = rng.uniform(0.15, 0.85) * w, rng.uniform(0.15, 0.85) * h, rng.uniform(-math.pi, math.pi)
+            p = frame.pose(corners_px(core, x, y, hd), 0)
+            errs.append(math.hypot(p.x_m - x, p.y_m - y))
+        print(f"{n} robot(s): poses elsewhere within {max(errs) * 1000:.1f} mm (median {np.median(errs) * 1000:.1f})")
+        assert max(errs) < (0.02 if n == 1 else 0.01), (n, max(errs))
