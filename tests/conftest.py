@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmlight import procs
+from swarmlight import procs as procsmod
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.procs import free_port  # noqa: F401  (the tests' free port is up's)
 
@@ -53,7 +53,7 @@ class Procs:
         return self.start("-m", "swarmlight.cli", *args, name=name or args[0])
 
     def stop(self, p: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10) -> int:
-        return procs.stop(p, timeout, sig)
+        return procsmod.stop(p, timeout, sig)
 
     def output(self, p: subprocess.Popen) -> str:
         return Path(p.log_path).read_text(errors="replace")
@@ -130,5 +130,5 @@ def firmware_build():
 def start_up(tmp: Path, robots: int, seed: int, *extra: str):
     """`swarmlight up --robots N --seed K` on its own tcp/ endpoint, waited for until it sees its N robots
     (swarmlight.procs.start_up, which tools/goto_bench.py uses too). Returns (endpoint, process, its output so far
-    as a function); the caller stops it (procs.stop)."""
-    return procs.start_up(tmp, robots, seed, *extra)
+    as a function); the caller stops it (procsmod.stop)."""
+    return procsmod.start_up(tmp, robots, seed, *extra)

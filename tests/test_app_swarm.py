@@ -18,7 +18,7 @@ from swarmlight import BusGone, CommandRejected, GoalUnreachable, RobotNotSeen, 
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.cli import main
 
-from swarmlight import procs
+from swarmlight import procs as procsmod
 from conftest import ROOT, start_up, wait_until
 
 
@@ -52,7 +52,7 @@ def live(tmp_path_factory):
         assert not (tmp / "logs" / "mission.log").exists()       # everything but the default mission
         yield ep, p, truth
     finally:
-        procs.stop(p, 60)
+        procsmod.stop(p, 60)
         truth.bus.close()
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from swarmlight.cli import main
 
-from swarmlight import procs
+from swarmlight import procs as procsmod
 from conftest import start_up
 
 SERVICES = {"arena", "capture", "detect", "protocol", "project", "mission"}
@@ -22,7 +22,7 @@ def live(tmp_path_factory):
     try:
         yield ep
     finally:
-        procs.stop(p, 60)
+        procsmod.stop(p, 60)
 
 
 def test_status_lists_every_service_in_20_calls_of_20(live, capsys):
