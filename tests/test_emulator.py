@@ -181,3 +181,16 @@ def test_the_latency_is_timed_from_the_board_asked_for_not_an_earlier_one_still_
     assert not shown_since({"frame_index": 1, "stamp_ns": 0, "presented_ns": asked - 1, "board": {}}, asked)
     assert shown_since({"frame_index": 2, "stamp_ns": 0, "presented_ns": asked + 16_666_667, "board": {}}, asked)
     assert shown_since({"frame_index": 3, "stamp_ns": 50, "board": {}}, asked)      # lockstep: frame time
+
+
+def test_an_ack_shown_for_two_refreshes_is_one_ack_not_an_ack_and_a_header():
+    """A repeated refresh stretches the ACK bit: the ideal receiver took its second frame for a header, and the dark
+    frames after it for a sync (0, 0, 100 ms) the base station never sent: the next command was judged wrong."""
+    rx = LightReceiver(1)
+    cmd = linkmod.Command(3, 3, 400)
+    seq = lit_frames(cmd)
+    ack = len(seq) - 1 - seq[::-1].index(1)          # the ACK's frame: the last lit one
+    seq = seq[:ack + 1] + [1] + seq[ack + 1:] + [0] * 40
+    for k, bit in enumerate(seq):
+        rx.step(np.array([bit], bool), k * 16_666_667)
+    assert rx.packets == 1 and rx.acks == 1 and [c for _, c in rx.sent[0]] == [cmd]

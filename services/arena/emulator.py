@@ -21,6 +21,7 @@ from services.project.image import FRAME_CODE_BITS
 
 CODE_SPAN = 1 << FRAME_CODE_BITS
 WRONG_KEPT = 20          # wrong executions described in the report
+IN_ACK = -1              # a receiver's wait state: the ACK seen, its lit run not over
 
 
 class FrameCodeLog:
@@ -102,8 +103,12 @@ class LightReceiver:
             if self.wait[i] > 0:
                 self.wait[i] -= 1
                 if on:
-                    self.wait[i] = 0
+                    self.wait[i] = IN_ACK
                     self.acks += 1
+                continue
+            if self.wait[i] == IN_ACK:     # the rest of the ACK's lit run is the ACK: a refresh shown twice (or an
+                if not on:                 # ACK bit over two frames) is one long bit to a robot, not ACK + header
+                    self.wait[i] = 0
                 continue
             if not got and not on:
                 continue
