@@ -71,9 +71,10 @@ def die_with_parent() -> None:
 
 REALTIME_NICE = -10   # the real-time loop's priority where allowed (root, CAP_SYS_NICE)
 DEADLINE_PRIORITY = 10   # SCHED_FIFO priority of the loops with a deadline every refresh (1..99; audio servers use ~20)
+PATH_PRIORITY = 1        # SCHED_FIFO priority of the cheap services on the loop's path (capture, protocol): below all
 
 
-def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0) -> str:
+def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0, all_threads: bool = False) -> str:
     """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
     before the rest where the system lets us; where it does not, late frames and bits are counted as before.
     Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
@@ -92,14 +93,20 @@ def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0)
     2929 refreshes missed at load 12). Linux applies it to the calling thread (and the threads it starts later);
     the kernel's real-time throttling (95 % of each second by default) keeps a runaway loop from taking a core.
     fifo_priority: below DEADLINE_PRIORITY for deadline work the refresh loops may preempt (the emulated camera's
-    render). pid: another process (0: this one). Returns what it got, for the service's log."""
+    render). all_threads: every thread of the process (its bus threads too), for a cheap service on the loop's path
+    whose messages must not wait behind the machine (capture, protocol: at load 10-17 the protocol's schedules came
+    too late for the projector 91-137 times in 30 s, 30 times with this). pid: another process (0: this one).
+    Returns what it got, for the service's log."""
     pid = pid or os.getpid()
     got = []
     if deadline:
         prio = fifo_priority or DEADLINE_PRIORITY
         try:
-            os.sched_setscheduler(0 if pid == os.getpid() else pid, os.SCHED_FIFO, os.sched_param(prio))
-            got.append(f"SCHED_FIFO {prio}")
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")] if all_threads else \
+                [0 if pid == os.getpid() else pid]
+            for tid in tids:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+            got.append(f"SCHED_FIFO {prio}" + (" (every thread)" if all_threads else ""))
         except (OSError, AttributeError):     # not allowed (no CAP_SYS_NICE, a container's RT budget) or not Linux
             got.append("no SCHED_FIFO (not allowed: CAP_SYS_NICE or an rtprio limit gives it)")
     try:

@@ -8,7 +8,7 @@ service is announced; one lost mid-run is reconnected with back-off, shown on sw
 import sys
 import time
 
-from swarmlight.service import main, publish_config, raise_priority, run_core
+from swarmlight.service import PATH_PRIORITY, main, publish_config, raise_priority, run_core
 
 from .core import AS_RECEIVED, CaptureCore, encode_frame, jpeg_frame
 from .sources import SourceError, SourceState, encoded_packet, open_source, options_from_config
@@ -65,7 +65,9 @@ def run(args, cfg, bus, stop) -> int:
     except SourceError as e:
         print(f"capture: {e}", file=sys.stderr, flush=True)
         return 2
-    raise_priority()         # a camera: real time, part of the loop's latency
+    # a camera: real time, cheap, part of the loop's latency: ahead of the machine where allowed
+    print(f"[capture] at {raise_priority(deadline=True, fifo_priority=PATH_PRIORITY, all_threads=True)}",
+          file=sys.stderr, flush=True)
     publish_config(bus, "capture", {**conf, "source": source, "width": state.width, "height": state.height,
                                     "fps": state.fps, "requested": {k: v for k, v in vars(opts).items()}})
     bus.announce("capture")

@@ -1,6 +1,8 @@
 """`swarmlight service protocol`: detections + command requests -> bit schedule, link events, robot status."""
+import sys
+
 from swarmlight import config as configmod
-from swarmlight.service import main, publish_config, raise_priority, run_core
+from swarmlight.service import PATH_PRIORITY, main, publish_config, raise_priority, run_core
 
 from .core import ProtocolCore
 
@@ -23,8 +25,9 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args)
     core = ProtocolCore(conf)
     publish_config(bus, "protocol", conf)
-    if args.realtime:
-        raise_priority()
+    if args.realtime:      # cheap and on the loop's path: ahead of the machine where allowed
+        print(f"[protocol] at {raise_priority(deadline=True, fifo_priority=PATH_PRIORITY, all_threads=True)}",
+              file=sys.stderr, flush=True)
     run_core(bus, core, stop)
     return 0
 
