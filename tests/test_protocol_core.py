@@ -5,7 +5,7 @@ import pytest
 
 from swarmlight import colours, link
 from services.arena.firmware import Firmware
-from services.protocol.core import COMMANDS, DETECTIONS, LINK, SCHEDULE, STATUS, ProtocolCore
+from services.protocol.core import COMMANDS, DETECTIONS, LINK, PROTOCOL_DEFAULTS, SCHEDULE, STATUS, ProtocolCore
 
 T = link.LinkTiming()
 CAM_NS = [-(-m * 10**9 // 30) for m in range(2000)]
@@ -433,7 +433,7 @@ def test_real_time_plans_after_the_projector_present_frame_however_old_the_detec
     c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": T.frame_of(CAM_NS[3]) + 1})
     c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
     [entry] = [e for t, m in c.step(DETECTIONS, det(CAM_NS[3], {1: "green"})) if t == SCHEDULE for e in m["entries"]]
-    assert entry["first_frame"] == T.frame_of(CAM_NS[3]) + 1 + 3
+    assert entry["first_frame"] == T.frame_of(CAM_NS[3]) + 1 + PROTOCOL_DEFAULTS["projector_margin_frames"]
     assert core(lockstep=False, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 9 * 10**8
     assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
 

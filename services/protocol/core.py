@@ -44,7 +44,7 @@ PROJECTED = "swarm/project/frame"
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 3, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 5, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 
