@@ -173,7 +173,8 @@ def run(args, cfg, bus, stop) -> int:
 
 # A frame is made (inputs taken, image drawn) twice its mean making time + this before it is due. Made right after the
 # frame before went on screen, a frame took only the schedules that had come a whole refresh before it was shown:
-# the protocol's at the present frame + 3 came too late for 132 of 3695 frames in an emulated run at load 17.
+# planned at the present frame + 3 (the protocol's margin then), 132 of 3695 frames came too late in an emulated run
+# at load 17, 108 made this way, side by side.
 BUILD_GUARD_NS = 1_000_000
 BUILD_START_NS = 4_000_000
 
