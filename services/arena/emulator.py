@@ -131,8 +131,9 @@ class LightReceiver:
         before it."""
         r, t = int(event["robot"]), int(event["t_ns"])
         got = event.get("command") or {}
-        prior = [c for s, c in self.sent[r] if s <= t] if 0 <= r < len(self.sent) else []
-        ok = bool(prior) and (prior[-1].left, prior[-1].right, prior[-1].duration_ms) == \
+        prior = [(s, c) for s, c in self.sent[r] if s <= t] if 0 <= r < len(self.sent) else []
+        last = prior[-1][1] if prior else None
+        ok = last is not None and (last.left, last.right, last.duration_ms) == \
             (got.get("left"), got.get("right"), got.get("duration_ms"))
         if ok:
             self.right += 1
@@ -141,8 +142,7 @@ class LightReceiver:
             if len(self.wrongs) < WRONG_KEPT:
                 self.wrongs.append({"robot": r, "t_s": round(t / 1e9, 3), "executed": got,
                                     "light_carried": [{"t_s": round(s / 1e9, 3), "left": c.left, "right": c.right,
-                                                       "duration_ms": c.duration_ms}
-                                                      for s, c in self.sent[r] if s <= t][-3:]})
+                                                       "duration_ms": c.duration_ms} for s, c in prior[-3:]]})
         return ok
 
 
