@@ -11,7 +11,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,13 +21,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from swarmlight.bench.workers import process_cpu_s  # noqa: E402
 from swarmlight.xvfb import start_xvfb, stop as stop_xvfb  # noqa: E402
+from swarmlight.procs import free_port, stop as stop_proc  # noqa: E402
 SWARMLIGHT = [sys.executable, "-m", "swarmlight.cli"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_for_camera(url: str, proc: subprocess.Popen, timeout: float) -> None:
@@ -142,12 +136,7 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
                 "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text()}
     finally:
         for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            stop_proc(p, timeout=20)
         stop_xvfb(xvfb)
 
 
