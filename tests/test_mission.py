@@ -5,17 +5,27 @@ from swarmlight import link
 PERIOD = 33_333_334
 
 
-def det(i, ids):
-    return {"stamp_ns": i * PERIOD, "markers": [{"id": r} for r in ids]}
+YELLOW = {"colour": "yellow", "confidence": 0.9}
 
 
-def run(ids_at, n=200, **cfg):
+def det(i, ids, yellow=()):
+    return {"stamp_ns": i * PERIOD, "markers": [{"id": r, **({"led": YELLOW} if r in yellow else {})} for r in ids]}
+
+
+def run(ids_at, n=200, confirm_after=9, stamps=None, **cfg):
+    """The mission over n camera frames; each robot is seen yellow (it confirmed) from `confirm_after` frames
+    after each command (None: never)."""
     m = MissionCore({"mission": {"seed": 5, **cfg}, "link": {"layout": "motion8"}})
-    out = []
+    out, last = [], {}
     for i in range(n):
-        (topic, batch), = m.step("swarm/detect/markers", det(i, ids_at(i)))
+        yellow = {r for r, k in last.items() if confirm_after is not None and i >= k + confirm_after}
+        (topic, batch), = m.step("swarm/detect/markers", det(i, ids_at(i), yellow))
         assert topic == "swarm/app/command" and batch["tick_stamp_ns"] == i * PERIOD
         out += batch["commands"]
+        for c in batch["commands"]:
+            last[c["robot"]] = i
+            if stamps is not None:
+                stamps.append((c["robot"], i))
     return out
 
 
@@ -42,3 +52,17 @@ def test_follow_motion_off_saturates():
     slow = run(lambda i: [1], follow_motion=True)
     fast = run(lambda i: [1], follow_motion=False, exchange_s=0.2)
     assert len(fast) > 2 * len(slow)
+
+
+def test_the_next_command_waits_for_the_robots_yellow_and_its_motion():
+    """follow_motion: a robot's next command goes once it was seen confirming the last (yellow) and its motion
+    is over, however long the link took; never confirmed, after confirm_timeout_s."""
+    for after in (3, 25):            # a lockstep exchange, and one through a slow real camera
+        stamps: list = []
+        cmds = run(lambda i: [1], n=400, confirm_after=after, stamps=stamps)
+        for (r, k), (r2, k2), c in zip(stamps, stamps[1:], cmds):
+            gap = (k2 - k) * PERIOD - (after * PERIOD + c["duration_ms"] * 1_000_000 + 150_000_000)
+            assert 0 <= gap < PERIOD, (after, k, k2, c)
+    stamps = []
+    run(lambda i: [1], n=400, confirm_after=None, stamps=stamps, confirm_timeout_s=2.0)
+    assert [k for _, k in stamps][:1] and all(k2 - k >= 2.0 * 1e9 / PERIOD for (_, k), (_, k2) in zip(stamps, stamps[1:]))

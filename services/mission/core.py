@@ -3,7 +3,9 @@
 It answers each detections message with one command batch (possibly empty) stamped with the detections'
 stamp, so in lockstep the protocol can join the two and a run is the same on every replay. Each robot's
 commands come from its own seeded generator, so the stream does not depend on which robots are seen when.
-A robot seen showing the low-battery status (red) is left alone until it is seen idle (green) again: it is the
+A robot's next command waits until it was seen confirming the last one (its yellow, as the protocol sees it) and
+driving it out (follow_motion): the link takes what it takes (0.3 s in lockstep, most of a second through a real
+camera and projector), and requests never queue up behind a slow link. A robot seen showing the low-battery status (red) is left alone until it is seen idle (green) again: it is the
 base station's to charge (the keep-alive policy, swarmlight/apps/keep_alive.py), and back to its task after.
 """
 from __future__ import annotations
@@ -26,7 +28,10 @@ class MissionCore:
         m = config.get("mission", {})
         self.seed = int(m.get("seed", config.get("arena", {}).get("seed", 0)))
         self.settle_ns = int(float(m.get("settle_s", 0.3)) * 1e9)     # wait after a robot is first seen
-        self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # time the link needs for one packet
+        self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # follow_motion off: a command this often
+        # follow_motion: no yellow seen within this after a command (a failed packet, a missed confirmation): the
+        # robot's next command goes as if it had been confirmed then
+        self.confirm_timeout_ns = int(float(m.get("confirm_timeout_s", 3.0)) * 1e9)
         self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
         # follow_motion: the next command after the last motion ends (robots act out every command); off: a
         # command every exchange_s whatever the robots do (a saturated link, for the link benchmark)
@@ -45,6 +50,7 @@ class MissionCore:
         self.leave_low = bool(m.get("leave_low_battery", True))
         self.min_conf = float(config.get("protocol", {}).get("min_confidence", 0.3))
         self.left_alone: set[int] = set()        # robots seen red, not yet seen green again
+        self.awaiting: dict[int, tuple[int, int]] = {}   # robot -> (stamp of its last command, its motion ns)
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -65,10 +71,17 @@ class MissionCore:
         return {"robot": robot, "left": left, "right": right, "duration_ms": ms, "layout": self.layout,
                 "request_id": f"m{robot}-{n}"}, ms
 
-    def _statuses(self, markers: list[dict]) -> None:
+    def _statuses(self, markers: list[dict], now: int) -> None:
         for mk in markers:
             led = mk.get("led") or {}
             if float(led.get("confidence") or 0.0) < self.min_conf:
+                continue
+            rid = int(mk["id"])
+            if led.get("colour") == colours.STATUS_COLOURS["doing_action"] and rid in self.awaiting:
+                sent, motion = self.awaiting.pop(rid)      # confirmed: the next command once the motion is out
+                if now > sent:
+                    self.next_ns[rid] = now + motion + self.gap_ns
+            if not self.leave_low:
                 continue
             if led.get("colour") == colours.STATUS_COLOURS["low_battery"]:
                 self.left_alone.add(int(mk["id"]))
@@ -83,8 +96,7 @@ class MissionCore:
             return again
         cmds = []
         ids = {mk["id"] for mk in msg.get("markers", [])}
-        if self.leave_low:
-            self._statuses(msg.get("markers", []))
+        self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
         for rid in sorted(ids):
             if sum(rid in f for f in self.recent) < self.min_sightings or rid in self.left_alone:
@@ -94,7 +106,10 @@ class MissionCore:
             if now >= self.next_ns[rid]:
                 cmd, ms = self.command(rid)
                 cmds.append(cmd)
-                motion = ms * 1_000_000 + self.gap_ns if self.follow_motion else 0
-                self.next_ns[rid] = now + self.exchange_ns + motion
+                if self.follow_motion:
+                    self.awaiting[rid] = (now, ms * 1_000_000)
+                    self.next_ns[rid] = now + self.confirm_timeout_ns + ms * 1_000_000 + self.gap_ns
+                else:
+                    self.next_ns[rid] = now + self.exchange_ns
         return self.latest.answered(now, [("swarm/app/command", {"stamp_ns": now, "commands": cmds,
                                                                  "tick_stamp_ns": now})])

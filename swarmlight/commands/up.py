@@ -32,6 +32,7 @@ from ..procs import free_port  # noqa: F401  (tests and tools take it from here)
 
 ROOT = configmod.ROOT
 MAX_RESTARTS = 3
+DRAIN_S = 8.0          # real time: how long the end of --duration waits for the commands in flight
 
 
 @dataclass
@@ -62,6 +63,21 @@ class Child:
 
     def stop(self, timeout: float = 10.0) -> None:
         procs.stop(self.proc, timeout)
+
+
+def drain(children: dict, mon: "Monitor", stop) -> None:
+    """Real time, at the end of --duration: the mission (if here) asks for nothing more, and the commands the
+    link holds are finished (acked or failed) before the services stop, for at most DRAIN_S: nothing asked for
+    is cut off in flight."""
+    if "mission" in children:
+        children["mission"].stop()
+    t_end = time.monotonic() + DRAIN_S
+    n = len(mon.open)
+    while mon.open and not stop and time.monotonic() < t_end:
+        time.sleep(0.1)
+    if n:
+        print(f"\nup: the duration is over: {n} command(s) in flight, {len(mon.open)} still undecided after "
+              f"{DRAIN_S:g} s", file=sys.stderr, flush=True)
 
 
 def view_socket(port: int) -> socket.socket:
@@ -108,6 +124,7 @@ class Monitor:
         self.times: dict[str, dict] = {}
         self.last_msg = time.monotonic()
         self.spots = 0                      # robot-frames of bits shown: the bits clocked out
+        self.open: set[str] = set()         # commands the link queued and has not decided (acked or failed) yet
         for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
                   "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
             bus.subscribe(k, self.on)
@@ -119,6 +136,10 @@ class Monitor:
             self.sim_ns = max(self.sim_ns, msg["sim_time_ns"])
         elif topic == "swarm/protocol/link" and not msg.get("sync"):     # a sync carries no application data
             self.links[msg["event"]] += 1
+            if msg["event"] == "queued":
+                self.open.add(msg["command_id"])
+            elif msg["event"] in ("acked", "failed"):
+                self.open.discard(msg["command_id"])
         elif topic == "swarm/protocol/status":
             for r in msg.get("robots", []):   # a stale robot (no status pulse for two periods) is not counted
                 if r.get("stale"):
@@ -291,6 +312,8 @@ def run_up(a) -> int:
                 t_end = time.monotonic() + 10
                 while lockstep and time.monotonic() < t_end and time.monotonic() - mon.last_msg < 1.0:
                     time.sleep(0.1)
+                if not lockstep:
+                    drain(children, mon, stop)
                 break
             for c in children.values():
                 if not c.alive():
@@ -409,7 +432,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--firmware", choices=("model", "avr"),
                    help="the robots' firmware: the Python model, or the real ELF under simavr (`make firmware`)")
-    p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C")
+    p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C. In real time the "
+                   f"mission stops then and the commands in flight are finished first (at most {DRAIN_S:g} s)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True,
                    help="the arena holds simulated time for the loop: the same messages every run (default)")
