@@ -123,11 +123,11 @@ class Session:
                 try:
                     m = self.frames.get(timeout=wait)
                 except queue.Empty:
-                    raise cal.CalibrationError(f"no camera frame within {wait}s") from None
+                    raise NoFrames(f"no camera frame within {wait}s") from None
                 if m["stamp_ns"] >= t0:
                     base.append((m["stamp_ns"], _level(self.decode(m))))
                 if time.monotonic() > t_end:
-                    raise cal.CalibrationError(f"the camera's image did not settle within {wait}s")
+                    raise NoFrames(f"the camera's image did not settle within {wait}s")
             base = [v for _, v in base]
             asked = time.time_ns()
             self.show(board)
@@ -147,6 +147,13 @@ class Session:
         # measured 12 s behind on a loaded machine, all of it counted as the camera's lag)
         return latency_from_levels(float(np.median(base[-5:])), on_screen_ns(shown), after, self.markers, refresh_hz,
                                    camera_fps)
+
+
+class NoFrames(cal.CalibrationError):
+    """The latency measurement got too few camera frames (a machine too busy for a moment): worth a retry."""
+
+
+LATENCY_TRIES = 3
 
 
 @dataclass
@@ -183,7 +190,7 @@ def latency_from_levels(base: float, shown_ns: int, after: list, markers: dict, 
     the protocol and the bus."""
     after = [(m, v) for m, v in after if m["stamp_ns"] >= shown_ns]
     if not after:
-        raise cal.CalibrationError("no camera frame came after the pattern was shown")
+        raise NoFrames("no camera frame came after the pattern was shown")
     top = float(np.median([v for _, v in after[-5:]]))
     if top - base < 4.0:
         raise cal.CalibrationError(f"the camera does not see the projector: brightness {base:.1f} with the "
@@ -230,7 +237,14 @@ def first_run(bus_cfg: BusConfig, cfg: dict, path: str, calibrate: bool, wait: f
                   file=sys.stderr, flush=True)
             out.update(made=False, rms_px=saved.rms_px)
         session.publish_calibration(result, path)
-        lat = session.measure_latency(board, float(proj["refresh_hz"]), float(cam["fps"]), wait)
+        for k in range(1, LATENCY_TRIES + 1):
+            try:
+                lat = session.measure_latency(board, float(proj["refresh_hz"]), float(cam["fps"]), wait)
+                break
+            except NoFrames as e:
+                if k == LATENCY_TRIES:
+                    raise cal.CalibrationError(f"measuring the latency, {LATENCY_TRIES} tries: {e}") from None
+                print(f"up: measuring the latency again ({e})", file=sys.stderr, flush=True)
         det = "?" if lat.camera_to_detections_s is None else f"{lat.camera_to_detections_s * 1e3:.0f} ms"
         print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms, camera frame -> "
               f"its detections {det}; protocol lead {lat.lead_frames} frames (was [protocol] lead_frames = "

@@ -7,6 +7,7 @@ import cv2
 import pytest
 import numpy as np
 
+from swarmlight.startup import NoFrames
 from services.arena.emulator import CODE_SPAN, FrameCodeLog, LightReceiver, calibration_error_px
 from swarmlight import link as linkmod
 from swarmlight.commands.emulate import STREAM_PATH, CameraServer
@@ -41,7 +42,7 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     cmd = linkmod.Command(3, 3, 400)
     seq = lit_frames(cmd)
     for k, bit in enumerate(seq):
-        rx.step(np.array([bit, 0], bool), k * 16_666_667)
+        rx.step(np.array([bit, 0], bool), k * 16_666_667, np.array([bit, 0.0]))
     assert rx.packets == 1 and rx.acks == 1
     t = len(seq) * 16_666_667
     assert rx.executed({"robot": 0, "t_ns": t, "command": cmd.as_dict()}) is True
@@ -51,7 +52,8 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     # a wrong one is described: what ran, against the packets the light had carried to that robot
     assert rx.wrongs[0] == {"robot": 0, "t_s": round(t / 1e9, 3), "executed": {"left": -3, "right": 3, "duration_ms": 400},
                             "light_carried": [{"t_s": rx.wrongs[0]["light_carried"][0]["t_s"], "left": 3, "right": 3,
-                                               "duration_ms": 400}]}
+                                               "duration_ms": 400}],
+                            "panel_light": [1.0 * b for b in seq[-48:]]}   # the light it was read from
     assert rx.wrongs[1]["light_carried"] == []
 
 
@@ -154,8 +156,17 @@ def test_a_camera_that_does_not_see_the_projector_is_a_named_error():
     from swarmlight.calibration import CalibrationError
     from swarmlight.startup import latency_from_levels
     frames = [({"stamp_ns": k}, 20.0) for k in range(10)]
-    with pytest.raises(CalibrationError, match="does not see the projector"):
+    with pytest.raises(CalibrationError, match="does not see the projector") as e:
         latency_from_levels(20.0, 0, frames, {}, 60.0, 30.0)
+    assert not isinstance(e.value, NoFrames)                         # a fault of the set-up: not tried again
+
+
+def test_too_few_camera_frames_for_the_latency_is_worth_another_try():
+    """A machine too busy for a moment gives no frame after the pattern: first_run measures again (NoFrames),
+    where a camera that does not see the projector is final."""
+    from swarmlight.startup import latency_from_levels
+    with pytest.raises(NoFrames, match="no camera frame came after the pattern"):
+        latency_from_levels(20.0, 10, [({"stamp_ns": k}, 20.0) for k in range(10)], {}, 60.0, 30.0)
 
 
 def test_emulate_without_an_x_display_is_a_named_error(procs):

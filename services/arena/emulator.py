@@ -12,6 +12,7 @@ sent that robot; an executed command is right when it equals the last such packe
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import cv2
 import numpy as np
@@ -21,6 +22,7 @@ from services.project.image import FRAME_CODE_BITS
 
 CODE_SPAN = 1 << FRAME_CODE_BITS
 WRONG_KEPT = 20          # wrong executions described in the report
+LEVELS_KEPT = 48         # projector frames of panel light kept a robot, shown with a wrong execution
 IN_ACK = -1              # a receiver's wait state: the ACK seen, its lit run not over
 
 
@@ -92,10 +94,15 @@ class LightReceiver:
         self.wrongs: list[dict] = []       # the first WRONG_KEPT wrong executions, with the light's last packets
         self.packets = 0
         self.acks = 0
+        self.levels = [deque(maxlen=LEVELS_KEPT) for _ in range(n)]   # each robot's recent panel light
 
-    def step(self, lit: np.ndarray, t_ns: int) -> None:
-        """One projector frame: lit[i] = robot i's panel lit (a bool a robot)."""
+    def step(self, lit: np.ndarray, t_ns: int, level: np.ndarray | None = None) -> None:
+        """One projector frame: lit[i] = robot i's panel lit (a bool a robot); level: the light it was read from
+        (kept for the report of a wrong execution)."""
         k, self.frame = self.frame, self.frame + 1
+        if level is not None:
+            for q, v in zip(self.levels, np.asarray(level, float).tolist()):
+                q.append(round(v, 2))
         if k % self.fpb != self.fpb // 2:
             return
         for i, on in enumerate(np.asarray(lit, bool).tolist()):
@@ -142,7 +149,8 @@ class LightReceiver:
             if len(self.wrongs) < WRONG_KEPT:
                 self.wrongs.append({"robot": r, "t_s": round(t / 1e9, 3), "executed": got,
                                     "light_carried": [{"t_s": round(s / 1e9, 3), "left": c.left, "right": c.right,
-                                                       "duration_ms": c.duration_ms} for s, c in prior[-3:]]})
+                                                       "duration_ms": c.duration_ms} for s, c in prior[-3:]],
+                                    "panel_light": list(self.levels[r])})
         return ok
 
 

@@ -214,7 +214,8 @@ def run_emulate(a) -> int:
                 late_run += 1
             t_b = time.perf_counter()
             t_ns = core.frame_start_ns(j)
-            light.step(core.panel_light(img) > LIT_FRACTION, t_ns)
+            level = core.panel_light(img)
+            light.step(level > LIT_FRACTION, t_ns, level)
             outs = core.show(img)
             t_c = time.perf_counter()
             emit(outs)
