@@ -31,7 +31,7 @@ class MissionCore:
         self.exchange_ns = int(float(m.get("exchange_s", 0.35)) * 1e9)  # follow_motion off: a command this often
         # follow_motion: no yellow seen within this after a command (a failed packet, a missed confirmation): the
         # robot's next command goes as if it had been confirmed then
-        self.confirm_timeout_ns = int(float(m.get("confirm_timeout_s", 3.0)) * 1e9)
+        self.confirm_timeout_ns = int(float(m.get("confirm_timeout_s", 6.0)) * 1e9)
         self.gap_ns = int(float(m.get("gap_s", 0.15)) * 1e9)
         # follow_motion: the next command after the last motion ends (robots act out every command); off: a
         # command every exchange_s whatever the robots do (a saturated link, for the link benchmark)
