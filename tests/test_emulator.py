@@ -73,6 +73,42 @@ def test_the_packet_after_an_unacknowledged_one_is_seen():
     assert rx.executed({"robot": 0, "t_ns": t_ack, "command": b.as_dict()}) is True
 
 
+def feed(rx, levels, period=16_666_667):
+    """One level (fraction of the panel lit) a projector frame; lit for the ideal receiver past LIT_FRACTION."""
+    from swarmlight.commands.emulate import LIT_FRACTION
+    for k, v in enumerate(levels):
+        rx.step(np.array([v > LIT_FRACTION]), k * period, np.array([v]))
+    return len(levels) * period
+
+
+def test_a_spot_trailing_a_moving_robot_still_carries_its_command():
+    """A spot that lights only part of a moving robot's panel (0.15 of it) is a 1 the robot's front end may read:
+    the command it executed is right, though the ideal receiver's threshold missed the packet; a fully lit slot
+    where the frame has a 0 (a shifted bit) is not light that could carry it."""
+    cmd = linkmod.Command(-7, 7, 300)
+    slots = linkmod.encode(cmd, "motion8", 1)
+    partial = [0.15 if b and k < 6 else float(b) for k, b in enumerate(slots)]
+    rx = LightReceiver(1)
+    t = feed(rx, [0.0] * 5 + partial + [0.0] * 6 + [1.0] + [0.0] * 3)
+    assert rx.packets == 0                                    # the ideal receiver saw no packet ...
+    assert rx.executed({"robot": 0, "t_ns": t, "command": cmd.as_dict()}) is True      # ... yet it was carried
+    shifted = [0.0] + [float(b) for b in slots[:-1]]
+    rx = LightReceiver(1)
+    t = feed(rx, [0.0] * 5 + shifted + [0.0] * 6 + [1.0] + [0.0] * 3)
+    assert rx.executed({"robot": 0, "t_ns": t, "command": cmd.as_dict()}) is False
+
+
+def test_an_ack_it_was_not_waiting_for_does_not_hide_the_next_packet():
+    """A lone 1 (an ACK of a packet the ideal receiver missed) reads as an all-zero frame, which the base station
+    never sends: no packet, no ACK wait, so the next header is a header (waiting, it was taken for the ACK, and
+    every later packet's ACK then for a header: 14 commands of one robot judged wrong in a row)."""
+    cmd = linkmod.Command(4, -4, 600)
+    rx = LightReceiver(1)
+    t = feed(rx, [0.0] * 3 + [1.0] + [0.0] * 14 + [float(b) for b in linkmod.encode(cmd)] + [0.0] * 5 + [1.0, 0.0])
+    assert rx.packets == 1 and rx.sent[0][-1][1] == cmd
+    assert rx.executed({"robot": 0, "t_ns": t, "command": cmd.as_dict()}) is True
+
+
 def test_a_frame_with_a_parity_error_carries_no_packet():
     rx = LightReceiver(1)
     slots = linkmod.encode(linkmod.Command(2, 2, 200))

@@ -4,10 +4,16 @@ light really carried to each robot against the ones the robot executed, and how 
 calibration is from the arena's true geometry.
 
 The emulator is the physical world: it never joins the bus, so what "right" means comes from the light itself.
-Each projector frame, every robot's panel is either lit (more than half its disc at the projector's white) or
-dark: the ideal receiver's bit. A frame of slots from a header that passes parity is the packet the base station
-sent that robot; an executed command is right when it equals the last such packet before it, wrong otherwise
+An executed command is right when the light on that robot's panel could have carried it: in the frames before it
+(ending within the robot's ACK wait) a run of slots that is the command's frame (either seq), each 1 lit and
+each 0 dark. Lit and dark are kept apart by a band (CARRIED_1, CARRIED_0): a spot that trails a moving robot
+by the camera's latency lights part of its panel, which one front end reads as a 1 and another not (the robot's
+comparator needs about 0.3 of its disc from dark), so a level in the band counts either way, and only light
+that no robot could read that way makes a command wrong: a shifted bit, a neighbour's spot. Otherwise wrong
 (the same rule as swarmlight/summary.py, with the light standing in for the link events).
+
+The packets the light carried (for the report's description of a wrong command) come from an ideal receiver:
+a panel lit past LIT_FRACTION (swarmlight/commands/emulate.py) is a 1, a header that passes parity starts a packet.
 """
 from __future__ import annotations
 
@@ -23,6 +29,8 @@ from services.project.image import FRAME_CODE_BITS
 CODE_SPAN = 1 << FRAME_CODE_BITS
 WRONG_KEPT = 20          # wrong executions described in the report
 LEVELS_KEPT = 48         # projector frames of panel light kept a robot, shown with a wrong execution
+CARRIED_1 = 0.1          # a slot of a carried frame: its 1s lit above this fraction of the panel ...
+CARRIED_0 = 0.6          # ... and its 0s below this
 IN_ACK = -1              # a receiver's wait state: the ACK seen, its lit run not over
 
 
@@ -95,6 +103,8 @@ class LightReceiver:
         self.packets = 0
         self.acks = 0
         self.levels = [deque(maxlen=LEVELS_KEPT) for _ in range(n)]   # each robot's recent panel light
+        # a bit a frame (the middle frame of each bit): (t_ns, level), long enough for a frame and its ACK wait
+        self.history = [deque(maxlen=self.slots + self.ack_wait + 4) for _ in range(n)]
 
     def step(self, lit: np.ndarray, t_ns: int, level: np.ndarray | None = None) -> None:
         """One projector frame: lit[i] = robot i's panel lit (a bool a robot); level: the light it was read from
@@ -105,6 +115,9 @@ class LightReceiver:
                 q.append(round(v, 2))
         if k % self.fpb != self.fpb // 2:
             return
+        lv = np.asarray(level if level is not None else lit, float).tolist()
+        for q, v in zip(self.history, lv):
+            q.append((t_ns, v))
         for i, on in enumerate(np.asarray(lit, bool).tolist()):
             got = self.bits[i]
             if self.wait[i] > 0:
@@ -124,7 +137,10 @@ class LightReceiver:
                 got[:] = [1]
             if len(got) == self.slots:
                 try:
-                    cmd = linkmod.decode(got, self.layout)
+                    # an all-zero frame is a lone 1 (an ACK the receiver was not waiting for): the base station
+                    # never sends one (every frame has an edge in its data), and waiting for its "ACK" would take
+                    # the next real header for it, then that packet's ACK for a header, and so on
+                    cmd = linkmod.decode(got, self.layout) if any(got[len(self.layout.header):]) else None
                 except (linkmod.FrameError, linkmod.CommandError):
                     cmd = None
                 got.clear()
@@ -133,15 +149,28 @@ class LightReceiver:
                     self.sent[i].append((t_ns, cmd))
                     self.wait[i] = self.ack_wait
 
+    def carried(self, robot: int, command: dict, t_ns: int) -> bool:
+        """The light on the robot's panel before t_ns could have carried this command's frame (either seq)."""
+        try:
+            cmd = linkmod.Command(int(command["left"]), int(command["right"]), int(command["duration_ms"]))
+            frames = {tuple(linkmod.encode(cmd, self.layout, seq)) for seq in (0, 1)}
+        except (KeyError, TypeError, ValueError):
+            return False
+        hist = [(ts, v) for ts, v in self.history[robot] if ts < t_ns]
+        n = self.slots
+        for end in range(len(hist), n - 1, -1):
+            window = [v for _, v in hist[end - n:end]]
+            if any(all(v > CARRIED_1 if b else v < CARRIED_0 for b, v in zip(f, window)) for f in frames):
+                return True
+        return False
+
     def executed(self, event: dict) -> bool:
         """An `executed` firmware event: right (True) when it is the last packet the light carried to the robot
         before it."""
         r, t = int(event["robot"]), int(event["t_ns"])
         got = event.get("command") or {}
         prior = [(s, c) for s, c in self.sent[r] if s <= t] if 0 <= r < len(self.sent) else []
-        last = prior[-1][1] if prior else None
-        ok = last is not None and (last.left, last.right, last.duration_ms) == \
-            (got.get("left"), got.get("right"), got.get("duration_ms"))
+        ok = 0 <= r < len(self.history) and self.carried(r, got, t)
         if ok:
             self.right += 1
         else:
