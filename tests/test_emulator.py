@@ -101,7 +101,7 @@ def test_a_spot_trailing_a_moving_robot_still_carries_its_command():
 def test_an_ack_it_was_not_waiting_for_does_not_hide_the_next_packet():
     """A lone 1 (an ACK of a packet the ideal receiver missed) reads as an all-zero frame, which the base station
     never sends: no packet, no ACK wait, so the next header is a header (waiting, it was taken for the ACK, and
-    every later packet's ACK then for a header: 14 commands of one robot judged wrong in a row)."""
+    every later packet's ACK then for a header: 5 commands of one robot judged wrong in a row)."""
     cmd = linkmod.Command(4, -4, 600)
     rx = LightReceiver(1)
     t = feed(rx, [0.0] * 3 + [1.0] + [0.0] * 14 + [float(b) for b in linkmod.encode(cmd)] + [0.0] * 5 + [1.0, 0.0])
