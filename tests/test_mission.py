@@ -1,29 +1,45 @@
 """The default mission: one batch per detections message, per-robot seeded commands, tags seen often enough."""
 from services.mission.core import MissionCore
-from swarmlight import link
+from swarmlight import colours, link
 
 PERIOD = 33_333_334
 
 
-YELLOW = {"colour": "yellow", "confidence": 0.9}
+def led(colour):
+    return {"colour": colour, "confidence": 0.9}
 
 
-def det(i, ids, yellow=()):
-    return {"stamp_ns": i * PERIOD, "markers": [{"id": r, **({"led": YELLOW} if r in yellow else {})} for r in ids]}
+def det(i, ids, leds=None):
+    leds = leds or {}
+    return {"stamp_ns": i * PERIOD, "markers": [{"id": r, **({"led": led(leds[r])} if r in leds else {})} for r in ids]}
 
 
-def run(ids_at, n=200, confirm_after=9, stamps=None, **cfg):
-    """The mission over n camera frames; each robot is seen yellow (it confirmed) from `confirm_after` frames
-    after each command (None: never)."""
+def checksum(c):
+    return colours.checksum_colour(link.data_bits(link.Command(c["left"], c["right"], c["duration_ms"])))
+
+
+def run(ids_at, n=200, confirm_after=9, stamps=None, yellow_first=False, **cfg):
+    """The mission over n camera frames; each robot shows its command's checksum colour from `confirm_after` - 3
+    frames after each command and yellow (it confirmed) from `confirm_after` (None: never). yellow_first: a
+    yellow (a sync's) right after each command, before its checksum colour."""
     m = MissionCore({"mission": {"seed": 5, **cfg}, "link": {"layout": "motion8"}})
     out, last = [], {}
     for i in range(n):
-        yellow = {r for r, k in last.items() if confirm_after is not None and i >= k + confirm_after}
-        (topic, batch), = m.step("swarm/detect/markers", det(i, ids_at(i), yellow))
+        leds = {}
+        for r, (k, c) in last.items():
+            if confirm_after is None:
+                continue
+            if yellow_first and k < i <= k + 2:
+                leds[r] = "yellow"
+            elif k + confirm_after - 3 <= i < k + confirm_after:
+                leds[r] = checksum(c)
+            elif i >= k + confirm_after:
+                leds[r] = "yellow"
+        (topic, batch), = m.step("swarm/detect/markers", det(i, ids_at(i), leds))
         assert topic == "swarm/app/command" and batch["tick_stamp_ns"] == i * PERIOD
         out += batch["commands"]
         for c in batch["commands"]:
-            last[c["robot"]] = i
+            last[c["robot"]] = (i, c)
             if stamps is not None:
                 stamps.append((c["robot"], i))
     return out
@@ -57,9 +73,9 @@ def test_follow_motion_off_saturates():
 def test_the_next_command_waits_for_the_robots_yellow_and_its_motion():
     """follow_motion: a robot's next command goes once it was seen confirming the last (yellow) and its motion
     is over, however long the link took; never confirmed, after confirm_timeout_s."""
-    for after in (3, 25):            # a lockstep exchange, and one through a slow real camera
+    for after, sync in ((5, False), (25, False), (25, True)):   # lockstep, a slow real camera, a sync's yellow first
         stamps: list = []
-        cmds = run(lambda i: [1], n=400, confirm_after=after, stamps=stamps)
+        cmds = run(lambda i: [1], n=400, confirm_after=after, stamps=stamps, yellow_first=sync)
         for (r, k), (r2, k2), c in zip(stamps, stamps[1:], cmds):
             gap = (k2 - k) * PERIOD - (after * PERIOD + c["duration_ms"] * 1_000_000 + 150_000_000)
             assert 0 <= gap < PERIOD, (after, k, k2, c)

@@ -3,8 +3,8 @@
 It answers each detections message with one command batch (possibly empty) stamped with the detections'
 stamp, so in lockstep the protocol can join the two and a run is the same on every replay. Each robot's
 commands come from its own seeded generator, so the stream does not depend on which robots are seen when.
-A robot's next command waits until it was seen confirming the last one (its yellow, as the protocol sees it) and
-driving it out (follow_motion): the link takes what it takes (0.3 s in lockstep, most of a second through a real
+A robot's next command waits until it was seen confirming the last one (the command's checksum colour, then
+yellow, as the protocol sees them: a yellow alone may be a sync's) and driving it out (follow_motion): the link takes what it takes (0.3 s in lockstep, most of a second through a real
 camera and projector), and requests never queue up behind a slow link. A robot seen showing the low-battery status (red) is left alone until it is seen idle (green) again: it is the
 base station's to charge (the keep-alive policy, swarmlight/apps/keep_alive.py), and back to its task after.
 """
@@ -13,6 +13,7 @@ from __future__ import annotations
 import random
 
 from swarmlight import colours
+from swarmlight import link as linkmod
 from swarmlight.lockstep import LatestAnswer
 
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
@@ -50,7 +51,8 @@ class MissionCore:
         self.leave_low = bool(m.get("leave_low_battery", True))
         self.min_conf = float(config.get("protocol", {}).get("min_confidence", 0.3))
         self.left_alone: set[int] = set()        # robots seen red, not yet seen green again
-        self.awaiting: dict[int, tuple[int, int]] = {}   # robot -> (stamp of its last command, its motion ns)
+        # robot -> [stamp of its last command, its motion ns, its checksum colour, that colour seen since]
+        self.awaiting: dict[int, list] = {}
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -77,10 +79,13 @@ class MissionCore:
             if float(led.get("confidence") or 0.0) < self.min_conf:
                 continue
             rid = int(mk["id"])
-            if led.get("colour") == colours.STATUS_COLOURS["doing_action"] and rid in self.awaiting:
-                sent, motion = self.awaiting.pop(rid)      # confirmed: the next command once the motion is out
-                if now > sent:
-                    self.next_ns[rid] = now + motion + self.gap_ns
+            w = self.awaiting.get(rid)
+            if w is not None and now > w[0]:
+                if led.get("colour") == w[2]:
+                    w[3] = True
+                elif led.get("colour") == colours.STATUS_COLOURS["doing_action"] and w[3]:
+                    del self.awaiting[rid]          # confirmed: the next command once the motion is out
+                    self.next_ns[rid] = now + w[1] + self.gap_ns
             if not self.leave_low:
                 continue
             if led.get("colour") == colours.STATUS_COLOURS["low_battery"]:
@@ -107,7 +112,10 @@ class MissionCore:
                 cmd, ms = self.command(rid)
                 cmds.append(cmd)
                 if self.follow_motion:
-                    self.awaiting[rid] = (now, ms * 1_000_000)
+                    lay = linkmod.get_layout(self.layout)
+                    cs = colours.checksum_colour(linkmod.data_bits(
+                        linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"]), lay))
+                    self.awaiting[rid] = [now, ms * 1_000_000, cs, False]
                     self.next_ns[rid] = now + self.confirm_timeout_ns + ms * 1_000_000 + self.gap_ns
                 else:
                     self.next_ns[rid] = now + self.exchange_ns
