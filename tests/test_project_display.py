@@ -38,7 +38,7 @@ def test_window_shows_a_frame_on_a_real_x_server(xvfb, monkeypatch):
         shown = grab(xvfb)
         assert shown.shape[:2] == (768, 1024)
         assert shown[150, 150].tolist() == [255, 255, 255] and shown[50, 50].tolist() == [0, 0, 0]
-        assert read_frame_code(shown) == k              # the tile updates reached the X server
+        assert read_frame_code(shown) == k              # the frame reached the X server
     w.close()
 
 

@@ -59,21 +59,6 @@ class DisplayError(RuntimeError):
 OFFSCREEN_DRIVERS = ("dummy", "offscreen", "evdev")   # SDL video drivers that show nothing
 
 
-TILE = 32   # px: the window without vsync updates the tiles that changed since the last frame
-
-
-def changed_tiles(prev, img) -> list[tuple[int, int]]:
-    """(y, x) of every TILE x TILE tile where img differs from prev (same shape)."""
-    import numpy as np
-    diff = prev != img
-    h, w = diff.shape
-    th, tw = -(-h // TILE), -(-w // TILE)
-    if (th * TILE, tw * TILE) != (h, w):
-        diff = np.pad(diff, ((0, th * TILE - h), (0, tw * TILE - w)))
-    cells = diff.reshape(th, TILE, tw, TILE).any(axis=(1, 3))
-    return [(int(y) * TILE, int(x) * TILE) for y, x in zip(*np.nonzero(cells))]
-
-
 class Window:
     """Full-screen on one monitor, vsync'd where the display has it: then show() returns when the frame is on
     screen. A real display or a named error (DisplayError): never one of SDL's off-screen drivers."""
@@ -113,14 +98,11 @@ class Window:
     def show(self, img) -> None:
         surf = self.pg.image.frombuffer(img, (img.shape[1], img.shape[0]), "P")
         surf.set_palette(self.palette)
-        if self.vsync or self.prev is None:
-            self.screen.blit(surf, (0, 0))
-            self.pg.display.flip()
-        else:   # no vsync (Xvfb): send the X server only the tiles that changed, not 3 MB a frame
-            rects = [self.pg.Rect(x, y, TILE, TILE) for y, x in changed_tiles(self.prev, img)]
-            for r in rects:
-                self.screen.blit(surf, r, r)
-            self.pg.display.update(rects)
+        # the whole frame, also without vsync: on Xvfb a flip took 1.5-2.3 ms where updating only the changed 32 px
+        # tiles took 2.4-3.6 ms for a few spots and 8-9 ms (up to 24) when the whole picture changed (the board
+        # taken away: 3 refreshes missed, each a projector frame shown twice)
+        self.screen.blit(surf, (0, 0))
+        self.pg.display.flip()
         self.prev = img
         self.pg.event.pump()
 
@@ -137,14 +119,18 @@ class Window:
         if period is not None:
             return period
         # no vsync: a plain window surface (no scaling renderer, and SDL's own X framebuffer rather than one drawn
-        # through a renderer: llvmpipe on Xvfb took 80 ms a frame), updated tile by tile
+        # through a renderer: llvmpipe on Xvfb took 80 ms a frame)
         import os
         os.environ["SDL_FRAMEBUFFER_ACCELERATION"] = "0"
         self.screen = self.pg.display.set_mode(self.size, self.pg.FULLSCREEN, display=self.monitor)
         self.vsync, self.prev = False, None
+        self.show(black)      # the new window's first frame (mapping it can take tens of ms): before the timed ones
         return None
 
     def close(self) -> None:
+        """The projector dark (no spot left lit on a robot, no frame code), then the window gone."""
+        if self.prev is not None:
+            self.show(self.prev * 0)
         self.pg.display.quit()
 
 

@@ -405,7 +405,12 @@ def await_live(hub: Bus, children: dict[str, Child], names: list[str], timeout_s
 
 
 def _stop_all(children: dict[str, Child]) -> None:
-    """Everything but the recorder first (so it still records their last words), the recorder last."""
+    """The projector first (it goes dark while the loop is still steady: stopped with the rest, its last frames
+    came irregularly as seven processes exited, 5 shown twice and 3 never in an emulated run), then everything
+    but the recorder (so it still records their last words), the recorder last."""
+    if "project" in children and children["project"].alive():
+        children["project"].proc.send_signal(signal.SIGTERM)
+        children["project"].stop()
     for c in children.values():
         if c.name != "record" and c.alive():
             c.proc.send_signal(signal.SIGTERM)
