@@ -32,9 +32,11 @@ def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> Non
         conn.send(("error", f"emulate: the camera at {host}:{port} cannot start: {e}"))
         return
     conn.send(("ready", None))
-    # a camera is hardware: its frames come at its rate whatever the base station's load. The world's render runs
-    # before the base station where allowed, below the refresh loops (the emulator's, the window's, the X server)
-    raise_priority(deadline=True, fifo_priority=DEADLINE_PRIORITY - 5)
+    # a camera is hardware: its frames come at its rate whatever the base station's load, so the world's render
+    # runs at the real-time nice. Not SCHED_FIFO: it is the heaviest real-time work (25 ms a frame, 2/3 of a core),
+    # and with it the real-time class passed the kernel's RT budget (95 % of each second) on a core and was stopped
+    # for the rest of the second, the refresh loops with it (20-67 ms stalls: grabs late, refreshes missed)
+    raise_priority()
     stop = threading.Event()
 
     def count_clients() -> None:
