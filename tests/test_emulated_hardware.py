@@ -10,7 +10,6 @@ import json
 import pytest
 
 from conftest import ROOT
-from swarmlight import recording
 
 pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests
 
@@ -33,17 +32,9 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     # window, their checksum colours read back by the camera and acked; nothing executed that was not sent
     assert total["bits_sent"] > 0 and total["packets_acked"] >= 1, (total, logs)
     assert report["commands_right"] >= 1, report
-    # what the world's ideal receiver judged wrong, each a command the base station really sent that robot (its
-    # recording): the receiver reads the light by a fixed fraction of a panel lit, a robot by its front end, and
-    # at a spot trailing a moving robot they can differ; a robot never ran a command nobody sent
-    sent = set()
-    for r in recording.read(str(tmp_path / "S.mcap")):
-        if r.topic == "swarm/protocol/link" and (m := r.message())["event"] == "sent" and m.get("command"):
-            c = m["command"]
-            sent.add((m["robot"], c["left"], c["right"], c["duration_ms"]))
-    for w in report["wrong_commands"]:
-        e = w["executed"]
-        assert (w["robot"], e["left"], e["right"], e["duration_ms"]) in sent, (w, report)
+    # the world's judge: every executed command is one the light on that robot's panel could have carried (no
+    # shifted bit, no neighbour's spot)
+    assert report["commands_wrong"] == 0, report["wrong_commands"]
     assert total["ground_truth"] is False and total["commands_wrong"] is None
     saved = json.loads((tmp_path / "projector.json").read_text())
     assert len(saved["homography_cam_to_proj"]) == 3
