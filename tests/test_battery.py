@@ -128,7 +128,9 @@ def test_the_oven_charges_the_robot_under_it_only_while_switched_on():
 
 
 def test_the_mission_leaves_a_red_robot_alone_until_it_is_green_again():
-    m = MissionCore({"mission": {"seed": 1, "settle_s": 0.0, "min_sightings": 1}, "link": {"layout": "motion8"}})
+    # no robot here shows a confirmation: each gets its next command confirm_timeout_s after the last
+    m = MissionCore({"mission": {"seed": 1, "settle_s": 0.0, "min_sightings": 1, "confirm_timeout_s": 0.35},
+                     "link": {"layout": "motion8"}})
 
     def frame(i, colour):
         led = {"colour": colour, "confidence": 0.9} if colour else None
