@@ -1,14 +1,21 @@
-"""A probe outside swarmlight's own code (raw zenoh-python and msgpack only) against a secured bus:
-`python tests/probe_secure.py KEYS_DIR PORT [PORT...]` prints one JSON line of what each attempt got.
+"""A probe outside swarmlight's own code (raw zenoh-python, msgpack and urllib only) against a secured bus:
+`python tests/probe_secure.py KEYS_DIR [--view-token T] PORT [PORT...]` prints one JSON line of what each
+attempt got.
 
-On every port: a plain tcp/ client, a plain peer, a TLS client with the CA but no certificate. On the ports
-where TLS works: the application identity (keys/app.json5) publishing the bit schedule and a command, and the
-status identity (keys/status.json5) asking who is alive and listening to robot status."""
+On every port: a plain tcp/ client (without credentials, and with the application's user and password), a plain
+peer, a TLS client with the CA but no certificate, and HTTP requests for the live view's page, websocket, robot
+table and command API without a token (with the view's token too, when given). On the ports where TLS works:
+the application identity (keys/app.json5) publishing the bit schedule and a command, and the status identity
+(keys/status.json5) asking who is alive and listening to robot status."""
 from __future__ import annotations
 
+import http.client
 import json
 import sys
 import time
+import urllib.error
+import urllib.request
+from pathlib import Path
 
 import msgpack
 import zenoh
@@ -39,13 +46,41 @@ def attempt(cfg: zenoh.Config, listen_s: float = 1.5) -> dict:
     return {"session": True, "samples": len(got), "alive": len(alive)}
 
 
+def ask_http(port: int, token: str | None = None) -> dict:
+    """The HTTP status of the live view's page, websocket, robot table and command API ("no answer" where the
+    port speaks no HTTP)."""
+    got = {}
+    for method, path in (("GET", "/"), ("GET", "/ws"), ("GET", "/api/robots"), ("POST", "/api/command")):
+        body = json.dumps({"robot": 0, "left": 3, "right": 3, "ms": 200}).encode() if method == "POST" else None
+        req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=body, method=method,
+                                     headers={"Authorization": f"Bearer {token}"} if token else {})
+        try:
+            with urllib.request.urlopen(req, timeout=3) as resp:
+                got[f"{method} {path}"] = resp.status
+        except urllib.error.HTTPError as e:
+            got[f"{method} {path}"] = e.code
+        except (OSError, ValueError, http.client.HTTPException) as e:   # not HTTP (a zenoh port), reset, timed out
+            got[f"{method} {path}"] = f"no answer: {type(e).__name__}"
+    return got
+
+
 def main() -> None:
-    keys, ports = sys.argv[1], [int(p) for p in sys.argv[2:]]
+    args = sys.argv[1:]
+    keys, token = args.pop(0), None
+    if args[0] == "--view-token":
+        token = args[1]
+        args = args[2:]
+    ports = [int(p) for p in args]
+    app_password = (Path(keys) / "app.secret").read_text().strip()
     out: dict = {}
     for port in ports:
         tcp, tls = f"tcp/127.0.0.1:{port}", f"tls/127.0.0.1:{port}"
         r = out[port] = {
+            "http without token": ask_http(port),
+            **({"http with the view's token": ask_http(port, token)} if token else {}),
             "plain client": attempt(config("client", tcp)),
+            "plain client with a password": attempt(config("client", tcp, transport__auth__usrpwd__user="app",
+                                                           transport__auth__usrpwd__password=app_password)),
             "plain peer": attempt(config("peer", tcp)),
             "tls without certificate": attempt(config("client", tls, transport__link__tls__root_ca_certificate=
                                                       f"{keys}/ca.pem")),

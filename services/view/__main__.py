@@ -1,13 +1,14 @@
 """`swarmlight view` (= `swarmlight service view`): the live view, a bus subscriber serving one web page.
 
 It follows the bus (a live system and a `replay` alike) and publishes only command requests, the ones sent from
-the page. It listens on 127.0.0.1 unless --host says otherwise; on another host the page and its API need a
-token (--token, or one is made and printed). With --foxglove the same data goes out over foxglove-sdk's
+the page. It listens on 127.0.0.1 unless --host says otherwise; on another host, or started by `up --secure`,
+the page and its API need a token (--token or SWARM_VIEW_TOKEN, or one is made and printed). With --foxglove the same data goes out over foxglove-sdk's
 WebSocket server too.
 """
 from __future__ import annotations
 
 import asyncio
+import os
 import secrets
 import socket
 import sys
@@ -25,7 +26,9 @@ def add_args(p) -> None:
     p.add_argument("--port", type=int, default=DEFAULT_PORT)
     p.add_argument("--listen-fd", type=int, help="serve on this socket, already bound to --port (`up` binds it and "
                    "hands it over, so no other process can take the port in between)")
-    p.add_argument("--token", help="the page and API need this token (made and printed when --host is not local)")
+    p.add_argument("--token", default=os.environ.get("SWARM_VIEW_TOKEN"),
+                   help="the page and API need this token (made and printed when --host is not local; `up --secure` "
+                        "sets one, by the environment variable SWARM_VIEW_TOKEN)")
     p.add_argument("--foxglove", action="store_true", help="serve the same data over Foxglove's WebSocket protocol")
     p.add_argument("--foxglove-port", type=int, default=FOXGLOVE_PORT)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -15,7 +16,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import config as configmod
@@ -44,11 +45,12 @@ class Child:
     restarts: int = 0
     started: float = 0.0
     fds: tuple[int, ...] = ()       # sockets the child inherits (the view's, bound here)
+    env: dict[str, str] = field(default_factory=dict)   # more environment (not argv: /proc shows that to all)
 
     def start(self) -> None:
         f = open(self.log, "ab")
         # SWARM_PARENT_PID: the child ties its life to ours (swarmlight.service.die_with_parent)
-        env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_PARENT_PID=str(os.getpid()))
+        env = dict(os.environ, PYTHONUNBUFFERED="1", SWARM_PARENT_PID=str(os.getpid()), **self.env)
         env.setdefault("OPENBLAS_NUM_THREADS", "1")   # seven processes share the cores: no spinning BLAS threads
         # ... nor OpenCV's thread pool: a parallel loop waits for its slowest thread, and on a loaded machine that
         # one is descheduled (measured: detect's step took 100-150 ms for 18 ms of CPU, the loop's latency)
@@ -251,9 +253,11 @@ def run_up(a) -> int:
                                                   monitor=a.monitor, view_port=view_port,
                                                   mission=not a.no_mission), logdir / f"{n}.log")
                 for n in names}
+    view_token = secrets.token_urlsafe(18) if secure and view_sock else None   # secured: the page needs it too
     if view_sock:
         children["view"].argv += ["--listen-fd", str(view_sock.fileno())]
         children["view"].fds = (view_sock.fileno(),)
+        children["view"].env = {"SWARM_VIEW_TOKEN": view_token} if view_token else {}
     refresh = float(cfg["projector"]["refresh_hz"])
     restarts = 0
     with Bus(hub_cfg, "up") as hub:
@@ -289,7 +293,8 @@ def run_up(a) -> int:
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
         if view_port:
-            print(f"up: live view at http://127.0.0.1:{view_port}/", file=sys.stderr, flush=True)
+            print(f"up: live view at http://127.0.0.1:{view_port}/" + (f"?token={view_token}" if view_token else ""),
+                  file=sys.stderr, flush=True)
         wall0 = time.monotonic()
         last_print = 0.0
         tty = sys.stderr.isatty()
