@@ -35,6 +35,9 @@ def test_a_bad_config_file_is_named(tmp_path, capsys):
     f.write_text("[arena]\nrobots = 4\n\n[detcet]\ntracking = true\n")
     assert main(["service", "detect", "--config", str(f), "--no-multicast"]) == 2
     assert f"config file {f}: unknown section detcet (did you mean detect?)" in capsys.readouterr().err
+    f.write_text("[arena]\nrobotz = 4\n")
+    assert main(["up", "--config", str(f), "--no-record"]) == 2
+    assert f"config file {f}: unknown key arena.robotz (did you mean arena.robots?)" in capsys.readouterr().err
     f.write_text("[camera]\nwidth = \"wide\"\n")
     with pytest.raises(config.ConfigError, match=r"camera.width must be an integer .* not a string 'wide'"):
         config.load(str(f))

@@ -1,5 +1,5 @@
 """Two hosts on one machine (tests/netns.py): a Pi namespace and a PC namespace joined by a veth pair, zenoh
-over TCP between them. Skipped, with the reason, where network namespaces cannot be made."""
+over TCP between them. Where network namespaces cannot be made, each test fails with the reason (tests/netns.py)."""
 from __future__ import annotations
 
 import re
