@@ -7,6 +7,7 @@ ones too), so the garbage changed nothing."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -25,8 +26,10 @@ from swarmlight.commands.replay import check_recording
 
 from conftest import ROOT, free_port, wait_until
 
-N = 100          # bad payloads a topic (the measured run: 10,000; see the report)
-SECONDS = 15     # simulated: the run ends by itself (after the fuzz is counted), so the loop drains and every output is recorded
+# bad payloads a topic; the measured run: SWARM_FUZZ_N=10000 SWARM_FUZZ_SECONDS=... (docs/benchmarks.md)
+N = int(os.environ.get("SWARM_FUZZ_N", "100"))
+# simulated: the run ends by itself (after the fuzz is counted), so the loop drains and every output is recorded
+SECONDS = float(os.environ.get("SWARM_FUZZ_SECONDS", "15"))
 INPUTS = {c.name: c.inputs for c in (ArenaCore, CaptureCore, DetectCore, MissionCore, ProjectCore, ProtocolCore)}
 INPUTS["record"] = tuple(messages.TOPICS)
 
@@ -60,17 +63,17 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
         with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
             bus.subscribe("swarm/telemetry/*", on_telemetry)
             fuzz = subprocess.run([sys.executable, "tests/fuzz.py", ep, str(N)], cwd=ROOT, capture_output=True,
-                                  text=True, timeout=300)
+                                  text=True, timeout=300 + N)
             assert fuzz.returncode == 0, fuzz.stderr
             report = json.loads(fuzz.stdout.splitlines()[-1])
             assert report["sent"] == {t: N for t in messages.TOPICS}
             try:
-                wait_until(all_counted, 60, 0.5, what="every bad payload counted in telemetry")
+                wait_until(all_counted, 60 + N / 50, 0.5, what="every bad payload counted in telemetry")
             except AssertionError as e:
                 raise AssertionError(f"{e}: not counted {N} times (service, topic): counted {uncounted()}") from None
             with lock:
                 got = {s: {t: counters[s].get(f"rejected:{t}") for t in ins} for s, ins in INPUTS.items()}
-        assert up.wait(300) == 0, text()                      # the run ends by itself, after the fuzz
+        assert up.wait(300 + 10 * SECONDS) == 0, text()       # the run ends by itself, after the fuzz
     finally:
         if up.poll() is None:
             up.send_signal(signal.SIGTERM)
