@@ -80,8 +80,8 @@ def checksum_masks(lay: link.Layout) -> tuple[int, int]:
     pm = parity_mask(lay)
     for i in range(n):
         e = [int(k == i) for k in range(n)]
-        data = link.check_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
-        idx = colours.CHECKSUM_PALETTE.index(colours.checksum_colour(data))
+        data, control = link.read_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
+        idx = colours.CHECKSUM_PALETTE.index(colours.checksum_colour(data, control.get("seq")))
         for b in range(2):
             if idx >> b & 1:
                 masks[b] |= 1 << (h + i)

@@ -31,6 +31,11 @@ OFF_LEVEL = 40          # an LED sample whose brightest channel is below this (0
 # Per data-bit count: for each data bit (in slot order), its 2-bit column of the checksum map.
 # Found by the search in `best_columns` (motion8: 8 bits, wheels11: 11 bits).
 CHECKSUM_COLUMNS = {8: (0, 1, 0, 1, 2, 3, 2, 3), 11: (1, 0, 1, 0, 1, 2, 3, 2, 3, 2, 3)}
+# The seq slot's column (the exactly-once protocol's control bit, after the data): not 0, so a seq misread together
+# with the parity bit changes the colour (with column 0 that double error passed both checks: the robot took a new
+# command for a repeat and confirmed it without driving, 2 acked commands never run in 2,470 packets with LEDs
+# missed half the time), and not the last data bit's column 3, its neighbour.
+SEQ_COLUMN = 1
 
 
 def rgb(name: str) -> tuple[int, int, int]:
@@ -52,22 +57,23 @@ def status_colour(status: str) -> str:
     raise ValueError(f"unknown status {status!r}: the statuses are {', '.join(STATUS_COLOURS)}")
 
 
-def checksum_index(data_bits) -> int:
+def checksum_index(data_bits, seq: int | None = None) -> int:
+    """The checksum map's index of a frame's data bits and its seq (None: a layout without one)."""
     bits = list(data_bits)
     try:
         cols = CHECKSUM_COLUMNS[len(bits)]
     except KeyError:
         raise ValueError(f"no checksum map for {len(bits)} data bits (have {sorted(CHECKSUM_COLUMNS)})") from None
-    s = 0
+    s = SEQ_COLUMN if seq else 0
     for b, c in zip(bits, cols):
         if b:
             s ^= c
     return s
 
 
-def checksum_colour(data_bits) -> str:
-    """The colour a robot shows for a frame's data bits (in slot order)."""
-    return CHECKSUM_PALETTE[checksum_index(data_bits)]
+def checksum_colour(data_bits, seq: int | None = None) -> str:
+    """The colour a robot shows for a frame's data bits (in slot order) and its seq."""
+    return CHECKSUM_PALETTE[checksum_index(data_bits, seq)]
 
 
 # ---------------------------------------------------------------- the camera side
@@ -144,8 +150,8 @@ def classify_many(rgb: np.ndarray, off_level: float = OFF_LEVEL) -> tuple[list[s
 def undetected_fraction(n_data: int, weight: int, n_control: int = 1) -> float:
     """Of all error patterns flipping `weight` of the n_data + n_control + 1 data, control (seq) and parity
     slots, the fraction that passes parity and the colour check (the same for every message: both checks
-    are linear). The seq and parity slots do not enter the colour: a flip of both passes."""
-    cols = list(CHECKSUM_COLUMNS[n_data]) + [0] * (n_control + 1)
+    are linear). The seq slot enters the colour (SEQ_COLUMN), the parity slot does not."""
+    cols = list(CHECKSUM_COLUMNS[n_data]) + [SEQ_COLUMN] * n_control + [0]
     n, bad, total = len(cols), 0, 0
     for pos in combinations(range(n), weight):
         total += 1

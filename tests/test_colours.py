@@ -63,15 +63,15 @@ def test_detection_figures_match_monte_carlo(layout):
                     break
                 except link.CommandError:
                     continue
-            sent_colour = colours.checksum_colour(link.data_bits(cmd, lay))
+            sent_colour = colours.checksum_colour(link.data_bits(cmd, lay), 0)
             bad = slots.copy()
             for i in rng.sample(range(2, len(slots)), w):      # data, seq and parity
                 bad[i] ^= 1
             try:
-                data = link.check_frame(bad, lay)
+                data, control = link.read_frame(bad, lay)
             except link.ParityError:
                 continue
-            passed += colours.checksum_colour(data) == sent_colour
+            passed += colours.checksum_colour(data, control["seq"]) == sent_colour
         p = table[w]
         sigma = (p * (1 - p) / n) ** 0.5
         assert abs(passed / n - p) <= 4 * sigma + 1e-9, (w, passed / n, p)
@@ -86,3 +86,20 @@ def test_chosen_columns_are_optimal_for_two_bit_errors():
         best = r * (q + 1) * q // 2 + (4 - r) * q * (q - 1) // 2
         assert pairs == best
         assert all(c[i] != c[i + 1] for i in range(len(c) - 1))   # adjacent double errors always caught
+
+
+@pytest.mark.parametrize("layout", sorted(link.LAYOUTS))
+def test_a_seq_misread_with_the_parity_changes_the_colour(layout):
+    """The seq slot is in the checksum colour: a frame whose seq and parity both flipped passes parity, but the
+    robot shows another colour, so the base station does not ACK it (with the seq outside the colour a new command
+    was taken for a repeat and confirmed without driving, or a repeat driven twice)."""
+    lay = link.get_layout(layout)
+    s = len(lay.header) + lay.data_bits                       # the seq slot
+    for cmd in (link.Command(3, 3, 400), link.Command(-5, 5, 200)):
+        for seq in (0, 1):
+            bad = link.encode(cmd, lay, seq)
+            bad[s] ^= 1
+            bad[-1] ^= 1
+            data, control = link.read_frame(bad, lay)         # parity passes
+            assert control["seq"] == 1 - seq and data == link.data_bits(cmd, lay)
+            assert colours.checksum_colour(data, control["seq"]) != colours.checksum_colour(data, seq)

@@ -15,7 +15,7 @@ def det(i, ids, leds=None):
 
 
 def checksum(c):
-    return colours.checksum_colour(link.data_bits(link.Command(c["left"], c["right"], c["duration_ms"])))
+    return colours.checksum_colour(link.data_bits(link.Command(c["left"], c["right"], c["duration_ms"])), 1)
 
 
 def run(ids_at, n=200, confirm_after=9, stamps=None, yellow_first=False, **cfg):

@@ -57,7 +57,13 @@ def test_robot_never_showing_the_colour_is_retried_then_failed():
         assert b["first_frame"] >= T.retry_frame(a["first_frame"], 12)
 
 
-def scripted(c, robot, n_cam, shown=lambda entry: colours.checksum_colour(entry["bits"][2:10])):
+def frame_colour(bits):
+    """The checksum colour a robot shows for a frame it received: its data and its seq."""
+    data, control = link.read_frame(bits)
+    return colours.checksum_colour(data, control.get("seq"))
+
+
+def scripted(c, robot, n_cam, shown=lambda entry: frame_colour(entry["bits"])):
     """A robot as a script: after a packet it shows `shown(entry)`, after an ACK yellow."""
     outs, colour, acked_at = [], None, None
     for m in range(n_cam):
@@ -254,7 +260,7 @@ def _exchange(c, missed_at=None, frames=60):
         for t, msg in outs_m:
             for e in msg.get("entries", []) if t == SCHEDULE else []:
                 if e["kind"] == "packet":     # the robot shows the checksum colour of the frame it got
-                    colour = colours.checksum_colour(link.read_frame(e["bits"])[0])
+                    colour = frame_colour(e["bits"])
                     first = first if first is not None else e["first_frame"]
     return outs
 
@@ -450,7 +456,7 @@ def test_checksum_window_waits_for_camera_frames_that_were_dropped():
     [packet] = [e for t, x in outs if t == SCHEDULE for e in x["entries"]]
     end = T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
     late = next(k for k in range(m, 2000) if CAM_NS[k] >= end + 3 * T.camera_period_ns + 10**7)
-    colour = colours.checksum_colour(link.read_frame(packet["bits"])[0])
+    colour = frame_colour(packet["bits"])
     outs = c.step(DETECTIONS, det(CAM_NS[late], {1: colour}))
     assert [e["kind"] for t, x in outs if t == SCHEDULE for e in x["entries"]] == ["ack"], events(outs)
     assert not events(outs, "retried")

@@ -226,7 +226,7 @@ class AvrFirmware:
             (kind == EV_DISCARDED and why == 4) else None
         if kind == EV_DECODED:
             data = linkmod.check_frame(bits, self.layout)
-            return _ev("decoded", t, bits, cmd(), f"checksum colour {colours.checksum_colour(data)}", seq)
+            return _ev("decoded", t, bits, cmd(), f"checksum colour {colours.checksum_colour(data, seq)}", seq)
         if kind == EV_EXECUTED:
             self.motion_cmd = cmd()
             return _ev("executed", t, bits, self.motion_cmd, "ACK", seq)

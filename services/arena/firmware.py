@@ -234,7 +234,7 @@ class Firmware:
         cmd = linkmod.command_from_bits(data, self.layout)
         self.pending = cmd
         self.pending_seq = control["seq"]
-        self.checksum = colours.checksum_colour(data)
+        self.checksum = colours.checksum_colour(data, control.get("seq"))
         if len(self.edges) < 2:
             self.C0 = self.C
         self.deadline = self.C0 + (self.n - 0.5 + self.timing.ack_timeout_bits) * self.Pn

@@ -51,7 +51,7 @@ class MissionCore:
         self.leave_low = bool(m.get("leave_low_battery", True))
         self.min_conf = float(config.get("protocol", {}).get("min_confidence", 0.3))
         self.left_alone: set[int] = set()        # robots seen red, not yet seen green again
-        # robot -> [stamp of its last command, its motion ns, its checksum colour, that colour seen since]
+        # robot -> [stamp of its last command, its motion ns, its checksum colours (either seq), one seen since]
         self.awaiting: dict[int, list] = {}
 
     def _rng(self, robot: int) -> random.Random:
@@ -81,7 +81,7 @@ class MissionCore:
             rid = int(mk["id"])
             w = self.awaiting.get(rid)
             if w is not None and now > w[0]:
-                if led.get("colour") == w[2]:
+                if led.get("colour") in w[2]:
                     w[3] = True
                 elif led.get("colour") == colours.STATUS_COLOURS["doing_action"] and w[3]:
                     del self.awaiting[rid]          # confirmed: the next command once the motion is out
@@ -113,8 +113,8 @@ class MissionCore:
                 cmds.append(cmd)
                 if self.follow_motion:
                     lay = linkmod.get_layout(self.layout)
-                    cs = colours.checksum_colour(linkmod.data_bits(
-                        linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"]), lay))
+                    data = linkmod.data_bits(linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"]), lay)
+                    cs = {colours.checksum_colour(data, seq) for seq in (0, 1)}    # whichever seq the link gives it
                     self.awaiting[rid] = [now, ms * 1_000_000, cs, False]
                     self.next_ns[rid] = now + self.confirm_timeout_ns + ms * 1_000_000 + self.gap_ns
                 else:

@@ -178,7 +178,7 @@ class ProtocolCore:
                 out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"queue full "
                                    f"({self.queue_limit} commands)"), "command_id": cid}))
                 continue
-            p = Pending(cid, cmd, lay, colours.checksum_colour(linkmod.data_bits(cmd, lay)))
+            p = Pending(cid, cmd, lay, "")      # its checksum colour once its seq is chosen (RobotLink._next)
             out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
         return out
 

@@ -13,7 +13,7 @@ def encode_text(left: int, right: int, ms: int, layout: str = link.DEFAULT_LAYOU
     values = link.field_values(link.Command(left, right, ms), lay)
     fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields) + f" seq={seq}"
     return (f"{link.render(slots, lay)}\nlayout {lay.name} ({lay.slots} slots), {fields}\n"
-            f"checksum colour {colours.checksum_colour(link.data_bits(link.Command(left, right, ms), lay))}")
+            f"checksum colour {colours.checksum_colour(link.data_bits(link.Command(left, right, ms), lay), seq if lay.control else None)}")
 
 
 def decode_text(bits: str, layout: str | None = None) -> str:
@@ -30,7 +30,7 @@ def decode_text(bits: str, layout: str | None = None) -> str:
     values = {**link.values_from_bits(data, lay), **control}
     fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields + lay.control)
     return (f"layout {lay.name}: {fields}\nleft={cmd.left} right={cmd.right} duration_ms={cmd.duration_ms}\n"
-            f"checksum colour {colours.checksum_colour(data)}")
+            f"checksum colour {colours.checksum_colour(data, control.get('seq'))}")
 
 
 def _encode(args) -> int:
