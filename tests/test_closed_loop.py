@@ -68,11 +68,14 @@ def test_exactly_once_with_the_camera_missing_leds(tmp_path):
     wrong; every acked command ran exactly once."""
     # the robots' ACK wait as short as the checks allow (16 bits): the camera then misses the colour or the yellow
     # often enough for retries to be common (at the default 40 bits it has time to see them: 2 retries of 34)
+    # and the mission sends a command every 0.55 s whatever it saw (waiting for each yellow, it sent fewer, with
+    # 2 retries in 33)
     _, s, err = run_up(tmp_path, "miss", "--set", "arena.led_miss=0.5", "--set", "link.ack_timeout_bits=16",
+                       "--set", "mission.follow_motion=false", "--set", "mission.exchange_s=0.55",
                        robots=4, seconds=8, seed=2)
     t = s["total"]
     decided = t["packets_sent"] - t["packets_in_flight"]
-    assert decided >= 30 and t["packets_retried"] >= 0.1 * decided, t      # 5 of 34 in this seeded run
+    assert decided >= 30 and t["packets_retried"] >= 0.1 * decided, t
     assert t["repeats_confirmed"] >= 1, t                  # retries that would have run again without the seq
     assert t["commands_wrong"] == 0 and t["commands_repeated"] == 0, t
     assert t["packets_acked"] <= t["commands_right"] <= t["packets_acked"] + t["packets_in_flight"], t
