@@ -237,7 +237,7 @@ def test_only_applications_switch_the_oven_on_a_secured_bus():
 
 
 def test_keep_alive_sends_the_red_robot_to_the_oven_charges_it_and_returns_it_to_the_mission(tmp_path):
-    """The keep-alive policy on the Swarm API against `up --sim` (the default mission): robot 1 of four starts
+    """The keep-alive policy on the Swarm API against `up --sim` (the default mission): robot 1 of six starts
     red (its battery small and low); it is sent to the oven, the oven is switched on, it charges (orange) until
     green, the oven goes off, and the mission drives it again. No robot runs flat."""
     from swarmlight import Swarm
@@ -246,7 +246,7 @@ def test_keep_alive_sends_the_red_robot_to_the_oven_charges_it_and_returns_it_to
     rec = tmp_path / "k.mcap"
     sets = ["arena.battery_capacity_mah=1.0", "arena.battery_soc_initial=[0.25, 0.9]", "arena.battery_low_v=3.77",
             "arena.battery_charged_v=3.85", "arena.oven_centre=[0.495, 0.78]", "arena.oven_w=0.5"]
-    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "2", "--duration", "28",
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "6", "--seed", "2", "--duration", "28",
            "--listen", ep, "--record", str(rec), "--logs", str(tmp_path / "logs"), "--no-view",
            *sum((["--set", s] for s in sets), [])]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
