@@ -309,3 +309,26 @@ def test_on_a_crowded_floor_the_red_robot_nearest_the_oven_goes_first_to_the_nea
     assert k2.goal(2, False, "GoalTimeout") == [("released", 2)]
     assert k2.see({1: (0.1, 0.1), 2: (0.3, 0.6)}) == [("go_to", 1, 0.6, 0.5, 0.03)]
     assert [e for e, r, _ in k2.log if r == 2] == ["red", "docked", "charged", "returned"]
+
+
+def test_a_red_robot_far_from_the_oven_passed_over_max_passed_times_goes_next():
+    """Nearest first, but not for ever: robot 1, red in a far corner, is passed over by robots nearer the oven that
+    turned red after it, at most max_passed times; then it goes, before a nearer one, and while no dock is free for
+    it no other robot goes either (in the 16-robot session robots in corners waited over 230 s, their charge down
+    from 42 % to 25 %, while 10 nearer ones were sent)."""
+    from swarmlight.app.keep_alive import KeepAlive
+    k = KeepAlive((0.6, 0.5), slots=1, docks=[(0.6, 0.5)], max_passed=2)
+    k.poses = {1: (0.1, 0.1), 2: (0.35, 0.5), 3: (0.85, 0.5), 4: (0.6, 0.8), 5: (0.6, 0.2)}
+    assert k.status(2, "low_battery") == [("go_to", 2, 0.6, 0.5, 0.03)]
+    assert k.status(1, "low_battery") == [] and k.status(3, "low_battery") == []
+    k.goal(2, True)
+    assert k.status(2, "idle")[-1] == ("go_to", 3, 0.6, 0.5, 0.03)       # 3 is nearer: it passes 1 (once)
+    assert k.status(4, "low_battery") == []
+    k.goal(3, True)
+    assert k.status(3, "idle")[-1] == ("go_to", 4, 0.6, 0.5, 0.03)       # twice
+    assert k.passed == {1: 2}
+    assert k.status(5, "low_battery") == []
+    k.goal(4, True)
+    k.poses[6] = (0.62, 0.52)                                            # a working robot stands on the dock
+    assert k.status(4, "idle")[-1] == ("oven", False)                    # 1's turn: 5 does not go before it
+    assert k.see({**k.poses, 6: (0.9, 0.9)}) == [("go_to", 1, 0.6, 0.5, 0.03)] and k.waiting == [5]

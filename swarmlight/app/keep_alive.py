@@ -11,7 +11,9 @@ The oven takes `slots` robots at a time (one by default: a robot's body is about
 own dock (`dock_spots`: the oven's centre, or with more slots the sites a body apart inside it); the others wait
 where they turned red, parked (the mission sends them nothing). On a crowded floor the order matters: the waiting
 robot nearest the oven goes first (it is the one in the others' way, and its trip is the shortest), to the nearest
-dock no other robot stands on and no taken dock hides; with no pose known, in the order they turned red. On its way it has priority: the
+dock no other robot stands on and no taken dock hides; with no pose known, in the order they turned red; a robot
+passed over `max_passed` times by robots that turned red after it goes next, however far (no other robot goes before
+it: the docks wait for it), so a robot far from the oven is not left waiting until it runs flat. On its way it has priority: the
 robots working or waiting give way (`Swarm.give_way`), so one blocked for long pushes through them.
 """
 from __future__ import annotations
@@ -36,9 +38,11 @@ class KeepAlive:
     slots: int = 1
     tol_m: float = 0.03
     max_tries: int = 3                      # go_to failures (blocked, timed out) before a robot is given up
+    max_passed: int = 3                     # a waiting robot passed over this often goes next, however far it is
     phase: dict[int, str] = field(default_factory=dict)
     waiting: list[int] = field(default_factory=list)
     tries: dict[int, int] = field(default_factory=dict)
+    passed: dict[int, int] = field(default_factory=dict)    # robot -> times one that turned red after it went first
     given_up: set[int] = field(default_factory=set)
     oven_on: bool = False
     last: dict[int, str] = field(default_factory=dict)      # each robot's latest status
@@ -81,6 +85,7 @@ class KeepAlive:
         elif status == "idle" and ph == QUEUED:      # a sag under load that recovered: back to work, no oven
             self.phase[robot] = WORKING
             self.waiting.remove(robot)
+            self.passed.pop(robot, None)
             self.log.append(("recovered", robot, ""))
         return out + self._oven() + self._dispatch()
 
@@ -118,13 +123,18 @@ class KeepAlive:
     def _dispatch(self) -> list[tuple]:
         out = []
         while self.waiting and len(self.at_oven()) < self.slots:
-            for r in sorted(self.waiting, key=lambda q: (self._dist(q, self.oven_xy), self.waiting.index(q))):
+            starved = [q for q in self.waiting if self.passed.get(q, 0) >= self.max_passed]
+            for r in starved[:1] or sorted(self.waiting, key=lambda q: (self._dist(q, self.oven_xy),
+                                                                        self.waiting.index(q))):
                 free = self._free_docks(r)
                 if free:
                     break
             else:
                 break
             dock = min(free, key=lambda d: (self._dist(r, d), free.index(d)))
+            for q in self.waiting[:self.waiting.index(r)]:      # turned red before r: passed over once more
+                self.passed[q] = self.passed.get(q, 0) + 1
+            self.passed.pop(r, None)
             self.waiting.remove(r)
             self.phase[r], self.dock_of[r] = GOING, dock
             out.append(("go_to", r, dock[0], dock[1], self.tol_m))
@@ -298,7 +308,7 @@ def _policy(swarm) -> KeepAlive:
 def _settings(cfg: dict) -> dict:
     k = cfg.get("keep_alive", {})
     return {"slots": int(k.get("slots", 1)), "tol_m": float(k.get("tol_m", 0.03)),
-            "max_tries": int(k.get("max_tries", 3))}
+            "max_tries": int(k.get("max_tries", 3)), "max_passed": int(k.get("max_passed", 3))}
 
 
 def _do(swarm, act: tuple, events: queue.Queue, goal_timeout_s: float, say) -> None:
