@@ -86,67 +86,65 @@ def ippe_square(und: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, np.ndar
     order; sizes (N,): tag sides in m; the object square is OpenCV's (corner 0 at (-s/2, s/2), y up the tag).
     Returns (R (N,2,3,3), t (N,2,3), err (N,2)): both of IPPE's solutions per tag, the one with the lower
     reprojection error (sum of squares, normalised coordinates) first, as cv2.solvePnPGeneric orders them.
-    A degenerate tag gives NaN."""
+    A degenerate tag gives NaN. Each 2x2 and 3x3 product is written out over (N,) arrays of its entries: numpy's
+    stacked products of tiny matrices cost more than the arithmetic."""
     und = np.asarray(und, np.float64)
     n = len(und)
     s = np.asarray(sizes, np.float64).reshape(n)
-    # homography from the object plane (m) to the image: ours from the tag frame, x kept, y flipped, / side
-    scale = np.zeros((n, 3, 3))
-    scale[:, 0, 0], scale[:, 1, 1], scale[:, 2, 2] = 1.0 / s, -1.0 / s, 1.0
-    hs = tag_homographies(und) @ scale
-    hs = hs / hs[:, 2:3, 2:3]
-    p, q = hs[:, 0, 2], hs[:, 1, 2]                                       # the tag centre's image
-    jac = hs[:, :2, :2] - np.stack([p, q], 1)[:, :, None] * hs[:, 2:3, :2]  # d image / d plane, at the centre
-    # Rv: a rotation taking the centre's ray to the optical axis (OpenCV's rotateVec2ZAxis)
-    v = np.stack([p, q, np.ones(n)], 1)
-    w2 = np.linalg.norm(v, axis=1)
-    ax, ay, az = (v / w2[:, None]).T
-    d = 1.0 / (1.0 + az)
-    rv = np.empty((n, 3, 3))
-    rv[:, 0] = np.stack([1.0 - ax * ax * d, -ax * ay * d, -ax], 1)
-    rv[:, 1] = np.stack([-ax * ay * d, 1.0 - ay * ay * d, -ay], 1)
-    rv[:, 2] = np.stack([ax, ay, az], 1)
-    # in the rotated camera the centre is on the axis: there d image / d plane = R'[:2, :2] / depth
-    a = (rv[:, :2, :2] / w2[:, None, None]) @ jac
-    ata = np.transpose(a, (0, 2, 1)) @ a
-    tr, det_part = ata[:, 0, 0] + ata[:, 1, 1], (ata[:, 0, 0] - ata[:, 1, 1]) ** 2 + 4.0 * ata[:, 0, 1] ** 2
-    gamma = np.sqrt(0.5 * (tr + np.sqrt(det_part)))                      # the largest singular value = 1/depth
-    rt = a / gamma[:, None, None]
-    b0 = np.sqrt(np.maximum(0.0, 1.0 - rt[:, 0, 0] ** 2 - rt[:, 1, 0] ** 2))
-    b1 = np.sqrt(np.maximum(0.0, 1.0 - rt[:, 0, 1] ** 2 - rt[:, 1, 1] ** 2))
-    b1 = np.where(-(rt[:, 0, 0] * rt[:, 0, 1] + rt[:, 1, 0] * rt[:, 1, 1]) < 0, -b1, b1)
-    rs = np.empty((n, 2, 3, 3))
-    for k, sign in enumerate((1.0, -1.0)):
-        c1 = np.stack([rt[:, 0, 0], rt[:, 1, 0], sign * b0], 1)
-        c2 = np.stack([rt[:, 0, 1], rt[:, 1, 1], sign * b1], 1)
-        r_rot = np.stack([c1, c2, np.cross(c1, c2)], 2)                   # columns
-        rs[:, k] = np.transpose(rv, (0, 2, 1)) @ r_rot
-    # translation of each: linear least squares over the four corners
-    h = s / 2.0
-    obj = np.stack([np.stack([-h, h, 0 * h], 1), np.stack([h, h, 0 * h], 1), np.stack([h, -h, 0 * h], 1),
-                    np.stack([-h, -h, 0 * h], 1)], 1)                     # (N,4,3)
-    u, vv = und[..., 0], und[..., 1]                                      # (N,4)
-    m = np.zeros((n, 8, 3))
-    m[:, 0::2, 0] = 1.0
-    m[:, 0::2, 2] = -u
-    m[:, 1::2, 1] = 1.0
-    m[:, 1::2, 2] = -vv
-    ts = np.empty((n, 2, 3))
-    errs = np.empty((n, 2))
-    mt = np.transpose(m, (0, 2, 1))
-    for k in range(2):
-        qp = obj @ np.transpose(rs[:, k], (0, 2, 1))                      # (N,4,3) = R P
-        rhs = np.empty((n, 8))
-        rhs[:, 0::2] = u * qp[..., 2] - qp[..., 0]
-        rhs[:, 1::2] = vv * qp[..., 2] - qp[..., 1]
-        with np.errstate(all="ignore"):
-            try:
-                ts[:, k] = np.linalg.solve(mt @ m, (mt @ rhs[..., None]))[..., 0]
-            except np.linalg.LinAlgError:
-                ts[:, k] = np.nan
-            x = qp + ts[:, k, None, :]
-            proj = x[..., :2] / x[..., 2:3]
-            errs[:, k] = ((proj - und) ** 2).sum(axis=(1, 2))
+    with np.errstate(all="ignore"):
+        # homography from the object plane (m) to the image: ours from the tag frame, x kept, y flipped, / side
+        hs = tag_homographies(und)
+        hs = hs / hs[:, 2:3, 2:3]
+        p, q = hs[:, 0, 2], hs[:, 1, 2]                                   # the tag centre's image
+        h00, h01, h10, h11 = hs[:, 0, 0] / s, -hs[:, 0, 1] / s, hs[:, 1, 0] / s, -hs[:, 1, 1] / s
+        h20, h21 = hs[:, 2, 0] / s, -hs[:, 2, 1] / s
+        j00, j01, j10, j11 = h00 - p * h20, h01 - p * h21, h10 - q * h20, h11 - q * h21   # d image / d plane
+        # Rv: a rotation taking the centre's ray to the optical axis (OpenCV's rotateVec2ZAxis)
+        w2 = np.sqrt(p * p + q * q + 1.0)
+        ax, ay, az = p / w2, q / w2, 1.0 / w2
+        d = 1.0 / (1.0 + az)
+        rv = np.empty((n, 3, 3))
+        rv[:, 0, 0], rv[:, 0, 1], rv[:, 0, 2] = 1.0 - ax * ax * d, -ax * ay * d, -ax
+        rv[:, 1, 0], rv[:, 1, 1], rv[:, 1, 2] = -ax * ay * d, 1.0 - ay * ay * d, -ay
+        rv[:, 2, 0], rv[:, 2, 1], rv[:, 2, 2] = ax, ay, az
+        # in the rotated camera the centre is on the axis: there d image / d plane = R'[:2, :2] / depth
+        v00, v01, v10, v11 = rv[:, 0, 0] / w2, rv[:, 0, 1] / w2, rv[:, 1, 0] / w2, rv[:, 1, 1] / w2
+        a00, a01 = v00 * j00 + v01 * j10, v00 * j01 + v01 * j11
+        a10, a11 = v10 * j00 + v11 * j10, v10 * j01 + v11 * j11
+        t00, t11, t01 = a00 * a00 + a10 * a10, a01 * a01 + a11 * a11, a00 * a01 + a10 * a11     # A^T A
+        gamma = np.sqrt(0.5 * (t00 + t11 + np.sqrt((t00 - t11) ** 2 + 4.0 * t01 ** 2)))  # largest singular value
+        r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
+        b0 = np.sqrt(np.maximum(0.0, 1.0 - r00 ** 2 - r10 ** 2))
+        b1 = np.sqrt(np.maximum(0.0, 1.0 - r01 ** 2 - r11 ** 2))
+        b1 = np.where(-(r00 * r01 + r10 * r11) < 0, -b1, b1)
+        # the two solutions' rotations in the rotated camera, columns c1 = (r00, r10, +-b0), c2 = (r01, r11, +-b1),
+        # c3 = c1 x c2; then back: R = Rv^T R'
+        rot = np.empty((n, 2, 3, 3))
+        rot[:, :, 0, 0], rot[:, :, 1, 0], rot[:, :, 0, 1], rot[:, :, 1, 1] = (
+            r00[:, None], r10[:, None], r01[:, None], r11[:, None])
+        sign = np.array([1.0, -1.0])
+        rot[:, :, 2, 0], rot[:, :, 2, 1] = b0[:, None] * sign, b1[:, None] * sign
+        rot[:, :, 0, 2] = (r10 * b1 - b0 * r11)[:, None] * sign
+        rot[:, :, 1, 2] = (b0 * r01 - r00 * b1)[:, None] * sign
+        rot[:, :, 2, 2] = (r00 * r11 - r10 * r01)[:, None]
+        rs = np.matmul(np.transpose(rv, (0, 2, 1))[:, None], rot)
+        # translation of each: linear least squares over the four corners, t = (M^T M)^-1 M^T b, M's rows
+        # (1, 0, -u_i) and (0, 1, -v_i), b's u_i Z_i - X_i and v_i Z_i - Y_i ((X, Y, Z)_i = R P_i), solved in
+        # closed form (M^T M = [[4, 0, -Su], [0, 4, -Sv], [-Su, -Sv, Suu]], the same for both solutions)
+        h = (s / 2.0)[:, None, None]
+        ex, ey = rs[..., 0] * h, rs[..., 1] * h                         # (N,2,3): R's columns x half the side
+        # the corners (-h, h), (h, h), (h, -h), (-h, -h): R P = (+-ex) + (+-ey)
+        pts = np.stack([ey - ex, ex + ey, ex - ey, -ex - ey], axis=2)    # (N,2,4,3)
+        u, vv = und[:, None, :, 0], und[:, None, :, 1]                   # (N,1,4)
+        bx = u * pts[..., 2] - pts[..., 0]
+        by = vv * pts[..., 2] - pts[..., 1]
+        su, sv = u.sum(axis=2), vv.sum(axis=2)                           # (N,1)
+        suu = (u * u + vv * vv).sum(axis=2)
+        m1, m2, m3 = bx.sum(axis=2), by.sum(axis=2), -(u * bx + vv * by).sum(axis=2)
+        tz = (m3 + 0.25 * (su * m1 + sv * m2)) / (suu - 0.25 * (su * su + sv * sv))
+        ts = np.stack([0.25 * (m1 + su * tz), 0.25 * (m2 + sv * tz), tz], axis=2)       # (N,2,3)
+        x = pts + ts[:, :, None, :]
+        errs = (((x[..., 0] / x[..., 2] - u) ** 2) + ((x[..., 1] / x[..., 2] - vv) ** 2)).sum(axis=2)
     swap = errs[:, 1] < errs[:, 0]
     rs[swap] = rs[swap][:, ::-1]
     ts[swap] = ts[swap][:, ::-1]
@@ -350,7 +348,7 @@ def clip_spots(centres: np.ndarray, outlines: np.ndarray, panel_r: np.ndarray, c
     if n < 2:
         return out
     c = np.asarray(centres, np.float64)
-    reach = np.sqrt(((out - c[:, None]) ** 2).sum(axis=2)).max(axis=1)          # spot radius, px
+    reach = np.hypot(out[..., 0] - c[:, 0, None], out[..., 1] - c[:, 1, None]).max(axis=1)   # spot radius, px
     keep_off = np.asarray(panel_r, np.float64) * (1.0 + clearance)
     i, j, dij = near_pairs(c, reach, keep_off)
     if not len(i):
@@ -358,14 +356,24 @@ def clip_spots(centres: np.ndarray, outlines: np.ndarray, panel_r: np.ndarray, c
     u = (c[j] - c[i]) / dij[:, None]
     t = np.maximum(dij / 2, dij - keep_off[j])
     # pairs act on their spot in order (argwhere: by i, then j); the spots are independent of each other, so
-    # round r applies the r-th pair of every spot at once
+    # round r applies the r-th pair of every spot at once. Each pair is its half-plane {p: p . u <= lim}
+    # (lim = t + c_i . u), the outlines two (N,P) arrays x and y; a pass that moves no point ends the passes
+    # (the next would move none either)
     first = np.searchsorted(i, i)
     rank = np.arange(len(i)) - first
-    rounds = [np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1)]
+    lim = t + c[i, 0] * u[:, 0] + c[i, 1] * u[:, 1]
+    rounds = [(i[sel], u[sel, 0][:, None], u[sel, 1][:, None], lim[sel][:, None])
+              for sel in (np.flatnonzero(rank == r) for r in range(int(rank.max()) + 1))]
+    x, y = out[..., 0].copy(), out[..., 1].copy()
     for _ in range(passes):
-        for sel in rounds:
-            si, su = i[sel], u[sel][:, None, :]
-            p = out[si]                                                          # (M,P,2)
-            over = np.maximum(0.0, ((p - c[si][:, None, :]) * su).sum(axis=2) - t[sel][:, None])
-            out[si] = p - over[..., None] * su
+        moved = False
+        for si, ux, uy, lm in rounds:
+            px, py = x[si], y[si]                                                # (M,P) each
+            over = np.maximum(0.0, px * ux + py * uy - lm)
+            if over.any():
+                x[si], y[si] = px - over * ux, py - over * uy
+                moved = True
+        if not moved:
+            break
+    out[..., 0], out[..., 1] = x, y
     return out

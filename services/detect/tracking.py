@@ -41,8 +41,8 @@ class TagCodes:
         sub = np.array([-0.22, 0.22]) / n                # four samples a cell
         cy, cx = np.meshgrid(c, c, indexing="ij")
         sy, sx = np.meshgrid(sub, sub, indexing="ij")
-        cells = np.stack([cx.ravel()[:, None] + sx.ravel()[None], cy.ravel()[:, None] + sy.ravel()[None]], -1)
-        self.cell_points = cells.reshape(-1, 2)          # (n*n*4, 2), cell-major
+        cells = np.stack([cx.ravel()[None] + sx.ravel()[:, None], cy.ravel()[None] + sy.ravel()[:, None]], -1)
+        self.cell_points = cells.reshape(-1, 2)          # (4*n*n, 2): the first sample of every cell, then the second, ..
         ring = np.r_[np.linspace(-0.5, 0.5, 4 * n + 1)[:-1]]
         q = 0.5 + 0.45 / n                               # half a cell outside the border: the quiet zone
         self.quiet_points = np.vstack([np.column_stack([ring, np.full_like(ring, -q)]),
@@ -162,8 +162,20 @@ def sample(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> tuple[np.n
     vals = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)
     vals = vals.reshape(n, -1).astype(np.float32)
-    nc = codes.n_cells * 4
-    return vals[:, :nc].reshape(n, codes.n_cells, 4).mean(axis=2), vals[:, nc:]
+    k = codes.n_cells
+    # a cell's four samples summed as four blocks (a mean over a last axis of 4 costs numpy 4x as much)
+    return (vals[:, :k] + vals[:, k:2 * k] + vals[:, 2 * k:3 * k] + vals[:, 3 * k:4 * k]) * 0.25, vals[:, 4 * k:]
+
+
+def row_median(a: np.ndarray) -> np.ndarray:
+    """np.median(a, axis=1) of a 2-D array, the same numbers: each row's middle by np.partition (np.median's
+    own machinery costs about 8 times as much on a frame's (256, 96) quiet zones)."""
+    k = a.shape[1]
+    h = k // 2
+    if k % 2:
+        return np.partition(a, h, axis=1)[:, h]
+    p = np.partition(a, (h - 1, h), axis=1)
+    return (p[:, h - 1] + p[:, h]) / 2
 
 
 def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCodes, max_bit_errors: int = 1,
@@ -174,7 +186,7 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
         return np.zeros(0, bool)
     cells, quiet = sample(gray, corners, codes)
     black = cells[:, codes.border].mean(axis=1)
-    white = np.median(quiet, axis=1)
+    white = row_median(quiet)
     thr = 0.5 * (black + white)
     ok = (white - black) >= min_contrast
     ok &= (cells[:, codes.border] >= thr[:, None]).sum(axis=1) <= 1    # at most one border cell not dark
@@ -195,7 +207,7 @@ def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes, grow: floa
     if not len(corners):
         return out
     _, quiet = sample(gray, corners, codes)
-    level = np.round(np.median(quiet, axis=1)).astype(int).tolist()
+    level = np.round(row_median(quiet)).astype(int).tolist()
     c = np.asarray(corners, np.float64)
     ctr = c.mean(axis=1, keepdims=True)
     for poly, v in zip(np.round(ctr + (c - ctr) * grow).astype(np.int32), level):
