@@ -26,6 +26,21 @@ import numpy as np
 from . import geometry as geo
 
 
+# The white square around a tag, in tag sides: as the arena renders it ([arena] tag_quiet_zone) and the bench's
+# synthetic frames draw it; a narrower one (srcImg.jpg's) is covered by the same fill.
+QUIET_ZONE = 1.5
+
+
+def square_ring(dist: float, count: int, extent: float | None = None) -> np.ndarray:
+    """(4*count, 2) points in the tag frame on the four lines at `dist` from the centre, `count` a side spread
+    evenly over [-extent, extent) (extent: dist) along it, clockwise from the top side."""
+    e = dist if extent is None else extent
+    ring = np.linspace(-e, e, count + 1)[:-1]
+    side = np.full_like(ring, dist)
+    return np.vstack([np.column_stack([ring, -side]), np.column_stack([side, ring]),
+                      np.column_stack([-ring, side]), np.column_stack([-side, -ring])])
+
+
 class TagCodes:
     """The code word of every tag id of a dictionary, as its (m x m) bit matrix in ArUco's corner order."""
 
@@ -43,13 +58,9 @@ class TagCodes:
         sy, sx = np.meshgrid(sub, sub, indexing="ij")
         cells = np.stack([cx.ravel()[None] + sx.ravel()[:, None], cy.ravel()[None] + sy.ravel()[:, None]], -1)
         self.cell_points = cells.reshape(-1, 2)          # (4*n*n, 2): the first sample of every cell, then the second, ..
-        ring = np.r_[np.linspace(-0.5, 0.5, 4 * n + 1)[:-1]]
-        q = 0.5 + 0.45 / n                               # half a cell outside the border: the quiet zone
-        self.quiet_points = np.vstack([np.column_stack([ring, np.full_like(ring, -q)]),
-                                       np.column_stack([np.full_like(ring, q), ring]),
-                                       np.column_stack([-ring, np.full_like(ring, q)]),
-                                       np.column_stack([np.full_like(ring, -q), -ring])])
+        self.quiet_points = square_ring(0.5 + 0.45 / n, 4 * n, 0.5)   # half a cell outside the border
         self.sample_points = np.vstack([self.cell_points, self.quiet_points])
+        self.around_points = square_ring(QUIET_ZONE / 2 + 1.0 / n, 4 * n)   # a cell outside the quiet zone
         border = np.zeros((n, n), bool)
         border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
         self.border = border.ravel()
@@ -198,19 +209,24 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
     return ok & inside
 
 
-def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes, grow: float = 1.2) -> np.ndarray:
-    """A copy of the frame with each of these tags filled with its quiet zone's level (the median of its ring of
-    samples), over its square grown `grow` times about its centre (its black border and the inner part of its
-    white quiet zone, blur included): a search of it finds only the tags that are not these. ArUco's cost is
-    mostly its candidates': at 256 tags 1920x1080, 140 ms a search, with all of them filled 18 ms."""
+def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> np.ndarray:
+    """A copy of the frame with each of these tags and its white quiet zone (a square of QUIET_ZONE tag sides,
+    half a cell more for blur) filled with the level around it (the median of a ring a cell outside the quiet
+    zone): a search of it finds only the tags that are not these, and no candidate where they were. ArUco's
+    cost is mostly its candidates', and a quiet zone left white on a darker body is one it warps and rejects:
+    at 256 tags 1920x1080 a search of the whole frame costs 140-150 ms, of the frame with the tags alone filled
+    55-60, with their quiet zones too 15-20 (the frame's thresholds and contours)."""
     out = gray.copy()
     if not len(corners):
         return out
-    _, quiet = sample(gray, corners, codes)
-    level = np.round(row_median(quiet)).astype(int).tolist()
-    c = np.asarray(corners, np.float64)
-    ctr = c.mean(axis=1, keepdims=True)
-    for poly, v in zip(np.round(ctr + (c - ctr) * grow).astype(np.int32), level):
+    n = codes.m + 2
+    hs = geo.tag_homographies(corners)
+    x, y = geo.map_points_xy(hs, codes.around_points)
+    around = cv2.remap(gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    level = np.round(row_median(around)).astype(int).tolist()
+    half = QUIET_ZONE / 2 + 0.5 / n
+    for poly, v in zip(np.round(geo.map_points(hs, geo.TAG_CORNERS * (2 * half))).astype(np.int32), level):
         cv2.fillConvexPoly(out, poly, v)
     return out
 
