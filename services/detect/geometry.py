@@ -54,10 +54,12 @@ def map_points(hs: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def map_points_xy(hs: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """map_points as two (N,P) arrays, x and y (the same numbers; what cv2.remap takes as its maps)."""
-    # a stack of small products, not one large one: a large product goes to BLAS, which starts a thread
-    # spinning on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
+    # one product of (N*3, 3) by (3, P) in OpenCV (single-threaded as detect runs it): numpy's stack of N small
+    # products costs half as much again, and its one large product goes to BLAS, which starts a thread spinning
+    # on the other core (measured: twice the process CPU for the same wall time); einsum is slow here
     p = np.column_stack([pts, np.ones(len(pts))])          # (P,3)
-    q = np.matmul(np.asarray(hs, np.float64), p.T)         # (N,3,P)
+    hs = np.ascontiguousarray(hs, np.float64)
+    q = cv2.gemm(hs.reshape(-1, 3), p, 1.0, None, 0.0, flags=cv2.GEMM_2_T).reshape(len(hs), 3, len(p))
     return q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
 
 

@@ -95,15 +95,19 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
     out = np.asarray(corners, np.float64).copy()
     if before is None or not len(out) or not len(before[0]):
         return out
-    b_ids, b_c = np.asarray(before[0]), np.asarray(before[1], np.float64)
-    pos = {int(i): k for k, i in enumerate(b_ids.tolist())}
-    sel = [(k, pos[int(i)]) for k, i in enumerate(np.asarray(ids).tolist()) if int(i) in pos]
-    if not sel:
+    b_ids, b_c = np.asarray(before[0], np.int64), np.asarray(before[1], np.float64)
+    ids = np.asarray(ids, np.int64)
+    # each tag's place in the frame before (the last of an id found twice there), by a search of the sorted ids
+    order = np.argsort(b_ids, kind="stable")
+    sb = b_ids[order]
+    at = np.searchsorted(sb, ids, side="right") - 1
+    there = (at >= 0) & (sb[np.maximum(at, 0)] == ids)
+    if not there.any():
         return out
-    k, j = (np.array(v) for v in zip(*sel))
+    k, j = np.flatnonzero(there), order[at[there]]
     move = out[k] - b_c[j]
     cell = geo.side_px(out[k]) / cells_across
-    ok = np.abs(move).max(axis=(1, 2)) <= max_cells * cell
+    ok = np.abs(move).reshape(-1, 8).max(axis=1) <= max_cells * cell
     out[k[ok]] += move[ok]
     return out
 
@@ -155,13 +159,14 @@ def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: 
     if not len(last):
         return np.zeros(0, bool)
     cell = geo.side_px(last) / cells_across
-    a, b = last - last.mean(axis=1, keepdims=True), new - new.mean(axis=1, keepdims=True)
+    # each square about its centre, as x and y arrays (N,4)
+    ax, ay, bx, by = (v - 0.25 * (v[:, 0] + v[:, 1] + v[:, 2] + v[:, 3])[:, None]
+                      for v in (last[..., 0], last[..., 1], new[..., 0], new[..., 1]))
     # the best rotation of the last square onto the new one (2-D Procrustes), then what is left over
-    ang = np.arctan2((a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(1), (a * b).sum(axis=(1, 2)))
+    ang = np.arctan2((ax * by - ay * bx).sum(axis=1), (ax * bx + ay * by).sum(axis=1))
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    rot = np.stack([c * a[..., 0] - s * a[..., 1], s * a[..., 0] + c * a[..., 1]], axis=-1)
-    left = np.sqrt(((b - rot) ** 2).sum(axis=2)).max(axis=1)
-    return left <= tolerance * cell
+    dx, dy = bx - (c * ax - s * ay), by - (s * ax + c * ay)
+    return np.sqrt(dx * dx + dy * dy).max(axis=1) <= tolerance * cell
 
 
 def sample(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> tuple[np.ndarray, np.ndarray]:
