@@ -284,27 +284,24 @@ def sample_discs_rgb(image: np.ndarray, centres: np.ndarray, radii: np.ndarray) 
     d = np.arange(-reach, reach + 1)
     xx = np.floor(cx)[:, None, None].astype(np.int64) + d[None, None, :]       # (M,1,K)
     yy = np.floor(cy)[:, None, None].astype(np.int64) + d[None, :, None]       # (M,K,1)
-    inside = (xx >= 0) & (xx < wid) & (yy >= 0) & (yy < hgt)
+    inside = ((xx >= 0) & (xx < wid)) & ((yy >= 0) & (yy < hgt))
     mask = inside & ((xx - cx[:, None, None]) ** 2 + (yy - cy[:, None, None]) ** 2 <= (r * r)[:, None, None])
     empty = ~mask.any(axis=(1, 2))
     if empty.any():   # no pixel centre within the radius: the nearest pixel
         kx = np.round(cx[empty]).astype(np.int64) - xx[empty, 0, 0]
         ky = np.round(cy[empty]).astype(np.int64) - yy[empty, 0, 0]
         mask[np.flatnonzero(empty), ky, kx] = True
-    # gather only the pixels within the discs (a disc of radius r covers ~pi r^2 of the (2 reach + 1)^2 box) and sum
-    # them a disc at a time: the sums are of integers, exact in float64 in any order, so the means are the same
-    # numbers as a sum over the masked box
-    m_i, ky, kx = np.nonzero(mask)
-    ys = np.clip(yy[m_i, ky, 0], 0, hgt - 1)
-    xs = np.clip(xx[m_i, 0, kx], 0, wid - 1)
-    m = len(cx)
-    cnt = np.bincount(m_i, minlength=m).astype(np.float64)
-    if image.ndim == 2:
-        v = np.bincount(m_i, weights=image[ys, xs], minlength=m) / cnt
-        out[valid] = np.column_stack([v, v, v])
-    else:
-        px = image[ys, xs]                                                      # (S, channels)
-        out[valid] = np.column_stack([np.bincount(m_i, weights=px[:, ch], minlength=m) / cnt for ch in (2, 1, 0)])
+    # gather only the pixels within the discs (a disc of radius r covers ~pi r^2 of the (2 reach + 1)^2 box), disc
+    # by disc (a boolean index keeps C order), by their offsets in the flat image, and sum each disc's run of
+    # them: the sums are of integers, exact in any order, so the means are the same numbers as a sum over the
+    # masked box
+    cnt = mask.sum(axis=(1, 2))
+    flat = (yy * wid + xx)[mask]
+    starts = np.cumsum(cnt) - cnt
+    chans = 1 if image.ndim == 2 else image.shape[2]
+    px = np.take(image.reshape(-1, chans), flat, axis=0).astype(np.int64)      # (S, channels)
+    means = np.add.reduceat(px, starts, axis=0) / cnt[:, None]
+    out[valid] = means[:, [0, 0, 0]] if chans == 1 else means[:, [2, 1, 0]]
     return out
 
 
