@@ -216,7 +216,7 @@ class DetectCore:
             ids, corners = self.find_tags(gray)
         else:
             t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
-            ref, ok = tracking.follow(gray, t_ids, t_c, self.codes)
+            ref, ok = tracking.follow(gray, t_ids, t_c, self.codes, tr[1])
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
             if not len(missing):     # every tag tracked (the common case): no lists to make

@@ -113,18 +113,29 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
 
 
 # cornerSubPix passes: (window half-width in cells of its tag, iterations, epsilon px)
-FINE = ((0.6, 10, 0.01),)          # accurate: the tag's inner cells stay out of the window
+FINE = ((0.6, 10, 0.05),)          # accurate: the tag's inner cells stay out of the window; its corners end within 0.07 px
+                                   # of where 40 iterations to 0.001 px take them (0.01: 0.016 px, 15 % more CPU)
 COARSE = ((1.2, 8, 0.05),)         # pulls in corners up to about a cell away
 
 
-def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "TagCodes"
-           ) -> tuple[np.ndarray, np.ndarray]:
+def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "TagCodes",
+           last: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(corners (N,4,2), ok (N,)): each tag refined from its predicted corners and checked (`verify`,
     `consistent`). The fine pass alone first (most tags are where they were predicted, within its window); a
-    tag that fails it is refined again from its prediction by the coarse pass, then the fine one."""
+    tag that fails it and was predicted to move is refined by the fine pass from its `last` corners (it stopped
+    or turned back: a robot told to stop, one that met another; in the bench's scene every tag at the ends of
+    its back and forth), and one that fails that too from its prediction by the coarse pass, then the fine one
+    (a coarse pass costs about five fine ones)."""
     cells = codes.m + 2
     ref = refine(gray, predicted, cells, FINE)
     ok = verify(gray, ids, ref, codes) & consistent(predicted, ref, cells)
+    if last is not None:
+        bad = np.flatnonzero(~ok & np.any(predicted != last, axis=(1, 2)))
+        if len(bad):
+            still = refine(gray, last[bad], cells, FINE)
+            good = verify(gray, ids[bad], still, codes) & consistent(last[bad], still, cells)
+            ref[bad[good]] = still[good]
+            ok[bad[good]] = True
     bad = np.flatnonzero(~ok)
     if len(bad):
         again = refine(gray, predicted[bad], cells, COARSE + FINE)
