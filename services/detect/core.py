@@ -164,18 +164,19 @@ class DetectCore:
             self._pose_solvers[size] = geo.PoseSolver(scaled_intrinsics(k, csize, size), dist, self.extrinsics)
         return self._pose_solvers[size]
 
-    def find_tags(self, gray: np.ndarray, side_px: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def find_tags(self, gray: np.ndarray, side_px: float | None = None, frame_pixels: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order).
 
         The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`;
         where it finds none, `side_px`, the tags' side if known, else always) and the frame allows it (at most
-        `upsample_max_pixels`), once more on the frame upsampled `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
+        `upsample_max_pixels`; `frame_pixels`: those of the frame this is a window of), once more on the frame upsampled `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
         place of the first search's. Then every tag is verified (its border dark against its quiet zone, its
         cells sampled at their sub-pixel centres read its own code word, tracking.verify) and an id found at two
         places is dropped at both: one of them is false and nothing tells which."""
         ids, c = self._search(gray)
         side = float(np.median(geo.side_px(c))) if len(ids) else side_px
-        if (self.upsample > 1 and gray.shape[0] * gray.shape[1] <= self.upsample_max_pixels
+        if (self.upsample > 1 and (frame_pixels or gray.shape[0] * gray.shape[1]) <= self.upsample_max_pixels
                 and (side is None or side < self.upsample_below_px)):
             big = cv2.resize(gray, None, fx=self.upsample, fy=self.upsample, interpolation=cv2.INTER_CUBIC)
             u_ids, u_c = self._search(big)
@@ -223,7 +224,9 @@ class DetectCore:
                 ids, corners = t_ids, ref
             else:
                 ids_l, c_l = list(t_ids[ok]), list(ref[ok])
-                f_ids, f_c = tracking.search_windows(self.find_tags, gray, t_c[missing])
+                # a window of the frame is searched as the frame is: upsampled only where the whole frame would be
+                f_ids, f_c = tracking.search_windows(
+                    lambda g: self.find_tags(g, frame_pixels=size[0] * size[1]), gray, t_c[missing])
                 want = {int(t_ids[k]) for k in missing}
                 have = set(int(i) for i in ids_l)
                 for i, c in zip(f_ids, f_c):
