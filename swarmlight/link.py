@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields as dc_fields
 
+from . import colours
+
 
 # ---------------------------------------------------------------- errors
 class FrameError(ValueError):
@@ -221,6 +223,12 @@ def encode(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT, seq: int = 0) ->
     lay = get_layout(layout)
     d = data_bits(cmd, lay) + control_bits(lay, seq)
     return list(lay.header) + d + [parity_bit(d)]
+
+
+def expected_colour(cmd: Command, layout: str | Layout = DEFAULT_LAYOUT, seq: int | None = 0) -> str:
+    """The checksum colour a robot shows for this command sent with this seq (ignored by a layout without one)."""
+    lay = get_layout(layout)
+    return colours.checksum_colour(data_bits(cmd, lay), seq if lay.control else None)
 
 
 def read_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> tuple[list[int], dict[str, int]]:

@@ -28,7 +28,7 @@ from services.project.image import FRAME_CODE_BITS
 
 CODE_SPAN = 1 << FRAME_CODE_BITS
 WRONG_KEPT = 20          # wrong executions described in the report
-LEVELS_KEPT = 48         # projector frames of panel light kept a robot, shown with a wrong execution
+LEVELS_KEPT = 48         # bits of panel light shown with a wrong execution
 CARRIED_1 = 0.1          # a slot of a carried frame: its 1s lit above this fraction of the panel ...
 CARRIED_0 = 0.6          # ... and its 0s below this
 IN_ACK = -1              # a receiver's wait state: the ACK seen, its lit run not over
@@ -102,17 +102,14 @@ class LightReceiver:
         self.wrongs: list[dict] = []       # the first WRONG_KEPT wrong executions, with the light's last packets
         self.packets = 0
         self.acks = 0
-        self.levels = [deque(maxlen=LEVELS_KEPT) for _ in range(n)]   # each robot's recent panel light
-        # a bit a frame (the middle frame of each bit): (t_ns, level), long enough for a frame and its ACK wait
-        self.history = [deque(maxlen=self.slots + self.ack_wait + 4) for _ in range(n)]
+        # each robot's panel light, a bit a frame (the middle frame of each bit): (t_ns, level), long enough for a
+        # frame and its ACK wait, and for the report of a wrong execution
+        self.history = [deque(maxlen=max(self.slots + self.ack_wait + 4, LEVELS_KEPT)) for _ in range(n)]
 
     def step(self, lit: np.ndarray, t_ns: int, level: np.ndarray | None = None) -> None:
         """One projector frame: lit[i] = robot i's panel lit (a bool a robot); level: the light it was read from
-        (kept for the report of a wrong execution)."""
+        (what the judge reads; without it, lit as 0 or 1)."""
         k, self.frame = self.frame, self.frame + 1
-        if level is not None:
-            for q, v in zip(self.levels, np.asarray(level, float).tolist()):
-                q.append(round(v, 2))
         if k % self.fpb != self.fpb // 2:
             return
         lv = np.asarray(level if level is not None else lit, float).tolist()
@@ -165,8 +162,8 @@ class LightReceiver:
         return False
 
     def executed(self, event: dict) -> bool:
-        """An `executed` firmware event: right (True) when it is the last packet the light carried to the robot
-        before it."""
+        """An `executed` firmware event: right (True) when the light on the robot's panel could have carried it
+        (carried); a wrong one is described with the packets the ideal receiver read and the panel's light."""
         r, t = int(event["robot"]), int(event["t_ns"])
         got = event.get("command") or {}
         prior = [(s, c) for s, c in self.sent[r] if s <= t] if 0 <= r < len(self.sent) else []
@@ -179,7 +176,7 @@ class LightReceiver:
                 self.wrongs.append({"robot": r, "t_s": round(t / 1e9, 3), "executed": got,
                                     "light_carried": [{"t_s": round(s / 1e9, 3), "left": c.left, "right": c.right,
                                                        "duration_ms": c.duration_ms} for s, c in prior[-3:]],
-                                    "panel_light": list(self.levels[r])})
+                                    "panel_light": [round(v, 2) for _, v in list(self.history[r])[-LEVELS_KEPT:]]})
         return ok
 
 

@@ -113,9 +113,8 @@ class MissionCore:
                 cmd, ms = self.command(rid)
                 cmds.append(cmd)
                 if self.follow_motion:
-                    lay = linkmod.get_layout(self.layout)
-                    data = linkmod.data_bits(linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"]), lay)
-                    cs = {colours.checksum_colour(data, seq) for seq in (0, 1)}    # whichever seq the link gives it
+                    c = linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"])
+                    cs = {linkmod.expected_colour(c, self.layout, seq) for seq in (0, 1)}   # whichever seq it gets
                     self.awaiting[rid] = [now, ms * 1_000_000, cs, False]
                     self.next_ns[rid] = now + self.confirm_timeout_ns + ms * 1_000_000 + self.gap_ns
                 else:

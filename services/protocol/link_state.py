@@ -31,11 +31,6 @@ SYNC_COMMAND = linkmod.Command(0, 0, 100)    # the sync frame's command: a stop,
 SYNC_SEQ = 0
 
 
-def expected_colour(cmd: linkmod.Command, layout: linkmod.Layout, seq: int | None) -> str:
-    """The checksum colour a robot shows for this command sent with this seq (ignored by a layout without one)."""
-    return colours.checksum_colour(linkmod.data_bits(cmd, layout), seq if layout.control else None)
-
-
 @dataclass
 class Pending:
     command_id: str
@@ -107,7 +102,7 @@ class RobotLink:
             p = self.queue.popleft()
             p.seq = 1 - self.robot_seq
         p.slots = linkmod.encode(p.command, p.layout, p.seq)
-        p.expected = expected_colour(p.command, p.layout, p.seq)     # the seq is in the colour too
+        p.expected = linkmod.expected_colour(p.command, p.layout, p.seq)     # the seq is in the colour too
         return p
 
     def state(self, now_frame: int) -> str:

@@ -13,7 +13,7 @@ def encode_text(left: int, right: int, ms: int, layout: str = link.DEFAULT_LAYOU
     values = link.field_values(link.Command(left, right, ms), lay)
     fields = " ".join(f"{f.name}={values[f.name]}" for f in lay.fields) + f" seq={seq}"
     return (f"{link.render(slots, lay)}\nlayout {lay.name} ({lay.slots} slots), {fields}\n"
-            f"checksum colour {colours.checksum_colour(link.data_bits(link.Command(left, right, ms), lay), seq if lay.control else None)}")
+            f"checksum colour {link.expected_colour(link.Command(left, right, ms), lay, seq)}")
 
 
 def decode_text(bits: str, layout: str | None = None) -> str:
