@@ -325,6 +325,49 @@ def test_exactly_once_when_the_robot_missed_the_ack():
     assert ran(fev, "repeat") == [] and outcome(evs, "b") == ("acked", 2)
 
 
+def test_no_retry_lit_on_a_robot_that_may_be_driving_the_command():
+    """B (an 800 ms spin) executed, its yellow missed: the robot is spinning, its panel moving off a spot that
+    follows the camera. The retry waits for the motion and the settle frames after the ACK, so its bits are
+    never lit on a moving panel (a double error passes parity and the checksum colour by chance)."""
+    abc = [(0, cmd(2, 2, 100, "a")), (0, cmd(-7, 7, 800, "b")), (0, cmd(4, 4, 100, "c"))]
+    for protocol in ({}, {"lead_frames": 4, "round_trip_s": 0.06}):
+        c = core(lockstep=False, protocol={"resolve_attempts": 16, **protocol})
+        evs, fev, c, _ = closed_loop(abc, n_cam=260, see=blind(during("b", [1]), "yellow"), c=c)
+        assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -7, 7, 800, 0), (0, 4, 4, 100, 1)]
+        ack = next(e for e in evs if e["command_id"] == "b" and e["event"] == "checksum" and "match" in e["reason"])
+        ack_frame = int(ack["reason"].rsplit(" ", 1)[1])
+        retry = [e for e in evs if e["command_id"] == "b" and e["event"] == "sent"][1]
+        first = int(retry["reason"].split()[1].split("..")[0])
+        settle = c.settle_frames
+        assert settle == c.lead + -(-(T.camera_period_ns + c.round_trip_ns) * 60 // 10**9)
+        assert first >= ack_frame + 1 + 48 + settle > T.retry_frame(ack_frame - 16, 12), (first, ack_frame, settle)
+
+
+def test_real_time_a_command_to_an_idle_clear_robot_starts_as_it_arrives():
+    """The mission answers a detections message; the packet starts from its command's arrival at the projector's
+    present frame + the margin, not from the next detections a camera frame later. Lockstep, a robot not seen
+    clear, and one with an exchange in progress wait for the detections."""
+    c = core(lockstep=False, protocol={"confirm_sightings": 3})
+    c.links[1] = c._link(1)
+    c.links[1].robot_seq = 0                 # its seq known: no sync first
+    c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": 600})
+    green = {"colour": "green", "confidence": 1.0}
+    for m in range(4):                       # robot 1 seen steadily (confirm_sightings), robot 2 only now
+        c.step(DETECTIONS, {"stamp_ns": CAM_NS[m], "markers": [{"id": 1, "centre": [50.0, 50.0], "led": green}]
+                            + ([{"id": 2, "centre": [150.0, 50.0], "led": green}] if m == 3 else [])})
+    out = c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+    [sched] = [m for t, m in out if t == SCHEDULE]
+    [entry] = sched["entries"]
+    assert entry["first_frame"] == 600 + PROTOCOL_DEFAULTS["projector_margin_frames"] and entry["command_id"] == "x"
+    assert [e["event"] for e in events(out)] == ["queued", "sent"]
+    # busy now: a second command queues and waits
+    assert [t for t, _ in c.step(COMMANDS, cmd_msg(1, 3, 3, 300, "y"))] == [LINK]
+    # robot 2 not clear (seen once only), and lockstep: no schedule on a command
+    assert [t for t, _ in c.step(COMMANDS, cmd_msg(2, 3, 3, 300, "z"))] == [LINK]
+    lock = core(lockstep=True)
+    assert [t for t, _ in lock.step(COMMANDS, cmd_msg(1, 3, 3, 300, "w"))] == [LINK]
+
+
 def checksum_blind(cid, attempts):
     """The camera misses every checksum colour during those attempts of a command: no ACK goes out."""
     cue = during(cid, attempts)

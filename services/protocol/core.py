@@ -24,11 +24,15 @@ detections coming after its stamp) is where bits start only until the projector 
 every bit and every ACK a lead beyond the present: `up`'s lead, measured in a loaded start-up (36 frames), put
 every ACK past the robot's deadline ("checksum colour seen too late"), where the present frame + 3 was in time. Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
 had every entry reach the projector after its first frame: all dropped as late, nothing acked.
+Real time, once the projector is heard from, a command to an idle robot seen clear in the latest detections starts
+as it arrives (the mission answers a detections message: waiting for the next would cost a camera period).
 `round_trip_s` (measured by `up` on hardware: a pattern on screen to the first camera frame stamped showing it) is
 how much older than its stamp the light in a camera frame is: stamps are moved back by it, so the checksum window
 is judged on the light the robot really showed.
 """
 from __future__ import annotations
+
+import math
 
 from swarmlight import colours
 from swarmlight import link as linkmod
@@ -75,6 +79,7 @@ class ProtocolCore:
         self.confirm_sightings = int(prot["confirm_sightings"])
         self.sightings: dict[int, tuple[int, tuple[float, float]]] = {}   # robot -> (run length, last centre)
         self.links: dict[int, RobotLink] = {}
+        self.clear: set[int] = set()             # robots seen clear of the others in the latest detections
         self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
         self.pending_dets: dict[int, dict] = {}  # lockstep: detections waiting for their batch
         self.pending_cmds: dict[int, dict] = {}  # lockstep: batches waiting for their detections
@@ -89,6 +94,10 @@ class ProtocolCore:
         if not self.lockstep:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
             self.inputs = (DETECTIONS, COMMANDS, PROJECTED)
         self.round_trip_ns = 0 if self.lockstep else int(round(float(prot["round_trip_s"]) * 1e9))
+        # a robot that stopped is seen standing, and its spot placed there, after a camera frame, the light's way
+        # to the camera (round_trip) and its detections' (the lead)
+        self.settle_frames = self.lead + math.ceil((self.timing.camera_period_ns + self.round_trip_ns)
+                                                   * self.timing.refresh_hz / 1e9)
         self.presented_ref: tuple[int, int] | None = None   # (frame index, wall ns it went on screen), latest
         self.projected: int | None = None                   # real time: the latest frame index the projector showed
         self.stretched: list[int] = []   # frames k whose previous frame stayed on screen longer (missed refreshes)
@@ -156,7 +165,7 @@ class ProtocolCore:
     def _link(self, robot: int) -> RobotLink:
         if robot not in self.links:
             self.links[robot] = RobotLink(robot, self.timing, self.checksum_frames, self.min_conf,
-                                          self.resolve_attempts)
+                                          self.resolve_attempts, self.settle_frames)
         return self.links[robot]
 
     def _commands(self, msg: dict, stamp: int) -> list[tuple[str, dict]]:
@@ -180,6 +189,19 @@ class ProtocolCore:
                 continue
             p = Pending(cid, cmd, lay, "")      # its checksum colour once its seq is chosen (RobotLink._next)
             out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
+        if self.projected is not None:
+            # real time, the projector heard from: a command to an idle robot seen clear in the latest detections
+            # starts now, at the projector's present frame + the margin, not a camera frame later (the mission
+            # answers a detections message: the next is a whole camera period away)
+            horizon = self.projected + self.margin
+            entries = []
+            for robot in sorted({int(c["robot"]) for c in msg.get("commands", [])} & self.clear):
+                e, ev = self.links[robot].start(horizon)
+                entries += e
+                out += [(LINK, {"stamp_ns": stamp, **x}) for x in ev]
+            if entries:
+                out.append((SCHEDULE, {"stamp_ns": stamp, "based_on_stamp_ns": self.last_stamp,
+                                       "horizon_frame": horizon, "entries": entries}))
         return out
 
     def _detections(self, msg: dict) -> list[tuple[str, dict]]:
@@ -204,6 +226,7 @@ class ProtocolCore:
         self._sighted(msg.get("markers", []))
         crowded = overlapping_spots(msg.get("markers", []), self.spot_margin)
         entries, out = [], []
+        self.clear = set()
         for robot in sorted(self.links):
             colour, conf = seen.get(robot, (None, 0.0))
             # a new packet only to a robot seen now whose spot lights no other robot's panel, and never to one
@@ -212,6 +235,8 @@ class ProtocolCore:
             waiting = (colour in CHECKSUM_COLOURS and conf >= self.min_conf and self.links[robot].attempt is None)
             clear = (robot in seen and robot not in crowded and not waiting
                      and self.sightings.get(robot, (0,))[0] >= self.confirm_sightings)
+            if clear:
+                self.clear.add(robot)
             e, ev = self.links[robot].step(T, horizon, colour, conf, clear, self.stretched)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]

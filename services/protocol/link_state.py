@@ -18,6 +18,7 @@ its yellow shows that the robot holds seq 0 (it stops an idle robot for nothing)
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -61,8 +62,11 @@ class Attempt:
 
 class RobotLink:
     def __init__(self, robot: int, timing: linkmod.LinkTiming, checksum_frames: int = 1,
-                 min_confidence: float = 0.3, resolve_attempts: int = 16):
+                 min_confidence: float = 0.3, resolve_attempts: int = 16, settle_frames: int = 0):
         self.robot = robot
+        # frames after a robot stops before its spot is back on its panel: the camera sees it stand, detect
+        # places the spot there (a spot lags a moving panel by that much)
+        self.settle_frames = settle_frames
         self.t = timing
         self.checksum_frames = checksum_frames
         self.min_confidence = min_confidence
@@ -137,6 +141,13 @@ class RobotLink:
         a, p = self.attempt, self.current
         self.attempt = None
         self.next_free_frame = max(self.next_free_frame, a.retry_frame + self.t.backoff_frames(a.number + 1))
+        if a.ack_frame is not None:
+            # the ACK went out: the robot may be driving the command now, its panel moving away from a spot that
+            # follows the camera; a retry lit on a moving panel loses bits (parity and the checksum colour pass
+            # a double error by chance), so none until the motion is over and the spot is back on the panel
+            motion = math.ceil(p.command.duration_ms * self.t.refresh_hz / 1000)
+            self.next_free_frame = max(self.next_free_frame, a.ack_frame + self.t.frames_per_bit + motion
+                                       + self.settle_frames)
         self.attempts_done = a.number
         if a.number < self.t.max_attempts:
             return [self._event("retried", p, a.number, reason=reason)]
@@ -215,16 +226,21 @@ class RobotLink:
                 self.attempt, self.current, self.last_outcome = None, None, "acked"
             elif now_ns >= a.confirm_until_ns:
                 events += self._fail(f"robot did not turn yellow after the ACK (seen: {colour})")
-        # start the next attempt: a retry of the current command, or the next command in the queue
-        if self.attempt is None and detected:
-            if self.current is not None:
-                e, v = self._start(self.attempts_done + 1, horizon)
-                entries += e
-                events += v
-            elif self.queue:
-                self.current = self._next()
-                self.attempts_done = 0
-                e, v = self._start(1, horizon)
-                entries += e
-                events += v
+        if detected:
+            e, v = self.start(horizon)
+            entries += e
+            events += v
         return entries, events
+
+    def start(self, horizon: int) -> tuple[list[dict], list[dict]]:
+        """The next attempt, when none is in progress: a retry of the current command, or the next command in
+        the queue. The caller knows the robot is seen clear of the others now."""
+        if self.attempt is not None:
+            return [], []
+        if self.current is not None:
+            return self._start(self.attempts_done + 1, horizon)
+        if self.queue:
+            self.current = self._next()
+            self.attempts_done = 0
+            return self._start(1, horizon)
+        return [], []
