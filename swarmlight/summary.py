@@ -2,8 +2,11 @@
 checked against what really happened (the arena's ground truth). Pure: the same messages, the same summary.
 
 On hardware there is no ground truth: the figures are the base station's own view (sent, acked, retried, failed,
-rates; latency from the request to the robot's yellow after the ACK), and those only the truth can give
-(commands right and wrong) are null, never 0.
+rates), and those only the truth can give (commands right and wrong) are null, never 0. The latency is the same
+figure as the truth's, request to execution: the robot starts its command at the end of the ACK, so on hardware
+it is the request to the moment the confirmed ACK's last frame went off the screen (the projector's presented
+times); `confirmed_latency_s` is the request to the camera frame showing the robot's yellow after it (what the
+base station waits for before it knows).
 
 A robot's execution is matched to the packet in flight to it then (the last one sent before): it is right
 when that packet is an application's command, the robot ran its command and seq, and it had not run that
@@ -41,6 +44,16 @@ def _pct(xs: list[float], q: float) -> float | None:
     return xs[i]
 
 
+def _ack_end_ns(presented: dict[int, int], checksum: dict, refresh_hz: float) -> int | None:
+    """When an ACK's last frame went off the screen: its first frame's presented time + its frames (the nearest
+    frame before it that was recorded, when that one was not); None without presented times (lockstep)."""
+    fa, fpb = int(checksum["ack_frame"]), int(checksum.get("frames_per_bit") or 1)
+    for back in range(0, 4):
+        if fa - back in presented:
+            return presented[fa - back] + int(round((back + fpb) * 1e9 / refresh_hz))
+    return None
+
+
 def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0) -> dict:
     requests: dict[str, dict] = {}             # request_id -> {robot, command, stamp_ns, layout}
     events: dict[str, list[dict]] = defaultdict(list)
@@ -53,6 +66,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     t_first, t_last = None, None
     truth = False
     b_first, b_last = None, None          # the base station's own clock: link events and projector frames
+    presented: dict[int, int] = {}        # projector frame index -> when it went on screen (real time)
     for topic, m in msgs:
         if topic in ("swarm/protocol/link", "swarm/project/frame"):
             b_first = m["stamp_ns"] if b_first is None else min(b_first, m["stamp_ns"])
@@ -80,6 +94,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                     executed.append(e)
                 repeats += e.get("kind") == "repeat"
         elif topic == "swarm/project/frame":
+            if m.get("presented_ns") is not None:
+                presented[int(m["frame_index"])] = int(m["presented_ns"])
             for s in m.get("spots", []):
                 frames_with_spot[s["robot"]] += 1
         elif topic == "swarm/protocol/schedule":
@@ -91,7 +107,8 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                     | {e["robot"] for evs in events.values() for e in evs})
     per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
                                 "packets_failed": 0, "packets_in_flight": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
-                                "commands_repeated": 0, "syncs_executed": 0, "_lat": [], "_data_bits": 0} for r in robots}
+                                "commands_repeated": 0, "syncs_executed": 0, "_lat": [], "_confirmed": [], "_data_bits": 0}
+           for r in robots}
     for r, n in frames_with_spot.items():
         per[r]["bits_sent"] = n // max(1, frames_per_bit)
     data_bits = 0
@@ -115,8 +132,13 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["_data_bits"] += bits
             data_bits += bits
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
-            if not truth and cid in requests:     # no truth: from the request to the yellow after the ACK
-                per[r]["_lat"].append((t_ack - requests[cid]["stamp_ns"]) / 1e9)
+            if not truth and cid in requests:     # no truth: to the confirmed ACK's end, and to the yellow after it
+                t_req = requests[cid]["stamp_ns"]
+                per[r]["_confirmed"].append((t_ack - t_req) / 1e9)
+                ack = [e for e in evs if e.get("ack_frame") is not None and e["stamp_ns"] <= t_ack]
+                t_run = ack and _ack_end_ns(presented, ack[-1], refresh_hz)
+                if t_run:
+                    per[r]["_lat"].append((t_run - t_req) / 1e9)
             if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:
                 steady_bits += bits
     runs: Counter = Counter()                   # command_id -> executions so far
@@ -124,7 +146,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         r = e["robot"]
         if r not in per:
             per[r] = {k: 0 for k in per[robots[0]]} if robots else {}
-            per[r]["_lat"], per[r]["_data_bits"] = [], 0
+            per[r]["_lat"], per[r]["_confirmed"], per[r]["_data_bits"] = [], [], 0
         got = e.get("command") or {}
         got_t = (got.get("left"), got.get("right"), got.get("duration_ms"))
         # the packet in flight to that robot when it started to move: the last one sent before
@@ -143,9 +165,14 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         runs[cid] += 1
     duration_s = (t_last - t_first) / 1e9 if t_first is not None and t_last > t_first else 0.0
     sending_s = {r: frames_with_spot.get(r, 0) / refresh_hz for r in per}
-    out_robots, all_lat = {}, []
+    out_robots, all_lat, all_confirmed = {}, [], []
     for r, d in per.items():
         lat = d.pop("_lat")
+        confirmed = d.pop("_confirmed")
+        all_confirmed += confirmed
+        if not truth:
+            d["confirmed_latency_s"] = {"median": statistics.median(confirmed) if confirmed else None,
+                                        "p95": _pct(confirmed, 0.95)}
         bits = d.pop("_data_bits")
         d["data_bps_aggregate"] = round(bits / duration_s, 3) if duration_s else 0.0
         all_lat += lat
@@ -157,6 +184,9 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             "commands_right", "commands_wrong", "commands_repeated", "syncs_executed")
     total = {k: sum(d[k] for d in out_robots.values()) for k in keys}
     total["latency_s"] = {"median": statistics.median(all_lat) if all_lat else None, "p95": _pct(all_lat, 0.95)}
+    if not truth:
+        total["confirmed_latency_s"] = {"median": statistics.median(all_confirmed) if all_confirmed else None,
+                                        "p95": _pct(all_confirmed, 0.95)}
     sent_s = sum(sending_s.values())
     total["raw_bps_per_robot"] = round(total["bits_sent"] / sent_s, 3) if sent_s else 0.0
     total["data_bps_aggregate"] = round(data_bits / duration_s, 3) if duration_s else 0.0

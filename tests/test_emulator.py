@@ -21,7 +21,7 @@ def test_frame_codes_count_repeats_and_missing_across_the_wrap():
     for code in [None, CODE_SPAN - 2, CODE_SPAN - 1, CODE_SPAN - 1, 0, 2, None, 3]:
         log.saw(code)
     # indices S-2, S-1, S, S+2, S+3 seen (S = the wrap); S-1 twice; S+1 never
-    assert log.report() == {"frames_seen": 5, "repeats": 1, "missing": 1}
+    assert log.report() == {"frames_seen": 5, "repeats": 1, "missing": 1, "lag_frames": None}
     assert log.unreadable == 2
 
 
@@ -29,7 +29,15 @@ def test_a_clean_run_of_codes_has_no_repeats_and_none_missing():
     log = FrameCodeLog()
     for k in range(1000, 1100):
         log.saw(k % CODE_SPAN)
-    assert log.report() == {"frames_seen": 100, "repeats": 0, "missing": 0}
+    assert log.report() == {"frames_seen": 100, "repeats": 0, "missing": 0, "lag_frames": None}
+
+
+def test_the_screens_lag_is_the_frame_due_minus_the_frame_seen_across_the_wrap():
+    log = FrameCodeLog()
+    for j in range(100):                  # the screen 3 frames behind, 9 for one grab, across the code's wrap
+        due = 5 * CODE_SPAN - 50 + j
+        log.saw((due - (9 if j == 40 else 3)) % CODE_SPAN, due)
+    assert log.report()["lag_frames"] == {"median": 3, "max": 9}
 
 
 def lit_frames(cmd, gap=5, ack=True):

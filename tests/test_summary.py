@@ -39,14 +39,33 @@ def test_steady_rate_needs_a_session_long_enough_to_have_one():
     assert summarise(session([0.5, 1.0], 2.9))["total"]["data_bps_steady"] is None
 
 
+def on_hardware(ack_times_s: list[float], end_s: float) -> list[tuple[str, dict]]:
+    """The session without the truth, as `up` records it on hardware: each ACK's checksum event names its frame
+    (ACK at frame 1000 + i), and the projector says when that frame went on screen (0.1 s before the yellow's
+    stamp, one frame a bit)."""
+    msgs = [(t, m) for t, m in session(ack_times_s, end_s) if t != "swarm/arena/truth"]
+    for i, t in enumerate(ack_times_s):
+        msgs.append(("swarm/protocol/link", {"stamp_ns": int((t - 0.15) * S), "robot": 0, "command_id": f"m0-{i}",
+                                             "event": "checksum", "attempt": 1, "ack_frame": 1000 + i * 100,
+                                             "frames_per_bit": 1}))
+        msgs.append(("swarm/project/frame", {"stamp_ns": int((t - 0.1) * S), "frame_index": 1000 + i * 100,
+                                             "presented_ns": int((t - 0.1) * S), "spots": []}))
+    return sorted(msgs, key=lambda tm: tm[1]["stamp_ns"])
+
+
 def test_on_hardware_the_figures_are_the_base_stations_and_what_needs_the_truth_is_null():
-    msgs = [(t, m) for t, m in session([1.0, 2.0, 3.0], 4.0) if t != "swarm/arena/truth"]
-    t = summarise(msgs)["total"]
+    t = summarise(on_hardware([1.0, 2.0, 3.0], 4.0))["total"]
     assert t["ground_truth"] is False
     assert t["commands_wrong"] is None and t["commands_right"] is None
     assert (t["packets_sent"], t["packets_acked"]) == (3, 3)
-    assert t["latency_s"]["median"] == pytest.approx(0.3)          # request to the yellow after the ACK
+    # the request to the robot's start, as the truth measures it: the end of the ACK's frame on screen
+    assert t["latency_s"]["median"] == pytest.approx(0.2 + 1 / 60)
+    assert t["confirmed_latency_s"]["median"] == pytest.approx(0.3)   # ... and to the yellow's camera frame
     assert t["duration_s"] == pytest.approx(2.25)                  # first link event to the last
+    # an ACK frame the recording lost: the nearest one before it, and its frames since
+    lost = [(tp, m) for tp, m in on_hardware([1.0], 4.0) if tp != "swarm/project/frame"]
+    lost.append(("swarm/project/frame", {"stamp_ns": int(0.88 * S), "frame_index": 998, "presented_ns": int(0.88 * S)}))
+    assert summarise(lost)["total"]["latency_s"]["median"] == pytest.approx(0.88 + 3 / 60 - 0.7)
     r = summarise(session([1.0], 4.0))["total"]
     assert r["ground_truth"] is True and r["commands_wrong"] == 0
 

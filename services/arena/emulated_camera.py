@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import signal
 import threading
+import time
 
 from swarmlight.service import DEADLINE_PRIORITY, raise_priority
 
@@ -55,7 +56,7 @@ def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> Non
                 if topic == CAMERA_TOPIC:
                     img = np.frombuffer(msg["data"], np.uint8).reshape(msg["height"], msg["width"], 3)
                     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                    server.publish(buf.tobytes())
+                    server.publish(buf.tobytes(), state.get("exposed_ns"))
     except (EOFError, OSError):
         return
     finally:
@@ -96,7 +97,7 @@ class CameraProcess:
         with self.cond:
             if self.todo is not None:       # the renderer is behind: the older frame is never taken
                 self.dropped += 1
-            self.todo = {**state, "truth": None}      # the truth stays with the world
+            self.todo = {**state, "truth": None, "exposed_ns": time.time_ns()}   # the truth stays with the world
             self.cond.notify()
 
     def _send(self) -> None:

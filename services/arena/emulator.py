@@ -48,12 +48,18 @@ class FrameCodeLog:
         self.repeats = 0
         self.unreadable = 0
         self.backwards = 0
+        self.lags: list[int] = []      # per grab: the frame due on screen then minus the frame seen (frames)
 
-    def saw(self, code: int | None) -> int | None:
-        """One grab's code (modulo 2**FRAME_CODE_BITS, or None): returns the unwrapped index."""
+    def saw(self, code: int | None, due: int | None = None) -> int | None:
+        """One grab's code (modulo 2**FRAME_CODE_BITS, or None): returns the unwrapped index. due: the projector
+        frame index the grab was made in (the epoch's frames, as the project service counts them): how late the
+        screen showed it, the path project -> X server -> screen, which the camera's latency adds to."""
         if code is None:
             self.unreadable += 1
             return None
+        if due is not None:
+            lag = (int(due) - int(code)) % CODE_SPAN
+            self.lags.append(lag - CODE_SPAN if lag >= CODE_SPAN // 2 else lag)
         if self.last is None:
             index = int(code)
             self.first = index
@@ -73,7 +79,9 @@ class FrameCodeLog:
 
     def report(self) -> dict:
         span = 0 if self.first is None else self.last - self.first + 1
-        return {"frames_seen": len(self.seen), "repeats": self.repeats, "missing": span - len(self.seen)}
+        lags = sorted(self.lags)
+        return {"frames_seen": len(self.seen), "repeats": self.repeats, "missing": span - len(self.seen),
+                "lag_frames": {"median": lags[len(lags) // 2], "max": lags[-1]} if lags else None}
 
 
 class LightReceiver:

@@ -210,7 +210,8 @@ class RobotLink:
                             a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
                             entries.append({"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit,
                                             "bits": [1], "kind": "ack", "command_id": p.command_id})
-                            events.append(self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"))
+                            events.append({**self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"),
+                                           "ack_frame": fa, "frames_per_bit": t.frames_per_bit})
             elif not in_window:
                 last = a.seen[-1] if a.seen else colour
                 events.append(self._event("checksum", p, a.number, last, "no checksum colour in the window"))

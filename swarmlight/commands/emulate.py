@@ -41,6 +41,7 @@ class CameraServer:
     def __init__(self, host: str, port: int):
         self.cond = threading.Condition()
         self.jpeg: bytes | None = None
+        self.stamp_ns: int | None = None     # when the world exposed it (wall ns), sent as the part's X-Timestamp
         self.count = 0
         self.clients = 0
         self.closed = False
@@ -67,9 +68,12 @@ class CameraServer:
                                 return
                             if server.count == seen:
                                 continue
-                            seen, jpeg = server.count, server.jpeg
+                            seen, jpeg, stamp = server.count, server.jpeg, server.stamp_ns
+                        # X-Timestamp (as IP cameras send it; FFmpeg passes over it): the exposure's wall time,
+                        # so a client can measure the camera's own latency (tools/camera_latency.py)
+                        ts = f"\r\nX-Timestamp: {stamp / 1e9:.6f}" if stamp is not None else ""
                         self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}"
-                                         f"\r\n\r\n".encode() + jpeg + b"\r\n")
+                                         f"{ts}\r\n\r\n".encode() + jpeg + b"\r\n")
                         self.wfile.flush()
                 except (BrokenPipeError, ConnectionResetError):
                     return
@@ -87,9 +91,9 @@ class CameraServer:
         self.thread.start()
         return self
 
-    def publish(self, jpeg: bytes) -> None:
+    def publish(self, jpeg: bytes, stamp_ns: int | None = None) -> None:
         with self.cond:
-            self.jpeg, self.count = jpeg, self.count + 1
+            self.jpeg, self.stamp_ns, self.count = jpeg, stamp_ns, self.count + 1
             self.cond.notify_all()
 
     def close(self) -> None:
@@ -207,7 +211,7 @@ def run_emulate(a) -> int:
                 spent["grab"] += time.perf_counter() - t_a
                 grabs += 1
                 late_run = 0
-                codes.saw(read_frame_code(img))
+                codes.saw(read_frame_code(img), k0 + j)
                 img[:code_h, :code_w] = 0                         # the frame code is for us, not the floor
             else:                                                 # we fell behind: the light as last seen
                 late += 1

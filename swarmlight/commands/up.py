@@ -349,8 +349,9 @@ def run_up(a) -> int:
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
         print(f"summary: {t['packets_sent']} packets, {t['packets_acked']} acked, {t['packets_failed']} failed, "
-              f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s, "
-              f"{t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
+              f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s"
+              + (f" (to the yellow seen: {t['confirmed_latency_s']['median']} s)" if "confirmed_latency_s" in t else "")
+              + f", {t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
     return 0
 
 
