@@ -487,6 +487,29 @@ def test_real_time_plans_after_the_projector_present_frame_however_old_the_detec
     assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
 
 
+def test_the_margin_widens_when_the_projector_counts_a_late_entry_and_narrows_when_calm():
+    """The projector's frames count the entries that came after their first frame was made: each new one widens
+    the margin by a frame (to projector_margin_max_frames), 10 s without one narrows it (to projector_margin_frames)."""
+    from services.protocol.core import MARGIN_CALM_FRAMES
+    c = core(lockstep=False, protocol={"projector_margin_frames": 3, "projector_margin_max_frames": 5})
+
+    n = iter(range(1, 100))
+
+    def first_frame_at(k, late):      # where new bits would start: the schedule's horizon
+        c.step("swarm/project/frame", {"stamp_ns": 0, "frame_index": k, "late_entries": late})
+        [sched] = [m for t, m in c.step(DETECTIONS, det(CAM_NS[next(n)], {1: "green"})) if t == SCHEDULE]
+        return sched["horizon_frame"] - k
+
+    assert first_frame_at(600, 0) == 3
+    assert first_frame_at(601, 1) == 4          # an entry came late: a frame wider
+    assert first_frame_at(602, 3) == 5          # two more: wider again, at most 5
+    assert first_frame_at(603, 4) == 5
+    assert first_frame_at(603 + MARGIN_CALM_FRAMES - 1, 4) == 5
+    assert first_frame_at(603 + MARGIN_CALM_FRAMES, 4) == 4      # calm for 10 s: a frame narrower
+    assert first_frame_at(603 + 3 * MARGIN_CALM_FRAMES, 4) == 3  # ... never below the configured one
+    assert first_frame_at(603 + 5 * MARGIN_CALM_FRAMES, 4) == 3
+
+
 def test_checksum_window_waits_for_camera_frames_that_were_dropped():
     """Real time drops camera frames: the first frame after the packet may come after the 3-frame window. While the
     robot still shows its colour (and an ACK can still reach it) that frame counts: the colour is acked."""

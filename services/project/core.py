@@ -155,7 +155,7 @@ class ProjectCore:
         if self.board is not None:
             spots = []
         return {"stamp_ns": stamp, "frame_index": index, "width": self.width, "height": self.height,
-                "spots": spots, "board": self.board}
+                "spots": spots, "board": self.board, "late_entries": self.late_entries}
 
     def tick(self, index: int) -> list[tuple[str, dict]]:
         """Real time: the projector is about to show frame `index`."""

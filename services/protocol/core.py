@@ -18,7 +18,8 @@ which a refresh was missed (a bit stretched, the rest shifted) gets no ACK: it i
 arena, lit by the frame messages, its stamps in frame time): frame index and time are the same thing.
 
 Real time, either clock: the projector's own frames also say where it is now, and no new bit is planned before
-the latest frame it presented + `projector_margin_frames` (the schedule's way to the projector), however old the
+the latest frame it presented + the margin (the schedule's way to the projector: `projector_margin_frames`, wider
+by a frame each time the projector counts an entry late, up to `projector_margin_max_frames`), however old the
 detections are, and no later: the camera's horizon + `lead_frames` (the lead makes up for a camera frame's
 detections coming after its stamp) is where bits start only until the projector is heard from. Both at once kept
 every bit and every ACK a lead beyond the present: `up`'s lead, measured in a loaded start-up (36 frames), put
@@ -48,7 +49,9 @@ PROJECTED = "swarm/project/frame"
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 5, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+# the margin narrows by a frame after this many projector frames with no entry late (10 s at 60 Hz)
+MARGIN_CALM_FRAMES = 600
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 3, "projector_margin_max_frames": 8, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 
@@ -68,7 +71,12 @@ class ProtocolCore:
         # batch answers the frames, an application's commands are applied as they arrive
         self.join = self.lockstep and bool(prot.get("join_commands", True))
         self.lead = 0 if self.lockstep else int(prot["lead_frames"])
-        self.margin = int(prot["projector_margin_frames"])
+        # the schedule's way to the projector: from projector_margin_frames, a frame wider each time the projector
+        # says an entry came late (its frames count them), a frame narrower after MARGIN_CALM_FRAMES without one
+        self.margin_min = self.margin = int(prot["projector_margin_frames"])
+        self.margin_max = max(self.margin_min, int(prot["projector_margin_max_frames"]))
+        self.late_seen: int | None = None
+        self.calm_since = 0
         self.min_conf = float(prot["min_confidence"])
         self.checksum_frames = int(prot["checksum_frames"])
         self.queue_limit = int(prot["queue_limit"])
@@ -107,6 +115,7 @@ class ProtocolCore:
         if topic == PROJECTED:
             if not self.lockstep:
                 self.projected = max(int(msg["frame_index"]), self.projected if self.projected is not None else -1)
+                self._adapt_margin(int(msg["frame_index"]), msg.get("late_entries"))
             if self.follow_presented:
                 self._presented(msg)
             return []
@@ -141,6 +150,15 @@ class ProtocolCore:
         return []
 
     # ------------------------------------------------------------ inputs
+    def _adapt_margin(self, k: int, late: int | None) -> None:
+        if late is None:
+            return
+        if self.late_seen is not None and late > self.late_seen:
+            self.margin, self.calm_since = min(self.margin_max, self.margin + 1), k
+        elif k - self.calm_since >= MARGIN_CALM_FRAMES:
+            self.margin, self.calm_since = max(self.margin_min, self.margin - 1), k
+        self.late_seen = late
+
     def _presented(self, msg: dict) -> None:
         k = int(msg["frame_index"])
         if msg.get("presented_ns") is not None:
