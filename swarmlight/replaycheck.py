@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import copy
 import importlib
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
 from . import config as configmod
@@ -118,9 +118,10 @@ def _content(msg: dict, drop: tuple = ()) -> dict:
     return {k: v for k, v in msg.items() if k not in ENVELOPE and k not in drop}
 
 
-def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], str | None, int]:
-    """Step the core through its inputs; returns (outputs in order, why it stopped early or None, inputs fed).
-    current(topic, source, seq) -> the message to feed (the recorded one, or a recomputed one in what-if)."""
+def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], str | None, int, list]:
+    """Step the core through its inputs; returns (outputs in order, why it stopped early or None, inputs fed,
+    the outputs of the last input fed in lockstep). current(topic, source, seq) -> the message to feed (the
+    recorded one, or a recomputed one in what-if)."""
     produced = list(core.initial()) if hasattr(core, "initial") else []
     logs = s.stream(log_topic(name), name)
     fed, stopped = 0, None
@@ -137,20 +138,25 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
                         return produced, stopped, fed
                 fed += 1
                 produced += core.step(e["topic"], msg)
-        return produced, stopped, fed
+        return produced, stopped, fed, []
+    last: list = []
     for m in s.recs:
         if m.topic in core.inputs:
             msg = current(m.topic, *_envelope(m, None))
             if msg is None:
                 continue
             fed += 1
-            produced += core.step(m.topic, msg)
-    return produced, stopped, fed
+            last = core.step(m.topic, msg)
+            produced += last
+    return produced, stopped, fed, last
 
 
-def compare(name: str, core, s: Session, produced: list, lockstep: bool, partial: bool) -> dict:
+def compare(name: str, core, s: Session, produced: list, lockstep: bool, partial: bool, last: list = ()) -> dict:
     """Per output topic: how many messages differ, the first (seq, field). partial: the input ended early, so
-    only the messages both sides have are compared."""
+    only the messages both sides have are compared. last: lockstep, the outputs of the core's last input: a session
+    stopped by Ctrl-C ends with the recorder and the services stopping together, so the answer to the last camera
+    frame may never have reached the recording (counted as after its end, when everything before matched)."""
+    tail = Counter(t for t, _ in last)
     drop = getattr(core, "shell_fields", {})
     got_by = defaultdict(list)
     for t, out in produced:
@@ -174,11 +180,13 @@ def compare(name: str, core, s: Session, produced: list, lockstep: bool, partial
                 changed += 1
                 first = first or {"seq": w["seq"], "field": d}
         n = len(pairs)
-        extra = 0 if partial else abs(len(want) + lost - len(got))
+        after_end = len(got) - len(want) if lockstep and first is None and 0 < len(got) - len(want) <= tail[topic] \
+            else 0
+        extra = 0 if partial else abs(len(want) + lost - len(got)) - after_end
         if extra and first is None:
             first = {"seq": n, "field": f"(count: recorded {len(want) + lost}, replayed {len(got)})"}
         topics[topic] = {"recorded": len(want), "replayed": len(got), "compared": n, "changed": changed + extra,
-                         "first": first, "not_recorded": lost}
+                         "first": first, "not_recorded": lost, "after_end": after_end}
     return topics
 
 
@@ -210,9 +218,9 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
                                                 "the recorded ones, not made from this session's projector frames"}
             continue
         lockstep = not s.realtime
-        produced, stopped, fed = feed(core, name, s, current)
+        produced, stopped, fed, last = feed(core, name, s, current)
         partial = bool(stopped or s.truncated)
-        topics = compare(name, core, s, produced, lockstep, partial)
+        topics = compare(name, core, s, produced, lockstep, partial, last)
         r = {"inputs": fed, "outputs": len(produced), "topics": topics, "input_log": not lockstep,
              "stopped": stopped, "mismatch": None}
         for topic, t in topics.items():

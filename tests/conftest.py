@@ -132,3 +132,15 @@ def start_up(tmp: Path, robots: int, seed: int, *extra: str):
     (swarmlight.procs.start_up, which tools/goto_bench.py uses too). Returns (endpoint, process, its output so far
     as a function); the caller stops it (procsmod.stop)."""
     return procsmod.start_up(tmp, robots, seed, *extra)
+
+
+def rewrite(src, dst, change) -> None:
+    """A copy of a recording with change(topic, msg) applied to every message: it returns the message to write, or
+    None to leave it out."""
+    from swarmlight import messages, recording
+    w = recording.RecordingWriter(str(dst))
+    for m in recording.read(str(src)):
+        msg = change(m.topic, m.message())
+        if msg is not None:
+            w.write(m.topic, messages.pack(msg), m.log_time_ns, m.publish_time_ns, msg.get("seq", 0))
+    w.close()

@@ -9,11 +9,12 @@ import sys
 
 import pytest
 
+from swarmlight import recording
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.commands.recordings import diff_recordings
 from swarmlight.commands.replay import check_recording
 
-from conftest import ROOT, free_port, process_gone, wait_until
+from conftest import ROOT, free_port, process_gone, rewrite, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -110,6 +111,26 @@ def test_lockstep_is_deterministic_and_replay_checks(session):
     rep = check_recording(str(rec_b))
     assert set(rep["cores"]) >= {"detect", "protocol", "project", "arena", "mission", "capture"}
     assert rep["ok"], rep
+
+
+def test_a_session_stopped_by_ctrl_c_checks_though_its_last_frames_never_reached_the_recorder(session):
+    """Ctrl-C stops the recorder and the services together: the project's answer to the last camera frame (its
+    frames up to the horizon) may never be recorded. That tail is counted as after the recording's end, not a
+    divergence; a frame missing before it, or more missing than the last answer held, still diverges."""
+    tmp, rec, _, _ = session
+    frames = [m.message()["seq"] for m in recording.read(str(rec)) if m.topic == "swarm/project/frame"]
+    last = max(frames)
+
+    def without(seqs):
+        out = tmp / f"cut{min(seqs)}-{len(seqs)}.mcap"
+        rewrite(rec, out, lambda t, m: None if t == "swarm/project/frame" and m["seq"] in seqs else m)
+        return check_recording(str(out))
+
+    rep = without({last - 1, last})                     # the last camera frame's two projector frames
+    assert rep["ok"], rep["cores"]["project"]
+    assert rep["cores"]["project"]["topics"]["swarm/project/frame"]["after_end"] == 2
+    assert not without({last - 2, last - 1, last})["ok"]     # more than the last answer held
+    assert not without({last - 10})["ok"]                    # a frame lost inside the session
 
 
 def test_sigkill_one_service_and_the_session_recovers(tmp_path):

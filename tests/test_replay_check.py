@@ -9,11 +9,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from swarmlight import messages, recording
+from swarmlight import recording
 from swarmlight.cli import main
 from swarmlight.commands.replay import check_recording
 
-from conftest import ROOT
+from conftest import ROOT, rewrite
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]   # the recording is of the real-time loop
 
@@ -47,15 +47,6 @@ def test_realtime_mode_runs_the_loop(realtime):
     t = realtime[2]
     # packets acked and nothing wrong executed (a real-time rate is the benchmark's, never asserted here)
     assert t["packets_acked"] >= 1 and t["commands_wrong"] == 0, t
-
-
-def rewrite(src, dst, change) -> None:
-    """A copy of the recording with change(topic, msg) applied to every message (returns the message to write)."""
-    w = recording.RecordingWriter(str(dst))
-    for m in recording.read(str(src)):
-        msg = change(m.topic, m.message())
-        w.write(m.topic, messages.pack(msg), m.log_time_ns, m.publish_time_ns, msg.get("seq", 0))
-    w.close()
 
 
 def test_every_core_of_a_realtime_recording_checks(realtime, swarmlight):

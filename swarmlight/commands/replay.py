@@ -79,8 +79,10 @@ def print_check(rep: dict) -> None:
                   f"({r['inputs']} inputs fed{how})")
         else:
             lost = sum(t.get("not_recorded", 0) for t in r["topics"].values())
+            after = sum(t.get("after_end", 0) for t in r["topics"].values())
             print(f"{name}: {r['inputs']} inputs{how}, {r['outputs']} outputs, all match"
-                  + (f" ({lost} lost before the recorder got them: not compared)" if lost else ""))
+                  + (f" ({lost} lost before the recorder got them: not compared)" if lost else "")
+                  + (f" ({after} answering its last input came after the recording ended)" if after else ""))
         if r.get("stopped"):
             print(f"{name}: checked up to where its input ends: {r['stopped']}")
 
