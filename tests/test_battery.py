@@ -311,6 +311,28 @@ def test_on_a_crowded_floor_the_red_robot_nearest_the_oven_goes_first_to_the_nea
     assert [e for e, r, _ in k2.log if r == 2] == ["red", "docked", "charged", "returned"]
 
 
+def test_a_docked_robot_pushed_off_its_dock_or_red_again_while_charging_goes_again():
+    """The mission's robots drive blind and shove a docked robot: pushed off its dock (its panel maybe off the
+    oven), or red again after charging there, it is no longer charging, so its slot is not held for it: it goes
+    to the head of the queue and is sent to a dock again (in a 16-robot session one was pushed 19 cm to the wall
+    and ran flat while the policy kept its slot)."""
+    from swarmlight.app.keep_alive import KeepAlive, OFF_DOCK_TOL
+    dock = (0.6, 0.5)
+    k = KeepAlive(dock, slots=1, docks=[dock], tol_m=0.02)
+    k.poses = {3: (0.2, 0.5), 5: (1.0, 0.9)}
+    assert k.status(3, "low_battery") == [("go_to", 3, *dock, 0.02)]
+    assert k.goal(3, True) == [("oven", True)]
+    assert k.status(5, "low_battery") == []                              # 5 waits for the one slot
+    assert k.see({3: (0.6 + 0.9 * OFF_DOCK_TOL * 0.02, 0.5), 5: (1.0, 0.9)}) == []     # nudged: still docked
+    assert k.see({5: (1.0, 0.9)}) == []                                  # 3 not seen this frame: no news of it
+    pushed = k.see({3: (0.6 + 1.1 * OFF_DOCK_TOL * 0.02, 0.5), 5: (1.0, 0.9)})
+    assert pushed == [("oven", False), ("go_to", 3, *dock, 0.02)]        # back at the head of the queue: 3 again
+    assert k.goal(3, True) == [("oven", True)] and k.status(3, "charging") == []
+    assert k.status(3, "low_battery") == [("oven", False), ("go_to", 3, *dock, 0.02)]   # red again: not charging
+    assert [e for e, r, _ in k.log if r == 3] == ["red", "docked", "off_dock", "docked", "charging", "off_dock"]
+    assert k.waiting == [5]
+
+
 def test_a_red_robot_far_from_the_oven_passed_over_max_passed_times_goes_next():
     """Nearest first, but not for ever: robot 1, red in a far corner, is passed over by robots nearer the oven that
     turned red after it, at most max_passed times; then it goes, before a nearer one, and while no dock is free for

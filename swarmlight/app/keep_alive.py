@@ -29,6 +29,10 @@ from .errors import BusGone
 
 OVEN = "swarm/app/oven"
 RETURN_TIMEOUT_S = 30.0      # the trip back (the mission drives the robot too, once it is green): then released
+# a docked robot farther than this x tol_m from its dock was pushed off it (its panel may be off the oven): it goes
+# again. In a 16-robot session a robot docked at the oven's edge and shoved off it never charged: the policy kept its
+# slot while it was pushed 19 cm to the wall, and it ran flat there (at 1089 s 12 robots were red, none being sent)
+OFF_DOCK_TOL = 3.0
 WORKING, QUEUED, GOING, DOCKED, CHARGING, RETURNING = "working", "queued", "going", "docked", "charging", "returning"
 
 
@@ -71,6 +75,8 @@ class KeepAlive:
         elif status == "charging" and ph == DOCKED:
             self.phase[robot] = CHARGING
             self.log.append(("charging", robot, ""))
+        elif status == "low_battery" and ph == CHARGING:      # it was charging: off the oven now (or the oven off)
+            self._redock(robot, "red again while charging: not under the oven")
         elif status == "idle" and ph in (DOCKED, CHARGING):
             self.tries.pop(robot, None)
             self.dock_of.pop(robot, None)
@@ -90,9 +96,21 @@ class KeepAlive:
         return out + self._oven() + self._dispatch()
 
     def see(self, poses: dict[int, tuple[float, float]]) -> list[tuple]:
-        """The robots' latest positions (x, y in the arena frame): a dock that was taken may be free now."""
+        """The robots' latest positions (x, y in the arena frame): a dock that was taken may be free now, and a
+        docked robot pushed off its dock (the mission's robots drive blind and shove it) goes again."""
         self.poses = dict(poses)
-        return self._dispatch()
+        for r in [r for r, ph in self.phase.items() if ph in (DOCKED, CHARGING) and r in self.dock_of and r in poses]:
+            d = self._dist(r, self.dock_of[r])
+            if d > OFF_DOCK_TOL * self.tol_m:
+                self._redock(r, f"pushed {d:.3f} m off its dock")
+        return self._oven() + self._dispatch()
+
+    def _redock(self, robot: int, why: str) -> None:
+        """A robot at the oven that is not charging there: to the head of the queue, its dock freed."""
+        self.dock_of.pop(robot, None)
+        self.phase[robot] = QUEUED
+        self.waiting.insert(0, robot)
+        self.log.append(("off_dock", robot, why))
 
     def goal(self, robot: int, ok: bool, why: str = "") -> list[tuple]:
         """The go_to to the oven (or back from it) ended: reached (ok) or failed with `why`."""
