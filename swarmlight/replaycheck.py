@@ -135,7 +135,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
                     if msg is None:
                         stopped = (f"its input {e['topic']} seq {e['seq']} from {e['source']} is not in the "
                                    f"recording (input log seq {log['seq']})")
-                        return produced, stopped, fed
+                        return produced, stopped, fed, []
                 fed += 1
                 produced += core.step(e["topic"], msg)
         return produced, stopped, fed, []
