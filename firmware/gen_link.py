@@ -72,6 +72,21 @@ def parity_mask(lay: link.Layout) -> int:
     return mask
 
 
+def data_mask(lay: link.Layout) -> int:
+    """The slots of which one must be 1 (the model's NoData): a slot is one if a frame with only it set (and its
+    parity) decodes."""
+    h, mask, n = len(lay.header), 0, covered_bits(lay)
+    pm = parity_mask(lay)
+    for i in range(n):
+        e = [int(k == i) for k in range(n)]
+        try:
+            link.check_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
+            mask |= 1 << (h + i)
+        except link.NoData:
+            pass
+    return mask
+
+
 def checksum_masks(lay: link.Layout) -> tuple[int, int]:
     """The checksum colour index is linear over GF(2): bit b of the index is the parity of the frame's slots
     under mask b. Each slot's column is what the model's receiver shows for a frame with only that slot set."""
@@ -80,7 +95,8 @@ def checksum_masks(lay: link.Layout) -> tuple[int, int]:
     pm = parity_mask(lay)
     for i in range(n):
         e = [int(k == i) for k in range(n)]
-        data, control = link.read_frame(_frame(lay, e, int(bool(pm >> (h + i) & 1))), lay)
+        # a frame of one slot set is read as the firmware reads it, past the model's NoData (a lone seq bit)
+        data, control = e[:lay.data_bits], link._values(e[lay.data_bits:], lay.control)
         idx = colours.CHECKSUM_PALETTE.index(colours.checksum_colour(data, control.get("seq")))
         for b in range(2):
             if idx >> b & 1:
@@ -175,6 +191,7 @@ def header_text(timing: link.LinkTiming, battery_low_v: float | None = None) -> 
               f"#define HEADER_LEN {len(lay.header)}",
               f"#define HEADER_BITS 0x{hdr:x}",
               f"#define PARITY_MASK 0x{parity_mask(lay):x}     /* the slots the even parity covers */",
+              f"#define DATA_MASK 0x{data_mask(lay):x}       /* one of these slots is 1 in every frame sent */",
               f"#define CHECKSUM_MASK0 0x{m0:x}", f"#define CHECKSUM_MASK1 0x{m1:x}"]
         for f in all_fields(lay):
             L.append(f"#define FIELD_{f.name.upper()}_POS {pos[f.name][0]}")

@@ -22,7 +22,7 @@
 
 /* ------------------------------------------------------------------ the trace (GPIOR2:GPIOR1 = frame word) */
 enum { EV_DECODED = 1, EV_EXECUTED = 2, EV_DISCARDED = 3, EV_FINISHED = 4, EV_REPEAT = 5 };
-enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, WHY_NO_ACK = 4,
+enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, WHY_NO_ACK = 4, WHY_NO_DATA = 5,
        WHY_DONE = 0, WHY_REPLACED = 1 };
 
 static void trace(uint8_t kind, uint8_t why, uint16_t word)
@@ -246,6 +246,11 @@ static void end_frame(void)
     }
     if (parity16(word & (PARITY_MASK | (1u << (FRAME_SLOTS - 1))))) {
         trace(EV_DISCARDED, WHY_PARITY, word);
+        state = line ? WAIT_LOW : HUNT;
+        return;
+    }
+    if (!(word & DATA_MASK)) {          /* never sent: a light held on, or a lone flash, through the front end */
+        trace(EV_DISCARDED, WHY_NO_DATA, word);
         state = line ? WAIT_LOW : HUNT;
         return;
     }

@@ -41,6 +41,13 @@ class ParityError(FrameError):
     pass
 
 
+class NoData(FrameError):
+    """Good parity, but no 1 in the data: the base station never sends that (every command's data holds a 1, see
+    _sign_magnitude), and it is what a light held on or a lone flash reads as through a robot's front end (its
+    RC high-pass turns a held 1 into 1 0 0 0 ...): a projector stalled on a lit frame, then any later flash as
+    the "ACK", would drive a stop no one sent (four robots at once, in an emulated run whose X server stalled)."""
+
+
 class CommandError(ValueError):
     """A command that cannot be sent in a layout: never clamped, never rounded."""
 
@@ -250,6 +257,9 @@ def read_frame(slots, layout: str | Layout = DEFAULT_LAYOUT) -> tuple[list[int],
     if parity_bit(covered) != p:
         raise ParityError(f"parity bit is {p} but the {len(covered)} data and seq bits hold {sum(covered)} ones "
                           f"(even parity wants {parity_bit(covered)})")
+    if not any(covered[:lay.data_bits]):
+        raise NoData(f"the {lay.data_bits} data bits are all 0: no command is sent so (a light held on, or a lone "
+                     f"flash)")
     return covered[:lay.data_bits], _values(covered[lay.data_bits:], lay.control)
 
 

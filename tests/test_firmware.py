@@ -64,6 +64,16 @@ def test_parity_error_is_rejected_and_robot_does_not_move():
     assert not set(leds) & set(colours.CHECKSUM_PALETTE)
 
 
+def test_a_lone_flash_then_another_is_no_frame_and_no_ack():
+    """A lone 1 reads as a header, then zeros: good parity, but no 1 in its data (link.NoData). Every command sent
+    holds a 1 there, so the robot discards it: the next flash is not taken for its ACK."""
+    _, evs, leds, moving = drive([1], ack_frame=15)
+    assert set(kinds(evs)) == {"discarded"} and "NoData" in evs[0]["reason"] and not moving   # the flash: another
+    assert not set(leds) & set(colours.CHECKSUM_PALETTE)
+    with pytest.raises(link.NoData):
+        link.decode([1, 0] + [0] * 8 + [1, 1])          # a lone seq bit is no command either
+
+
 def test_missing_ack_discards_and_robot_does_not_move():
     cmd = link.Command(-3, 3, 500)
     _, evs, leds, moving = drive(link.encode(cmd), -0.04, 0.011)

@@ -201,6 +201,26 @@ def test_the_arena_runs_the_elf_a_packet_drives_only_its_robot_and_two_runs_agre
     assert runs[0] == runs[1]
 
 
+@pytest.mark.parametrize("firmware", ["model", "avr"])
+def test_a_projector_stalled_on_a_lit_frame_then_a_flash_drives_no_robot(firmware):
+    """Through the front end's RC high-pass a light held on reads 1 0 0 0 ...: a frame with no 1 in its data, which
+    the base station never sends. Before the firmware refused it, the header light of a first-contact sync held by
+    an X server that stalled, then the next flash, drove a 100 ms stop on every robot lit (an emulated run)."""
+    for held, gap in ((1, 15), (2, 5), (15, 10), (30, 2)):
+        core = make(f"arena.firmware={firmware}", "arena.robots=3")
+        p = Projector(core)
+        p.dark(20)
+        for _ in range(held):
+            p.show({0: 1, 1: 1})
+        p.dark(gap)
+        p.show({0: 1, 1: 1})
+        p.dark(40)
+        ev = p.events()
+        assert "executed" not in [e["kind"] for e in ev] and "decoded" not in [e["kind"] for e in ev], (held, gap, ev)
+        assert any("NoData" in (e["reason"] or "") for e in ev), (held, gap, ev)
+        assert p.events(2) == []
+
+
 def test_an_unknown_firmware_is_a_named_config_error():
     with pytest.raises(ValueError, match="firmware"):
         make("arena.firmware=arduino")

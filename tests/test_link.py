@@ -45,7 +45,11 @@ def test_every_single_bit_error_is_caught_by_parity(layout):
     for d in range(2 ** n):
         data = [(d >> i) & 1 for i in range(n)]
         slots = list(lay.header) + data + [link.parity_bit(data)]
-        link.check_frame(slots, layout)
+        if any(data[:lay.data_bits]):
+            link.check_frame(slots, layout)
+        else:                    # no 1 in the data: never sent (a light held on reads so), refused
+            with pytest.raises(link.NoData):
+                link.check_frame(slots, layout)
         for i in range(2, len(slots)):
             bad = slots.copy()
             bad[i] ^= 1

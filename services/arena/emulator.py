@@ -142,10 +142,9 @@ class LightReceiver:
                 got[:] = [1]
             if len(got) == self.slots:
                 try:
-                    # an all-zero frame is a lone 1 (an ACK the receiver was not waiting for): the base station
-                    # never sends one (every frame has an edge in its data), and waiting for its "ACK" would take
-                    # the next real header for it, then that packet's ACK for a header, and so on
-                    cmd = linkmod.decode(got, self.layout) if any(got[len(self.layout.header):]) else None
+                    # a frame with no 1 in its data (a lone 1: an ACK the receiver was not waiting for) is no packet
+                    # (link.NoData), else waiting for its "ACK" would take the next real header for it, and so on
+                    cmd = linkmod.decode(got, self.layout)
                 except (linkmod.FrameError, linkmod.CommandError):
                     cmd = None
                 got.clear()
