@@ -3,8 +3,9 @@ checked against what really happened (the arena's ground truth). Pure: the same 
 
 On hardware there is no ground truth: the figures are the base station's own view (sent, acked, retried, failed,
 rates), and those only the truth can give (commands right and wrong) are null, never 0. The latency is the same
-figure as the truth's, request to execution: the robot starts its command at the end of the ACK, so on hardware
-it is the request to the moment the confirmed ACK's last frame went off the screen (the projector's presented
+figure as the truth's, request to execution: the robot starts its command on the ACK's rising edge (the model
+and the C firmware alike; in the simulator 1-2.5 ms after the ACK's frame begins, its front end's delay), so on
+hardware it is the request to the moment the confirmed ACK's frame went on screen (the projector's presented
 times); `confirmed_latency_s` is the request to the camera frame showing the robot's yellow after it (what the
 base station waits for before it knows).
 
@@ -44,13 +45,14 @@ def _pct(xs: list[float], q: float) -> float | None:
     return xs[i]
 
 
-def _ack_end_ns(presented: dict[int, int], checksum: dict, refresh_hz: float) -> int | None:
-    """When an ACK's last frame went off the screen: its first frame's presented time + its frames (the nearest
-    frame before it that was recorded, when that one was not); None without presented times (lockstep)."""
-    fa, fpb = int(checksum["ack_frame"]), int(checksum.get("frames_per_bit") or 1)
+def _ack_on_ns(presented: dict[int, int], checksum: dict, refresh_hz: float) -> int | None:
+    """When an ACK's light went on: its first frame's presented time (the nearest frame before it that was recorded
+    plus the frames since, when that one was not); None without presented times (lockstep). Until this version the
+    figure ran to the ACK's end, a frame later than any robot starts."""
+    fa = int(checksum["ack_frame"])
     for back in range(0, 4):
         if fa - back in presented:
-            return presented[fa - back] + int(round((back + fpb) * 1e9 / refresh_hz))
+            return presented[fa - back] + int(round(back * 1e9 / refresh_hz))
     return None
 
 
@@ -132,11 +134,11 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
             per[r]["_data_bits"] += bits
             data_bits += bits
             t_ack = max(e["stamp_ns"] for e in evs if e["event"] == "acked")
-            if not truth and cid in requests:     # no truth: to the confirmed ACK's end, and to the yellow after it
+            if not truth and cid in requests:     # no truth: to the confirmed ACK's light, and to the yellow after it
                 t_req = requests[cid]["stamp_ns"]
                 per[r]["_confirmed"].append((t_ack - t_req) / 1e9)
                 ack = [e for e in evs if e.get("ack_frame") is not None and e["stamp_ns"] <= t_ack]
-                t_run = ack and _ack_end_ns(presented, ack[-1], refresh_hz)
+                t_run = ack and _ack_on_ns(presented, ack[-1], refresh_hz)
                 if t_run:
                     per[r]["_lat"].append((t_run - t_req) / 1e9)
             if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:

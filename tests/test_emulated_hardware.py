@@ -36,7 +36,7 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     # shifted bit, no neighbour's spot)
     assert report["commands_wrong"] == 0, report["wrong_commands"]
     assert total["ground_truth"] is False and total["commands_wrong"] is None
-    # latency to the robot's start (its confirmed ACK's end on screen, the projector's presented times), before
+    # latency to the robot's start (its confirmed ACK's light on screen, the projector's presented times), before
     # the camera could show its yellow
     assert 0 < total["latency_s"]["median"] < total["confirmed_latency_s"]["median"], total
     saved = json.loads((tmp_path / "projector.json").read_text())

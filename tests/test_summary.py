@@ -58,14 +58,14 @@ def test_on_hardware_the_figures_are_the_base_stations_and_what_needs_the_truth_
     assert t["ground_truth"] is False
     assert t["commands_wrong"] is None and t["commands_right"] is None
     assert (t["packets_sent"], t["packets_acked"]) == (3, 3)
-    # the request to the robot's start, as the truth measures it: the end of the ACK's frame on screen
-    assert t["latency_s"]["median"] == pytest.approx(0.2 + 1 / 60)
+    # the request to the robot's start, as the truth measures it: the ACK's frame going on screen (its rising edge)
+    assert t["latency_s"]["median"] == pytest.approx(0.2)
     assert t["confirmed_latency_s"]["median"] == pytest.approx(0.3)   # ... and to the yellow's camera frame
     assert t["duration_s"] == pytest.approx(2.25)                  # first link event to the last
     # an ACK frame the recording lost: the nearest one before it, and its frames since
     lost = [(tp, m) for tp, m in on_hardware([1.0], 4.0) if tp != "swarm/project/frame"]
     lost.append(("swarm/project/frame", {"stamp_ns": int(0.88 * S), "frame_index": 998, "presented_ns": int(0.88 * S)}))
-    assert summarise(lost)["total"]["latency_s"]["median"] == pytest.approx(0.88 + 3 / 60 - 0.7)
+    assert summarise(lost)["total"]["latency_s"]["median"] == pytest.approx(0.88 + 2 / 60 - 0.7)
     r = summarise(session([1.0], 4.0))["total"]
     assert r["ground_truth"] is True and r["commands_wrong"] == 0
 
