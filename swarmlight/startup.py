@@ -22,6 +22,13 @@ LIVE_BOARD, OFFLINE_BOARD = ("8x6", 128.0, 96.0), ("4x3", 256.0, 128.0)
 AFTER_FRAMES = 12                  # latency: camera frames watched after the pattern appeared
 EXPOSURE_GUARD_NS = 40_000_000     # camera frames stamped this soon after the board appeared may predate it
 
+# the board switched on this many times: each step's first camera frame past half the step comes after the light
+# by the camera's own latency plus the wait for the next exposure (0 to a camera period, by the phase) and the
+# machine's delays at that moment. All of that only adds, so the fastest step is the path's own latency; one step
+# (until this version) read 38 to 137 ms in six emulated runs, and the protocol, taking each camera frame's light
+# for that much older than its stamp, waited a camera frame or two longer for every checksum colour
+LATENCY_STEPS = 5
+
 
 def board_request(board: "cal.BoardSpec") -> dict:
     return {"cols": board.cols, "rows": board.rows, "square_px": board.square, "marker_px": board.marker,
@@ -110,16 +117,24 @@ class Session:
                  "rms_px": float(result.rms_px), "points": int(len(result.points_proj)), "path": str(path)})
 
     def measure_latency(self, board: "cal.BoardSpec", refresh_hz: float, camera_fps: float,
-                        wait: float = 10.0) -> "Latency":
+                        wait: float = 10.0, steps: int = LATENCY_STEPS) -> "Latency":
+        """The board switched on over a dark projector `steps` times; each time the first camera frame brighter by
+        half the step; the fastest of them (fastest)."""
+        return fastest([self._latency_step(board, refresh_hz, camera_fps, wait, 1.0 if k == 0 else 0.4)
+                        for k in range(max(1, steps))])
+
+    def _latency_step(self, board: "cal.BoardSpec", refresh_hz: float, camera_fps: float, wait: float,
+                      dark_s: float) -> "Latency":
         """Project the board on a dark projector and find the first camera frame brighter by half the step."""
         self._drain()
         self.watch_frames = True
         try:
             # the dark level: camera frames taken from now on (by their stamps: frames still queued from before
-            # may show the board just taken away) for at least a second, and until it is steady
+            # may show the board just taken away) for at least dark_s, and until it is steady
             base, t0 = [], time.time_ns()
             t_end = time.monotonic() + wait
-            while not base or base[-1][0] < t0 + 10 ** 9 or len(base) < 5 or np.ptp([v for _, v in base[-5:]]) > 2.0:
+            while not base or base[-1][0] < t0 + dark_s * 1e9 or len(base) < 5 or \
+                    np.ptp([v for _, v in base[-5:]]) > 2.0:
                 try:
                     m = self.frames.get(timeout=wait)
                 except queue.Empty:
@@ -161,11 +176,23 @@ class Latency:
     projector_to_camera_s: float      # the pattern's first projector frame to the first camera frame showing it
     camera_to_detections_s: float | None   # that camera frame's stamp to its detections at the base station
     lead_frames: int                  # the protocol's lead: new bits start this many frames after the horizon
+    steps_s: tuple = ()               # projector_to_camera_s of every step, when several were measured
 
     def as_dict(self) -> dict:
         return {"projector_to_camera_s": round(self.projector_to_camera_s, 4),
                 "camera_to_detections_s": None if self.camera_to_detections_s is None
-                else round(self.camera_to_detections_s, 4), "lead_frames": self.lead_frames}
+                else round(self.camera_to_detections_s, 4), "lead_frames": self.lead_frames,
+                "projector_to_camera_steps_s": [round(v, 4) for v in self.steps_s]}
+
+
+def fastest(steps: list[Latency]) -> Latency:
+    """Several steps' measures as one: the fastest projector -> camera (every delay in it only adds); the median
+    detection delay, and the lead from it."""
+    dets = sorted(s.camera_to_detections_s for s in steps if s.camera_to_detections_s is not None)
+    det = dets[len(dets) // 2] if dets else None
+    lead = sorted(s.lead_frames for s in steps)[len(steps) // 2]
+    return Latency(min(s.projector_to_camera_s for s in steps), det, lead,
+                   tuple(s.projector_to_camera_s for s in steps))
 
 
 def on_screen_ns(frame: dict) -> int:
@@ -246,7 +273,9 @@ def first_run(bus_cfg: BusConfig, cfg: dict, path: str, calibrate: bool, wait: f
                     raise cal.CalibrationError(f"measuring the latency, {LATENCY_TRIES} tries: {e}") from None
                 print(f"up: measuring the latency again ({e})", file=sys.stderr, flush=True)
         det = "?" if lat.camera_to_detections_s is None else f"{lat.camera_to_detections_s * 1e3:.0f} ms"
-        print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms, camera frame -> "
+        spread = f" (the fastest of {len(lat.steps_s)}: {min(lat.steps_s) * 1e3:.0f} to {max(lat.steps_s) * 1e3:.0f} ms)" \
+            if len(lat.steps_s) > 1 else ""
+        print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms{spread}, camera frame -> "
               f"its detections {det}; protocol lead {lat.lead_frames} frames (was [protocol] lead_frames = "
               f"{cfg.get('protocol', {}).get('lead_frames')})", file=sys.stderr, flush=True)
         out["latency"] = lat.as_dict()

@@ -196,6 +196,18 @@ def test_the_latency_is_the_first_camera_frame_past_half_the_step():
     assert lat.lead_frames == 3                                      # ceil((60 - 33.3) / 16.7) + 1
 
 
+def test_several_steps_give_the_fastest_path_and_the_median_detection_delay():
+    """Every delay in a step only adds (the wait for the next exposure, a busy machine): the fastest step is the
+    camera path's own latency; one slow step (137 ms, where the others read 40 to 60) must not set it."""
+    from swarmlight.startup import Latency, fastest
+    lat = fastest([Latency(0.081, 0.057, 3), Latency(0.137, 0.101, 6), Latency(0.049, 0.026, 1),
+                   Latency(0.060, 0.030, 2), Latency(0.052, None, 2)])
+    assert lat.projector_to_camera_s == pytest.approx(0.049)
+    assert lat.camera_to_detections_s == pytest.approx(0.057)        # the median of the four measured
+    assert lat.lead_frames == 2
+    assert lat.as_dict()["projector_to_camera_steps_s"] == [0.081, 0.137, 0.049, 0.06, 0.052]
+
+
 def test_a_camera_that_does_not_see_the_projector_is_a_named_error():
     from swarmlight.calibration import CalibrationError
     from swarmlight.startup import latency_from_levels
