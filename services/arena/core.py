@@ -233,14 +233,15 @@ class ArenaCore:
         out += self._apply(k, render_projector(msg))
         return out
 
-    def show(self, image: np.ndarray) -> list[tuple[str, dict]]:
+    def show(self, image: np.ndarray, light: np.ndarray | None = None) -> list[tuple[str, dict]]:
         """The projector's light for the next frame, as an image (uint8 HxW, the projector's size) rather than a
-        message: what `swarmlight emulate` grabbed from the real window. Returns the camera frames and truth due."""
+        message: what `swarmlight emulate` grabbed from the real window. light: panel_light(image), when the caller
+        has it already (the emulator's judge reads it first). Returns the camera frames and truth due."""
         if image.shape != self.proj_size[::-1]:
             raise ValueError(f"arena: projector image is {image.shape[1]}x{image.shape[0]}, expected "
                              f"{self.proj_size[0]}x{self.proj_size[1]}")
         self.counters["frames_applied"] += 1
-        return self._apply(self.next_frame, image)
+        return self._apply(self.next_frame, image, light)
 
     def render_camera_view(self, projector_image: np.ndarray) -> np.ndarray:
         """The camera's bgr8 image of the bare floor (no robots) lit by one projector image (uint8 HxW,
@@ -272,9 +273,9 @@ class ArenaCore:
         vals = np.where(inside, image[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0)
         return vals.mean(axis=1) / 255.0
 
-    def _apply(self, k: int, image: np.ndarray) -> list:
+    def _apply(self, k: int, image: np.ndarray, light: np.ndarray | None = None) -> list:
         t0, t1 = self.frame_start_ns(k), self.frame_start_ns(k + 1)
-        grid, comp, before = self.front.run(t0, t1, self.panel_light(image))
+        grid, comp, before = self.front.run(t0, t1, self.panel_light(image) if light is None else light)
         subs = max(1, self.motion_substeps)
         edges = [t0 + (t1 - t0) * i // subs for i in range(subs + 1)]
         dt = self.front.dt_ns

@@ -220,7 +220,7 @@ def run_emulate(a) -> int:
             t_ns = core.frame_start_ns(j)
             level = core.panel_light(img)
             light.step(level > LIT_FRACTION, t_ns, level)
-            outs = core.show(img)
+            outs = core.show(img, level)
             t_c = time.perf_counter()
             emit(outs)
             spent["physics"] += t_c - t_b
