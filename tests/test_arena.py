@@ -339,3 +339,35 @@ def test_projector_light_remapped_tile_by_tile_equals_the_whole_remap():
         assert np.array_equal(into, r._from_projector(img).astype(np.float32))
     dark = np.zeros((r.h, r.w), np.float32)
     assert not r._from_projector(np.zeros((h, w), np.uint8), dark, 1.0).any()
+
+
+def test_robots_repainted_only_where_they_moved_give_the_frames_of_a_whole_repaint():
+    """The camera paints again only the robots that moved since its last frame (and those whose box meets a box
+    painted over): byte for byte the frames a whole repaint gives, robots driving past and into each other."""
+    from test_arena_link import Projector, send
+    from swarmlight import link
+    core = make("arena.robots=8", "arena.seed=4", "arena.floor_fill=0.4", "arena.camera_encoding=bgr8")
+    states = []
+    step = core.step
+
+    def keep(topic, msg):
+        out = step(topic, msg)
+        states.extend(m for t, m in out if t == "camera_state")
+        return [(t, m) for t, m in out if t != "camera_state"]
+
+    core.step, core.defer_camera = keep, True
+    p = Projector(core)
+    p.dark(10)
+    for robot, cmd in [(0, link.Command(5, 5, 800)), (3, link.Command(4, -4, 600)), (5, link.Command(-6, -6, 700))]:
+        send(p, robot, cmd)
+    p.dark(40)
+    moved = sum(not np.array_equal(a["A"], b["A"]) for a, b in zip(states, states[1:]))
+    assert moved >= 20 and len(states) - 1 - moved >= 5, (moved, len(states))     # frames with and without motion
+    r = core.renderer
+    for st in states:
+        leds = [None if c is None else np.asarray(c) / 255.0 for c in st["led"]]
+        cached = r.render(st["frames"], st["ambient"], core.ids, st["A"], leds, np.random.default_rng(st["m"]))
+        kept, r._painted = r._painted, None
+        whole = r.render(st["frames"], st["ambient"], core.ids, st["A"], leds, np.random.default_rng(st["m"]))
+        r._painted = kept
+        assert np.array_equal(cached, whole), st["m"]

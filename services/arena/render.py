@@ -28,6 +28,11 @@ CAMERA_TILE = 32          # ... and only camera tiles reading them are remapped
 TEX_CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])   # a tag texture's corners, in its sides
 
 
+def _meets(a, b) -> bool:
+    """Two boxes (x0, y0, x1, y1), ends exclusive, share a pixel."""
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
 def _circle(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> np.ndarray:
     a = np.linspace(0, 2 * math.pi, n, endpoint=False)
     return np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], axis=1)
@@ -74,6 +79,9 @@ class CameraRenderer:
         s = q / npx                                                   # texture px -> tag units
         self.tex_to_tag = np.array([[s, 0, -q / 2 + s / 2], [0, s, -q / 2 + s / 2], [0, 0, 1]])
         self._tables()
+        self._painted = None        # (albedo with the robots, each robot's (id, pose bytes), its box): the last frame's
+        self._bufs: list = [None, None]     # the albedo buffers robots_albedo paints into, by turns
+        self._lit = np.empty_like(self.floor_albedo)
         n = self.w * self.h * 3
         self.noise_pool = np.random.default_rng([seed, 71]).standard_normal(n + 65536, dtype=np.float32)
 
@@ -195,9 +203,62 @@ class CameraRenderer:
 
     def draw_robots(self, albedo: np.ndarray, emissive: list, ids, A: np.ndarray, led_rgb) -> None:
         """Paint bodies, panels and tags into the albedo image; collect LED sprites. A: tag->floor per robot."""
-        p = self.p
+        body, panel, led, tag = self._robot_points(A)
+        for i in range(len(ids)):
+            self._paint_robot(albedo, int(ids[i]), body[i], panel[i], tag[i])
+        self._leds(emissive, body, led, led_rgb)
+
+    def robots_albedo(self, emissive: list, ids, A: np.ndarray, led_rgb) -> np.ndarray:
+        """The floor's albedo with the robots painted, as draw_robots paints it (read-only: the next frame starts
+        from it), from the last frame's: only the robots that moved since are painted again, with every robot whose
+        box meets a box painted over (its pose's bytes the same: the same pixels). A frame of eight standing robots
+        cost 7.8 ms of copying and painting; the moving ones cost it still."""
+        body, panel, led, tag = self._robot_points(A)
+        ids = [int(r) for r in ids]
+        keys = [(r, A[i].tobytes()) for i, r in enumerate(ids)]
+        boxes = [self._box(body[i], panel[i], tag[i]) for i in range(len(ids))]
+        last = self._painted
+        if last is None or [k[0] for k in last[1]] != ids:
+            albedo = self._spare_albedo(self.floor_albedo)
+            todo = list(range(len(ids)))
+        else:
+            albedo, old_keys, old_boxes = last
+            redo = {i for i in range(len(ids)) if keys[i] != old_keys[i]}
+            if not redo:
+                self._leds(emissive, body, led, led_rgb)
+                return albedo
+            albedo = self._spare_albedo(albedo)
+            rects = [b for i in redo for b in (old_boxes[i], boxes[i]) if b is not None]
+            grew = True
+            while grew:          # a standing robot whose box meets a box to paint over is painted again too
+                grew = False
+                for j in range(len(ids)):
+                    if j not in redo and boxes[j] is not None and any(_meets(boxes[j], r) for r in rects):
+                        redo.add(j)
+                        rects.append(boxes[j])
+                        grew = True
+            for x0, y0, x1, y1 in rects:
+                albedo[y0:y1, x0:x1] = self.floor_albedo[y0:y1, x0:x1]
+            todo = sorted(redo)
+        for i in todo:
+            if boxes[i] is not None:
+                self._paint_robot(albedo, ids[i], body[i], panel[i], tag[i])
+        self._painted = (albedo, keys, boxes)
+        self._leds(emissive, body, led, led_rgb)
+        return albedo
+
+    def _spare_albedo(self, src: np.ndarray) -> np.ndarray:
+        """src copied into the albedo buffer the last frame's is not in (two, kept: a fresh 3.7 MB image a frame,
+        its pages faulted in anew, made a frame's render take 40 ms where it took 17)."""
+        self._bufs.reverse()
+        if self._bufs[0] is None:
+            self._bufs[0] = np.empty_like(self.floor_albedo)
+        np.copyto(self._bufs[0], src)
+        return self._bufs[0]
+
+    def _robot_points(self, A: np.ndarray):
+        """Every robot's body, panel and tag corners and its LED, in camera px through the lens."""
         H = self.g_top[None] @ A                                    # tag units -> ideal px, per robot
-        n = len(ids)
         tex_n = next(iter(self.tags.values())).shape[0] if self.tags else 1
         corners = TEX_CORNERS * tex_n - 0.5
         Ht = H @ self.tex_to_tag                                    # texture px -> ideal px, per robot
@@ -205,20 +266,34 @@ class CameraRenderer:
                               self._proj(Ht, corners)], axis=1)
         pts = self.lens(pts)                                        # one call: every point through the lens
         nb, npn = len(self.body), len(self.panel)
-        body, panel, led = pts[:, :nb], pts[:, nb:nb + npn], pts[:, nb + npn]
-        tag = pts[:, nb + npn + 1:]
-        body_c = (float(p["body_albedo"]),) * 3
-        panel_c = tuple(float(v) for v in p["panel_bgr"])
-        for i, rid in enumerate(ids):
-            if not np.all(np.isfinite(body[i])):
-                continue
-            cv2.fillPoly(albedo, [np.round(body[i] * 16).astype(np.int32)], body_c, cv2.LINE_8, 4)
-            cv2.fillPoly(albedo, [np.round(panel[i] * 16).astype(np.int32)], panel_c, cv2.LINE_8, 4)
-            self._draw_tag(albedo, self.tags[int(rid)], corners, tag[i])
-            if led_rgb[i] is not None:
+        return pts[:, :nb], pts[:, nb:nb + npn], pts[:, nb + npn], pts[:, nb + npn + 1:]
+
+    def _box(self, body, panel, tag) -> tuple[int, int, int, int] | None:
+        """The pixels _paint_robot can touch (x0, y0, x1, y1), or None when it paints nothing."""
+        if not np.all(np.isfinite(body)):
+            return None
+        pts = np.concatenate([body, panel, tag if np.all(np.isfinite(tag)) else body])
+        x0, y0 = np.floor(pts.min(axis=0)).astype(int) - 2
+        x1, y1 = np.ceil(pts.max(axis=0)).astype(int) + 3
+        x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), self.w), min(int(y1), self.h)
+        return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+    def _paint_robot(self, albedo, rid: int, body, panel, tag) -> None:
+        if not np.all(np.isfinite(body)):
+            return
+        p = self.p
+        cv2.fillPoly(albedo, [np.round(body * 16).astype(np.int32)], (float(p["body_albedo"]),) * 3, cv2.LINE_8, 4)
+        cv2.fillPoly(albedo, [np.round(panel * 16).astype(np.int32)], tuple(float(v) for v in p["panel_bgr"]),
+                     cv2.LINE_8, 4)
+        tex_n = self.tags[rid].shape[0]
+        self._draw_tag(albedo, self.tags[rid], TEX_CORNERS * tex_n - 0.5, tag)
+
+    def _leds(self, emissive: list, body, led, led_rgb) -> None:
+        for i in range(len(body)):
+            if np.all(np.isfinite(body[i])) and led_rgb[i] is not None:
                 emissive.append((led[i], led_rgb[i]))
         self.led_px = float(np.linalg.norm(body[:, 0] - body[:, CIRCLE_POINTS // 2], axis=1).mean()) \
-            * self.led_radius / (2 * float(np.abs(self.body[0, 0]))) if n else 1.0
+            * self.led_radius / (2 * float(np.abs(self.body[0, 0]))) if len(body) else 1.0
 
     @staticmethod
     def _proj(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -284,11 +359,9 @@ class CameraRenderer:
         return cv2.add(level, noise, dtype=cv2.CV_8U).reshape(h, w, 3)  # rounds, saturates
 
     def render(self, proj_frames, ambient: float, ids, A, led_rgb, rng) -> np.ndarray:
-        albedo = self.floor_albedo.copy()
         emissive: list = []
-        if len(ids):
-            self.draw_robots(albedo, emissive, ids, A, led_rgb)
+        albedo = self.robots_albedo(emissive, ids, A, led_rgb) if len(ids) else self.floor_albedo
         illum = self.illumination(proj_frames, ambient)
-        lit = cv2.multiply(albedo, cv2.cvtColor(illum, cv2.COLOR_GRAY2BGR), dst=albedo, scale=float(self.p["exposure"]))
+        lit = cv2.multiply(albedo, cv2.cvtColor(illum, cv2.COLOR_GRAY2BGR), dst=self._lit, scale=float(self.p["exposure"]))
         self.add_leds(lit, emissive, float(self.p["exposure"]))
         return self.finish(lit, rng)
