@@ -74,8 +74,7 @@ DEADLINE_PRIORITY = 10   # SCHED_FIFO priority of the loops with a deadline ever
 PATH_PRIORITY = 1        # SCHED_FIFO priority of the cheap services on the loop's path (capture, protocol): below all
 
 
-def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0, all_threads: bool = False,
-                   nice: int = 0) -> str:
+def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0, all_threads: bool = False) -> str:
     """The real-time loop's services (project, the arena standing in for the world, capture, detect, protocol) run
     before the rest where the system lets us; where it does not, late frames and bits are counted as before.
     Measured (project): on a loaded machine (load 6 on 2 cores) the presentation loop woke late for 1597 of 4388
@@ -96,8 +95,7 @@ def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0,
     fifo_priority: below DEADLINE_PRIORITY for deadline work the refresh loops may preempt (the emulated camera's
     render). all_threads: every thread of the process (its bus threads too), for a cheap service on the loop's path
     whose messages must not wait behind the machine (capture, protocol: at load 10-17 the protocol's schedules came
-    too late for the projector 91-137 times in 30 s, 30 times with this). nice: this instead of REALTIME_NICE (a
-    service's share among the fair-share ones). pid: another process (0: this one).
+    too late for the projector 91-137 times in 30 s, 30 times with this). pid: another process (0: this one).
     Returns what it got, for the service's log."""
     pid = pid or os.getpid()
     got = []
@@ -111,16 +109,15 @@ def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0,
             got.append(f"SCHED_FIFO {prio}" + (" (every thread)" if all_threads else ""))
         except (OSError, AttributeError):     # not allowed (no CAP_SYS_NICE, a container's RT budget) or not Linux
             got.append("no SCHED_FIFO (not allowed: CAP_SYS_NICE or an rtprio limit gives it)")
-    nice = nice or REALTIME_NICE
     try:
-        os.setpriority(os.PRIO_PROCESS, pid, nice)
-        got.append(f"nice {nice}")
+        os.setpriority(os.PRIO_PROCESS, pid, REALTIME_NICE)
+        got.append(f"nice {REALTIME_NICE}")
     except OSError:
         got.append("nice 0 (not allowed)")
     try:
         if os.getsid(pid) == pid:
             with open(f"/proc/{pid}/autogroup", "w") as f:
-                f.write(str(nice))
+                f.write(str(REALTIME_NICE))
             got.append("its session too")
     except OSError:         # no autogroup (another kernel, the sysctl off) or not allowed
         pass

@@ -5,15 +5,11 @@ with are skipped, newest first, and counted (never in lockstep, where every fram
 deterministic for that ordered subsequence); every worker publishes on swarm/detect/markers, where downstream
 joins detections by their stamp. The frames of the other workers are dropped as they arrive, before the
 service's inbox, so a worker that falls behind skips only its own frames (newest kept)."""
-import sys
-
 from swarmlight.bus import Inbox
 from swarmlight.calibration import embed_camera_calibration
-from swarmlight.service import REALTIME_NICE, main, publish_config, raise_priority, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import DetectCore, parse_worker
-
-DETECT_NICE = REALTIME_NICE - 5     # 3 x the share of a service at the real-time nice
 
 
 def add_args(p) -> None:
@@ -61,11 +57,10 @@ def run(args, cfg, bus, stop) -> int:
     publish_config(bus, "detect", conf)
     latest = () if bus.config.lossless else ("swarm/capture/frame",)
     if latest:               # real time: part of the loop's latency
-        # not SCHED_FIFO: there, beside the emulated world, the real-time class reached 116 % of the 2 cores, and in
-        # 2 of 4 emulated runs both refresh loops then missed 56-71 refreshes; on a Pi it could take a core whole.
-        # A fair share, but the largest: its frames are on the loop's path twice an exchange (the view a command
-        # answers, the checksum colour) and each is a short job
-        print(f"[detect] at {raise_priority(nice=DETECT_NICE)}", file=sys.stderr, flush=True)
+        # a fair share at the real-time nice, not SCHED_FIFO: at FIFO beside the emulated world the real-time class
+        # reached 116 % of the 2 cores, and in 2 of 4 emulated runs the refresh loops then missed 56-71 refreshes
+        # (the world's and the projector's both, as if the kernel's RT budget ran out); on a Pi it could take a core whole
+        raise_priority()
     run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest)
     return 0
 
