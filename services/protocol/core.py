@@ -51,7 +51,7 @@ STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
 # the margin narrows by a frame after this many projector frames with no entry late (10 s at 60 Hz)
 MARGIN_CALM_FRAMES = 600
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 3, "projector_margin_max_frames": 8, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 2, "projector_margin_max_frames": 8, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 
