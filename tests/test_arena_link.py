@@ -129,3 +129,25 @@ def test_led_miss_hides_the_chosen_colour_from_the_camera_only():
     yellow = [m["robots"][2]["led_rgb"] == [255, 255, 0] for m in a.truths[1:]]
     same = [x["data"] == y["data"] for x, y in zip(a.frames, b.frames)]
     assert any(yellow) and all(s != y for s, y in zip(same, yellow))
+
+
+def test_standing_robots_polled_to_the_frame_end_at_once_drive_and_decide_as_polled_step_by_step():
+    """A robot whose comparator is steady through a frame and that is not driving is polled to the frame's end in
+    its first motion step (it cannot start driving without an edge): the same poses and events as polling it at
+    every step, robots driving, stopping, decoding and giving up on ACKs among them."""
+    runs = []
+    for merged in (True, False):
+        core = make("arena.robots=4", "arena.seed=2")
+        if not merged:
+            poll = core.robots.poll
+            core.robots.poll = lambda *a: poll(*a[:7])          # without ahead_to: every robot at every step
+        p = Projector(core)
+        p.dark(10)
+        send(p, 0, link.Command(5, 5, 500))
+        send(p, 1, link.Command(3, -3, 300), ack=False)      # decoded, no ACK: it gives up in a steady frame
+        send(p, 2, link.Command(-4, -4, 800))
+        p.dark(60)
+        runs.append((core.x.tolist(), core.y.tolist(), core.h.tolist(),
+                     sorted((e["robot"], e["t_ns"], e["kind"]) for e in p.events())))
+    assert runs[0] == runs[1]
+    assert {k for *_, k in runs[0][3]} >= {"executed", "finished", "discarded", "decoded"}

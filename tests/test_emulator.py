@@ -261,3 +261,28 @@ def test_an_ack_shown_for_two_refreshes_is_one_ack_not_an_ack_and_a_header():
     for k, bit in enumerate(seq):
         rx.step(np.array([bit], bool), k * 16_666_667)
     assert rx.packets == 1 and rx.acks == 1 and [c for _, c in rx.sent[0]] == [cmd]
+
+
+def test_the_panels_boxes_hold_all_the_light_they_read_and_the_camera_takes_only_flagged_frames():
+    """emulate grabs the whole screen only for a refresh a camera exposure takes in, else the panels' boxes: the
+    panels read the same light from those boxes, and no camera frame holds the light of an unflagged refresh."""
+    from swarmlight import config as configmod
+    from services.arena.core import ArenaCore
+    core = ArenaCore(configmod.load(sets=["arena.robots=8", "arena.seed=4", "arena.camera_encoding=bgr8"]))
+    core.defer_camera = True
+    rng = np.random.default_rng(2)
+    h, w = core.proj_size[::-1]
+    flagged, taken, kept = {}, set(), []
+    for k in range(40):
+        img = rng.integers(0, 256, (h, w), dtype=np.uint8)
+        kept.append(img)                                   # alive: each image's id stays its own
+        boxed = np.zeros_like(img)
+        for x0, y0, x1, y1 in core.panel_boxes():
+            boxed[y0:y1, x0:x1] = img[y0:y1, x0:x1]
+        assert np.array_equal(core.panel_light(boxed), core.panel_light(img))
+        flagged[id(img)] = core.light_seen_by_camera()
+        for topic, state in core.show(img):
+            taken |= {id(frame) for _, frame in state["frames"]}
+        core.x = core.x + 0.002                            # the robots move: the boxes follow
+    assert taken and taken <= {i for i, f in flagged.items() if f}
+    assert sum(flagged.values()) <= 21                     # a 12 ms exposure a 33 ms camera frame: every other refresh

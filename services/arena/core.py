@@ -259,15 +259,42 @@ class ArenaCore:
         return self.renderer.render([(1.0, img.astype(np.uint8))], amb, [], None, [], rng)
 
     # ------------------------------------------------------------------ physics
+    def _panel_px(self) -> tuple[np.ndarray, np.ndarray]:
+        """The projector pixels (u, v: (n, samples) ints) panel_light reads on each robot's panel disc."""
+        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
+        floor = np.einsum("nij,pj->npi", A[:, :2, :2], self.panel_pts) + A[:, None, :2, 2]
+        px = apply_h(self.H_top, floor)
+        return np.rint(px[..., 0]).astype(np.int64), np.rint(px[..., 1]).astype(np.int64)
+
+    def panel_boxes(self) -> list[tuple[int, int, int, int]]:
+        """Each robot's (x0, y0, x1, y1), ends exclusive, in projector px: every pixel panel_light reads now,
+        clipped to the projector's image (robots whose panel is off it: none)."""
+        if self.n == 0:
+            return []
+        u, v = self._panel_px()
+        w, h = self.proj_size
+        boxes = []
+        for x0, y0, x1, y1 in zip(u.min(axis=1), v.min(axis=1), u.max(axis=1) + 1, v.max(axis=1) + 1):
+            x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), w), min(int(y1), h)
+            if x1 > x0 and y1 > y0:
+                boxes.append((x0, y0, x1, y1))
+        return boxes
+
+    def light_seen_by_camera(self) -> bool:
+        """The next projector frame (show's) lies in a camera exposure: its whole image reaches a camera frame.
+        Otherwise only the panels' light (panel_boxes) does anything: `swarmlight emulate` grabs that alone."""
+        f0, f1 = self.frame_start_ns(self.next_frame), self.frame_start_ns(self.next_frame + 1)
+        for m in (self.next_camera, self.next_camera + 1):
+            t = self.camera_time_ns(m)
+            if self.exposure_ns > 0 and min(f1, t) > max(f0, t - self.exposure_ns):
+                return True
+        return False
+
     def panel_light(self, image: np.ndarray) -> np.ndarray:
         """Mean projector level (0..1) over each robot's panel disc, the panel at the robots' top plane."""
         if self.n == 0:
             return np.zeros(0)
-        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
-        floor = np.einsum("nij,pj->npi", A[:, :2, :2], self.panel_pts) + A[:, None, :2, 2]
-        px = apply_h(self.H_top, floor)
-        u = np.rint(px[..., 0]).astype(np.int64)
-        v = np.rint(px[..., 1]).astype(np.int64)
+        u, v = self._panel_px()
         h, w = image.shape
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         vals = np.where(inside, image[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0)
@@ -284,7 +311,7 @@ class ArenaCore:
         steady = (np.all(comp == before[:, None], axis=1)).tolist()
         changes = [np.flatnonzero(c[1:] != c[:-1]) + 1 for c in comp] if comp.shape[1] else None
         for a, b in zip(edges[:-1], edges[1:]):
-            self.events += self.robots.poll(b, j0, dt, levels, prev, steady, changes)
+            self.events += self.robots.poll(b, j0, dt, levels, prev, steady, changes, t1 if a == t0 else None)
             vl, vr = self.robots.wheel_speeds((a + b) // 2)
             if np.any(vl != 0) or np.any(vr != 0):
                 self.x, self.y, self.h = motion.drive(self.x, self.y, self.h, vl, vr, self.robots.wheel_base,

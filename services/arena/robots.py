@@ -56,15 +56,22 @@ class Robots:
                                 pulse_phase_s=float(self.pulse_phase_s[i])) for i in range(n)]
             self.colours = colours
         self.reads_battery = bool(self.fw) and hasattr(self.fw[0], "set_battery_v")   # the real firmware's ADC3
+        self.ahead: set[int] = set()           # robots polled to the frame's end already (poll's ahead_to)
 
     def poll(self, t_end: int, j0: int, dt_ns: int, levels: list, prev: list, steady=None,
-             changes=None) -> list[dict]:
+             changes=None, ahead_to: int | None = None) -> list[dict]:
         """Wake every robot's firmware at each of its polls before t_end, with its comparator output then:
         the output at the last front-end grid time (j * dt_ns) at or before the poll. levels[i] holds robot
         i's outputs at grid j0, j0 + 1, ...; prev[i] its output before j0. steady[i]: robot i's output is
         prev[i] throughout, so its firmware may take its fast path (skip_polls_until); changes[i] (optional): the
-        grid indices where robot i's output differs from the one before (the runs of that path)."""
+        grid indices where robot i's output differs from the one before (the runs of that path). ahead_to (the
+        first of a frame's motion steps): a robot of the model firmware whose output is steady throughout the frame
+        and that is not driving is polled to ahead_to (the frame's end) now and not again in the frame's later steps:
+        it cannot start driving without an edge, so the steps' wheel speeds are the same (a quarter of the calls
+        where most robots stand)."""
         events: list[dict] = []
+        if ahead_to is not None:
+            self.ahead = set()
         nj = len(levels[0]) if levels else 0
         if nj == 0:
             return events
@@ -76,8 +83,13 @@ class Robots:
                 events += [self._event(i, ev, t_end) for ev in fw.feed_levels(t_end, j0, dt_ns, row, prev[i])]
                 continue
             if hasattr(fw, "skip_polls_until"):    # run by run of the comparator's output: the fast path
+                if i in self.ahead:
+                    continue
                 if steady is not None and steady[i]:
                     runs = [(t_end, prev[i])]
+                    if ahead_to is not None and fw.motion_end_ns is None:
+                        runs = [(ahead_to, prev[i])]
+                        self.ahead.add(i)
                 else:
                     cuts = changes[i].tolist() if changes is not None else \
                         [j for j in range(1, nj) if row[j] != row[j - 1]]

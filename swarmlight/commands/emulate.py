@@ -126,6 +126,15 @@ class ScreenGrabber:
         # (0.8 ms for 1024x768 where BGRA->GRAY took 1.7)
         return cv2.extractChannel(np.frombuffer(g.raw, np.uint8).reshape(g.height, g.width, 4), 1)
 
+    def grab_boxes(self, boxes) -> np.ndarray:
+        """The screen as grab() gives it inside boxes (x0, y0, x1, y1), dark elsewhere: one small XShmGetImage a
+        box (0.6 ms for nine 40 px boxes where the whole screen took 3.7, side by side on a loaded machine)."""
+        img = np.zeros((self.region["height"], self.region["width"]), np.uint8)
+        for x0, y0, x1, y1 in boxes:
+            g = self.sct.grab({"left": x0, "top": y0, "width": x1 - x0, "height": y1 - y0})
+            img[y0:y1, x0:x1] = np.frombuffer(g.raw, np.uint8).reshape(g.height, g.width, 4)[..., 1]
+        return img
+
     def close(self) -> None:
         self.sct.close()
 
@@ -185,7 +194,7 @@ def run_emulate(a) -> int:
     core.defer_camera = True
     emit([("camera_state", core.camera_state(0))])
     img = np.zeros(core.proj_size[::-1], np.uint8)
-    late = grabs = late_run = slipped = 0
+    late = grabs = whole = late_run = slipped = 0
     spent = {"grab": 0.0, "physics": 0.0, "camera": 0.0}     # wall s in the refresh loop's parts
     cpu0, t_start = time.process_time(), time.monotonic()
     end = time.monotonic() + a.duration if a.duration else None
@@ -207,7 +216,13 @@ def run_emulate(a) -> int:
                 time.sleep(wait)
             t_a = time.perf_counter()
             if time.time_ns() - due < period_ns // 2 or late_run >= MAX_LATE_RUN:   # look at frame k0 + j
-                img = grabber.grab()
+                # the whole screen when the camera's exposure takes this refresh in, else only what the robots'
+                # panels read (and the frame code): nothing else of this refresh's light does anything
+                if core.light_seen_by_camera():
+                    img = grabber.grab()
+                    whole += 1
+                else:
+                    img = grabber.grab_boxes(core.panel_boxes() + [(0, 0, code_w, code_h)])
                 spent["grab"] += time.perf_counter() - t_a
                 grabs += 1
                 late_run = 0
@@ -247,7 +262,7 @@ def run_emulate(a) -> int:
                                          (core.floor_w, core.floor_h)), 4)
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
               "projector": codes.report(), "calibration_error_px": err, "wrong_commands": light.wrongs}
-    print(f"emulate: {json.dumps(report)}; {grabs} grabs, {late} refreshes late, {camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
+    print(f"emulate: {json.dumps(report)}; {grabs} grabs ({whole} of the whole screen), {late} refreshes late, {camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
           f"frame code; a refresh: {loop_times(spent, grabs, j)}; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
           f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
     if a.report:
