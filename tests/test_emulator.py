@@ -21,7 +21,7 @@ def test_frame_codes_count_repeats_and_missing_across_the_wrap():
     for code in [None, CODE_SPAN - 2, CODE_SPAN - 1, CODE_SPAN - 1, 0, 2, None, 3]:
         log.saw(code)
     # indices S-2, S-1, S, S+2, S+3 seen (S = the wrap); S-1 twice; S+1 never
-    assert log.report() == {"frames_seen": 5, "repeats": 1, "missing": 1, "lag_frames": None}
+    assert log.report() == {"frames_seen": 5, "repeats": 1, "missing": 1, "not_looked": 0, "lag_frames": None}
     assert log.unreadable == 2
 
 
@@ -29,7 +29,18 @@ def test_a_clean_run_of_codes_has_no_repeats_and_none_missing():
     log = FrameCodeLog()
     for k in range(1000, 1100):
         log.saw(k % CODE_SPAN)
-    assert log.report() == {"frames_seen": 100, "repeats": 0, "missing": 0, "lag_frames": None}
+    assert log.report() == {"frames_seen": 100, "repeats": 0, "missing": 0, "not_looked": 0, "lag_frames": None}
+
+
+def test_a_frame_unseen_because_the_world_did_not_look_is_not_missing():
+    """The world fell behind for a refresh (no grab in slot 102) and lit the floor as last seen: the index it would
+    have read is not counted missing (the screen may have shown it), but apart; a gap in grabs of consecutive
+    slots is missing; so is an unreadable grab's."""
+    log = FrameCodeLog()
+    for code, slot in [(10, 100), (11, 101), (13, 103), (14, 104), (16, 105), (None, 106), (18, 107)]:
+        log.saw(code, slot=slot)
+    r = log.report()
+    assert (r["missing"], r["not_looked"], r["frames_seen"]) == (2, 1, 6)
 
 
 def test_the_screens_lag_is_the_frame_due_minus_the_frame_seen_across_the_wrap():

@@ -38,8 +38,11 @@ class FrameCodeLog:
     """The projector frame indices read from successive grabs (one grab a projector refresh).
 
     repeats: grabs that saw the same index as the grab before (a frame on screen for two refreshes);
-    missing: indices between the first and the last seen that no grab saw. Unreadable grabs (no window yet, a
-    frame without its code) are counted apart and break no run."""
+    missing: indices between the first and the last seen that no grab saw, but for those of refreshes the world
+    itself did not look at (the refresh slots between two grabs: it fell behind, lit the floor as last seen, or
+    grabbed late), counted apart as not_looked: the screen may well have shown them (in one run every one of 8
+    "missing" frames was such a refresh of the world's). Unreadable grabs (no window yet, a frame without its
+    code) are counted apart and break no run."""
 
     def __init__(self) -> None:
         self.first: int | None = None
@@ -49,11 +52,20 @@ class FrameCodeLog:
         self.unreadable = 0
         self.backwards = 0
         self.lags: list[int] = []      # per grab: the frame due on screen then minus the frame seen (frames)
+        self.pending_skips = 0         # refresh slots not looked at since the last readable grab
+        self.not_looked = 0            # indices unseen because the world did not look then
+        self.last_slot: int | None = None
 
-    def saw(self, code: int | None, due: int | None = None) -> int | None:
+    def saw(self, code: int | None, due: int | None = None, slot: int | None = None) -> int | None:
         """One grab's code (modulo 2**FRAME_CODE_BITS, or None): returns the unwrapped index. due: the projector
-        frame index the grab was made in (the epoch's frames, as the project service counts them): how late the
-        screen showed it, the path project -> X server -> screen, which the camera's latency adds to."""
+        frame index the grab was made for (the epoch's frames, as the project service counts them): how late the
+        screen showed it, the path project -> X server -> screen, which the camera's latency adds to. slot: the
+        refresh (the same count, by the wall clock) the grab was really made in: slots between two grabs were not
+        looked at."""
+        if slot is not None:
+            if self.last_slot is not None and slot > self.last_slot + 1:
+                self.pending_skips += slot - self.last_slot - 1
+            self.last_slot = slot
         if code is None:
             self.unreadable += 1
             return None
@@ -72,7 +84,10 @@ class FrameCodeLog:
                 self.repeats += 1
             elif step < 0:
                 self.backwards += 1
+                self.pending_skips = 0
                 return index
+            self.not_looked += min(max(step - 1, 0), self.pending_skips)
+        self.pending_skips = 0
         self.seen.add(index)
         self.last = max(index, self.last if self.last is not None else index)
         return index
@@ -80,7 +95,8 @@ class FrameCodeLog:
     def report(self) -> dict:
         span = 0 if self.first is None else self.last - self.first + 1
         lags = sorted(self.lags)
-        return {"frames_seen": len(self.seen), "repeats": self.repeats, "missing": span - len(self.seen),
+        return {"frames_seen": len(self.seen), "repeats": self.repeats,
+                "missing": span - len(self.seen) - self.not_looked, "not_looked": self.not_looked,
                 "lag_frames": {"median": lags[len(lags) // 2], "max": lags[-1]} if lags else None}
 
 

@@ -226,7 +226,8 @@ def run_emulate(a) -> int:
                 spent["grab"] += time.perf_counter() - t_a
                 grabs += 1
                 late_run = 0
-                codes.saw(read_frame_code(img), k0 + j)
+                codes.saw(read_frame_code(img), k0 + j, time.time_ns() * core.refresh.numerator //
+                          (10 ** 9 * core.refresh.denominator))
                 img[:code_h, :code_w] = 0                         # the frame code is for us, not the floor
             else:                                                 # we fell behind: the light as last seen
                 late += 1
