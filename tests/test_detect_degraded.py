@@ -121,3 +121,32 @@ def test_tags_coming_into_view_are_found_by_the_search_with_tracked_tags_filled_
     ids, corners = core.find_tags(gray)
     assert list(ids) == list(range(8))
     assert len(core.find_tags(tracking.mask_tags(gray, corners, core.codes))[0]) == 0
+
+
+def test_a_track_locked_a_cell_off_is_found_again_by_the_detector():
+    """A tracked tag whose corners locked on a place turned 12 degrees from its own (after a spin), still reading
+    its code, is found again by the full detector in a window round it within full_search_every frames: its
+    corners are then the detector's (an emulated run's robot at the floor's edge had its LED sampled 5 px off)."""
+    from services.detect import synth, tracking
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "full_search_every": 8}})
+    tags = synth.grid_tags(4, (640, 480), side_px=24, seed=1)
+    img = synth.render_tag_frame(tags)
+    truth = {t.id: synth.tag_corners(t) for t in tags}
+    core = DetectCore(cfg)
+    core.detect_image(img, stamp_ns=1)
+    ids, corners, size = core._tracks
+    k = int(np.flatnonzero(ids == tags[0].id)[0])
+    c0 = corners[k].mean(axis=0)
+    a = np.radians(12)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    corners = corners.copy()
+    corners[k] = (corners[k] - c0) @ rot.T + c0
+    core._tracks, core._prev_tracks = (ids, corners, size), None
+    err = []
+    for f in range(2, 12):
+        got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=f)}
+        err.append(float(np.abs(got[tags[0].id] - truth[tags[0].id]).max()))
+    assert err[0] > 3.0, err              # the tracker alone holds the wrong corners: they read the tag's code
+    assert err[-1] < 0.5, err             # found again by the detector, within full_search_every frames
+    assert all(np.abs(got[t.id] - truth[t.id]).max() < 0.5 for t in tags[1:])

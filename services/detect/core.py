@@ -148,6 +148,8 @@ class DetectCore:
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
         self._search_whole = False
+        self._anchor = 0                         # the next tracked tag to find again with the detector (_reanchor)
+        self._frames_tracked = 0
         self.last_counters: dict[str, int] = {}
         # several workers sharing the frames: this one takes the frames with frame_index % workers == worker
         self.worker, self.workers = parse_worker(det.get("worker", 0), det.get("workers", 1))
@@ -238,6 +240,7 @@ class DetectCore:
                 counts["lost"] = len(missing) - counts["recovered"]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
+            corners = self._reanchor(gray, ids, corners)
             if new_search:
                 n_ids, n_c = self.find_tags(tracking.mask_tags(gray, corners, self.codes),
                                             float(np.median(geo.side_px(corners))) if len(ids) else None)
@@ -258,6 +261,36 @@ class DetectCore:
         self._last_stamp = int(stamp_ns)
         self.last_counters = counts
         return ids, corners
+
+    def _reanchor(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
+        """Tracked tags found again by ArUco's detector in a window round each, in turn, so that each is once every
+        `full_search_every` frames: its corners are then the detector's, refined and verified as a track's. A
+        track can lock on corners a cell off that still read the tag's code (turned 12 degrees, after a spin): the
+        periodic search masks tracked tags, so it held for good, and the LED sampled 5 px off its place read a
+        checksum colour at confidence 0.1 (a robot at the floor's edge failed 3 packets of 4 attempts each in a
+        60 s emulated run). The bare detector, not find_tags: 0.5 ms a window where find_tags took 3.3."""
+        n = len(ids)
+        self._frames_tracked += 1
+        if not n or self._frames_tracked % max(1, self.full_search_every // n):
+            return corners
+        pick = [(self._anchor + k) % n for k in range(max(1, -(-n // self.full_search_every)))]
+        self._anchor = (pick[-1] + 1) % n
+        cells = self.codes.m + 2
+        out = corners
+        for k in pick:
+            x0, y0, x1, y1 = tracking.window(corners[k], gray.shape)
+            if x1 - x0 < 8 or y1 - y0 < 8:
+                continue
+            f_ids, f_c = self._search(gray[y0:y1, x0:x1])
+            for i, c in zip(f_ids, f_c):
+                if int(i) != int(ids[k]):
+                    continue
+                c = tracking.refine(gray, (c + (x0, y0))[None], cells, tracking.FINE)
+                if tracking.verify(gray, ids[k:k + 1], c, self.codes)[0]:
+                    out = out.copy() if out is corners else out
+                    out[k] = c[0]
+                break
+        return out
 
     # ------------------------------------------------------------------------------------------ the step
     def detect_image(self, image: np.ndarray, stamp_ns: int | None = None) -> list[dict]:
