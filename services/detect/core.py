@@ -12,7 +12,9 @@ Every stage runs on all tags of the frame at once (numpy arrays; the message's l
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
 moved on by its last move (services/detect/tracking.py); every `full_search_every` frames it searches the frame
-for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), and it searches
+for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), and finds each
+tracked tag again with the detector in a window round it once in that many frames (a track cannot lock off its
+tag for good), and it searches
 the whole frame on the first frame, on the frame after one that lost a tag, when no tag is left to track, and
 when a frame is not later than the last one (a replay restarting, a video looping). The detections are then a
 function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of
