@@ -277,21 +277,18 @@ class DetectCore:
             return corners
         pick = [(self._anchor + k) % n for k in range(max(1, -(-n // self.full_search_every)))]
         self._anchor = (pick[-1] + 1) % n
-        cells = self.codes.m + 2
+        found: dict[int, np.ndarray] = {}          # id -> its corners in the frame, the first found
+        for i, c in zip(*tracking.search_windows(self._search, gray, corners[pick])):
+            found.setdefault(int(i), c)
         out = corners
         for k in pick:
-            x0, y0, x1, y1 = tracking.window(corners[k], gray.shape)
-            if x1 - x0 < 8 or y1 - y0 < 8:
+            c = found.get(int(ids[k]))
+            if c is None:
                 continue
-            f_ids, f_c = self._search(gray[y0:y1, x0:x1])
-            for i, c in zip(f_ids, f_c):
-                if int(i) != int(ids[k]):
-                    continue
-                c = tracking.refine(gray, (c + (x0, y0))[None], cells, tracking.FINE)
-                if tracking.verify(gray, ids[k:k + 1], c, self.codes)[0]:
-                    out = out.copy() if out is corners else out
-                    out[k] = c[0]
-                break
+            c = tracking.refine(gray, c[None], self.codes.m + 2, tracking.FINE)
+            if tracking.verify(gray, ids[k:k + 1], c, self.codes)[0]:
+                out = out.copy() if out is corners else out
+                out[k] = c[0]
         return out
 
     # ------------------------------------------------------------------------------------------ the step
