@@ -284,11 +284,12 @@ class ArenaCore:
         """The next projector frame (show's) lies in a camera exposure: its whole image reaches a camera frame.
         Otherwise only the panels' light (panel_boxes) does anything: `swarmlight emulate` grabs that alone."""
         f0, f1 = self.frame_start_ns(self.next_frame), self.frame_start_ns(self.next_frame + 1)
-        for m in (self.next_camera, self.next_camera + 1):
-            t = self.camera_time_ns(m)
-            if self.exposure_ns > 0 and min(f1, t) > max(f0, t - self.exposure_ns):
-                return True
-        return False
+        return any(self._exposed(f0, f1, self.camera_time_ns(m)) > 0 for m in (self.next_camera, self.next_camera + 1))
+
+    def _exposed(self, f0: int, f1: int, t: int) -> float:
+        """The fraction of camera frame t's exposure (the exposure_ns before t) that projector frame [f0, f1) lit."""
+        ov = min(f1, t) - max(f0, t - self.exposure_ns)
+        return ov / self.exposure_ns if ov > 0 and self.exposure_ns > 0 else 0.0
 
     def panel_light(self, image: np.ndarray) -> np.ndarray:
         """Mean projector level (0..1) over each robot's panel disc, the panel at the robots' top plane."""
@@ -370,9 +371,9 @@ class ArenaCore:
         e0 = t - self.exposure_ns
         frames = []
         for f0, f1, img in self.history:        # projector frames weighted by their overlap with the exposure
-            ov = min(f1, t) - max(f0, e0)
-            if ov > 0 and self.exposure_ns > 0:
-                frames.append((ov / self.exposure_ns, img))
+            w = self._exposed(f0, f1, t)
+            if w > 0:
+                frames.append((w, img))
         led = self.robots.led_rgb(e0, t)
         if self.led_miss.p > 0:
             led = self.led_miss.apply(m, led, [fw.led((e0 + t) // 2) for fw in self.robots.fw])
