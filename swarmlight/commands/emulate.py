@@ -201,7 +201,10 @@ def run_emulate(a) -> int:
     last_print = time.monotonic()
     j = 0
     period_ns = core.frame_start_ns(1)
-    k0 = (time.time_ns() * core.refresh.numerator // (10 ** 9 * core.refresh.denominator)) + 2
+    def frame_now() -> int:           # the projector frame index by the wall clock (the epoch's, as project counts)
+        return time.time_ns() * core.refresh.numerator // (10 ** 9 * core.refresh.denominator)
+
+    k0 = frame_now() + 2
     wall0 = core.frame_start_ns(k0)          # arena time 0 = the start of projector frame k0 (Unix epoch)
     try:
         while not stop and (end is None or time.monotonic() < end):
@@ -226,8 +229,7 @@ def run_emulate(a) -> int:
                 spent["grab"] += time.perf_counter() - t_a
                 grabs += 1
                 late_run = 0
-                codes.saw(read_frame_code(img), k0 + j, time.time_ns() * core.refresh.numerator //
-                          (10 ** 9 * core.refresh.denominator))
+                codes.saw(read_frame_code(img), k0 + j, frame_now())
                 img[:code_h, :code_w] = 0                         # the frame code is for us, not the floor
             else:                                                 # we fell behind: the light as last seen
                 late += 1
