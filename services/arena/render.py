@@ -362,6 +362,7 @@ class CameraRenderer:
         emissive: list = []
         albedo = self.robots_albedo(emissive, ids, A, led_rgb) if len(ids) else self.floor_albedo
         illum = self.illumination(proj_frames, ambient)
-        lit = cv2.multiply(albedo, cv2.cvtColor(illum, cv2.COLOR_GRAY2BGR), dst=self._lit, scale=float(self.p["exposure"]))
+        lit = cv2.multiply(albedo, cv2.cvtColor(illum, cv2.COLOR_GRAY2BGR), dst=self._lit,
+                           scale=float(self.p["exposure"]))
         self.add_leds(lit, emissive, float(self.p["exposure"]))
         return self.finish(lit, rng)

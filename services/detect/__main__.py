@@ -59,7 +59,8 @@ def run(args, cfg, bus, stop) -> int:
     if latest:               # real time: part of the loop's latency
         # a fair share at the real-time nice, not SCHED_FIFO: at FIFO beside the emulated world the real-time class
         # reached 116 % of the 2 cores, and in 2 of 4 emulated runs the refresh loops then missed 56-71 refreshes
-        # (the world's and the projector's both, as if the kernel's RT budget ran out); on a Pi it could take a core whole
+        # (the world's and the projector's both, as if the kernel's RT budget ran out); on a Pi it could take a core
+        # whole
         raise_priority()
     run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest)
     return 0
