@@ -146,10 +146,12 @@ class Session:
             base = [v for _, v in base]
             asked = time.time_ns()
             self.show(board)
-            shown = self.first_board_frame(wait, asked)
-            after: list[tuple[dict, float]] = []       # until AFTER_FRAMES frames taken after the pattern
+            # from when the board went on screen: a projector behind its timeline presents frames after their stamp
+            # (measured 12 s behind on a loaded machine, all of it counted as the camera's lag)
+            shown_ns = on_screen_ns(self.first_board_frame(wait, asked))
+            after: list[tuple[dict, float]] = []
             t_end = time.monotonic() + wait
-            while time.monotonic() < t_end and sum(m["stamp_ns"] >= shown["stamp_ns"] for m, _ in after) < AFTER_FRAMES:
+            while time.monotonic() < t_end and not enough_after(after, shown_ns):
                 try:
                     m = self.frames.get(timeout=0.5)
                 except queue.Empty:
@@ -158,10 +160,7 @@ class Session:
         finally:
             self.watch_frames = False
             self.show(None)
-        # from when the board went on screen (a projector behind its timeline presents frames after their stamp:
-        # measured 12 s behind on a loaded machine, all of it counted as the camera's lag)
-        return latency_from_levels(float(np.median(base[-5:])), on_screen_ns(shown), after, self.markers, refresh_hz,
-                                   camera_fps)
+        return latency_from_levels(float(np.median(base[-5:])), shown_ns, after, self.markers, refresh_hz, camera_fps)
 
 
 class NoFrames(cal.CalibrationError):
@@ -203,6 +202,15 @@ def on_screen_ns(frame: dict) -> int:
 def shown_since(frame: dict, since_ns: int) -> bool:
     """A projector frame went on screen at or after since_ns (wall clock); frame time (lockstep) cannot say: yes."""
     return frame.get("presented_ns") is None or int(frame["presented_ns"]) >= since_ns
+
+
+def enough_after(after: list, shown_ns: int) -> bool:
+    """The latency step has watched long enough: AFTER_FRAMES camera frames (msg, level) stamped after the pattern
+    went on screen. Counted from its stamp instead (the frame's place on the projector's timeline), a projector 12
+    frames behind its timeline (12 refreshes missed at start-up: each index is shown once) had the step stop 200 ms
+    early, on camera frames that could not show the pattern yet, and up ended: "the camera does not see the
+    projector" (an emulated run, 8 robots; the likely end of two more, 38-40 s in, whose output was not kept)."""
+    return sum(m["stamp_ns"] >= shown_ns for m, _ in after) >= AFTER_FRAMES
 
 
 def _level(img: np.ndarray) -> float:

@@ -219,6 +219,28 @@ def test_several_steps_give_the_fastest_path_and_the_median_detection_delay():
     assert lat.as_dict()["projector_to_camera_steps_s"] == [0.081, 0.137, 0.049, 0.06, 0.052]
 
 
+def test_the_latency_step_watches_camera_frames_from_when_the_pattern_went_on_screen():
+    """A projector 12 frames behind its timeline (refreshes missed at start-up: each index is shown once) shows
+    the pattern 200 ms after its frame's stamp. The step watches AFTER_FRAMES camera frames past the presented
+    time, so the last ones show the light (counted from the stamp, it stopped before they came)."""
+    from swarmlight.startup import AFTER_FRAMES, enough_after, latency_from_levels, on_screen_ns
+    S = 1_000_000_000
+    frame = {"stamp_ns": 10 * S, "presented_ns": 10 * S + 200_000_000, "board": True}
+    shown_ns = on_screen_ns(frame)
+    lit_from = shown_ns + 60_000_000                 # the camera's latency
+    after = []
+    for k in range(60):                              # camera frames at 30 fps from the frame's stamp on
+        t = frame["stamp_ns"] + k * S // 30
+        after.append(({"stamp_ns": t}, 100.0 if t >= lit_from else 20.0))
+        if enough_after(after, shown_ns):
+            break
+    assert not enough_after(after[:-1], shown_ns)
+    assert sum(m["stamp_ns"] >= shown_ns for m, _ in after) == AFTER_FRAMES
+    assert sum(m["stamp_ns"] >= frame["stamp_ns"] for m, _ in after) > AFTER_FRAMES + 5
+    lat = latency_from_levels(20.0, shown_ns, after, {}, 60.0, 30.0)
+    assert lat.projector_to_camera_s == pytest.approx(2 / 30)      # the first frame at or past 60 ms
+
+
 def test_a_camera_that_does_not_see_the_projector_is_a_named_error():
     from swarmlight.calibration import CalibrationError
     from swarmlight.startup import latency_from_levels
