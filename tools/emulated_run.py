@@ -83,11 +83,15 @@ class CpuWatch:
             if c == c:
                 self.cpu[pid] = (self.cpu[pid][0] if pid in self.cpu else name_of(pid), c)
 
-    def table(self, wall_s: float) -> dict:
+    def table(self, wall_s: float, since: dict | None = None) -> dict:
+        """CPU per process name over wall_s; since: a snapshot() taken wall_s before, to count from it only."""
         per: dict[str, float] = {}
-        for name, c in self.cpu.values():
-            per[name] = per.get(name, 0.0) + c
+        for pid, (name, c) in self.cpu.items():
+            per[name] = per.get(name, 0.0) + c - (since or {}).get(pid, 0.0)
         return {n: f"{c:.1f} s ({100 * c / max(wall_s, 1e-9):.0f} % of a core)" for n, c in sorted(per.items())}
+
+    def snapshot(self) -> dict:
+        return {pid: c for pid, (_, c) in self.cpu.items()}
 
 
 def run(robots: int, seed: int, duration: float, out: Path, world_s: float | None = None,
@@ -121,16 +125,22 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
         procs.append(up)
         watch = CpuWatch()
         deadline = time.monotonic() + duration + 240
+        loop0 = None          # (when, snapshot): the loop's start (up has measured the latency), for its own CPU
         while up.poll() is None and time.monotonic() < deadline:
             watch.sample([world.pid, up.pid, xvfb.pid])
+            t_sampled = time.monotonic()
+            if loop0 is None and "measured latency" in (out / "up.log").read_text():
+                loop0 = (time.monotonic(), watch.snapshot())
             time.sleep(1.0)
         up_code = up.wait(10)
         up_wall = time.monotonic() - t0
+        loop_wall = t_sampled - loop0[0] if loop0 else None
         world.send_signal(signal.SIGINT)          # the world ends when the base station has: its report now
         world_code = world.wait(60)
         load = os.getloadavg()
         return {"up_exit": up_code, "emulate_exit": world_code, "up_wall_s": round(up_wall, 1),
-                "cpu": watch.table(up_wall), "load_avg_1_5_15": [round(v, 1) for v in load],
+                "cpu": watch.table(up_wall),
+                "cpu_loop": watch.table(loop_wall, loop0[1]) if loop0 else None, "load_avg_1_5_15": [round(v, 1) for v in load],
                 "report": json.loads(report.read_text()) if report.exists() else None,
                 "summary": json.loads(summary.read_text())["total"] if summary.exists() else None,
                 "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text()}
