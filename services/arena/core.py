@@ -108,6 +108,7 @@ class ArenaCore:
         self.H_top = self.projector.plane_homography(self.top_m)     # panels (robot tops) -> projector px
         po = np.array(self.rt["panel_offset"], float)
         self.panel_pts = sunflower(PANEL_SAMPLES) * float(self.rt["panel_radius"]) + po
+        self._panel_cache = None         # (poses, u, v) of _panel_px
         self.exposure_ns = int(round(float(_get(a, "exposure_time_s", "arena")) * 1e9))
         # the camera's frames as a C270 in MJPG mode gives them (JPEG bytes: the recorded input, so a replay is
         # exact), or raw bgr8
@@ -260,11 +261,15 @@ class ArenaCore:
 
     # ------------------------------------------------------------------ physics
     def _panel_px(self) -> tuple[np.ndarray, np.ndarray]:
-        """The projector pixels (u, v: (n, samples) ints) panel_light reads on each robot's panel disc."""
-        A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
-        floor = np.einsum("nij,pj->npi", A[:, :2, :2], self.panel_pts) + A[:, None, :2, 2]
-        px = apply_h(self.H_top, floor)
-        return np.rint(px[..., 0]).astype(np.int64), np.rint(px[..., 1]).astype(np.int64)
+        """The projector pixels (u, v: (n, samples) ints) panel_light reads on each robot's panel disc; kept while
+        no robot moves (panel_boxes and panel_light read them every refresh, 0.3 ms each computed)."""
+        key = (self.x.tobytes(), self.y.tobytes(), self.h.tobytes())
+        if self._panel_cache is None or self._panel_cache[0] != key:
+            A = tag_to_floor(self.x, self.y, self.h, self.tag_m)
+            floor = self.panel_pts @ A[:, :2, :2].transpose(0, 2, 1) + A[:, None, :2, 2]
+            px = apply_h(self.H_top, floor)
+            self._panel_cache = (key, np.rint(px[..., 0]).astype(np.int64), np.rint(px[..., 1]).astype(np.int64))
+        return self._panel_cache[1], self._panel_cache[2]
 
     def panel_boxes(self) -> list[tuple[int, int, int, int]]:
         """Each robot's (x0, y0, x1, y1), ends exclusive, in projector px: every pixel panel_light reads now,

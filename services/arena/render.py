@@ -25,6 +25,7 @@ PARAMS = ("floor_albedo", "floor_texture", "surround_albedo", "body_albedo", "pa
 CIRCLE_POINTS = 28
 PROJECTOR_TILE = 64       # px: the projector image's lit parts are found by tiles of this side ...
 CAMERA_TILE = 32          # ... and only camera tiles reading them are remapped
+BLUR_TAP = 1e-3          # the lens blur's kernel: taps down to this fraction of the centre's weight
 TEX_CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])   # a tag texture's corners, in its sides
 
 
@@ -80,7 +81,7 @@ class CameraRenderer:
         self.tex_to_tag = np.array([[s, 0, -q / 2 + s / 2], [0, s, -q / 2 + s / 2], [0, 0, 1]])
         self._tables()
         self._painted = None        # (albedo with the robots, each robot's (id, pose bytes), its box): the last frame's
-        self._bufs: list = [None, None]     # the albedo buffers robots_albedo paints into, by turns
+        self._buf = None            # the albedo buffer robots_albedo paints into
         self._lit = np.empty_like(self.floor_albedo)
         n = self.w * self.h * 3
         self.noise_pool = np.random.default_rng([seed, 71]).standard_normal(n + 65536, dtype=np.float32)
@@ -96,7 +97,10 @@ class CameraRenderer:
         shot2, read2 = float(p["noise_shot"]) ** 2, float(p["noise_read"]) ** 2
         self.sigma_lut = np.sqrt(read2 + shot2 * level).astype(np.float32)
         sig = float(p["blur_sigma_px"])
-        self.blur_ksize = 2 * max(1, int(math.ceil(3 * sig))) + 1 if sig > 0 else 0
+        # the taps that weigh at least BLUR_TAP of the centre's (the C270's 0.45 px: 3 taps where the 3-sigma rule
+        # took 5; the two left out weigh 5e-5 of the centre, under 0.03 of a level at white: 0.9 ms a frame, not 1.9)
+        reach = int(sig * math.sqrt(2 * math.log(1 / BLUR_TAP))) if sig > 0 else 0
+        self.blur_ksize = 2 * max(1, reach) + 1 if sig > 0 else 0
 
     def _tiles(self, pq: np.ndarray) -> None:
         """Which camera tiles (CAMERA_TILE px) read which projector tiles (PROJECTOR_TILE px): a projector image is
@@ -211,15 +215,20 @@ class CameraRenderer:
     def robots_albedo(self, emissive: list, ids, A: np.ndarray, led_rgb) -> np.ndarray:
         """The floor's albedo with the robots painted, as draw_robots paints it (read-only: the next frame starts
         from it), from the last frame's: only the robots that moved since are painted again, with every robot whose
-        box meets a box painted over (its pose's bytes the same: the same pixels). A frame of eight standing robots
-        cost 7.8 ms of copying and painting; the moving ones cost it still."""
+        box meets a box painted over (its pose's bytes the same: the same pixels), in place in one kept buffer (a
+        fresh 3.7 MB image a frame, its pages faulted in anew, made a render take 40 ms where 17; a copy of the last
+        frame's, 0.5 ms). A frame of eight standing robots cost 7.8 ms of copying and painting; the moving ones
+        cost it still."""
         body, panel, led, tag = self._robot_points(A)
         ids = [int(r) for r in ids]
         keys = [(r, A[i].tobytes()) for i, r in enumerate(ids)]
         boxes = [self._box(body[i], panel[i], tag[i]) for i in range(len(ids))]
         last = self._painted
         if last is None or [k[0] for k in last[1]] != ids:
-            albedo = self._spare_albedo(self.floor_albedo)
+            if self._buf is None:
+                self._buf = np.empty_like(self.floor_albedo)
+            albedo = self._buf
+            np.copyto(albedo, self.floor_albedo)
             todo = list(range(len(ids)))
         else:
             albedo, old_keys, old_boxes = last
@@ -227,7 +236,6 @@ class CameraRenderer:
             if not redo:
                 self._leds(emissive, body, led, led_rgb)
                 return albedo
-            albedo = self._spare_albedo(albedo)
             rects = [b for i in redo for b in (old_boxes[i], boxes[i]) if b is not None]
             grew = True
             while grew:          # a standing robot whose box meets a box to paint over is painted again too
@@ -246,15 +254,6 @@ class CameraRenderer:
         self._painted = (albedo, keys, boxes)
         self._leds(emissive, body, led, led_rgb)
         return albedo
-
-    def _spare_albedo(self, src: np.ndarray) -> np.ndarray:
-        """src copied into the albedo buffer the last frame's is not in (two, kept: a fresh 3.7 MB image a frame,
-        its pages faulted in anew, made a frame's render take 40 ms where it took 17)."""
-        self._bufs.reverse()
-        if self._bufs[0] is None:
-            self._bufs[0] = np.empty_like(self.floor_albedo)
-        np.copyto(self._bufs[0], src)
-        return self._bufs[0]
 
     def _robot_points(self, A: np.ndarray):
         """Every robot's body, panel and tag corners and its LED, in camera px through the lens."""
@@ -297,7 +296,7 @@ class CameraRenderer:
 
     @staticmethod
     def _proj(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        q = np.einsum("nij,pj->npi", H[:, :, :2], pts) + H[:, None, :, 2]
+        q = pts @ H[:, :, :2].transpose(0, 2, 1) + H[:, None, :, 2]
         return q[..., :2] / q[..., 2:3]
 
     def _draw_tag(self, albedo, tex, src: np.ndarray, c: np.ndarray) -> None:
