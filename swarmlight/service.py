@@ -124,6 +124,27 @@ def raise_priority(pid: int = 0, deadline: bool = False, fifo_priority: int = 0,
     return ", ".join(got)
 
 
+def raise_bus_threads() -> str:
+    """Every thread of this process but the caller's at SCHED_FIFO PATH_PRIORITY, where allowed: the bus's (zenoh's
+    runtime threads, made when the session opened, and its callback threads, which decode each message and queue
+    it), for a service on the loop's path whose own work keeps a fair share (detect, the mission) or its own
+    priority (project). Made before the service raised its priority, they ran at nice 0 behind the machine. In 60 s
+    emulated runs (8 robots) with them at FIFO, and the mission at the real-time nice (it had none): the mission's
+    commands were recorded 13-16 ms after the detections they answer at the 90th percentile, where 48; the
+    projector counted no schedule late, where 4-5 a minute (each widens the margin by a frame for 10 s); the
+    request to the first bit 75 ms median, where 91-100; the latency 0.432-0.437 s, where 0.457-0.477. Call it
+    once the service has subscribed. Returns what it got, for the service's log."""
+    import threading
+    me = threading.get_native_id()
+    tids = [int(t) for t in os.listdir(f"/proc/{os.getpid()}/task") if int(t) != me]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(PATH_PRIORITY))
+    except (OSError, AttributeError):
+        return "bus threads at their default (SCHED_FIFO not allowed)"
+    return f"{len(tids)} bus threads at SCHED_FIFO {PATH_PRIORITY}"
+
+
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     """Once at startup; waits (a little) for a subscriber such as the recorder, so the config is not lost."""
     bus.publisher(f"swarm/{name}/config").wait_matched(wait_s)
@@ -143,12 +164,15 @@ def step_or_count(core: Any, topic: str, msg: dict, counters) -> list:
 
 def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
              on_idle: Callable[[], list] | None = None, idle_s: float = 0.1,
-             on_output: Callable[[str, dict], None] | None = None) -> Counter:
+             on_output: Callable[[str, dict], None] | None = None, on_path: bool = False) -> Counter:
     """The loop of a message-driven service. Returns its counters. In real time (a bus that is not lossless: no
-    lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py)."""
+    lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py). on_path:
+    the service is on the loop's path: in real time its bus threads run ahead of the machine (raise_bus_threads)."""
     name = core.name
     log = None if bus.config.lossless else InputLog(bus, name)
     inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
+    if on_path and not bus.config.lossless:
+        print(f"[{name}] {raise_bus_threads()}", file=sys.stderr, flush=True)
     bus.announce(name)
     counters: Counter = Counter()
     times: dict[str, float] = {}

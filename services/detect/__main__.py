@@ -62,7 +62,7 @@ def run(args, cfg, bus, stop) -> int:
         # (the world's and the projector's both, as if the kernel's RT budget ran out); on a Pi it could take a core
         # whole
         raise_priority()
-    run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest)
+    run_core(WorkerBus(bus, core) if core.workers > 1 else bus, core, stop, latest_only=latest, on_path=True)
     return 0
 
 

@@ -1,5 +1,5 @@
 """`swarmlight service mission`: the default mission (commands for every robot seen)."""
-from swarmlight.service import main, publish_config, run_core
+from swarmlight.service import main, publish_config, raise_priority, run_core
 
 from .core import MissionCore
 
@@ -15,7 +15,9 @@ def core_config(cfg: dict) -> dict:
 def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg)
     publish_config(bus, "mission", conf)
-    run_core(bus, MissionCore(conf), stop)
+    if not bus.config.lossless:       # real time: its answers are on the loop's path (the command's start)
+        raise_priority()
+    run_core(bus, MissionCore(conf), stop, on_path=True)
     return 0
 
 

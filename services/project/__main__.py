@@ -12,7 +12,7 @@ import sys
 import time
 
 from swarmlight import config as configmod
-from swarmlight.service import main, publish_config, raise_priority, run_core
+from swarmlight.service import main, publish_config, raise_bus_threads, raise_priority, run_core
 
 from swarmlight.inputlog import InputLog
 
@@ -180,6 +180,7 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
     print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}"
           f"; the presentation loop at {got}", file=sys.stderr, flush=True)
     inbox = bus.inbox(list(core.inputs))
+    print(f"[project] {raise_bus_threads()}", file=sys.stderr, flush=True)    # the schedules' way in
     bus.announce("project")
     first = core.frame_of(time.time_ns() - t0) + 1
     if not vsync:
