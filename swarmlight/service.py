@@ -166,11 +166,13 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
              on_idle: Callable[[], list] | None = None, idle_s: float = 0.1,
              on_output: Callable[[str, dict], None] | None = None, on_path: bool = False) -> Counter:
     """The loop of a message-driven service. Returns its counters. In real time (a bus that is not lossless: no
-    lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py). on_path:
+    lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py), and a core with
+    a `clock` (topic, inputs) is handed the wall clock ({now_ns}, logged as a tick) before each of those. on_path:
     the service is on the loop's path: in real time its bus threads run ahead of the machine (raise_bus_threads)."""
     name = core.name
     log = None if bus.config.lossless else InputLog(bus, name)
     inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
+    clock = getattr(core, "clock", None)    # (topic, inputs): a core that reads the wall clock before these inputs
     if on_path and not bus.config.lossless:
         print(f"[{name}] {raise_bus_threads()}", file=sys.stderr, flush=True)
     bus.announce(name)
@@ -183,6 +185,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
         if item is not None:
             topic, msg = item
             counters[f"in:{topic}"] += 1
+            if log is not None and clock is not None and topic in clock[1]:   # the wall clock, as the core reads it
+                step_or_count(core, clock[0], log.tick(clock[0], {"now_ns": time.time_ns()}), counters)
             if log is not None:
                 log.took(topic, msg)
             t0 = time.perf_counter()

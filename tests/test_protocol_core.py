@@ -487,6 +487,36 @@ def test_real_time_plans_after_the_projector_present_frame_however_old_the_detec
     assert core(lockstep=True, protocol={"round_trip_s": 0.1}).frame_time(10**9) == 10**9   # lockstep: frame time
 
 
+def test_real_time_plans_a_frame_sooner_when_the_clock_says_the_schedule_is_in_time():
+    """Following the screen (projector_clock presented), the shell hands the core the wall clock before each
+    detections and commands message. Early in a refresh (the last frame went on screen 2 ms ago) a schedule made
+    now reaches the projector before it makes the frame after the present one: bits start at the present frame +
+    the margin - 1; late in it (12 ms), at the present frame + the margin, as with no reading at all."""
+    from services.protocol.core import CLOCK, PROJECTED, REACH_NS
+    margin = PROTOCOL_DEFAULTS["projector_margin_frames"]
+    P = 10 * 10**9
+
+    def first_frame(now_after_ns, clock="presented"):
+        c = ProtocolCore({"projector": {"refresh_hz": 60.0}, "camera": {"fps": 30.0}, "link": {}, "protocol": {},
+                          "lockstep": False, "projector_clock": clock})
+        c.step(PROJECTED, {"stamp_ns": T.frame_start_ns(600), "frame_index": 600, "presented_ns": P})
+        c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+        if now_after_ns is not None:
+            assert c.clock == (CLOCK, (DETECTIONS, COMMANDS))
+            c.step(CLOCK, {"now_ns": P + now_after_ns})
+        [entry] = [e for t, m in c.step(DETECTIONS, det(CAM_NS[3], {1: "green"})) if t == SCHEDULE
+                   for e in m["entries"]]
+        return entry["first_frame"] - 600
+
+    sooner = (margin - 1) * 10**9 // 60 - REACH_NS          # the latest reading still in time for the frame before
+    assert first_frame(2_000_000) == margin - 1
+    assert first_frame(sooner) == margin - 1
+    assert first_frame(sooner + 1_000_000) == margin
+    assert first_frame(12_000_000) == margin
+    assert first_frame(None) == margin
+    assert core(lockstep=True).clock is None and core(lockstep=False).clock is None      # frame time: no clock
+
+
 def test_the_margin_widens_when_the_projector_counts_a_late_entry_and_narrows_when_calm():
     """The projector's frames count the entries that came after their first frame was made: each new one widens
     the margin by a frame (to projector_margin_max_frames), 10 s without one narrows it (to projector_margin_frames)."""

@@ -46,11 +46,16 @@ SCHEDULE = "swarm/protocol/schedule"
 LINK = "swarm/protocol/link"
 STATUS = "swarm/protocol/status"
 PROJECTED = "swarm/project/frame"
+CLOCK = "swarm/protocol/clock"   # real time, presented: the wall clock, a reading the shell hands the core before each
+                                 # detections and commands message (logged: replay --check hands the same)
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
 # the margin narrows by a frame after this many projector frames with no entry late (10 s at 60 Hz)
 MARGIN_CALM_FRAMES = 600
+# a schedule made now reaches the projector in time for a frame presented at least this long from now: the
+# protocol's step and the bus (1-2 ms), the projector building the frame before it is due (2-5 ms), to spare
+REACH_NS = 8_000_000
 PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 2, "projector_margin_max_frames": 8, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
@@ -101,6 +106,9 @@ class ProtocolCore:
         self.follow_presented = clock == "presented" and not self.lockstep
         if not self.lockstep:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
             self.inputs = (DETECTIONS, COMMANDS, PROJECTED)
+        # the shell's clock readings (swarmlight/service.py run_core): (their topic, the inputs they come before)
+        self.clock = (CLOCK, (DETECTIONS, COMMANDS)) if self.follow_presented else None
+        self.now_ns: int | None = None
         self.round_trip_ns = 0 if self.lockstep else int(round(float(prot["round_trip_s"]) * 1e9))
         # a robot that stopped is seen standing, and its spot placed there, after a camera frame, the light's way
         # to the camera (round_trip) and its detections' (the lead)
@@ -112,6 +120,9 @@ class ProtocolCore:
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == CLOCK:
+            self.now_ns = int(msg["now_ns"])
+            return []
         if topic == PROJECTED:
             if not self.lockstep:
                 self.projected = max(int(msg["frame_index"]), self.projected if self.projected is not None else -1)
@@ -168,6 +179,19 @@ class ProtocolCore:
         while self.stretched and self.stretched[0] < k - KEEP_STRETCHED_FRAMES:
             self.stretched.pop(0)
 
+    def _horizon(self) -> int:
+        """Real time: the first frame new bits may start in, the projector's present frame + the margin; a frame
+        sooner when the clock (CLOCK) says a schedule made now reaches the projector REACH_NS before that frame
+        goes on screen (the margin is for a schedule made late in a refresh: one made early in it is in time for
+        the frame before; about half are). Late all the same (a stall after the reading), the projector counts
+        the entry late and the margin widens, as for any late entry."""
+        k = self.projected + self.margin
+        ref = self.presented_ref
+        if self.now_ns is None or ref is None or ref[0] != self.projected or k - 1 <= self.projected:
+            return k
+        due = ref[1] + (k - 1 - ref[0]) * 1e9 / self.timing.refresh_hz     # the frame before, on screen at
+        return k - 1 if self.now_ns + REACH_NS <= due else k
+
     def frame_time(self, stamp_ns: int) -> int:
         """A camera stamp on the frames' timeline (frame k starts at frame_start_ns(k)): the same in frame time;
         through the latest presented frame when following the screen."""
@@ -211,7 +235,7 @@ class ProtocolCore:
             # real time, the projector heard from: a command to an idle robot seen clear in the latest detections
             # starts now, at the projector's present frame + the margin, not a camera frame later (the mission
             # answers a detections message: the next is a whole camera period away)
-            horizon = self.projected + self.margin
+            horizon = self._horizon()
             entries = []
             for robot in sorted({int(c["robot"]) for c in msg.get("commands", [])} & self.clear):
                 e, ev = self.links[robot].start(horizon)
@@ -229,7 +253,7 @@ class ProtocolCore:
         T = self.frame_time(S)
         horizon = t.frame_of(T + t.camera_period_ns) + self.lead
         if self.projected is not None:     # real time: the projector says where it is: its present frame + the margin
-            horizon = self.projected + self.margin
+            horizon = self._horizon()
         seen: dict[int, tuple[str | None, float]] = {}
         for m in msg.get("markers", []):
             led = m.get("led") or {}
