@@ -514,6 +514,8 @@ def test_real_time_plans_a_frame_sooner_when_the_clock_says_the_schedule_is_in_t
     assert first_frame(sooner + 1_000_000) == margin
     assert first_frame(12_000_000) == margin
     assert first_frame(None) == margin
+    # the present frame 100 ms old (the protocol behind its inputs): where the projector is now, not in its past
+    assert first_frame(100_000_000) == -(-(100_000_000 + REACH_NS) * 60 // 10**9)
     assert core(lockstep=True).clock is None and core(lockstep=False).clock is None      # frame time: no clock
 
 

@@ -180,17 +180,20 @@ class ProtocolCore:
             self.stretched.pop(0)
 
     def _horizon(self) -> int:
-        """Real time: the first frame new bits may start in, the projector's present frame + the margin; a frame
-        sooner when the clock (CLOCK) says a schedule made now reaches the projector REACH_NS before that frame
-        goes on screen (the margin is for a schedule made late in a refresh: one made early in it is in time for
-        the frame before; about half are). Late all the same (a stall after the reading), the projector counts
-        the entry late and the margin widens, as for any late entry."""
+        """Real time: the first frame new bits may start in, the projector's present frame + the margin. With the
+        clock (CLOCK), the first frame that goes on screen REACH_NS or more from now (by the latest presented frame's
+        time), wider by as many frames as the margin has widened, and never more than a frame sooner than the
+        present frame + the margin: the margin is for a schedule made late in a refresh, one made early in it is in
+        time for the frame before (about half are), and one made from a present frame already old (the protocol
+        behind its inputs: the loop's first schedule reached the projector late for every robot) starts where the
+        projector still is. Late all the same (a stall after the reading), the projector counts the entry late and
+        the margin widens, as for any late entry."""
         k = self.projected + self.margin
         ref = self.presented_ref
-        if self.now_ns is None or ref is None or ref[0] != self.projected or k - 1 <= self.projected:
+        if self.now_ns is None or ref is None:
             return k
-        due = ref[1] + (k - 1 - ref[0]) * 1e9 / self.timing.refresh_hz     # the frame before, on screen at
-        return k - 1 if self.now_ns + REACH_NS <= due else k
+        reach = ref[0] + math.ceil((self.now_ns + REACH_NS - ref[1]) * self.timing.refresh_hz / 1e9)
+        return max(reach + self.margin - self.margin_min, k - 1)
 
     def frame_time(self, stamp_ns: int) -> int:
         """A camera stamp on the frames' timeline (frame k starts at frame_start_ns(k)): the same in frame time;
