@@ -41,6 +41,8 @@ QOS: dict[str, QoS] = {
                                "lossless in lockstep"),
     "swarm/arena/frame": QoS("drop", "DATA_HIGH", why="as camera frames; lossless in lockstep"),
     "swarm/detect/markers": QoS("block", "INTERACTIVE_HIGH", why="small; protocol and project need every one"),
+    "swarm/detect/leds": QoS("block", "INTERACTIVE_HIGH", True, why="tiny; the checksum colour's way to the "
+                             "protocol, sent at once"),
     "swarm/protocol/schedule": QoS("block", "REAL_TIME", True, why="the bit schedule must never be lost: a lost "
                                    "entry corrupts a packet; highest priority, sent at once"),
     "swarm/project/frame": QoS("block", "INTERACTIVE_HIGH", why="what the projector showed: the arena and the "

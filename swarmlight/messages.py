@@ -22,6 +22,7 @@ TOPICS: dict[str, str] = {
     "swarm/capture/frame": "camera_frame",
     "swarm/arena/frame": "camera_frame",
     "swarm/detect/markers": "detections",
+    "swarm/detect/leds": "led_colours",
     "swarm/protocol/schedule": "schedule",
     "swarm/protocol/link": "link_event",
     "swarm/protocol/status": "robot_status",

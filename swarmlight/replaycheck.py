@@ -137,6 +137,8 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
                                    f"recording (input log seq {log['seq']})")
                         return produced, stopped, fed, []
                 fed += 1
+                if "tick" not in e and hasattr(core, "early"):      # as run_core: the early step first
+                    produced += core.early(e["topic"], msg)
                 produced += core.step(e["topic"], msg)
         return produced, stopped, fed, []
     last: list = []

@@ -151,13 +151,14 @@ def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     bus.put(f"swarm/{name}/config", {"stamp_ns": 0, "service": name, "config": cfg})
 
 
-def step_or_count(core: Any, topic: str, msg: dict, counters) -> list:
-    """core.step, where a bad input costs one message, not the service: counted (step_errors), said, no outputs."""
+def step_or_count(core: Any, topic: str, msg: dict, counters, phase: str = "step") -> list:
+    """core.step (or the core's method `phase`), where a bad input costs one message, not the service: counted
+    (step_errors), said, no outputs."""
     try:
-        return core.step(topic, msg)
+        return getattr(core, phase)(topic, msg)
     except Exception as e:
         counters["step_errors"] += 1
-        print(f"[{core.name}] step failed on {topic} seq {msg.get('seq')}: {type(e).__name__}: {e}",
+        print(f"[{core.name}] {phase} failed on {topic} seq {msg.get('seq')}: {type(e).__name__}: {e}",
               file=sys.stderr, flush=True)
         return []
 
@@ -167,12 +168,15 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
              on_output: Callable[[str, dict], None] | None = None, on_path: bool = False) -> Counter:
     """The loop of a message-driven service. Returns its counters. In real time (a bus that is not lossless: no
     lockstep) every input the core takes is logged on swarm/<service>/inputs (swarmlight/inputlog.py), and a core with
-    a `clock` (topic, inputs) is handed the wall clock ({now_ns}, logged as a tick) before each of those. on_path:
-    the service is on the loop's path: in real time its bus threads run ahead of the machine (raise_bus_threads)."""
+    a `clock` (topic, inputs) is handed the wall clock ({now_ns}, logged as a tick) before each of those; a core with
+    an `early` step (detect's LEDs) has it called first with each input, its outputs published before `step` runs
+    (`replay --check` calls both alike). on_path: the service is on the loop's path: in real time its bus threads
+    run ahead of the machine (raise_bus_threads)."""
     name = core.name
     log = None if bus.config.lossless else InputLog(bus, name)
     inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
     clock = getattr(core, "clock", None)    # (topic, inputs): a core that reads the wall clock before these inputs
+    early = log is not None and hasattr(core, "early")
     if on_path and not bus.config.lossless:
         print(f"[{name}] {raise_bus_threads()}", file=sys.stderr, flush=True)
     bus.announce(name)
@@ -190,6 +194,11 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
             if log is not None:
                 log.took(topic, msg)
             t0 = time.perf_counter()
+            if early and (first := step_or_count(core, topic, msg, counters, "early")):
+                log.publish()       # the input first, as for every output
+                for out_topic, out in first:
+                    bus.put(out_topic, out)
+                    counters[f"out:{out_topic}"] += 1
             outs = step_or_count(core, topic, msg, counters)
             times["step_ms"] = (time.perf_counter() - t0) * 1e3
             stage = getattr(core, "last_times_ms", None)

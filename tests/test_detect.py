@@ -195,3 +195,31 @@ def test_a_frame_without_tags_gives_no_markers():
     [(_, d)] = core.step("swarm/capture/frame", {**encode_frame(blank, 2, 0), "seq": 0})
     assert d["markers"] == []
     messages.validate(OUTPUT, {**d, "seq": 0, "source": "detect"})
+
+
+def test_the_leds_message_reads_each_tracked_tag_where_the_tracker_expects_it_before_its_detections():
+    """Real time, the shell calls `early` then `step` with each frame: the LEDs message comes first (one a frame,
+    empty until a tag is tracked), each tracked tag's LED read where its last move takes it; it says what the
+    frame's detections then say, the frame the LED turned green included, though the tags drive on."""
+    from services.detect.core import LEDS
+    from swarmlight import colours
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()), {"detect": {"tracking": True}})
+    robot = cfg["robot_types"]["swarmbot"]
+    core = DetectCore(cfg)
+    red, green = colours.rgb("red")[::-1], colours.rgb("green")[::-1]
+    firsts, thens = [], []
+    for k in range(8):
+        tags = [synth.SynthTag(i + 1, (150.0 + 160 * i + 2.0 * k, 200.0 + 1.5 * k), 40.0, 0.05 * i,
+                               red if k < 5 else green) for i in range(3)]
+        img = synth.render_tag_frame(tags, led_offset=robot["led_offset"], led_radius=robot["led_radius"])
+        msg = messages.validate("swarm/capture/frame",
+                                {"seq": k, "source": "t", **encode_frame(img, 10**9 + k * 33_333_333, k)})
+        [(t1, leds)] = core.early("swarm/capture/frame", msg)
+        [(t2, det)] = core.step("swarm/capture/frame", msg)
+        assert (t1, t2) == (LEDS, OUTPUT) and leds["stamp_ns"] == det["stamp_ns"]
+        messages.validate(LEDS, {"seq": k, "source": "t", **leds})
+        firsts.append({x["id"]: x["colour"] for x in leds["leds"]})
+        thens.append({m["id"]: m["led"]["colour"] for m in det["markers"]})
+    assert firsts[0] == {} and thens[0] == {1: "red", 2: "red", 3: "red"}
+    assert firsts[1:] == thens[1:], (firsts, thens)
+    assert firsts[5] == {1: "green", 2: "green", 3: "green"}

@@ -492,7 +492,7 @@ def test_real_time_plans_a_frame_sooner_when_the_clock_says_the_schedule_is_in_t
     detections and commands message. Early in a refresh (the last frame went on screen 2 ms ago) a schedule made
     now reaches the projector before it makes the frame after the present one: bits start at the present frame +
     the margin - 1; late in it (12 ms), at the present frame + the margin, as with no reading at all."""
-    from services.protocol.core import CLOCK, PROJECTED, REACH_NS
+    from services.protocol.core import CLOCK, LEDS, PROJECTED, REACH_NS
     margin = PROTOCOL_DEFAULTS["projector_margin_frames"]
     P = 10 * 10**9
 
@@ -502,7 +502,7 @@ def test_real_time_plans_a_frame_sooner_when_the_clock_says_the_schedule_is_in_t
         c.step(PROJECTED, {"stamp_ns": T.frame_start_ns(600), "frame_index": 600, "presented_ns": P})
         c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
         if now_after_ns is not None:
-            assert c.clock == (CLOCK, (DETECTIONS, COMMANDS))
+            assert c.clock == (CLOCK, (DETECTIONS, COMMANDS, LEDS))
             c.step(CLOCK, {"now_ns": P + now_after_ns})
         [entry] = [e for t, m in c.step(DETECTIONS, det(CAM_NS[3], {1: "green"})) if t == SCHEDULE
                    for e in m["entries"]]
@@ -558,3 +558,43 @@ def test_checksum_window_waits_for_camera_frames_that_were_dropped():
     outs = c.step(DETECTIONS, det(CAM_NS[late], {1: colour}))
     assert [e["kind"] for t, x in outs if t == SCHEDULE for e in x["entries"]] == ["ack"], events(outs)
     assert not events(outs, "retried")
+
+
+def test_the_checksum_colour_in_detects_leds_message_sends_the_ack_before_the_frames_detections():
+    """Real time: detect's LEDs message of a camera frame (each tracked tag's LED, read before its tags) comes
+    before that frame's detections. The checksum colour expected in it sends the ACK then; the detections of the
+    same frame then change nothing (one ACK). A colour that is not the one expected there fails nothing: the
+    frame's detections judge it, as ever."""
+    from services.protocol.core import LEDS, PROJECTED
+
+    def sent():
+        c = core(lockstep=False)
+        c.step(PROJECTED, {"stamp_ns": 0, "frame_index": 0})
+        c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
+        outs, m = [], 0
+        while not [e for t, x in outs if t == SCHEDULE for e in x["entries"]]:
+            outs = c.step(DETECTIONS, det(CAM_NS[m], {1: "green"}))
+            m += 1
+        [packet] = [e for t, x in outs if t == SCHEDULE for e in x["entries"]]
+        end = T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
+        return c, next(k for k in range(m, 2000) if CAM_NS[k] >= end + 10**7), frame_colour(packet["bits"])
+
+    def acks(outs):
+        return [e for t, x in outs if t == SCHEDULE for e in x["entries"] if e["kind"] == "ack"]
+
+    c, k, colour = sent()
+    outs = c.step(LEDS, {"stamp_ns": CAM_NS[k], "frame_index": k, "leds": [{"id": 1, "colour": colour,
+                                                                           "confidence": 0.9}]})
+    assert len(acks(outs)) == 1 and [e["reason"] for e in events(outs, "checksum")] == \
+        [f"match: ACK at frame {acks(outs)[0]['first_frame']}"]
+    later = c.step(DETECTIONS, det(CAM_NS[k], {1: colour}))
+    assert acks(later) == [] and events(later, "checksum") == [] and not events(later, "failed")
+
+    other = next(n for n in ("red", "green", "blue", "magenta", "cyan", "white") if n != colour)
+    c, k, colour = sent()
+    for guess, conf in ((other, 0.9), (colour, 0.1)):          # not the colour expected; not sure of it
+        outs = c.step(LEDS, {"stamp_ns": CAM_NS[k], "frame_index": k,
+                             "leds": [{"id": 1, "colour": guess, "confidence": conf}]})
+        assert outs == []
+    assert len(acks(c.step(DETECTIONS, det(CAM_NS[k], {1: colour})))) == 1    # the detections ack it
+    assert core(lockstep=True).step(LEDS, {"stamp_ns": 1, "frame_index": 0, "leds": []}) == []

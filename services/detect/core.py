@@ -46,6 +46,7 @@ from . import tracking
 
 INPUT = "swarm/capture/frame"
 OUTPUT = "swarm/detect/markers"
+LEDS = "swarm/detect/leds"      # real time: each tracked tag's LED, read before the frame's tags are (`early`)
 FRAME_TOPICS = ("swarm/capture/frame", "swarm/arena/frame")
 
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -95,7 +96,7 @@ def detector_parameters(d: dict) -> cv2.aruco.DetectorParameters:
 class DetectCore:
     name = "detect"
     inputs = (INPUT,)
-    outputs = (OUTPUT,)
+    outputs = (OUTPUT, LEDS)
 
     def __init__(self, config: dict):
         self.config = config
@@ -153,6 +154,7 @@ class DetectCore:
         self._anchor = 0                         # the next tracked tag to find again with the detector (_reanchor)
         self._frames_tracked = 0
         self.last_counters: dict[str, int] = {}
+        self._decoded: tuple | None = None       # (stamp, image) of the frame `early` decoded, for its `step`
         # several workers sharing the frames: this one takes the frames with frame_index % workers == worker
         self.worker, self.workers = parse_worker(det.get("worker", 0), det.get("workers", 1))
 
@@ -303,14 +305,7 @@ class DetectCore:
             ids, corners = self.find_tags(gray)
         t1, c1 = time.perf_counter(), time.thread_time()
         n = len(ids)
-        if self.tag_types:
-            types = [self.tag_types.get(int(i), self.default_type) for i in ids]
-            names = sorted(set(types))
-            kind = np.array([names.index(t) for t in types], int)        # robot type index of each tag
-        else:                                                             # every tag of the default type
-            names = [self.default_type] if n else []
-            kind = np.zeros(n, int)
-        geos = [self.robot_types[t] for t in names]
+        kind, geos = self._kinds(ids)
         solver = self.pose_solver((image.shape[1], image.shape[0]))
         poses = (solver.pose_array(corners, np.array([g.tag_size_m for g in geos])[kind]) if solver and n
                  else None)
@@ -333,10 +328,7 @@ class DetectCore:
         if n > 1 and self.spot_clearance >= 0:   # a spot never reaches another robot's panel
             spots[:, 1:] = geo.clip_spots(spots[:, 0], spots[:, 1:], panel_r, self.spot_clearance)
         t2, c2 = time.perf_counter(), time.thread_time()
-        radii = np.array([g.led_radius for g in geos])[kind] * sides if n else np.zeros(0)
-        rgbs = geo.sample_discs_rgb(image, led_c, radii)
-        seen = np.isfinite(rgbs[:, 0])
-        colour_names, confs = colours.classify_many(rgbs[seen])
+        rgbs, seen, colour_names, confs = self._read_leds(image, led_c, kind, geos, sides)
         t3, c3 = time.perf_counter(), time.thread_time()
         markers = _markers(ids, corners, centres, headings, poses, spots, panel_r, led_c, rgbs, seen, colour_names,
                            confs)
@@ -346,6 +338,51 @@ class DetectCore:
         self.last_cpu_ms = {"detect": (c1 - c0) * 1e3, "pose": (c2 - c1) * 1e3, "colour": (c3 - c2) * 1e3,
                             "message": (c4 - c3) * 1e3}
         return markers
+
+    def _kinds(self, ids: np.ndarray) -> tuple[np.ndarray, list]:
+        """(each tag's robot type index, the types' geometries)."""
+        n = len(ids)
+        if self.tag_types:
+            types = [self.tag_types.get(int(i), self.default_type) for i in ids]
+            names = sorted(set(types))
+            kind = np.array([names.index(t) for t in types], int)        # robot type index of each tag
+        else:                                                             # every tag of the default type
+            names = [self.default_type] if n else []
+            kind = np.zeros(n, int)
+        return kind, [self.robot_types[t] for t in names]
+
+    def _read_leds(self, image: np.ndarray, led_c: np.ndarray, kind: np.ndarray, geos: list, sides: np.ndarray):
+        """(rgbs, seen, colour names, confidences) of the LED discs centred at led_c, their radii the types' LED
+        radius x each tag's side in px."""
+        radii = np.array([g.led_radius for g in geos])[kind] * sides if len(kind) else np.zeros(0)
+        rgbs = geo.sample_discs_rgb(image, led_c, radii)
+        seen = np.isfinite(rgbs[:, 0])
+        names, confs = colours.classify_many(rgbs[seen])
+        return rgbs, seen, names, confs
+
+    def leds_first(self, image: np.ndarray, stamp_ns: int, frame_index: int = 0) -> dict:
+        """The LEDs message of a frame before its tags are found (one a frame, as its detections: empty when no tag
+        is tracked, so that a what-if replay's messages line up with the recording's by seq): each tracked tag's
+        LED read where its last corners moved on by its last move put it (tracking.predict, as the tracker starts
+        from). A robot waiting for its ACK stands or drives slowly, so its LED is where it was; the protocol
+        judges a checksum colour from this and the ACK goes out a tag pass sooner (tracking and poses: 10 ms of
+        CPU a frame at 8 tags, 24 ms median in an emulated run's loaded machine; this, under 1 ms of CPU)."""
+        body = {"stamp_ns": int(stamp_ns), "frame_index": int(frame_index), "leds": []}
+        tr = self._tracks
+        if not self.tracking or tr is None or not len(tr[0]) or tr[2] != image.shape[:2]:
+            return body
+        ids = tr[0]
+        corners = tracking.predict(ids, tr[1], self._prev_tracks, self.codes.m + 2)
+        kind, geos = self._kinds(ids)
+        hs = geo.tag_homographies(corners)
+        led_c = np.zeros((len(ids), 2))
+        for j, g in enumerate(geos):
+            sel = np.flatnonzero(kind == j)
+            led_c[sel] = geo.map_points(hs[sel], np.array([g.led_offset], np.float64))[:, 0]
+        rgbs, seen, names, confs = self._read_leds(image, led_c, kind, geos, geo.side_px(corners))
+        body["leds"] = [{"id": int(i), "colour": str(c), "confidence": round(float(f), 4)}
+                        for i, c, f in zip(ids[seen].tolist(), names, confs)]
+        return body
 
     def detections(self, image: np.ndarray, stamp_ns: int = 0, frame_index: int = 0) -> dict:
         """The detections message body of one image."""
@@ -357,14 +394,25 @@ class DetectCore:
         """This worker's frame: frame_index % workers == worker (every frame with one worker)."""
         return self.workers == 1 or int(msg.get("frame_index", 0)) % self.workers == self.worker
 
+    def early(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        """Real time, the shell's first call for a frame, before `step` with the same frame: the LEDs message
+        (leds_first), published at once. The frame it decoded is kept for that step."""
+        if topic not in FRAME_TOPICS or not self.takes(msg):
+            return []
+        image = decode_frame(msg)
+        self._decoded = (msg["stamp_ns"], image)
+        return [(LEDS, self.leds_first(image, msg["stamp_ns"], msg.get("frame_index", 0)))]
+
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic not in FRAME_TOPICS or not self.takes(msg):
             return []
+        decoded, self._decoded = self._decoded, None
         if (again := self.latest.again(msg["stamp_ns"])) is not None:
             return again
         # the frame is named by its stamp and frame_index (content), not by its seq on the bus (transport: a
         # re-sent frame shifts the seqs after it)
-        det = self.detections(decode_frame(msg), msg["stamp_ns"], msg.get("frame_index", 0))
+        image = decoded[1] if decoded is not None and decoded[0] == msg["stamp_ns"] else decode_frame(msg)
+        det = self.detections(image, msg["stamp_ns"], msg.get("frame_index", 0))
         return self.latest.answered(msg["stamp_ns"], [(OUTPUT, det)])
 
 

@@ -41,6 +41,7 @@ from swarmlight import link as linkmod
 from .link_state import CHECKSUM as CHECKSUM_COLOURS, Pending, RobotLink
 
 DETECTIONS = "swarm/detect/markers"
+LEDS = "swarm/detect/leds"       # real time: the LEDs of a camera frame, before its detections
 COMMANDS = "swarm/app/command"
 SCHEDULE = "swarm/protocol/schedule"
 LINK = "swarm/protocol/link"
@@ -105,9 +106,9 @@ class ProtocolCore:
             raise ValueError(f"protocol: projector_clock {clock!r}: expected frames or presented")
         self.follow_presented = clock == "presented" and not self.lockstep
         if not self.lockstep:     # the projector's frames only when they matter (256 spots at 60 Hz otherwise)
-            self.inputs = (DETECTIONS, COMMANDS, PROJECTED)
+            self.inputs = (DETECTIONS, COMMANDS, PROJECTED, LEDS)
         # the shell's clock readings (swarmlight/service.py run_core): (their topic, the inputs they come before)
-        self.clock = (CLOCK, (DETECTIONS, COMMANDS)) if self.follow_presented else None
+        self.clock = (CLOCK, (DETECTIONS, COMMANDS, LEDS)) if self.follow_presented else None
         self.now_ns: int | None = None
         self.round_trip_ns = 0 if self.lockstep else int(round(float(prot["round_trip_s"]) * 1e9))
         # a robot that stopped is seen standing, and its spot placed there, after a camera frame, the light's way
@@ -123,6 +124,8 @@ class ProtocolCore:
         if topic == CLOCK:
             self.now_ns = int(msg["now_ns"])
             return []
+        if topic == LEDS:
+            return [] if self.lockstep or self.projected is None else self._leds(msg)
         if topic == PROJECTED:
             if not self.lockstep:
                 self.projected = max(int(msg["frame_index"]), self.projected if self.projected is not None else -1)
@@ -247,6 +250,25 @@ class ProtocolCore:
             if entries:
                 out.append((SCHEDULE, {"stamp_ns": stamp, "based_on_stamp_ns": self.last_stamp,
                                        "horizon_frame": horizon, "entries": entries}))
+        return out
+
+    def _leds(self, msg: dict) -> list[tuple[str, dict]]:
+        """Detect's LEDs of a camera frame, before its detections: a robot showing the checksum colour expected
+        gets its ACK now (RobotLink.early_checksum), a tag pass sooner; the rest waits for the detections."""
+        S = int(msg["stamp_ns"])
+        T, horizon = self.frame_time(S), self._horizon()
+        entries, out = [], []
+        for led in msg.get("leds", []):
+            rl = self.links.get(int(led["id"]))
+            if rl is None:
+                continue
+            e, ev = rl.early_checksum(T, horizon, led.get("colour"), float(led.get("confidence") or 0.0),
+                                      self.stretched)
+            entries += e
+            out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
+        if entries:
+            out.append((SCHEDULE, {"stamp_ns": S, "based_on_stamp_ns": self.last_stamp, "horizon_frame": horizon,
+                                   "entries": entries}))
         return out
 
     def _detections(self, msg: dict) -> list[tuple[str, dict]]:

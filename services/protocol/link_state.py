@@ -199,19 +199,15 @@ class RobotLink:
                 else:
                     a.matches += 1
                     if a.matches >= self.checksum_frames:
-                        fa = max(horizon, a.first_frame + len(p.slots) * t.frames_per_bit + t.frames_per_bit)
+                        fa = self._ack_frame(horizon)
                         if fa + t.frames_per_bit > a.last_ack_end:
                             events.append(self._event("checksum", p, a.number, colour, "too late for the ACK"))
                             events += self._fail(f"checksum colour seen too late: the ACK would end at frame "
                                                  f"{fa + t.frames_per_bit}, the robot may give up at {a.last_ack_end}")
                         else:
-                            a.ack_frame = fa
-                            p.acks_sent += 1
-                            a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
-                            entries.append({"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit,
-                                            "bits": [1], "kind": "ack", "command_id": p.command_id})
-                            events.append({**self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"),
-                                           "ack_frame": fa, "frames_per_bit": t.frames_per_bit})
+                            e, v = self._ack(fa, colour)
+                            entries += e
+                            events += v
             elif not in_window:
                 last = a.seen[-1] if a.seen else colour
                 events.append(self._event("checksum", p, a.number, last, "no checksum colour in the window"))
@@ -232,6 +228,43 @@ class RobotLink:
             entries += e
             events += v
         return entries, events
+
+    def _ack_frame(self, horizon: int) -> int:
+        """The frame the ACK goes out in: the horizon, and after the packet's last slot."""
+        a, t = self.attempt, self.t
+        return max(horizon, a.first_frame + len(self.current.slots) * t.frames_per_bit + t.frames_per_bit)
+
+    def _ack(self, fa: int, colour: str) -> tuple[list[dict], list[dict]]:
+        a, p, t = self.attempt, self.current, self.t
+        a.ack_frame = fa
+        p.acks_sent += 1
+        a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
+        return ([{"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit, "bits": [1], "kind": "ack",
+                  "command_id": p.command_id}],
+                [{**self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"), "ack_frame": fa,
+                  "frames_per_bit": t.frames_per_bit}])
+
+    def early_checksum(self, now_ns: int, horizon: int, colour: str | None, confidence: float,
+                       stretched=()) -> tuple[list[dict], list[dict]]:
+        """An LED read before the frame's tags were (detect's LEDs message): the ACK now when it is the checksum
+        colour expected, sure, in the window, of a packet no missed refresh stretched and in time for the robot,
+        on a protocol of one matching frame (checksum_frames = 1); anything else is left to the frame's detections,
+        which `step` judges as ever (a mismatch read here, from where the tag was expected, fails nothing)."""
+        a, p, t = self.attempt, self.current, self.t
+        if (a is None or a.ack_frame is not None or now_ns < a.end_ns or self.checksum_frames != 1
+                or colour is None or confidence < self.min_confidence or colour != p.expected):
+            return [], []
+        short = a.frames_after < t.checksum_window_frames and now_ns < a.confirm_until_ns
+        if not (now_ns < a.window_end_ns or short):
+            return [], []
+        if any(a.first_frame < k < a.first_frame + len(p.slots) * t.frames_per_bit for k in stretched):
+            return [], []
+        fa = self._ack_frame(horizon)
+        if fa + t.frames_per_bit > a.last_ack_end:
+            return [], []
+        a.seen.append(colour)
+        a.matches += 1
+        return self._ack(fa, colour)
 
     def start(self, horizon: int) -> tuple[list[dict], list[dict]]:
         """The next attempt, when none is in progress: a retry of the current command, or the next command in
