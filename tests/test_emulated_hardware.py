@@ -39,6 +39,23 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     # latency to the robot's start (its confirmed ACK's light on screen, the projector's presented times), before
     # the camera could show its yellow
     assert 0 < total["latency_s"]["median"] < total["confirmed_latency_s"]["median"], total
+    # the hardware session replays exactly: each core fed its input log again, the protocol its clock readings
+    # too, detect its LEDs message before each frame's detections
+    from swarmlight import recording
+    from swarmlight.commands.replay import check_recording
+    rec = str(tmp_path / "S.mcap")
+    rep = check_recording(rec)
+    assert rep["ok"], rep["cores"]
+    for name in ("detect", "mission", "protocol", "project"):
+        r = rep["cores"][name]
+        assert r["input_log"] and r["mismatch"] is None and not r["stopped"], (name, r)
+    n = {"swarm/detect/leds": 0, "swarm/detect/markers": 0, "clock": 0}
+    for m in recording.read(rec):
+        if m.topic in n:
+            n[m.topic] += 1
+        elif m.topic == "swarm/protocol/inputs":
+            n["clock"] += sum(e["topic"] == "swarm/protocol/clock" for e in m.message()["inputs"])
+    assert n["swarm/detect/leds"] == n["swarm/detect/markers"] > 0 and n["clock"] > 0, n
     saved = json.loads((tmp_path / "projector.json").read_text())
     assert len(saved["homography_cam_to_proj"]) == 3
     # a second run reuses the calibration and says so
