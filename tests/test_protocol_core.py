@@ -542,17 +542,23 @@ def test_the_margin_widens_when_the_projector_counts_a_late_entry_and_narrows_wh
     assert first_frame_at(603 + 5 * MARGIN_CALM_FRAMES, 4) == 3
 
 
-def test_checksum_window_waits_for_camera_frames_that_were_dropped():
-    """Real time drops camera frames: the first frame after the packet may come after the 3-frame window. While the
-    robot still shows its colour (and an ACK can still reach it) that frame counts: the colour is acked."""
-    c = core(lockstep=False)
+def real_time_packet(c):
+    """Robot 1 sent a packet by a real-time core: (the camera frame m it was planned on, the packet's entry, the
+    time its last slot ends)."""
     c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
     outs, m = [], 0
     while not [e for t, x in outs if t == SCHEDULE for e in x["entries"]]:
         outs = c.step(DETECTIONS, det(CAM_NS[m], {1: "green"}))
         m += 1
     [packet] = [e for t, x in outs if t == SCHEDULE for e in x["entries"]]
-    end = T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
+    return m, packet, T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
+
+
+def test_checksum_window_waits_for_camera_frames_that_were_dropped():
+    """Real time drops camera frames: the first frame after the packet may come after the 3-frame window. While the
+    robot still shows its colour (and an ACK can still reach it) that frame counts: the colour is acked."""
+    c = core(lockstep=False)
+    m, packet, end = real_time_packet(c)
     late = next(k for k in range(m, 2000) if CAM_NS[k] >= end + 3 * T.camera_period_ns + 10**7)
     colour = frame_colour(packet["bits"])
     outs = c.step(DETECTIONS, det(CAM_NS[late], {1: colour}))
@@ -570,13 +576,7 @@ def test_the_checksum_colour_in_detects_leds_message_sends_the_ack_before_the_fr
     def sent():
         c = core(lockstep=False)
         c.step(PROJECTED, {"stamp_ns": 0, "frame_index": 0})
-        c.step(COMMANDS, cmd_msg(1, 2, 2, 300, "x"))
-        outs, m = [], 0
-        while not [e for t, x in outs if t == SCHEDULE for e in x["entries"]]:
-            outs = c.step(DETECTIONS, det(CAM_NS[m], {1: "green"}))
-            m += 1
-        [packet] = [e for t, x in outs if t == SCHEDULE for e in x["entries"]]
-        end = T.frame_start_ns(packet["first_frame"] + len(packet["bits"]))
+        m, packet, end = real_time_packet(c)
         return c, next(k for k in range(m, 2000) if CAM_NS[k] >= end + 10**7), frame_colour(packet["bits"])
 
     def acks(outs):
