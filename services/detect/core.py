@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.capture.core import decode_frame
+from services.capture.core import FrameError, decode_frame
 from swarmlight import colours
 from swarmlight.lockstep import LatestAnswer
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name, scaled_intrinsics
@@ -399,7 +399,10 @@ class DetectCore:
         (leds_first), published at once. The frame it decoded is kept for that step."""
         if topic not in FRAME_TOPICS or not self.takes(msg):
             return []
-        image = decode_frame(msg)
+        try:
+            image = decode_frame(msg)
+        except FrameError:       # `step` says so and counts it, once
+            return []
         self._decoded = (msg["stamp_ns"], image)
         return [(LEDS, self.leds_first(image, msg["stamp_ns"], msg.get("frame_index", 0)))]
 

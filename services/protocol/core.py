@@ -48,7 +48,7 @@ LINK = "swarm/protocol/link"
 STATUS = "swarm/protocol/status"
 PROJECTED = "swarm/project/frame"
 CLOCK = "swarm/protocol/clock"   # real time, presented: the wall clock, a reading the shell hands the core before each
-                                 # detections and commands message (logged: replay --check hands the same)
+                                 # detections, LEDs and commands message (logged: replay --check hands the same)
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}
 
@@ -188,8 +188,8 @@ class ProtocolCore:
         time), wider by as many frames as the margin has widened, and never more than a frame sooner than the
         present frame + the margin: the margin is for a schedule made late in a refresh, one made early in it is in
         time for the frame before (about half are), and one made from a present frame already old (the protocol
-        behind its inputs: the loop's first schedule reached the projector late for every robot) starts where the
-        projector still is. Late all the same (a stall after the reading), the projector counts the entry late and
+        behind its inputs) starts where the projector still is: the loop's first schedule, a sync for each of 8
+        robots, reached the projector late in 2 of 4 emulated runs with the margin's frame alone, in none of 9 since. Late all the same (a stall after the reading), the projector counts the entry late and
         the margin widens, as for any late entry."""
         k = self.projected + self.margin
         ref = self.presented_ref

@@ -183,16 +183,14 @@ class RobotLink:
             # the window: checksum_window_frames camera frames after the packet. Real time drops camera frames a
             # loaded machine cannot make or read: then it lasts until that many have come, as long as the robot
             # still shows the colour (it gives up on the ACK at confirm_until_ns at the earliest)
-            short = a.frames_after < t.checksum_window_frames and now_ns < a.confirm_until_ns
-            in_window = now_ns < a.window_end_ns or short
+            in_window = self._in_window(now_ns)
             a.frames_after += 1
             if sure and colour in CHECKSUM and in_window:
                 a.seen.append(colour)
                 if colour != p.expected:
                     events.append(self._event("checksum", p, a.number, colour, "mismatch: no ACK"))
                     events += self._fail(f"checksum colour {colour}, expected {p.expected}")
-                elif (k := next((k for k in stretched if a.first_frame < k < a.first_frame + len(p.slots) *
-                                 t.frames_per_bit), None)) is not None:
+                elif (k := self._stretched_at(stretched)) is not None:
                     events.append(self._event("checksum", p, a.number, colour, "bits stretched: no ACK"))
                     events += self._fail(f"the projector missed a refresh inside the packet (frame {k - 1} stayed "
                                          f"on screen longer): its bits were stretched")
@@ -229,6 +227,17 @@ class RobotLink:
             events += v
         return entries, events
 
+    def _in_window(self, now_ns: int) -> bool:
+        """A camera frame at now_ns is in the attempt's checksum window (see step)."""
+        a, t = self.attempt, self.t
+        return now_ns < a.window_end_ns or (a.frames_after < t.checksum_window_frames and now_ns < a.confirm_until_ns)
+
+    def _stretched_at(self, stretched) -> int | None:
+        """A frame inside the attempt's packet before which the projector missed a refresh, or None."""
+        a, t = self.attempt, self.t
+        return next((k for k in stretched if a.first_frame < k < a.first_frame + len(self.current.slots) *
+                     t.frames_per_bit), None)
+
     def _ack_frame(self, horizon: int) -> int:
         """The frame the ACK goes out in: the horizon, and after the packet's last slot."""
         a, t = self.attempt, self.t
@@ -254,10 +263,7 @@ class RobotLink:
         if (a is None or a.ack_frame is not None or now_ns < a.end_ns or self.checksum_frames != 1
                 or colour is None or confidence < self.min_confidence or colour != p.expected):
             return [], []
-        short = a.frames_after < t.checksum_window_frames and now_ns < a.confirm_until_ns
-        if not (now_ns < a.window_end_ns or short):
-            return [], []
-        if any(a.first_frame < k < a.first_frame + len(p.slots) * t.frames_per_bit for k in stretched):
+        if not self._in_window(now_ns) or self._stretched_at(stretched) is not None:
             return [], []
         fa = self._ack_frame(horizon)
         if fa + t.frames_per_bit > a.last_ack_end:
