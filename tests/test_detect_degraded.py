@@ -150,3 +150,31 @@ def test_a_track_locked_a_cell_off_is_found_again_by_the_detector():
     assert err[0] > 3.0, err              # the tracker alone holds the wrong corners: they read the tag's code
     assert err[-1] < 0.5, err             # found again by the detector, within full_search_every frames
     assert all(np.abs(got[t.id] - truth[t.id]).max() < 0.5 for t in tags[1:])
+
+
+def test_a_corner_set_right_is_not_carried_on_past_its_place():
+    """A standing tag whose corner was 3 px along its edge in the frame before (the detector's re-anchoring or a
+    refinement has set it right since) is tracked where it is: the prediction moves a tag by its corners' median
+    move. Each corner moved on by its own move put that corner 3 px past its place, where the fine pass held it
+    (an emulated run's 19 px tag: its LED sampled 5 px off, a white checksum colour read as off)."""
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "full_search_every": 1000}})
+    from services.detect import synth
+    tags = synth.grid_tags(4, (640, 480), side_px=19, seed=0)
+    img = synth.render_tag_frame(tags)
+    truth = {t.id: synth.tag_corners(t) for t in tags}
+    worst = []
+    for k in range(len(tags)):
+        for corner in range(4):
+            core = DetectCore(cfg)
+            core.detect_image(img, stamp_ns=1)
+            core.detect_image(img, stamp_ns=2)
+            ids, corners, _ = core._tracks
+            before = corners.copy()
+            edge = corners[k, (corner + 1) % 4] - corners[k, corner]
+            before[k, corner] -= 3.0 * edge / np.linalg.norm(edge)
+            core._prev_tracks = (ids, before)
+            for f in range(3, 6):
+                got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=f)}
+                worst.append(float(np.abs(got[int(ids[k])] - truth[int(ids[k])]).max()))
+    assert max(worst) < 0.5, np.round(worst, 2)

@@ -91,7 +91,13 @@ class TagCodes:
 def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_across: int,
             max_cells: float = 2.0) -> np.ndarray:
     """Where each tag of the last frame is now: its last corners moved on by its move between the two frames
-    before (constant velocity; at most max_cells cells, no move for a tag not in the frame before)."""
+    before (constant velocity; at most max_cells cells, no move for a tag not in the frame before). The move is
+    the tag's, a shift: the median of its four corners' moves, so a corner set right (a refinement or the
+    detector's re-anchoring putting back a corner that had slid along an edge) is not carried on past its place
+    as if it moved: each corner moved on by its own move overshot by as much, and the fine pass, whose window
+    is smaller than that, held a corner 3 px along its edge for good (a 19 px tag's LED then sampled 5 px off:
+    a white checksum colour read as off, 4 of 7 retries in a 60 s emulated run). A robot turns less than 0.2 px
+    a frame at its corners, so the shift is all of its move that matters."""
     out = np.asarray(corners, np.float64).copy()
     if before is None or not len(out) or not len(before[0]):
         return out
@@ -105,10 +111,10 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
     if not there.any():
         return out
     k, j = np.flatnonzero(there), order[at[there]]
-    move = out[k] - b_c[j]
+    move = np.median(out[k] - b_c[j], axis=1)                     # (M, 2): each tag's shift
     cell = geo.side_px(out[k]) / cells_across
-    ok = np.abs(move).reshape(-1, 8).max(axis=1) <= max_cells * cell
-    out[k[ok]] += move[ok]
+    ok = np.abs(move).max(axis=1) <= max_cells * cell
+    out[k[ok]] += move[ok, None, :]
     return out
 
 
