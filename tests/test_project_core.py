@@ -195,6 +195,7 @@ def test_vsync_is_a_steady_period_near_the_nominal_one():
     assert vsync_period([17_680_000, 17_650_000, 17_700_000] * 2, nominal) is None   # slow drawing, no vsync
     assert vsync_period([16_700_000, 9_000_000, 24_000_000, 16_600_000, 16_700_000], nominal) is None  # unsteady
     assert vsync_period([100_000] * 7, nominal) is None                     # flip returns at once (Xvfb)
+    assert vsync_period([16_000_000, 15_900_000, 16_100_000] * 3, nominal) is None  # SDL's 16 ms stand-in (Xvfb)
 
 
 def test_a_schedule_sent_twice_before_it_was_shown_does_not_hold_the_next_back():

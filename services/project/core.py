@@ -166,7 +166,11 @@ class ProjectCore:
         return first if self.next_frame is None else self.next_frame
 
 
-VSYNC_TOLERANCE = 0.05   # a measured refresh period this close to the nominal one is vsync (if steady)
+# a measured refresh period this close to the nominal one is vsync (if steady): a panel is within 0.1 % of its rate
+# (59.94 Hz for 60); SDL's own stand-in for vsync on a display without it (Xvfb) throttles flips to whole
+# milliseconds, 16 ms for 60 Hz, 4 % off: within 5 % it passed as vsync in an emulated run, the frames paced at
+# 62.5-63 Hz where the world looks at 60 (26 projector frames shown twice or never in 10 s, 4 commands wrong)
+VSYNC_TOLERANCE = 0.01
 
 
 def vsync_period(intervals_ns: list, nominal_ns: float) -> float | None:
