@@ -178,3 +178,28 @@ def test_a_corner_set_right_is_not_carried_on_past_its_place():
                 got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=f)}
                 worst.append(float(np.abs(got[int(ids[k])] - truth[int(ids[k])]).max()))
     assert max(worst) < 0.5, np.round(worst, 2)
+
+
+def test_a_track_with_a_corner_slid_along_an_edge_is_refined_back_to_the_corner():
+    """A standing tag tracked with one corner 3 px along one of its edges (where the fine pass, its window smaller
+    than that, holds it: the code word still reads and the corners move together) has its corners back on the
+    tag's own in the next frame: they are no parallelogram, so the tag is refined again as one that moved."""
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "full_search_every": 1000}})
+    from services.detect import synth
+    tags = synth.grid_tags(4, (640, 480), side_px=19, seed=0)
+    img = synth.render_tag_frame(tags)
+    truth = {t.id: synth.tag_corners(t) for t in tags}
+    worst = []
+    for k in range(len(tags)):
+        for corner in range(4):
+            core = DetectCore(cfg)
+            core.detect_image(img, stamp_ns=1)
+            ids, corners, size = core._tracks
+            corners = corners.copy()
+            edge = corners[k, (corner + 1) % 4] - corners[k, corner]
+            corners[k, corner] += 3.0 * edge / np.linalg.norm(edge)
+            core._tracks, core._prev_tracks = (ids, corners, size), None
+            got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=2)}
+            worst.append(float(np.abs(got[int(ids[k])] - truth[int(ids[k])]).max()))
+    assert max(worst) < 0.5, np.round(worst, 2)

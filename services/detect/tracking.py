@@ -10,9 +10,10 @@ For each tag of the last frame, in one batch:
    to about a cell away) then the fine one; one call per window size,
 3. verify: sample the tag's cells through the corners' homography (one cv2.remap for every tag) and
    check that the border is dark against the quiet zone around it and that the inner cells read the
-   tag's own code word (at most `max_bit_errors` cells wrong), and that its four corners moved together
+   tag's own code word (at most `max_bit_errors` cells wrong), that its four corners moved together
    (`consistent`: a shift and a turn, each corner within a third of a cell of that; a corner pulled onto an
-   inner cell's corner can leave the code word readable).
+   inner cell's corner can leave the code word readable), and that they form a parallelogram, as a small
+   square's image does (`parallelogram`: a corner slid along an edge moves with the others).
 A tag that fails is searched for with the full ArUco detector in a small window around its predicted
 corners; one that is not there either is lost, and DetectCore searches the next frame whole. Tags that come
 into view are found by DetectCore's search every `full_search_every` frames, of the frame with the tracked tags
@@ -133,20 +134,23 @@ def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "Tag
     its back and forth), and one that fails that too from its prediction by the coarse pass, then the fine one
     (a coarse pass costs about five fine ones)."""
     cells = codes.m + 2
+
+    def good(ids_, start, ref_):
+        return verify(gray, ids_, ref_, codes) & consistent(start, ref_, cells) & parallelogram(ref_, cells)
     ref = refine(gray, predicted, cells, FINE)
-    ok = verify(gray, ids, ref, codes) & consistent(predicted, ref, cells)
+    ok = good(ids, predicted, ref)
     if last is not None:
         bad = np.flatnonzero(~ok & np.any(predicted != last, axis=(1, 2)))
         if len(bad):
             still = refine(gray, last[bad], cells, FINE)
-            good = verify(gray, ids[bad], still, codes) & consistent(last[bad], still, cells)
-            ref[bad[good]] = still[good]
-            ok[bad[good]] = True
+            fine = good(ids[bad], last[bad], still)
+            ref[bad[fine]] = still[fine]
+            ok[bad[fine]] = True
     bad = np.flatnonzero(~ok)
     if len(bad):
         again = refine(gray, predicted[bad], cells, COARSE + FINE)
         ref[bad] = again
-        ok[bad] = verify(gray, ids[bad], again, codes) & consistent(predicted[bad], again, cells)
+        ok[bad] = good(ids[bad], predicted[bad], again)
     return ref, ok
 
 
@@ -184,6 +188,24 @@ def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: 
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
     dx, dy = bx - (c * ax - s * ay), by - (s * ax + c * ay)
     return np.sqrt(dx * dx + dy * dy).max(axis=1) <= tolerance * cell
+
+
+# how far a tracked tag's corners may be from a parallelogram (|c0 + c2 - c1 - c3|, in cells of the tag): a square
+# seen from above is one to within 0.06 cells (median; 0.3 under sensor noise, 0.75 in heavy JPEG, the authors'
+# frame 0.17 at most); a corner slid 3 px along an edge of a 19 px tag is 0.9 off
+PARALLELOGRAM_CELLS = 0.6
+
+
+def parallelogram(corners: np.ndarray, cells_across: int, tolerance: float = PARALLELOGRAM_CELLS) -> np.ndarray:
+    """(N,) bool: each tag's corners form a parallelogram, as a small square's image does, to within `tolerance`
+    cells. A corner that the fine pass slid along an edge, off the tag's corner, can still read the code word and
+    move with the other three (`consistent`) frame after frame: it fails this (a 19 px tag held that way had its
+    LED sampled 3-5 px off for 0.8 s, until its re-anchoring)."""
+    c = np.asarray(corners, np.float64)
+    if not len(c):
+        return np.zeros(0, bool)
+    off = np.linalg.norm(c[:, 0] + c[:, 2] - c[:, 1] - c[:, 3], axis=1)
+    return off <= tolerance * geo.side_px(c) / cells_across
 
 
 def sample(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> tuple[np.ndarray, np.ndarray]:
