@@ -24,17 +24,30 @@ KINDS = ("random bytes", "truncated msgpack", "not a map", "field missing", "wro
          "huge array", "deep nesting", "over the size limit")
 
 
+QUIET_S = 2.0
+
+
 def templates(bus: Bus, wait_s: float) -> dict[str, dict]:
     got: dict[str, dict] = {}
     lock = threading.Lock()
 
+    last_new = [time.monotonic()]
+
     def on(topic: str, msg: dict) -> None:
         with lock:
-            got.setdefault(topic, msg)
+            if topic not in got:
+                got[topic] = msg
+                last_new[0] = time.monotonic()
     for t in messages.TOPICS:
         bus.subscribe(t, on)
+    # until every topic is seen, or none new for QUIET_S: a run publishes each of its topics within a second
+    # (telemetry at 1 Hz), and some topics are not in every run (app/board: hardware's calibration; detect/leds:
+    # real time only), so waiting out wait_s for them left a 15 s lockstep run over before the fuzz began
     deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline and len(got) < len(messages.TOPICS) - 1:   # app/board: not in a sim run
+    while time.monotonic() < deadline and len(got) < len(messages.TOPICS):
+        with lock:
+            if got and time.monotonic() - last_new[0] > QUIET_S:
+                break
         time.sleep(0.1)
     out = {t: got.get(t) or {"seq": 0, "stamp_ns": 0, "source": "fuzz"} for t in messages.TOPICS}
     for t, m in out.items():          # a camera frame's pixels: 64 bytes are as bad as a megabyte, and cheaper

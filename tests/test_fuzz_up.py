@@ -29,7 +29,8 @@ from conftest import ROOT, free_port, wait_until
 # bad payloads a topic; the measured run: SWARM_FUZZ_N=10000 SWARM_FUZZ_SECONDS=... (docs/benchmarks.md)
 N = int(os.environ.get("SWARM_FUZZ_N", "100"))
 # simulated: the run ends by itself (after the fuzz is counted), so the loop drains and every output is recorded
-SECONDS = float(os.environ.get("SWARM_FUZZ_SECONDS", "15"))
+# (25: 12-15 s of wall time on a fast machine, against 3-6 s for the fuzz and its count)
+SECONDS = float(os.environ.get("SWARM_FUZZ_SECONDS", "25"))
 INPUTS = {c.name: c.inputs for c in (ArenaCore, CaptureCore, DetectCore, MissionCore, ProjectCore, ProtocolCore)}
 INPUTS["record"] = tuple(messages.TOPICS)
 
@@ -70,7 +71,9 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
             try:
                 wait_until(all_counted, 60 + N / 50, 0.5, what="every bad payload counted in telemetry")
             except AssertionError as e:
-                raise AssertionError(f"{e}: not counted {N} times (service, topic): counted {uncounted()}") from None
+                ended = "" if up.poll() is None else f" (up ended first, exit {up.returncode}: the run was over)"
+                raise AssertionError(f"{e}{ended}: not counted {N} times (service, topic): counted {uncounted()}") \
+                    from None
             with lock:
                 got = {s: {t: counters[s].get(f"rejected:{t}") for t in ins} for s, ins in INPUTS.items()}
         assert up.wait(300 + 10 * SECONDS) == 0, text()       # the run ends by itself, after the fuzz
