@@ -154,8 +154,8 @@ def test_a_track_locked_a_cell_off_is_found_again_by_the_detector():
 
 def test_a_corner_set_right_is_not_carried_on_past_its_place():
     """A standing tag whose corner was 3 px along its edge in the frame before (the detector's re-anchoring or a
-    refinement has set it right since) is tracked where it is: the prediction moves a tag by its corners' median
-    move. Each corner moved on by its own move put that corner 3 px past its place, where the fine pass held it
+    refinement has set it right since) is tracked where it is: the prediction moves a tag as a rigid square (its
+    centre's shift, the turn that fits its corners). Each corner moved on by its own move put that corner 3 px past its place, where the fine pass held it
     (an emulated run's 19 px tag: its LED sampled 5 px off, a white checksum colour read as off)."""
     cfg = configmod.merge(embed_camera_calibration(configmod.load()),
                           {"detect": {"tracking": True, "full_search_every": 1000}})

@@ -93,12 +93,13 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
             max_cells: float = 2.0) -> np.ndarray:
     """Where each tag of the last frame is now: its last corners moved on by its move between the two frames
     before (constant velocity; at most max_cells cells, no move for a tag not in the frame before). The move is
-    the tag's, a shift: the median of its four corners' moves, so a corner set right (a refinement or the
-    detector's re-anchoring putting back a corner that had slid along an edge) is not carried on past its place
-    as if it moved: each corner moved on by its own move overshot by as much, and the fine pass, whose window
-    is smaller than that, held a corner 3 px along its edge for good (a 19 px tag's LED then sampled 5 px off:
-    a white checksum colour read as off, 4 of 7 retries in a 60 s emulated run). A robot turns less than 0.2 px
-    a frame at its corners, so the shift is all of its move that matters."""
+    the tag's, as a rigid square's: the shift of its centre and the turn that best fits its four corners (as in
+    `consistent`), so a corner set right (a refinement or the detector's re-anchoring putting back a corner that
+    had slid along an edge) moves the prediction a quarter of as much, not all of it again: each corner moved on
+    by its own move put that corner 3 px past its place, where the fine pass, its window smaller than that, held
+    it for good (a 19 px tag's LED sampled 5 px off: a white checksum colour read as off, 4 of 7 retries in a
+    60 s emulated run). A shift alone, without the turn, sent 4 times as many of the bench's turning tags to the
+    window search."""
     out = np.asarray(corners, np.float64).copy()
     if before is None or not len(out) or not len(before[0]):
         return out
@@ -112,10 +113,17 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
     if not there.any():
         return out
     k, j = np.flatnonzero(there), order[at[there]]
-    move = np.median(out[k] - b_c[j], axis=1)                     # (M, 2): each tag's shift
-    cell = geo.side_px(out[k]) / cells_across
-    ok = np.abs(move).max(axis=1) <= max_cells * cell
-    out[k[ok]] += move[ok, None, :]
+    last, prev = out[k], b_c[j]
+    c_last, c_prev = last.mean(axis=1), prev.mean(axis=1)          # (M, 2) centres
+    a, b = prev - c_prev[:, None], last - c_last[:, None]          # each square about its centre
+    turn = np.arctan2((a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(axis=1),
+                      (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]).sum(axis=1))
+    cs, sn = np.cos(turn)[:, None], np.sin(turn)[:, None]
+    nxt = np.stack([cs * b[..., 0] - sn * b[..., 1], sn * b[..., 0] + cs * b[..., 1]], axis=-1) \
+        + (2 * c_last - c_prev)[:, None]                            # turned again, shifted again
+    cell = geo.side_px(last) / cells_across
+    ok = np.abs(nxt - last).reshape(-1, 8).max(axis=1) <= max_cells * cell
+    out[k[ok]] = nxt[ok]
     return out
 
 
@@ -136,18 +144,21 @@ def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "Tag
     cells = codes.m + 2
 
     def good(ids_, start, ref_):
-        return verify(gray, ids_, ref_, codes) & consistent(start, ref_, cells) & parallelogram(ref_, cells)
+        return verify(gray, ids_, ref_, codes) & consistent(start, ref_, cells)
     ref = refine(gray, predicted, cells, FINE)
-    ok = good(ids, predicted, ref)
+    ok = good(ids, predicted, ref) & parallelogram(ref, cells)
     if last is not None:
         bad = np.flatnonzero(~ok & np.any(predicted != last, axis=(1, 2)))
         if len(bad):
             still = refine(gray, last[bad], cells, FINE)
-            fine = good(ids[bad], last[bad], still)
+            fine = good(ids[bad], last[bad], still) & parallelogram(still, cells)
             ref[bad[fine]] = still[fine]
             ok[bad[fine]] = True
     bad = np.flatnonzero(~ok)
     if len(bad):
+        # the coarse pass's window reaches a corner slid along an edge; what it gives is kept if it reads and moved
+        # with the rest, parallelogram or not (a small tag in heavy JPEG can be none: sent on to the detector in a
+        # window, ten fine passes' cost, such tags made a 256-tag frame 6 % dearer)
         again = refine(gray, predicted[bad], cells, COARSE + FINE)
         ref[bad] = again
         ok[bad] = good(ids[bad], predicted[bad], again)
@@ -190,10 +201,11 @@ def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: 
     return np.sqrt(dx * dx + dy * dy).max(axis=1) <= tolerance * cell
 
 
-# how far a tracked tag's corners may be from a parallelogram (|c0 + c2 - c1 - c3|, in cells of the tag): a square
-# seen from above is one to within 0.06 cells (median; 0.3 under sensor noise, 0.75 in heavy JPEG, the authors'
-# frame 0.17 at most); a corner slid 3 px along an edge of a 19 px tag is 0.9 off
-PARALLELOGRAM_CELLS = 0.6
+# how far a tracked tag's corners may be from a parallelogram (|c0 + c2 - c1 - c3|, in cells of the tag) before the
+# coarse pass refines it again: a square seen from above is one to within 0.06 cells (median of an emulated run;
+# 0.3 under sensor noise, up to 0.75 in heavy JPEG, the authors' frame 0.17 at most); a corner slid 3 px along an
+# edge of a 19 px tag is 0.95 off. At 0.75, 0.9 % of the bench's tracked 256 tags take the coarse pass for it
+PARALLELOGRAM_CELLS = 0.75
 
 
 def parallelogram(corners: np.ndarray, cells_across: int, tolerance: float = PARALLELOGRAM_CELLS) -> np.ndarray:
