@@ -152,54 +152,51 @@ def test_a_track_locked_a_cell_off_is_found_again_by_the_detector():
     assert all(np.abs(got[t.id] - truth[t.id]).max() < 0.5 for t in tags[1:])
 
 
-def test_a_corner_set_right_is_not_carried_on_past_its_place():
-    """A standing tag whose corner was 3 px along its edge in the frame before (the detector's re-anchoring or a
-    refinement has set it right since) is tracked where it is: the prediction moves a tag as a rigid square (its
-    centre's shift, the turn that fits its corners). Each corner moved on by its own move put that corner 3 px past its place, where the fine pass held it
-    (an emulated run's 19 px tag: its LED sampled 5 px off, a white checksum colour read as off)."""
+
+def slid_corners(frames_before: int):
+    """Each corner of four standing 19 px tags in turn: (a core after `frames_before` frames of them, its tracks (ids,
+    corners, frame size), those corners with this one slid 3 px along its edge, error(f): the worst error of the
+    tag's corners in frame f)."""
     cfg = configmod.merge(embed_camera_calibration(configmod.load()),
                           {"detect": {"tracking": True, "full_search_every": 1000}})
     from services.detect import synth
     tags = synth.grid_tags(4, (640, 480), side_px=19, seed=0)
     img = synth.render_tag_frame(tags)
     truth = {t.id: synth.tag_corners(t) for t in tags}
-    worst = []
     for k in range(len(tags)):
         for corner in range(4):
             core = DetectCore(cfg)
-            core.detect_image(img, stamp_ns=1)
-            core.detect_image(img, stamp_ns=2)
-            ids, corners, _ = core._tracks
-            before = corners.copy()
+            for f in range(frames_before):
+                core.detect_image(img, stamp_ns=f + 1)
+            ids, corners, size = core._tracks
+            slid = corners.copy()
             edge = corners[k, (corner + 1) % 4] - corners[k, corner]
-            before[k, corner] -= 3.0 * edge / np.linalg.norm(edge)
-            core._prev_tracks = (ids, before)
-            for f in range(3, 6):
-                got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=f)}
-                worst.append(float(np.abs(got[int(ids[k])] - truth[int(ids[k])]).max()))
+            slid[k, corner] += 3.0 * edge / np.linalg.norm(edge)
+            yield core, (ids, corners, size), slid, lambda f: float(np.abs(
+                {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=f)}[int(ids[k])]
+                - truth[int(ids[k])]).max())
+
+
+def test_a_corner_set_right_is_not_carried_on_past_its_place():
+    """A standing tag whose corner was 3 px along its edge in the frame before (the detector's re-anchoring or a
+    refinement has set it right since) is tracked where it is: the prediction moves a tag as a rigid square (its
+    centre's shift, the turn that fits its corners). Each corner moved on by its own move put that corner 3 px
+    past its place, where the fine pass held it (an emulated run's 19 px tag: its LED sampled 5 px off, a white
+    checksum colour read as off)."""
+    worst = []
+    for core, (ids, corners, size), slid, error in slid_corners(2):
+        before = 2 * corners - slid              # the corner as far the other way: it moved 3 px onto its place
+        core._prev_tracks = (ids, before)
+        worst += [error(f) for f in range(3, 6)]
     assert max(worst) < 0.5, np.round(worst, 2)
 
 
 def test_a_track_with_a_corner_slid_along_an_edge_is_refined_back_to_the_corner():
     """A standing tag tracked with one corner 3 px along one of its edges (where the fine pass, its window smaller
     than that, holds it: the code word still reads and the corners move together) has its corners back on the
-    tag's own in the next frame: they are no parallelogram, so the tag is refined again as one that moved."""
-    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
-                          {"detect": {"tracking": True, "full_search_every": 1000}})
-    from services.detect import synth
-    tags = synth.grid_tags(4, (640, 480), side_px=19, seed=0)
-    img = synth.render_tag_frame(tags)
-    truth = {t.id: synth.tag_corners(t) for t in tags}
+    tag's own in the next frame: they are no parallelogram, so the coarse pass refines the tag again."""
     worst = []
-    for k in range(len(tags)):
-        for corner in range(4):
-            core = DetectCore(cfg)
-            core.detect_image(img, stamp_ns=1)
-            ids, corners, size = core._tracks
-            corners = corners.copy()
-            edge = corners[k, (corner + 1) % 4] - corners[k, corner]
-            corners[k, corner] += 3.0 * edge / np.linalg.norm(edge)
-            core._tracks, core._prev_tracks = (ids, corners, size), None
-            got = {m["id"]: np.array(m["corners"]) for m in core.detect_image(img, stamp_ns=2)}
-            worst.append(float(np.abs(got[int(ids[k])] - truth[int(ids[k])]).max()))
+    for core, (ids, corners, size), slid, error in slid_corners(1):
+        core._tracks, core._prev_tracks = (ids, slid, size), None
+        worst.append(error(2))
     assert max(worst) < 0.5, np.round(worst, 2)

@@ -56,10 +56,14 @@ def test_two_worker_processes_answer_every_frame_once(procs, endpoint, hub):
         procs.swarmlight("service", "detect", "--worker", f"{k}/2", "--lossless", *bus_args(endpoint), *sets,
                          name=f"detect{k}")
     wait_until(lambda: sum(r["service"] == "detect" for r in hub.alive(0.3)) == 2, 60, what="two detect workers")
-    time.sleep(0.5)                                  # the subscriptions reach the router
     sent = frames()
     # the camera's side of a lossless bus (lockstep): frames block rather than drop under congestion
     with Bus(BusConfig(mode="peer", connect=[endpoint], multicast=False, lossless=True), "camera") as cam:
+        # the declarations reach a new session after it opens, each worker's subscription before its liveliness
+        # token: once the camera's own session sees both workers, it routes frames to both (a publisher's match
+        # is any one subscriber: under load the suite once timed out with frames unanswered)
+        wait_until(lambda: sum(r["service"] == "detect" for r in cam.alive(0.3)) == 2, 30,
+                   what="the camera's session seeing both workers")
         cam.publisher("swarm/capture/frame").wait_matched(5.0)
         for m in sent:
             cam.put("swarm/capture/frame", m)
