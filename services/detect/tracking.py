@@ -12,8 +12,9 @@ For each tag of the last frame, in one batch:
    check that the border is dark against the quiet zone around it and that the inner cells read the
    tag's own code word (at most `max_bit_errors` cells wrong), that its four corners moved together
    (`consistent`: a shift and a turn, each corner within a third of a cell of that; a corner pulled onto an
-   inner cell's corner can leave the code word readable), and that they form a parallelogram, as a small
-   square's image does (`parallelogram`: a corner slid along an edge moves with the others).
+   inner cell's corner can leave the code word readable); after the fine pass, also that they form a
+   parallelogram, as a small square's image does (`parallelogram`: a corner slid along an edge reads and moves
+   with the others), else the tag goes on to the coarse pass.
 A tag that fails is searched for with the full ArUco detector in a small window around its predicted
 corners; one that is not there either is lost, and DetectCore searches the next frame whole. Tags that come
 into view are found by DetectCore's search every `full_search_every` frames, of the frame with the tracked tags
@@ -93,13 +94,13 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
             max_cells: float = 2.0) -> np.ndarray:
     """Where each tag of the last frame is now: its last corners moved on by its move between the two frames
     before (constant velocity; at most max_cells cells, no move for a tag not in the frame before). The move is
-    the tag's, as a rigid square's: the shift of its centre and the turn that best fits its four corners (as in
-    `consistent`), so a corner set right (a refinement or the detector's re-anchoring putting back a corner that
-    had slid along an edge) moves the prediction a quarter of as much, not all of it again: each corner moved on
-    by its own move put that corner 3 px past its place, where the fine pass, its window smaller than that, held
-    it for good (a 19 px tag's LED sampled 5 px off: a white checksum colour read as off, 4 of 7 retries in a
-    60 s emulated run). A shift alone, without the turn, sent 4 times as many of the bench's turning tags to the
-    window search."""
+    the tag's, as a rigid square's: the shift of its centre and the turn that best fits its four corners
+    (`best_turn`, as `consistent` fits it), so a corner set right (a refinement or the detector's re-anchoring
+    putting back a corner that had slid along an edge) moves the prediction a quarter of as much, not all of it
+    again: each corner moved on by its own move put that corner 3 px past its place, where the fine pass, its
+    window smaller than that, held it for good (a 19 px tag's LED sampled 5 px off: a white checksum colour read
+    as off, 4 of 7 retries in a 60 s emulated run). A shift alone, without the turn, sent 4 times as many of the
+    bench's turning tags to the window search."""
     out = np.asarray(corners, np.float64).copy()
     if before is None or not len(out) or not len(before[0]):
         return out
@@ -115,9 +116,8 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
     k, j = np.flatnonzero(there), order[at[there]]
     last, prev = out[k], b_c[j]
     c_last, c_prev = last.mean(axis=1), prev.mean(axis=1)          # (M, 2) centres
-    a, b = prev - c_prev[:, None], last - c_last[:, None]          # each square about its centre
-    turn = np.arctan2((a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(axis=1),
-                      (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]).sum(axis=1))
+    b = last - c_last[:, None]                                      # the last square about its centre
+    turn = best_turn(prev, last)
     cs, sn = np.cos(turn)[:, None], np.sin(turn)[:, None]
     nxt = np.stack([cs * b[..., 0] - sn * b[..., 1], sn * b[..., 0] + cs * b[..., 1]], axis=-1) \
         + (2 * c_last - c_prev)[:, None]                            # turned again, shifted again
@@ -182,6 +182,15 @@ def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=COAR
     return out.astype(np.float64)
 
 
+def best_turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) the angle that best turns each square of a (N,4,2), about its centre, onto b's about its own (2-D
+    Procrustes): how a tag turned between two frames."""
+    a = a - a.mean(axis=1, keepdims=True)
+    b = b - b.mean(axis=1, keepdims=True)
+    return np.arctan2((a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(axis=1),
+                      (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]).sum(axis=1))
+
+
 def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: float = 0.35) -> np.ndarray:
     """(N,) bool: the refined corners moved together, as a tag moves between two frames: each corner's move
     differs from the four corners' mean move (a shift) by at most `tolerance` cells plus what the turn of a
@@ -194,8 +203,8 @@ def consistent(last: np.ndarray, new: np.ndarray, cells_across: int, tolerance: 
     # each square about its centre, as x and y arrays (N,4)
     ax, ay, bx, by = (v - 0.25 * (v[:, 0] + v[:, 1] + v[:, 2] + v[:, 3])[:, None]
                       for v in (last[..., 0], last[..., 1], new[..., 0], new[..., 1]))
-    # the best rotation of the last square onto the new one (2-D Procrustes), then what is left over
-    ang = np.arctan2((ax * by - ay * bx).sum(axis=1), (ax * bx + ay * by).sum(axis=1))
+    # the best rotation of the last square onto the new one, then what is left over
+    ang = best_turn(last, new)
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
     dx, dy = bx - (c * ax - s * ay), by - (s * ax + c * ay)
     return np.sqrt(dx * dx + dy * dy).max(axis=1) <= tolerance * cell
