@@ -140,7 +140,8 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
         load = os.getloadavg()
         return {"up_exit": up_code, "emulate_exit": world_code, "up_wall_s": round(up_wall, 1),
                 "cpu": watch.table(up_wall),
-                "cpu_loop": watch.table(loop_wall, loop0[1]) if loop0 else None, "load_avg_1_5_15": [round(v, 1) for v in load],
+                "cpu_loop": watch.table(loop_wall, loop0[1]) if loop0 else None,
+                "load_avg_1_5_15": [round(v, 1) for v in load],
                 "report": json.loads(report.read_text()) if report.exists() else None,
                 "summary": json.loads(summary.read_text())["total"] if summary.exists() else None,
                 "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text()}

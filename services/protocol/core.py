@@ -189,8 +189,9 @@ class ProtocolCore:
         present frame + the margin: the margin is for a schedule made late in a refresh, one made early in it is in
         time for the frame before (about half are), and one made from a present frame already old (the protocol
         behind its inputs) starts where the projector still is: the loop's first schedule, a sync for each of 8
-        robots, reached the projector late in 2 of 4 emulated runs with the margin's frame alone, in none of 9 since. Late all the same (a stall after the reading), the projector counts the entry late and
-        the margin widens, as for any late entry."""
+        robots, reached the projector late in 2 of 4 emulated runs with the margin's frame alone, in none of 9
+        since. Late all the same (a stall after the reading), the projector counts the entry late and the margin
+        widens, as for any late entry."""
         k = self.projected + self.margin
         ref = self.presented_ref
         if self.now_ns is None or ref is None:

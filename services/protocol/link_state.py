@@ -248,8 +248,8 @@ class RobotLink:
         a.ack_frame = fa
         p.acks_sent += 1
         a.ack_end_ns = t.frame_start_ns(fa + t.frames_per_bit)
-        return ([{"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit, "bits": [1], "kind": "ack",
-                  "command_id": p.command_id}],
+        return ([{"robot": self.robot, "first_frame": fa, "frames_per_bit": t.frames_per_bit, "bits": [1],
+                  "kind": "ack", "command_id": p.command_id}],
                 [{**self._event("checksum", p, a.number, colour, f"match: ACK at frame {fa}"), "ack_frame": fa,
                   "frames_per_bit": t.frames_per_bit}])
 
