@@ -32,8 +32,10 @@ def test_bench_smoke_json_shape(tmp_path):
     assert set(r["max_robots_full_rate"]) >= {"ours", "paper", "definition", "ours_2_workers"}
     dw = r["detect_workers"]["rows"]
     assert [x["workers"] for x in dw] == [1, 2] and all(x["answered_twice"] == 0 and x["frames_per_s"] > 0 for x in dw)
-    [s] = r["scaling"]
+    s, big = r["scaling"]
     assert s["markers"] == 8 and s["ours"]["found"] == 1.0 and s["paper"]["found"] == 1.0
+    assert big["markers"] == 512 and big["size"] == [1920, 1080] and big["camera_frames"] == 12
+    assert big["ours"]["found"] >= 0.95
     assert {"decode", "detect", "pose", "colour", "spot_transform", "render", "detection_frame_cpu_ms",
             "projector_stage_ms"} <= set(s["ours"])
     lat = r["bus"]["frame_latency"]

@@ -56,6 +56,9 @@ DEFAULT_ROBOT = {"tag_size_m": 0.04, "panel_offset": [0.0, -1.6], "panel_radius"
                  "led_offset": [0.0, 1.1], "led_radius": 0.12}
 
 
+SEARCH_PAD = 16          # px of repeated edge round an image searched (`_search`)
+
+
 class DetectConfigError(ValueError):
     pass
 
@@ -201,10 +204,14 @@ class DetectCore:
         return ids[order], c[order]
 
     def _search(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        corners, ids, _ = self.detector.detectMarkers(gray)
+        """ArUco's detector on the image with its edge pixels repeated SEARCH_PAD px further out: a tag whose white
+        quiet zone ends a few px before the image's edge, a dark strip between, is otherwise not found (ArUco drops
+        the quiet zone's own square as a candidate at the edge, and the tag's square nested in it with it)."""
+        p = SEARCH_PAD
+        corners, ids, _ = self.detector.detectMarkers(cv2.copyMakeBorder(gray, p, p, p, p, cv2.BORDER_REPLICATE))
         if ids is None or len(ids) == 0:
             return np.zeros(0, int), np.zeros((0, 4, 2))
-        return ids.ravel().astype(int), np.asarray(corners, np.float64).reshape(-1, 4, 2)
+        return ids.ravel().astype(int), np.asarray(corners, np.float64).reshape(-1, 4, 2) - p
 
     def track_tags(self, gray: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """This frame's (ids, corners): tracked from the last frame's, or by a whole search (see the module doc).

@@ -165,17 +165,31 @@ def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "Tag
     return ref, ok
 
 
+def in_image(corners: np.ndarray, shape) -> np.ndarray:
+    """(N,) bool: all four corners of each tag finite and on the image, within [0, w-1] x [0, h-1]."""
+    c = np.asarray(corners, np.float64)
+    h, w = shape[:2]
+    with np.errstate(invalid="ignore"):
+        return np.all((c[..., 0] >= 0) & (c[..., 0] <= w - 1) & (c[..., 1] >= 0) & (c[..., 1] <= h - 1), axis=1)
+
+
 def refine(gray: np.ndarray, corners: np.ndarray, cells_across: int, passes=COARSE + FINE) -> np.ndarray:
-    """cornerSubPix of every corner; passes of (window half-width in cells of its tag, iterations, epsilon px)."""
+    """cornerSubPix of every corner; passes of (window half-width in cells of its tag, iterations, epsilon px).
+
+    A tag with a corner off the image (predicted past its edge, or moved off it by a pass before) is left as it
+    is by the pass: cornerSubPix raises on such a corner for the whole call, and `verify` then fails the tag
+    alone, which goes on to the search."""
     out = np.asarray(corners, np.float32).copy()
     if not len(out):
         return out.astype(np.float64)
-    cell = geo.side_px(corners) / cells_across
+    with np.errstate(invalid="ignore"):
+        cell = geo.side_px(corners) / cells_across
     for f, iters, eps in passes:
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, iters, eps)
-        half = np.clip(np.round(f * cell), 2, 12).astype(int)
-        for w in np.unique(half):
-            sel = np.flatnonzero(half == w)
+        on = in_image(out, gray.shape) & np.isfinite(cell)
+        half = np.clip(np.round(np.where(on, f * cell, 0)), 2, 12).astype(int)
+        for w in np.unique(half[on]):
+            sel = np.flatnonzero(on & (half == w))
             pts = out[sel].reshape(-1, 1, 2)
             cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), crit)
             out[sel] = pts.reshape(-1, 4, 2)
@@ -269,9 +283,7 @@ def verify(gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, codes: TagCod
     inner = cells[:, ~codes.border] > thr[:, None]
     expected = codes.bits_of(ids)
     ok &= (inner != expected).sum(axis=1) <= max_bit_errors
-    inside = np.all((corners[..., 0] >= 0) & (corners[..., 0] <= gray.shape[1] - 1) &
-                    (corners[..., 1] >= 0) & (corners[..., 1] <= gray.shape[0] - 1), axis=1)
-    return ok & inside
+    return ok & in_image(corners, gray.shape)
 
 
 def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> np.ndarray:

@@ -25,7 +25,9 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
     b = dict(cfg.get("bench") or {})
     if smoke:     # the least of every section (tests/test_bench.py): the JSON's shape, not its figures
         return {"table1": {"markers": [1], "messages": 1},
-                "scaling": {"camera_frames": 4, "paper_bits": 2, "only": [[8, 640, 480]],
+                # 512 tags at 1920x1080 over 12 frames: a scene whose tracked tags cross the image's edge (every
+                # frame from the 10th raised in the tracker before tests/test_detect_edges.py's fix)
+                "scaling": {"camera_frames": 12, "paper_bits": 2, "only": [[8, 640, 480], [512, 1920, 1080]],
                             "workers": {"counts": [1, 2], "markers": 8, "size": [640, 480], "frames": 6}},
                 "bus": {"frames": 12, "sizes": [[640, 480]], "session_robots": 1, "session_s": 0.5},
                 "link": {"robots": [1], "seconds": 1.0},
