@@ -106,7 +106,9 @@ class DetectCore:
         det = dict(config.get("detect") or {})
         cam = dict(config.get("camera") or {})
         self.dictionary = aruco_dictionary_name(det.get("dictionary") or cam.get("dictionary") or "DICT_4X4_50")
-        self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), detector_parameters(det))
+        self._params = detector_parameters(det)
+        self._perimeter_rates = (self._params.minMarkerPerimeterRate, self._params.maxMarkerPerimeterRate)
+        self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), self._params)
         types = config.get("robot_types") or {}
         self.robot_types = {n: RobotGeometry.from_config(t, f"robot_types.{n}") for n, t in types.items()}
         self.default_type = det.get("robot_type", "swarmbot")
@@ -208,6 +210,12 @@ class DetectCore:
         quiet zone ends a few px before the image's edge, a dark strip between, is otherwise not found (ArUco drops
         the quiet zone's own square as a candidate at the edge, and the tag's square nested in it with it)."""
         p = SEARCH_PAD
+        # ArUco's perimeter bounds are rates of the image's larger side: kept to the same px as the image's own
+        # (16 px more of a 1920 px frame hid 15 of the bench's 640 tags of 20 px, right at its bound)
+        big = max(gray.shape[:2])
+        self._params.minMarkerPerimeterRate = self._perimeter_rates[0] * big / (big + 2 * p)
+        self._params.maxMarkerPerimeterRate = self._perimeter_rates[1] * big / (big + 2 * p)
+        self.detector.setDetectorParameters(self._params)
         corners, ids, _ = self.detector.detectMarkers(cv2.copyMakeBorder(gray, p, p, p, p, cv2.BORDER_REPLICATE))
         if ids is None or len(ids) == 0:
             return np.zeros(0, int), np.zeros((0, 4, 2))
@@ -225,7 +233,7 @@ class DetectCore:
                  or stamp_ns <= self._last_stamp or self._search_whole)
         new_search = not whole and self._since_full + 1 >= self.full_search_every
         counts = {"full_search": int(whole), "new_search": int(new_search), "tracked": 0, "recovered": 0, "lost": 0,
-                  "new": 0}
+                  "left": 0, "new": 0}
         if whole:
             ids, corners = self.find_tags(gray)
         else:
@@ -248,7 +256,11 @@ class DetectCore:
                         ids_l.append(i)
                         c_l.append(c)
                         counts["recovered"] += int(i in want)
-                counts["lost"] = len(missing) - counts["recovered"]
+                # a tag not found again whose predicted corners are off the image has left it: no reason to search
+                # the whole frame (the periodic search finds it when it is back in)
+                gone = [k for k in missing if int(t_ids[k]) not in have]
+                counts["left"] = int((~tracking.in_image(t_c[gone], size)).sum()) if gone else 0
+                counts["lost"] = len(missing) - counts["recovered"] - counts["left"]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
             corners = self._reanchor(gray, ids, corners)
