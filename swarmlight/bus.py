@@ -20,9 +20,7 @@ from typing import Callable, Iterator
 
 import zenoh
 
-from . import messages
-
-ALIVE_PREFIX = "swarm/alive"
+from . import messages, topics
 
 
 # ---------------------------------------------------------------------------------------------- QoS
@@ -37,23 +35,23 @@ class QoS:
 # Which topic gets what, and why. Reliability is RELIABLE everywhere (the transport retransmits);
 # congestion control decides what happens when a queue is full.
 QOS: dict[str, QoS] = {
-    "swarm/capture/frame": QoS("drop", "DATA_HIGH", why="a live frame is worth nothing once a newer one exists; "
-                               "lossless in lockstep"),
-    "swarm/arena/frame": QoS("drop", "DATA_HIGH", why="as camera frames; lossless in lockstep"),
-    "swarm/detect/markers": QoS("block", "INTERACTIVE_HIGH", why="small; protocol and project need every one"),
-    "swarm/detect/leds": QoS("block", "INTERACTIVE_HIGH", True, why="tiny; the checksum colour's way to the "
-                             "protocol, sent at once"),
-    "swarm/protocol/schedule": QoS("block", "REAL_TIME", True, why="the bit schedule must never be lost: a lost "
-                                   "entry corrupts a packet; highest priority, sent at once"),
-    "swarm/project/frame": QoS("block", "INTERACTIVE_HIGH", why="what the projector showed: the arena and the "
-                               "recording need every frame"),
-    "swarm/protocol/link": QoS("block", "INTERACTIVE_LOW", why="link events are the record of every packet"),
-    "swarm/protocol/status": QoS("block", "DATA", why="small, once a camera frame"),
-    "swarm/app/command": QoS("block", "INTERACTIVE_LOW", why="a command request must not vanish"),
-    "swarm/app/board": QoS("block", "INTERACTIVE_LOW", why="calibration: show or hide the board, once"),
-    "swarm/app/calibration": QoS("block", "INTERACTIVE_LOW", why="a new projector calibration, once"),
-    "swarm/app/oven": QoS("block", "INTERACTIVE_LOW", why="the charging zone on or off: a robot docked for it"),
-    "swarm/arena/truth": QoS("block", "DATA", why="ground truth: every link figure is checked against it"),
+    topics.CAPTURE_FRAME: QoS("drop", "DATA_HIGH", why="a live frame is worth nothing once a newer one exists; "
+                              "lossless in lockstep"),
+    topics.ARENA_FRAME: QoS("drop", "DATA_HIGH", why="as camera frames; lossless in lockstep"),
+    topics.DETECT_MARKERS: QoS("block", "INTERACTIVE_HIGH", why="small; protocol and project need every one"),
+    topics.DETECT_LEDS: QoS("block", "INTERACTIVE_HIGH", True, why="tiny; the checksum colour's way to the "
+                            "protocol, sent at once"),
+    topics.PROTOCOL_SCHEDULE: QoS("block", "REAL_TIME", True, why="the bit schedule must never be lost: a lost "
+                                  "entry corrupts a packet; highest priority, sent at once"),
+    topics.PROJECT_FRAME: QoS("block", "INTERACTIVE_HIGH", why="what the projector showed: the arena and the "
+                              "recording need every frame"),
+    topics.PROTOCOL_LINK: QoS("block", "INTERACTIVE_LOW", why="link events are the record of every packet"),
+    topics.PROTOCOL_STATUS: QoS("block", "DATA", why="small, once a camera frame"),
+    topics.APP_COMMAND: QoS("block", "INTERACTIVE_LOW", why="a command request must not vanish"),
+    topics.APP_BOARD: QoS("block", "INTERACTIVE_LOW", why="calibration: show or hide the board, once"),
+    topics.APP_CALIBRATION: QoS("block", "INTERACTIVE_LOW", why="a new projector calibration, once"),
+    topics.APP_OVEN: QoS("block", "INTERACTIVE_LOW", why="the charging zone on or off: a robot docked for it"),
+    topics.ARENA_TRUTH: QoS("block", "DATA", why="ground truth: every link figure is checked against it"),
 }
 TELEMETRY_QOS = QoS("drop", "DATA_LOW", why="measurements: a skipped sample costs nothing")
 CONFIG_QOS = QoS("block", "DATA", why="published once; replay needs it")
@@ -66,7 +64,7 @@ def qos_for(topic: str, lossless: bool = False) -> QoS:
         if lossless and q.congestion == "drop":
             return QoS("block", q.priority, q.express, q.why)
         return q
-    return TELEMETRY_QOS if topic.startswith("swarm/telemetry/") else CONFIG_QOS
+    return TELEMETRY_QOS if topic.startswith(topics.TELEMETRY_PREFIX) else CONFIG_QOS
 
 
 # ---------------------------------------------------------------------------------------------- config
@@ -260,7 +258,7 @@ class Bus:
     def announce(self, service: str | None = None) -> None:
         """Declare this service alive: swarm/alive/<service>/<host>/<pid>/<start_ns>."""
         service = service or self.name
-        key = f"{ALIVE_PREFIX}/{service}/{socket.gethostname()}/{os.getpid()}/{self.started_ns}"
+        key = f"{topics.ALIVE_PREFIX}/{service}/{socket.gethostname()}/{os.getpid()}/{self.started_ns}"
         self._token = self.session.liveliness().declare_token(key)
 
     def alive(self, timeout_s: float = 1.0, want: list[str] | None = None) -> list[dict]:
@@ -278,7 +276,7 @@ class Bus:
         def on_token(sample: "zenoh.Sample") -> None:
             with lock:
                 (keys.add if sample.kind == zenoh.SampleKind.PUT else keys.discard)(str(sample.key_expr))
-        sub = self.session.liveliness().declare_subscriber(f"{ALIVE_PREFIX}/**", on_token, history=True)
+        sub = self.session.liveliness().declare_subscriber(f"{topics.ALIVE_PREFIX}/**", on_token, history=True)
         try:
             deadline = time.monotonic() + timeout_s
             while time.monotonic() < deadline:
@@ -287,7 +285,7 @@ class Bus:
                 if want and set(want) <= have:
                     break
                 time.sleep(0.02)
-            for reply in self.session.liveliness().get(f"{ALIVE_PREFIX}/**", timeout=min(timeout_s, 1.0)):
+            for reply in self.session.liveliness().get(f"{topics.ALIVE_PREFIX}/**", timeout=min(timeout_s, 1.0)):
                 try:
                     with lock:
                         keys.add(str(reply.ok.key_expr))
@@ -321,8 +319,8 @@ class Bus:
                 now = bool(live)
             if now != before:
                 on_change(now)
-        self._subs.append(self.session.liveliness().declare_subscriber(f"{ALIVE_PREFIX}/{service}/**", on_token,
-                                                                       history=True))
+        self._subs.append(self.session.liveliness().declare_subscriber(f"{topics.ALIVE_PREFIX}/{service}/**",
+                                                                       on_token, history=True))
 
     def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
         """Wait until every named service is alive; return the ones still missing at the timeout."""

@@ -8,6 +8,7 @@ from collections import deque
 from typing import Callable, Iterator
 
 from . import config as configmod
+from . import topics
 from .calibration import embed_camera_calibration
 
 
@@ -47,7 +48,7 @@ def run(cores: dict, seconds: float, on_message: Callable[[str, dict], None] | N
         if on_message:
             on_message(topic, msg)
         yield topic, msg
-        if topic == "swarm/arena/truth" and msg["sim_time_ns"] >= end_ns:
+        if topic == topics.ARENA_TRUTH and msg["sim_time_ns"] >= end_ns:
             return
         for core in routes.get(topic, []):
             queue.extend(core.step(topic, msg))

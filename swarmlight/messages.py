@@ -15,25 +15,26 @@ from typing import Any
 import jsonschema_rs
 import msgpack
 
+from . import topics
+
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 
 # key expression -> schema name (file schemas/<name>.json)
 TOPICS: dict[str, str] = {
-    "swarm/capture/frame": "camera_frame",
-    "swarm/arena/frame": "camera_frame",
-    "swarm/detect/markers": "detections",
-    "swarm/detect/leds": "led_colours",
-    "swarm/protocol/schedule": "schedule",
-    "swarm/protocol/link": "link_event",
-    "swarm/protocol/status": "robot_status",
-    "swarm/project/frame": "projector_frame",
-    "swarm/app/command": "command_request",
-    "swarm/app/board": "board_request",
-    "swarm/app/calibration": "calibration",
-    "swarm/arena/truth": "arena_truth",
-    "swarm/app/oven": "oven_command",
+    topics.CAPTURE_FRAME: "camera_frame",
+    topics.ARENA_FRAME: "camera_frame",
+    topics.DETECT_MARKERS: "detections",
+    topics.DETECT_LEDS: "led_colours",
+    topics.PROTOCOL_SCHEDULE: "schedule",
+    topics.PROTOCOL_LINK: "link_event",
+    topics.PROTOCOL_STATUS: "robot_status",
+    topics.PROJECT_FRAME: "projector_frame",
+    topics.APP_COMMAND: "command_request",
+    topics.APP_BOARD: "board_request",
+    topics.APP_CALIBRATION: "calibration",
+    topics.ARENA_TRUTH: "arena_truth",
+    topics.APP_OVEN: "oven_command",
 }
-SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "record")
 # The largest payload a topic takes, checked before it is unpacked: a camera frame (2560x1440 bgr8 is 11 MB),
 # anything else is small (a 256-robot detections message is tens of kB). What is over is rejected unread.
 MAX_FRAME_BYTES = 64 << 20

@@ -28,6 +28,8 @@ import secrets
 import socket
 from pathlib import Path
 
+from . import topics
+
 # What each service identity may publish (put), besides swarm/telemetry/<name>.
 SERVICE_PUBLISHES: dict[str, list[str]] = {
     "arena": ["swarm/arena/**"],
@@ -35,15 +37,15 @@ SERVICE_PUBLISHES: dict[str, list[str]] = {
     "detect": ["swarm/detect/**"],
     "protocol": ["swarm/protocol/**"],          # the bit schedule (the robots' commands), link events, status
     "project": ["swarm/project/**"],            # projector frames
-    "mission": ["swarm/mission/**", "swarm/app/command"],   # the default mission is an application
+    "mission": ["swarm/mission/**", topics.APP_COMMAND],    # the default mission is an application
     "record": ["swarm/record/**"],
     "status": [],
     "up": ["swarm/up/**"],
-    "calibrate": ["swarm/app/board"],           # `calibrate projector --live` has the projector show a board
+    "calibrate": [topics.APP_BOARD],            # `calibrate projector --live` has the projector show a board
 }
-APP_PUBLISHES = ["swarm/app/command", "swarm/app/oven"]   # commands; the charging zone (the oven) on/off
+APP_PUBLISHES = [topics.APP_COMMAND, topics.APP_OVEN]   # commands; the charging zone (the oven) on/off
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
-LIVELINESS = "swarm/alive"
+LIVELINESS = topics.ALIVE_PREFIX
 ROUTER = "router"
 DEFAULT_APPS = ("app", "view")     # view: the live view (`swarmlight view`) sends the page's commands
 
@@ -55,9 +57,9 @@ class KeysError(ValueError):
 def publishes(identity: str) -> list[str]:
     """The key expressions IDENTITY may publish on."""
     if identity in SERVICE_PUBLISHES:
-        return SERVICE_PUBLISHES[identity] + [f"swarm/telemetry/{identity}"]
+        return SERVICE_PUBLISHES[identity] + [topics.telemetry(identity)]
     if identity == "view":          # the live view sends the page's commands, nothing else
-        return ["swarm/app/command"]
+        return [topics.APP_COMMAND]
     return list(APP_PUBLISHES)
 
 

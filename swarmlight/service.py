@@ -16,11 +16,10 @@ import time
 from collections import Counter
 from typing import Any, Callable
 
-from . import config as configmod
+from . import config as configmod, topics
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
 from .inputlog import InputLog
 
-SERVICE_NAMES = ("capture", "detect", "protocol", "project", "arena", "mission", "view")
 STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
 
 
@@ -147,8 +146,8 @@ def raise_bus_threads() -> str:
 
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     """Once at startup; waits (a little) for a subscriber such as the recorder, so the config is not lost."""
-    bus.publisher(f"swarm/{name}/config").wait_matched(wait_s)
-    bus.put(f"swarm/{name}/config", {"stamp_ns": 0, "service": name, "config": cfg})
+    bus.publisher(topics.config(name)).wait_matched(wait_s)
+    bus.put(topics.config(name), {"stamp_ns": 0, "service": name, "config": cfg})
 
 
 def step_or_count(core: Any, topic: str, msg: dict, counters, phase: str = "step") -> list:
@@ -204,8 +203,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
             stage = getattr(core, "last_times_ms", None)
             if stage:   # a core that times its stages (detect): one telemetry message per input, by its stamp
                 times.update(stage)
-                bus.put(f"swarm/telemetry/{name}", {"stamp_ns": time.time_ns(), "counters": {},
-                                                    "times_ms": dict(times), "ref_stamp_ns": msg.get("stamp_ns")})
+                bus.put(topics.telemetry(name), {"stamp_ns": time.time_ns(), "counters": {},
+                                                 "times_ms": dict(times), "ref_stamp_ns": msg.get("stamp_ns")})
         elif on_idle is not None:
             outs = on_idle()
         if outs and log is not None:
@@ -221,8 +220,8 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
             c = dict(counters)
             c.update({f"skipped:{t}": n for t, n in inbox.skipped.items()})
             c.update({f"rejected:{t}": n for t, n in bus.rejected.items()})
-            bus.put(f"swarm/telemetry/{name}", {"stamp_ns": time.time_ns(), "counters": c,
-                                                "times_ms": dict(times), "ref_stamp_ns": None})
+            bus.put(topics.telemetry(name), {"stamp_ns": time.time_ns(), "counters": c,
+                                             "times_ms": dict(times), "ref_stamp_ns": None})
     return counters
 
 
@@ -234,8 +233,8 @@ def service_parser(name: str) -> argparse.ArgumentParser:
 
 
 def shell_module(name: str):
-    if name not in SERVICE_NAMES:
-        raise ValueError(f"no service {name!r}: the services are {', '.join(SERVICE_NAMES)}")
+    if name not in topics.SERVICES:
+        raise ValueError(f"no service {name!r}: the services are {', '.join(topics.SERVICES)}")
     return importlib.import_module(f"services.{name}.__main__")
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import calibration as cal
+from . import topics
 from .bus import Bus, BusConfig
 
 # Live, the camera sees the floor, not all of the projector's frame, and robots stand on it: a finer board than
@@ -50,10 +51,10 @@ class Session:
         self.frames: "queue.Queue[dict]" = queue.Queue()
         self.markers: dict[int, float] = {}                  # detections stamp -> when they arrived (wall s)
         self.watch_frames = False
-        bus.subscribe("swarm/project/frame", lambda t, m: self.shown.put(m) if m.get("board") else None)
-        bus.subscribe("swarm/capture/frame", lambda t, m: self.frames.put(m) if self.watch_frames else None)
-        bus.subscribe("swarm/detect/markers", lambda t, m: self.markers.__setitem__(m["stamp_ns"], time.time()))
-        self.pub = bus.publisher("swarm/app/board")
+        bus.subscribe(topics.PROJECT_FRAME, lambda t, m: self.shown.put(m) if m.get("board") else None)
+        bus.subscribe(topics.CAPTURE_FRAME, lambda t, m: self.frames.put(m) if self.watch_frames else None)
+        bus.subscribe(topics.DETECT_MARKERS, lambda t, m: self.markers.__setitem__(m["stamp_ns"], time.time()))
+        self.pub = bus.publisher(topics.APP_BOARD)
 
     def show(self, board: "cal.BoardSpec | None") -> None:
         self.pub.wait_matched(2.0)
@@ -111,7 +112,7 @@ class Session:
         return min(results, key=lambda r: r.rms_px)
 
     def publish_calibration(self, result: "cal.ProjectorCalibration", path: str) -> None:
-        pub = self.bus.publisher("swarm/app/calibration")
+        pub = self.bus.publisher(topics.APP_CALIBRATION)
         pub.wait_matched(2.0)
         pub.put({"stamp_ns": time.time_ns(), "homography_cam_to_proj": result.homography_cam_to_proj.tolist(),
                  "rms_px": float(result.rms_px), "points": int(len(result.points_proj)), "path": str(path)})

@@ -20,6 +20,7 @@ from collections import Counter, defaultdict
 from typing import Iterable
 
 from . import link as linkmod
+from . import topics
 
 # data_bps_steady leaves out the session's start-up (calibration, a tag counts as a robot after some sightings,
 # the first exchanges) and its end (packets in flight then are never acked): it counts the packets acked from
@@ -27,8 +28,8 @@ from . import link as linkmod
 STEADY_AFTER_S = 1.5
 STEADY_BEFORE_END_S = 0.5
 # what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
-TOPICS = ("swarm/app/command", "swarm/protocol/link", "swarm/arena/truth", "swarm/project/frame",
-          "swarm/protocol/schedule")
+TOPICS = (topics.APP_COMMAND, topics.PROTOCOL_LINK, topics.ARENA_TRUTH, topics.PROJECT_FRAME,
+          topics.PROTOCOL_SCHEDULE)
 
 
 def layout_data_bits(layout: str) -> int:
@@ -70,15 +71,15 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     b_first, b_last = None, None          # the base station's own clock: link events and projector frames
     presented: dict[int, int] = {}        # projector frame index -> when it went on screen (real time)
     for topic, m in msgs:
-        if topic in ("swarm/protocol/link", "swarm/project/frame"):
+        if topic in (topics.PROTOCOL_LINK, topics.PROJECT_FRAME):
             b_first = m["stamp_ns"] if b_first is None else min(b_first, m["stamp_ns"])
             b_last = m["stamp_ns"] if b_last is None else max(b_last, m["stamp_ns"])
-        if topic == "swarm/app/command":
+        if topic == topics.APP_COMMAND:
             for c in m.get("commands", []):
                 rid = c.get("request_id") or f"{m.get('source')}:{m.get('seq')}:{c['robot']}"
                 requests[rid] = {"robot": c["robot"], "command": (c["left"], c["right"], c["duration_ms"]),
                                  "stamp_ns": m["stamp_ns"], "layout": c.get("layout") or "motion8"}
-        elif topic == "swarm/protocol/link":
+        elif topic == topics.PROTOCOL_LINK:
             cid = m.get("command_id")
             if m.get("sync"):
                 syncs.add(cid)
@@ -86,7 +87,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                 sent_at[m["robot"]].append((m["stamp_ns"], cid, m))
             if not m.get("sync"):
                 events[cid].append(m)
-        elif topic == "swarm/arena/truth":
+        elif topic == topics.ARENA_TRUTH:
             truth = True
             t = m["sim_time_ns"]
             t_first = t if t_first is None else min(t_first, t)
@@ -95,12 +96,12 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                 if e.get("kind") == "executed":
                     executed.append(e)
                 repeats += e.get("kind") == "repeat"
-        elif topic == "swarm/project/frame":
+        elif topic == topics.PROJECT_FRAME:
             if m.get("presented_ns") is not None:
                 presented[int(m["frame_index"])] = int(m["presented_ns"])
             for s in m.get("spots", []):
                 frames_with_spot[s["robot"]] += 1
-        elif topic == "swarm/protocol/schedule":
+        elif topic == topics.PROTOCOL_SCHEDULE:
             for e in m.get("entries", []):
                 frames_per_bit = int(e.get("frames_per_bit", frames_per_bit))
     if not truth:

@@ -8,12 +8,13 @@ section [roles] (pi = [...], pc = [...]) moves any service.
 """
 from __future__ import annotations
 
+from .topics import START_ORDER
+
 ROLES: dict[str, list[str]] = {
     "pi": ["capture", "project"],
     "pc": ["detect", "protocol", "record", "mission"],
 }
 SIM_ON = {"arena": "pi"}                       # with --sim: the arena, on the side of camera and projector
-ORDER = ("record", "arena", "capture", "detect", "protocol", "project", "mission")   # start order (record first)
 ROUTER_PORT = 7447
 VIEW_ON = "pc"              # the live view (`swarmlight view`, started by `up` unless --no-view): beside the operator
 
@@ -33,8 +34,8 @@ def roles_from_config(cfg: dict | None) -> dict[str, list[str]]:
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise ValueError(f"[roles] {role} must be a list of service names, not {names!r}")
         for n in names:
-            if n not in ORDER:
-                raise ValueError(f"[roles] {role}: no service {n!r} (the services are {', '.join(ORDER)})")
+            if n not in START_ORDER:
+                raise ValueError(f"[roles] {role}: no service {n!r} (the services are {', '.join(START_ORDER)})")
             for other in roles.values():
                 if n in other:
                     other.remove(n)
@@ -50,7 +51,7 @@ def services(role: str = "all", sim: bool = True, roles: dict[str, list[str]] | 
     names = set(n for r, ns in roles.items() if role in ("all", r) for n in ns)
     if sim:
         names |= {n for n, r in SIM_ON.items() if role in ("all", r)}
-    return [n for n in ORDER if n in names]
+    return [n for n in START_ORDER if n in names]
 
 
 def awaited(record: bool = True, mission: bool = True) -> list[str]:
@@ -85,7 +86,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
         "view": ["--port", str(view_port)] if view_port else [],
     }
     if name not in specs:
-        raise ValueError(f"no service {name!r}: the services are {', '.join(ORDER)}")
+        raise ValueError(f"no service {name!r}: the services are {', '.join(START_ORDER)}")
     return ["service", name, *bus, *lossless, *common, *specs[name]]
 
 

@@ -16,6 +16,7 @@ import time
 from swarmlight import config as configmod
 from swarmlight.inputlog import InputLog
 from swarmlight.service import main, publish_config, raise_priority, run_core, step_or_count
+from swarmlight import topics
 
 from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore
 
@@ -61,7 +62,7 @@ def run(args, cfg, bus, stop) -> int:
 
     def on_output(topic, msg):
         state["t"] = time.monotonic()
-        if topic == "swarm/arena/frame":
+        if topic == topics.ARENA_FRAME:
             state["last"] = [(topic, msg)]
 
     def on_idle():
@@ -106,8 +107,8 @@ def run_realtime(bus, core: ArenaCore, stop) -> None:
             bus.put(topic, out)
         if time.monotonic() - last_tel >= 1.0:
             last_tel = time.monotonic()
-            bus.put("swarm/telemetry/arena", {"stamp_ns": time.time_ns(), "ref_stamp_ns": None,
-                                              "counters": dict(core.counters), "times_ms": {"render": render_ms}})
+            bus.put(topics.telemetry("arena"), {"stamp_ns": time.time_ns(), "ref_stamp_ns": None,
+                                                "counters": dict(core.counters), "times_ms": {"render": render_ms}})
 
 
 if __name__ == "__main__":

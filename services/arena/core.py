@@ -23,6 +23,7 @@ import numpy as np
 
 from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration, scaled_intrinsics
 from swarmlight.config import resolve_path
+from swarmlight import topics
 
 from . import motion
 from .frontend import FrontEnd
@@ -33,11 +34,11 @@ from .render import CameraRenderer
 from .battery import FLAT, Batteries
 from .robots import LedMiss, Robots
 
-FRAME_TOPIC = "swarm/project/frame"
-CAMERA_TOPIC = "swarm/arena/frame"
-TRUTH_TOPIC = "swarm/arena/truth"
-OVEN_TOPIC = "swarm/app/oven"
-SHUTTER_TOPIC = "swarm/arena/shutter"   # real time: the camera takes its frame now (a tick, never on the bus)
+FRAME_TOPIC = topics.PROJECT_FRAME
+CAMERA_TOPIC = topics.ARENA_FRAME
+TRUTH_TOPIC = topics.ARENA_TRUTH
+OVEN_TOPIC = topics.APP_OVEN
+SHUTTER_TOPIC = topics.ARENA_SHUTTER   # real time: the camera takes its frame now (a tick, never on the bus)
 PANEL_SAMPLES = 48
 
 

@@ -9,6 +9,7 @@ import sys
 import time
 
 from swarmlight.service import PATH_PRIORITY, main, publish_config, raise_priority, run_core
+from swarmlight import topics
 
 from .core import AS_RECEIVED, CaptureCore, encode_frame, jpeg_frame
 from .sources import SourceError, SourceState, encoded_packet, open_source, options_from_config
@@ -52,7 +53,7 @@ def run(args, cfg, bus, stop) -> int:
         # real time: a frame is worth nothing once a newer one is here (lockstep: every frame, in order)
         if not bus.config.lossless:
             raise_priority()
-        run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else ("swarm/arena/frame",))
+        run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else (topics.ARENA_FRAME,))
         return 0
     opts = source_options(args, cfg)
     # as received (the default): a stream's JPEGs are passed on as it sent them, never decoded and encoded again;
@@ -71,7 +72,7 @@ def run(args, cfg, bus, stop) -> int:
     publish_config(bus, "capture", {**conf, "source": source, "width": state.width, "height": state.height,
                                     "fps": state.fps, "requested": {k: v for k, v in vars(opts).items()}})
     bus.announce("capture")
-    pub = bus.publisher("swarm/capture/frame")
+    pub = bus.publisher(topics.CAPTURE_FRAME)
     index, last_tel = 0, 0.0
     try:
         for item in frames:
@@ -84,7 +85,7 @@ def run(args, cfg, bus, stop) -> int:
                 index += 1
             if time.monotonic() - last_tel >= (1.0 if state.connected else 0.25):
                 last_tel = time.monotonic()
-                bus.put("swarm/telemetry/capture", {
+                bus.put(topics.telemetry("capture"), {
                     "stamp_ns": time.time_ns(), "ref_stamp_ns": None, "times_ms": {},
                     "counters": {"frames": index, "source_connected": int(state.connected),
                                  "source_lost": state.lost, "reconnects": state.reconnects}})

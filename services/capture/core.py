@@ -108,14 +108,15 @@ def decode_frame(msg: dict) -> np.ndarray:
             raise FrameError(f"camera_frame jpeg: image is {img.shape[1]}x{img.shape[0]}, message says {w}x{h}")
         return img
     raise FrameError(f"camera_frame: encoding {enc!r}, expected one of {', '.join(ENCODINGS)}")
+from swarmlight import topics
 
 
 class CaptureCore:
     """The `arena` source as a core: the simulated camera's frames passed on as the camera's (as they come, a JPEG
     as it is), re-encoded only when asked (--jpeg, --mono), keeping the capture stamp and frame index."""
     name = "capture"
-    inputs = ("swarm/arena/frame",)
-    outputs = ("swarm/capture/frame",)
+    inputs = (topics.ARENA_FRAME,)
+    outputs = (topics.CAPTURE_FRAME,)
 
     def __init__(self, config: dict):
         self.encoding = config.get("encoding", "bgr8")    # AS_RECEIVED: each frame passed on in its own encoding
@@ -129,4 +130,4 @@ class CaptureCore:
             out = {k: msg[k] for k in ("stamp_ns", "frame_index", "width", "height", "encoding", "data")}
         else:
             out = encode_frame(decode_frame(msg), msg["stamp_ns"], msg["frame_index"], self.encoding, self.quality)
-        return [("swarm/capture/frame", out)]
+        return [(topics.CAPTURE_FRAME, out)]

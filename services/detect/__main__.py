@@ -8,6 +8,7 @@ service's inbox, so a worker that falls behind skips only its own frames (newest
 from swarmlight.bus import Inbox
 from swarmlight.calibration import embed_camera_calibration
 from swarmlight.service import main, publish_config, raise_priority, run_core
+from swarmlight import topics
 
 from .core import DetectCore, parse_worker
 
@@ -55,7 +56,7 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args)
     core = DetectCore(conf)
     publish_config(bus, "detect", conf)
-    latest = () if bus.config.lossless else ("swarm/capture/frame",)
+    latest = () if bus.config.lossless else (topics.CAPTURE_FRAME,)
     if latest:               # real time: part of the loop's latency
         # a fair share at the real-time nice, not SCHED_FIFO: at FIFO beside the emulated world the real-time class
         # reached 116 % of the 2 cores, and in 2 of 4 emulated runs the refresh loops then missed 56-71 refreshes

@@ -29,6 +29,7 @@ swarmlight.calibration.embed_camera_calibration so the core reads no file) and [
 """
 from __future__ import annotations
 
+import copy
 import gc
 import time
 from dataclasses import dataclass
@@ -40,14 +41,14 @@ from services.capture.core import FrameError, decode_frame
 from swarmlight import colours
 from swarmlight.lockstep import LatestAnswer
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name, scaled_intrinsics
+from swarmlight import topics
 
 from . import geometry as geo
 from . import tracking
 
-INPUT = "swarm/capture/frame"
-OUTPUT = "swarm/detect/markers"
-LEDS = "swarm/detect/leds"      # real time: each tracked tag's LED, read before the frame's tags are (`early`)
-FRAME_TOPICS = ("swarm/capture/frame", "swarm/arena/frame")
+INPUT = topics.CAPTURE_FRAME
+OUTPUT = topics.DETECT_MARKERS
+LEDS = topics.DETECT_LEDS      # real time: each tracked tag's LED, read before the frame's tags are (`early`)
 
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG}
@@ -416,7 +417,7 @@ class DetectCore:
     def early(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         """Real time, the shell's first call for a frame, before `step` with the same frame: the LEDs message
         (leds_first), published at once. The frame it decoded is kept for that step."""
-        if topic not in FRAME_TOPICS or not self.takes(msg):
+        if topic not in topics.FRAME_TOPICS or not self.takes(msg):
             return []
         try:
             image = decode_frame(msg)
@@ -426,7 +427,7 @@ class DetectCore:
         return [(LEDS, self.leds_first(image, msg["stamp_ns"], msg.get("frame_index", 0)))]
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
-        if topic not in FRAME_TOPICS or not self.takes(msg):
+        if topic not in topics.FRAME_TOPICS or not self.takes(msg):
             return []
         decoded, self._decoded = self._decoded, None
         if (again := self.latest.again(msg["stamp_ns"])) is not None:

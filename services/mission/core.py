@@ -16,6 +16,7 @@ import random
 from swarmlight import colours
 from swarmlight import link as linkmod
 from swarmlight.lockstep import LatestAnswer
+from swarmlight import topics
 
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
 KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
@@ -23,8 +24,8 @@ KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
 
 class MissionCore:
     name = "mission"
-    inputs = ("swarm/detect/markers",)
-    outputs = ("swarm/app/command",)
+    inputs = (topics.DETECT_MARKERS,)
+    outputs = (topics.APP_COMMAND,)
 
     def __init__(self, config: dict):
         m = config.get("mission", {})

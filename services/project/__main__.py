@@ -15,6 +15,7 @@ from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, raise_bus_threads, raise_priority, run_core
 
 from swarmlight.inputlog import InputLog
+from swarmlight import topics
 
 from .core import TICK, Pacer, ProjectCore, render, vsync_period
 from .image import draw_frame_code
@@ -210,7 +211,7 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
         bus.put(topic, msg)
         if time.monotonic() - last_tel >= 1.0:
             last_tel = time.monotonic()
-            bus.put("swarm/telemetry/project", {
+            bus.put(topics.telemetry("project"), {
                 "stamp_ns": time.time_ns(), "ref_stamp_ns": None,
                 "counters": {"presented": pacer.presented_total, "missed_refreshes": pacer.missed_total,
                              "late_entries": core.late_entries},

@@ -23,17 +23,18 @@ import cv2
 import numpy as np
 
 from .image import render  # the one definition of the projector image
+from swarmlight import topics
 
-__all__ = ["Pacer", "ProjectCore", "render"]
+__all__ = ["Pacer", "ProjectCore"]
 
-TICK = "swarm/project/tick"      # real time: the refresh, a clock reading the shell hands the core as a message
+TICK = topics.PROJECT_TICK      # real time: the refresh, a clock reading the shell hands the core as a message
 
 
 class ProjectCore:
     name = "project"
-    inputs = ("swarm/protocol/schedule", "swarm/detect/markers", "swarm/app/board", "swarm/app/calibration")
-    outputs = ("swarm/project/frame",)
-    shell_fields = {"swarm/project/frame": ("presented_ns", "missed")}   # measured by the shell, added after
+    inputs = (topics.PROTOCOL_SCHEDULE, topics.DETECT_MARKERS, topics.APP_BOARD, topics.APP_CALIBRATION)
+    outputs = (topics.PROJECT_FRAME,)
+    shell_fields = {topics.PROJECT_FRAME: ("presented_ns", "missed")}   # measured by the shell, added after
 
     def __init__(self, config: dict):
         proj = config["projector"]
@@ -56,24 +57,24 @@ class ProjectCore:
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic == TICK:
             return self.tick(int(msg["frame_index"]))
-        if topic == "swarm/app/board":
+        if topic == topics.APP_BOARD:
             self.board = msg.get("board")   # shown in place of the spots until a request with board null
             return []
-        if topic == "swarm/app/calibration":
+        if topic == topics.APP_CALIBRATION:
             self.H = _homography(msg["homography_cam_to_proj"])   # spots from the next detections on
             return []
         if self.lockstep and self.done_stamp is not None:
             # a camera frame sent again after a restart: its interval was shown already
-            stamp = msg["stamp_ns"] if topic == "swarm/detect/markers" else msg.get("based_on_stamp_ns")
+            stamp = msg["stamp_ns"] if topic == topics.DETECT_MARKERS else msg.get("based_on_stamp_ns")
             if stamp is not None and stamp <= self.done_stamp:
                 # the latest interval asked for again (a restart upstream): its frames may have been lost
                 return list(self.last_frames) if stamp == self.done_stamp else []
-        if topic == "swarm/detect/markers":
+        if topic == topics.DETECT_MARKERS:
             if self.lockstep:                # kept until the schedule planned from it arrives (_drain)
                 self.markers_by_stamp[msg["stamp_ns"]] = msg
             else:
                 self._take_spots(msg)
-        elif topic == "swarm/protocol/schedule":
+        elif topic == topics.PROTOCOL_SCHEDULE:
             if self.lockstep:
                 self.pending.append(msg)
             else:
@@ -101,7 +102,7 @@ class ProjectCore:
                 self.next_frame = self.frame_of(stamp)
             frames = []
             while self.next_frame < sched["horizon_frame"]:
-                frames.append(("swarm/project/frame", self.frame(self.next_frame)))
+                frames.append((topics.PROJECT_FRAME, self.frame(self.next_frame)))
             self.last_frames = frames
             out += frames
         return out
@@ -159,7 +160,7 @@ class ProjectCore:
 
     def tick(self, index: int) -> list[tuple[str, dict]]:
         """Real time: the projector is about to show frame `index`."""
-        return [("swarm/project/frame", self.frame(index))]
+        return [(topics.PROJECT_FRAME, self.frame(index))]
 
     def next_index(self, first: int) -> int:
         """Real time: the index of the next frame to show: one after the last shown (`first` before any)."""

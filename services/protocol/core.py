@@ -36,18 +36,20 @@ from __future__ import annotations
 import math
 
 from swarmlight import colours
+from swarmlight import config as configmod
 from swarmlight import link as linkmod
+from swarmlight import topics
 
 from .link_state import CHECKSUM as CHECKSUM_COLOURS, Pending, RobotLink
 
-DETECTIONS = "swarm/detect/markers"
-LEDS = "swarm/detect/leds"       # real time: the LEDs of a camera frame, before its detections
-COMMANDS = "swarm/app/command"
-SCHEDULE = "swarm/protocol/schedule"
-LINK = "swarm/protocol/link"
-STATUS = "swarm/protocol/status"
-PROJECTED = "swarm/project/frame"
-CLOCK = "swarm/protocol/clock"   # real time, presented: the wall clock, a reading the shell hands the core before each
+DETECTIONS = topics.DETECT_MARKERS
+LEDS = topics.DETECT_LEDS       # real time: the LEDs of a camera frame, before its detections
+COMMANDS = topics.APP_COMMAND
+SCHEDULE = topics.PROTOCOL_SCHEDULE
+LINK = topics.PROTOCOL_LINK
+STATUS = topics.PROTOCOL_STATUS
+PROJECTED = topics.PROJECT_FRAME
+CLOCK = topics.PROTOCOL_CLOCK   # real time, presented: the wall clock, a reading the shell hands the core before each
                                  # detections, LEDs and commands message (logged: replay --check hands the same)
 KEEP_STRETCHED_FRAMES = 3600     # missed refreshes remembered this many frames back (a minute at 60 Hz)
 STATUS_OF_COLOUR = {c: s for s, c in colours.STATUS_COLOURS.items()}

@@ -15,13 +15,14 @@ from dataclasses import dataclass
 
 from swarmlight import link as linkmod
 from swarmlight.summary import layout_data_bits
+from swarmlight import topics
 
-DETECTIONS = "swarm/detect/markers"
-STATUS = "swarm/protocol/status"
-LINK = "swarm/protocol/link"
-COMMANDS = "swarm/app/command"
-PROJECTOR = "swarm/project/frame"
-FRAME = "swarm/capture/frame"
+DETECTIONS = topics.DETECT_MARKERS
+STATUS = topics.PROTOCOL_STATUS
+LINK = topics.PROTOCOL_LINK
+COMMANDS = topics.APP_COMMAND
+PROJECTOR = topics.PROJECT_FRAME
+FRAME = topics.CAPTURE_FRAME
 WINDOW_NS = 60 * 1_000_000_000            # the plots: the last minute
 OUTCOMES_KEPT = 256                       # the outcomes of the page's own commands, newest kept
 COUNTED = {"sent": "sent", "acked": "acked", "retried": "retried", "failed": "failed"}

@@ -16,6 +16,7 @@ from swarmlight.bus import Bus, bus_config_from_args
 from .errors import NoArenaFrame
 from .frame import fit_arena_frame, load_reference, pairs_from_reference, pairs_from_truth
 from .swarm import camera_intrinsics
+from .. import topics
 
 
 def run_arena(a) -> int:
@@ -25,9 +26,9 @@ def run_arena(a) -> int:
     dets: dict[int, dict] = {}
     truths: dict[int, dict] = {}
     with Bus(bus_config_from_args(a), "calibrate") as bus:
-        bus.subscribe("swarm/detect/markers", lambda t, m: dets.__setitem__(m["stamp_ns"], m))
+        bus.subscribe(topics.DETECT_MARKERS, lambda t, m: dets.__setitem__(m["stamp_ns"], m))
         if a.truth:
-            bus.subscribe("swarm/arena/truth", lambda t, m: truths.__setitem__(m["stamp_ns"], m))
+            bus.subscribe(topics.ARENA_TRUTH, lambda t, m: truths.__setitem__(m["stamp_ns"], m))
         deadline = time.monotonic() + a.wait
         while time.monotonic() < deadline:
             have = len(set(dets) & set(truths)) if a.truth else len(dets)

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 
 from .control import seg_dist
 from .errors import BusGone
+from .. import topics
 
-OVEN = "swarm/app/oven"
+OVEN = topics.APP_OVEN
 RETURN_TIMEOUT_S = 30.0      # the trip back (the mission drives the robot too, once it is green): then released
 # a docked robot farther than this x tol_m from its dock was pushed off it (its panel may be off the oven): it goes
 # again. In a 16-robot session a robot docked at the oven's edge and shoved off it never charged: the policy kept its
@@ -192,7 +193,7 @@ def figures(path: str, policy_log: list | None = None) -> dict:
     prev_t, seconds, per = None, 0.0, {}
     executed: dict[int, list[int]] = {}
     for m in recording.read(path):
-        if m.topic != "swarm/arena/truth":
+        if m.topic != topics.ARENA_TRUTH:
             continue
         t = m.message()
         for e in t["events"]:

@@ -35,10 +35,11 @@ from . import control
 from .errors import (BusGone, CommandRejected, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame,
                      RobotLost, RobotNotSeen, SwarmError)
 from .frame import ArenaFrame, Pose, fit_arena_frame, load_arena_frame, pairs_from_truth
+from .. import topics
 
-DETECTIONS, LINK, STATUS, TRUTH = ("swarm/detect/markers", "swarm/protocol/link", "swarm/protocol/status",
-                                   "swarm/arena/truth")
-COMMANDS = "swarm/app/command"
+DETECTIONS, LINK, STATUS, TRUTH = (topics.DETECT_MARKERS, topics.PROTOCOL_LINK, topics.PROTOCOL_STATUS,
+                                   topics.ARENA_TRUTH)
+COMMANDS = topics.APP_COMMAND
 SEEN_NS = 1_000_000_000      # a robot counts as seen when the camera had it within this (system time)
 GOAL_ERRORS = {"unreachable": GoalUnreachable, "timeout": GoalTimeout, "lost": RobotLost, "link": LinkFailed}
 

@@ -29,6 +29,7 @@ from swarmlight.commands.record import Recorder
 from swarmlight.commands.up import free_port
 
 from .common import scene
+from .. import topics
 
 
 def _child(args: list[str]) -> subprocess.Popen:
@@ -46,7 +47,7 @@ def frame_latency(size: tuple[int, int], encoding: str, count: int, rate_hz: flo
             lat.append((time.time_ns() - msg["stamp_ns"]) / 1e6)
             if len(lat) >= count:
                 got.set()
-        bus.subscribe("swarm/capture/frame", on)
+        bus.subscribe(topics.CAPTURE_FRAME, on)
         p = _child(["pub-frames", "--connect", ep, "--size", f"{size[0]}x{size[1]}", "--encoding", encoding,
                     "--count", str(count + 5), "--rate", str(rate_hz)])
         got.wait(timeout=30 + count / rate_hz * 3)
@@ -96,7 +97,7 @@ def _pub_frames(a) -> int:
     sc = scene(8, w, h, frames=2)
     img = next(iter(sc.images()))
     with Bus(BusConfig(connect=[a.connect], multicast=False, lossless=True), "bench-pub") as bus:
-        pub = bus.publisher("swarm/capture/frame")
+        pub = bus.publisher(topics.CAPTURE_FRAME)
         time.sleep(0.5)                                   # let the subscription reach us
         nbytes = 0
         period = 1.0 / a.rate

@@ -22,6 +22,7 @@ from services.detect.core import DetectCore
 from services.project.core import ProjectCore, render
 from swarmlight import config as configmod
 from swarmlight.calibration import embed_camera_calibration
+from .. import topics
 
 CAMERA_PERIOD_MS = 1000.0 / 30.0       # the camera's frame period at 30 fps
 REFRESH_MS = 1000.0 / 60.0             # the projector's refresh: the bit clock
@@ -131,7 +132,7 @@ class OurPipeline:
         with Clock() as c_det:
             det = self.detect.detections(image, msg["stamp_ns"], msg["frame_index"])
         with Clock() as c_sp:
-            self.project.step("swarm/detect/markers", det)
+            self.project.step(topics.DETECT_MARKERS, det)
         cpu = self.detect.last_cpu_ms
         self.found.append(len(det["markers"]))
         return {"decode": c_dec.cpu_ms, "detect": cpu["detect"], "pose": cpu["pose"], "colour": cpu["colour"],
@@ -150,8 +151,8 @@ class OurPipeline:
             if k % SLOTS == 0:     # a packet's worth of bits for every robot, once a packet
                 entries = [{"robot": r, "first_frame": k, "frames_per_bit": 1, "bits": [1] * SLOTS,
                             "kind": "packet", "command_id": f"{r}:{k}"} for r in robots]
-                self.project.step("swarm/protocol/schedule", {"stamp_ns": 0, "based_on_stamp_ns": 0,
-                                                              "horizon_frame": k + SLOTS, "entries": entries})
+                self.project.step(topics.PROTOCOL_SCHEDULE, {"stamp_ns": 0, "based_on_stamp_ns": 0,
+                                                             "horizon_frame": k + SLOTS, "entries": entries})
             frame = self.project.frame(k)
         with Clock() as c_r:
             render(frame)

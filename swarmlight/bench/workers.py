@@ -25,6 +25,7 @@ from services.capture.core import decode_frame, encode_frame
 from swarmlight.bus import Bus, BusConfig
 
 from .common import CAMERA_PERIOD_MS, scene
+from .. import topics
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -74,7 +75,7 @@ def run_workers(n_workers: int, n_tags: int, size: tuple[int, int], frames: int,
     procs: list[subprocess.Popen] = []
     log = tempfile.TemporaryFile()                             # the workers' stderr, shown if one fails
     with Bus(BusConfig(mode="router", listen=[ep], multicast=False, lossless=True), "bench") as bus:
-        bus.subscribe("swarm/detect/markers", on_det)
+        bus.subscribe(topics.DETECT_MARKERS, on_det)
         try:
             for k in range(n_workers):
                 argv = [sys.executable, "-m", "swarmlight.cli", "service", "detect", "--worker", f"{k}/{n_workers}",
@@ -117,8 +118,8 @@ def run_workers(n_workers: int, n_tags: int, size: tuple[int, int], frames: int,
                     t_start = time.perf_counter()
                     cpu0 = [process_cpu_s(p.pid) for p in procs], time.process_time()
                 published[k] = time.perf_counter()
-                bus.put("swarm/capture/frame", {**msgs[k % len(msgs)], "stamp_ns": int(round(k * 1e9 / 30.0)),
-                                                "frame_index": k})
+                bus.put(topics.CAPTURE_FRAME, {**msgs[k % len(msgs)], "stamp_ns": int(round(k * 1e9 / 30.0)),
+                                               "frame_index": k})
             while sum(1 for i in list(answered) if i >= 0) + len(lost) < total:
                 if any(p.poll() is not None for p in procs):
                     raise RuntimeError("bench workers: a detect worker stopped")

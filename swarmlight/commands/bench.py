@@ -16,7 +16,7 @@ import platform
 import sys
 import time
 
-from .. import config as configmod
+from .. import config as configmod, topics
 
 SECTIONS = ("table1", "scaling", "bus", "link", "detection")
 
@@ -125,7 +125,7 @@ def run(a) -> int:
         bp = p["bus"]
         lat = [busbench.frame_latency(tuple(s), enc, bp["frames"]) for s in bp["sizes"] for enc in ("bgr8", "jpeg")]
         summ, msgs, _ = link.session(sets, bp["session_robots"], bp["session_s"], keep=True)
-        msgs = [(t, m) for t, m in msgs if not t.startswith("swarm/telemetry")]
+        msgs = [(t, m) for t, m in msgs if not t.startswith(topics.TELEMETRY_PREFIX)]
         thr = busbench.recorder_throughput(msgs)
         res["bus"] = {"frame_latency": lat, "recorder": {**thr, "session_robots": bp["session_robots"],
                                                          "session_s": bp["session_s"]}}

@@ -8,6 +8,7 @@ import sys
 import time
 
 from ..bus import Bus, add_bus_args, bus_config_from_args
+from .. import topics
 
 
 def robots_seen(status: dict) -> list[int]:
@@ -20,8 +21,8 @@ def cmd_send(a) -> int:
     events: "queue.Queue[dict]" = queue.Queue()
     status: "queue.Queue[dict]" = queue.Queue()
     with Bus(bus_config_from_args(a), "send") as bus:
-        bus.subscribe("swarm/protocol/link", lambda t, m: events.put(m) if m.get("command_id") == rid else None)
-        bus.subscribe("swarm/protocol/status", lambda t, m: status.put(m))
+        bus.subscribe(topics.PROTOCOL_LINK, lambda t, m: events.put(m) if m.get("command_id") == rid else None)
+        bus.subscribe(topics.PROTOCOL_STATUS, lambda t, m: status.put(m))
         missing = bus.wait_for(["protocol"], a.wait)
         if missing:
             print("send: no protocol service is running on this bus", file=sys.stderr)
@@ -35,8 +36,8 @@ def cmd_send(a) -> int:
             print(f"send: robot {a.robot} is not seen; the robots seen are "
                   f"{', '.join(map(str, seen)) if seen else 'none'}", file=sys.stderr)
             return 2
-        bus.publisher("swarm/app/command").wait_matched(a.wait)   # protocol's subscription has reached us
-        bus.put("swarm/app/command", {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [
+        bus.publisher(topics.APP_COMMAND).wait_matched(a.wait)   # protocol's subscription has reached us
+        bus.put(topics.APP_COMMAND, {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [
             {"robot": a.robot, "left": a.left, "right": a.right, "duration_ms": a.ms, "layout": a.layout,
              "request_id": rid}]})
         deadline = time.monotonic() + a.timeout

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import argparse
 
-from ..service import SERVICE_NAMES, main as service_main
+from ..service import main as service_main
+from ..topics import SERVICES
 
 
 def register(sub) -> None:
-    p = sub.add_parser("service", help="start one service: " + ", ".join(SERVICE_NAMES), add_help=False,
+    p = sub.add_parser("service", help="start one service: " + ", ".join(SERVICES), add_help=False,
                        description="Start one service. `swarmlight service NAME --help` lists its options.")
-    p.add_argument("name", choices=SERVICE_NAMES)
+    p.add_argument("name", choices=SERVICES)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=lambda a: service_main(a.name, a.rest))

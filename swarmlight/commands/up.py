@@ -30,6 +30,7 @@ from ..startup import first_run
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import procs, topology
 from ..procs import free_port  # noqa: F401  (tests and tools take it from here)
+from .. import topics
 
 ROOT = configmod.ROOT
 MAX_RESTARTS = 3
@@ -127,22 +128,22 @@ class Monitor:
         self.last_msg = time.monotonic()
         self.spots = 0                      # robot-frames of bits shown: the bits clocked out
         self.open: set[str] = set()         # commands the link queued and has not decided (acked or failed) yet
-        for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
-                  "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
+        for k in (topics.PROTOCOL_LINK, topics.PROTOCOL_STATUS, topics.ARENA_TRUTH, topics.APP_COMMAND,
+                  topics.PROJECT_FRAME, topics.PROTOCOL_SCHEDULE, "swarm/telemetry/*"):
             bus.subscribe(k, self.on)
 
     def on(self, topic: str, msg: dict) -> None:
-        if not topic.startswith("swarm/telemetry/"):
+        if not topic.startswith(topics.TELEMETRY_PREFIX):
             self.last_msg = time.monotonic()
-        if topic == "swarm/arena/truth":
+        if topic == topics.ARENA_TRUTH:
             self.sim_ns = max(self.sim_ns, msg["sim_time_ns"])
-        elif topic == "swarm/protocol/link" and not msg.get("sync"):     # a sync carries no application data
+        elif topic == topics.PROTOCOL_LINK and not msg.get("sync"):     # a sync carries no application data
             self.links[msg["event"]] += 1
             if msg["event"] == "queued":
                 self.open.add(msg["command_id"])
             elif msg["event"] in ("acked", "failed"):
                 self.open.discard(msg["command_id"])
-        elif topic == "swarm/protocol/status":
+        elif topic == topics.PROTOCOL_STATUS:
             for r in msg.get("robots", []):   # a stale robot (no status pulse for two periods) is not counted
                 if r.get("stale"):
                     self.states.pop(r["robot"], None)
@@ -150,12 +151,12 @@ class Monitor:
                 else:
                     self.states[r["robot"]] = r.get("link_state", "?")
                     self.robots_seen.add(r["robot"])
-        elif topic == "swarm/project/frame":
+        elif topic == topics.PROJECT_FRAME:
             self.spots += len(msg.get("spots", []))
-        elif topic.startswith("swarm/telemetry/"):
+        elif topic.startswith(topics.TELEMETRY_PREFIX):
             self.times[topic.rsplit("/", 1)[1]] = msg.get("times_ms", {})
             return
-        if self.keep and not topic.startswith("swarm/telemetry/"):
+        if self.keep and not topic.startswith(topics.TELEMETRY_PREFIX):
             self.msgs.append((topic, msg))
 
     def line(self, duration: float | None, wall0: float) -> str:

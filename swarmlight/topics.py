@@ -1,0 +1,62 @@
+"""Every topic name and the service registry, each written once: the rest of the code imports them from here.
+
+A topic's message type is in swarmlight/messages.py (TOPICS), its QoS in swarmlight/bus.py (QOS), its body in
+docs/architecture.md. Ticks (PROJECT_TICK, ARENA_SHUTTER, PROTOCOL_CLOCK) are clock readings a shell hands its core
+as messages: never on the bus by themselves, only inside an input log. Pure data: this module imports nothing.
+"""
+from __future__ import annotations
+
+ALL = "swarm/**"
+
+ARENA_FRAME = "swarm/arena/frame"              # the simulated camera's frames
+ARENA_TRUTH = "swarm/arena/truth"
+ARENA_SHUTTER = "swarm/arena/shutter"          # tick: real time, the camera takes its frame now
+CAPTURE_FRAME = "swarm/capture/frame"          # the camera's frames, as the loop takes them
+DETECT_MARKERS = "swarm/detect/markers"
+DETECT_LEDS = "swarm/detect/leds"
+PROTOCOL_SCHEDULE = "swarm/protocol/schedule"
+PROTOCOL_LINK = "swarm/protocol/link"
+PROTOCOL_STATUS = "swarm/protocol/status"
+PROTOCOL_CLOCK = "swarm/protocol/clock"        # tick: the wall clock, when the protocol follows the screen
+PROJECT_FRAME = "swarm/project/frame"
+PROJECT_TICK = "swarm/project/tick"            # tick: a projector refresh
+APP_COMMAND = "swarm/app/command"
+APP_BOARD = "swarm/app/board"
+APP_CALIBRATION = "swarm/app/calibration"
+APP_OVEN = "swarm/app/oven"
+
+FRAME_TOPICS = (CAPTURE_FRAME, ARENA_FRAME)    # camera_frame messages: the large ones
+ALIVE_PREFIX = "swarm/alive"                   # liveliness tokens: swarm/alive/<service>/<host>/<pid>/<start_ns>
+TELEMETRY_PREFIX = "swarm/telemetry/"          # measured wall-clock figures: left out of every comparison
+
+
+def telemetry(service: str) -> str:
+    return f"{TELEMETRY_PREFIX}{service}"
+
+
+def config(service: str) -> str:
+    """Where a service publishes its core's config, once at start (replay --check rebuilds the core from it)."""
+    return f"swarm/{service}/config"
+
+
+def inputs(service: str) -> str:
+    """Where a real-time shell logs the inputs its core took (swarmlight/inputlog.py)."""
+    return f"swarm/{service}/inputs"
+
+
+# ---------------------------------------------------------------------------------------------- the services
+# what `swarmlight service NAME` starts: services/NAME/__main__.py
+SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "view")
+RECORDER = "record"                            # `swarmlight record`: a process of `up`, no service of its own
+# each service's pure core (module:class), in the order data flows through the loop: `replay --check` and its
+# what-if run them in this order, each fed the outputs of the ones before it
+CORES = {
+    "capture": "services.capture.core:CaptureCore",
+    "detect": "services.detect.core:DetectCore",
+    "mission": "services.mission.core:MissionCore",
+    "protocol": "services.protocol.core:ProtocolCore",
+    "project": "services.project.core:ProjectCore",
+    "arena": "services.arena.core:ArenaCore",
+}
+# the processes `up` starts, in start order: the recorder first (it must hear everything), then the world, the loop
+START_ORDER = (RECORDER, "arena", "capture", "detect", "protocol", "project", "mission")
