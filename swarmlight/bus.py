@@ -55,7 +55,6 @@ QOS: dict[str, QoS] = {
 }
 TELEMETRY_QOS = QoS("drop", "DATA_LOW", why="measurements: a skipped sample costs nothing")
 CONFIG_QOS = QoS("block", "DATA", why="published once; replay needs it")
-FRAME_TOPICS = ("swarm/capture/frame", "swarm/arena/frame")
 
 
 def qos_for(topic: str, lossless: bool = False) -> QoS:

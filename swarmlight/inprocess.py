@@ -1,7 +1,8 @@
 """The closed loop with every core in one process, in lockstep: the same cores `swarmlight up` runs as separate
 processes, stepped in a fixed order with no bus in between. The benchmarks use it for long and large runs, and
 the tests for quick checks of the whole loop; it yields exactly the messages the services would publish
-(without `seq`/`source`)."""
+(without `seq`/`source`). It runs the services' cores, so it stands above them (the orchestration layer,
+docs/architecture.md)."""
 from __future__ import annotations
 
 from collections import deque

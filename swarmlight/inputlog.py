@@ -13,18 +13,14 @@ from __future__ import annotations
 
 import time
 
-LOG_TOPIC = "swarm/{}/inputs"
-
-
-def log_topic(service: str) -> str:
-    return LOG_TOPIC.format(service)
+from . import topics
 
 
 class InputLog:
     """Collects a core's inputs; `publish` sends them (if any) as one input_log message."""
 
     def __init__(self, bus, service: str):
-        self.bus, self.service, self.topic = bus, service, log_topic(service)
+        self.bus, self.service, self.topic = bus, service, topics.inputs(service)
         self.entries: list[dict] = []
 
     def took(self, topic: str, msg: dict) -> None:

@@ -3,7 +3,7 @@
 The lockstep loop heals a stall (a message lost to a restart, or a machine so loaded that nothing moved for the
 arena's stall_s) by sending its latest camera frame again. A core that sees its latest stamp again answers with
 exactly what it answered before (the answer may be what was lost), and ignores anything older. Simulated time
-only moves forward, so `swarmlight diff` can leave such re-sent messages out (recordings.without_resends)."""
+only moves forward, so `swarmlight diff` can leave such re-sent messages out (compare.without_resends)."""
 from __future__ import annotations
 
 

@@ -13,7 +13,9 @@ the outputs after it are not compared, nor counted against a core.
 What-if (`overrides`) is open loop: the world (the arena's camera, a real camera) is replayed as recorded; every
 other core is run again in the order data flows (capture, detect, mission, protocol, project), each fed the
 recomputed outputs of the ones before it, so a changed detect threshold reaches the protocol's packets. The arena
-is not run again (its camera frames stay the recorded ones)."""
+is not run again (its camera frames stay the recorded ones).
+
+It runs the services' cores, so it stands above them (the orchestration layer, docs/architecture.md)."""
 from __future__ import annotations
 
 import copy
@@ -22,20 +24,9 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
 from . import config as configmod
-from . import recording
-from .commands.recordings import NONDETERMINISTIC, first_difference, without_resends
-from .bus import FRAME_TOPICS
-from .inputlog import log_topic
-
-# service name -> its pure core, in the order data flows through the loop
-CORES = {
-    "capture": "services.capture.core:CaptureCore",
-    "detect": "services.detect.core:DetectCore",
-    "mission": "services.mission.core:MissionCore",
-    "protocol": "services.protocol.core:ProtocolCore",
-    "project": "services.project.core:ProjectCore",
-    "arena": "services.arena.core:ArenaCore",
-}
+from . import recording, topics
+from .compare import NONDETERMINISTIC, first_difference, without_resends
+from .topics import CORES, FRAME_TOPICS
 WORLD = ("arena",)          # what-if replays it as recorded
 OPEN_LOOP = "what_if_open_loop"     # in a world core's config written by --write: its outputs were not re-run
 ENVELOPE = ("seq", "source")
@@ -123,7 +114,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
     the outputs of the last input fed in lockstep). current(topic, source, seq) -> the message to feed (the
     recorded one, or a recomputed one in what-if)."""
     produced = list(core.initial()) if hasattr(core, "initial") else []
-    logs = s.stream(log_topic(name), name)
+    logs = s.stream(topics.inputs(name), name)
     fed, stopped = 0, None
     if s.realtime:      # a core with no log took nothing the recording shows outputs of
         for log in logs:

@@ -2,7 +2,10 @@
 calibration from the live camera (the project service shows the ChArUco board, capture's frames of it are fitted)
 and the measured latency of the loop (the projector shows a pattern; the first camera frame that shows it, and
 the detections of that frame, say how long the light takes to come back). `swarmlight calibrate projector` uses
-the same fit."""
+the same fit; and the same calibration in the simulated arena (`up --sim`, the link bench).
+
+It stands above the services (the simulated calibration runs the arena's core): the orchestration layer,
+docs/architecture.md."""
 from __future__ import annotations
 
 import math
@@ -10,6 +13,7 @@ import queue
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -39,6 +43,20 @@ def board_request(board: "cal.BoardSpec") -> dict:
 def live_board(dictionary: str) -> "cal.BoardSpec":
     """The live calibration board, in the camera's dictionary, with the last ids (robots wear the first ones)."""
     return cal.parse_projector_board(LIVE_BOARD[0], LIVE_BOARD[1], LIVE_BOARD[2], dictionary).with_last_ids()
+
+
+def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
+    """Project a ChArUco board in the simulated arena and find the projector->camera homography from the
+    camera's view of it, exactly as `swarmlight calibrate projector` does with a real camera."""
+    from services.arena.core import ArenaCore
+    arena = ArenaCore({k: cal.embed_camera_calibration(cfg).get(k, {}) for k in
+                       ("arena", "projector", "camera", "robot_types", "link")})
+    size = (int(cfg["projector"]["width"]), int(cfg["projector"]["height"]))
+    board = live_board(cfg["camera"].get("dictionary") or "DICT_4X4_50")
+    view = arena.render_camera_view(cal.make_board_image(board, size))
+    result = cal.find_projector_homography(view, board, size)
+    cal.save_projector_calibration(out, result)
+    return result.to_json()
 
 
 class Session:
@@ -245,7 +263,6 @@ def first_run(bus_cfg: BusConfig, cfg: dict, path: str, calibrate: bool, wait: f
     """`up` on hardware, before the protocol starts: calibrate the projector when there is no calibration at
     `path` (or `calibrate`), else reuse it; hand it to the project service (swarm/app/calibration, recorded);
     then measure the loop's latency. Returns what it found, for the status line and the protocol's lead."""
-    from pathlib import Path
     proj, cam = cfg["projector"], cfg["camera"]
     size = (int(proj["width"]), int(proj["height"]))
     board = live_board(cam.get("dictionary") or "DICT_4X4_50")

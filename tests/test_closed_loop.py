@@ -11,8 +11,8 @@ import pytest
 
 from swarmlight import recording
 from swarmlight.bus import Bus, BusConfig
-from swarmlight.commands.recordings import diff_recordings
-from swarmlight.commands.replay import check_recording
+from swarmlight.compare import diff_recordings
+from swarmlight.replaycheck import check_recording
 
 from conftest import ROOT, free_port, process_gone, rewrite, wait_until
 

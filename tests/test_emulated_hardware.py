@@ -42,7 +42,7 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     # the hardware session replays exactly: each core fed its input log again, the protocol its clock readings
     # too, detect its LEDs message before each frame's detections
     from swarmlight import recording
-    from swarmlight.commands.replay import check_recording
+    from swarmlight.replaycheck import check_recording
     rec = str(tmp_path / "S.mcap")
     rep = check_recording(rec)
     assert rep["ok"], rep["cores"]

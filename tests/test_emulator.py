@@ -10,8 +10,8 @@ import numpy as np
 from swarmlight.startup import NoFrames
 from services.arena.emulator import CODE_SPAN, FrameCodeLog, LightReceiver, calibration_error_px
 from swarmlight import link as linkmod
-from swarmlight.commands.emulate import STREAM_PATH, CameraServer
-from swarmlight.commands.up import free_port
+from services.arena.emulated_camera import STREAM_PATH, CameraServer
+from swarmlight.procs import free_port
 
 pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests
 

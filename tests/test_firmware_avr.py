@@ -231,7 +231,7 @@ def test_an_unknown_firmware_is_a_named_config_error():
 def test_the_closed_loop_runs_on_the_elf_and_replay_checks_it(tmp_path):
     """`swarmlight up --firmware avr`: real services over real zenoh, every robot the ELF under simavr; checked
     replay re-runs the arena (the ELFs with it) on the recorded inputs and must give every recorded output."""
-    from swarmlight.commands.replay import check_recording
+    from swarmlight.replaycheck import check_recording
     from test_closed_loop import run_up
 
     rec, s, err = run_up(tmp_path, "avr", "--firmware", "avr", robots=3, seconds=5)

@@ -22,7 +22,7 @@ from services.project.core import ProjectCore
 from services.protocol.core import ProtocolCore
 from swarmlight import messages
 from swarmlight.bus import Bus, BusConfig
-from swarmlight.commands.replay import check_recording
+from swarmlight.replaycheck import check_recording
 
 from conftest import ROOT, free_port, wait_until
 

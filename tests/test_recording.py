@@ -8,7 +8,8 @@ import time
 from mcap.reader import make_reader
 
 from swarmlight import messages, recording
-from swarmlight.commands.recordings import diff_recordings, inspect_recording
+from swarmlight.commands.recordings import inspect_recording
+from swarmlight.compare import diff_recordings
 from swarmlight.recording import RecordingWriter
 
 from conftest import bus_args, wait_until

@@ -9,7 +9,8 @@ import numpy as np
 from mcap.reader import make_reader
 
 from swarmlight import messages, recording
-from swarmlight.commands.recordings import diff_recordings, export_foxglove
+from swarmlight.commands.recordings import export_foxglove
+from swarmlight.compare import diff_recordings
 from swarmlight.recording import RecordingWriter
 
 from conftest import bus_args, wait_until

@@ -11,7 +11,7 @@ import pytest
 
 from swarmlight import recording
 from swarmlight.cli import main
-from swarmlight.commands.replay import check_recording
+from swarmlight.replaycheck import check_recording
 
 from conftest import ROOT, rewrite
 

@@ -128,7 +128,7 @@ def test_closed_loop_across_two_hosts_matches_one_machine(tmp_path):
     other, over zenoh TCP: the lockstep loop gives the same figures as on one machine, to the message."""
     import json, subprocess, sys
     from conftest import ROOT
-    from swarmlight.commands.recordings import diff_recordings
+    from swarmlight.compare import diff_recordings
     rec2, s2, _ = _closed_loop_two_hosts(tmp_path, 8)
     one = tmp_path / "one"
     one.mkdir()

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))
 
 from swarmlight import recording  # noqa: E402
-from swarmlight.commands.up import free_port  # noqa: E402
+from swarmlight.procs import free_port  # noqa: E402
 
 TOPICS = ["swarm/capture/frame", "swarm/detect/markers", "swarm/protocol/*", "swarm/project/frame", "swarm/app/*"]
 

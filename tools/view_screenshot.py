@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from swarmlight.commands.up import free_port  # noqa: E402
+from swarmlight.procs import free_port  # noqa: E402
 
 
 def main() -> int:

@@ -11,10 +11,85 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import socket
 import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 from swarmlight.service import DEADLINE_PRIORITY, raise_priority
+
+BOUNDARY = "swarmlightframe"
+STREAM_PATH = "/camera.mjpg"
+SEND_BUFFER = 64 * 1024   # bytes: about one JPEG frame
+
+
+class CameraServer:
+    """The emulated camera: the latest JPEG to every client of /camera.mjpg as multipart/x-mixed-replace."""
+
+    def __init__(self, host: str, port: int):
+        self.cond = threading.Condition()
+        self.jpeg: bytes | None = None
+        self.stamp_ns: int | None = None     # when the world exposed it (wall ns), sent as the part's X-Timestamp
+        self.count = 0
+        self.clients = 0
+        self.closed = False
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self):   # noqa: N802 (the http.server API)
+                if self.path.split("?")[0] != STREAM_PATH:
+                    self.send_error(404, f"the camera is at {STREAM_PATH}")
+                    return
+                # a small send buffer: a slow reader gets the newest frame, not a backlog (a camera drops frames)
+                self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
+                self.send_response(200)
+                self.send_header("Content-Type", f"multipart/x-mixed-replace; boundary={BOUNDARY}")
+                self.send_header("Cache-Control", "no-cache")
+                self.end_headers()
+                server.clients += 1
+                seen = server.count
+                try:
+                    while True:
+                        with server.cond:
+                            server.cond.wait_for(lambda: server.count != seen or server.closed, timeout=1.0)
+                            if server.closed:
+                                return
+                            if server.count == seen:
+                                continue
+                            seen, jpeg, stamp = server.count, server.jpeg, server.stamp_ns
+                        # X-Timestamp (as IP cameras send it; FFmpeg passes over it): the exposure's wall time,
+                        # so a client can measure the camera's own latency (tools/camera_latency.py)
+                        ts = f"\r\nX-Timestamp: {stamp / 1e9:.6f}" if stamp is not None else ""
+                        self.wfile.write(f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}"
+                                         f"{ts}\r\n\r\n".encode() + jpeg + b"\r\n")
+                        self.wfile.flush()
+                except (BrokenPipeError, ConnectionResetError):
+                    return
+                finally:
+                    server.clients -= 1
+
+            def log_message(self, *a):
+                pass
+
+        self.httpd = ThreadingHTTPServer((host, port), Handler)
+        self.httpd.daemon_threads = True
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def start(self) -> "CameraServer":
+        self.thread.start()
+        return self
+
+    def publish(self, jpeg: bytes, stamp_ns: int | None = None) -> None:
+        with self.cond:
+            self.jpeg, self.stamp_ns, self.count = jpeg, stamp_ns, self.count + 1
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+        self.httpd.shutdown()
+        self.httpd.server_close()
 
 
 def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> None:
@@ -23,7 +98,6 @@ def _serve(conf: dict, host: str, port: int, quality: int, conn, clients) -> Non
     import cv2
     import numpy as np
     from services.arena.core import ArenaCore, CAMERA_TOPIC
-    from swarmlight.commands.emulate import CameraServer
     cv2.setNumThreads(1)
     try:
         core = ArenaCore(conf)

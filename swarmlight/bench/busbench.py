@@ -5,7 +5,7 @@ The parent process listens on a local TCP endpoint; a child process (`python -m 
 connects and publishes. Latency = receive time - the stamp taken just before publishing (one machine, one
 clock): it includes packing, validation, the transport and decoding. The recorder test replays a session's
 messages (every topic) from the child as fast as the bus takes them (lossless: block, never drop), into the
-real Recorder (swarmlight/commands/record.py) in the parent, and compares what was published, received, written
+real Recorder (swarmlight/recorder.py) in the parent, and compares what was published, received, written
 and missing by seq.
 """
 from __future__ import annotations
@@ -25,8 +25,8 @@ from services.capture.core import encode_frame
 from swarmlight import config as configmod
 from swarmlight import messages
 from swarmlight.bus import Bus, BusConfig
-from swarmlight.commands.record import Recorder
-from swarmlight.commands.up import free_port
+from swarmlight.procs import free_port
+from swarmlight.recorder import Recorder
 
 from .common import scene
 from .. import topics

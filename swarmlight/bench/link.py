@@ -38,7 +38,7 @@ def camera_for(robots: int) -> tuple[int, int]:
 
 
 def session(cfg_sets: list[str], robots: int, seconds: float, keep: bool = False) -> tuple[dict, list | None, float]:
-    from swarmlight.commands.up import calibrate_sim_projector
+    from swarmlight.startup import calibrate_sim_projector
     path, sets = scenes.scene_for(robots)      # the scene `up --robots N` runs (swarmlight/scenes.py)
     cfg = configmod.load(path, [*sets, f"arena.robots={robots}", *cfg_sets])
     with tempfile.TemporaryDirectory() as tmp:

@@ -26,10 +26,10 @@ from ..bus import Bus, BusConfig, add_bus_args
 from ..service import Stop
 from ..link import get_layout
 from ..calibration import CalibrationError, projector_calibration_path
-from ..startup import first_run
+from ..startup import calibrate_sim_projector, first_run
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import procs, topology
-from ..procs import free_port  # noqa: F401  (tests and tools take it from here)
+from ..procs import free_port
 from .. import topics
 
 ROOT = configmod.ROOT
@@ -94,23 +94,6 @@ def view_socket(port: int) -> socket.socket:
         print(f"up: port {port} is taken: the live view uses {s.getsockname()[1]} (--view-port P to choose)",
               file=sys.stderr)
     return s
-
-
-def calibrate_sim_projector(cfg: dict, out: Path) -> dict:
-    """Project a ChArUco board in the simulated arena and find the projector->camera homography from the
-    camera's view of it, exactly as `swarmlight calibrate projector` does with a real camera."""
-    from services.arena.core import ArenaCore
-    from .. import calibration as cal
-    from ..calibration import embed_camera_calibration
-    arena = ArenaCore({k: embed_camera_calibration(cfg).get(k, {}) for k in
-                       ("arena", "projector", "camera", "robot_types", "link")})
-    size = (int(cfg["projector"]["width"]), int(cfg["projector"]["height"]))
-    from ..startup import live_board
-    board = live_board(cfg["camera"].get("dictionary") or "DICT_4X4_50")
-    view = arena.render_camera_view(cal.make_board_image(board, size))
-    result = cal.find_projector_homography(view, board, size)
-    cal.save_projector_calibration(out, result)
-    return result.to_json()
 
 
 class Monitor:
