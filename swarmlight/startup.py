@@ -63,7 +63,7 @@ class Session:
     """A short bus session of `up` (or `calibrate`) that shows boards and watches what came back."""
 
     def __init__(self, bus: Bus):
-        from services.capture.core import decode_frame
+        from .frames import decode_frame
         self.bus, self.decode = bus, decode_frame
         self.shown: "queue.Queue[dict]" = queue.Queue()     # projector frames with a board on
         self.frames: "queue.Queue[dict]" = queue.Queue()

@@ -10,7 +10,7 @@ import pytest
 from services.arena import motion
 from services.arena.core import CAMERA_TOPIC, FRAME_TOPIC, TRUTH_TOPIC, ArenaCore
 from services.arena.frontend import FrontEnd
-from services.capture.core import decode_frame
+from swarmlight.frames import decode_frame
 from services.arena.geometry import apply_h
 from services.project.image import render
 from swarmlight import config as configmod

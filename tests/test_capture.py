@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.capture import sources
-from services.capture.core import FrameError, decode_frame, encode_frame
+from swarmlight.frames import FrameError, decode_frame, encode_frame
 from swarmlight import messages
 
 from conftest import SHARED_DATA, write_mjpg
@@ -153,7 +153,7 @@ def test_a_live_source_gives_its_newest_frame_never_a_backlog(tmp_path):
 
 
 def test_jpeg_size_reads_the_frame_header_without_decoding():
-    from services.capture.core import jpeg_frame, jpeg_size
+    from swarmlight.frames import jpeg_frame, jpeg_size
     for w, h, params in ((640, 480, []), (33, 17, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]), (1920, 1080, [])):
         data = cv2.imencode(".jpg", np.zeros((h, w, 3), np.uint8), params)[1]
         assert jpeg_size(data.tobytes()) == (w, h) and jpeg_size(data.reshape(1, -1)) == (w, h)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.capture.core import decode_frame
+from swarmlight.frames import decode_frame
 from tests.conftest import bus_args, free_port, wait_until
 
 pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests

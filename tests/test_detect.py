@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.capture.core import encode_frame
+from swarmlight.frames import encode_frame
 from services.detect import geometry as geo
 from services.detect import synth
 from services.detect.core import OUTPUT, DetectConfigError, DetectCore

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.capture.core import encode_frame
+from swarmlight.frames import encode_frame
 from services.detect import synth
 from services.detect.__main__ import core_config
 from services.detect.core import DetectConfigError, DetectCore, parse_worker

@@ -8,10 +8,11 @@ service is announced; one lost mid-run is reconnected with back-off, shown on sw
 import sys
 import time
 
+from swarmlight.frames import AS_RECEIVED, encode_frame, jpeg_frame
 from swarmlight.service import PATH_PRIORITY, main, publish_config, raise_priority, run_core
 from swarmlight import topics
 
-from .core import AS_RECEIVED, CaptureCore, encode_frame, jpeg_frame
+from .core import CaptureCore
 from .sources import SourceError, SourceState, encoded_packet, open_source, options_from_config
 
 

@@ -25,7 +25,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from .core import jpeg_size
+from swarmlight.frames import jpeg_size
 
 
 class SourceError(ValueError):

@@ -37,10 +37,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.capture.core import FrameError, decode_frame
 from swarmlight import colours
 from swarmlight.lockstep import LatestAnswer
 from swarmlight.calibration import aruco_dictionary, aruco_dictionary_name, scaled_intrinsics
+from swarmlight.frames import FrameError, decode_frame
 from swarmlight import topics
 
 from . import geometry as geo

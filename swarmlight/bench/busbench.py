@@ -21,7 +21,7 @@ import time
 
 import msgpack
 
-from services.capture.core import encode_frame
+from swarmlight.frames import encode_frame
 from swarmlight import config as configmod
 from swarmlight import messages
 from swarmlight.bus import Bus, BusConfig

@@ -16,7 +16,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from services.capture.core import decode_frame, encode_frame
+from swarmlight.frames import decode_frame, encode_frame
 from services.detect import synth
 from services.detect.core import DetectCore
 from services.project.core import ProjectCore, render

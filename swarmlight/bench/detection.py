@@ -255,7 +255,7 @@ def cost(cfg_sets: list[str], frames: int = 30, n: int = 256, size=(1920, 1080))
     cv = OpenCVDefaults(sc.dictionary)
     out: dict[str, list[float]] = {k: [] for k in (*cores, "opencv")}
     found: dict[str, list[int]] = {k: [] for k in out}
-    from services.capture.core import decode_frame
+    from swarmlight.frames import decode_frame
     for k in range(frames + 2):
         msg = sc.frame(k)
         img = decode_frame(msg)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.capture.core import decode_frame
+from swarmlight.frames import decode_frame
 from swarmlight.calibration import aruco_dictionary
 
 from .common import Clock, Scene, cam_to_proj

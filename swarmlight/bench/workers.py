@@ -21,7 +21,7 @@ import threading
 import time
 from pathlib import Path
 
-from services.capture.core import decode_frame, encode_frame
+from swarmlight.frames import decode_frame, encode_frame
 from swarmlight.bus import Bus, BusConfig
 
 from .common import CAMERA_PERIOD_MS, scene
