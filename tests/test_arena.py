@@ -12,7 +12,7 @@ from services.arena.core import CAMERA_TOPIC, FRAME_TOPIC, TRUTH_TOPIC, ArenaCor
 from services.arena.frontend import FrontEnd
 from swarmlight.frames import decode_frame
 from services.arena.geometry import apply_h
-from services.project.image import render
+from swarmlight.projector_image import render
 from swarmlight import config as configmod
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 
 from services.project.core import ProjectCore
-from services.project.image import render
+from swarmlight.projector_image import render
 
 H = [[2.0, 0, 10], [0, 2.0, 20], [0, 0, 1]]       # camera -> projector: scale 2, shift (10, 20)
 
@@ -104,7 +104,7 @@ def test_real_time_keeps_no_detections_message():
 
 def test_the_frame_code_reads_back_the_index_it_was_drawn_with():
     import numpy as np
-    from services.project.image import FRAME_CODE_BITS, draw_frame_code, frame_code_box, read_frame_code
+    from swarmlight.projector_image import FRAME_CODE_BITS, draw_frame_code, frame_code_box, read_frame_code
     w, h = frame_code_box()
     for index in (0, 1, 59, 60, 12345, (1 << FRAME_CODE_BITS) - 1, 1 << FRAME_CODE_BITS):
         img = draw_frame_code(np.zeros((768, 1024), np.uint8), index)

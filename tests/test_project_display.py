@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from services.project.__main__ import Window
-from services.project.core import VSYNC_TOLERANCE, render
-from services.project.image import draw_frame_code, read_frame_code
+from services.project.core import VSYNC_TOLERANCE
+from swarmlight.projector_image import draw_frame_code, read_frame_code, render
 from tests.conftest import bus_args, wait_until
 
 pytestmark = pytest.mark.realtime   # paced by the wall clock: run alone (make test), never beside other tests

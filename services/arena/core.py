@@ -24,12 +24,12 @@ import numpy as np
 from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration, scaled_intrinsics
 from swarmlight.config import resolve_path
 from swarmlight.frames import encode_frame
+from swarmlight.projector_image import render as render_projector
 from swarmlight import topics
 
 from . import motion
 from .frontend import FrontEnd
 from .geometry import Pinhole, apply_h, mount_height, sunflower, tag_to_floor
-from services.project.image import render as render_projector
 from .render import CameraRenderer
 from .battery import FLAT, Batteries
 from .robots import LedMiss, Robots

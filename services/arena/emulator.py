@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from swarmlight import link as linkmod
-from services.project.image import FRAME_CODE_BITS
+from swarmlight.projector_image import FRAME_CODE_BITS
 
 CODE_SPAN = 1 << FRAME_CODE_BITS
 WRONG_KEPT = 20          # wrong executions described in the report

@@ -3,7 +3,7 @@
 Lockstep: frames are emitted as soon as the schedule for an interval is final. Real time: one frame a refresh, each
 index exactly once, paced by vsync (`window`, pygame-ce/SDL2 full-screen on a chosen monitor, the period measured
 from the display) or by the clock at [projector] refresh_hz (`null`, or a display without vsync such as Xvfb).
-The window draws the frame code (services/project/image.py) over every frame it presents ([projector] frame_code).
+The window draws the frame code (swarmlight/projector_image.py) over every frame it presents ([projector] frame_code).
 `--display window` with no display is a named error before the service is announced (exit 2)."""
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ from swarmlight import config as configmod
 from swarmlight.service import main, publish_config, raise_bus_threads, raise_priority, run_core
 
 from swarmlight.inputlog import InputLog
+from swarmlight.projector_image import draw_frame_code, render
 from swarmlight import topics
 
-from .core import TICK, Pacer, ProjectCore, render, vsync_period
-from .image import draw_frame_code
+from .core import TICK, Pacer, ProjectCore, vsync_period
 
 
 def add_args(p) -> None:

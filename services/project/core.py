@@ -22,7 +22,6 @@ import math
 import cv2
 import numpy as np
 
-from .image import render  # the one definition of the projector image
 from swarmlight import topics
 
 __all__ = ["Pacer", "ProjectCore"]

@@ -19,9 +19,10 @@ import numpy as np
 from swarmlight.frames import decode_frame, encode_frame
 from services.detect import synth
 from services.detect.core import DetectCore
-from services.project.core import ProjectCore, render
+from services.project.core import ProjectCore
 from swarmlight import config as configmod
 from swarmlight.calibration import embed_camera_calibration
+from swarmlight.projector_image import render
 from .. import topics
 
 CAMERA_PERIOD_MS = 1000.0 / 30.0       # the camera's frame period at 30 fps

@@ -83,7 +83,7 @@ def parse_listen(text: str) -> tuple[str, int]:
 def run_emulate(a) -> int:
     from services.arena.core import ArenaCore
     from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px
-    from services.project.image import frame_code_box, read_frame_code
+    from ..projector_image import frame_code_box, read_frame_code
     from ..calibration import embed_camera_calibration, projector_calibration_path
     from ..service import Stop, raise_priority
 

@@ -1,6 +1,8 @@
-"""The projector image of one `swarm/project/frame` message: black, then each level-1 spot filled white.
+"""The projector image of one `swarm/project/frame` message: black, then each level-1 spot filled white; and the
+frame code drawn over it.
 
-This is the single definition of what the projector shows; the arena lights the floor and the panels with it.
+This is the single definition of what the projector shows: the project service's window shows it, the arena lights
+the floor and the panels with it, the emulator reads the frame code back from the grabbed window.
 """
 from __future__ import annotations
 
@@ -47,7 +49,7 @@ def render(msg: dict) -> np.ndarray:
 @lru_cache(maxsize=4)
 def _board(cols: int, rows: int, square: float, marker: float, dictionary: str, first_id: int, w: int,
            h: int) -> np.ndarray:
-    from swarmlight.calibration import BoardSpec, aruco_dictionary_name, make_board_image
+    from .calibration import BoardSpec, aruco_dictionary_name, make_board_image
     return make_board_image(BoardSpec("charuco", cols, rows, square, marker, aruco_dictionary_name(dictionary),
                                       first_id), (w, h))
 
