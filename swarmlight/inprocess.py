@@ -8,31 +8,30 @@ from __future__ import annotations
 from collections import deque
 from typing import Callable, Iterator
 
-from . import config as configmod
 from . import topics
 from .calibration import embed_camera_calibration
+from .replaycheck import load_core
 
 
 def core_configs(cfg: dict, homography_cam_to_proj) -> dict[str, dict]:
-    """Each service's core config, built the way its shell builds it."""
-    from services.arena.__main__ import core_config as arena_cc
-    from services.detect.__main__ import core_config as detect_cc
-    from services.mission.__main__ import core_config as mission_cc
-    from services.protocol.__main__ import core_config as protocol_cc
+    """Each service's core config, built by its core module's core_config as its shell builds it (lockstep)."""
+    from services.arena.core import core_config as arena_cc
+    from services.detect.core import core_config as detect_cc
+    from services.mission.core import core_config as mission_cc
+    from services.project.core import core_config as project_cc
+    from services.protocol.core import core_config as protocol_cc
     full = embed_camera_calibration(cfg)
     return {
         "arena": arena_cc(full),
         "capture": {"encoding": "as_received", "jpeg_quality": 90},
         "detect": detect_cc(full),
         "protocol": protocol_cc(full),
-        "project": {**configmod.core_sections(full, ("projector",)), "homography_cam_to_proj": homography_cam_to_proj,
-                    "lockstep": True},
+        "project": project_cc(full, homography_cam_to_proj, lockstep=True),
         "mission": mission_cc(full),
     }
 
 
 def build_cores(configs: dict[str, dict]) -> dict:
-    from .commands.replay import load_core
     return {name: load_core(name, c) for name, c in configs.items()}
 
 

@@ -98,7 +98,7 @@ def test_every_robot_decodes_its_own_packet_at_once():
 
 
 def test_outputs_are_valid_messages_and_survive_msgpack():
-    from services.arena.__main__ import core_config
+    from services.arena.core import core_config
     from swarmlight import messages
     from swarmlight.calibration import embed_camera_calibration
     core = ArenaCore(core_config(embed_camera_calibration(configmod.load())))

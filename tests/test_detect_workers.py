@@ -15,13 +15,13 @@ import pytest
 
 from swarmlight.frames import encode_frame
 from services.detect import synth
-from services.detect.__main__ import core_config
-from services.detect.core import DetectConfigError, DetectCore, parse_worker
+from services.detect.core import DetectConfigError, DetectCore, core_config, parse_worker
 from services.detect import geometry as geo
 from services.detect.tracking import TagCodes
 from swarmlight.colours import classify_many
 from swarmlight import colours
 from swarmlight.bus import Bus, BusConfig
+from swarmlight.calibration import embed_camera_calibration
 from swarmlight import config as configmod
 
 from conftest import bus_args, wait_until
@@ -73,7 +73,7 @@ def test_two_worker_processes_answer_every_frame_once(procs, endpoint, hub):
     assert sorted(m["frame_index"] for m in got) == list(range(FRAMES))
     assert len({m["stamp_ns"] for m in got}) == FRAMES
     # each worker's answers are its own core's on its ordered subsequence: tracking went on per worker
-    cfg = core_config(configmod.load(None, SETS))     # as the service builds it (the calibration embedded)
+    cfg = core_config(embed_camera_calibration(configmod.load(None, SETS)))     # as the service builds it
     by_index = {m["frame_index"]: m for m in got}
     for k in range(2):
         core = DetectCore(configmod.merge(cfg, {"detect": {"worker": k, "workers": 2}}))

@@ -13,12 +13,11 @@ machine: rendering every camera frame behind the projector left the camera secon
 import sys
 import time
 
-from swarmlight import config as configmod
 from swarmlight.inputlog import InputLog
 from swarmlight.service import main, publish_config, raise_priority, run_core, step_or_count
 from swarmlight import topics
 
-from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore
+from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore, core_config
 
 
 def add_args(p) -> None:
@@ -32,20 +31,8 @@ def add_args(p) -> None:
     p.add_argument("--seed", type=int)
 
 
-def core_config(cfg: dict, args=None) -> dict:
-    conf = configmod.core_sections(cfg, ("arena", "projector", "camera", "robot_types", "link"))
-    conf["arena"] = dict(conf["arena"])
-    if args is not None and args.robots is not None:
-        conf["arena"]["robots"] = args.robots
-    if args is not None and args.seed is not None:
-        conf["arena"]["seed"] = args.seed
-    if args is not None and args.realtime:
-        conf["realtime"] = True      # recorded with the config: a checked replay drives the core as live
-    return conf
-
-
 def run(args, cfg, bus, stop) -> int:
-    conf = core_config(cfg, args)
+    conf = core_config(cfg, args.robots, args.seed, args.realtime)
     core = ArenaCore(conf)
     publish_config(bus, "arena", conf)
     bus.announce("arena")

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from swarmlight.calibration import CameraCalibration, aruco_dictionary, load_camera_calibration, scaled_intrinsics
-from swarmlight.config import resolve_path
+from swarmlight.config import core_sections, resolve_path
 from swarmlight.frames import encode_frame
 from swarmlight.projector_image import render as render_projector
 from swarmlight import topics
@@ -442,3 +442,17 @@ class ArenaCore:
         pts = np.stack([po[0] + r * np.cos(a), po[1] + r * np.sin(a)], axis=1)
         floor = pts @ A[:2, :2].T + A[:2, 2]
         return apply_h(self.H_top, floor)
+
+
+def core_config(cfg: dict, robots: int | None = None, seed: int | None = None, realtime: bool = False) -> dict:
+    """The core's config from the whole configuration (the camera calibration embedded) and the shell's options:
+    --robots and --seed over [arena], --realtime."""
+    conf = core_sections(cfg, ("arena", "projector", "camera", "robot_types", "link"))
+    conf["arena"] = dict(conf["arena"])
+    if robots is not None:
+        conf["arena"]["robots"] = robots
+    if seed is not None:
+        conf["arena"]["seed"] = seed
+    if realtime:
+        conf["realtime"] = True      # recorded with the config: a checked replay drives the core as live
+    return conf

@@ -10,26 +10,13 @@ from swarmlight.calibration import embed_camera_calibration
 from swarmlight.service import main, publish_config, raise_priority, run_core
 from swarmlight import topics
 
-from .core import DetectCore, parse_worker
+from .core import DetectCore, core_config
 
 
 def add_args(p) -> None:
     p.add_argument("--calib", help="camera calibration file (default: [camera] calibration in the config)")
     p.add_argument("--dict", dest="dictionary", help="ArUco dictionary, e.g. DICT_4X4_50")
     p.add_argument("--worker", metavar="K/N", help="worker K of N sharing the frames (frame_index %% N == K)")
-
-
-def core_config(cfg: dict, args=None) -> dict:
-    cfg = dict(cfg)
-    if args is not None and args.calib:
-        cfg["camera"] = dict(cfg.get("camera", {}), calibration=args.calib, intrinsics=None)
-    if args is not None and args.dictionary:
-        cfg["detect"] = dict(cfg.get("detect", {}), dictionary=args.dictionary)
-    if args is not None and getattr(args, "worker", None):
-        k, n = parse_worker(args.worker)
-        cfg["detect"] = dict(cfg.get("detect", {}), worker=k, workers=n)
-    full = embed_camera_calibration(cfg)
-    return {k: full.get(k, {}) for k in ("camera", "detect", "robot_types")}
 
 
 class WorkerBus:
@@ -53,7 +40,9 @@ class WorkerBus:
 
 
 def run(args, cfg, bus, stop) -> int:
-    conf = core_config(cfg, args)
+    if args.calib:          # a calibration file of its own, read here into the config the core gets
+        cfg = dict(cfg, camera=dict(cfg.get("camera", {}), calibration=args.calib, intrinsics=None))
+    conf = core_config(embed_camera_calibration(cfg), args.dictionary, args.worker)
     core = DetectCore(conf)
     publish_config(bus, "detect", conf)
     latest = () if bus.config.lossless else (topics.CAPTURE_FRAME,)

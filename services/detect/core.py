@@ -500,3 +500,16 @@ def _markers(ids, corners, centres, headings, poses, spots, panel_r, led_c, rgbs
         if was_enabled:
             gc.enable()
             gc.collect(0)
+
+
+def core_config(cfg: dict, dictionary: str | None = None, worker: str | None = None) -> dict:
+    """The core's config from the whole configuration (the camera calibration embedded: the shell reads the file)
+    and the shell's options: --dict over [detect] dictionary, --worker K/N as [detect] worker and workers. A copy:
+    the core's config shares nothing with the configuration it came from."""
+    det = dict(cfg.get("detect", {}))
+    if dictionary:
+        det["dictionary"] = dictionary
+    if worker:
+        k, n = parse_worker(worker)
+        det.update(worker=k, workers=n)
+    return copy.deepcopy({"camera": cfg.get("camera", {}), "detect": det, "robot_types": cfg.get("robot_types", {})})

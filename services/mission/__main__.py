@@ -1,15 +1,11 @@
 """`swarmlight service mission`: the default mission (commands for every robot seen)."""
 from swarmlight.service import main, publish_config, raise_priority, run_core
 
-from .core import MissionCore
+from .core import MissionCore, core_config
 
 
 def add_args(p) -> None:
     pass
-
-
-def core_config(cfg: dict) -> dict:
-    return {k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol")}
 
 
 def run(args, cfg, bus, stop) -> int:

@@ -120,5 +120,10 @@ class MissionCore:
                     self.next_ns[rid] = now + self.confirm_timeout_ns + ms * 1_000_000 + self.gap_ns
                 else:
                     self.next_ns[rid] = now + self.exchange_ns
-        return self.latest.answered(now, [("swarm/app/command", {"stamp_ns": now, "commands": cmds,
-                                                                 "tick_stamp_ns": now})])
+        return self.latest.answered(now, [(topics.APP_COMMAND, {"stamp_ns": now, "commands": cmds,
+                                                                "tick_stamp_ns": now})])
+
+
+def core_config(cfg: dict) -> dict:
+    """The core's config: the sections of the whole configuration it reads."""
+    return {k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol")}

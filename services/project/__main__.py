@@ -18,7 +18,7 @@ from swarmlight.inputlog import InputLog
 from swarmlight.projector_image import draw_frame_code, render
 from swarmlight import topics
 
-from .core import TICK, Pacer, ProjectCore, vsync_period
+from .core import TICK, Pacer, ProjectCore, core_config, vsync_period
 
 
 def add_args(p) -> None:
@@ -44,13 +44,13 @@ def load_homography(path: str) -> list:
     return doc["homography_cam_to_proj"]
 
 
-def core_config(cfg: dict, args) -> dict:
-    """No calibration (no --calibration, projector.calibration ""): the service starts all the same, shows no
-    spots, and takes the homography from a swarm/app/calibration message (`up`'s first-run calibration)."""
+def shell_core_config(cfg: dict, args) -> dict:
+    """The core's config with the calibration file read. No calibration (no --calibration, projector.calibration
+    ""): the service starts all the same, shows no spots, and takes the homography from a swarm/app/calibration
+    message (`up`'s first-run calibration)."""
     path = args.calibration or cfg["projector"].get("calibration")
     h = load_homography(configmod.resolve_path(path)) if path else None
-    return {**configmod.core_sections(cfg, ("projector",)), "homography_cam_to_proj": h,
-            "lockstep": not args.realtime}
+    return core_config(cfg, h, lockstep=not args.realtime)
 
 
 class DisplayError(RuntimeError):
@@ -136,7 +136,7 @@ class Window:
 
 
 def run(args, cfg, bus, stop) -> int:
-    conf = core_config(cfg, args)
+    conf = shell_core_config(cfg, args)
     core = ProjectCore(conf)
     try:
         window = Window(args.monitor, (core.width, core.height)) if args.display == "window" else None

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from swarmlight import topics
+from swarmlight.config import core_sections
 
 __all__ = ["Pacer", "ProjectCore"]
 
@@ -275,3 +276,10 @@ def _homography(h) -> np.ndarray:
 
 def _transform(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(pts, H)
+
+
+def core_config(cfg: dict, homography_cam_to_proj, lockstep: bool) -> dict:
+    """The core's config: [projector] (without its calibration's path) and the camera->projector homography the
+    shell read from that file (None: none yet)."""
+    return {**core_sections(cfg, ("projector",)), "homography_cam_to_proj": homography_cam_to_proj,
+            "lockstep": lockstep}

@@ -1,10 +1,9 @@
 """`swarmlight service protocol`: detections + command requests -> bit schedule, link events, robot status."""
 import sys
 
-from swarmlight import config as configmod
 from swarmlight.service import PATH_PRIORITY, main, publish_config, raise_priority, run_core
 
-from .core import ProtocolCore
+from .core import ProtocolCore, core_config
 
 
 def add_args(p) -> None:
@@ -14,15 +13,8 @@ def add_args(p) -> None:
                         "retry packets with a missed refresh), or frame time from 0 (the simulated arena)")
 
 
-def core_config(cfg: dict, args=None) -> dict:
-    conf = configmod.core_sections(cfg, ("projector", "camera", "link", "protocol"))
-    conf["lockstep"] = not (args is not None and args.realtime)
-    conf["projector_clock"] = "presented" if args is not None and args.realtime and args.epoch == "unix" else "frames"
-    return conf
-
-
 def run(args, cfg, bus, stop) -> int:
-    conf = core_config(cfg, args)
+    conf = core_config(cfg, args.realtime, args.epoch)
     core = ProtocolCore(conf)
     publish_config(bus, "protocol", conf)
     if args.realtime:      # cheap and on the loop's path: ahead of the machine where allowed

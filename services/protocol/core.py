@@ -340,10 +340,12 @@ class ProtocolCore:
         return {"stamp_ns": S, "robots": robots}
 
 
-def protocol_config(cfg: dict, lockstep: bool = False) -> dict:
-    """The core's config from the whole configuration (the shell's `core_config` does the same)."""
-    conf = {k: cfg.get(k, {}) for k in ("projector", "camera", "link", "protocol")}
-    conf["lockstep"] = lockstep
+def core_config(cfg: dict, realtime: bool = False, epoch: str = "unix") -> dict:
+    """The core's config from the whole configuration and the shell's options: lockstep unless --realtime; in real
+    time on wall-clock stamps (--epoch unix: a camera) it follows the frames the projector presented."""
+    conf = configmod.core_sections(cfg, ("projector", "camera", "link", "protocol"))
+    conf["lockstep"] = not realtime
+    conf["projector_clock"] = "presented" if realtime and epoch == "unix" else "frames"
     return conf
 
 

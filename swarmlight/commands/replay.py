@@ -10,7 +10,7 @@ import time
 from .. import recording
 from ..bus import Bus, add_bus_args, bus_config_from_args
 from ..config import ConfigError
-from ..replaycheck import CORES, Session, check_recording, check_session, load_core, write_session  # noqa: F401
+from ..replaycheck import Session, check_session, write_session
 from ..service import Stop
 
 
