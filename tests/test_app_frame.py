@@ -77,10 +77,10 @@ def test_the_frame_from_the_truth_with_fewer_than_four_robots():
         swarm = Swarm(sets=[f"arena.robots={n}"])
         for k in range(3):
             s = (k + 1) * 33_333_333
-            swarm._dets[s] = {"stamp_ns": s, "markers": [
+            swarm.core.dets[s] = {"stamp_ns": s, "markers": [
                 {"id": i, "corners": (core.camera_pixels(core.tag_corners_world(i)) +
                                       rng.normal(0, 0.1, (4, 2))).tolist()} for i in range(n)]}
-            swarm._truth[s] = {"stamp_ns": s, "floor_m": [w, h], "robots": [
+            swarm.core.truths[s] = {"stamp_ns": s, "floor_m": [w, h], "robots": [
                 {"id": i, "x_m": float(core.x[i]), "y_m": float(core.y[i]), "heading_rad": float(core.h[i])}
                 for i in range(n)]}
         frame = swarm._frame_from_truth()

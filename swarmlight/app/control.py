@@ -197,6 +197,16 @@ class GoalSet:
         for rid in [k for k, g in self.goals.items() if g.group == group]:
             del self.goals[rid]
 
+    def clear(self) -> None:
+        """Every goal dropped (the robots' states kept)."""
+        self.goals.clear()
+
+    def has_goal(self, robot: int) -> bool:
+        return robot in self.goals
+
+    def has_group(self, group: str) -> bool:
+        return any(g.group == group for g in self.goals.values())
+
     def inside(self, x: float, y: float) -> bool:
         x0, y0, x1, y1 = self.plant.floor
         r = self.plant.body_radius_m + self.plant.wall_margin_m

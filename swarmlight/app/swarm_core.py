@@ -1,0 +1,254 @@
+"""The application API's pure core: what a Swarm knows of the robots and what it owes its callers
+(swarmlight/app/swarm.py is the bus shell around it).
+
+Deterministic over its inputs: the bus messages handed to it (detections, link events, robot status, the
+simulated arena's truth) and the times the shell gives (`now`, monotonic seconds, only for the link's outcome
+deadlines). It reads no clock and no bus and takes no lock: the shell serialises calls. A request is a
+concurrent.futures.Future; the core never resolves one itself but returns what each is to end with
+(`Settle`), so the shell resolves them outside its lock (a caller's done-callback may call back into the
+Swarm)."""
+from __future__ import annotations
+
+from concurrent.futures import Future
+from dataclasses import dataclass
+
+from . import control
+from .errors import (CommandRejected, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame, RobotLost,
+                     RobotNotSeen, SwarmError)
+from .frame import ArenaFrame, Pose, fit_arena_frame, pairs_from_truth
+
+SEEN_NS = 1_000_000_000      # a robot counts as seen when the camera had it within this (the detections' time)
+GOAL_ERRORS = {"unreachable": GoalUnreachable, "timeout": GoalTimeout, "lost": RobotLost, "link": LinkFailed}
+TRUTH = "swarm/arena/truth"
+KEEP_FOR_FRAME = 30          # detections and truths kept (by stamp) until the arena frame is fitted
+
+Settle = list[tuple[Future, object]]      # each future with its result, or the SwarmError it raises
+
+
+@dataclass(frozen=True)
+class Acked:
+    """A command's outcome: the robot showed it executed it."""
+    robot: int
+    request_id: str
+    attempts: int
+    stamp_ns: int
+
+
+def settle(done: Settle) -> None:
+    """Resolve each future with its value (a SwarmError: raised), once: a future already done is left."""
+    for fut, value in done:
+        if fut.done():
+            continue
+        if isinstance(value, SwarmError):
+            fut.set_exception(value)
+        else:
+            fut.set_result(value)
+
+
+class SwarmCore:
+    """Poses, sightings, statuses, the drives awaiting their link outcome and the goals in the planner."""
+
+    def __init__(self, request_prefix: str, layout: str):
+        self.request_prefix, self.layout = request_prefix, layout
+        self.frame: ArenaFrame | None = None
+        self.planner: control.GoalSet | None = None
+        self.poses: dict[int, Pose] = {}
+        self.seen_ns: dict[int, int] = {}          # robot -> stamp of the last detections that had it
+        self.stamp_ns: int | None = None           # the latest detections' stamp
+        self.status: dict[int, str] = {}
+        self._drives: dict[str, tuple[Future, float, int]] = {}   # request id -> (future, deadline, robot)
+        self._goals: dict[str, Future] = {}        # group -> future
+        self._group_poses: dict[str, dict[int, Pose]] = {}
+        self._give_way: set[int] = set()
+        self._n = 0
+        self.truths: dict[int, dict] = {}          # stamp -> truth, until the frame is fitted (sim only)
+        self.dets: dict[int, dict] = {}            # stamp -> detections, likewise
+
+    # ------------------------------------------------------------------ reading
+    def recent(self, robot: int) -> bool:
+        last = self.seen_ns.get(robot)
+        return last is not None and self.stamp_ns is not None and self.stamp_ns - last <= SEEN_NS
+
+    def seen_poses(self) -> dict[int, Pose]:
+        return {r: p for r, p in self.poses.items() if self.recent(r)}
+
+    def check_seen(self, robot: int) -> None:
+        """Raises RobotNotSeen, naming the robots that are, unless the camera had ROBOT within SEEN_NS."""
+        last, now = self.seen_ns.get(robot), self.stamp_ns
+        if last is None or now is None or now - last > SEEN_NS:
+            seen = sorted(r for r, s in self.seen_ns.items() if now is not None and now - s <= SEEN_NS)
+            raise RobotNotSeen(f"robot {robot} is not seen" + ("" if last is None else
+                               f" (last seen {(now - last) / 1e9:.1f} s ago)") +
+                               f"; the robots seen are {', '.join(map(str, seen)) or 'none'}")
+
+    # ------------------------------------------------------------------ the arena frame
+    def use_frame(self, frame: ArenaFrame, plant: control.Plant) -> None:
+        """The arena frame found: the poses of the detections kept so far, and a planner on that floor."""
+        self.frame = frame
+        for d in sorted(self.dets.values(), key=lambda m: m["stamp_ns"]):
+            self.poses.update(frame.poses(d))
+        self.truths.clear()
+        self.dets.clear()
+        self.planner = control.GoalSet(plant)
+        self.planner.give_way = set(self._give_way)
+
+    def frame_from_truth(self, intrinsics, tag_m: float, frames: int = 3) -> ArenaFrame | None:
+        """The arena frame from FRAMES camera frames and the truth at their stamps: the tags' centres where 4
+        robots or more are seen (4 points not on a line; robots that stand give the same point in every frame),
+        else every tag's 4 corners from its true pose (a robot's heading and the tag's size); None while the
+        camera sees no robot yet."""
+        stamps = sorted(set(self.truths) & set(self.dets))[-frames:]
+        if len(stamps) < frames:
+            return None
+        dets, truths = {s: self.dets[s] for s in stamps}, {s: self.truths[s] for s in stamps}
+        seen = {int(m["id"]) for d in dets.values() for m in d.get("markers", []) if m.get("corners")}
+        if not seen:
+            return None
+        few = len(seen) < 4
+        pairs, floor = pairs_from_truth(dets, truths, heading=few)
+        if floor is None:
+            raise NoArenaFrame(f"{TRUTH} carries no floor_m: this arena is too old to calibrate from")
+        if few and not any(len(ref) == 3 for _, ref in pairs):
+            raise NoArenaFrame(f"{TRUTH} gives no heading_rad, and {len(seen)} robot(s) seen give "
+                               f"{len(seen)} tag centre(s): the arena frame needs 4 points not on a line")
+        return fit_arena_frame(pairs, *intrinsics, floor=(0.0, 0.0, *floor), tag_m=tag_m,
+                               source=f"the simulated arena's ground truth, {frames} camera frames, "
+                                      f"{len(seen)} robots' tag {'corners' if few else 'centres'}")
+
+    # ------------------------------------------------------------------ from the bus
+    def on_truth(self, msg: dict) -> None:
+        if self.planner is None:
+            self.truths[msg["stamp_ns"]] = msg
+            _keep_newest(self.truths)
+
+    def on_detections(self, msg: dict) -> tuple[list[dict], Settle]:
+        """(the planner's commands to send, the goals that ended)."""
+        s = int(msg["stamp_ns"])
+        self.stamp_ns = s
+        for m in msg.get("markers", []):
+            self.seen_ns[int(m["id"])] = s
+        if self.frame is None:
+            self.dets[s] = msg
+            _keep_newest(self.dets)
+            return [], []
+        self.poses.update(self.frame.poses(msg))
+        if self.planner is None:
+            return [], []
+        seen = {r: p for r, p in self.poses.items() if self.seen_ns.get(r) == s}
+        moves, ended = self.planner.step(s, seen)
+        return ([{"robot": mv.robot, "left": mv.left, "right": mv.right, "duration_ms": mv.duration_ms,
+                  "layout": self.layout, "request_id": mv.request_id} for mv in moves], self._ended(ended))
+
+    def on_link(self, e: dict) -> Settle:
+        rid, ev = e.get("command_id"), e["event"]
+        if rid is None or ev not in ("acked", "failed"):
+            return []
+        if self.planner is not None:
+            self.planner.link_event(int(e["robot"]), rid, ev, int(e["stamp_ns"]))
+        item = self._drives.pop(rid, None)
+        if item is None:
+            return []
+        if ev == "acked":
+            return [(item[0], Acked(int(e["robot"]), rid, int(e.get("attempt") or 1), int(e["stamp_ns"])))]
+        why = e.get("reason") or "failed"
+        err = CommandRejected if why.startswith("rejected") or why.startswith("queue full") else LinkFailed
+        return [(item[0], err(f"robot {e['robot']}: {why}"))]
+
+    def on_status(self, msg: dict) -> list[tuple[int, str]]:
+        """The robots whose status changed, with the new one ("stale": its pulse not seen for two periods)."""
+        changed = []
+        for r in msg.get("robots", []):
+            s = "stale" if r.get("stale") else (r.get("status") or "unknown")
+            if self.status.get(r["robot"]) != s:
+                self.status[r["robot"]] = s
+                changed.append((r["robot"], s))
+        return changed
+
+    # ------------------------------------------------------------------ requests
+    def request_id(self, kind: str, robot: int) -> str:
+        self._n += 1
+        return f"{self.request_prefix}-{kind}-{robot}-{self._n}"
+
+    def drive(self, fut: Future, robot: int, left: int, right: int, ms: int, layout: str, deadline: float) -> dict:
+        """The command to send for FUT, which ends with its link outcome (or fails at DEADLINE, `expire`)."""
+        self.check_seen(robot)
+        rid = self.request_id("drive", robot)
+        self._drives[rid] = (fut, deadline, robot)
+        return {"robot": robot, "left": left, "right": right, "duration_ms": ms, "layout": layout,
+                "request_id": rid}
+
+    def give_way(self, robots) -> None:
+        self._give_way = set(robots)
+        if self.planner is not None:
+            self.planner.give_way = set(robots)
+
+    def formation(self, fut: Future, targets, tol: float, timeout_s: float, robots: list[int] | None,
+                  kind: str) -> Settle:
+        """FUT's goals to the planner: targets {robot: (x, y)}, or places the robots seen (or ROBOTS) are
+        assigned to with the least total squared distance. Raises the SwarmError of a request refused at once."""
+        if self.planner is None:
+            raise NoArenaFrame("no arena frame: go_to and formation need one (`swarmlight calibrate arena`)")
+        if not isinstance(targets, dict):
+            pool = sorted(robots if robots is not None else self.seen_poses())
+            for r in pool:
+                self.check_seen(r)
+            try:
+                targets = control.assign(pool[:len(targets)], [tuple(t) for t in targets], self.poses)
+            except ValueError as e:
+                raise GoalUnreachable(f"formation: {e}") from None
+        for r in targets:
+            self.check_seen(r)
+        busy = [r for r in targets if self.planner.has_goal(r)]
+        if busy:
+            raise GoalUnreachable(f"robot {busy[0]} has a goal already")
+        self._n += 1
+        group = f"{kind}-{self._n}"
+        self._goals[group] = fut
+        self._group_poses[group] = {}
+        return self._ended(self.planner.add([control.Goal(int(r), float(x), float(y), float(tol), None,
+                                                          int(timeout_s * 1e9), group)
+                                             for r, (x, y) in targets.items()]))
+
+    def expire(self, now: float, timeout_s: float) -> Settle:
+        """The drives with no link outcome by their deadline: failed."""
+        late = [rid for rid, (_, dl, _) in self._drives.items() if now > dl]
+        out: Settle = []
+        for rid in late:
+            fut, _, robot = self._drives.pop(rid)
+            out.append((fut, LinkFailed(f"robot {robot}: no outcome from the link within {timeout_s:.0f} s")))
+        return out
+
+    def fail_all(self, err: SwarmError) -> Settle:
+        """Every request pending ends with ERR (a copy each); the planner drops every goal."""
+        futs = [f for f, _, _ in self._drives.values()] + list(self._goals.values())
+        self._drives.clear()
+        self._goals.clear()
+        self._group_poses.clear()
+        if self.planner is not None:
+            self.planner.clear()
+        return [(f, type(err)(str(err))) for f in futs]
+
+    def _ended(self, ended: list[control.Ended]) -> Settle:
+        """Goals that ended: a failed one fails its whole request (the rest of it is called off); a request
+        whose goals are all reached resolves with every robot's pose (a go_to's with its one pose)."""
+        done: Settle = []
+        for e in ended:
+            if self._goals.get(e.group) is None:
+                continue
+            if e.ok:
+                self._group_poses[e.group][e.robot] = e.pose
+                continue
+            fut = self._goals.pop(e.group)
+            self._group_poses.pop(e.group, None)
+            self.planner.cancel(e.group)
+            done.append((fut, GOAL_ERRORS[e.kind](e.reason)))
+        for group in {e.group for e in ended if e.ok}:
+            if group in self._goals and not self.planner.has_group(group):
+                fut, got = self._goals.pop(group), self._group_poses.pop(group)
+                done.append((fut, next(iter(got.values())) if group.startswith("goto-") else dict(got)))
+        return done
+
+
+def _keep_newest(by_stamp: dict) -> None:
+    while len(by_stamp) > KEEP_FOR_FRAME:
+        by_stamp.pop(min(by_stamp))
