@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # What the tests need beyond Python, from Debian's packages: a real X server (Xvfb), a real browser (chromium and
-# chromedriver), the robot firmware's toolchain and simulator (gcc-avr, avr-libc, simavr, libsimavr-dev, avrdude).
+# chromedriver), the robot firmware's toolchain and simulator (gcc-avr, avr-libc, simavr, libsimavr-dev, avrdude),
+# systemd's checker and systemd-nspawn (the deployment units' tests).
 # Installs only what is missing (apt-get; sudo when not root), so no test skips for want of a tool.
 set -euo pipefail
 # package  file-that-shows-it-is-there
@@ -14,6 +15,8 @@ want=(
   "simavr /usr/bin/simavr"
   "libsimavr-dev /usr/include/simavr/sim_avr.h"
   "avrdude /usr/bin/avrdude"
+  "systemd /usr/bin/systemd-analyze"
+  "systemd-container /usr/bin/systemd-nspawn"
 )
 command -v node >/dev/null && command -v npm >/dev/null || want+=("nodejs /usr/bin/node" "npm /usr/bin/npm")
 missing=()
