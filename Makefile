@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup system-deps node-deps run test clean firmware flash
+.PHONY: setup system-deps node-deps run test clean firmware flash pi-check
 
 setup: $(STAMP)
 
@@ -47,5 +47,12 @@ firmware: setup
 flash: firmware
 	$(MAKE) -C firmware flash
 
+# the Pi's half on a Pi's own system: an arm64 Debian 12 root (debootstrap, qemu-user-static), the project installed
+# in it by its own `make setup`, `up --role pi` inside beside `up --role pc` here (docs/pi.md); PI_SECURE=1: on TLS
+pi-check: setup
+	bash tools/pi-check.sh
+
+# build/pi-root is kept (minutes to make again; `rm -rf` it by hand once no pi-check runs: its mounts are then gone)
 clean:
-	rm -rf $(VENV) build *.egg-info firmware/build
+	rm -rf $(VENV) *.egg-info firmware/build
+	find build -mindepth 1 -maxdepth 1 ! -name pi-root -exec rm -rf {} + 2>/dev/null || true

@@ -47,9 +47,10 @@ def services(role: str = "all", sim: bool = True, roles: dict[str, list[str]] | 
     roles = roles or ROLES
     if role != "all" and role not in roles:
         raise ValueError(f"--role {role}: the roles are {', '.join(roles)} or all")
-    names = set(n for r, ns in roles.items() if role in ("all", r) for n in ns)
-    if sim:
-        names |= {n for n, r in SIM_ON.items() if role in ("all", r)}
+    names = set(n for r, ns in roles.items() if role in ("all", r) for n in ns if sim or n not in SIM_ON)
+    if sim:     # the arena on its default side, unless [roles] placed it (one side only)
+        placed = {n for ns in roles.values() for n in ns}
+        names |= {n for n, r in SIM_ON.items() if role in ("all", r) and n not in placed}
     return [n for n in ORDER if n in names]
 
 

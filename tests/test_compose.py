@@ -112,6 +112,11 @@ def test_roles_split_every_service_once_and_a_config_moves_one():
     assert topology.services("pi", sim=False) == ["capture", "project"]
     assert topology.services("pi", sim=True) == ["arena", "capture", "project"]
     assert topology.services("pc") == ["record", "detect", "protocol", "mission"]
+    # the simulated arena moved to the PC (the Pi then runs what it runs on hardware): on that side alone
+    world = topology.roles_from_config({"roles": {"pc": ["arena"]}})
+    assert topology.services("pi", sim=True, roles=world) == ["capture", "project"]
+    assert topology.services("pc", sim=True, roles=world) == ["record", "arena", "detect", "protocol", "mission"]
+    assert "arena" not in topology.services("all", sim=False, roles=world)
     moved = topology.roles_from_config({"roles": {"pi": ["detect"]}})
     assert "detect" in moved["pi"] and "detect" not in moved["pc"]
     assert topology.services("pc", roles=moved) == ["record", "protocol", "mission"]
