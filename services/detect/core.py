@@ -210,8 +210,8 @@ class DetectCore:
         quiet zone ends a few px before the image's edge, a dark strip between, is otherwise not found (ArUco drops
         the quiet zone's own square as a candidate at the edge, and the tag's square nested in it with it)."""
         p = SEARCH_PAD
-        # ArUco's perimeter bounds are rates of the image's larger side: kept to the same px as the image's own
-        # (16 px more of a 1920 px frame hid 15 of the bench's 640 tags of 20 px, right at its bound)
+        # ArUco's perimeter bounds are rates of the image's larger side: kept to the same px as the image's own, or
+        # the padding would raise the least perimeter a tag needs (docs/benchmarks.md, issue 25)
         big = max(gray.shape[:2])
         self._params.minMarkerPerimeterRate = self._perimeter_rates[0] * big / (big + 2 * p)
         self._params.maxMarkerPerimeterRate = self._perimeter_rates[1] * big / (big + 2 * p)
