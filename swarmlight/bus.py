@@ -69,6 +69,53 @@ def qos_for(topic: str, lossless: bool = False) -> QoS:
     return TELEMETRY_QOS if topic.startswith("swarm/telemetry/") else CONFIG_QOS
 
 
+# ---------------------------------------------------------------------------------------------- errors
+class BusError(RuntimeError):
+    """The bus could not open: an endpoint malformed or taken, no router where one must be, TLS keys that do not
+    load. The message names what is wrong and what to do, in one line (`swarmlight` prints it, exit 2)."""
+
+
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")   # zenoh links whose address is HOST:PORT
+
+
+def check_endpoint(endpoint: str, option: str) -> None:
+    """Raise BusError unless ENDPOINT is PROTOCOL/ADDRESS with, for the HOST:PORT links, a host and a port
+    0..65535 (zenoh's own message for a malformed one is a parse error deep in its config). Other links
+    (unixsock-stream/PATH, serial/...) are left to zenoh."""
+    proto, slash, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    example = f"e.g. {option} tcp/127.0.0.1:7447"
+    if not slash or not proto or not address:
+        raise BusError(f"{option} {endpoint}: a zenoh endpoint is PROTOCOL/HOST:PORT ({example})")
+    if proto not in HOST_PORT_PROTOCOLS:
+        return
+    host, colon, port = address.rpartition(":")
+    if not colon or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise BusError(f"{option} {endpoint}: {proto}/ needs HOST:PORT with a port 0..65535 ({example})")
+
+
+def explain_open_error(e: Exception, config: "BusConfig") -> str:
+    """zenoh's error at open, as what went wrong and what to do (its own words kept at the end)."""
+    said = " ".join(str(e).split())
+    low = said.lower()
+    if "address already in use" in low or "addrinuse" in low:
+        taken = [x for x in config.listen if x.rpartition(":")[2] in said] or config.listen
+        return (f"{', '.join(taken) or 'the listen endpoint'} is in use by another program (another `swarmlight "
+                f"up` or router?): stop it, or listen on another port (--listen tcp/HOST:PORT) [zenoh: {said}]")
+    if "cannot assign requested address" in low or "addrnotavailable" in low:
+        return (f"{', '.join(config.listen)}: no network interface of this machine has that address: listen on "
+                f"one of its own (or 0.0.0.0) [zenoh: {said}]")
+    if "unable to connect" in low:
+        return (f"no router answers at {', '.join(config.connect) or 'the connect endpoints'}: start it "
+                f"(`swarmlight up` or `swarmlight router`), or check the address and port [zenoh: {said}]")
+    if config.secure and any(w in low for w in ("tls", "cert", "pem", "key", "no such file", "permission")):
+        return (f"--secure {config.secure}: its keys do not load (unreadable, or not a certificate or key): make "
+                f"them again with `swarmlight keys make` [zenoh: {said}]")
+    if config.config_file and ("json5" in low or "config" in low):
+        return f"--zenoh-config {config.config_file} is not a zenoh config zenoh accepts [zenoh: {said}]"
+    return f"the bus did not open [zenoh: {said}]"
+
+
 # ---------------------------------------------------------------------------------------------- config
 @dataclass
 class BusConfig:
@@ -87,6 +134,9 @@ class BusConfig:
         cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"bus mode must be peer, client or router, not {self.mode!r}")
+        for option, endpoints in (("--connect", self.connect), ("--listen", self.listen)):
+            for e in endpoints:
+                check_endpoint(e, option)
         cfg.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             cfg.insert_json5("connect/endpoints", json.dumps(self.connect))
@@ -123,9 +173,13 @@ class BusConfig:
         return out
 
 
-def add_bus_args(p: argparse.ArgumentParser) -> None:
+def add_bus_args(p: argparse.ArgumentParser, secure_help: str | None = None) -> None:
+    """The bus options every command that joins the bus takes; SECURE_HELP: what --secure does in this command
+    (`up` hosts the router itself), else a client's."""
     g = p.add_argument_group("bus (zenoh)")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default=os.environ.get("SWARM_MODE", "peer"))
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=os.environ.get("SWARM_MODE", "peer"),
+                   help="how this session joins zenoh: peer (finds the others), client (through a router), router "
+                        "(env SWARM_MODE)")
     g.add_argument("--connect", action="append", default=_env_list("SWARM_CONNECT"), metavar="ENDPOINT",
                    help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
     g.add_argument("--listen", action="append", default=_env_list("SWARM_LISTEN"), metavar="ENDPOINT",
@@ -137,10 +191,11 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
                    help="a zenoh JSON5 config file (the options above override it)")
     g.add_argument("--lossless", action="store_true", help="camera frames block instead of dropping (lockstep)")
     g.add_argument("--secure", metavar="KEYS_DIR", default=os.environ.get("SWARM_SECURE"),
-                   help="join a secured bus with the keys made by `swarmlight keys make` (TLS, mutual "
-                        "certificates, user/password); use with --mode client and a tls/ endpoint")
+                   help=secure_help or "join a secured bus with the keys made by `swarmlight keys make` (TLS, "
+                        "mutual certificates, user/password): as a client (--mode client) of the router at a tls/ "
+                        "--connect endpoint (env SWARM_SECURE)")
     g.add_argument("--identity", default=os.environ.get("SWARM_IDENTITY"),
-                   help="whose keys to use with --secure (default: the service's own name)")
+                   help="whose keys to use with --secure (default: the service's own name; env SWARM_IDENTITY)")
 
 
 def _env_list(name: str) -> list[str]:
@@ -194,7 +249,10 @@ class Bus:
 
     def __init__(self, config: BusConfig, name: str):
         self.config, self.name = config, name
-        self.session = zenoh.open(config.zenoh_config(name))
+        try:
+            self.session = zenoh.open(config.zenoh_config(name))
+        except zenoh.ZError as e:        # every bus error at open: named, with what to do (BusError)
+            raise BusError(explain_open_error(e, config)) from None
         self.rejected: Counter[str] = Counter()
         self._last_report = 0.0
         self._pubs: dict[str, Publisher] = {}
