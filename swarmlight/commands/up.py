@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import signal
 import socket
@@ -30,6 +31,7 @@ from ..startup import first_run
 from ..summary import TOPICS as SUMMARY_TOPICS, summarise
 from .. import procs, topology
 from ..procs import free_port  # noqa: F401  (tests and tools take it from here)
+from ..helptext import count
 
 ROOT = configmod.ROOT
 MAX_RESTARTS = 3
@@ -127,6 +129,7 @@ class Monitor:
         self.last_msg = time.monotonic()
         self.spots = 0                      # robot-frames of bits shown: the bits clocked out
         self.open: set[str] = set()         # commands the link queued and has not decided (acked or failed) yet
+        self.pace_from: tuple[float, float] | None = None   # (wall, simulated s) the pace is measured from
         for k in ("swarm/protocol/link", "swarm/protocol/status", "swarm/arena/truth", "swarm/app/command",
                   "swarm/project/frame", "swarm/protocol/schedule", "swarm/telemetry/*"):
             bus.subscribe(k, self.on)
@@ -158,12 +161,24 @@ class Monitor:
         if self.keep and not topic.startswith("swarm/telemetry/"):
             self.msgs.append((topic, msg))
 
-    def line(self, duration: float | None, wall0: float) -> str:
+    def line(self, duration: float | None, wall0: float, lockstep: bool = True) -> str:
+        """The status line. It names the clock --duration counts (simulated seconds in lockstep, wall seconds
+        else) and, in lockstep, the pace against the wall clock: measured from the first simulated time seen
+        and shown once a wall second has passed since (before that, one frame's simulated time over a few ms
+        read as thousands of times real time)."""
         sim = self.sim_ns / 1e9
+        now = time.monotonic()
+        t = sim if lockstep else now - wall0
         bar = ""
         if duration:
-            done = min(1.0, sim / duration)
+            done = min(1.0, t / duration)
             bar = "[" + "#" * int(done * 20) + "." * (20 - int(done * 20)) + f"] {done * 100:3.0f}% "
+        if self.pace_from is None and sim > 0:
+            self.pace_from = (now, sim)
+        pace = ""
+        if lockstep and self.pace_from and now - self.pace_from[0] >= 1.0:
+            pace = f" ({(sim - self.pace_from[1]) / (now - self.pace_from[0]):4.2f}x real time)"
+        clock = f"{'simulated' if lockstep else 'wall'} {t:6.1f}" + (f" of {duration:g}" if duration else "") + " s"
         if len(self.states) <= 10:          # a small swarm: each robot's link state
             st = " ".join(f"{r}:{v}" for r, v in sorted(self.states.items()))
         else:
@@ -172,8 +187,7 @@ class Monitor:
         data = self.data_bits * self.links["acked"] / max(sim, 1e-9) if sim else 0.0
         det = self.times.get("detect", {}).get("step_ms")
         proto = self.times.get("protocol", {}).get("step_ms")
-        rate = sim / max(1e-9, time.monotonic() - wall0)
-        return (f"{bar}sim {sim:6.1f}s ({rate:4.2f}x real time) | robots {len(self.robots_seen)} | "
+        return (f"{bar}{clock}{pace} | robots {len(self.robots_seen)} | "
                 f"sent {self.links['sent']} acked {self.links['acked']} retried {self.links['retried']} "
                 f"failed {self.links['failed']} | {bps:.0f} bit/s out, {data:.0f} data bit/s acked | {st} | "
                 f"detect {det or 0:.1f} ms protocol {proto or 0:.1f} ms")
@@ -193,6 +207,10 @@ def run_up(a) -> int:
     if a.seed is not None:
         sets.append(f"arena.seed={a.seed}")
     a.sim = not a.camera                                # a camera: hardware (or `swarmlight emulate`)
+    if a.camera and (dev := re.fullmatch(r"(?:/dev/video)?(\d+)", a.camera)):   # OpenCV's index, as capture takes it
+        print(f"swarmlight up: --camera {a.camera}: a V4L2 camera is given by its index: --camera camera:{dev[1]}",
+              file=sys.stderr)
+        return 2
     if a.camera_calib:
         sets.append(f"camera.calibration=\"{Path(a.camera_calib).resolve()}\"")
     if a.firmware:
@@ -208,32 +226,6 @@ def run_up(a) -> int:
                                          if record or n != "record"]
                                   + (["view"] if not a.no_view and topology.runs_view(a.role) else []),
                                   lockstep)   # refused at once, before starting
-    logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
-    logdir.mkdir(parents=True, exist_ok=True)
-    stop = Stop().install()
-
-    extra = []
-    if a.sim and not cfg["projector"].get("calibration") and \
-            "project" in topology.services(a.role, sim=True, roles=topology.roles_from_config(cfg)):
-        calib = logdir / "projector.json"
-        res = calibrate_sim_projector(cfg, calib)
-        print(f"projector calibration on the simulated arena: {res['points']} points, "
-              f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
-        extra = ["--set", f"projector.calibration=\"{calib}\""]
-    roles = topology.roles_from_config(cfg)
-    proj_calib = a.projector_calibration or projector_calibration_path(cfg)
-    if not a.sim and Path(proj_calib).is_file() and not a.calibrate:
-        extra = ["--set", f"projector.calibration=\"{proj_calib}\""]
-    names = topology.services(a.role, sim=a.sim, roles=roles)
-    if not record:
-        names = [n for n in names if n != "record"]
-    if a.no_mission:                                   # an application owns the robots
-        names = [n for n in names if n != "mission"]
-    view_sock = None if a.no_view or not topology.runs_view(a.role) else view_socket(a.view_port)
-    view_port = view_sock.getsockname()[1] if view_sock else None
-    if view_port:
-        names.append("view")
-    here = record if "record" in names else None     # the recording this side writes (the PC's, in two hosts)
     if a.role == "all" and not (a.listen or a.connect):
         listen = [f"tcp/127.0.0.1:{free_port()}"]
     else:
@@ -246,29 +238,64 @@ def run_up(a) -> int:
     child_bus = ["--mode", "peer", "--no-multicast", *sum((["--connect", e] for e in local), [])]
     if secure:          # TLS only; every service a client with its own identity (secure_bus)
         hub_cfg, child_bus = secure
-    common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
-    children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
-                                                  display=display, jpeg=a.jpeg, record_path=record,
-                                                  record=bool(record), sim=a.sim, source=a.camera or "arena",
-                                                  monitor=a.monitor, view_port=view_port,
-                                                  mission=not a.no_mission), logdir / f"{n}.log")
-                for n in names}
-    view_token = secrets.token_urlsafe(18) if secure and view_sock else None   # secured: the page needs it too
-    if view_sock:
-        children["view"].argv += ["--listen-fd", str(view_sock.fileno())]
-        children["view"].fds = (view_sock.fileno(),)
-        children["view"].env = {"SWARM_VIEW_TOKEN": view_token} if view_token else {}
-    refresh = float(cfg["projector"]["refresh_hz"])
-    restarts = 0
-    with Bus(hub_cfg, "up") as hub:
+    # the bus first: a bus error (the port taken, an endpoint malformed, no router) is said at once, in one line
+    # (BusError, exit 2), before anything else runs or is written
+    hub = Bus(hub_cfg, "up")
+    try:
+        logdir = Path(a.logs or tempfile.mkdtemp(prefix="swarmlight-up-"))
+        logdir.mkdir(parents=True, exist_ok=True)
+        stop = Stop().install()
+
+        extra = []
+        if a.sim and not cfg["projector"].get("calibration") and \
+                "project" in topology.services(a.role, sim=True, roles=topology.roles_from_config(cfg)):
+            calib = logdir / "projector.json"
+            res = calibrate_sim_projector(cfg, calib)
+            print(f"projector calibration on the simulated arena: {res['points']} points, "
+                  f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
+            extra = ["--set", f"projector.calibration=\"{calib}\""]
+        roles = topology.roles_from_config(cfg)
+        proj_calib = a.projector_calibration or projector_calibration_path(cfg)
+        if not a.sim and Path(proj_calib).is_file() and not a.calibrate:
+            extra = ["--set", f"projector.calibration=\"{proj_calib}\""]
+        names = topology.services(a.role, sim=a.sim, roles=roles)
+        if not record:
+            names = [n for n in names if n != "record"]
+        if a.no_mission:                                   # an application owns the robots
+            names = [n for n in names if n != "mission"]
+        view_sock = None if a.no_view or not topology.runs_view(a.role) else view_socket(a.view_port)
+        view_port = view_sock.getsockname()[1] if view_sock else None
+        if view_port:
+            names.append("view")
+        here = record if "record" in names else None     # the recording this side writes (the PC's, in two hosts)
+        common = [*(["--config", a.config] if a.config else []), *sum((["--set", s] for s in sets), []), *extra]
+        children = {n: Child(n, topology.service_argv(n, bus=child_bus, common=common, lockstep=lockstep,
+                                                      display=display, jpeg=a.jpeg, record_path=record,
+                                                      record=bool(record), sim=a.sim, source=a.camera or "arena",
+                                                      monitor=a.monitor, view_port=view_port,
+                                                      mission=not a.no_mission), logdir / f"{n}.log")
+                    for n in names}
+        view_token = secrets.token_urlsafe(18) if secure and view_sock else None   # secured: the page needs it too
+        if view_sock:
+            children["view"].argv += ["--listen-fd", str(view_sock.fileno())]
+            children["view"].fds = (view_sock.fileno(),)
+            children["view"].env = {"SWARM_VIEW_TOKEN": view_token} if view_token else {}
+        refresh = float(cfg["projector"]["refresh_hz"])
+        restarts = 0
+    except BaseException:
+        hub.close()
+        raise
+    with hub:
         mon = Monitor(hub, keep=here is None, data_bits=get_layout(cfg["link"].get("layout", "motion8")).data_bits)
+        if here and not a.record:           # the default folder is looped ([record]); a --record PATH is kept
+            say_pruned(prune_sessions(Path(here).parent, int(cfg["record"]["keep_sessions"]),
+                                      float(cfg["record"]["max_total_mb"])), cfg["record"])
         if here:
             children["record"].start()
             why = await_live(hub, children, ["record"], 30)
             if why:
                 print(f"up: the recorder did not start: {why} (see {children['record'].log})", file=sys.stderr)
-                _stop_all(children)
-                return 1
+                return failed_start(children, here)
         # on hardware the side that plans (protocol) first calibrates and measures the loop, then starts planning
         late = [n for n in ("protocol", "mission") if n in names] if not a.sim and "protocol" in names else []
         for group in ([n for n in names if n != "record" and n not in late], late):
@@ -278,8 +305,7 @@ def run_up(a) -> int:
                                       a.calibrate)
                 except CalibrationError as e:
                     print(f"up: first run: {e} (logs in {logdir})", file=sys.stderr)
-                    _stop_all(children)
-                    return 1
+                    return failed_start(children, here)
                 lat = found["latency"]
                 children["protocol"].argv += ["--set", f"protocol.lead_frames={lat['lead_frames']}",
                                               "--set", f"protocol.round_trip_s={lat['projector_to_camera_s']}"]
@@ -288,8 +314,7 @@ def run_up(a) -> int:
             why = await_live(hub, children, group, 90)
             if why:
                 print(f"up: {why} (logs in {logdir})", file=sys.stderr)
-                _stop_all(children)
-                return 1
+                return failed_start(children, here)
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
         if view_port:
@@ -335,11 +360,11 @@ def run_up(a) -> int:
                     c.start()
             if now - last_print >= (0.5 if tty else 5.0):
                 last_print = now
-                line = mon.line(a.duration, wall0)
+                line = mon.line(a.duration, wall0, lockstep)
                 print(("\r" + line[:200] + "\033[K") if tty else line, end="" if tty else "\n",
                       file=sys.stderr, flush=True)
             time.sleep(0.1)
-        print(("\n" if tty else "") + mon.line(a.duration, wall0), file=sys.stderr)
+        print(("\n" if tty else "") + mon.line(a.duration, wall0, lockstep), file=sys.stderr)
         _stop_all(children)
     if a.summary:
         msgs = mon.msgs if here is None else [(m.topic, m.message()) for m in recording.read(here)
@@ -410,6 +435,47 @@ def await_live(hub: Bus, children: dict[str, Child], names: list[str], timeout_s
             return f"{', '.join(missing)} did not come up"
 
 
+def failed_start(children: dict[str, Child], here: str | None) -> int:
+    """A start that failed (exit 1): every child stopped, and the recording it began removed: it holds only the
+    start-up, and one a failed start piles up (`up --camera` with a wrong camera left one each time)."""
+    _stop_all(children)
+    if here and Path(here).is_file():
+        Path(here).unlink()
+        print(f"up: the start failed: its recording {here} is removed", file=sys.stderr)
+    return 1
+
+
+def prune_sessions(folder: Path, keep: int, max_total_mb: float) -> list[tuple[Path, int]]:
+    """Room for one more session in FOLDER ([record] in the config): its oldest session-*.mcap (by modification
+    time) are removed until at most KEEP - 1 remain, together at most MAX_TOTAL_MB (0: no such cap). Nothing
+    else in the folder is looked at. Returns what was removed, (path, bytes), oldest first."""
+    files = []
+    for f in folder.glob("session-*.mcap"):
+        try:
+            st = f.stat()
+        except FileNotFoundError:       # removed meanwhile (another `up` pruning)
+            continue
+        files.append((st.st_mtime, f.name, f, st.st_size))
+    files.sort()
+    total, removed = sum(f[3] for f in files), []
+    while files and ((keep > 0 and len(files) > keep - 1) or (max_total_mb > 0 and total > max_total_mb * 1e6)):
+        _, _, f, size = files.pop(0)
+        f.unlink(missing_ok=True)
+        total -= size
+        removed.append((f, size))
+    return removed
+
+
+def say_pruned(removed: list[tuple[Path, int]], rule: dict) -> None:
+    if not removed:
+        return
+    names = [f.name for f, _ in removed]
+    which = ", ".join(names) if len(names) <= 3 else f"{names[0]} .. {names[-1]}"
+    print(f"up: removed the {len(removed)} oldest session(s) from {removed[0][0].parent} "
+          f"({sum(n for _, n in removed) / 1e6:.1f} MB: {which}) to keep [record] keep_sessions="
+          f"{rule['keep_sessions']}, max_total_mb={rule['max_total_mb']}", file=sys.stderr, flush=True)
+
+
 def _stop_all(children: dict[str, Child]) -> None:
     """The projector first (it goes dark while the loop is still steady: stopped with the rest, its last frames
     came irregularly as seven processes exited, 5 shown twice and 3 never in an emulated run), then everything
@@ -429,7 +495,13 @@ def _stop_all(children: dict[str, Child]) -> None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("up", help="start the whole system (the simulated arena with --sim)")
+    p = sub.add_parser("up", help="start the whole system (the simulated arena with --sim)", description=(
+        "Start every service and the recorder as separate processes over zenoh, wait until each is live, show a "
+        "status line, restart a service that dies (up to 3 times) and stop everything at the end of --duration, "
+        "on Ctrl-C or SIGTERM. The simulated arena stands in for camera, projector and robots unless --camera is "
+        "given. --duration counts simulated seconds in lockstep (the default on the simulated arena: faster or "
+        "slower than the wall clock, as the machine allows) and wall seconds in real time (--realtime, --camera). "
+        "Every session is recorded to recordings/session-<time>.mcap ([record] in the config caps that folder)."))
     p.add_argument("--sim", action="store_true", default=True, help="run on the simulated arena (default, "
                    "unless --camera is given)")
     p.add_argument("--camera", metavar="SOURCE", help="hardware: capture reads SOURCE (camera:N, a stream URL such as "
@@ -439,32 +511,42 @@ def register(sub) -> None:
                    "projector calibration and later runs reuse it (default [projector] calibration_default)")
     p.add_argument("--calibrate", action="store_true", help="hardware: calibrate the projector again")
     p.add_argument("--monitor", type=int, default=0, help="the projector's display index (--display window)")
-    p.add_argument("--robots", type=int)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--robots", type=count("robots"), metavar="N", help="robots on the simulated arena; a scene "
+                   "whose tags the camera reads is picked for N (1..256; default [arena] robots, 8)")
+    p.add_argument("--seed", type=int, metavar="K", help="the simulated arena's seed: where the robots start, the "
+                   "camera's noise, the mission's commands (default [arena] seed, 1)")
     p.add_argument("--firmware", choices=("model", "avr"),
                    help="the robots' firmware: the Python model, or the real ELF under simavr (`make firmware`)")
-    p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C. In real time the "
-                   f"mission stops then and the commands in flight are finished first (at most {DRAIN_S:g} s)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds: simulated seconds in "
+                   "lockstep, wall seconds in real time (default: until Ctrl-C). In real time the mission stops then "
+                   f"and the commands in flight are finished first (at most {DRAIN_S:g} s)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True,
                    help="the arena holds simulated time for the loop: the same messages every run (default)")
-    g.add_argument("--realtime", action="store_true")
+    g.add_argument("--realtime", action="store_true", help="the arena follows the wall clock (the projector's "
+                   "refresh), as hardware does: late bits are dropped and retried, runs differ")
     p.add_argument("--record", metavar="PATH.mcap", help="recording path (default recordings/session-<time>.mcap)")
-    p.add_argument("--no-record", action="store_true")
+    p.add_argument("--no-record", action="store_true", help="record nothing (no recorder is started)")
     p.add_argument("--no-mission", action="store_true", help="start everything but the default mission: an "
                    "application (swarmlight.Swarm, examples/) owns the robots")
-    p.add_argument("--summary", metavar="PATH.json")
+    p.add_argument("--summary", metavar="PATH.json", help="at the end, write the link's figures (packets sent, "
+                   "acked, retried, failed, commands executed right and wrong, latency, bit rates) as JSON")
     p.add_argument("--display", choices=("window", "null"), help="the projector: a full-screen window (default "
                    "with --camera) or none (default on the simulated arena)")
-    p.add_argument("--jpeg", type=int, metavar="QUALITY", help="camera frames as JPEG")
+    p.add_argument("--jpeg", type=int, metavar="QUALITY", help="capture sends camera frames as JPEG of this "
+                   "quality (1..100) across the bus")
     p.add_argument("--stall-timeout", type=float, default=60.0, metavar="S",
                    help="lockstep: give up (exit 1) when simulated time has not moved for S wall seconds")
     p.add_argument("--logs", metavar="DIR", help="where each service's log goes (default: a temp folder)")
-    p.add_argument("--view-port", type=int, default=8080, metavar="P", help="the live view's port (default 8080)")
+    p.add_argument("--view-port", type=int, default=8080, metavar="P", help="the live view's port (another free "
+                   "one, said so, when it is taken; default 8080)")
     p.add_argument("--no-view", action="store_true", help="do not start the live view (swarmlight view)")
     p.add_argument("--role", choices=("all", "pi", "pc"), default="all",
                    help="start only this side's services (see [roles] in the config): pi = camera and projector "
                         "side (and the arena with --sim), pc = detect, protocol, recorder, mission")
     configmod.add_config_args(p)
-    add_bus_args(p)
+    add_bus_args(p, secure_help="a keys folder made by `swarmlight keys make`: up hosts the router on TLS only "
+                 "(--listen tls/..., default tls/127.0.0.1:<free port>) and starts every service, the recorder "
+                 "too, as a client with its own identity; with --connect tls/HOST:PORT it joins that router "
+                 "instead (the other side's, --role pc)")
     p.set_defaults(func=run_up)
