@@ -226,8 +226,9 @@ def run_core(bus: Bus, core: Any, stop: Stop, latest_only: tuple[str, ...] = (),
     return counters
 
 
-def service_parser(name: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"swarmlight service {name}")
+def service_parser(name: str, description: str | None = None) -> argparse.ArgumentParser:
+    from .helptext import Parser
+    p = Parser(prog=f"swarmlight service {name}", description=description)
     add_bus_args(p)
     configmod.add_config_args(p)
     return p
@@ -242,7 +243,7 @@ def shell_module(name: str):
 def main(name: str, argv: list[str] | None = None) -> int:
     """Start service NAME with its own options."""
     mod = shell_module(name)
-    p = service_parser(name)
+    p = service_parser(name, (mod.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ") or None)
     mod.add_args(p)
     return run_parsed(name, p.parse_args(argv))
 

@@ -23,12 +23,14 @@ from .core import SHUTTER_TOPIC as SHUTTER, ArenaCore
 def add_args(p) -> None:
     p.add_argument("--await", dest="await_", default="capture,detect,protocol,project",
                    help="comma-separated services to wait for before the first frame")
-    p.add_argument("--await-timeout", type=float, default=60.0)
-    p.add_argument("--stall-s", type=float, default=5.0)
+    p.add_argument("--await-timeout", type=float, default=60.0, metavar="S",
+                   help="give up (exit 1) when those services are not all alive within S seconds")
+    p.add_argument("--stall-s", type=float, default=5.0, metavar="S", help="lockstep: send the last camera frame "
+                   "again when no projector frame came for S wall seconds (a service restarted)")
     p.add_argument("--realtime", action="store_true", help="the projector's frames come at its refresh: camera "
                    "frames the arena cannot render in time are dropped")
-    p.add_argument("--robots", type=int)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--robots", type=int, metavar="N", help="robots on the floor (default [arena] robots)")
+    p.add_argument("--seed", type=int, metavar="K", help="where they start, the camera's noise (default [arena] seed)")
 
 
 def core_config(cfg: dict, args=None) -> dict:

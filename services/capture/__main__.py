@@ -22,7 +22,7 @@ def add_args(p) -> None:
     p.add_argument("--loop", action="store_true", help="video/images: start again at the end")
     p.add_argument("--fps", type=float, help="camera: the rate asked for; video/images: their pace ([camera] fps)")
     p.add_argument("--width", type=int, help="camera: the width asked for ([camera] width)")
-    p.add_argument("--height", type=int)
+    p.add_argument("--height", type=int, help="camera: the height asked for ([camera] height)")
     p.add_argument("--exposure", type=float, help="camera exposure (driver units; [capture] exposure)")
 
 

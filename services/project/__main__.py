@@ -21,7 +21,8 @@ from .image import draw_frame_code
 
 
 def add_args(p) -> None:
-    p.add_argument("--display", choices=("window", "null"), default="null")
+    p.add_argument("--display", choices=("window", "null"), default="null", help="a full-screen window on the "
+                   "projector's display, or none (the simulated arena takes the frames from the bus)")
     p.add_argument("--monitor", type=int, default=0, help="display index for --display window")
     p.add_argument("--realtime", action="store_true", help="clock frames out at the refresh (default: lockstep)")
     p.add_argument("--calibration", help="projector.json (default: [projector] calibration in the config)")

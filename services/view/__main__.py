@@ -23,14 +23,14 @@ FOXGLOVE_PORT = 8765
 
 def add_args(p) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT)
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="the page's port")
     p.add_argument("--listen-fd", type=int, help="serve on this socket, already bound to --port (`up` binds it and "
                    "hands it over, so no other process can take the port in between)")
     p.add_argument("--token", default=os.environ.get("SWARM_VIEW_TOKEN"),
-                   help="the page and API need this token (made and printed when --host is not local; `up --secure` "
-                        "sets one, by the environment variable SWARM_VIEW_TOKEN)")
+                   help="the page and API need this token (by default none on 127.0.0.1, else one is made and "
+                        "printed; `up --secure` sets one, by the environment variable SWARM_VIEW_TOKEN)")
     p.add_argument("--foxglove", action="store_true", help="serve the same data over Foxglove's WebSocket protocol")
-    p.add_argument("--foxglove-port", type=int, default=FOXGLOVE_PORT)
+    p.add_argument("--foxglove-port", type=int, default=FOXGLOVE_PORT, help="with --foxglove: its WebSocket port")
 
 
 def token_for(host: str, token: str | None) -> str | None:

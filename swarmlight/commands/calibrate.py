@@ -85,7 +85,8 @@ def register(sub) -> None:
     p = sub.add_parser("calibrate", help="camera intrinsics, the projector-to-camera homography, or the arena frame")
     s = p.add_subparsers(dest="what", metavar="camera|projector|arena", required=True)
     c = s.add_parser("camera", help="intrinsics and distortion from images of a board")
-    c.add_argument("--images", required=True, metavar="GLOB")
+    c.add_argument("--images", required=True, metavar="GLOB", help="the board's photos, a shell glob in quotes "
+                   "(15-20 angles), e.g. 'calib/*.png'")
     c.add_argument("--board", required=True,
                    help="charuco:COLSxROWS:SQUARE_M:MARKER_M:DICT or chessboard:COLSxROWS:SQUARE_M (squares)")
     c.add_argument("-o", "--output", required=True, metavar="camera.yaml", help=".yaml, .yml, .xml or .json")
@@ -95,9 +96,10 @@ def register(sub) -> None:
     j.add_argument("--board", metavar="COLSxROWS", help="default 4x3 with --image (the paper's), else 8x6")
     j.add_argument("--square-px", type=float, help="default 256 with --image, else 128")
     j.add_argument("--marker-px", type=float, help="default 128 with --image, else 96")
-    j.add_argument("--dict", default="4x4_50")
-    j.add_argument("--projector", default="1024x768", metavar="WxH")
-    j.add_argument("-o", "--output", default="projector.json", metavar="projector.json")
+    j.add_argument("--dict", default="4x4_50", help="the board's ArUco dictionary")
+    j.add_argument("--projector", default="1024x768", metavar="WxH", help="the projector's resolution, pixels")
+    j.add_argument("-o", "--output", default="projector.json", metavar="projector.json",
+                   help="where the homography is saved")
     j.add_argument("--json", action="store_true", help="also print the saved JSON")
     j.add_argument("--frames", type=int, default=5, help="live: camera frames to fit")
     j.add_argument("--wait", type=float, default=20.0, help="live: seconds to wait for services and frames")
@@ -111,7 +113,7 @@ def register(sub) -> None:
     f.add_argument("--floor", type=float, nargs=2, metavar=("W", "H"), help="the floor's size, metres")
     f.add_argument("-o", "--output", metavar="arena.json", help="default [app] arena_frame")
     f.add_argument("--frames", type=int, default=10, help="camera frames to fit")
-    f.add_argument("--wait", type=float, default=20.0)
+    f.add_argument("--wait", type=float, default=20.0, help="seconds to wait for the camera's detections")
     configmod.add_config_args(f)
     add_bus_args(f)
     f.set_defaults(func=lambda a: __import__("swarmlight.app.calibrate", fromlist=["run_arena"]).run_arena(a))

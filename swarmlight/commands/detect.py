@@ -86,7 +86,7 @@ def run(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect the tags, spots and LED colours in one image")
-    p.add_argument("--image", required=True, metavar="PATH")
+    p.add_argument("--image", required=True, metavar="PATH", help="the camera image to read (PNG, JPEG, ...)")
     p.add_argument("--calib", metavar="FILE", default=None,
                    help="camera calibration (OpenCV FileStorage); default camera.calibration; '' for none")
     p.add_argument("--dict", metavar="NAME", help="ArUco dictionary (default camera.dictionary, DICT_4X4_50)")

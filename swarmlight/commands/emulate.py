@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from .. import config as configmod
+from ..helptext import count
 
 BOUNDARY = "swarmlightframe"
 STREAM_PATH = "/camera.mjpg"
@@ -277,8 +278,8 @@ def run_emulate(a) -> int:
 def register(sub) -> None:
     p = sub.add_parser("emulate", help="the physical world in real time: an MJPEG camera and a projector "
                                        "grabbed from a real window (no bus)")
-    p.add_argument("--robots", type=int, default=8)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--robots", type=count("robots"), default=8, help="robots on the emulated floor")
+    p.add_argument("--seed", type=int, default=1, help="where they start, the camera's noise")
     p.add_argument("--duration", type=float, default=0.0, help="wall seconds (default: until Ctrl-C)")
     p.add_argument("--camera-listen", default="127.0.0.1:8081", metavar="HOST:PORT",
                    help=f"serve the camera at http://HOST:PORT{STREAM_PATH}")
@@ -286,6 +287,6 @@ def register(sub) -> None:
     p.add_argument("--report", metavar="PATH.json", help="write the world's figures here at the end")
     p.add_argument("--calibration", metavar="FILE",
                    help="the projector calibration to check (default: where `up` saves its own)")
-    p.add_argument("--jpeg-quality", type=int, default=90)
+    p.add_argument("--jpeg-quality", type=int, default=90, help="the MJPEG camera's JPEG quality (1..100)")
     configmod.add_config_args(p)
     p.set_defaults(func=run_emulate)

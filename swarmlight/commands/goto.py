@@ -28,7 +28,7 @@ def cmd_goto(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("goto", help="drive a robot of a running system to a place on the floor (arena frame, m)")
-    p.add_argument("robot", type=int)
+    p.add_argument("robot", type=int, help="the robot's id (its tag id)")
     p.add_argument("x", type=float, help="metres, arena frame")
     p.add_argument("y", type=float, help="metres, arena frame")
     p.add_argument("--tol", type=float, default=0.02, help="metres (default 0.02)")

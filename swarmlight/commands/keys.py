@@ -35,7 +35,7 @@ def register(sub) -> None:
     p = sub.add_parser("keys", help="make the certificates and users of a secured bus")
     ks = p.add_subparsers(dest="keys_command", metavar="ACTION", required=True)
     m = ks.add_parser("make", help="a new CA and every identity in DIR")
-    m.add_argument("dir")
+    m.add_argument("dir", help="the keys folder to make (new, or --force)")
     m.add_argument("--host", action="append", metavar="NAME_OR_IP",
                    help="a name or address the router is reached at (repeatable; default: localhost, 127.0.0.1, "
                         "::1, router, this host's name)")
@@ -45,7 +45,7 @@ def register(sub) -> None:
     m.add_argument("--force", action="store_true", help="replace the keys already in DIR")
     m.set_defaults(func=cmd_make)
     ad = ks.add_parser("add", help="one more identity (service or application) signed by DIR's CA")
-    ad.add_argument("dir")
-    ad.add_argument("name")
-    ad.add_argument("--days", type=int, default=730)
+    ad.add_argument("dir", help="a keys folder made by `keys make`")
+    ad.add_argument("name", help="the new identity (letters, digits, '-', '_', '.')")
+    ad.add_argument("--days", type=int, default=730, help="validity of its certificate, days")
     ad.set_defaults(func=cmd_add)

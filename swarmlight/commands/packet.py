@@ -58,7 +58,8 @@ def register(subparsers) -> None:
     e.add_argument("--left", type=int, required=True, help="left wheel speed -7..7")
     e.add_argument("--right", type=int, required=True, help="right wheel speed -7..7")
     e.add_argument("--ms", type=int, required=True, help="duration 100..800 ms in steps of 100")
-    e.add_argument("--layout", default=link.DEFAULT_LAYOUT, choices=sorted(link.LAYOUTS))
+    e.add_argument("--layout", default=link.DEFAULT_LAYOUT, choices=sorted(link.LAYOUTS),
+                   help="the frame's layout: motion8 (straight moves and spins), wheels11 (each wheel, arcs)")
     e.add_argument("--seq", type=int, default=0, choices=(0, 1), help="the sequence bit (default 0)")
     e.set_defaults(func=_encode)
     d = sub.add_parser("decode", help="the fields of a frame (header, data, seq, parity), or what is wrong")

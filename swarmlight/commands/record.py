@@ -90,7 +90,7 @@ def run(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("record", help="record the bus to MCAP")
-    p.add_argument("path")
+    p.add_argument("path", help="the MCAP file to write")
     p.add_argument("--topics", nargs="+", metavar="KEYEXPR", help="key expressions (default swarm/**)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     add_bus_args(p)

@@ -113,11 +113,11 @@ def cmd_replay(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("replay", help="republish a recording on zenoh, or --check it through the cores")
-    p.add_argument("path")
+    p.add_argument("path", help="a recording (MCAP) made by `swarmlight up` or `swarmlight record`")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--speed", type=float, default=1.0, help="pace factor (2 = twice as fast)")
     g.add_argument("--max", action="store_true", help="as fast as possible")
-    p.add_argument("--loop", action="store_true")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     p.add_argument("--topics", nargs="+", metavar="GLOB", help="only these topics (shell globs)")
     p.add_argument("--start", type=float, help="seconds from the recording's start")
     p.add_argument("--end", type=float, help="seconds from the recording's start")

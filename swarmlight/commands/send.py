@@ -59,13 +59,14 @@ def cmd_send(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("send", help="send one motion command to a robot of a running system")
-    p.add_argument("robot", type=int)
+    p.add_argument("robot", type=int, help="the robot's id (its tag id)")
     p.add_argument("--left", type=int, required=True, help="left wheel speed -7..7")
     p.add_argument("--right", type=int, required=True, help="right wheel speed -7..7")
     p.add_argument("--ms", type=int, required=True, help="duration, 100..800 ms")
-    p.add_argument("--layout", choices=("motion8", "wheels11"), default=None)
-    p.add_argument("--timeout", type=float, default=10.0)
+    p.add_argument("--layout", choices=("motion8", "wheels11"), default=None,
+                   help="the frame's layout (default: the system's, [link] layout)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the link's outcome")
     p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the protocol service")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="print every link event of the command")
     add_bus_args(p)
     p.set_defaults(func=cmd_send)

@@ -23,7 +23,7 @@ def cmd_status(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("status", help="list the running services (host, uptime)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the list as JSON")
     p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for answers")
     add_bus_args(p)
     p.set_defaults(func=cmd_status)
