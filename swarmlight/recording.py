@@ -14,13 +14,14 @@ import sys
 from dataclasses import dataclass, field
 from typing import IO, Iterator
 
-from mcap.records import Channel, Footer, Message, Schema
+from mcap.records import Channel, Footer, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import messages
 
 PROFILE = "swarmlight"
+EXPORT_LIBRARY = "swarmlight-export"     # the header's library of `swarmlight export --foxglove`'s files
 MAGIC = b"\x89MCAP0\r\n"      # every MCAP file starts (and a complete one ends) with these 8 bytes
 
 
@@ -199,8 +200,9 @@ class RecordingReader:
                           f"{self.end_offset} ({self.error})", file=sys.stderr, flush=True)
 
 
-def read(path: str, warn: bool = True) -> RecordingReader:
-    """A reader of the recording at PATH; raises RecordingError when the file is not MCAP at all."""
+def read(path: str, warn: bool = True, ours: bool = False) -> RecordingReader:
+    """A reader of the recording at PATH; raises RecordingError when the file is not MCAP at all, and with OURS
+    when it is MCAP but not a swarmlight recording (what decodes its messages: diff, replay)."""
     if not os.path.exists(path):
         raise FileNotFoundError(f"recording {path} does not exist")
     if os.path.isdir(path):
@@ -213,7 +215,27 @@ def read(path: str, warn: bool = True) -> RecordingReader:
         raise RecordingError(f"recording {path} ends within MCAP's magic ({len(head)} bytes): nothing to read")
     if head != MAGIC:
         raise RecordingError(f"recording {path} is not MCAP: it starts with {head!r}, not MCAP's magic {MAGIC!r}")
+    if ours:
+        require_ours(path)
     return RecordingReader(path, warn=warn)
+
+
+def require_ours(path: str) -> None:
+    """Raise RecordingError when the MCAP file at PATH is not a swarmlight recording, by its header (the first
+    record): a Foxglove export (`swarmlight export --foxglove`, JSON in Foxglove's schemas) or another tool's
+    file holds no msgpack messages of ours, which diff and replay would fail to decode message by message."""
+    with open(path, "rb") as f:
+        try:
+            header = next(iter(StreamReader(f, validate_crcs=True).records))
+        except Exception:           # noqa: BLE001 (a header cut short: the reader says where the file ends)
+            return
+    if not isinstance(header, Header) or header.profile == PROFILE:
+        return
+    if header.library == EXPORT_LIBRARY:
+        raise RecordingError(f"recording {path} is a Foxglove export (`swarmlight export --foxglove`: JSON in "
+                             f"Foxglove's schemas), not a swarmlight recording: give the recording it came from")
+    raise RecordingError(f"recording {path} is MCAP of profile {header.profile!r} written by {header.library!r}, "
+                         f"not a swarmlight recording (profile {PROFILE!r})")
 
 
 def schema_of(text: str) -> dict:
@@ -229,7 +251,7 @@ class JsonRecordingWriter:
     def __init__(self, path: str):
         self._f = open(path, "wb")
         self._w = Writer(self._f, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library="swarmlight-export")
+        self._w.start(profile="", library=EXPORT_LIBRARY)
         self._channels: dict[str, int] = {}
         self.written = 0
 

@@ -59,7 +59,7 @@ class Session:
 
     @classmethod
     def read(cls, path: str) -> "Session":
-        rd = recording.read(path, warn=False)
+        rd = recording.read(path, warn=False, ours=True)
         recs = list(rd)
         why = (f"the file ends at byte {rd.end_offset}, after {rd.read_messages} messages ({rd.error})"
                if rd.truncated else None)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import base64
+import datetime
 import json
 from collections import defaultdict
 
@@ -25,10 +26,21 @@ def inspect_recording(path: str) -> dict:
     for t in topics.values():
         span = (t["last_stamp_ns"] - t["first_stamp_ns"]) / 1e9
         t["rate_hz"] = round((t["count"] - 1) / span, 3) if span > 0 else 0.0
+        t["clock"] = clock_of(t["first_stamp_ns"])
     out = {"topics": dict(sorted(topics.items())), "truncated": rec.truncated}
     if rec.truncated:
         out["ends"] = {"offset": rec.end_offset, "why": rec.error}
     return out
+
+
+# A stamp from this on (1973) is the wall clock's, Unix-epoch nanoseconds; below it, simulated time, which counts
+# from 0 (no simulated session lasts years). A lockstep recording holds both: the loop's messages in simulated
+# seconds, telemetry (and the recorder's receive times) in wall time.
+WALL_CLOCK_FROM_NS = 10 ** 17
+
+
+def clock_of(stamp_ns: int) -> str:
+    return "wall" if stamp_ns >= WALL_CLOCK_FROM_NS else "simulated"
 
 
 def cmd_inspect(a) -> int:
@@ -36,10 +48,20 @@ def cmd_inspect(a) -> int:
     if a.json:
         print(json.dumps(info, indent=2))
         return 0
-    print(f"{'topic':32} {'schema':28} {'count':>7} {'rate Hz':>8}  first..last stamp (s)")
+    # simulated stamps as they are, wall stamps from the first wall stamp of the file (said, in UTC): one column
+    # never mixes the two clocks' seconds
+    walls = [t["first_stamp_ns"] for t in info["topics"].values() if t["clock"] == "wall"]
+    wall0 = min(walls) if walls else 0
+    print(f"{'topic':32} {'schema':28} {'count':>7} {'rate Hz':>8}  {'clock':9}  first..last stamp (s)")
     for topic, t in info["topics"].items():
-        print(f"{topic:32} {t['schema']:28} {t['count']:7d} {t['rate_hz']:8.2f}  "
-              f"{t['first_stamp_ns'] / 1e9:.3f}..{t['last_stamp_ns'] / 1e9:.3f}")
+        z = wall0 if t["clock"] == "wall" else 0
+        print(f"{topic:32} {t['schema']:28} {t['count']:7d} {t['rate_hz']:8.2f}  {t['clock']:9}  "
+              f"{(t['first_stamp_ns'] - z) / 1e9:.3f}..{(t['last_stamp_ns'] - z) / 1e9:.3f}")
+    if walls:
+        at = datetime.datetime.fromtimestamp(wall0 / 1e9, datetime.timezone.utc)
+        print(f"wall stamps: seconds from {at:%Y-%m-%d %H:%M:%S}.{at.microsecond // 1000:03d} UTC, the first of them"
+              + ("; simulated stamps: seconds of the simulated arena's time from its start"
+                 if len(walls) < len(info["topics"]) else ""))
     if info["truncated"]:
         print(f"truncated: read up to byte {info['ends']['offset']} ({info['ends']['why']})")
     return 0
@@ -49,7 +71,7 @@ def cmd_inspect(a) -> int:
 def streams(path: str, include_telemetry: bool = False) -> dict[tuple[str, str], list[dict]]:
     """(topic, source) -> messages in seq order, receive times left out."""
     out: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for m in recording.read(path):
+    for m in recording.read(path, ours=True):
         if not include_telemetry and m.topic.startswith(NONDETERMINISTIC):
             continue
         msg = m.message()

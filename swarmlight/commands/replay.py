@@ -21,7 +21,7 @@ def _selected(topic: str, globs: list[str] | None) -> bool:
 # ---------------------------------------------------------------------------------------------- live
 def live_replay(a) -> int:
     stop = Stop().install()
-    msgs = [m for m in recording.read(a.path) if _selected(m.topic, a.topics)]
+    msgs = [m for m in recording.read(a.path, ours=True) if _selected(m.topic, a.topics)]
     if not msgs:
         print(f"replay: nothing to replay in {a.path}", file=sys.stderr)
         return 1
