@@ -3,7 +3,8 @@
     swarmlight up --robots 16 --no-mission --listen tcp/127.0.0.1:7447 &
     python examples/formation.py --connect tcp/127.0.0.1:7447 --shape circle
 
-Prints each robot's place and how far it ended from it; exit 1 with the reason if the formation failed.
+Prints where each robot ended and how far from its place; exit 1 with the reason (the SwarmError's name and
+message) if the formation failed or could not start.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import math
 import sys
 
 from swarmlight import Swarm, SwarmError
+from swarmlight.app.control import assign
 from swarmlight.bus import add_bus_args
 from swarmlight.config import add_config_args
 
@@ -47,18 +49,27 @@ def main(argv=None) -> int:
     add_config_args(p)
     add_bus_args(p)
     a = p.parse_args(argv)
-    with Swarm.from_args(a) as swarm:
-        robots = sorted(swarm.poses())
-        margin = swarm.body_radius_m + 0.02
-        places = [tuple(p) for p in a.place] if a.place else \
-            (grid if a.shape == "grid" else circle)(swarm.frame.floor, len(robots), margin)
-        try:
-            reached = swarm.formation(places, tol=a.tol, timeout_s=a.timeout, robots=robots).result()
-        except SwarmError as e:
-            print(f"formation: {type(e).__name__}: {e}", file=sys.stderr)
-            return 1
+    try:        # opening too: no system on the endpoint, no arena frame, ... are SwarmErrors with their reason
+        with Swarm.from_args(a) as swarm:
+            poses = swarm.poses()
+            robots = sorted(poses)
+            if not robots:
+                print("formation: no robot is seen", file=sys.stderr)
+                return 1
+            margin = swarm.body_radius_m + 0.02
+            places = [tuple(p) for p in a.place] if a.place else \
+                (grid if a.shape == "grid" else circle)(swarm.frame.floor, len(robots), margin)
+            # each robot's place, assigned as Swarm.formation assigns a list (least total squared distance)
+            targets = assign(robots[:len(places)], places, poses)
+            reached = swarm.formation(targets, tol=a.tol, timeout_s=a.timeout).result()
+    except SwarmError as e:
+        print(f"formation: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
     for r, pose in sorted(reached.items()):
-        print(f"robot {r}: ({pose.x_m:.3f}, {pose.y_m:.3f}) m at {pose.stamp_ns / 1e9:.1f} s")
+        gx, gy = targets[r]
+        off = math.hypot(pose.x_m - gx, pose.y_m - gy)
+        print(f"robot {r}: ({pose.x_m:.3f}, {pose.y_m:.3f}) m at {pose.stamp_ns / 1e9:.1f} s, {off * 1000:.1f} mm "
+              f"from its place ({gx:.3f}, {gy:.3f})")
     print(f"formation: {len(reached)} robots in place")
     return 0
 
