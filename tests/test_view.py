@@ -17,6 +17,7 @@ from selenium.webdriver.common.by import By
 
 from services.view.core import BadRequest, ViewCore
 from swarmlight import link
+from swarmlight.foxglove import RING_RGB
 
 from browser import chromium
 from conftest import ROOT, Procs, free_port, wait_until
@@ -129,6 +130,15 @@ def test_a_browser_watches_and_steers(live):
         d.get(live["url"])
         wait_until(lambda: d.execute_script("return window.viewStats.drawn") >= 2, 60, 0.2, "the camera drawn")
         assert d.execute_script("return [camera.width, camera.height]") == [640, 480]
+        # the rings' legend: every link state with its ring's colour and its words (the README's list)
+        keys = d.find_elements(By.CSS_SELECTOR, "#legend .key")
+        legend = {k.get_attribute("data-state"): (k.text.strip(), [int(v) for v in re.findall(r"\d+", k.find_element(
+            By.CSS_SELECTOR, ".dot").value_of_css_property("background-color"))[:3]]) for k in keys}
+        assert list(legend) == list(RING_RGB), legend
+        for state, (_, rgb) in legend.items():
+            assert rgb == [round(v * 255) for v in RING_RGB[state]], (state, rgb)
+        assert [w for w, _ in legend.values()] == ["idle", "sending", "awaiting the checksum colour", "ACK sent",
+                                                   "retry", "acked", "failed"], legend
         wait_until(lambda: {int(tr.get_attribute("data-id")) for tr in
                             d.find_elements(By.CSS_SELECTOR, "#robots tbody tr")} >= FOUR, 10, 0.2, "four rows")
         shot = "return document.getElementById('camera').toDataURL()"
