@@ -278,7 +278,13 @@ def make_keys(keys: str | Path, hosts: list[str] | None = None, apps: list[str] 
 def router_names(keys: str | Path) -> list[str]:
     """The names and addresses router.pem is valid for (its subject alternative names)."""
     from cryptography import x509
-    cert = x509.load_pem_x509_certificate(Path(_need(Path(keys) / "router.pem")).read_bytes())
+    path = Path(_need(Path(keys) / "router.pem"))
+    try:
+        cert = x509.load_pem_x509_certificate(path.read_bytes())
+    except (OSError, ValueError) as e:      # unreadable, or not a certificate: named, not a traceback
+        why = " ".join(str(e).split())
+        raise KeysError(f"--secure {keys}: {path.name} does not load ({type(e).__name__}: {why}); make the keys "
+                        f"again with `swarmlight keys make`") from None
     san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     return [str(n.value) for n in san]
 

@@ -240,12 +240,18 @@ def shell_module(name: str):
     return importlib.import_module(f"services.{name}.__main__")
 
 
-def main(name: str, argv: list[str] | None = None) -> int:
-    """Start service NAME with its own options."""
+def parser_for(name: str) -> argparse.ArgumentParser:
+    """Service NAME's whole command line (`swarmlight service NAME --help`): the bus and config options and its
+    own, described by the first paragraph of its shell's docstring."""
     mod = shell_module(name)
     p = service_parser(name, (mod.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ") or None)
     mod.add_args(p)
-    return run_parsed(name, p.parse_args(argv))
+    return p
+
+
+def main(name: str, argv: list[str] | None = None) -> int:
+    """Start service NAME with its own options."""
+    return run_parsed(name, parser_for(name).parse_args(argv))
 
 
 def run_parsed(name: str, args: argparse.Namespace) -> int:

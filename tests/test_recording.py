@@ -146,7 +146,7 @@ def test_inspect_json(tmp_path):
     info = inspect_recording(str(tmp_path / "a.mcap"))
     t = info["topics"]["swarm/protocol/link"]
     assert t == {"schema": "swarmlight.LinkEvent", "count": 11, "first_stamp_ns": 0,
-                 "last_stamp_ns": 1_000_000_000, "rate_hz": 10.0}
+                 "last_stamp_ns": 1_000_000_000, "rate_hz": 10.0, "clock": "simulated"}
     assert info["truncated"] is False
 
 

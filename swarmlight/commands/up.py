@@ -221,7 +221,8 @@ def run_up(a) -> int:
     lockstep = not a.realtime and a.sim                # no arena, no simulated time: real time
     display = a.display or ("null" if a.sim else "window")
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    record = None if a.no_record else (a.record or str(ROOT / "recordings" / f"session-{stamp}.mcap"))
+    record = None if a.no_record else (a.record or str(Path(configmod.resolve_path(cfg["record"]["folder"]))
+                                                       / f"session-{stamp}.mcap"))
     secure = a.secure and secure_bus(a, [n for n in topology.services(a.role, a.sim, topology.roles_from_config(cfg))
                                          if record or n != "record"]
                                   + (["view"] if not a.no_view and topology.runs_view(a.role) else []),
@@ -287,9 +288,6 @@ def run_up(a) -> int:
         raise
     with hub:
         mon = Monitor(hub, keep=here is None, data_bits=get_layout(cfg["link"].get("layout", "motion8")).data_bits)
-        if here and not a.record:           # the default folder is looped ([record]); a --record PATH is kept
-            say_pruned(prune_sessions(Path(here).parent, int(cfg["record"]["keep_sessions"]),
-                                      float(cfg["record"]["max_total_mb"])), cfg["record"])
         if here:
             children["record"].start()
             why = await_live(hub, children, ["record"], 30)
@@ -315,6 +313,9 @@ def run_up(a) -> int:
             if why:
                 print(f"up: {why} (logs in {logdir})", file=sys.stderr)
                 return failed_start(children, here)
+        if here and not a.record:   # started: the default folder is looped ([record]); a --record PATH is kept
+            say_pruned(prune_sessions(Path(here).parent, int(cfg["record"]["keep_sessions"]),
+                                      float(cfg["record"]["max_total_mb"]), Path(here)), cfg["record"])
         print(f"up: {len(children)} services live (logs in {logdir})" + (f", recording {here}" if here else ""),
               file=sys.stderr, flush=True)
         if view_port:
@@ -445,12 +446,15 @@ def failed_start(children: dict[str, Child], here: str | None) -> int:
     return 1
 
 
-def prune_sessions(folder: Path, keep: int, max_total_mb: float) -> list[tuple[Path, int]]:
-    """Room for one more session in FOLDER ([record] in the config): its oldest session-*.mcap (by modification
-    time) are removed until at most KEEP - 1 remain, together at most MAX_TOTAL_MB (0: no such cap). Nothing
-    else in the folder is looked at. Returns what was removed, (path, bytes), oldest first."""
+def prune_sessions(folder: Path, keep: int, max_total_mb: float, new: Path | None = None) -> list[tuple[Path, int]]:
+    """Room for the session NEW being recorded in FOLDER ([record] in the config), once its start succeeded: the
+    oldest other session-*.mcap (by modification time) are removed until at most KEEP - 1 remain, together at
+    most MAX_TOTAL_MB (0: no such cap). NEW and everything else in the folder are left alone. Returns what was
+    removed, (path, bytes), oldest first."""
     files = []
     for f in folder.glob("session-*.mcap"):
+        if new is not None and f.resolve() == new.resolve():
+            continue
         try:
             st = f.stat()
         except FileNotFoundError:       # removed meanwhile (another `up` pruning)
@@ -501,7 +505,8 @@ def register(sub) -> None:
         "on Ctrl-C or SIGTERM. The simulated arena stands in for camera, projector and robots unless --camera is "
         "given. --duration counts simulated seconds in lockstep (the default on the simulated arena: faster or "
         "slower than the wall clock, as the machine allows) and wall seconds in real time (--realtime, --camera). "
-        "Every session is recorded to recordings/session-<time>.mcap ([record] in the config caps that folder)."))
+        "Every session is recorded to recordings/session-<time>.mcap; [record] in the config caps that folder "
+        "(the oldest sessions removed first, said)."))
     p.add_argument("--sim", action="store_true", default=True, help="run on the simulated arena (default, "
                    "unless --camera is given)")
     p.add_argument("--camera", metavar="SOURCE", help="hardware: capture reads SOURCE (camera:N, a stream URL such as "
@@ -525,7 +530,8 @@ def register(sub) -> None:
                    help="the arena holds simulated time for the loop: the same messages every run (default)")
     g.add_argument("--realtime", action="store_true", help="the arena follows the wall clock (the projector's "
                    "refresh), as hardware does: late bits are dropped and retried, runs differ")
-    p.add_argument("--record", metavar="PATH.mcap", help="recording path (default recordings/session-<time>.mcap)")
+    p.add_argument("--record", metavar="PATH.mcap", help="recording path, never removed by up (default "
+                   "recordings/session-<time>.mcap, looped by [record] keep_sessions and max_total_mb)")
     p.add_argument("--no-record", action="store_true", help="record nothing (no recorder is started)")
     p.add_argument("--no-mission", action="store_true", help="start everything but the default mission: an "
                    "application (swarmlight.Swarm, examples/) owns the robots")
