@@ -94,6 +94,15 @@ def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys)
     assert "formation: 4 robots in place" in p.stdout
     ends = {int(r): float(s) for r, s in re.findall(r"robot (\d+): \(-?[\d.]+, -?[\d.]+\) m at ([\d.]+) s", p.stdout)}
     assert sorted(ends) == [0, 1, 2, 3]
+    # as its docstring says: how far each robot ended from its place, each place one the test gave, once each
+    offs = re.findall(r"robot \d+: \((-?[\d.]+), (-?[\d.]+)\) m at [\d.]+ s, ([\d.]+) mm from its place "
+                      r"\((-?[\d.]+), (-?[\d.]+)\)", p.stdout)
+    assert len(offs) == 4, p.stdout
+    assert sorted((round(float(gx), 3), round(float(gy), 3)) for *_, gx, gy in offs) == \
+        sorted((round(x, 3), round(y, 3)) for x, y in places)
+    for x, y, mm, gx, gy in offs:
+        assert abs(math.hypot(float(x) - float(gx), float(y) - float(gy)) * 1000 - float(mm)) < 1.5, p.stdout
+        assert float(mm) <= 20.0, p.stdout          # --tol's default, 0.02 m
     # the robots stand once in place (nothing else drives them): the latest truth is where they ended
     t = dict(truth.last)
     for g in places:
@@ -117,6 +126,40 @@ def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys)
     tt = truth.at(s)
     assert math.hypot(tt[0][0] - goal[0], tt[0][1] - goal[1]) <= 0.03, (tt[0], goal, stamp)
     assert truth.collisions == n0
+
+
+def goto_py(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "examples/goto.py", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_examples_goto_prints_where_it_ended_or_the_named_reason(live):
+    """examples/goto.py as its docstring says: where the robot ended, or the SwarmError's name and reason (exit
+    1), never a traceback; a usage error says the usage (exit 2)."""
+    ep, _, _ = live
+    with Swarm(connect=ep) as swarm:
+        here = swarm.poses()[1]
+    p = goto_py(ep, "1", f"{here.x_m:.4f}", f"{here.y_m:.4f}")      # where it stands: reached at once
+    assert p.returncode == 0, p.stdout + p.stderr
+    x, y = map(float, re.fullmatch(r"robot 1 at \((-?[\d.]+), (-?[\d.]+)\) m\n", p.stdout).groups())
+    assert math.hypot(x - here.x_m, y - here.y_m) <= 0.02, (p.stdout, here)
+    for args, why in ((["9", "0.3", "0.3"], "goto: RobotNotSeen: robot 9 is not seen; the robots seen are 0, 1, 2, 3"),
+                      (["2", "5.0", "0.2"], "goto: GoalUnreachable: ")):
+        p = goto_py(ep, *args)
+        assert p.returncode == 1 and p.stderr.startswith(why) and "Traceback" not in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    p = goto_py(ep, "one", "0.3", "0.3")
+    assert p.returncode == 2 and p.stderr.startswith("usage: python examples/goto.py ENDPOINT ROBOT X Y"), p.stderr
+
+
+def test_examples_say_why_when_no_system_answers():
+    ep = f"tcp/127.0.0.1:{procsmod.free_port()}"
+    p = goto_py(ep, "1", "0.3", "0.3")
+    assert p.returncode == 1 and p.stderr.startswith("goto: BusGone: no protocol service on the bus"), p.stderr
+    p = subprocess.run([sys.executable, "examples/formation.py", "--connect", ep, "--no-multicast"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1 and p.stderr.startswith("formation: BusGone: no protocol service"), p.stderr
+    assert "Traceback" not in p.stderr
 
 
 def test_a_bus_that_goes_away_fails_a_pending_goal_with_bus_gone(live):
