@@ -106,8 +106,12 @@ def explain_open_error(e: Exception, config: "BusConfig") -> str:
         return (f"{', '.join(config.listen)}: no network interface of this machine has that address: listen on "
                 f"one of its own (or 0.0.0.0) [zenoh: {said}]")
     if "unable to connect" in low:
-        return (f"no router answers at {', '.join(config.connect) or 'the connect endpoints'}: start it "
-                f"(`swarmlight up` or `swarmlight router`), or check the address and port [zenoh: {said}]")
+        where = ", ".join(config.connect) or "the connect endpoints"
+        if config.secure:       # a secured router refuses a client it does not know the same way
+            return (f"no router let this session in at {where}: none answers there, or it refused these keys "
+                    f"(--secure {config.secure}: the router's own keys folder, an identity it knows?) [zenoh: {said}]")
+        return (f"no router answers at {where}: start it (`swarmlight up` or `swarmlight router`), or check the "
+                f"address and port [zenoh: {said}]")
     if config.secure and any(w in low for w in ("tls", "cert", "pem", "key", "no such file", "permission")):
         return (f"--secure {config.secure}: its keys do not load (unreadable, or not a certificate or key): make "
                 f"them again with `swarmlight keys make` [zenoh: {said}]")

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from swarmlight import security
-from swarmlight.bus import Bus, BusConfig, zenoh
+from swarmlight.bus import Bus, BusConfig, BusError, zenoh
 from swarmlight.cli import main
 
 from conftest import free_port, wait_until
@@ -42,7 +42,7 @@ def router(keys, procs, monkeypatch):
         try:
             client(keys, "status", endpoint).close()
             return True
-        except zenoh.ZError:
+        except BusError:           # zenoh's error at open, named (swarmlight.bus)
             return False
     wait_until(up, 20, 0.2, "the secured router")
     monkeypatch.delenv("RUST_LOG")
