@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import queue
+import re
 import socket
 import sys
 import threading
@@ -96,7 +97,7 @@ def check_endpoint(endpoint: str, option: str) -> None:
 
 def explain_open_error(e: Exception, config: "BusConfig") -> str:
     """zenoh's error at open, as what went wrong and what to do (its own words kept at the end)."""
-    said = " ".join(str(e).split())
+    said = re.sub(r" at \S+\.rs:\d+\.?", "", " ".join(str(e).split())).rstrip("!. ")  # its source's lines left out
     low = said.lower()
     if "address already in use" in low or "addrinuse" in low:
         taken = [x for x in config.listen if x.rpartition(":")[2] in said] or config.listen

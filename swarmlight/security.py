@@ -285,7 +285,11 @@ def router_names(keys: str | Path) -> list[str]:
         why = " ".join(str(e).split())
         raise KeysError(f"--secure {keys}: {path.name} does not load ({type(e).__name__}: {why}); make the keys "
                         f"again with `swarmlight keys make`") from None
-    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    try:
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:     # a certificate, but not a router's (the CA's, say)
+        raise KeysError(f"--secure {keys}: {path.name} names no host (no subject alternative names): not the "
+                        f"router certificate `swarmlight keys make` makes; make the keys again") from None
     return [str(n.value) for n in san]
 
 

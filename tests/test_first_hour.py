@@ -189,13 +189,18 @@ def test_a_client_with_no_router_says_where_it_looked(capsys):
                           f"`swarmlight router`), or check the address and port [zenoh: "), err
 
 
-@pytest.mark.parametrize("broken, why", [("router.pem", "router.pem does not load (ValueError: "),
-                                         ("router-key.pem", "its keys do not load")])
-def test_tls_keys_that_do_not_load_are_named(broken, why, tmp_path, capsys):
+NOT_A_KEY = "-----BEGIN PRIVATE KEY-----\nbm90IGEga2V5\n-----END PRIVATE KEY-----\n"
+
+
+@pytest.mark.parametrize("broken, text, why", [
+    ("router.pem", NOT_A_KEY, "router.pem does not load (ValueError: "),
+    ("router.pem", "ca.pem", "router.pem names no host (no subject alternative names)"),   # the CA's certificate
+    ("router-key.pem", NOT_A_KEY, "its keys do not load")])
+def test_tls_keys_that_do_not_load_are_named(broken, text, why, tmp_path, capsys):
     keys = tmp_path / "keys"
     assert main(["keys", "make", str(keys)]) == 0
     capsys.readouterr()
-    (keys / broken).write_text("-----BEGIN PRIVATE KEY-----\nbm90IGEga2V5\n-----END PRIVATE KEY-----\n")
+    (keys / broken).write_text((keys / text).read_text() if text.endswith(".pem") else text)
     assert main(["up", "--secure", str(keys), "--no-view", "--record", str(tmp_path / "s.mcap"), "--logs",
                  str(tmp_path / "logs")]) == 2
     err = said(capsys)
