@@ -136,7 +136,7 @@ def test_a_browser_watches_and_steers(live):
             By.CSS_SELECTOR, ".dot").value_of_css_property("background-color"))[:3]]) for k in keys}
         assert list(legend) == list(RING_RGB), legend
         for state, (_, rgb) in legend.items():
-            assert rgb == [round(v * 255) for v in RING_RGB[state]], (state, rgb)
+            assert rgb == [int(v * 255 + 0.5) for v in RING_RGB[state]], (state, rgb)     # as the page's Math.round
         assert [w for w, _ in legend.values()] == ["idle", "sending", "awaiting the checksum colour", "ACK sent",
                                                    "retry", "acked", "failed"], legend
         wait_until(lambda: {int(tr.get_attribute("data-id")) for tr in
