@@ -54,11 +54,12 @@ def main() -> int:
             d.find_element(By.ID, "send").click()              # robot 1: 3 3 300 ms, the form's default
             time.sleep(a.wait)
             d.save_screenshot(a.out)
-        import cv2
-        img = cv2.imread(a.out)
-        cv2.imwrite(a.out, img[:745], [cv2.IMWRITE_PNG_COMPRESSION, 9])     # the page, without the blank below
         finally:
             d.quit()
+        # the window is taller than the page (1000 px) so nothing is cut: crop it to the page, without the blank below
+        import cv2
+        img = cv2.imread(a.out)
+        cv2.imwrite(a.out, img[:745], [cv2.IMWRITE_PNG_COMPRESSION, 9])
         print(f"screenshot -> {a.out}")
     finally:
         up.terminate()
