@@ -68,7 +68,8 @@ def foxglove_annotations(msg: dict, link_states: dict[int, str] | None = None) -
         if led and led.get("rgb"):
             r, g, b = (min(1.0, max(0.0, c / 255)) for c in led["rgb"][:3])
             circles.append({"timestamp": ts, "position": {"x": mk["centre"][0], "y": mk["centre"][1] + 18},
-                            "diameter": 8, "thickness": 1, "fill_color": _color(r, g, b), "outline_color": _color(1, 1, 1),
+                            "diameter": 8, "thickness": 1, "fill_color": _color(r, g, b),
+                            "outline_color": _color(1, 1, 1),
                             "metadata": [{"key": "colour", "value": str(led.get("colour"))}]})
         if link_states is not None:
             state = link_states.get(int(mk["id"]), "idle")

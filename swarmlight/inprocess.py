@@ -34,7 +34,8 @@ def build_cores(configs: dict[str, dict]) -> dict:
     return {name: load_core(name, c) for name, c in configs.items()}
 
 
-def run(cores: dict, seconds: float, on_message: Callable[[str, dict], None] | None = None) -> Iterator[tuple[str, dict]]:
+def run(cores: dict, seconds: float,
+        on_message: Callable[[str, dict], None] | None = None) -> Iterator[tuple[str, dict]]:
     """Step the loop until simulated time passes `seconds`; yields (topic, message) as they are produced."""
     routes: dict[str, list] = {}
     for core in cores.values():

@@ -3,8 +3,9 @@
 A recording is MCAP: one channel per key expression, message encoding `msgpack`, schema encoding
 `jsonschema` holding the schema file's text, zstd-compressed chunks closed at least once a second (so a
 recorder killed with SIGKILL loses at most about the last second), log time = receive time, publish time =
-the message's `stamp_ns`; a camera frame passed on unchanged is stored once (FramesOnce). Reading goes record by record, so a truncated file is read up to where it breaks
-(and says so on stderr); a file that is empty or does not start with MCAP's magic is a RecordingError.
+the message's `stamp_ns`; a camera frame passed on unchanged is stored once (FramesOnce). Reading goes record by record,
+so a truncated file is read up to where it breaks (and says so on stderr); a file that is empty or does not start with
+MCAP's magic is a RecordingError.
 """
 from __future__ import annotations
 

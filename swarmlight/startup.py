@@ -281,10 +281,11 @@ def first_run(bus_cfg: BusConfig, cfg: dict, path: str, calibrate: bool, wait: f
                     raise cal.CalibrationError(f"measuring the latency, {LATENCY_TRIES} tries: {e}") from None
                 print(f"up: measuring the latency again ({e})", file=sys.stderr, flush=True)
         det = "?" if lat.camera_to_detections_s is None else f"{lat.camera_to_detections_s * 1e3:.0f} ms"
-        spread = f" (the fastest of {len(lat.steps_s)}: {min(lat.steps_s) * 1e3:.0f} to {max(lat.steps_s) * 1e3:.0f} ms)" \
-            if len(lat.steps_s) > 1 else ""
-        print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms{spread}, camera frame -> "
-              f"its detections {det}; protocol lead {lat.lead_frames} frames (was [protocol] lead_frames = "
+        spread = (f" (the fastest of {len(lat.steps_s)}: {min(lat.steps_s) * 1e3:.0f} to "
+                  f"{max(lat.steps_s) * 1e3:.0f} ms)" if len(lat.steps_s) > 1 else "")
+        print(f"up: measured latency: projector -> camera {lat.projector_to_camera_s * 1e3:.0f} ms{spread}, "
+              f"camera frame -> its detections {det}; protocol lead {lat.lead_frames} frames "
+              f"(was [protocol] lead_frames = "
               f"{cfg.get('protocol', {}).get('lead_frames')})", file=sys.stderr, flush=True)
         out["latency"] = lat.as_dict()
         time.sleep(0.2)

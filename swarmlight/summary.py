@@ -108,8 +108,9 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
     robots = sorted({r["robot"] for r in requests.values()} | set(frames_with_spot)
                     | {e["robot"] for evs in events.values() for e in evs})
     per: dict[int, dict] = {r: {"bits_sent": 0, "packets_sent": 0, "packets_acked": 0, "packets_retried": 0,
-                                "packets_failed": 0, "packets_in_flight": 0, "acked_within_3": 0, "commands_right": 0, "commands_wrong": 0,
-                                "commands_repeated": 0, "syncs_executed": 0, "_lat": [], "_confirmed": [], "_data_bits": 0}
+                                "packets_failed": 0, "packets_in_flight": 0, "acked_within_3": 0, "commands_right": 0,
+                                "commands_wrong": 0, "commands_repeated": 0, "syncs_executed": 0, "_lat": [],
+                                "_confirmed": [], "_data_bits": 0}
            for r in robots}
     for r, n in frames_with_spot.items():
         per[r]["bits_sent"] = n // max(1, frames_per_bit)

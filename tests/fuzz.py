@@ -1,7 +1,8 @@
 """Bad payloads for a running bus: `python tests/fuzz.py ENDPOINT N [SEED [OVER [frames]]]` publishes N malformed or
 schema-violating payloads on every topic of swarmlight.messages.TOPICS (random bytes, truncated msgpack, not a
-map, a required field missing or of the wrong type, NaN and infinity, huge arrays, payloads over the topic's
-size limit: OVER a topic, default 1, on the frame topics too with `frames`; deep nesting) and prints one JSON line: {"sent": {topic: N}, "kinds": {kind: count}, "seconds": s}.
+map, a required field missing or of the wrong type, NaN and infinity, huge arrays, payloads over the topic's size limit:
+OVER a topic, default 1, on the frame topics too with `frames`; deep nesting) and prints one JSON line:
+{"sent": {topic: N}, "kinds": {kind: count}, "seconds": s}.
 
 Each payload is built from a valid message of its topic seen on the bus (or a bare envelope where none is seen
 within a few seconds) and checked against swarmlight.messages.decode before it is sent: every one sent is one

@@ -64,10 +64,10 @@ def test_broken_files_are_named_with_what_is_wrong(tmp_path):
 def test_the_frame_from_the_truth_with_fewer_than_four_robots():
     """Swarm fits the simulated arena's frame from the tags it sees and where the truth says they are. With 4
     robots or more, their centres; with fewer (the centres of robots that stand are the same point in every
-    frame: fewer than the homography's 4), each tag's 4 corners from its true pose. Poses of tags elsewhere on the floor,
-    against their truth (the corners as the arena's camera sees them, with 0.1 px
-    of noise: detect's corners are sub-pixel). One tag's corners are a small base: one robot's frame is worse
-    (within 2 cm) than two robots' (1 cm) or four's (tests/test_app_swarm.py)."""
+    frame: fewer than the homography's 4), each tag's 4 corners from its true pose. Poses of tags elsewhere on the
+    floor, against their truth (the corners as the arena's camera sees them, with 0.1 px of noise: detect's corners are
+    sub-pixel). One tag's corners are a small base: one robot's frame is worse (within 2 cm) than two robots' (1 cm) or
+    four's (tests/test_app_swarm.py)."""
     from swarmlight.app.swarm import Swarm
     rng = np.random.default_rng(7)
     for n in (1, 2):

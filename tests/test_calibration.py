@@ -156,7 +156,8 @@ def test_projector_homography_recovered_from_the_projected_board():
     grid = np.stack([xs.ravel(), ys.ravel()], -1).reshape(-1, 1, 2)
     back = cv2.perspectiveTransform(cv2.perspectiveTransform(grid, H_AUTHORS), r.homography_cam_to_proj)
     assert float(np.sqrt(np.mean(np.sum((back - grid) ** 2, axis=-1)))) < 0.5
-    assert np.allclose(r.homography_cam_to_proj @ r.homography_proj_to_cam / (r.homography_cam_to_proj @ r.homography_proj_to_cam)[2, 2], np.eye(3), atol=1e-9)
+    round_trip = r.homography_cam_to_proj @ r.homography_proj_to_cam
+    assert np.allclose(round_trip / round_trip[2, 2], np.eye(3), atol=1e-9)
 
 
 def test_eq4_rms_is_zero_for_the_true_homography():

@@ -92,7 +92,8 @@ def test_lockstep_is_deterministic_and_replay_checks(session):
     rec_b, summ_b = tmp / "b.mcap", tmp / "b.json"
     p = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(ROBOTS), "--seed", "3",
                           "--duration", str(SECONDS), "--record", str(rec_b), "--summary", str(summ_b), "--listen", ep,
-                          "--logs", str(tmp / "b")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                          "--logs", str(tmp / "b")], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
     try:
         with Bus(BusConfig(connect=[ep], multicast=False), "test") as bus:
             pid, _ = detect_once_acking(bus)
@@ -178,9 +179,11 @@ def test_services_die_with_a_killed_up(tmp_path):
 def test_a_shutdown_that_hangs_still_ends_the_process():
     """A stop request always ends a service: when its clean shutdown hangs past the grace period, the watchdog
     prints where it hung and ends the process."""
-    code = ("import time; from swarmlight.service import Stop; Stop(grace_s=1.0).install(); print('ready', flush=True)\n"
+    code = ("import time; from swarmlight.service import Stop; Stop(grace_s=1.0).install(); "
+            "print('ready', flush=True)\n"
             "while True: time.sleep(0.1)   # a shutdown that never finishes\n")
-    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
     assert p.stdout.readline().strip() == "ready"
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)

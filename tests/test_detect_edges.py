@@ -125,7 +125,8 @@ def config() -> dict:
                            {"detect": {"tracking": True, "full_search_every": SEARCH_EVERY}})
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(scenes())
 def test_detect_core_never_raises_finds_every_tag_inside_and_no_false_one(scene):
     size, tags, background = scene
@@ -161,8 +162,8 @@ def test_a_tag_that_leaves_the_frame_and_comes_back_costs_the_detect_service_no_
                                                                                            tmp_path):
     """Real processes over real zenoh: capture reads the frames from files, detect (tracking on) takes them. Tag 7
     (60 px) drives out past the right edge at 16 px a frame (its predicted corners leave the image while its last
-    ones were on it: before the fix every frame after that raised) and back in; three tags stand still. Every frame is answered, with the standing tags in it, tag 7 again
-    once back, and detect counts no step error."""
+    ones were on it: before the fix every frame after that raised) and back in; three tags stand still. Every frame is
+    answered, with the standing tags in it, tag 7 again once back, and detect counts no step error."""
     steps = [540 + 16 * k for k in range(12)] + [716 - 16 * k for k in range(12)] + [540] * 6
     for k, x in enumerate(steps):
         frame = np.full((480, 640), 120, np.uint8)

@@ -69,7 +69,8 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     assert rx.executed({"robot": 1, "t_ns": t, "command": cmd.as_dict()}) is False    # nothing sent to robot 1
     assert (rx.right, rx.wrong) == (1, 2)
     # a wrong one is described: what ran, against the packets the light had carried to that robot
-    assert rx.wrongs[0] == {"robot": 0, "t_s": round(t / 1e9, 3), "executed": {"left": -3, "right": 3, "duration_ms": 400},
+    assert rx.wrongs[0] == {"robot": 0, "t_s": round(t / 1e9, 3),
+                            "executed": {"left": -3, "right": 3, "duration_ms": 400},
                             "light_carried": [{"t_s": rx.wrongs[0]["light_carried"][0]["t_s"], "left": 3, "right": 3,
                                                "duration_ms": 400}],
                             "panel_light": [1.0 * b for b in seq[-48:]]}   # the light it was read from
@@ -259,8 +260,8 @@ def test_too_few_camera_frames_for_the_latency_is_worth_another_try():
 
 
 def test_emulate_without_an_x_display_is_a_named_error(procs):
-    p = procs.swarmlight("emulate", "--robots", "2", "--display", ":0.987", "--camera-listen", f"127.0.0.1:{free_port()}",
-                         "--duration", "1")
+    p = procs.swarmlight("emulate", "--robots", "2", "--display", ":0.987",
+                         "--camera-listen", f"127.0.0.1:{free_port()}", "--duration", "1")
     assert p.wait(120) == 2
     assert "cannot open X display ':0.987'" in procs.output(p)
 

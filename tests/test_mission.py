@@ -81,4 +81,5 @@ def test_the_next_command_waits_for_the_robots_yellow_and_its_motion():
             assert 0 <= gap < PERIOD, (after, k, k2, c)
     stamps = []
     run(lambda i: [1], n=400, confirm_after=None, stamps=stamps, confirm_timeout_s=2.0)
-    assert [k for _, k in stamps][:1] and all(k2 - k >= 2.0 * 1e9 / PERIOD for (_, k), (_, k2) in zip(stamps, stamps[1:]))
+    assert [k for _, k in stamps][:1] and all(k2 - k >= 2.0 * 1e9 / PERIOD
+                                              for (_, k), (_, k2) in zip(stamps, stamps[1:]))

@@ -22,7 +22,8 @@ def _session(path, n=200, size=(64, 48), noise=False):
         link = {"seq": i, "stamp_ns": i * 1_000_000, "source": "protocol", "robot": i % 5, "event": "sent"}
         w.write("swarm/protocol/link", messages.pack(link), 5_000_000 + i * 1_000_000, link["stamp_ns"], i)
         if i % 4 == 0:
-            img = rng.integers(0, 256, (size[1], size[0]), np.uint8) if noise else np.full((size[1], size[0]), i % 256, np.uint8)
+            img = (rng.integers(0, 256, (size[1], size[0]), np.uint8) if noise
+                   else np.full((size[1], size[0]), i % 256, np.uint8))
             fr = {"seq": i // 4, "stamp_ns": i * 1_000_000, "source": "capture", "frame_index": i // 4,
                   "width": size[0], "height": size[1], "encoding": "mono8", "data": img.tobytes()}
             w.write("swarm/capture/frame", messages.pack(fr), 5_000_000 + i * 1_000_000 + 1, fr["stamp_ns"], i // 4)

@@ -60,7 +60,8 @@ class Truth:
                 self.executed += sum(1 for e in m.get("events", []) if e["kind"] == "executed")
 
     def on_link(self, _t, m):
-        if self.counting and m["event"] == "acked" and not m.get("sync") and str(m.get("command_id")).startswith("goto-"):
+        if (self.counting and m["event"] == "acked" and not m.get("sync")
+                and str(m.get("command_id")).startswith("goto-")):
             with self.lock:
                 self.acked += 1
 

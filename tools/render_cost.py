@@ -6,6 +6,7 @@ in real time and `swarmlight emulate`'s camera pay 30 times a second.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -55,7 +56,8 @@ def main() -> int:
         "illumination": cpu_ms(lambda: r.illumination(frames, 0.25), a.frames),
         "blur, gamma, noise": cpu_ms(lambda: r.finish(lit.copy(), rng), a.frames),
     }
-    print(f"camera render, {core.n} robots, {r.w}x{r.h}, CPU ms a frame (load {' '.join(f'{v:.1f}' for v in __import__('os').getloadavg())}):")
+    load = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"camera render, {core.n} robots, {r.w}x{r.h}, CPU ms a frame (load {load}):")
     for k, v in parts.items():
         print(f"  {k:26s} {v:6.2f}")
     return 0

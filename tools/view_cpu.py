@@ -151,10 +151,13 @@ def main() -> int:
     procs: list[subprocess.Popen] = []
     try:
         rec = Path(a.keep) if a.keep else tmp / "session.mcap"
-        r = subprocess.CompletedProcess([], 0, "", "") if rec.exists() else subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(a.robots), "--duration",
-                            str(a.duration), "--record", str(rec), "--no-view", *(["--jpeg", str(a.jpeg)] if a.jpeg
-                                                                                  else [])],
-                           cwd=ROOT, capture_output=True, text=True)
+        if rec.exists():
+            r = subprocess.CompletedProcess([], 0, "", "")
+        else:
+            r = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--robots", str(a.robots),
+                                "--duration", str(a.duration), "--record", str(rec), "--no-view",
+                                *(["--jpeg", str(a.jpeg)] if a.jpeg else [])],
+                               cwd=ROOT, capture_output=True, text=True)
         assert r.returncode == 0, r.stderr[-2000:]
         frames, encoding = [], None
         for m in recording.read(str(rec)):
@@ -192,7 +195,8 @@ def main() -> int:
             watcher.close()
         wall, cpu = t1 - t0, c1 - c0
         d = {k: s1[k] - s0[k] for k in s0}
-        print(f"camera frames {encoding} (as recorded; the view encodes {'none' if encoding == 'jpeg' else 'each it sends'}), {a.robots} robots, replayed for {a.fps:.0f} fps; "
+        print(f"camera frames {encoding} (as recorded; the view encodes "
+              f"{'none' if encoding == 'jpeg' else 'each it sends'}), {a.robots} robots, replayed for {a.fps:.0f} fps; "
               f"watcher {a.client}, {wall:.0f} s:\n"
               f"  view CPU {cpu:.2f} s = {100 * cpu / wall:.1f} % of one core; camera frames in "
               f"{d['frames_in'] / wall:.1f}/s, pictures sent {d['sent'] / wall:.1f}/s (drawn {(n1 - n0) / wall:.1f}/s, "

@@ -392,8 +392,8 @@ class ArenaCore:
         robots = [{"id": int(i), "x_m": float(self.x[i]), "y_m": float(self.y[i]), "heading_rad": float(self.h[i]),
                    "led_rgb": None if true_led[i] is None else list(true_led[i]), "moving": bool(moving[i]),
                    "battery_v": round(float(volts[i]), 4), "soc": round(float(b.soc[i]), 5),
-                   "charging": bool(charging[i]), "flat": status[i] == FLAT, "battery_status": status[i], "power_w": round(float(b.load_w[i]), 5),
-                   "charge_w": round(float(b.charge_w[i]), 5)}
+                   "charging": bool(charging[i]), "flat": status[i] == FLAT, "battery_status": status[i],
+                   "power_w": round(float(b.load_w[i]), 5), "charge_w": round(float(b.charge_w[i]), 5)}
                   for i in range(self.n)]
         oven = {"on": self.oven_on, "x_m": float(self.oven_xy[0]), "y_m": float(self.oven_xy[1]),
                 "radius_m": self.oven_r}

@@ -7,11 +7,11 @@ the panel, RC high-pass and comparator rises late by less than it falls, so its 
 does not). It samples each slot at the fitted eye centre C + k P: slot 1 must be 0 (the header's 0), then
 the data, seq and parity. Parity fails, or no data bit is 1 (never sent: a light held on), discard. Passes:
 show the checksum colour and wait, on its own clock, (frame_slots - 0.5 + ack_timeout_bits) nominal bits from
-the header centre for a 0 then a 1: the ACK. With it: if the frame's seq is the seq of the last command it executed (none after reset), the frame is a repeat
-(a retry whose yellow the base station missed): it shows yellow until its ACK wait would have ended and
-does not drive; otherwise it drives for the duration (LED yellow; a new ACKed command replaces the motion;
-it keeps listening while driving) and remembers the seq. Without the ACK, discard. After an ACK or a
-discard it waits for the line to read 0 before hunting.
+the header centre for a 0 then a 1: the ACK. With it: if the frame's seq is the seq of the last command it executed
+(none after reset), the frame is a repeat (a retry whose yellow the base station missed): it shows yellow until its ACK
+wait would have ended and does not drive; otherwise it drives for the duration (LED yellow; a new ACKed command replaces
+the motion; it keeps listening while driving) and remembers the seq. Without the ACK, discard. After an ACK or a discard
+it waits for the line to read 0 before hunting.
 
 API for the arena: next_wake_ns() (true ns of its next poll or sample), wake(t_ns, comparator) -> events,
 led(t_ns) -> colour name or None, wheels(t_ns) -> (left, right); skip_polls_until(t_ns, level) is an

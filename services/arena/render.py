@@ -117,7 +117,8 @@ class CameraRenderer:
             for dy in (0, 1):
                 u, v = np.floor(pq[..., 0]) + dx, np.floor(pq[..., 1]) + dy
                 inside = (u >= 0) & (u < pw) & (v >= 0) & (v < ph)
-                pt = (v[inside] // PROJECTOR_TILE).astype(int) * len(self.pcol) + (u[inside] // PROJECTOR_TILE).astype(int)
+                pt = ((v[inside] // PROJECTOR_TILE).astype(int) * len(self.pcol)
+                      + (u[inside] // PROJECTOR_TILE).astype(int))
                 reads[cam_tile[inside], pt] = True
         self.tile_reads = reads.astype(np.float32)
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 KEYS = ("clock_error_max", "wheel_speed_mps", "wheel_base_m", "wheel_gain_error", "status_pulse_period_s")
-FIRMWARES = ("model", "avr")    # [arena] firmware: the Python model, or the real ELF under simavr (services/arena/avr.py)
+# [arena] firmware: the Python model, or the real ELF under simavr (services/arena/avr.py)
+FIRMWARES = ("model", "avr")
 
 
 def _firmware_api():

@@ -13,14 +13,13 @@ Every stage runs on all tags of the frame at once (numpy arrays; the message's l
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
 moved on by its last move (services/detect/tracking.py); every `full_search_every` frames it searches the frame
 for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), and finds each
-tracked tag again with the detector in a window round it once in that many frames (a track cannot lock off its
-tag for good), and it searches
-the whole frame on the first frame, on the frame after one that lost a tag, when no tag is left to track, and
-when a frame is not later than the last one (a replay restarting, a video looping). The detections are then a
-function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of
-workers = N, of the frames this worker takes: frame_index % N == K, so each worker's tracking is deterministic for its ordered subsequence);
-with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times (detect,
-pose, colour, ms) are measured but kept out of the message: they are in `last_times_ms` for the shell's
+tracked tag again with the detector in a window round it once in that many frames (a track cannot lock off its tag for
+good), and it searches the whole frame on the first frame, on the frame after one that lost a tag, when no tag is left
+to track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are
+then a function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of
+workers = N, of the frames this worker takes: frame_index % N == K, so each worker's tracking is deterministic for its
+ordered subsequence); with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times
+(detect, pose, colour, ms) are measured but kept out of the message: they are in `last_times_ms` for the shell's
 telemetry.
 
 Config: the full config dict (config/swarmlight.toml). It reads [detect], [camera] (`dictionary`, and
@@ -181,10 +180,11 @@ class DetectCore:
 
         The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`;
         where it finds none, `side_px`, the tags' side if known, else always) and the frame allows it (at most
-        `upsample_max_pixels`; `frame_pixels`: those of the frame this is a window of), once more on the frame upsampled `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
-        place of the first search's. Then every tag is verified (its border dark against its quiet zone, its
-        cells sampled at their sub-pixel centres read its own code word, tracking.verify) and an id found at two
-        places is dropped at both: one of them is false and nothing tells which."""
+        `upsample_max_pixels`; `frame_pixels`: those of the frame this is a window of), once more on the frame upsampled
+        `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the place of the
+        first search's. Then every tag is verified (its border dark against its quiet zone, its cells sampled at their
+        sub-pixel centres read its own code word, tracking.verify) and an id found at two places is dropped at both: one
+        of them is false and nothing tells which."""
         ids, c = self._search(gray)
         side = float(np.median(geo.side_px(c))) if len(ids) else side_px
         if (self.upsample > 1 and (frame_pixels or gray.shape[0] * gray.shape[1]) <= self.upsample_max_pixels

@@ -59,7 +59,8 @@ class TagCodes:
         cy, cx = np.meshgrid(c, c, indexing="ij")
         sy, sx = np.meshgrid(sub, sub, indexing="ij")
         cells = np.stack([cx.ravel()[None] + sx.ravel()[:, None], cy.ravel()[None] + sy.ravel()[:, None]], -1)
-        self.cell_points = cells.reshape(-1, 2)          # (4*n*n, 2): the first sample of every cell, then the second, ..
+        # (4*n*n, 2): the first sample of every cell, then the second, ..
+        self.cell_points = cells.reshape(-1, 2)
         self.quiet_points = square_ring(0.5 + 0.45 / n, 4 * n, 0.5)   # half a cell outside the border
         self.sample_points = np.vstack([self.cell_points, self.quiet_points])
         self.around_points = square_ring(QUIET_ZONE / 2 + 1.0 / n, 4 * n)   # a cell outside the quiet zone
@@ -128,8 +129,9 @@ def predict(ids: np.ndarray, corners: np.ndarray, before: tuple | None, cells_ac
 
 
 # cornerSubPix passes: (window half-width in cells of its tag, iterations, epsilon px)
-FINE = ((0.6, 10, 0.05),)          # accurate: the tag's inner cells stay out of the window; its corners end within 0.07 px
-                                   # of where 40 iterations to 0.001 px take them (0.01: 0.016 px, 15 % more CPU)
+FINE = ((0.6, 10, 0.05),)          # accurate: the tag's inner cells stay out of the window; its corners end
+                                   # within 0.07 px of where 40 iterations to 0.001 px take them (0.01: 0.016 px,
+                                   # 15 % more CPU)
 COARSE = ((1.2, 8, 0.05),)         # pulls in corners up to about a cell away
 
 

@@ -5,9 +5,10 @@ stamp, so in lockstep the protocol can join the two and a run is the same on eve
 commands come from its own seeded generator, so the stream does not depend on which robots are seen when.
 A robot's next command waits until it was seen confirming the last one (the command's checksum colour, then
 yellow, as the protocol sees them: a yellow alone may be a sync's) and driving it out (follow_motion): the link
-takes what it takes (0.3 s in lockstep, most of a second through a real camera and projector), and requests never
-queue up behind a slow link. A robot seen showing the low-battery status (red) is left alone until it is seen idle
-(green) again: it is the base station's to charge (the keep-alive policy, swarmlight/apps/keep_alive.py), and back to its task after.
+takes what it takes (0.3 s in lockstep, most of a second through a real camera and projector), and requests never queue
+up behind a slow link. A robot seen showing the low-battery status (red) is left alone until it is seen idle (green)
+again: it is the base station's to charge (the keep-alive policy, swarmlight/apps/keep_alive.py), and back to its
+task after.
 """
 from __future__ import annotations
 

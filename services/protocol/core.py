@@ -22,9 +22,10 @@ the latest frame it presented + the margin (the schedule's way to the projector:
 by a frame each time the projector counts an entry late, up to `projector_margin_max_frames`), however old the
 detections are, and no later: the camera's horizon + `lead_frames` (the lead makes up for a camera frame's
 detections coming after its stamp) is where bits start only until the projector is heard from. Both at once kept
-every bit and every ACK a lead beyond the present: `up`'s lead, measured in a loaded start-up (36 frames), put
-every ACK past the robot's deadline ("checksum colour seen too late"), where the present frame + 3 was in time. Planned from the camera alone, a loaded machine (detections 100-200 ms behind their camera frame)
-had every entry reach the projector after its first frame: all dropped as late, nothing acked.
+every bit and every ACK a lead beyond the present: `up`'s lead, measured in a loaded start-up (36 frames), put every ACK
+past the robot's deadline ("checksum colour seen too late"), where the present frame + 3 was in time. Planned from the
+camera alone, a loaded machine (detections 100-200 ms behind their camera frame) had every entry reach the projector
+after its first frame: all dropped as late, nothing acked.
 Real time, once the projector is heard from, a command to an idle robot seen clear in the latest detections starts
 as it arrives (the mission answers a detections message: waiting for the next would cost a camera period).
 `round_trip_s` (measured by `up` on hardware: a pattern on screen to the first camera frame stamped showing it) is
@@ -57,7 +58,8 @@ MARGIN_CALM_FRAMES = 600
 # a schedule made now reaches the projector in time for a frame presented at least this long from now: the
 # protocol's step and the bus (1-2 ms), the projector building the frame before it is due (2-5 ms), to spare
 REACH_NS = 8_000_000
-PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 2, "projector_margin_max_frames": 8, "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
+PROTOCOL_DEFAULTS = {"lead_frames": 3, "projector_margin_frames": 2, "projector_margin_max_frames": 8,
+                     "round_trip_s": 0.0, "min_confidence": 0.3, "checksum_frames": 1, "queue_limit": 32,
                      "resolve_attempts": 16, "confirm_sightings": 1}
 
 

@@ -2,8 +2,9 @@
 
 idle -> sending (the packet's slots are on the projector) -> awaiting_checksum (a window of camera frames
 for the checksum colour) -> ack_sent (confirm the robot turned yellow before it could have given up) ->
-idle; any failure -> retry (after every robot has given up on the ACK, plus a bounded back-off) or, after
-max_attempts, failed. The checksum window counts the camera frames that came (real time drops some: see step). Every time is a projector frame index or a detections stamp: pure, no clock.
+idle; any failure -> retry (after every robot has given up on the ACK, plus a bounded back-off) or, after max_attempts,
+failed. The checksum window counts the camera frames that came (real time drops some: see step). Every time is a
+projector frame index or a detections stamp: pure, no clock.
 
 Exactly once (docs/protocol.md "Exactly once"): every frame carries a seq bit, and the robot does not run a
 frame whose seq is that of the command it executed last. The link keeps `robot_seq`, the seq the robot

@@ -2,8 +2,8 @@
 
 It follows the bus (a live system and a `replay` alike) and publishes only command requests, the ones sent from
 the page. It listens on 127.0.0.1 unless --host says otherwise; on another host, or started by `up --secure`,
-the page and its API need a token (--token or SWARM_VIEW_TOKEN, or one is made and printed). With --foxglove the same data goes out over foxglove-sdk's
-WebSocket server too.
+the page and its API need a token (--token or SWARM_VIEW_TOKEN, or one is made and printed). With --foxglove the same
+data goes out over foxglove-sdk's WebSocket server too.
 """
 from __future__ import annotations
 

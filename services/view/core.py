@@ -193,4 +193,5 @@ def _marker(m: dict) -> dict:
     led = m.get("led") or {}
     spot = m.get("spot") or {}
     return {"id": int(m["id"]), "corners": m["corners"], "centre": m["centre"],
-            "spot": {"outline": spot["outline"]} if spot.get("outline") else None, "led": {"rgb": led.get("rgb"), "colour": led.get("colour")}}
+            "spot": {"outline": spot["outline"]} if spot.get("outline") else None,
+            "led": {"rgb": led.get("rgb"), "colour": led.get("colour")}}

@@ -48,7 +48,8 @@ class ViewServer:
         self.core, self.lock, self.frames, self.publish, self.token = core, lock, frames, publish, token
         self.watch = watch               # watch(True) when the first page connects, watch(False) when the last leaves
         self.page = (resources.files(__package__).joinpath("page.html").read_text()
-                     .replace("__RING_RGB__", json.dumps(RING_RGB)).replace("__STATUS_RGB__", json.dumps({s: STATUS_RGB[c] for s, c in STATUS_COLOURS.items()})))
+                     .replace("__RING_RGB__", json.dumps(RING_RGB))
+                     .replace("__STATUS_RGB__", json.dumps({s: STATUS_RGB[c] for s, c in STATUS_COLOURS.items()})))
         self.loop: asyncio.AbstractEventLoop | None = None
         self.n_commands = 0
         self.bad_requests = 0
@@ -95,7 +96,8 @@ class ViewServer:
         app.add_routes([web.get("/", self._page), web.get("/ws", self._ws), web.get("/api/robots", self._robots),
                         web.get("/api/plots", self._plots), web.get("/api/projector", self._projector),
                         web.post("/api/command", self._command), web.get("/api/command/{rid}", self._outcome),
-                        web.get("/api/stats", self._stats), web.get("/favicon.ico", lambda r: web.Response(status=204))])
+                        web.get("/api/stats", self._stats),
+                        web.get("/favicon.ico", lambda r: web.Response(status=204))])
         return app
 
     @web.middleware

@@ -12,9 +12,9 @@ own dock (`dock_spots`: the oven's centre, or with more slots the sites a body a
 where they turned red, parked (the mission sends them nothing). On a crowded floor the order matters: the waiting
 robot nearest the oven goes first (it is the one in the others' way, and its trip is the shortest), to the nearest
 dock no other robot stands on and no taken dock hides; with no pose known, in the order they turned red; a robot
-passed over `max_passed` times by robots that turned red after it goes next, however far (no other robot goes before
-it: the docks wait for it), so a robot far from the oven is not left waiting until it runs flat. On its way it has priority: the
-robots working or waiting give way (`Swarm.give_way`), so one blocked for long pushes through them.
+passed over `max_passed` times by robots that turned red after it goes next, however far (no other robot goes before it:
+the docks wait for it), so a robot far from the oven is not left waiting until it runs flat. On its way it has priority:
+the robots working or waiting give way (`Swarm.give_way`), so one blocked for long pushes through them.
 """
 from __future__ import annotations
 

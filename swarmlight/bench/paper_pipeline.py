@@ -37,7 +37,8 @@ class PaperPipeline:
         robot = cfg["robot_types"]["swarmbot"]
         s = float(robot["tag_size_m"])
         self.tag_m = s
-        self.obj = np.array([[-s / 2, s / 2, 0], [s / 2, s / 2, 0], [s / 2, -s / 2, 0], [-s / 2, -s / 2, 0]], np.float64)
+        self.obj = np.array([[-s / 2, s / 2, 0], [s / 2, s / 2, 0], [s / 2, -s / 2, 0], [-s / 2, -s / 2, 0]],
+                            np.float64)
         # the panel centre in the tag's own frame (tag-side units, +y = corner 0 -> 3) as an object point (m)
         px, py = robot["panel_offset"]
         self.spot_obj = np.array([[px * s, -py * s, 0.0]], np.float64)

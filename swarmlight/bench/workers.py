@@ -143,7 +143,8 @@ def run_workers(n_workers: int, n_tags: int, size: tuple[int, int], frames: int,
     wall = t_end - t_start
     lat = sorted((answered[k] - published[k]) * 1e3 for k in timed)
     fps = len(timed) / wall
-    return {"workers": n_workers, "encoding": encoding, "window": window, "markers": n_tags, "size": list(size), "frames": frames, "wall_s": round(wall, 3),
+    return {"workers": n_workers, "encoding": encoding, "window": window, "markers": n_tags, "size": list(size),
+            "frames": frames, "wall_s": round(wall, 3),
             "frames_per_s": round(fps, 2), "ms_per_frame": round(1e3 / fps, 2),
             "latency_ms": {"median": round(statistics.median(lat), 2), "p90": round(lat[int(0.9 * (len(lat) - 1))], 2),
                            "max": round(lat[-1], 2)},

@@ -78,7 +78,8 @@ def run(args) -> int:
             pose = m["pose"]
             where = f"x {pose['x_m']:+.3f} m y {pose['y_m']:+.3f} m" if pose else "no pose (no calibration)"
             led = m["led"]
-            col = f"led {led['colour'] or '?'} ({led['confidence']:.2f}) rgb {[round(v) for v in led['rgb']]}" if led else "led outside"
+            col = (f"led {led['colour'] or '?'} ({led['confidence']:.2f}) rgb {[round(v) for v in led['rgb']]}"
+                   if led else "led outside")
             print(f"  id {m['id']:3d} centre ({m['centre'][0]:.1f}, {m['centre'][1]:.1f}) "
                   f"heading {np.degrees(m['heading_rad']):+6.1f} deg  {where}  {col}")
     return 0

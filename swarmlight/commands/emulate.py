@@ -141,8 +141,9 @@ class ScreenGrabber:
 
 def loop_times(spent: dict, grabs: int, refreshes: int) -> str:
     """The refresh loop's mean wall ms per part: the grab (per grab), the physics and the camera hand-over."""
-    return (f"grab {1e3 * spent['grab'] / max(grabs, 1):.1f} ms, physics {1e3 * spent['physics'] / max(refreshes, 1):.1f}"
-            f" ms, camera {1e3 * spent['camera'] / max(refreshes, 1):.1f} ms")
+    return (f"grab {1e3 * spent['grab'] / max(grabs, 1):.1f} ms, "
+            f"physics {1e3 * spent['physics'] / max(refreshes, 1):.1f} ms, "
+            f"camera {1e3 * spent['camera'] / max(refreshes, 1):.1f} ms")
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -163,7 +164,8 @@ def run_emulate(a) -> int:
 
     sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
     cfg = configmod.load(a.config, sets)
-    conf = {k: embed_camera_calibration(cfg).get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")}
+    conf = {k: embed_camera_calibration(cfg).get(k, {})
+            for k in ("arena", "projector", "camera", "robot_types", "link")}
     host, port = parse_listen(a.camera_listen)
     grabber = ScreenGrabber(a.display, (int(cfg["projector"]["width"]), int(cfg["projector"]["height"])))
     core = ArenaCore(conf)
@@ -180,7 +182,8 @@ def run_emulate(a) -> int:
     code_w, code_h = frame_code_box()
     print(f"emulate: {core.n} robots (seed {core.seed}), camera at http://{host}:{port}{STREAM_PATH} "
           f"({core.cam_size[0]}x{core.cam_size[1]} at {float(core.fps):g} fps), projector light from display "
-          f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz); the refresh loop at {got}",
+          f"{a.display} ({core.proj_size[0]}x{core.proj_size[1]} at {float(core.refresh):g} Hz); "
+          f"the refresh loop at {got}",
           file=sys.stderr, flush=True)
 
     def emit(outs) -> None:
@@ -265,8 +268,10 @@ def run_emulate(a) -> int:
                                          (core.floor_w, core.floor_h)), 4)
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
               "projector": codes.report(), "calibration_error_px": err, "wrong_commands": light.wrongs}
-    print(f"emulate: {json.dumps(report)}; {grabs} grabs ({whole} of the whole screen), {late} refreshes late, {camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too slow), {codes.unreadable} grabs without a "
-          f"frame code; a refresh: {loop_times(spent, grabs, j)}; CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
+    print(f"emulate: {json.dumps(report)}; {grabs} grabs ({whole} of the whole screen), {late} refreshes late, "
+          f"{camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too "
+          f"slow), {codes.unreadable} grabs without a frame code; a refresh: {loop_times(spent, grabs, j)}; "
+          f"CPU {cpu:.1f} s in {wall:.1f} s ({100 * cpu / max(wall, 1e-9):.0f} % of a core); "
           f"calibration {path if err is not None else 'none found at ' + str(path)}", file=sys.stderr)
     if a.report:
         Path(a.report).parent.mkdir(parents=True, exist_ok=True)

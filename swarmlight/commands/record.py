@@ -75,9 +75,10 @@ def run(args) -> int:
         t_end = time.monotonic() + args.duration if args.duration else None
         while not stop and (t_end is None or time.monotonic() < t_end):
             if not stop.wait(1.0):
+                counters = {"received": rec.received, "written": rec.writer.written,
+                            **{f"rejected:{k}": n for k, n in bus.rejected.items()}}
                 bus.put(OWN_TELEMETRY, {"stamp_ns": time.time_ns(), "times_ms": {}, "ref_stamp_ns": None,
-                                                   "counters": {"received": rec.received, "written": rec.writer.written,
-                                                                **{f"rejected:{k}": n for k, n in bus.rejected.items()}}})
+                                        "counters": counters})
         rec.stop()
     lost = sum(rec.gaps.values())
     print(f"record: received {rec.received}, written {rec.writer.written} messages "

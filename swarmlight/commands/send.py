@@ -46,7 +46,8 @@ def cmd_send(a) -> int:
             except queue.Empty:
                 continue
             if e["event"] == "acked":
-                print(f"robot {a.robot}: acked after {e.get('attempt', 1)} tr{'y' if e.get('attempt', 1) == 1 else 'ies'}")
+                tries = e.get("attempt", 1)
+                print(f"robot {a.robot}: acked after {tries} tr{'y' if tries == 1 else 'ies'}")
                 return 0
             if e["event"] == "failed":
                 print(f"robot {a.robot}: failed after {e.get('attempt')} tries: {e.get('reason')}")

@@ -349,7 +349,8 @@ def run_up(a) -> int:
         Path(a.summary).write_text(json.dumps(s, indent=2) + "\n")
         t = s["total"]
         print(f"summary: {t['packets_sent']} packets, {t['packets_acked']} acked, {t['packets_failed']} failed, "
-              f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, median latency {t['latency_s']['median']} s"
+              f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, "
+              f"median latency {t['latency_s']['median']} s"
               + (f" (to the yellow seen: {t['confirmed_latency_s']['median']} s)" if "confirmed_latency_s" in t else "")
               + f", {t['data_bps_aggregate']} data bps -> {a.summary}", file=sys.stderr)
     return 0
@@ -404,8 +405,10 @@ def await_live(hub: Bus, children: dict[str, Child], names: list[str], timeout_s
         dead = [children[n] for n in missing if not children[n].alive()]
         if dead:
             c = dead[0]
-            lines = [ln for ln in c.log.read_text(errors="replace").splitlines() if ln.strip()] if c.log.exists() else []
-            return f"{c.name} exited during its start-up (exit {c.proc.returncode})" + (f": {lines[-1]}" if lines else "")
+            lines = ([ln for ln in c.log.read_text(errors="replace").splitlines() if ln.strip()]
+                     if c.log.exists() else [])
+            return (f"{c.name} exited during its start-up (exit {c.proc.returncode})"
+                    + (f": {lines[-1]}" if lines else ""))
         if time.monotonic() > deadline:
             return f"{', '.join(missing)} did not come up"
 
@@ -443,8 +446,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--firmware", choices=("model", "avr"),
                    help="the robots' firmware: the Python model, or the real ELF under simavr (`make firmware`)")
-    p.add_argument("--duration", type=float, help="seconds (simulated time in lockstep); default: until Ctrl-C. In real time the "
-                   f"mission stops then and the commands in flight are finished first (at most {DRAIN_S:g} s)")
+    p.add_argument("--duration", type=float,
+                   help="seconds (simulated time in lockstep); default: until Ctrl-C. In real time the mission "
+                   f"stops then and the commands in flight are finished first (at most {DRAIN_S:g} s)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--lockstep", action="store_true", default=True,
                    help="the arena holds simulated time for the loop: the same messages every run (default)")
