@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import sys
-from itertools import product
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -92,7 +91,6 @@ def checksum_masks(lay: link.Layout) -> tuple[int, int]:
     under mask b. Each slot's column is what the model's receiver shows for a frame with only that slot set."""
     h, n = len(lay.header), covered_bits(lay)
     masks = [0, 0]
-    pm = parity_mask(lay)
     for i in range(n):
         e = [int(k == i) for k in range(n)]
         # a frame of one slot set is read as the firmware reads it, past the model's NoData (a lone seq bit)

@@ -147,13 +147,20 @@ class CameraCalibration:
     path: str | None = None
 
     @property
-    def fx(self) -> float: return float(self.camera_matrix[0, 0])
+    def fx(self) -> float:
+        return float(self.camera_matrix[0, 0])
+
     @property
-    def fy(self) -> float: return float(self.camera_matrix[1, 1])
+    def fy(self) -> float:
+        return float(self.camera_matrix[1, 1])
+
     @property
-    def cx(self) -> float: return float(self.camera_matrix[0, 2])
+    def cx(self) -> float:
+        return float(self.camera_matrix[0, 2])
+
     @property
-    def cy(self) -> float: return float(self.camera_matrix[1, 2])
+    def cy(self) -> float:
+        return float(self.camera_matrix[1, 2])
 
     def to_dict(self) -> dict:
         """Plain numbers, for a core's config (so replay needs no file)."""
@@ -479,12 +486,14 @@ def load_projector_calibration(path: str | Path) -> ProjectorHomography:
     try:
         h = np.asarray(doc["homography_proj_to_cam"], float).reshape(3, 3)
     except (ValueError, TypeError):
-        raise CalibrationError(f"projector calibration file {p}: field 'homography_proj_to_cam' is not 3x3 numbers") from None
+        raise CalibrationError(f"projector calibration file {p}: field 'homography_proj_to_cam' "
+                               "is not 3x3 numbers") from None
     if "homography_cam_to_proj" in doc:
         try:
             hinv = np.asarray(doc["homography_cam_to_proj"], float).reshape(3, 3)
         except (ValueError, TypeError):
-            raise CalibrationError(f"projector calibration file {p}: field 'homography_cam_to_proj' is not 3x3 numbers") from None
+            raise CalibrationError(f"projector calibration file {p}: field 'homography_cam_to_proj' "
+                                   "is not 3x3 numbers") from None
     else:
         hinv = np.linalg.inv(h)
     size = doc["projector_size"]

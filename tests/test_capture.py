@@ -1,8 +1,6 @@
 """Capture: the pure frame codec (raw and JPEG round trips) and the file and camera sources."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import time
 
 import cv2

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -40,7 +39,8 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
     rec, summ = tmp_path / "fuzz.mcap", tmp_path / "fuzz.json"
     log = open(tmp_path / "up.log", "wb")
     up = subprocess.Popen([sys.executable, "-m", "swarmlight.cli", "up", "--robots", "4", "--seed", "3", "--listen", ep,
-                           "--duration", str(SECONDS), "--record", str(rec), "--summary", str(summ), "--logs", str(tmp_path / "logs")],
+                           "--duration", str(SECONDS), "--record", str(rec), "--summary", str(summ),
+                           "--logs", str(tmp_path / "logs")],
                           cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     text = lambda: (tmp_path / "up.log").read_text(errors="replace")   # noqa: E731
     counters: dict[str, dict] = {}

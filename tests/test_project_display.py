@@ -1,7 +1,6 @@
 """The projector window: pygame-ce on SDL2 on a real X server (Xvfb, started by the test), read back from the X
 server by a screen grab (mss); and `--display window` with no display, a named error."""
 import json
-import os
 import re
 import time
 

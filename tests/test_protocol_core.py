@@ -227,17 +227,19 @@ def cmd(left, right, ms, rid):
 
 
 def test_closed_loop_firmware_and_base_station():
-    cms = [(r, cmd(l, rr, d, f"c{i}")) for i, (r, l, rr, d) in
-           enumerate([(0, 3, 3, 200), (1, -4, 4, 300), (2, 7, 7, 100), (0, -2, -2, 400), (1, 0, 0, 800), (2, 5, -5, 200)])]
+    cms = [(r, cmd(left, right, d, f"c{i}")) for i, (r, left, right, d) in
+           enumerate([(0, 3, 3, 200), (1, -4, 4, 300), (2, 7, 7, 100), (0, -2, -2, 400), (1, 0, 0, 800),
+                      (2, 5, -5, 200)])]
     evs, fev, _, _ = closed_loop(cms, n_cam=200, clock_errors=(0.0, 0.04, -0.04))
     acked = [e for e in evs if e["event"] == "acked"]
     assert [e for e in evs if e["event"] in ("failed", "retried")] == []
-    assert sorted(e["command_id"] for e in acked) == sorted(["sync:0:1", "sync:1:1", "sync:2:1"] + [f"c{i}" for i in range(6)])
+    assert sorted(e["command_id"] for e in acked) == sorted(["sync:0:1", "sync:1:1", "sync:2:1"]
+                                                            + [f"c{i}" for i in range(6)])
     assert all(e["attempt"] == 1 for e in acked)
     # every robot: the sync (a stop, seq 0), then its commands with seq 1, 0
     want = [(r, 0, 0, 100, 0) for r in range(3)] + [(r, c["left"], c["right"], c["duration_ms"], 1 + i // 3 & 1)
                                                     for i, (r, c) in enumerate(cms)]
-    assert sorted(ran(fev)) == sorted([(r, l, rr, d, q) for r, l, rr, d, q in want])
+    assert sorted(ran(fev)) == sorted([(r, left, right, d, q) for r, left, right, d, q in want])
 
 
 def _exchange(c, missed_at=None, frames=60):
@@ -409,7 +411,8 @@ def test_unresolved_command_fails_as_unconfirmed_and_the_next_is_synced():
     waits for a sync (a stop with seq 0: a repeat if the robot holds 0, else a stop of an idle robot)."""
     c = core(lockstep=False, protocol={"resolve_attempts": 1})
     evs, fev, _, _ = closed_loop(ABC, n_cam=500, see=blind(during("b"), "yellow"), c=c)
-    assert outcome(evs, "b") == ("failed", 5) and "unconfirmed" in [e for e in evs if e["event"] == "failed"][0]["reason"]
+    assert outcome(evs, "b") == ("failed", 5)
+    assert "unconfirmed" in [e for e in evs if e["event"] == "failed"][0]["reason"]
     assert [e["command_id"] for e in evs if e["event"] == "sent" and e["sync"]] == ["sync:0:1", "sync:0:2"]
     assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, -3, 3, 200, 0), (0, 4, 4, 100, 1)]
     assert ran(fev, "repeat")[-1] == (0, 0, 0, 100, 0)      # the robot held B's seq 0: the sync was a repeat

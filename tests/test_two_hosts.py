@@ -80,7 +80,8 @@ def test_link_cut_sessions_reconnect_and_the_recorder_keeps_what_it_received(tmp
     assert len(seqs) == len(set(seqs)) and seqs[-1] == published - 1   # ... including the last, after the cut
     gaps = [(a, b) for a, b in zip(seqs, seqs[1:]) if b != a + 1]
     lost = published - len(seqs)
-    print(f"link cut, lease {lease_ms} ms: published {published}, recorded {len(seqs)}, lost {lost} in {len(gaps)} gap(s) {gaps}")
+    print(f"link cut, lease {lease_ms} ms: published {published}, recorded {len(seqs)}, "
+          f"lost {lost} in {len(gaps)} gap(s) {gaps}")
     assert seqs[0] == 0                                          # what came before the cut
     if lease_ms > 2000:
         assert lost == 0 and not gaps
@@ -126,7 +127,9 @@ def _closed_loop_two_hosts(tmp_path, seconds, cut_at=None):
 def test_closed_loop_across_two_hosts_matches_one_machine(tmp_path):
     """Pi side (arena, capture, project) in one namespace, PC side (detect, protocol, recorder, mission) in the
     other, over zenoh TCP: the lockstep loop gives the same figures as on one machine, to the message."""
-    import json, subprocess, sys
+    import json
+    import subprocess
+    import sys
     from conftest import ROOT
     from swarmlight.commands.recordings import diff_recordings
     rec2, s2, _ = _closed_loop_two_hosts(tmp_path, 8)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 
 import cv2
-import pytest
 
 from conftest import SHARED_DATA, bus_args, wait_until, write_mjpg
 
@@ -44,4 +43,5 @@ def test_video_file_as_jpeg_to_detections(procs, endpoint, hub, tmp_path):
 def test_bad_source_is_a_clear_error(procs, endpoint):
     p = procs.swarmlight("service", "capture", *bus_args(endpoint), "--source", "webcam", name="capture")
     assert p.wait(30) == 2
-    assert "source 'webcam': expected camera:N, a stream URL (http://host:port/camera.mjpg), video:PATH or images:GLOB" in procs.output(p)
+    assert ("source 'webcam': expected camera:N, a stream URL (http://host:port/camera.mjpg), video:PATH or images:GLOB"
+            in procs.output(p))

@@ -23,7 +23,7 @@ reason); `link_event` and `sent` feed the link's outcomes back.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from swarmlight import link as linkmod
 

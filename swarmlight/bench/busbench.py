@@ -53,7 +53,9 @@ def frame_latency(size: tuple[int, int], encoding: str, count: int, rate_hz: flo
         out, err = p.communicate(timeout=60)
     lat = lat[5:] if len(lat) > 10 else lat            # the first frames include connection set-up
     xs = sorted(lat)
-    pct = lambda q: round(xs[min(len(xs) - 1, int(q * (len(xs) - 1)))], 3) if xs else None
+
+    def pct(q):
+        return round(xs[min(len(xs) - 1, int(q * (len(xs) - 1)))], 3) if xs else None
     info = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
     return {"size": list(size), "encoding": encoding, "frames": len(xs), "bytes": info.get("bytes"),
             "p50_ms": pct(0.5), "p99_ms": pct(0.99), "max_ms": round(xs[-1], 3) if xs else None,

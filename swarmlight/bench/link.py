@@ -90,7 +90,9 @@ def print_table(link: dict) -> None:
           f"{'wrong':>5} {'wall/sim s':>10}")
     for r in link["rows"]:
         lat = r["latency_s"]
-        f = lambda v: f"{v:9.3f}" if v is not None else f"{'-':>9}"
+
+        def f(v):
+            return f"{v:9.3f}" if v is not None else f"{'-':>9}"
         st, sf = r["data_bps_steady"], r["steady_fraction_of_theory"]
         print(f"{r['robots']:6d} {r['robots_seen']:5d} {r['raw_bps_per_robot']:8.2f} {r['data_bps_per_robot']:9.2f} "
               f"{r['data_bps_aggregate']:10.1f} {r['fraction_of_theory']:7.2%} "

@@ -69,7 +69,9 @@ def measure(cfg: dict, n: int, size: tuple[int, int], camera_frames: int, paper_
     paper.bit()
     o = run_ours(ours, camera_frames)
     p = run_paper(paper, paper_bits)
-    m = lambda d, k: round(statistics.fmean(d[k]), 4)
+
+    def m(d, k):
+        return round(statistics.fmean(d[k]), 4)
     ours_ms = ours_per_projector_frame(o, per)
     found_o = min(ours.found[1:]) / n
     found_p = min(p["found"]) / n
@@ -197,8 +199,10 @@ def limit(rows: list[dict], who: str) -> dict | None:
     best = max(ok, key=lambda r: (r["markers"], -load(r, who)))
     nxt = min((r for r in rows if r["size"] == best["size"] and r["markers"] > best["markers"]),
               key=lambda r: r["markers"], default=None)
-    at = lambda r: {"markers": r["markers"], "size": f"{r['size'][0]}x{r['size'][1]}", "found": r[who]["found"],
-                    "load": round(load(r, who), 3)}
+
+    def at(r):
+        return {"markers": r["markers"], "size": f"{r['size'][0]}x{r['size'][1]}", "found": r[who]["found"],
+                "load": round(load(r, who), 3)}
     return {"served": at(best), "next": at(nxt) if nxt else None}
 
 
@@ -221,6 +225,10 @@ def growth(rows: list[dict]) -> dict:
     return out
 
 
+def _yes_no(b) -> str:
+    return "yes" if b else "no"
+
+
 def print_table(rows: list[dict], grow: dict) -> None:
     print("\nScaling: CPU ms a frame per stage (ours: camera-frame stages per camera frame, schedule + render per "
           "refresh; paper: per bit). det = the detect process a camera frame (deadline 33.3 ms a worker), proj = "
@@ -230,14 +238,13 @@ def print_table(rows: list[dict], grow: dict) -> None:
           f"{'paper':>7} {'found':>5} | ratio  full rate (ours 1 worker, 2 workers, paper)")
     for r in rows:
         o, p = r["ours"], r["paper"]
-        yn = lambda b: "yes" if b else "no"
         star = "*" if r.get("refined") else " "
         print(f"{r['markers']:4d}{star} {r['size'][0]:4d}x{r['size'][1]:<4d} {r['side_px']:5.1f} {o['found']:6.2f} | "
               f"{o['decode']:6.2f} {o['detect']:7.2f} {o['pose']:6.2f} {o['colour']:6.2f} {o['message']:6.2f} "
-              f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | {o['detection_frame_cpu_ms']:7.2f} "
-              f"{o['projector_stage_ms']:9.2f} {o['per_projector_frame_ms']:7.2f} | {p['bit_cpu_ms']:7.2f} "
-              f"{p['found']:5.2f} | {r['ratio_per_frame']:5.1f}  {yn(o['full_rate']):>3} {yn(o['full_rate_2_workers']):>3} "
-              f"{yn(p['full_rate']):>3}")
+              f"{o['spot_transform']:6.2f} {o['schedule']:6.2f} {o['render']:6.2f} | "
+              f"{o['detection_frame_cpu_ms']:7.2f} {o['projector_stage_ms']:9.2f} {o['per_projector_frame_ms']:7.2f} | "
+              f"{p['bit_cpu_ms']:7.2f} {p['found']:5.2f} | {r['ratio_per_frame']:5.1f}  {_yes_no(o['full_rate']):>3} "
+              f"{_yes_no(o['full_rate_2_workers']):>3} {_yes_no(p['full_rate']):>3}")
     if any(r.get("refined") for r in rows):
         print("* a count the sweep was refined with (scaling.refinements)")
     print("growth, cost ~ markers^a pixels^b: " + ", ".join(

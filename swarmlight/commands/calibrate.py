@@ -8,7 +8,6 @@ projector: --image PATH --board 4x3 --square-px 256 --marker-px 128 --dict 4x4_5
 from __future__ import annotations
 
 import json
-import sys
 import time
 
 import cv2
