@@ -81,7 +81,8 @@ def test_poses_agree_with_truth_and_drive_ends_in_its_outcome(live):
 def test_goto_and_a_formation_reach_places_within_3cm_by_the_truth(live, capsys):
     ep, _, truth = live
     with Swarm(connect=ep) as swarm:
-        floor, poses = swarm.frame.floor, swarm.poses()
+        floor = swarm.frame.floor
+        swarm.poses()                  # raises unless the swarm is up with its arena frame
     x1, y1 = floor[2], floor[3]
     # four places on a square around the floor's centre, chosen here (not by the API), a body and more apart
     cx, cy = x1 / 2, y1 / 2

@@ -127,7 +127,7 @@ def test_a_track_locked_a_cell_off_is_found_again_by_the_detector():
     """A tracked tag whose corners locked on a place turned 12 degrees from its own (after a spin), still reading
     its code, is found again by the full detector in a window round it within full_search_every frames: its
     corners are then the detector's (an emulated run's robot at the floor's edge had its LED sampled 5 px off)."""
-    from services.detect import synth, tracking
+    from services.detect import synth
     cfg = configmod.merge(embed_camera_calibration(configmod.load()),
                           {"detect": {"tracking": True, "full_search_every": 8}})
     tags = synth.grid_tags(4, (640, 480), side_px=24, seed=1)
