@@ -32,13 +32,16 @@ node-deps: $(FOX_CLIENT)/node_modules/.package-lock.json
 $(FOX_CLIENT)/node_modules/.package-lock.json: $(FOX_CLIENT)/package-lock.json
 	npm ci --prefix $(FOX_CLIENT) --no-audit --no-fund
 
-# the suite in two passes: everything lockstep on two workers side by side (a file's tests stay together: its
-# module fixtures run once), then the tests paced by the wall clock alone, one at a time; both passes always run
+# ruff over the whole tree ([tool.ruff] in pyproject.toml), then the suite in two passes: everything lockstep on two
+# workers side by side (a file's tests stay together: its module fixtures run once), then the tests paced by the wall
+# clock alone, one at a time; all three always run, and any one failing fails the target
 TEST_WORKERS ?= 2
 test: setup system-deps node-deps
+	$(BIN)/ruff check .; l=$$?; \
 	$(BIN)/python -m pytest -q -m "not realtime" -n $(TEST_WORKERS) --dist loadfile; a=$$?; \
 	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
-	echo "make test: lockstep pass exit $$a, real-time pass exit $$b"; test $$a -eq 0 -a $$b -eq 0
+	echo "make test: ruff exit $$l, lockstep pass exit $$a, real-time pass exit $$b"; \
+	test $$l -eq 0 -a $$a -eq 0 -a $$b -eq 0
 
 # the robot firmware (firmware/README.md): the ELFs and .hex, the simavr shim; prints flash and RAM use
 firmware: setup
