@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup system-deps node-deps run test clean firmware flash pi-check
+.PHONY: setup system-deps node-deps foxglove-schemas run test clean firmware flash pi-check
 
 setup: $(STAMP)
 
@@ -25,12 +25,18 @@ run: setup
 system-deps:
 	bash tools/system-deps.sh
 
-# the Foxglove client the view's test connects with (@foxglove/ws-protocol), from the npm registry when missing
+# the Foxglove client the view's test connects with (@foxglove/ws-protocol) and Foxglove's JSON Schemas
+# (@foxglove/schemas), from the npm registry when missing
 FOX_CLIENT := tools/foxglove-client
 node-deps: $(FOX_CLIENT)/node_modules/.package-lock.json
 
 $(FOX_CLIENT)/node_modules/.package-lock.json: $(FOX_CLIENT)/package-lock.json
 	npm ci --prefix $(FOX_CLIENT) --no-audit --no-fund
+
+# the Foxglove schemas the export and the live Foxglove server declare (schemas/foxglove/), written from the
+# package's own (@foxglove/schemas); tests/test_foxglove_schemas.py fails while they differ
+foxglove-schemas: node-deps
+	node $(FOX_CLIENT)/schemas.js --write schemas/foxglove CompressedImage ImageAnnotations SceneUpdate
 
 # ruff over the whole tree ([tool.ruff] in pyproject.toml), then the suite in two passes: everything lockstep on two
 # workers side by side (a file's tests stay together: its module fixtures run once), then the tests paced by the wall
