@@ -3,7 +3,8 @@ view's Foxglove server (`swarmlight view --foxglove`) use. Pure: dicts in, JSON-
 
 camera frame -> foxglove.CompressedImage; detections -> foxglove.ImageAnnotations (tag outline and id, spot, the
 LED colour read, the link state ring) and foxglove.SceneUpdate (each robot's pose on the arena floor). The
-schemas are in schemas/foxglove/ (JSON Schema, as Foxglove reads JSON-encoded channels).
+schemas are in schemas/foxglove/ (JSON Schema, as Foxglove reads JSON-encoded channels), Foxglove's own as npm's
+@foxglove/schemas ships them (`make foxglove-schemas` writes them; tests/test_foxglove_schemas.py checks both).
 """
 from __future__ import annotations
 
@@ -84,7 +85,8 @@ def foxglove_annotations(msg: dict, link_states: dict[int, str] | None = None) -
 
 def scene_update(msg: dict, link_states: dict[int, str] | None = None) -> dict:
     """Detections -> SceneUpdate: one entity a robot with a pose (a box on the arena floor, an arrow its heading,
-    its id), in the frame "arena" (metres)."""
+    its id), in the frame "arena" (metres). Foxglove's schema requires every primitive list of an entity, so the
+    kinds not drawn are there empty."""
     ts = _time(msg["stamp_ns"])
     entities = []
     for mk in msg.get("markers", []):
@@ -103,7 +105,9 @@ def scene_update(msg: dict, link_states: dict[int, str] | None = None) -> dict:
             "arrows": [{"pose": {**at, "position": {**at["position"], "z": 0.05}}, "shaft_length": 0.06,
                         "shaft_diameter": 0.01, "head_length": 0.03, "head_diameter": 0.025,
                         "color": _color(1, 1, 0)}],
+            "spheres": [], "cylinders": [], "lines": [], "triangles": [],
             "texts": [{"pose": {**at, "position": {**at["position"], "z": 0.1}}, "billboard": True, "font_size": 14,
                        "scale_invariant": True, "color": _color(1, 1, 1), "text": str(mk["id"])}],
+            "models": [],
         })
     return {"deletions": [], "entities": entities}
