@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROBOTS ?= 8
 DURATION ?= 30
 
-.PHONY: setup system-deps node-deps run test clean firmware flash pi-check
+.PHONY: setup system-deps node-deps foxglove-schemas run test clean firmware flash pi-check
 
 setup: $(STAMP)
 
@@ -25,20 +25,29 @@ run: setup
 system-deps:
 	bash tools/system-deps.sh
 
-# the Foxglove client the view's test connects with (@foxglove/ws-protocol), from the npm registry when missing
+# the Foxglove client the view's test connects with (@foxglove/ws-protocol) and Foxglove's JSON Schemas
+# (@foxglove/schemas), from the npm registry when missing
 FOX_CLIENT := tools/foxglove-client
 node-deps: $(FOX_CLIENT)/node_modules/.package-lock.json
 
 $(FOX_CLIENT)/node_modules/.package-lock.json: $(FOX_CLIENT)/package-lock.json
 	npm ci --prefix $(FOX_CLIENT) --no-audit --no-fund
 
-# the suite in two passes: everything lockstep on two workers side by side (a file's tests stay together: its
-# module fixtures run once), then the tests paced by the wall clock alone, one at a time; both passes always run
+# the Foxglove schemas the export and the live Foxglove server declare (schemas/foxglove/), written from the
+# package's own (@foxglove/schemas); tests/test_foxglove_schemas.py fails while they differ
+foxglove-schemas: node-deps
+	node $(FOX_CLIENT)/schemas.js --write schemas/foxglove CompressedImage ImageAnnotations SceneUpdate
+
+# ruff over the whole tree ([tool.ruff] in pyproject.toml), then the suite in two passes: everything lockstep on two
+# workers side by side (a file's tests stay together: its module fixtures run once), then the tests paced by the wall
+# clock alone, one at a time; all three always run, and any one failing fails the target
 TEST_WORKERS ?= 2
 test: setup system-deps node-deps
+	$(BIN)/ruff check .; l=$$?; \
 	$(BIN)/python -m pytest -q -m "not realtime" -n $(TEST_WORKERS) --dist loadfile; a=$$?; \
 	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
-	echo "make test: lockstep pass exit $$a, real-time pass exit $$b"; test $$a -eq 0 -a $$b -eq 0
+	echo "make test: ruff exit $$l, lockstep pass exit $$a, real-time pass exit $$b"; \
+	test $$l -eq 0 -a $$a -eq 0 -a $$b -eq 0
 
 # the robot firmware (firmware/README.md): the ELFs and .hex, the simavr shim; prints flash and RAM use
 firmware: setup
