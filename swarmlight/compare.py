@@ -13,7 +13,7 @@ NONDETERMINISTIC = (topics.TELEMETRY_PREFIX,)
 def streams(path: str, include_telemetry: bool = False) -> dict[tuple[str, str], list[dict]]:
     """(topic, source) -> messages in seq order, receive times left out."""
     out: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for m in recording.read(path):
+    for m in recording.read(path, ours=True):
         if not include_telemetry and m.topic.startswith(NONDETERMINISTIC):
             continue
         msg = m.message()

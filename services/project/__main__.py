@@ -22,7 +22,8 @@ from .core import TICK, Pacer, ProjectCore, core_config, vsync_period
 
 
 def add_args(p) -> None:
-    p.add_argument("--display", choices=("window", "null"), default="null")
+    p.add_argument("--display", choices=("window", "null"), default="null", help="a full-screen window on the "
+                   "projector's display, or none (the simulated arena takes the frames from the bus)")
     p.add_argument("--monitor", type=int, default=0, help="display index for --display window")
     p.add_argument("--realtime", action="store_true", help="clock frames out at the refresh (default: lockstep)")
     p.add_argument("--calibration", help="projector.json (default: [projector] calibration in the config)")
@@ -178,8 +179,8 @@ def run_realtime(args, bus, stop, core: ProjectCore, window, draw, vsync: float 
         print(f"[project] the display refreshes at {1e9 / vsync:.3f} Hz, [projector] refresh_hz is "
               f"{core.refresh_hz:g}: frames follow the display", file=sys.stderr, flush=True)
     got = raise_priority(deadline=True)      # a frame every refresh: SCHED_FIFO where allowed
-    print(f"[project] paced by {'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz}"
-          f"; the presentation loop at {got}", file=sys.stderr, flush=True)
+    pace = 'vsync at %.3f Hz' % (1e9 / vsync) if vsync else 'the clock at %g Hz' % core.refresh_hz
+    print(f"[project] paced by {pace}; the presentation loop at {got}", file=sys.stderr, flush=True)
     inbox = bus.inbox(list(core.inputs))
     print(f"[project] {raise_bus_threads()}", file=sys.stderr, flush=True)    # the schedules' way in
     bus.announce("project")

@@ -78,7 +78,8 @@ def run(args) -> int:
             pose = m["pose"]
             where = f"x {pose['x_m']:+.3f} m y {pose['y_m']:+.3f} m" if pose else "no pose (no calibration)"
             led = m["led"]
-            col = f"led {led['colour'] or '?'} ({led['confidence']:.2f}) rgb {[round(v) for v in led['rgb']]}" if led else "led outside"
+            col = (f"led {led['colour'] or '?'} ({led['confidence']:.2f}) rgb {[round(v) for v in led['rgb']]}"
+                   if led else "led outside")
             print(f"  id {m['id']:3d} centre ({m['centre'][0]:.1f}, {m['centre'][1]:.1f}) "
                   f"heading {np.degrees(m['heading_rad']):+6.1f} deg  {where}  {col}")
     return 0
@@ -86,7 +87,7 @@ def run(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("detect", help="detect the tags, spots and LED colours in one image")
-    p.add_argument("--image", required=True, metavar="PATH")
+    p.add_argument("--image", required=True, metavar="PATH", help="the camera image to read (PNG, JPEG, ...)")
     p.add_argument("--calib", metavar="FILE", default=None,
                    help="camera calibration (OpenCV FileStorage); default camera.calibration; '' for none")
     p.add_argument("--dict", metavar="NAME", help="ArUco dictionary (default camera.dictionary, DICT_4X4_50)")

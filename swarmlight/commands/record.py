@@ -19,9 +19,10 @@ def run(args) -> int:
         t_end = time.monotonic() + args.duration if args.duration else None
         while not stop and (t_end is None or time.monotonic() < t_end):
             if not stop.wait(1.0):
+                counters = {"received": rec.received, "written": rec.writer.written,
+                            **{f"rejected:{k}": n for k, n in bus.rejected.items()}}
                 bus.put(OWN_TELEMETRY, {"stamp_ns": time.time_ns(), "times_ms": {}, "ref_stamp_ns": None,
-                                                   "counters": {"received": rec.received, "written": rec.writer.written,
-                                                                **{f"rejected:{k}": n for k, n in bus.rejected.items()}}})
+                                        "counters": counters})
         rec.stop()
     lost = sum(rec.gaps.values())
     print(f"record: received {rec.received}, written {rec.writer.written} messages "
@@ -34,7 +35,7 @@ def run(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("record", help="record the bus to MCAP")
-    p.add_argument("path")
+    p.add_argument("path", help="the MCAP file to write")
     p.add_argument("--topics", nargs="+", metavar="KEYEXPR", help="key expressions (default swarm/**)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     add_bus_args(p)
