@@ -32,10 +32,11 @@ from swarmlight.bus import Bus, BusConfig
 from . import control
 from .errors import BusGone, CommandRejected, NoArenaFrame, SwarmError
 from .frame import ArenaFrame, Pose, load_arena_frame
-from .swarm_core import TRUTH, Acked, SwarmCore, settle
+from .swarm_core import Acked, SwarmCore, settle
 from .. import topics
 
-DETECTIONS, LINK, STATUS = topics.DETECT_MARKERS, topics.PROTOCOL_LINK, topics.PROTOCOL_STATUS
+DETECTIONS, LINK, STATUS, TRUTH = (topics.DETECT_MARKERS, topics.PROTOCOL_LINK, topics.PROTOCOL_STATUS,
+                                   topics.ARENA_TRUTH)
 COMMANDS = topics.APP_COMMAND
 __all__ = ["Swarm", "Acked", "camera_intrinsics"]
 
