@@ -89,6 +89,13 @@ class Container:
     def journal(self, unit: str) -> str:
         return self.run("journalctl", "-u", unit, "--no-pager", "-o", "cat").stdout[-3000:]
 
+    def wait(self, cond, timeout: float, what: str, unit: str):
+        """wait_until, its error naming the unit's journal as it is when the wait gives up."""
+        try:
+            return wait_until(cond, timeout, 0.5, what=what)
+        except AssertionError as e:
+            raise AssertionError(f"{e}; {unit}'s journal:\n{self.journal(unit)}") from None
+
     def show(self, unit: str, prop: str) -> str:
         return self.systemctl("show", "-p", prop, "--value", unit).stdout.strip()
 
@@ -124,12 +131,12 @@ def test_the_pi_units_role_is_started_again_after_a_kill(tmp_path):
             pid = int(box.show(unit, "MainPID") or 0)
             kids = box.run("pgrep", "-P", str(pid)).stdout.split() if pid else []
             return pid if box.show(unit, "ActiveState") == "active" and len(kids) >= 3 else None
-        first = wait_until(up_with_services, 60, 0.5, what=f"the Pi role up with its services ({box.journal(unit)})")
+        first = box.wait(up_with_services, 60, "the Pi role up with its services", unit)
         assert box.show(unit, "NRestarts") == "0"
         # killed inside the container's PID namespace, where systemd counts its MainPID
         box.run("kill", "-KILL", str(first))
-        second = wait_until(lambda: (p := up_with_services()) and p != first and p, 60, 0.5,
-                            what=f"the unit started again with a new process ({box.journal(unit)})")
+        second = box.wait(lambda: (p := up_with_services()) and p != first and p, 60,
+                          "the unit started again with a new process", unit)
         assert second != first and box.show(unit, "NRestarts") == "1"
         log = box.journal(unit)
         assert "Main process exited, code=killed, status=9/KILL" in log, log
