@@ -63,7 +63,7 @@ cleanup() {
   for m in $(printf '%s\n' "${mounts[@]}" | tac); do
     mountpoint -q "$ROOT/$m" && $SUDO umount -l "$ROOT/$m" || true
   done
-  [ -z "${pc_pid:-}" ] || kill "$pc_pid" 2>/dev/null || true
+  for p in ${pc_pid:-} ${pi_pid:-}; do pkill -P "$p" 2>/dev/null; kill "$p" 2>/dev/null || true; done
 }
 trap cleanup EXIT
 $SUDO mount -t proc proc "$ROOT/proc"
@@ -123,7 +123,10 @@ pi_pid=$!
 pc_pid=$!
 pc_rc=0; wait "$pc_pid" || pc_rc=$?
 pc_pid=""
+# a PC side that failed leaves the Pi's waiting for the loop (lockstep): stopped, not waited out
+[ $pc_rc -eq 0 ] || { pkill -P "$pi_pid" 2>/dev/null; kill "$pi_pid" 2>/dev/null || true; }
 pi_rc=0; wait "$pi_pid" || pi_rc=$?
+pi_pid=""
 run_s=$(( $(date +%s) - t0 ))
 [ $pc_rc -eq 0 ] || { say "the PC side exited $pc_rc"; tail -20 "$OUT/pc.log" >&2; exit 1; }
 [ $pi_rc -eq 0 ] || { say "the Pi side exited $pi_rc"; tail -20 "$OUT/pi.log" >&2; exit 1; }
