@@ -48,25 +48,29 @@ class SessionClearance:
     _touching: set = field(default_factory=set)
     _off: set = field(default_factory=set)
 
-    def add(self, poses: dict) -> None:
+    def add(self, poses: dict, contacts: set | None = None, outside: set | None = None) -> None:
+        """CONTACTS, OUTSIDE: the pairs (a < b) that touched and the robots past an edge since the last frame, where
+        a physics knows them (the simulated arena's truth: it pushes bodies apart within a step, so its poses alone
+        would show few); else both are read off the poses."""
         for r, (dr, de) in least_distances(poses, self.floor).items():
             self.robot_m[r] = min(self.robot_m.get(r, np.inf), dr)
             self.edge_m[r] = min(self.edge_m.get(r, np.inf), de)
-        now, off = touching(poses, self.radius), off_floor(poses, self.floor, self.radius)
+        now = touching(poses, self.radius) if contacts is None else contacts
+        off = off_floor(poses, self.floor, self.radius) if outside is None else outside
         self.collisions += len(now - self._touching)
         self.edge_violations += len(off - self._off)
         self._touching, self._off = now, off
 
     def summary(self) -> dict:
         """The figures for a session's summary: the least over all robots, and each robot's."""
-        return {"least_robot_distance_m": _finite(min(self.robot_m.values(), default=np.inf)),
-                "least_edge_distance_m": _finite(min(self.edge_m.values(), default=np.inf)),
+        return {"least_robot_distance_m": finite(min(self.robot_m.values(), default=np.inf)),
+                "least_edge_distance_m": finite(min(self.edge_m.values(), default=np.inf)),
                 "diameter_m": 2 * self.radius, "collisions": self.collisions,
                 "edge_violations": self.edge_violations,
-                "robots": {str(r): {"robot_m": _finite(self.robot_m[r]), "edge_m": _finite(self.edge_m[r])}
+                "robots": {str(r): {"robot_m": finite(self.robot_m[r]), "edge_m": finite(self.edge_m[r])}
                            for r in sorted(self.robot_m)}}
 
 
-def _finite(v: float) -> float | None:
+def finite(v: float) -> float | None:
     """inf (a robot alone) as None: JSON has no infinity."""
     return None if not np.isfinite(v) else float(v)

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import statistics
 from collections import Counter, defaultdict
-from typing import Iterable
+from typing import Callable, Iterable
 
+from . import clearance as clearancemod
 from . import link as linkmod
 from . import topics
 
@@ -29,7 +30,7 @@ STEADY_AFTER_S = 1.5
 STEADY_BEFORE_END_S = 0.5
 # what summarise reads: a recording's camera frames (most of its bytes) need not be decoded
 TOPICS = (topics.APP_COMMAND, topics.PROTOCOL_LINK, topics.ARENA_TRUTH, topics.PROJECT_FRAME,
-          topics.PROTOCOL_SCHEDULE)
+          topics.PROTOCOL_SCHEDULE, topics.DETECT_MARKERS)
 
 
 def layout_data_bits(layout: str) -> int:
@@ -57,7 +58,11 @@ def _ack_on_ns(presented: dict[int, int], checksum: dict, refresh_hz: float) -> 
     return None
 
 
-def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0) -> dict:
+def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restarts: int = 0,
+              radius_m: float | None = None, floor: tuple[float, float, float, float] | None = None,
+              camera_poses: Callable[[dict], dict] | None = None) -> dict:
+    """RADIUS_M, FLOOR, CAMERA_POSES: the clearance by the camera where there is no truth
+    (summarise_clearance)."""
     requests: dict[str, dict] = {}             # request_id -> {robot, command, stamp_ns, layout}
     events: dict[str, list[dict]] = defaultdict(list)
     sent_at: dict[int, list[tuple[int, str, dict]]] = defaultdict(list)   # robot -> [(stamp, command_id, sent)]
@@ -214,7 +219,48 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
         total["setpoints"] = streams["total"]
         for r, d in streams["robots"].items():
             out_robots.setdefault(r, {})["setpoints"] = d
+    clear = summarise_clearance(msgs_seen, radius_m, floor, camera_poses)
+    if clear is not None:
+        total["clearance"] = {k: v for k, v in clear.items() if k != "robots"}
+        for r, d in clear["robots"].items():
+            out_robots.setdefault(r, {})["clearance"] = d
     return {"robots": out_robots, "total": total}
+
+
+def summarise_clearance(msgs: list[tuple[str, dict]], radius_m: float | None = None,
+                        floor: tuple[float, float, float, float] | None = None,
+                        camera_poses: Callable[[dict], dict] | None = None) -> dict | None:
+    """Each robot's least distance to another robot and to the floor's edge over the session
+    (swarmlight/clearance.py), with its collisions and edge violations: by the truth's poses, floor and body
+    radius where the session has a truth (the simulated arena), else by the camera's poses (detections in the arena
+    frame: CAMERA_POSES maps a detections message to {robot: (x, y)}, the arena frame's) with RADIUS_M and FLOOR;
+    `source` says which. None: nothing to go on (no truth, and no arena frame or no radius given)."""
+    truth = [m for t, m in msgs if t == topics.ARENA_TRUTH]
+    if truth:
+        r = truth[0].get("body_radius_m", radius_m)
+        if r is None or "floor_m" not in truth[0]:     # a recording from before the truth named its radius
+            return None
+        w, h = truth[0]["floor_m"]
+        sc = clearancemod.SessionClearance((0.0, 0.0, float(w), float(h)), float(r))
+        for m in truth:
+            sc.add({int(b["id"]): (b["x_m"], b["y_m"]) for b in m["robots"] if "x_m" in b},
+                   {tuple(sorted(map(int, p))) for p in m.get("collisions", [])}, set(map(int, m.get("off_floor", []))))
+        return {"source": "truth", **sc.summary()}
+    if radius_m is None or camera_poses is None:
+        return None
+    sc = clearancemod.SessionClearance(floor, float(radius_m))
+    seen = False
+    for t, m in msgs:
+        if t == topics.DETECT_MARKERS:
+            poses = camera_poses(m)
+            seen |= bool(poses)
+            sc.add(poses)
+    if not seen:
+        return None
+    out = {"source": "camera", **sc.summary()}
+    out["collisions_seen"] = out.pop("collisions")   # what the camera saw: bodies nearer than a diameter
+    out["edge_violations_seen"] = out.pop("edge_violations")
+    return out
 
 
 def summarise_streams(msgs: list[tuple[str, dict]], t_end: int | None) -> dict | None:

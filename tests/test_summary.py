@@ -108,3 +108,30 @@ def test_setpoint_streams_are_summed_up_by_the_truth_and_a_setpoint_never_sent_i
     assert summarise_streams([("swarm/arena/truth", {"sim_time_ns": 0, "events": []})], 0) is None
     hw = summarise_streams(msgs[:1], 10**9)          # no ground truth: only what the base station knows
     assert hw["total"]["executed"] is None and hw["robots"]["4"]["frames_streamed"] == 1
+
+
+def test_clearance_by_the_truth_counts_its_contacts_and_by_the_camera_what_it_saw():
+    from swarmlight.summary import summarise_clearance
+
+    def truth(t, xs, collisions=(), off=()):
+        return ("swarm/arena/truth", {"sim_time_ns": t, "floor_m": [1.0, 0.5], "body_radius_m": 0.05,
+                                      "robots": [{"id": i, "x_m": x, "y_m": 0.25} for i, x in enumerate(xs)],
+                                      "collisions": [list(c) for c in collisions], "off_floor": list(off)})
+    # the physics pushes touching bodies apart within its step: the poses show 0.1 m, its contacts say they touched
+    msgs = [truth(0, [0.2, 0.5]), truth(1, [0.3, 0.4], [(0, 1)]), truth(2, [0.3, 0.4], [(0, 1)]),
+            truth(3, [0.2, 0.5]), truth(4, [0.3, 0.4], [(1, 0)]), truth(5, [0.3, 0.96], off=[1])]
+    c = summarise_clearance(msgs)
+    assert c["source"] == "truth" and c["collisions"] == 2 and c["edge_violations"] == 1    # episodes, not frames
+    assert c["least_robot_distance_m"] == pytest.approx(0.1) and c["least_edge_distance_m"] == pytest.approx(0.04)
+    assert c["robots"]["0"] == {"robot_m": pytest.approx(0.1), "edge_m": pytest.approx(0.2)}
+    assert c["diameter_m"] == pytest.approx(0.1)
+    s = summarise(msgs)
+    assert s["total"]["clearance"]["collisions"] == 2 and s["robots"]["1"]["clearance"]["edge_m"] == pytest.approx(0.04)
+
+    # no truth: the camera's poses through the arena frame's mapping, with the radius and floor the caller knows
+    det = [("swarm/detect/markers", {"stamp_ns": 0, "markers": [{"id": 3, "x": 0.5}, {"id": 4, "x": 0.58}]})]
+    poses = lambda m: {k["id"]: (k["x"], 0.25) for k in m["markers"]}     # noqa: E731
+    c = summarise_clearance(det, 0.05, (0.0, 0.0, 1.0, 0.5), poses)
+    assert c["source"] == "camera" and c["collisions_seen"] == 1 and c["edge_violations_seen"] == 0
+    assert c["least_robot_distance_m"] == pytest.approx(0.08)
+    assert summarise_clearance(det) is None and summarise_clearance(det, 0.05) is None    # nothing to go on

@@ -43,7 +43,7 @@ def test_core_table_plots_and_commands():
                                           "attempt": 1})
     assert core.table() == [{"id": 0, "status": "idle", "link_state": "idle", "sent": 1, "streamed": 0, "acked": 1,
                              "retried": 0, "failed": 0, "last_command": {"left": 3, "right": 3, "ms": 300},
-                             "latency_s": pytest.approx(0.45)}]          # robot 5 is stale: not in the table
+                             "latency_s": pytest.approx(0.45), "clearance": None}]   # robot 5 is stale: not shown
     p = core.plots()
     assert sum(p["rate_bps"]) == link.get_layout("motion8").data_bits and len(p["rate_bps"]) == 60
     assert p["latency"] == [[0.0, 0.45]]
@@ -63,6 +63,31 @@ def test_core_table_plots_and_commands():
     core.step("swarm/protocol/link", {"stamp_ns": 71 * 10**9, "robot": 0, "command_id": "v1", "event": "failed",
                                       "attempt": 3, "reason": "no checksum colour"})
     assert core.outcomes["v1"]["event"] == "failed"
+
+
+def test_core_clearance_by_the_truth_else_by_the_camera():
+    cfg = {"link": {"layout": "motion8"}, "robot_types": {"swarmbot": {"body_radius": 2.0, "tag_size_m": 0.05}}}
+    core = ViewCore(cfg)                            # a body of 0.1 m radius: 0.2 m across
+    core.step("swarm/detect/markers", {"stamp_ns": 1, "markers": [
+        {"id": 0, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.0, "y_m": 0.0, "heading_rad": 0.0}},
+        {"id": 1, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.15, "y_m": 0.0, "heading_rad": 0.0}},
+        {"id": 2, "corners": [], "centre": [0, 0], "pose": None}]})
+    c = core.plots()["clearance"]
+    assert c["source"] == "camera" and c["least_robot_distance_m"] == pytest.approx(0.15) and c["collisions"] == 1
+    assert c["least_edge_distance_m"] is None and c["edge_violations"] is None     # the camera knows no floor
+    assert core.robot(1).clearance == {"robot_m": pytest.approx(0.15), "edge_m": None}
+    truth = {"stamp_ns": 2, "floor_m": [1.0, 1.0], "body_radius_m": 0.05, "collisions": [], "off_floor": [2],
+             "robots": [{"id": 0, "x_m": 0.3, "y_m": 0.5}, {"id": 1, "x_m": 0.6, "y_m": 0.5},
+                        {"id": 2, "x_m": 0.97, "y_m": 0.5}]}
+    core.step("swarm/arena/truth", truth)
+    core.step("swarm/detect/markers", {"stamp_ns": 3, "markers": [        # the camera no longer counts
+        {"id": 0, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.0, "y_m": 0.0, "heading_rad": 0.0}},
+        {"id": 1, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.01, "y_m": 0.0, "heading_rad": 0.0}}]})
+    c = core.plots()["clearance"]
+    assert c["source"] == "truth" and c["diameter_m"] == pytest.approx(0.1) and c["collisions"] == 0
+    assert c["least_robot_distance_m"] == pytest.approx(0.3) and c["least_edge_distance_m"] == pytest.approx(0.03)
+    assert c["edge_violations"] == 1
+    assert core.robot(2).clearance == {"robot_m": pytest.approx(0.37), "edge_m": pytest.approx(0.03)}
 
 
 @pytest.mark.parametrize("body, why", [
@@ -141,6 +166,12 @@ def test_a_browser_watches_and_steers(live):
                                                    "retry", "acked", "failed", "setpoints streamed"], legend
         wait_until(lambda: {int(tr.get_attribute("data-id")) for tr in
                             d.find_elements(By.CSS_SELECTOR, "#robots tbody tr")} >= FOUR, 10, 0.2, "four rows")
+        # the clearance: each robot's nearest robot and edge now, the session's least and its episodes, by the truth
+        wait_until(lambda: "by the truth" in d.find_element(By.ID, "clearance").text, 10, 0.2, "the clearance")
+        assert re.match(r"least distance between robots 0\.\d{3} m \(diameter 0\.192\), to an edge 0\.\d{3} m; "
+                        r"\d+ collisions, \d+ edge violations", d.find_element(By.ID, "clearance").text)
+        assert 0.19 < float(d.find_element(By.CSS_SELECTOR, "tr[data-id='0'] .near").text) < 2.0
+        assert 0.09 < float(d.find_element(By.CSS_SELECTOR, "tr[data-id='0'] .edge").text) < 1.0
         shot = "return document.getElementById('camera').toDataURL()"
         before = d.execute_script(shot)
         time.sleep(2)

@@ -446,7 +446,8 @@ class ArenaCore:
         oven = {"on": self.oven_on, "x_m": float(self.oven_xy[0]), "y_m": float(self.oven_xy[1]),
                 "radius_m": self.oven_r}
         truth = {"stamp_ns": t, "sim_time_ns": t, "robots": robots, "events": self.events,
-                 "floor_m": [self.floor_w, self.floor_h], "collisions": sorted(map(list, self.contacts)),
+                 "floor_m": [self.floor_w, self.floor_h], "body_radius_m": self.body_r_m,
+                 "collisions": sorted(map(list, self.contacts)),
                  "off_floor": sorted(self.walls), "oven": oven}
         self.events, self.contacts, self.walls = [], set(), set()
         return {"m": m, "t": t, "frames": frames, "led": led, "A": A, "ambient": self.front.ambient_level(t),

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+from swarmlight import clearance as clearancemod
 from swarmlight import link as linkmod
 from swarmlight.summary import layout_data_bits
 from swarmlight import topics
@@ -23,6 +24,7 @@ LINK = topics.PROTOCOL_LINK
 COMMANDS = topics.APP_COMMAND
 PROJECTOR = topics.PROJECT_FRAME
 FRAME = topics.CAPTURE_FRAME
+TRUTH = topics.ARENA_TRUTH
 WINDOW_NS = 60 * 1_000_000_000            # the plots: the last minute
 OUTCOMES_KEPT = 256                       # the outcomes of the page's own commands, newest kept
 COUNTED = {"sent": "sent", "acked": "acked", "retried": "retried", "failed": "failed"}
@@ -44,6 +46,7 @@ class Robot:
     failed: int = 0
     last_command: dict | None = None
     latency_s: float | None = None
+    clearance: dict | None = None     # now: the least centre distance to another robot and to the floor's edge, m
     stale: bool = False
     outcome: str | None = None        # the last packet's end (acked / failed), until the next is sent
 
@@ -55,16 +58,23 @@ class Robot:
         return {"id": self.id, "status": self.status, "link_state": self.link_state, "sent": self.sent,
                 "streamed": self.streamed,
                 "acked": self.acked, "retried": self.retried, "failed": self.failed,
-                "last_command": self.last_command, "latency_s": self.latency_s}
+                "last_command": self.last_command, "latency_s": self.latency_s, "clearance": self.clearance}
 
 
 class ViewCore:
     name = "view"
-    inputs = (DETECTIONS, STATUS, LINK, COMMANDS, PROJECTOR)
+    inputs = (DETECTIONS, STATUS, LINK, COMMANDS, PROJECTOR, TRUTH)
     outputs = (COMMANDS,)
 
     def __init__(self, config: dict):
         self.layout = linkmod.get_layout(config.get("link", {}).get("layout", linkmod.DEFAULT_LAYOUT))
+        a = config.get("arena", {})
+        rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
+        # the clearance: by the truth on the simulated arena (its floor and radius), else by the camera's poses
+        # (detect's, on the arena plane) with the robot type's radius and no floor known
+        radius = float(rt["body_radius"]) * float(rt["tag_size_m"]) if "body_radius" in rt else None
+        self.clearance = clearancemod.SessionClearance((-1e9, -1e9, 1e9, 1e9), radius) if radius else None
+        self.clearance_source: str | None = None
         self.robots: dict[int, Robot] = {}
         self.markers: dict = {"stamp_ns": None, "width": 0, "height": 0, "markers": []}
         self.projector: dict = {"width": 0, "height": 0, "spots": []}
@@ -86,7 +96,18 @@ class ViewCore:
         if topic == DETECTIONS:
             self.markers = {"stamp_ns": stamp, "frame_index": msg.get("frame_index"), "width": msg.get("width", 0),
                             "height": msg.get("height", 0), "markers": [_marker(m) for m in msg.get("markers", [])]}
+            if self.clearance_source != "truth":
+                self._clear({int(m["id"]): (m["pose"]["x_m"], m["pose"]["y_m"]) for m in msg.get("markers", [])
+                             if m.get("pose")}, "camera")
             self._advance(stamp)
+        elif topic == TRUTH:
+            radius = msg.get("body_radius_m") or (self.clearance.radius if self.clearance else None)
+            if self.clearance_source != "truth" and radius:      # the truth knows better: start over by it
+                w, h = msg["floor_m"]
+                self.clearance = clearancemod.SessionClearance((0.0, 0.0, float(w), float(h)), float(radius))
+            self._clear({int(b["id"]): (b["x_m"], b["y_m"]) for b in msg.get("robots", []) if "x_m" in b}, "truth",
+                        {tuple(sorted(map(int, p))) for p in msg.get("collisions", [])},
+                        set(map(int, msg.get("off_floor", []))))
         elif topic == STATUS:
             for r in msg.get("robots", []):
                 rob = self.robot(int(r["robot"]))
@@ -135,6 +156,16 @@ class ViewCore:
             self.outcomes[cid] = {"event": event, "attempt": msg.get("attempt"), "reason": msg.get("reason")}
         self._advance(stamp)
 
+    def _clear(self, poses: dict, source: str, contacts: set | None = None, outside: set | None = None) -> None:
+        if self.clearance is None or not poses:
+            return
+        self.clearance_source = source
+        self.clearance.add(poses, contacts, outside)
+        camera = source == "camera"
+        for rid, (dr, de) in clearancemod.least_distances(poses, self.clearance.floor).items():
+            self.robot(rid).clearance = {"robot_m": clearancemod.finite(dr),
+                                         "edge_m": None if camera else clearancemod.finite(de)}
+
     def _advance(self, stamp: int) -> None:
         if stamp < self.now_ns - WINDOW_NS:          # time went back a minute or more: a replay started over
             self.acks.clear()
@@ -166,7 +197,18 @@ class ViewCore:
             if 0 <= i < n:
                 bins[n - 1 - i] += bits
         return {"now_s": self.now_ns / 1e9, "rate_bps": bins,
-                "latency": [[round((t - self.now_ns) / 1e9, 3), round(v, 3)] for t, v in self.latencies]}
+                "latency": [[round((t - self.now_ns) / 1e9, 3), round(v, 3)] for t, v in self.latencies],
+                "clearance": self.session_clearance()}
+
+    def session_clearance(self) -> dict | None:
+        """The session's least distances, collisions and edge violations so far (by the truth or the camera, as
+        `source` says; the camera knows no floor, so no edge figures)."""
+        if self.clearance is None or self.clearance_source is None:
+            return None
+        s = {k: v for k, v in self.clearance.summary().items() if k != "robots"}
+        if self.clearance_source == "camera":
+            s.update(least_edge_distance_m=None, edge_violations=None)
+        return {"source": self.clearance_source, **s}
 
     # ------------------------------------------------------------ commands out
     def command(self, body, request_id: str, stamp_ns: int) -> tuple[str, dict]:

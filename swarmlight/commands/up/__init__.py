@@ -22,7 +22,7 @@ from ...startup import calibrate_sim_projector
 from ...summary import TOPICS as SUMMARY_TOPICS
 from .monitor import Monitor
 from .plan import PlanError, plan_up
-from .sessions import report_summary
+from .sessions import camera_clearance, report_summary
 from .supervisor import DRAIN_S, Child, Supervisor
 
 
@@ -83,7 +83,7 @@ def run_up(a) -> int:
     if a.summary:
         msgs = mon.msgs if plan.here is None else [(m.topic, m.message()) for m in recording.read(plan.here)
                                                    if m.topic in SUMMARY_TOPICS]
-        report_summary(a.summary, msgs, plan.refresh_hz, sup.restarts)
+        report_summary(a.summary, msgs, plan.refresh_hz, sup.restarts, None if plan.sim else camera_clearance(plan.cfg))
     return 0
 
 

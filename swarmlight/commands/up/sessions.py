@@ -5,6 +5,9 @@ import json
 import sys
 from pathlib import Path
 
+from ... import config as configmod
+from ...app.errors import NoArenaFrame
+from ...app.frame import load_arena_frame
 from ...summary import summarise
 
 
@@ -42,9 +45,23 @@ def say_pruned(removed: list[tuple[Path, int]], rule: dict) -> None:
           f"{rule['keep_sessions']}, max_total_mb={rule['max_total_mb']}", file=sys.stderr, flush=True)
 
 
-def report_summary(path: str, msgs: list, refresh_hz: float, restarts: int) -> None:
-    """--summary PATH: the link's figures as JSON, and one line of them on stderr."""
-    s = summarise(msgs, refresh_hz, restarts)
+def camera_clearance(cfg: dict) -> dict:
+    """What the summary's clearance needs where there is no truth: the body radius of the arena's robot type and the
+    arena frame's floor and mapping ([app] arena_frame, `swarmlight calibrate arena`); none without that file."""
+    try:
+        frame = load_arena_frame(configmod.resolve_path(cfg["app"]["arena_frame"]))
+    except NoArenaFrame as e:
+        print(f"up: the summary has no clearance by the camera: {e}", file=sys.stderr)
+        return {}
+    rt = cfg["robot_types"][cfg["arena"].get("robot_type", "swarmbot")]
+    return {"radius_m": float(rt["body_radius"]) * float(rt["tag_size_m"]), "floor": frame.floor,
+            "camera_poses": lambda m: {r: (p.x, p.y) for r, p in frame.poses(m).items()}}
+
+
+def report_summary(path: str, msgs: list, refresh_hz: float, restarts: int, clearance: dict | None = None) -> None:
+    """--summary PATH: the link's figures as JSON, and one line of them on stderr. CLEARANCE: camera_clearance's,
+    where there is no truth."""
+    s = summarise(msgs, refresh_hz, restarts, **(clearance or {}))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(s, indent=2) + "\n")
     t = s["total"]
@@ -52,4 +69,14 @@ def report_summary(path: str, msgs: list, refresh_hz: float, restarts: int) -> N
           f"{'no ground truth for' if t['commands_wrong'] is None else t['commands_wrong']} wrong commands, "
           f"median latency {t['latency_s']['median']} s"
           + (f" (to the yellow seen: {t['confirmed_latency_s']['median']} s)" if "confirmed_latency_s" in t else "")
-          + f", {t['data_bps_aggregate']} data bps -> {path}", file=sys.stderr)
+          + f", {t['data_bps_aggregate']} data bps" + _clearance_line(t.get("clearance")) + f" -> {path}",
+          file=sys.stderr)
+
+
+def _clearance_line(c: dict | None) -> str:
+    if not c:
+        return ""
+    d = c["least_robot_distance_m"]
+    return (f"; least distance between robots {'-' if d is None else f'{d:.3f}'} m (diameter {c['diameter_m']:.3f})"
+            + (f", {c['collisions']} collisions, {c['edge_violations']} edge violations" if c["source"] == "truth"
+               else f", {c['collisions_seen']} collisions seen"))
