@@ -111,7 +111,14 @@ def test_the_window_shows_every_packed_pixel_exactly_on_a_real_x_server(xvfb, mo
     w.show(img)
     with mss.MSS(display=xvfb) as sct:
         shown = np.asarray(sct.grab(sct.monitors[1]))[:, :, 2::-1]             # BGRA -> RGB
+    from swarmlight.commands.emulate import ScreenGrabber
+    grabber = ScreenGrabber(xvfb, (1024, 768), rgb=True)      # the emulator's eye: the whole screen, and boxes
+    whole, boxes = grabber.grab(), grabber.grab_boxes([(95, 95, 150, 150), (600, 640, 700, 660)])
+    grabber.close()
     w.close()
+    assert np.array_equal(whole, shown)
+    assert np.array_equal(boxes[95:150, 95:150], shown[95:150, 95:150]) and not boxes[:95].any()
+    assert np.array_equal(boxes[640:660, 600:700], shown[640:660, 600:700])
     assert shown.shape == img.shape
     bad = np.argwhere(np.any(shown != img, axis=2))
     assert len(bad) == 0, f"{len(bad)} pixels altered, first at {bad[:3].tolist()}"
