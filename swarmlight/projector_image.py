@@ -183,11 +183,11 @@ def read_frame_code(img: np.ndarray) -> int | None:
     a valid code (no start cell, parity wrong, or cells neither clearly lit nor dark). Each cell is read at its
     centre block, so a grab scaled by a pixel or blurred a little still reads."""
     c = FRAME_CODE_CELL
-    if img.ndim == 3:
-        img = img.mean(axis=2)
     w, h = frame_code_box()
     if img.shape[0] < h or img.shape[1] < w:
         return None
+    if img.ndim == 3:            # the strip's own pixels only (the whole screen's mean took 15 ms of a 16.7 refresh)
+        img = img[:h, :w].mean(axis=2)
     strip = np.asarray(img[c // 4: c - c // 4, :w], np.float64)
     cells = strip.reshape(strip.shape[0], FRAME_CODE_CELLS, c)[:, :, c // 4: c - c // 4].mean(axis=(0, 2))
     if np.any((cells > 64) & (cells < 192)):
