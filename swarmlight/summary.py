@@ -47,14 +47,15 @@ def _pct(xs: list[float], q: float) -> float | None:
     return xs[i]
 
 
-def _ack_on_ns(presented: dict[int, int], checksum: dict, refresh_hz: float) -> int | None:
-    """When an ACK's light went on: its first frame's presented time (the nearest frame before it that was recorded
-    plus the frames since, when that one was not); None without presented times (lockstep). Until this version the
-    figure ran to the ACK's end, a frame later than any robot starts."""
-    fa = int(checksum["ack_frame"])
+def _ack_on_ns(presented: dict[int, int], checksum: dict, refresh_hz: float, slots_a_frame: int = 1) -> int | None:
+    """When an ACK's light went on: its first slot's presented time (its refresh's, or the nearest refresh before it
+    that was recorded plus the refreshes since, when that one was not; in bit-plane mode the ACK's slot is a plane of
+    its refresh, slots_a_frame a refresh); None without presented times (lockstep). Until this version the figure ran
+    to the ACK's end, a frame later than any robot starts."""
+    fa, plane = divmod(int(checksum["ack_frame"]), slots_a_frame)
     for back in range(0, 4):
         if fa - back in presented:
-            return presented[fa - back] + int(round(back * 1e9 / refresh_hz))
+            return presented[fa - back] + int(round((back + plane / slots_a_frame) * 1e9 / refresh_hz))
     return None
 
 
@@ -149,7 +150,7 @@ def summarise(msgs: Iterable[tuple[str, dict]], refresh_hz: float = 60.0, restar
                 t_req = requests[cid]["stamp_ns"]
                 per[r]["_confirmed"].append((t_ack - t_req) / 1e9)
                 ack = [e for e in evs if e.get("ack_frame") is not None and e["stamp_ns"] <= t_ack]
-                t_run = ack and _ack_on_ns(presented, ack[-1], refresh_hz)
+                t_run = ack and _ack_on_ns(presented, ack[-1], refresh_hz, slots_a_frame)
                 if t_run:
                     per[r]["_lat"].append((t_run - t_req) / 1e9)
             if t_first is not None and t_first + STEADY_AFTER_S * 1e9 <= t_ack < t_last - STEADY_BEFORE_END_S * 1e9:

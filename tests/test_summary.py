@@ -135,3 +135,15 @@ def test_clearance_by_the_truth_counts_its_contacts_and_by_the_camera_what_it_sa
     assert c["source"] == "camera" and c["collisions_seen"] == 1 and c["edge_violations_seen"] == 0
     assert c["least_robot_distance_m"] == pytest.approx(0.08)
     assert summarise_clearance(det) is None and summarise_clearance(det, 0.05) is None    # nothing to go on
+
+
+def test_in_bit_plane_mode_the_acks_slot_is_a_plane_of_its_refresh():
+    # the protocol counts slots (24 a refresh), the projector refreshes: the ACK's slot 24 x 1000 + 6 is plane 6 of
+    # refresh 1000, on screen 6/24 of a refresh after it
+    msgs = [(t, m) for t, m in session([1.0], 4.0) if t != "swarm/arena/truth"]
+    msgs += [("swarm/protocol/link", {"stamp_ns": int(0.85 * S), "robot": 0, "command_id": "m0-0", "event": "checksum",
+                                      "attempt": 1, "ack_frame": 24 * 1000 + 6, "frames_per_bit": 1}),
+             ("swarm/project/frame", {"stamp_ns": int(0.8 * S), "frame_index": 1000, "presented_ns": int(0.8 * S),
+                                      "planes": 24, "spots": []})]
+    t = summarise(sorted(msgs, key=lambda tm: tm[1]["stamp_ns"]))["total"]
+    assert t["latency_s"]["median"] == pytest.approx(0.8 + 6 / 24 / 60 - 0.7)
