@@ -61,3 +61,18 @@ def test_up_on_an_emulated_camera_and_projector_calibrates_itself_and_runs_the_l
     # a second run reuses the calibration and says so
     again = emulated_run.run(robots=4, seed=3, duration=3, out=tmp_path, keep_calibration=True)
     assert "reusing the projector calibration" in again["up_log"], again["up_log"][-3000:]
+
+
+def test_bit_plane_mode_through_the_emulated_hardware_carries_every_plane(tmp_path):
+    # the window's RGB pixels are 24 slots a refresh: the emulator reads every plane off the grabbed screen, and the
+    # robots built for 1,440 slots a second answer; what must hold anywhere: the path changed no plane, the loop
+    # acks, nothing is executed that the light did not carry, the latency counts in the ACK's own slot
+    both = ("--set", "projector.mode=bitplanes")
+    res = emulated_run.run(robots=4, seed=3, duration=15, out=tmp_path, up_args=both, world_args=both)
+    logs = res["up_log"][-4000:] + "\n" + res["emulate_log"][-2000:]
+    assert res["up_exit"] == 0, logs
+    report, total = res["report"], res["summary"]
+    assert report["projector"]["frames_seen"] > 0 and report["projector"]["plane_errors"] == 0, report
+    assert total["packets_acked"] >= 1 and report["commands_right"] >= 1, (total, report)
+    assert report["commands_wrong"] == 0, report["wrong_commands"]
+    assert 0 < total["latency_s"]["median"] < total["confirmed_latency_s"]["median"], total
