@@ -14,8 +14,9 @@ S = 1_000_000_000
 
 
 def seen(core: SwarmCore, stamp_ns: int, *ids: int) -> None:
-    commands, done = core.on_detections({"stamp_ns": stamp_ns, "markers": [{"id": i, "corners": []} for i in ids]})
-    assert commands == [] and done == []          # no arena frame yet: nothing planned
+    commands, setpoints, done = core.on_detections({"stamp_ns": stamp_ns,
+                                                    "markers": [{"id": i, "corners": []} for i in ids]})
+    assert commands == [] and setpoints == [] and done == []          # no arena frame yet: nothing planned
 
 
 def future() -> Future:

@@ -45,7 +45,8 @@ class Swarm:
                  multicast: bool | None = None, secure: str | None = None, identity: str = "app",
                  zenoh_config: str | None = None, bus: BusConfig | None = None, config: str | None = None,
                  sets: list[str] = (), arena_frame: str | ArenaFrame | None = None, wait_s: float = 5.0,
-                 outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0):
+                 outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0,
+                 safety: bool | None = None):
         if bus is None:
             eps = [connect] if isinstance(connect, str) else list(connect or [])
             bus = BusConfig(mode=mode, connect=eps, listen=list(listen),
@@ -62,7 +63,8 @@ class Swarm:
         self.tag_m = float(rt["tag_size_m"])
         self.body_radius_m = float(rt["body_radius"]) * self.tag_m
         self.layout = str(self.cfg["link"].get("layout", linkmod.DEFAULT_LAYOUT))
-        self.core = SwarmCore(f"{identity}-{os.getpid()}", self.layout)
+        # safety None: [safety] enabled (on by default); False turns the filter off for this Swarm, explicitly
+        self.core = SwarmCore(f"{identity}-{os.getpid()}", self.layout, self.cfg, safety)
         if isinstance(arena_frame, ArenaFrame):
             self.core.frame = arena_frame
         self._lock = threading.RLock()               # every call into the core holds it
@@ -232,6 +234,27 @@ class Swarm:
                 self._call(cb, r, "not seen: no setpoint")
         return [s["robot"] for s in setpoints]
 
+    def set_velocities(self, velocities: dict[int, tuple[float, float]], hold: float = 0.5) -> list[int]:
+        """Drive robots by unicycle velocities {robot: (v m/s forward, omega rad/s counter-clockwise)}, through the
+        safety filter (swarmlight/safety.py: no pair closer than two bodies and the margin, every body on the floor,
+        the camera-to-wheels latency of this mode predicted; off only with Swarm(safety=False) or [safety]
+        enabled = false). Asked for until `hold` seconds of the system's time after the latest camera frame: each
+        camera frame the Swarm filters the velocities asked for on the poses seen and sends them, on a layout that
+        streams setpoints ([link] layout = "setpoint"), as wheel setpoints (whole levels, scaled down whole past
+        the top speed); on the paper's layouts (motion8) as the nearest quantised move (a straight move or a spin
+        of 100..800 ms) through the stop-and-wait link, a move at a time. Call it again to change or renew them;
+        a robot whose request runs out is told to stop. CommandRejected for a robot driving to a goal. Returns the
+        robots seen."""
+        self._check()
+        with self._lock:
+            return self.core.set_velocities(velocities, hold)
+
+    @property
+    def safety(self):
+        """The safety filter's configuration (swarmlight.safety.SafetyConfig: latency_s, min_distance_m, enabled),
+        once the arena frame is known."""
+        return self.core.safety_config
+
     @property
     def wheel_level_mps(self) -> float:
         """One setpoint level's wheel speed (m/s) on this arena."""
@@ -304,10 +327,10 @@ class Swarm:
                 self._gone = "the protocol service left the bus (or the bus went away)"
                 self._fail_all(BusGone(self._gone))
             return
-        commands, done, changed = [], [], []
+        commands, setpoints, done, changed = [], [], [], []
         with self._lock:
             if topic == DETECTIONS:
-                commands, done = self.core.on_detections(msg)
+                commands, setpoints, done = self.core.on_detections(msg)
             elif topic == LINK:
                 done = self.core.on_link(msg)
             elif topic == STATUS:
@@ -315,8 +338,8 @@ class Swarm:
                 cbs = list(self._status_cbs)
             elif topic == TRUTH:
                 self.core.on_truth(msg)
-        if commands:
-            self._send(commands)
+        if commands or setpoints:
+            self._send(commands, setpoints)
         settle(done)
         for r, s in changed:
             for cb in cbs:

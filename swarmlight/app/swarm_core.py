@@ -12,9 +12,13 @@ from __future__ import annotations
 from concurrent.futures import Future
 from dataclasses import dataclass
 
-from . import control, goals
-from .errors import (CommandRejected, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame, RobotLost,
+from swarmlight.drive import Drive
+from swarmlight.safety import SafetyFilter
+
+from . import control, goals, velocity
+from .errors import (CommandRejected, GoalError, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame, RobotLost,
                      RobotNotSeen, SwarmError)
+from .steer import SteerConfig, Steering
 from .frame import ArenaFrame, Pose, fit_arena_frame, pairs_from_truth
 from .. import link as linkmod, topics
 
@@ -47,10 +51,25 @@ def settle(done: Settle) -> None:
 
 
 class SwarmCore:
-    """Poses, sightings, statuses, the drives awaiting their link outcome and the goals in the planner."""
+    """Poses, sightings, statuses, the drives awaiting their link outcome and the goals in the planner.
 
-    def __init__(self, request_prefix: str, layout: str):
+    With CONFIG (the Swarm's): velocity control (swarmlight/app/velocity.py) once the arena frame is known:
+    `set_velocities` through the safety filter (SAFETY None: [safety] enabled; False turns it off, explicitly),
+    and, on a layout that streams setpoints, go_to/formation on Steering (swarmlight/app/steer.py), their
+    velocities sent as setpoints each detections message; on the paper's layouts go_to/formation stay on
+    control.GoalSet (stop-and-wait) and set_velocities sends the nearest quantised move."""
+
+    def __init__(self, request_prefix: str, layout: str, config: dict | None = None, safety: bool | None = None,
+                 hold_ms: int = 1000):
         self.request_prefix, self.layout = request_prefix, layout
+        self.config, self.safety_on, self.hold_ms = config, safety, hold_ms
+        self.streams = velocity.streams(layout)
+        self.steering: Steering | None = None
+        self.velocities: velocity.Velocities | None = None
+        self.motor: Drive | None = None
+        self.level_mps = 0.0
+        self._steered: dict[str, dict] = {}        # group -> {"t0": s, "timeout": s, "robots": [...]}
+        self._m8_busy: dict[int, str] = {}         # robot -> the request id of its velocity move in flight (motion8)
         self.frame: ArenaFrame | None = None
         self.planner: control.GoalSet | None = None
         self.poses: dict[int, Pose] = {}
@@ -92,6 +111,17 @@ class SwarmCore:
         self.dets.clear()
         self.planner = control.GoalSet(plant)
         self.planner.give_way = set(self._give_way)
+        if self.config is not None:
+            sc = velocity.safety_config(self.config, frame.floor, self.safety_on)
+            self.motor = Drive.from_config(self.config)
+            self.level_mps = 7 * self.motor.wheel_speed_mps / linkmod.SETPOINT_MAX
+            self.velocities = velocity.Velocities(SafetyFilter(sc), self.motor, self.level_mps)
+            if self.streams:
+                self.steering = Steering(SafetyFilter(sc), SteerConfig())
+
+    @property
+    def safety_config(self):
+        return None if self.velocities is None else self.velocities.safety.cfg
 
     def frame_from_truth(self, intrinsics, tag_m: float, frames: int = 3) -> ArenaFrame | None:
         """The arena frame from FRAMES camera frames and the truth at their stamps: the tags' centres where 4
@@ -122,8 +152,8 @@ class SwarmCore:
             self.truths[msg["stamp_ns"]] = msg
             _keep_newest(self.truths)
 
-    def on_detections(self, msg: dict) -> tuple[list[dict], Settle]:
-        """(the planner's commands to send, the goals that ended)."""
+    def on_detections(self, msg: dict) -> tuple[list[dict], list[dict], Settle]:
+        """(the commands to send, the setpoints to send, the goals that ended)."""
         s = int(msg["stamp_ns"])
         self.stamp_ns = s
         for m in msg.get("markers", []):
@@ -131,14 +161,44 @@ class SwarmCore:
         if self.frame is None:
             self.dets[s] = msg
             _keep_newest(self.dets)
-            return [], []
+            return [], [], []
         self.poses.update(self.frame.poses(msg))
         if self.planner is None:
-            return [], []
+            return [], [], []
         seen = {r: p for r, p in self.poses.items() if self.seen_ns.get(r) == s}
         moves, ended = self.planner.step(s, seen)
-        return ([{"robot": mv.robot, "left": mv.left, "right": mv.right, "duration_ms": mv.duration_ms,
-                  "layout": self.layout, "request_id": mv.request_id} for mv in moves], self._ended(ended))
+        commands = [{"robot": mv.robot, "left": mv.left, "right": mv.right, "duration_ms": mv.duration_ms,
+                     "layout": self.layout, "request_id": mv.request_id} for mv in moves]
+        done = self._ended(ended)
+        setpoints: list[dict] = []
+        t = s / 1e9
+        xyh = {r: (p.x_m, p.y_m, p.heading_rad) for r, p in self.seen_poses().items()}
+        if self.steering is not None and self.steering.tracks:
+            mine = {r: xyh[r] for r in self.steering.tracks if r in seen}
+            standing = {r: p for r, p in xyh.items() if r not in self.steering.tracks}
+            out, ended2 = self.steering.step(t, mine, standing)
+            setpoints += velocity.setpoint_requests(self.motor, out, self.level_mps, self.hold_ms)
+            done += self._steer_ended(ended2, s)
+            done += self._steer_timeouts(s)
+        if self.velocities is not None and (self.velocities.want or self._m8_busy):
+            steered = set(self.steering.tracks) if self.steering is not None else set()
+            out, stopped = self.velocities.step(t, {r: xyh[r] for r in seen if r in xyh},
+                                                {r: p for r, p in xyh.items() if r not in self.velocities.want})
+            if self.streams:
+                stop = {r: (0.0, 0.0) for r in stopped if r not in steered and self.recent(r)}
+                setpoints += velocity.setpoint_requests(self.motor, {**out, **stop}, self.level_mps, self.hold_ms)
+            else:
+                for r, (v, w) in sorted(out.items()):
+                    if r in self._m8_busy:
+                        continue
+                    left, right, ms = velocity.motion8_move(self.motor, v, w)
+                    if left == 0 and right == 0:
+                        continue
+                    rid = self.request_id("vel", r)
+                    self._m8_busy[r] = rid
+                    commands.append({"robot": r, "left": left, "right": right, "duration_ms": ms,
+                                     "layout": self.layout, "request_id": rid})
+        return commands, setpoints, done
 
     def on_link(self, e: dict) -> Settle:
         rid, ev = e.get("command_id"), e["event"]
@@ -146,6 +206,8 @@ class SwarmCore:
             return []
         if self.planner is not None:
             self.planner.link_event(int(e["robot"]), rid, ev, int(e["stamp_ns"]))
+        if self._m8_busy.get(int(e["robot"])) == rid:
+            del self._m8_busy[int(e["robot"])]
         item = self._drives.pop(rid, None)
         if item is None:
             return []
@@ -227,6 +289,8 @@ class SwarmCore:
                 raise GoalUnreachable(f"formation: {e}") from None
         for r in targets:
             self.check_seen(r)
+        if self.steering is not None:
+            return self._steer_formation(fut, targets, tol, timeout_s, kind)
         busy = [r for r in targets if self.planner.has_goal(r)]
         if busy:
             raise GoalUnreachable(f"robot {busy[0]} has a goal already")
@@ -237,6 +301,82 @@ class SwarmCore:
         return self._ended(self.planner.add([control.Goal(int(r), float(x), float(y), float(tol), None,
                                                           int(timeout_s * 1e9), group)
                                              for r, (x, y) in targets.items()]))
+
+    def set_velocities(self, velocities: dict, hold_s: float) -> list[int]:
+        """Robot -> (v m/s, omega rad/s) asked for until HOLD_S after the latest detections, each filtered and sent
+        each detections message (the robots seen; returned). A robot steered to a goal is refused."""
+        if self.velocities is None:
+            raise NoArenaFrame("no arena frame: set_velocities needs one (`swarmlight calibrate arena`)")
+        steered = [r for r in velocities if (self.steering is not None and r in self.steering.tracks)
+                   or (self.planner is not None and self.planner.has_goal(r))]
+        if steered:
+            raise CommandRejected(f"robot {steered[0]} is driving to a goal: its velocities are the goal's")
+        try:
+            self.velocities.ask(self.stamp_ns / 1e9, velocities, hold_s)
+        except ValueError as e:
+            raise CommandRejected(str(e)) from None
+        return sorted(r for r in velocities if self.recent(int(r)))
+
+    def _steer_formation(self, fut: Future, targets: dict, tol: float, timeout_s: float, kind: str) -> Settle:
+        busy = [r for r in targets if r in self.steering.tracks]
+        if busy:
+            raise GoalUnreachable(f"robot {busy[0]} has a goal already")
+        if self.velocities is not None:
+            self.velocities.drop(targets)
+        seen = {r: (p.x_m, p.y_m, p.heading_rad) for r, p in self.seen_poses().items()}
+        poses = {int(r): seen[int(r)] for r in targets}
+        standing = {r: p for r, p in seen.items() if r not in targets}
+        movable = {r for r in standing if r not in self._give_way and r not in self.steering.tracks
+                   and not (self.velocities is not None and r in self.velocities.want)}
+        self._n += 1
+        group = f"{kind}-{self._n}"
+        try:
+            self.steering.add({int(r): (float(x), float(y)) for r, (x, y) in targets.items()}, float(tol), group,
+                              poses, standing, movable)
+        except GoalError as e:
+            raise type(e)(str(e)) from None
+        self._goals[group] = fut
+        self._group_poses[group] = {}
+        self._steered[group] = {"t0": self.stamp_ns, "timeout_ns": int(timeout_s * 1e9), "robots": sorted(targets)}
+        return []
+
+    def _steer_ended(self, ended: list, s: int) -> Settle:
+        done: Settle = []
+        for e in ended:
+            group = e.group[len("aside-"):] if e.group.startswith("aside-") else e.group
+            if group not in self._goals or (e.error is None and group != e.group):
+                continue
+            if e.error is not None:
+                fut = self._goals.pop(group)
+                self._group_poses.pop(group, None)
+                self._steered.pop(group, None)
+                self.steering.cancel(group)
+                done.append((fut, e.error))
+                continue
+            if e.pose is not None:
+                self._group_poses[group][e.robot] = Pose(float(e.pose[0]), float(e.pose[1]), float(e.pose[2]), s)
+        for group in sorted({e.group for e in ended if e.error is None}):
+            if group in self._goals and not any(t.group in (group, f"aside-{group}")
+                                                for t in self.steering.tracks.values()):
+                fut, got = self._goals.pop(group), self._group_poses.pop(group)
+                self._steered.pop(group, None)
+                done.append((fut, next(iter(got.values())) if group.startswith("goto-") else dict(got)))
+        return done
+
+    def _steer_timeouts(self, s: int) -> Settle:
+        done: Settle = []
+        for group, g in list(self._steered.items()):
+            if s - g["t0"] > g["timeout_ns"] and group in self._goals:
+                left = sorted(r for r, t in self.steering.tracks.items() if t.group in (group, f"aside-{group}"))
+                self.steering.cancel(group)
+                self.steering.cancel(f"aside-{group}")
+                self.steering.after.pop(f"aside-{group}", None)
+                del self._steered[group]
+                self._group_poses.pop(group, None)
+                done.append((self._goals.pop(group), GoalTimeout(
+                    f"{group}: robots {', '.join(map(str, left)) or '?'} not at their places after "
+                    f"{g['timeout_ns'] / 1e9:.0f} s")))
+        return done
 
     def expire(self, now: float, timeout_s: float) -> Settle:
         """The drives with no link outcome by their deadline: failed."""
@@ -255,6 +395,12 @@ class SwarmCore:
         self._group_poses.clear()
         if self.planner is not None:
             self.planner.clear()
+        if self.steering is not None:
+            self.steering.tracks.clear()
+            self.steering.after.clear()
+        self._steered.clear()
+        if self.velocities is not None:
+            self.velocities.want.clear()
         return [(f, type(err)(str(err))) for f in futs]
 
     def _ended(self, ended: list[control.Ended]) -> Settle:

@@ -1,0 +1,123 @@
+"""Velocity control through the link, pure: unicycle (v m/s, omega rad/s) a robot, through the safety filter, to what
+the link carries. Used by SwarmCore (swarmlight/app/swarm_core.py) each detections message, for
+`Swarm.set_velocities` and for go_to/formation on Steering; deterministic over its inputs (the poses, the stamps),
+so it runs as it ran in a replay.
+
+- Link 2 (a layout whose mapping is "setpoint"): each robot's (v, omega) to its two wheel speeds (drive.py), scaled
+  down whole past the top speed (the curvature kept), rounded to whole setpoint levels (`[arena] wheel_speed_mps`
+  x 7 / SETPOINT_MAX: 0.01 m/s) up to SETPOINT_MAX levels either way; streamed by the protocol (the same values
+  again renew the hold: no new counter).
+- The paper's layouts (motion8, wheels11: no streamed speeds): the nearest quantised move (drive.nearest_move) held
+  for a command's period, sent through today's stop-and-wait path, one command at a time a robot.
+
+The camera-to-wheels latency, per mode (`link_latency_s`): the detections of a camera frame stamped S reach the
+application, whose setpoint reaches the protocol before the next frame's detections; the protocol plans new frames
+from the camera frame after that one's stamp (its horizon, S + 2 camera periods), a robot's stream sends the
+setpoint in the first frame that starts then (half a frame's wait, on average, behind the one in flight) and the
+robot runs it at that frame's end: 2 camera periods + 1.5 setpoint frames. 0.72 s at 60 slots a second (a 26-slot
+frame is 0.433 s of light), 0.094 s in bit-plane mode (1,440 slots a second); measured by the truth in
+docs/control.md."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarmlight import link as linkmod
+from swarmlight.drive import Drive, nearest_move
+from swarmlight.safety import SafetyConfig, SafetyFilter
+
+MOTION8_PERIOD_S = 0.4       # a quantised move stands for (v, omega) held this long
+
+
+def streams(layout: str) -> bool:
+    """Whether LAYOUT carries streamed setpoints (Link 2), or only the paper's commands."""
+    return linkmod.get_layout(layout).mapping == "setpoint"
+
+
+def link_latency_s(config: dict) -> float:
+    """The expected camera-stamp-to-wheels latency of a setpoint in this configuration (see the module's doc)."""
+    proj, cam, link = config.get("projector", {}), config.get("camera", {}), config.get("link", {})
+    t = linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0),
+                                       linkmod.slots_per_refresh(proj))
+    frame_s = len(linkmod.encode_setpoint(linkmod.Setpoint(0, 0), linkmod.get_layout(linkmod.SETPOINT_LAYOUT))) \
+        * t.frames_per_bit / t.slot_hz
+    return 2 / t.camera_fps + 1.5 * frame_s
+
+
+def safety_config(config: dict, floor, enabled: bool | None = None) -> SafetyConfig:
+    """[safety] for FLOOR, its latency this mode's (link_latency_s) unless [safety] latency_from_link is false;
+    ENABLED (None: [safety] enabled) turns the filter off only when said."""
+    s = config.get("safety", {})
+    over = {}
+    if bool(s.get("latency_from_link", True)):
+        over["latency_s"] = link_latency_s(config)
+    if enabled is not None:
+        over["enabled"] = bool(enabled)
+    return SafetyConfig.from_config(config, tuple(floor), **over)
+
+
+class Velocities:
+    """The velocities an application asked for (`set_velocities`), filtered and turned into link requests once a
+    camera frame. Robots are steered by one caller at a time: a robot with a goal is not here."""
+
+    def __init__(self, safety: SafetyFilter, drive: Drive, level_mps: float):
+        self.safety, self.drive, self.level_mps = safety, drive, level_mps
+        self.want: dict[int, tuple[float, float, float]] = {}    # robot -> (v, omega, until t_s)
+
+    def ask(self, t_s: float, velocities: dict, hold_s: float) -> None:
+        for r, (v, w) in velocities.items():
+            if not (math.isfinite(v) and math.isfinite(w)):
+                raise ValueError(f"robot {r}: ({v!r}, {w!r}) is not a velocity")
+            self.want[int(r)] = (float(v), float(w), t_s + hold_s)
+
+    def drop(self, robots) -> None:
+        for r in robots:
+            self.want.pop(r, None)
+
+    def step(self, t_s: float, poses: dict, standing: dict) -> tuple[dict[int, tuple[float, float]], list[int]]:
+        """(robot -> the safe (v, omega) of each robot asked for and seen, the robots whose request ran out: told
+        to stop once). POSES: every robot seen at t_s (x, y, heading); STANDING: those that are obstacles here."""
+        ended = sorted(r for r, (_, _, until) in self.want.items() if until < t_s)
+        for r in ended:
+            del self.want[r]
+        ids = sorted(r for r in self.want if r in poses)
+        if not ids:
+            return {}, ended
+        P = np.array([poses[r][:3] for r in ids], float)
+        want = np.array([self.want[r][:2] for r in ids], float)
+        obst = np.array([p[:2] for r, p in standing.items() if r not in self.want], float).reshape(-1, 2)
+        safe = self.safety.step(t_s, P, want, ids, obst)
+        return {r: (float(v), float(w)) for r, (v, w) in zip(ids, safe)}, ended
+
+
+def wheel_levels(drive: Drive, v: float, omega: float, level_mps: float, robot: int | None = None,
+                 max_level: int = linkmod.SETPOINT_MAX) -> tuple[int, int]:
+    """The setpoint levels (whole levels of level_mps, |level| <= max_level) nearest (v, omega) for ROBOT (its
+    calibration divided in), scaled down whole when a wheel would pass the top speed (the path kept)."""
+    gl, gr = drive.gains.get(robot, (1.0, 1.0))
+    left, right = drive.wheels(v, omega)
+    ul, ur = left / (level_mps * gl), right / (level_mps * gr)
+    over = max(abs(ul), abs(ur)) / max_level
+    if over > 1:
+        ul, ur = ul / over, ur / over
+    return _round(ul, max_level), _round(ur, max_level)
+
+
+def _round(u: float, top: int) -> int:
+    """Half away from zero (a spin's wheels stay equal and opposite), within +-top."""
+    return int(max(-top, min(top, math.copysign(math.floor(abs(u) + 0.5 + 1e-9), u))))
+
+
+def setpoint_requests(drive: Drive, velocities: dict, level_mps: float, hold_ms: int) -> list[dict]:
+    """Link 2's requests for robot -> (v, omega)."""
+    out = []
+    for r, (v, w) in sorted(velocities.items()):
+        left, right = wheel_levels(drive, v, w, level_mps, r)
+        out.append({"robot": int(r), "left": left, "right": right, "hold_ms": int(hold_ms)})
+    return out
+
+
+def motion8_move(drive: Drive, v: float, omega: float, period_s: float = MOTION8_PERIOD_S) -> tuple[int, int, int]:
+    """(left, right, duration_ms): the paper's nearest move to (v, omega) held for period_s."""
+    return nearest_move(drive, v, omega, period_s)

@@ -1,0 +1,224 @@
+"""Issue 29's figures through the real system: an application (swarmlight.Swarm) against a running `swarmlight up`
+(lockstep, the real services over zenoh, the simulated arena), measured by the arena's ground truth.
+
+    .venv/bin/python tools/steer_run.py --connect tcp/127.0.0.1:7447 grid --cols 3 --rows 2 --spacing 0.2
+    .venv/bin/python tools/steer_run.py --connect ... swap
+    .venv/bin/python tools/steer_run.py --connect ... goto 3 0.5 0.4
+
+or with --up "ARGS" it starts `swarmlight up --no-mission --no-view ARGS` itself (swarmlight.procs.start_up) and
+stops it after. Prints one JSON object: the request's outcome and simulated time, each robot's true distance to
+its place when it ended, the truth's clearance over the run (swarmlight/clearance.py: collisions as episodes of
+bodies nearer than a diameter, least distances) and the arena's own collision count, and the camera-to-wheels
+latency of the setpoints: each change of a robot's setpoint, from the stamp of the camera frame whose detections
+the Swarm answered with it, to the truth's event of the robot running it."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from swarmlight import Swarm, SwarmError  # noqa: E402
+from swarmlight import procs  # noqa: E402
+from swarmlight.bus import Bus, BusConfig  # noqa: E402
+from swarmlight.clearance import SessionClearance  # noqa: E402
+
+
+class Watch:
+    """The truth (poses, collisions, the setpoints the robots ran) and the setpoints the Swarm sent."""
+
+    def __init__(self, ep: str):
+        self.bus = Bus(BusConfig(mode="peer", connect=[ep], multicast=False), "steer-run")
+        self.lock = threading.Lock()
+        self.poses: dict = {}
+        self.stamp = 0
+        self.det_stamp = 0
+        self.clear: SessionClearance | None = None
+        self.collisions = 0
+        self.sent: dict[int, list] = {}      # robot -> [(detections stamp, (left, right))] at each change
+        self.ran: dict[int, list] = {}       # robot -> [(t_ns, (left, right))] at each new setpoint run
+        self.bus.subscribe("swarm/arena/truth", self.on_truth)
+        self.bus.subscribe("swarm/detect/markers", self.on_det)
+        self.bus.subscribe("swarm/app/command", self.on_cmd)
+        self.streamed: dict[int, list] = {}  # robot -> [(stamp, (left, right))] each time a frame's setpoint changed
+        self.bus.subscribe("swarm/protocol/link", self.on_link)
+
+    def on_link(self, _t, m):
+        sp = m.get("setpoint")
+        if m.get("event") != "streamed" or not sp:
+            return
+        with self.lock:
+            past = self.streamed.setdefault(m["robot"], [])
+            lr = (sp["left"], sp["right"])
+            if not past or past[-1][1] != lr:
+                past.append((int(m["stamp_ns"]), lr))
+
+    def on_det(self, _t, m):
+        with self.lock:
+            self.det_stamp = max(self.det_stamp, int(m["stamp_ns"]))
+
+    def on_cmd(self, _t, m):
+        with self.lock:
+            for s in m.get("setpoints", []):
+                lr = (s["left"], s["right"])
+                past = self.sent.setdefault(s["robot"], [])
+                if not past or past[-1][1] != lr:
+                    past.append((self.det_stamp, lr))
+
+    def on_truth(self, _t, m):
+        with self.lock:
+            self.stamp = int(m["stamp_ns"])
+            self.poses = {r["id"]: (r["x_m"], r["y_m"], r["heading_rad"]) for r in m["robots"]}
+            if self.clear is not None:
+                self.clear.add(self.poses)
+                self.collisions += len(m.get("collisions", []))
+            for e in m.get("events", []):
+                if e.get("kind") == "setpoint" and e.get("reason") != "repeat":
+                    c = e["command"]
+                    self.ran.setdefault(e["robot"], []).append((int(e["t_ns"]), (c["left"], c["right"])))
+
+    def latencies(self) -> list[float]:
+        """Camera stamp to wheels, per setpoint that went out: each time a robot's stream began sending other wheel
+        speeds (the protocol's "streamed" event, at the detections it planned the frame on), from the stamp of the
+        detections the Swarm decided those speeds on (its latest change to them before) to the truth's first run
+        of them after (s). Changes overtaken before a frame carried them are not counted."""
+        out = []
+        with self.lock:
+            for r, streamed in self.streamed.items():
+                sent, ran = self.sent.get(r, []), self.ran.get(r, [])
+                for sigma, lr in streamed:
+                    s = max((s for s, x in sent if s <= sigma and x == lr), default=None)
+                    t = next((t for t, x in ran if t >= sigma and x == lr), None)
+                    if s is not None and t is not None:
+                        out.append((t - s) / 1e9)
+        return sorted(out)
+
+
+def grid_places(cols, rows, spacing, floor):
+    x0, y0, x1, y1 = floor
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return [(cx + (i - (cols - 1) / 2) * spacing, cy + (j - (rows - 1) / 2) * spacing)
+            for j in range(rows) for i in range(cols)]
+
+
+def run(a, ep: str) -> dict:
+    w = Watch(ep)
+    try:
+        with Swarm(connect=ep, multicast=False, safety=False if a.no_safety else None, wait_s=30,
+                   sets=a.set) as swarm:
+            t_end = time.monotonic() + 60
+            while (not swarm.frame or len(swarm.poses()) < a.robots) and time.monotonic() < t_end:
+                time.sleep(0.2)
+            floor = swarm.frame.floor
+            with w.lock:
+                w.clear = SessionClearance(tuple(floor), swarm.body_radius_m)
+            if a.case == "grid":
+                places = grid_places(a.cols, a.rows, a.spacing, floor)
+                targets = None
+            elif a.case == "swap":
+                # each robot to the place opposite it on a ring round the centre: all through the centre
+                x0, y0, x1, y1 = floor
+                cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+                rad = min(x1 - x0, y1 - y0) / 2 - 0.14
+                ring = [(cx + rad * math.cos(2 * math.pi * k / a.robots),
+                         cy + rad * math.sin(2 * math.pi * k / a.robots)) for k in range(a.robots)]
+                fut = swarm.formation(ring, tol=a.tol, timeout_s=a.timeout)
+                first = fut.result(a.timeout * 4 + 60)
+                targets = {r: ring[(min(range(a.robots), key=lambda k: math.dist(ring[k], (first[r].x_m,
+                                                                                           first[r].y_m)))
+                                    + a.robots // 2) % a.robots] for r in first}
+                with w.lock:
+                    w.clear = SessionClearance(tuple(floor), swarm.body_radius_m)
+                    w.collisions = 0
+                places = None
+            else:
+                targets = {a.robot: (a.x, a.y)}
+                places = None
+            with w.lock:
+                s0 = w.stamp
+            t0 = time.monotonic()
+            try:
+                if a.case == "goto":
+                    fut = swarm.go_to(a.robot, a.x, a.y, tol=a.tol, timeout_s=a.timeout)
+                else:
+                    fut = swarm.formation(targets if targets is not None else places, tol=a.tol,
+                                          timeout_s=a.timeout)
+                got = fut.result(a.timeout * 4 + 60)
+                outcome = "reached"
+            except SwarmError as e:
+                got, outcome = None, f"{type(e).__name__}: {e}"
+            wall = time.monotonic() - t0
+            time.sleep(1.0)
+            with w.lock:
+                s1, truth = w.stamp, dict(w.poses)
+            if got is not None and not isinstance(got, dict):
+                got = {a.robot: got}
+            goals = targets if targets is not None else (
+                {r: min(places, key=lambda p: math.dist(p, (got[r].x_m, got[r].y_m))) for r in got} if got else {})
+            errs = {r: round(math.dist(truth[r][:2], goals[r]), 4) for r in goals if r in truth} if got else {}
+            sc = swarm.safety
+            res = {"case": a.case, "outcome": outcome, "sim_s": round((s1 - s0) / 1e9 - 1.0, 2),
+                   "wall_s": round(wall, 1), "true_error_m": errs,
+                   "max_error_m": max(errs.values()) if errs else None,
+                   "within_tol": sum(e <= a.tol for e in errs.values()),
+                   "filter": {"enabled": sc.enabled, "latency_s": round(sc.latency_s, 4),
+                              "min_distance_m": round(sc.min_distance_m, 4)}}
+        with w.lock:
+            res["clearance"] = {k: w.clear.summary()[k] for k in ("collisions", "edge_violations",
+                                                                  "least_robot_distance_m", "diameter_m")}
+            res["arena_collisions"] = w.collisions
+        lat = w.latencies()
+        if lat:
+            res["latency_s"] = {"n": len(lat), "min": round(lat[0], 4), "median": round(lat[len(lat) // 2], 4),
+                                "p90": round(lat[int(0.9 * len(lat))], 4), "max": round(lat[-1], 4)}
+        return res
+    finally:
+        w.bus.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--connect", help="a running system's endpoint")
+    ap.add_argument("--up", help="start `swarmlight up --no-mission --no-view` with these arguments instead")
+    ap.add_argument("--robots", type=int, default=6)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--tol", type=float, default=0.02)
+    ap.add_argument("--timeout", type=float, default=90.0)
+    ap.add_argument("--no-safety", action="store_true")
+    ap.add_argument("--set", action="append", default=[], help="the Swarm's config (as up's --set)")
+    sub = ap.add_subparsers(dest="case", required=True)
+    g = sub.add_parser("grid")
+    g.add_argument("--cols", type=int, default=3)
+    g.add_argument("--rows", type=int, default=2)
+    g.add_argument("--spacing", type=float, default=0.2)
+    sub.add_parser("swap")
+    t = sub.add_parser("goto")
+    t.add_argument("robot", type=int)
+    t.add_argument("x", type=float)
+    t.add_argument("y", type=float)
+    a = ap.parse_args(argv)
+    if a.up:
+        up = shlex.split(a.up)
+        a.set = a.set + [up[k + 1] for k, x in enumerate(up[:-1]) if x == "--set"]
+        tmp = Path(tempfile.mkdtemp(prefix="steer-run-"))
+        ep, p, _ = procs.start_up(tmp, a.robots, a.seed, "--no-mission", "--no-view", *shlex.split(a.up))
+        try:
+            res = run(a, ep)
+        finally:
+            procs.stop(p, 60)
+    else:
+        res = run(a, a.connect)
+    print(json.dumps(res))
+    return 0 if res["outcome"] == "reached" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
