@@ -255,25 +255,48 @@ def unicycle(cfg: SafetyConfig, w: np.ndarray) -> np.ndarray:
 
 class SafetyFilter:
     """The filter of one session: step it once a camera frame with the poses seen and the velocities wanted.
-    Robots are named by IDS (default: the row numbers), so rows may come and go between steps."""
+    Robots are named by IDS (default: the row numbers), so rows may come and go between steps.
+
+    EFFECT_S (optional, robot -> time): when the velocities decided now take effect for that robot, where the link
+    says so (a setpoint stream's frames: swarmlight/app/velocity.py); the others at t_s + latency_s. Each robot runs
+    the latest velocities decided whose time has come (a later decision may take effect before an earlier guess)."""
 
     def __init__(self, cfg: SafetyConfig, solver: str = "daqp"):
         self.cfg, self.solver = cfg, solver
-        self.history: list[tuple[float, dict]] = []    # (time in effect, {robot: (v, omega) given then})
+        # (time in effect, {robot: (v, omega) given then}, {robot: its own time in effect} or None)
+        self.history: list[tuple[float, dict, dict | None]] = []
 
-    def ahead(self, t_s: float, poses: np.ndarray, ids=None) -> np.ndarray:
-        """POSES seen at t_s, moved on over the latency by the velocities given (a robot never given any: stands):
-        where the robots will be when the next velocities take effect."""
+    def ahead(self, t_s: float, poses: np.ndarray, ids=None, effect_s: dict | None = None) -> np.ndarray:
+        """POSES seen at t_s, moved on by the velocities given (a robot never given any: stands) to when the next
+        velocities take effect (t_s + latency_s, or EFFECT_S's time for that robot)."""
         poses = np.asarray(poses, float).reshape(-1, 3)
         ids = list(range(len(poses))) if ids is None else list(ids)
-        hist = [(t, np.array([vw.get(r, (0.0, 0.0)) for r in ids], float).reshape(-1, 2)) for t, vw in self.history]
-        return predict(poses, hist, t_s, self.cfg.latency_s)
+        if not effect_s and all(e[2] is None for e in self.history):
+            hist = [(t, np.array([vw.get(r, (0.0, 0.0)) for r in ids], float).reshape(-1, 2))
+                    for t, vw, _ in self.history]
+            return predict(poses, hist, t_s, self.cfg.latency_s)
+        out = np.empty_like(poses)
+        for k, r in enumerate(ids):
+            horizon = (effect_s or {}).get(r, t_s + self.cfg.latency_s) - t_s
+            out[k] = predict(poses[k:k + 1], self._timeline(r), t_s, max(0.0, horizon))[0]
+        return out
+
+    def _timeline(self, r) -> list[tuple[float, np.ndarray]]:
+        """Robot R's velocities in time order: at each entry's time the latest decided of those begun runs."""
+        starts = sorted(((times or {}).get(r, t), k) for k, (t, _, times) in enumerate(self.history))
+        out, current = [], -1
+        for t0, k in starts:
+            if k > current:
+                current = k
+                out.append((t0, np.array([self.history[k][1].get(r, (0.0, 0.0))], float)))
+        return out
 
     def step(self, t_s: float, poses: np.ndarray, desired: np.ndarray, ids=None,
-             obstacles: np.ndarray | None = None, weights: np.ndarray | None = None) -> np.ndarray:
-        """POSES (N, 3: x, y, heading) seen at t_s; DESIRED (N, 2: v, omega) to take effect at t_s + latency_s.
-        Returns the safe (N, 2) (DESIRED itself when the filter is off). OBSTACLES (M, 2 or 3): bodies that stand
-        (robots not ours: at their last pose). WEIGHTS: see build_qp."""
+             obstacles: np.ndarray | None = None, weights: np.ndarray | None = None,
+             effect_s: dict | None = None) -> np.ndarray:
+        """POSES (N, 3: x, y, heading) seen at t_s; DESIRED (N, 2: v, omega) to take effect at t_s + latency_s (or
+        EFFECT_S's times). Returns the safe (N, 2) (DESIRED itself when the filter is off). OBSTACLES (M, 2 or 3):
+        bodies that stand (robots not ours: at their last pose). WEIGHTS: see build_qp."""
         poses, desired = np.asarray(poses, float).reshape(-1, 3), np.asarray(desired, float).reshape(-1, 2)
         ids = list(range(len(poses))) if ids is None else list(ids)
         cfg = self.cfg
@@ -281,9 +304,22 @@ class SafetyFilter:
             safe = desired.copy()
         else:
             obs = None if obstacles is None or len(obstacles) == 0 else np.atleast_2d(np.asarray(obstacles, float))
-            qp = build_qp(cfg, self.ahead(t_s, poses, ids), desired, obs, weights)
+            qp = build_qp(cfg, self.ahead(t_s, poses, ids, effect_s), desired, obs, weights)
             safe = unicycle(cfg, solve_qp(qp, self.solver))
-        # kept: what is in effect from t_s on (the last entry at or before t_s, and every later one)
-        first = max([k for k, (t, _) in enumerate(self.history) if t <= t_s] or [0])
-        self.history = self.history[first:] + [(t_s + cfg.latency_s, {r: tuple(v) for r, v in zip(ids, safe)})]
+        # kept: what is in effect from t_s on (the last entry begun by t_s for every robot, and every later one)
+        if all(e[2] is None for e in self.history) and not effect_s:
+            first = max([k for k, (t, _, _) in enumerate(self.history) if t <= t_s] or [0])
+        else:
+            first = max([k for k, (t, _, times) in enumerate(self.history)
+                         if max([t, *(times or {}).values()]) <= t_s] or [0])
+        self.history = self.history[first:] + [(t_s + cfg.latency_s, {r: tuple(v) for r, v in zip(ids, safe)},
+                                                dict(effect_s) if effect_s else None)]
         return safe
+
+    def replace(self, velocities: dict) -> None:
+        """The velocities the robots were really sent at the last step (robot -> (v, omega): the link's whole
+        levels), in its place in the history, so the prediction moves them on as they drive."""
+        if self.history:
+            t, vw, times = self.history[-1]
+            self.history[-1] = (t, {**vw, **{r: tuple(map(float, x)) for r, x in velocities.items() if r in vw}},
+                                times)

@@ -123,3 +123,50 @@ def test_goals_on_steering_say_at_once_why_they_cannot_be_reached():
     _, sp, done = core.on_detections(det(1.2, there))
     assert [(s["left"], s["right"]) for s in sp] == [(0, 0)]
     assert len(done) == 1 and done[0][0] is fut and done[0][1].x_m == pytest.approx(0.6, abs=1e-6)
+
+
+def test_rounding_after_the_filter_never_adds_forward_speed():
+    d = Drive.from_config(configmod.load())
+    rng = np.random.default_rng(3)
+    for v, w in rng.uniform([-0.16, -2.5], [0.16, 2.5], (500, 2)):
+        left, right = velocity.wheel_levels(d, v, w, 0.01, safe=True)
+        vv, _ = d.unicycle(left * 0.01, right * 0.01)
+        top = max(abs(x) for x in d.wheels(v, w)) / 0.14
+        vmax = v / top if top > 1 else v
+        assert min(0.0, vmax) - 1e-9 <= vv <= max(0.0, vmax) + 1e-9, (v, w, left, right)
+    assert velocity.wheel_levels(d, 0.1, 0.0, 0.01, safe=True) == (10, 10)
+    # (0.011, -0.009) m/s rounds to (1, -1) levels: v 0.001 would become 0; never (1, 0): v 0.005 > 0.001
+    v, w = d.unicycle(0.011, -0.009)
+    assert velocity.wheel_levels(d, v, w, 0.01, safe=True) in {(1, -1), (0, 0)}
+
+
+def test_the_stream_clock_puts_a_setpoint_in_the_first_frame_not_planned_and_runs_it_at_that_frames_end():
+    cfg = configmod.load(None, ['link.layout="setpoint"'])
+    t = velocity.link_timing(cfg)
+    clock = velocity.StreamClock(t)
+    assert clock.n == 26 and clock.effect_s(0, S) is None          # no stream yet
+    # 60 slots a second: at S = 1 s the protocol has planned up to slot 62 + 2 (the next camera frame and a period)
+    assert clock.planned_until(S) == 64
+    clock.streamed(0, 70)                                           # a frame planned to end at slot 70
+    assert clock.effect_s(0, S) == pytest.approx((70 + 26 - 0.5) / 60)
+    clock.streamed(0, 60)                                           # older news changes nothing
+    assert clock.effect_s(0, S) == pytest.approx((70 + 26 - 0.5) / 60)
+    # the grid continues past slots already planned: the first start at or after 64 + 26 x k
+    assert clock.effect_s(0, int(1.5 * S)) == pytest.approx((96 + 26 - 0.5) / 60)
+    assert clock.effect_s(0, 5 * S) is None                          # the stream stopped long ago
+
+
+def test_the_filter_predicts_each_robot_to_its_own_time_in_effect():
+    from swarmlight.safety import SafetyFilter
+    sc = velocity.safety_config(STREAMED, FLOOR)
+    f = SafetyFilter(sc)
+    poses = np.array([[0.3, 0.3, 0.0], [0.9, 0.6, 0.0]])
+    f.step(0.0, poses, np.array([[0.1, 0.0], [0.1, 0.0]]), [0, 1], effect_s={0: 0.2, 1: 0.5})
+    ahead = f.ahead(0.0, poses, [0, 1], {0: 1.0, 1: 1.0})
+    assert ahead[0, 0] == pytest.approx(0.3 + 0.1 * 0.8) and ahead[1, 0] == pytest.approx(0.9 + 0.1 * 0.5)
+    # a later decision that runs before an earlier guess takes over from its own time
+    f.step(0.1, poses, np.array([[0.0, 0.0], [0.0, 0.0]]), [0, 1], effect_s={0: 0.6, 1: 0.3})
+    ahead = f.ahead(0.1, poses, [0, 1], {0: 1.0, 1: 1.0})
+    assert ahead[0, 0] == pytest.approx(0.3 + 0.1 * 0.4) and ahead[1, 0] == pytest.approx(0.9)
+    f.replace({0: (0.05, 0.0)})                      # what robot 0 was really sent last: 0.05 m/s from 0.6 on
+    assert f.ahead(0.1, poses, [0, 1], {0: 1.0})[0, 0] == pytest.approx(0.3 + 0.1 * 0.4 + 0.05 * 0.4)

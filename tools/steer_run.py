@@ -43,6 +43,7 @@ class Watch:
         self.det_stamp = 0
         self.clear: SessionClearance | None = None
         self.collisions = 0
+        self.touches: list = []
         self.sent: dict[int, list] = {}      # robot -> [(detections stamp, (left, right))] at each change
         self.ran: dict[int, list] = {}       # robot -> [(t_ns, (left, right))] at each new setpoint run
         self.bus.subscribe("swarm/arena/truth", self.on_truth)
@@ -78,7 +79,10 @@ class Watch:
             self.stamp = int(m["stamp_ns"])
             self.poses = {r["id"]: (r["x_m"], r["y_m"], r["heading_rad"]) for r in m["robots"]}
             if self.clear is not None:
+                before = self.clear.collisions
                 self.clear.add(self.poses)
+                if self.clear.collisions > before and len(self.touches) < 20:
+                    self.touches.append((round(self.stamp / 1e9, 2), sorted(self.clear._touching)))
                 self.collisions += len(m.get("collisions", []))
             for e in m.get("events", []):
                 if e.get("kind") == "setpoint" and e.get("reason") != "repeat":
@@ -143,7 +147,7 @@ def run(a, ep: str) -> dict:
                 targets = {a.robot: (a.x, a.y)}
                 places = None
             with w.lock:
-                s0 = w.stamp
+                s0, starts = w.stamp, {r: [round(v, 4) for v in p] for r, p in w.poses.items()}
             t0 = time.monotonic()
             try:
                 if a.case == "goto":
@@ -175,6 +179,9 @@ def run(a, ep: str) -> dict:
             res["clearance"] = {k: w.clear.summary()[k] for k in ("collisions", "edge_violations",
                                                                   "least_robot_distance_m", "diameter_m")}
             res["arena_collisions"] = w.collisions
+            res["touches"] = w.touches
+            res["floor"] = list(floor)
+            res["starts"] = starts
         lat = w.latencies()
         if lat:
             res["latency_s"] = {"n": len(lat), "min": round(lat[0], 4), "median": round(lat[len(lat) // 2], 4),

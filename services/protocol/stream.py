@@ -96,7 +96,8 @@ class RobotStream:
             cid = f"sp:{self.robot}:{self.frames_sent}"
             entries.append({"robot": self.robot, "first_frame": f0, "frames_per_bit": t.frames_per_bit, "bits": bits,
                             "kind": "setpoint", "command_id": cid})
-            events.append(self._event("streamed", self.want, f"frames {f0}..{self.next_frame - 1}", cid))
+            events.append({**self._event("streamed", self.want, f"frames {f0}..{self.next_frame - 1}", cid),
+                           "first_frame": f0, "end_frame": self.next_frame})
         return entries, events
 
     def seen(self, colour: str | None, sure: bool, now_frame: int) -> list[dict]:

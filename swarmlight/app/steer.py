@@ -114,10 +114,12 @@ class Steering:
             del self.tracks[r]
 
     # ------------------------------------------------------------------ a camera frame
-    def step(self, t_s: float, poses: dict, standing: dict) -> tuple[dict[int, tuple[float, float]], list[Ended]]:
+    def step(self, t_s: float, poses: dict, standing: dict,
+             effect_s: dict | None = None) -> tuple[dict[int, tuple[float, float]], list[Ended]]:
         """POSES: robot -> (x, y, heading) seen at t_s, the steered robots among them; STANDING: robot -> pose of
-        the others (obstacles). Returns (robot -> (v, omega) to take effect at t_s + latency, the goals that
-        ended). A robot whose request ended this step is told (0, 0) once."""
+        the others (obstacles). Returns (robot -> (v, omega) to take effect at t_s + latency, or at EFFECT_S's time
+        for a robot the link says it of (SafetyFilter.step), the goals that ended). A robot whose request ended this
+        step is told (0, 0) once."""
         cfg, ended = self.cfg, []
         for r, tr in list(self.tracks.items()):
             if r in poses:
@@ -131,12 +133,12 @@ class Steering:
         if not ids:
             return {}, ended
         P = np.array([poses[r][:3] for r in ids], float)
-        ahead = self.safety.ahead(t_s, P, ids)
+        ahead = self.safety.ahead(t_s, P, ids, effect_s)
         obst = np.array([p[:2] for p in standing.values()], float).reshape(-1, 2)
         want = np.array([self._way(t_s, r, ahead[k], ahead, ids, obst) for k, r in enumerate(ids)]).reshape(-1, 2)
         desired = self._unicycle(ahead, want, [self.tracks[r] for r in ids])
         weights = np.array([cfg.holding_weight if self.tracks[r].reached else 1.0 for r in ids])
-        safe = self.safety.step(t_s, P, desired, ids, obst, weights)
+        safe = self.safety.step(t_s, P, desired, ids, obst, weights, effect_s)
         out = {r: (float(v), float(w)) for r, (v, w) in zip(ids, safe)}
         stop: set[int] = set()
         ended += self._progress(t_s, ids, P, standing, stop)

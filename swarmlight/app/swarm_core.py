@@ -60,7 +60,7 @@ class SwarmCore:
     control.GoalSet (stop-and-wait) and set_velocities sends the nearest quantised move."""
 
     def __init__(self, request_prefix: str, layout: str, config: dict | None = None, safety: bool | None = None,
-                 hold_ms: int = 1000):
+                 hold_ms: int = 500):
         self.request_prefix, self.layout = request_prefix, layout
         self.config, self.safety_on, self.hold_ms = config, safety, hold_ms
         self.streams = velocity.streams(layout)
@@ -70,6 +70,7 @@ class SwarmCore:
         self.level_mps = 0.0
         self._steered: dict[str, dict] = {}        # group -> {"t0": s, "timeout": s, "robots": [...]}
         self._m8_busy: dict[int, str] = {}         # robot -> the request id of its velocity move in flight (motion8)
+        self.clock: velocity.StreamClock | None = None   # when a setpoint decided now runs (the streams' frames)
         self.frame: ArenaFrame | None = None
         self.planner: control.GoalSet | None = None
         self.poses: dict[int, Pose] = {}
@@ -118,6 +119,8 @@ class SwarmCore:
             self.velocities = velocity.Velocities(SafetyFilter(sc), self.motor, self.level_mps)
             if self.streams:
                 self.steering = Steering(SafetyFilter(sc), SteerConfig())
+                if bool(self.config.get("safety", {}).get("stream_timing", True)):
+                    self.clock = velocity.StreamClock(velocity.link_timing(self.config))
 
     @property
     def safety_config(self):
@@ -175,18 +178,25 @@ class SwarmCore:
         xyh = {r: (p.x_m, p.y_m, p.heading_rad) for r, p in self.seen_poses().items()}
         if self.steering is not None and self.steering.tracks:
             mine = {r: xyh[r] for r in self.steering.tracks if r in seen}
-            standing = {r: p for r, p in xyh.items() if r not in self.steering.tracks}
-            out, ended2 = self.steering.step(t, mine, standing)
-            setpoints += velocity.setpoint_requests(self.motor, out, self.level_mps, self.hold_ms)
+            # every other robot seen lately stands in the way: a steered one the camera missed this frame too
+            standing = {r: p for r, p in xyh.items() if r not in mine}
+            out, ended2 = self.steering.step(t, mine, standing, self._effect(mine, s))
+            reqs = velocity.setpoint_requests(self.motor, out, self.level_mps, self.hold_ms)
+            self.steering.safety.replace(velocity.sent_velocities(self.motor, reqs, self.level_mps))
+            setpoints += reqs
             done += self._steer_ended(ended2, s)
             done += self._steer_timeouts(s)
         if self.velocities is not None and (self.velocities.want or self._m8_busy):
             steered = set(self.steering.tracks) if self.steering is not None else set()
-            out, stopped = self.velocities.step(t, {r: xyh[r] for r in seen if r in xyh},
-                                                {r: p for r, p in xyh.items() if r not in self.velocities.want})
+            here = {r: xyh[r] for r in seen if r in xyh}
+            out, stopped = self.velocities.step(t, here,
+                                                {r: p for r, p in xyh.items() if r not in self.velocities.want},
+                                                self._effect(here, s))
             if self.streams:
                 stop = {r: (0.0, 0.0) for r in stopped if r not in steered and self.recent(r)}
-                setpoints += velocity.setpoint_requests(self.motor, {**out, **stop}, self.level_mps, self.hold_ms)
+                reqs = velocity.setpoint_requests(self.motor, {**out, **stop}, self.level_mps, self.hold_ms)
+                self.velocities.safety.replace(velocity.sent_velocities(self.motor, reqs, self.level_mps))
+                setpoints += reqs
             else:
                 for r, (v, w) in sorted(out.items()):
                     if r in self._m8_busy:
@@ -202,6 +212,8 @@ class SwarmCore:
 
     def on_link(self, e: dict) -> Settle:
         rid, ev = e.get("command_id"), e["event"]
+        if ev == "streamed" and self.clock is not None and e.get("end_frame") is not None:
+            self.clock.streamed(int(e["robot"]), int(e["end_frame"]))
         if rid is None or ev not in ("acked", "failed"):
             return []
         if self.planner is not None:
@@ -301,6 +313,13 @@ class SwarmCore:
         return self._ended(self.planner.add([control.Goal(int(r), float(x), float(y), float(tol), None,
                                                           int(timeout_s * 1e9), group)
                                              for r, (x, y) in targets.items()]))
+
+    def _effect(self, robots, s: int) -> dict[int, float] | None:
+        """When the setpoints decided now run, for the robots whose streams say (StreamClock)."""
+        if self.clock is None:
+            return None
+        out = {r: self.clock.effect_s(r, s) for r in robots}
+        return {r: x for r, x in out.items() if x is not None} or None
 
     def set_velocities(self, velocities: dict, hold_s: float) -> list[int]:
         """Robot -> (v m/s, omega rad/s) asked for until HOLD_S after the latest detections, each filtered and sent

@@ -35,14 +35,56 @@ def streams(layout: str) -> bool:
     return linkmod.get_layout(layout).mapping == "setpoint"
 
 
+def link_timing(config: dict) -> linkmod.LinkTiming:
+    proj, cam, link = config.get("projector", {}), config.get("camera", {}), config.get("link", {})
+    return linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0),
+                                          linkmod.slots_per_refresh(proj))
+
+
+def frame_slots(t: linkmod.LinkTiming) -> int:
+    """A setpoint frame's length in slots."""
+    return len(linkmod.encode_setpoint(linkmod.Setpoint(0, 0), linkmod.get_layout(linkmod.SETPOINT_LAYOUT))) \
+        * t.frames_per_bit
+
+
 def link_latency_s(config: dict) -> float:
     """The expected camera-stamp-to-wheels latency of a setpoint in this configuration (see the module's doc)."""
-    proj, cam, link = config.get("projector", {}), config.get("camera", {}), config.get("link", {})
-    t = linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0),
-                                       linkmod.slots_per_refresh(proj))
-    frame_s = len(linkmod.encode_setpoint(linkmod.Setpoint(0, 0), linkmod.get_layout(linkmod.SETPOINT_LAYOUT))) \
-        * t.frames_per_bit / t.slot_hz
-    return 2 / t.camera_fps + 1.5 * frame_s
+    t = link_timing(config)
+    return 2 / t.camera_fps + 1.5 * frame_slots(t) / t.slot_hz
+
+
+class StreamClock:
+    """When a setpoint decided on the camera frame stamped S runs on a robot whose stream is going: the protocol plans
+    a robot's frames back to back (services/protocol/stream.py), each as its start comes within the next camera
+    frame's horizon and a camera period; the Swarm's answer to S reaches it before the next camera frame's
+    detections, so it goes in the first frame of the robot's grid (its frames' starts, from the last one planned:
+    the protocol's "streamed" events) not planned by S, and the robot runs it at that frame's end (the trailer's
+    sample). Pure; camera stamps in frame time (the simulated arena: [safety] stream_timing)."""
+
+    def __init__(self, timing: linkmod.LinkTiming):
+        self.t, self.n = timing, frame_slots(timing)
+        self.end: dict[int, int] = {}          # robot -> the slot after its last frame planned
+
+    def streamed(self, robot: int, end_frame: int) -> None:
+        self.end[robot] = max(int(end_frame), self.end.get(robot, 0))
+
+    def planned_until(self, stamp_ns: int) -> int:
+        """The slot up to which the protocol has planned frames at the camera frame stamped stamp_ns."""
+        t = self.t
+        until = t.refresh_slot_at_or_after(stamp_ns + t.camera_period_ns - 1) + max(1, round(t.slot_hz / t.camera_fps))
+        if t.planes > 1:
+            until = max(until, t.refresh_slot_at_or_after(stamp_ns + 2 * t.camera_period_ns - 1))
+        return until
+
+    def effect_s(self, robot: int, stamp_ns: int) -> float | None:
+        """When the setpoint decided at stamp_ns runs on ROBOT (s); None when its stream is not going (a gap: the
+        first frame waits for the robot to lock on, not modelled here)."""
+        e = self.end.get(robot)
+        until = self.planned_until(stamp_ns)
+        if e is None or e < until - 2 * self.n:
+            return None
+        f = e if e >= until else e + -(-(until - e) // self.n) * self.n
+        return (f + self.n - 0.5) / self.t.slot_hz
 
 
 def safety_config(config: dict, floor, enabled: bool | None = None) -> SafetyConfig:
@@ -75,7 +117,8 @@ class Velocities:
         for r in robots:
             self.want.pop(r, None)
 
-    def step(self, t_s: float, poses: dict, standing: dict) -> tuple[dict[int, tuple[float, float]], list[int]]:
+    def step(self, t_s: float, poses: dict, standing: dict,
+             effect_s: dict | None = None) -> tuple[dict[int, tuple[float, float]], list[int]]:
         """(robot -> the safe (v, omega) of each robot asked for and seen, the robots whose request ran out: told
         to stop once). POSES: every robot seen at t_s (x, y, heading); STANDING: those that are obstacles here."""
         ended = sorted(r for r, (_, _, until) in self.want.items() if until < t_s)
@@ -87,21 +130,38 @@ class Velocities:
         P = np.array([poses[r][:3] for r in ids], float)
         want = np.array([self.want[r][:2] for r in ids], float)
         obst = np.array([p[:2] for r, p in standing.items() if r not in self.want], float).reshape(-1, 2)
-        safe = self.safety.step(t_s, P, want, ids, obst)
+        safe = self.safety.step(t_s, P, want, ids, obst, effect_s=effect_s)
         return {r: (float(v), float(w)) for r, (v, w) in zip(ids, safe)}, ended
 
 
 def wheel_levels(drive: Drive, v: float, omega: float, level_mps: float, robot: int | None = None,
-                 max_level: int = linkmod.SETPOINT_MAX) -> tuple[int, int]:
+                 max_level: int = linkmod.SETPOINT_MAX, safe: bool = False) -> tuple[int, int]:
     """The setpoint levels (whole levels of level_mps, |level| <= max_level) nearest (v, omega) for ROBOT (its
-    calibration divided in), scaled down whole when a wheel would pass the top speed (the path kept)."""
+    calibration divided in), scaled down whole when a wheel would pass the top speed (the path kept).
+
+    SAFE (after the safety filter): the nearest whose forward speed lies between 0 and v, so rounding never adds
+    to the speed the filter allowed along the heading (a pair's barrier bounds exactly that): of each wheel's two
+    nearest levels, the pair nearest in (v, lookahead x omega) with such a speed; none: the stop."""
     gl, gr = drive.gains.get(robot, (1.0, 1.0))
     left, right = drive.wheels(v, omega)
     ul, ur = left / (level_mps * gl), right / (level_mps * gr)
     over = max(abs(ul), abs(ur)) / max_level
     if over > 1:
         ul, ur = ul / over, ur / over
-    return _round(ul, max_level), _round(ur, max_level)
+    if not safe:
+        return _round(ul, max_level), _round(ur, max_level)
+    vq = v / over if over > 1 else v
+    best, cost = (0, 0), math.inf
+    for a in {math.floor(ul), math.ceil(ul)}:
+        for b in {math.floor(ur), math.ceil(ur)}:
+            a, b = int(max(-max_level, min(max_level, a))), int(max(-max_level, min(max_level, b)))
+            vv, ww = drive.unicycle(a * level_mps * gl, b * level_mps * gr)
+            if not (min(0.0, vq) - 1e-9 <= vv <= max(0.0, vq) + 1e-9):
+                continue
+            c = (vv - vq) ** 2 + (0.05 * (ww - omega / (over if over > 1 else 1))) ** 2
+            if c < cost - 1e-15:
+                best, cost = (a, b), c
+    return best
 
 
 def _round(u: float, top: int) -> int:
@@ -109,13 +169,19 @@ def _round(u: float, top: int) -> int:
     return int(max(-top, min(top, math.copysign(math.floor(abs(u) + 0.5 + 1e-9), u))))
 
 
-def setpoint_requests(drive: Drive, velocities: dict, level_mps: float, hold_ms: int) -> list[dict]:
-    """Link 2's requests for robot -> (v, omega)."""
+def setpoint_requests(drive: Drive, velocities: dict, level_mps: float, hold_ms: int,
+                      safe: bool = True) -> list[dict]:
+    """Link 2's requests for robot -> (v, omega) (SAFE: see wheel_levels)."""
     out = []
     for r, (v, w) in sorted(velocities.items()):
-        left, right = wheel_levels(drive, v, w, level_mps, r)
+        left, right = wheel_levels(drive, v, w, level_mps, r, safe=safe)
         out.append({"robot": int(r), "left": left, "right": right, "hold_ms": int(hold_ms)})
     return out
+
+
+def sent_velocities(drive: Drive, requests: list[dict], level_mps: float) -> dict[int, tuple[float, float]]:
+    """The (v, omega) each request drives its robot at (nominal: the robot's calibration is its own)."""
+    return {q["robot"]: drive.unicycle(q["left"] * level_mps, q["right"] * level_mps) for q in requests}
 
 
 def motion8_move(drive: Drive, v: float, omega: float, period_s: float = MOTION8_PERIOD_S) -> tuple[int, int, int]:
