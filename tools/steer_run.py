@@ -51,12 +51,16 @@ class Watch:
         self.bus.subscribe("swarm/app/command", self.on_cmd)
         self.streamed: dict[int, list] = {}  # robot -> [(stamp, (left, right))] each time a frame's setpoint changed
         self.bus.subscribe("swarm/protocol/link", self.on_link)
+        self.clock = None
+        self.predicted: list = []            # (robot, decided at, (left, right), predicted run s) each change sent
 
     def on_link(self, _t, m):
         sp = m.get("setpoint")
         if m.get("event") != "streamed" or not sp:
             return
         with self.lock:
+            if self.clock is not None and m.get("end_frame") is not None:
+                self.clock.streamed(m["robot"], m["end_frame"])
             past = self.streamed.setdefault(m["robot"], [])
             lr = (sp["left"], sp["right"])
             if not past or past[-1][1] != lr:
@@ -73,6 +77,10 @@ class Watch:
                 past = self.sent.setdefault(s["robot"], [])
                 if not past or past[-1][1] != lr:
                     past.append((self.det_stamp, lr))
+                    if self.clock is not None:
+                        p = self.clock.effect_s(s["robot"], self.det_stamp)
+                        if p is not None:
+                            self.predicted.append((s["robot"], self.det_stamp, lr, p))
 
     def on_truth(self, _t, m):
         with self.lock:
@@ -88,6 +96,19 @@ class Watch:
                 if e.get("kind") == "setpoint" and e.get("reason") != "repeat":
                     c = e["command"]
                     self.ran.setdefault(e["robot"], []).append((int(e["t_ns"]), (c["left"], c["right"])))
+
+    def prediction_errors(self) -> list[float]:
+        """Per setpoint change sent whose run the Swarm's StreamClock predicts: the truth's run less the prediction
+        (s); changes overtaken before they ran are left out (the next change came before the run)."""
+        out = []
+        with self.lock:
+            for r, s, lr, p in self.predicted:
+                sent = self.sent.get(r, [])
+                nxt = min((t for t, _ in sent if t > s), default=math.inf)
+                t = next((t for t, x in self.ran.get(r, []) if t >= s and x == lr), None)
+                if t is not None and t <= nxt + 1.5e9 and abs(t / 1e9 - p) < 1.5:
+                    out.append(t / 1e9 - p)
+        return sorted(out)
 
     def latencies(self) -> list[float]:
         """Camera stamp to wheels, per setpoint that went out: each time a robot's stream began sending other wheel
@@ -122,6 +143,11 @@ def run(a, ep: str) -> dict:
             while (not swarm.frame or len(swarm.poses()) < a.robots) and time.monotonic() < t_end:
                 time.sleep(0.2)
             floor = swarm.frame.floor
+            if swarm.core.clock is not None:
+                from swarmlight.app.velocity import StreamClock
+                with w.lock:
+                    w.clock = StreamClock(swarm.core.clock.t)
+                    w.clock.lags = swarm.core.clock.lags        # as the Swarm observes them
             with w.lock:
                 w.clear = SessionClearance(tuple(floor), swarm.body_radius_m)
             if a.case == "grid":
@@ -182,6 +208,14 @@ def run(a, ep: str) -> dict:
             res["touches"] = w.touches
             res["floor"] = list(floor)
             res["starts"] = starts
+        pe = w.prediction_errors()
+        if pe:
+            res["run_minus_predicted_s"] = {"n": len(pe), "p10": round(pe[int(0.1 * len(pe))], 4),
+                                            "median": round(pe[len(pe) // 2], 4),
+                                            "p90": round(pe[int(0.9 * len(pe))], 4),
+                                            "late_by_a_frame": sum(x > 0.2 for x in pe)}
+        res["swarm_step_ms"] = swarm.step_ms()
+        res["stream_lag_frames"] = dict(swarm.core.clock.lags) if swarm.core.clock is not None else None
         lat = w.latencies()
         if lat:
             res["latency_s"] = {"n": len(lat), "min": round(lat[0], 4), "median": round(lat[len(lat) // 2], 4),

@@ -8,7 +8,11 @@ frame's stamp (plus `lead_frames` in real time, until the projector's frames say
 are final.
 
 Lockstep (config `lockstep`): detections stamped S are processed only together with the command batch whose
-`tick_stamp_ns` is S, whichever arrives first; batches with a null tick are applied as they arrive.
+`tick_stamp_ns` is S, whichever arrives first; batches with a null tick are applied as they arrive. Without a
+mission (`join_commands` false) an application may join the same way: a batch with `join` (its name) and a tick
+is applied at once, and from the next camera frame on each waits for that application's batch ticked with its
+stamp (so its answers land on the frame they answer, whatever the machine's load), until a batch with `join` and
+`leave` releases them; any other application's batches (and a second joiner's) are applied as they arrive.
 
 Real time, `projector_clock` "presented" (hardware: camera stamps are wall-clock times, the light is what the
 screen really showed): each `swarm/project/frame` says when it went on screen and how many refreshes the display
@@ -103,6 +107,7 @@ class ProtocolCore:
         self.robots: dict[int, dict] = {}        # robot -> {first_seen_ns, last_pulse_ns, status}
         self.pending_dets: dict[int, dict] = {}  # lockstep: detections waiting for their batch
         self.pending_cmds: dict[int, dict] = {}  # lockstep: batches waiting for their detections
+        self.app: str | None = None              # lockstep, no mission: the application the frames wait for
         self.n_commands = 0
         self.last_stamp = None
         self.repeated = 0                        # lockstep inputs whose stamp was answered already
@@ -140,6 +145,8 @@ class ProtocolCore:
             if self.follow_presented:
                 self._presented(msg)
             return []
+        if topic == COMMANDS and msg.get("join") is not None:
+            return self._joined(msg)
         if self.lockstep and self.last_stamp is not None:
             # a camera frame sent again after a restart: its stamp was answered already
             stamp = msg.get("tick_stamp_ns") if topic == COMMANDS else msg.get("stamp_ns")
@@ -163,11 +170,41 @@ class ProtocolCore:
                 if self.last_stamp is not None and stamp <= self.last_stamp:
                     self.repeated += 1   # several detect workers: an older frame overtaken by a newer one
                     return []
+                if self.app is not None:          # an application answers every frame: wait for its batch
+                    if stamp in self.pending_cmds:
+                        return self._commands(self.pending_cmds.pop(stamp), stamp) + self._detections(msg)
+                    self.pending_dets[stamp] = msg
+                    return []
                 return self._detections(msg)
             if stamp in self.pending_cmds:
                 return self._commands(self.pending_cmds.pop(stamp), stamp) + self._detections(msg)
             self.pending_dets[stamp] = msg
             return []
+        return []
+
+    def _joined(self, msg: dict) -> list[tuple[str, dict]]:
+        """A batch of an application that joins the lockstep (see the module's doc)."""
+        untick = {**msg, "tick_stamp_ns": None}
+        if not self.lockstep or self.join:       # real time, or the mission answers the frames: as they arrive
+            return self._commands(msg, self._now(untick))
+        app, tick = str(msg["join"]), msg.get("tick_stamp_ns")
+        if msg.get("leave"):
+            out = self._commands(msg, self._now(untick))
+            if self.app == app:
+                self.app = None
+                for s in sorted(self.pending_dets):
+                    out += self._detections(self.pending_dets.pop(s))
+                self.pending_cmds.clear()
+            return out
+        if self.app is None:
+            self.app = app                       # the frames wait for it from the next one on
+            return self._commands(msg, self._now(untick))
+        if self.app != app or tick is None or (self.last_stamp is not None and int(tick) <= self.last_stamp):
+            return self._commands(msg, self._now(untick))     # another application's, or its frame went on
+        tick = int(tick)
+        if tick in self.pending_dets:
+            return self._commands(msg, tick) + self._detections(self.pending_dets.pop(tick))
+        self.pending_cmds[tick] = msg
         return []
 
     # ------------------------------------------------------------ inputs

@@ -46,7 +46,7 @@ class Swarm:
                  zenoh_config: str | None = None, bus: BusConfig | None = None, config: str | None = None,
                  sets: list[str] = (), arena_frame: str | ArenaFrame | None = None, wait_s: float = 5.0,
                  outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0,
-                 safety: bool | None = None):
+                 safety: bool | None = None, join: bool | None = None):
         if bus is None:
             eps = [connect] if isinstance(connect, str) else list(connect or [])
             bus = BusConfig(mode=mode, connect=eps, listen=list(listen),
@@ -65,11 +65,16 @@ class Swarm:
         self.layout = str(self.cfg["link"].get("layout", linkmod.DEFAULT_LAYOUT))
         # safety None: [safety] enabled (on by default); False turns the filter off for this Swarm, explicitly
         self.core = SwarmCore(f"{identity}-{os.getpid()}", self.layout, self.cfg, safety)
+        # lockstep without a mission: answer every camera frame's detections, ticked with their stamp, so the
+        # protocol takes each answer with the frame it answers (services/protocol/core.py); None: [app] join_lockstep
+        self.join = bool(self.cfg.get("app", {}).get("join_lockstep", True)) if join is None else bool(join)
+        self._joined = False
         if isinstance(arena_frame, ArenaFrame):
             self.core.frame = arena_frame
         self._lock = threading.RLock()               # every call into the core holds it
         self._inbox: "queue.Queue[tuple[str, dict | None]]" = queue.Queue()
         self._status_cbs: list[Callable[[int, str], None]] = []
+        self._step_s: list[float] = []               # wall time of the core's step per detections (the last 2000)
         self._gone: str | None = None
         self._last_msg = time.monotonic()
         self._stop = threading.Event()
@@ -128,6 +133,13 @@ class Swarm:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(5)
+        if self._joined and self.bus is not None:
+            try:        # the frames no longer wait for this application
+                self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [],
+                                        "join": self.core.request_prefix, "leave": True})
+            except Exception:
+                pass
+            self._joined = False
         self._fail_all(BusGone("the swarm was closed"))
         if self.bus is not None:
             try:
@@ -249,6 +261,15 @@ class Swarm:
         with self._lock:
             return self.core.set_velocities(velocities, hold)
 
+    def step_ms(self) -> dict:
+        """The wall time the core took per detections message (the last 2000), ms: median, p90, max."""
+        with self._lock:
+            x = sorted(self._step_s)
+        if not x:
+            return {}
+        return {"median": round(1e3 * x[len(x) // 2], 2), "p90": round(1e3 * x[int(0.9 * len(x))], 2),
+                "max": round(1e3 * x[-1], 2)}
+
     @property
     def safety(self):
         """The safety filter's configuration (swarmlight.safety.SafetyConfig: latency_s, min_distance_m, enabled),
@@ -296,10 +317,11 @@ class Swarm:
         if self.bus is None:
             raise BusGone("the swarm is not open (use it in a `with`)")
 
-    def _send(self, commands: list[dict], setpoints: list[dict] | None = None) -> None:
+    def _send(self, commands: list[dict], setpoints: list[dict] | None = None, tick: int | None = None) -> None:
         try:
-            self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": commands,
-                                    **({"setpoints": setpoints} if setpoints else {})})
+            self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": tick, "commands": commands,
+                                    **({"setpoints": setpoints} if setpoints else {}),
+                                    **({"join": self.core.request_prefix} if tick is not None else {})})
         except Exception as e:
             raise BusGone(f"cannot publish on {COMMANDS}: {type(e).__name__}: {e}") from None
 
@@ -328,9 +350,24 @@ class Swarm:
                 self._fail_all(BusGone(self._gone))
             return
         commands, setpoints, done, changed = [], [], [], []
+        if topic == DETECTIONS and self.join:
+            try:
+                with self._lock:
+                    t0 = time.perf_counter()
+                    commands, setpoints, done = self.core.on_detections(msg)
+                    self._step_s.append(time.perf_counter() - t0)
+                    del self._step_s[:-2000]
+            finally:        # always an answer: the frames wait for it
+                self._send(commands, setpoints, tick=int(msg["stamp_ns"]))
+                self._joined = True
+            settle(done)
+            return
         with self._lock:
             if topic == DETECTIONS:
+                t0 = time.perf_counter()
                 commands, setpoints, done = self.core.on_detections(msg)
+                self._step_s.append(time.perf_counter() - t0)
+                del self._step_s[:-2000]
             elif topic == LINK:
                 done = self.core.on_link(msg)
             elif topic == STATUS:

@@ -18,7 +18,7 @@ from swarmlight.safety import SafetyFilter
 from . import control, goals, velocity
 from .errors import (CommandRejected, GoalError, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame, RobotLost,
                      RobotNotSeen, SwarmError)
-from .steer import SteerConfig, Steering
+from .steer import Steering
 from .frame import ArenaFrame, Pose, fit_arena_frame, pairs_from_truth
 from .. import link as linkmod, topics
 
@@ -71,6 +71,8 @@ class SwarmCore:
         self._steered: dict[str, dict] = {}        # group -> {"t0": s, "timeout": s, "robots": [...]}
         self._m8_busy: dict[int, str] = {}         # robot -> the request id of its velocity move in flight (motion8)
         self.clock: velocity.StreamClock | None = None   # when a setpoint decided now runs (the streams' frames)
+        self._changes: dict[int, list] = {}               # robot -> [(stamp, (left, right))]: its last new setpoints
+        self._streamed: dict[int, tuple] = {}             # robot -> the (left, right) its stream sent last
         self.frame: ArenaFrame | None = None
         self.planner: control.GoalSet | None = None
         self.poses: dict[int, Pose] = {}
@@ -113,13 +115,14 @@ class SwarmCore:
         self.planner = control.GoalSet(plant)
         self.planner.give_way = set(self._give_way)
         if self.config is not None:
-            sc = velocity.safety_config(self.config, frame.floor, self.safety_on)
+            timed = self.streams and bool(self.config.get("safety", {}).get("stream_timing", True))
+            sc = velocity.safety_config(self.config, frame.floor, self.safety_on, timed)
             self.motor = Drive.from_config(self.config)
             self.level_mps = 7 * self.motor.wheel_speed_mps / linkmod.SETPOINT_MAX
             self.velocities = velocity.Velocities(SafetyFilter(sc), self.motor, self.level_mps)
             if self.streams:
-                self.steering = Steering(SafetyFilter(sc), SteerConfig())
-                if bool(self.config.get("safety", {}).get("stream_timing", True)):
+                self.steering = Steering(SafetyFilter(sc), velocity.steer_config(self.config))
+                if timed:
                     self.clock = velocity.StreamClock(velocity.link_timing(self.config))
 
     @property
@@ -208,12 +211,28 @@ class SwarmCore:
                     self._m8_busy[r] = rid
                     commands.append({"robot": r, "left": left, "right": right, "duration_ms": ms,
                                      "layout": self.layout, "request_id": rid})
+        for q in setpoints:
+            lr, past = (q["left"], q["right"]), self._changes.setdefault(q["robot"], [])
+            if not past or past[-1][1] != lr:
+                past.append((s, lr))
+                del past[:-8]
         return commands, setpoints, done
 
     def on_link(self, e: dict) -> Settle:
         rid, ev = e.get("command_id"), e["event"]
         if ev == "streamed" and self.clock is not None and e.get("end_frame") is not None:
-            self.clock.streamed(int(e["robot"]), int(e["end_frame"]))
+            r = int(e["robot"])
+            self.clock.streamed(r, int(e["end_frame"]))
+            sp = e.get("setpoint") or {}
+            lr = (sp.get("left"), sp.get("right"))
+            if lr != self._streamed.get(r):
+                # which of the Swarm's decisions the frame carries: the one as of its planning (the Swarm joined
+                # the lockstep) or as of a camera period before (its answer came after the detections)
+                sig, T = int(e["stamp_ns"]), self.clock.t.camera_period_ns
+                now, before = _as_of(self._changes.get(r, []), sig), _as_of(self._changes.get(r, []), sig - T)
+                if now != before and lr in (now, before):
+                    self.clock.observe(sig - (0 if lr == now else T), sig)
+            self._streamed[r] = lr
         if rid is None or ev not in ("acked", "failed"):
             return []
         if self.planner is not None:
@@ -441,6 +460,11 @@ class SwarmCore:
                 fut, got = self._goals.pop(group), self._group_poses.pop(group)
                 done.append((fut, next(iter(got.values())) if group.startswith("goto-") else dict(got)))
         return done
+
+
+def _as_of(changes: list, t: int):
+    """The value of the latest change at or before T (None before the first)."""
+    return next((lr for s, lr in reversed(changes) if s <= t), None)
 
 
 def _keep_newest(by_stamp: dict) -> None:

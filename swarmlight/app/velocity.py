@@ -57,13 +57,28 @@ class StreamClock:
     """When a setpoint decided on the camera frame stamped S runs on a robot whose stream is going: the protocol plans
     a robot's frames back to back (services/protocol/stream.py), each as its start comes within the next camera
     frame's horizon and a camera period; the Swarm's answer to S reaches it before the next camera frame's
-    detections, so it goes in the first frame of the robot's grid (its frames' starts, from the last one planned:
-    the protocol's "streamed" events) not planned by S, and the robot runs it at that frame's end (the trailer's
-    sample). Pure; camera stamps in frame time (the simulated arena: [safety] stream_timing)."""
+    detections (or with S's own, when the application joins the lockstep: `lag`, as observed), so it goes in the
+    first frame of the robot's grid (its frames' starts, from the last one planned: the protocol's "streamed"
+    events) not planned before, and the robot runs it at that frame's end (the trailer's sample). Pure; camera
+    stamps in frame time (the simulated arena: [safety] stream_timing)."""
 
     def __init__(self, timing: linkmod.LinkTiming):
         self.t, self.n = timing, frame_slots(timing)
         self.end: dict[int, int] = {}          # robot -> the slot after its last frame planned
+        # camera periods from a decision to the protocol's planning that takes it, as seen (`observe`): 1 when the
+        # answer reaches the protocol before the next frame's detections; 0 when the application joins the lockstep
+        # (its answer to S is taken with S's detections)
+        self.lags: dict[int, int] = {}
+
+    @property
+    def lag(self) -> int:
+        return max(self.lags, key=lambda k: (self.lags[k], -k)) if self.lags else 1
+
+    def observe(self, decided_ns: int, planned_ns: int) -> None:
+        """A new setpoint decided on the frame stamped decided_ns went out first in frames planned at planned_ns."""
+        k = round((planned_ns - decided_ns) / self.t.camera_period_ns)
+        if 0 <= k <= 3:
+            self.lags[k] = self.lags.get(k, 0) + 1
 
     def streamed(self, robot: int, end_frame: int) -> None:
         self.end[robot] = max(int(end_frame), self.end.get(robot, 0))
@@ -80,18 +95,42 @@ class StreamClock:
         """When the setpoint decided at stamp_ns runs on ROBOT (s); None when its stream is not going (a gap: the
         first frame waits for the robot to lock on, not modelled here)."""
         e = self.end.get(robot)
-        until = self.planned_until(stamp_ns)
+        until = self.planned_until(stamp_ns + (self.lag - 1) * self.t.camera_period_ns)
         if e is None or e < until - 2 * self.n:
             return None
         f = e if e >= until else e + -(-(until - e) // self.n) * self.n
         return (f + self.n - 0.5) / self.t.slot_hz
 
 
-def safety_config(config: dict, floor, enabled: bool | None = None) -> SafetyConfig:
+def held_s(config: dict) -> float:
+    """How long a robot holds the velocities it runs: a camera period, or a setpoint frame where that is longer
+    (0.433 s at 60 slots a second: a stream's frames are what change a robot's wheels)."""
+    t = link_timing(config)
+    return max(1 / t.camera_fps, frame_slots(t) / t.slot_hz)
+
+
+def steer_config(config: dict):
+    """Steering's gains for this mode: a loop that holds each velocity HELD s keeps gain x HELD below 0.8 (a
+    discrete loop's stability: the position and the turn do not overshoot from one velocity to the next)."""
+    from .steer import SteerConfig
+    d, h = SteerConfig(), held_s(config)
+    return SteerConfig(gain=min(d.gain, 0.8 / h), turn_gain=min(d.turn_gain, 0.8 / h))
+
+
+def safety_config(config: dict, floor, enabled: bool | None = None, timed: bool = False) -> SafetyConfig:
     """[safety] for FLOOR, its latency this mode's (link_latency_s) unless [safety] latency_from_link is false;
-    ENABLED (None: [safety] enabled) turns the filter off only when said."""
+    ENABLED (None: [safety] enabled) turns the filter off only when said. TIMED (each setpoint's run known from its
+    stream, StreamClock): the margin keeps [safety] unpredicted_timed of the travel over the latency, not
+    unpredicted (what is left to miss is the motors' gain errors, not when the wheels change)."""
     s = config.get("safety", {})
     over = {}
+    if timed and "unpredicted_timed" in s:
+        over["unpredicted"] = float(s["unpredicted_timed"])
+    # a velocity held HELD s: the barriers' gains x HELD below 0.8, so a pair allowed to close at gain x (d - D)
+    # cannot pass D before the next velocity runs (the certificate in discrete time)
+    h = held_s(config)
+    for k in ("gain", "wall_gain"):
+        over[k] = min(float(s.get(k, 3.0)), 0.8 / h)
     if bool(s.get("latency_from_link", True)):
         over["latency_s"] = link_latency_s(config)
     if enabled is not None:

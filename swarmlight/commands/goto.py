@@ -12,7 +12,7 @@ from ..bus import add_bus_args
 def cmd_goto(a) -> int:
     from ..app import BusGone, GoalError, NoArenaFrame, RobotNotSeen, Swarm, SwarmError
     try:
-        with Swarm.from_args(a, wait_s=a.wait) as swarm:
+        with Swarm.from_args(a, wait_s=a.wait, safety=False if a.no_safety else None) as swarm:
             pose = swarm.go_to(a.robot, a.x, a.y, tol=a.tol, timeout_s=a.timeout).result()
     except (BusGone, RobotNotSeen, NoArenaFrame) as e:
         print(f"goto: {type(e).__name__}: {e}", file=sys.stderr)
@@ -35,6 +35,8 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, default=60.0, help="seconds of the system's time (simulated seconds "
                    "on the simulated arena)")
     p.add_argument("--wait", type=float, default=5.0, help="seconds to wait for the protocol service")
+    p.add_argument("--no-safety", action="store_true", help="the safety filter off (on by default: no pair of "
+                   "robots nearer than two bodies and a margin, every body on the floor; docs/control.md)")
     configmod.add_config_args(p)
     add_bus_args(p)
     p.set_defaults(func=cmd_goto)
