@@ -151,6 +151,30 @@ def test_lockstep_without_a_mission_answers_every_frame_and_takes_commands_as_th
     assert [m for t, m in out if t == SCHEDULE][0]["entries"]       # the sync, then the application's command
 
 
+def test_lockstep_without_a_mission_an_application_that_joins_is_waited_for_until_it_leaves():
+    c = core(protocol={"join_commands": False})
+    sched = lambda out: [m for t, m in out if t == SCHEDULE]           # noqa: E731
+    assert sched(c.step(DETECTIONS, det(CAM_NS[4], {2: None})))         # nobody joined: answered at once
+    join = {"stamp_ns": 0, "tick_stamp_ns": CAM_NS[4], "commands": [], "join": "app-1"}
+    c.step(COMMANDS, join)                                              # joins: from the next frame on
+    assert c.step(DETECTIONS, det(CAM_NS[5], {2: None})) == []          # waits for app-1's answer to it
+    # another application's batch (a second joiner's too) is applied as it comes and releases nothing
+    other = {**cmd_msg(2, 3, 3, 200, "app-2", tick=CAM_NS[5]), "join": "app-2"}
+    out = c.step(COMMANDS, other)
+    assert not sched(out) and events(out, "queued")[0]["command_id"] == "app-2"
+    assert sched(c.step(COMMANDS, {**join, "tick_stamp_ns": CAM_NS[5]}))
+    assert c.step(COMMANDS, {**join, "tick_stamp_ns": CAM_NS[6]}) == []   # either order
+    assert sched(c.step(DETECTIONS, det(CAM_NS[6], {2: None})))
+    # leaving answers the frame that waits, and the next goes at once
+    assert c.step(DETECTIONS, det(CAM_NS[7], {2: None})) == []
+    assert sched(c.step(COMMANDS, {**join, "tick_stamp_ns": None, "leave": True}))
+    assert sched(c.step(DETECTIONS, det(CAM_NS[8], {2: None})))
+    # with the mission answering the frames, an application's join is a batch like any other
+    m = core()
+    m.step(COMMANDS, {**join, "tick_stamp_ns": CAM_NS[4]})
+    assert m.step(DETECTIONS, det(CAM_NS[4], {2: None})) == [] and m.app is None   # waits for the mission only
+
+
 def test_schedule_per_detections_and_stale_status():
     c = core(lockstep=False)
     outs = [c.step(DETECTIONS, det(CAM_NS[m], {7: "green" if m == 0 else None})) for m in range(400)]
