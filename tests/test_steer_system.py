@@ -12,7 +12,7 @@ import pytest
 
 from swarmlight import Swarm
 from swarmlight import procs as procsmod
-from swarmlight.app.errors import GoalUnreachable
+from swarmlight.app.errors import CommandRejected, GoalUnreachable
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.clearance import SessionClearance
 from conftest import start_up, wait_until
@@ -85,15 +85,16 @@ def test_six_robots_to_a_3x2_grid_at_the_centre_each_within_2cm_by_the_truth_wit
 
 
 @pytest.mark.integration
-def test_set_velocities_head_on_the_filter_stops_them_short_of_touching_and_a_robot_steered_is_refused(live):
+def test_set_velocities_head_on_the_filter_stops_them_short_of_touching(live):
     ep, truth = live
     with Swarm(connect=ep, multicast=False, sets=SETS, wait_s=30) as swarm:
         wait_until(lambda: len(swarm.poses()) == 6 if swarm.frame else False, 60, 0.2, "six robots seen")
         x0, y0, x1, y1 = swarm.frame.floor
-        cy = (y0 + y1) / 2
-        # two robots a way apart on one line, facing each other (go_to, then turned by set_velocities)
+        # two robots on a line along the top edge, clear of the others, facing each other (there by a formation,
+        # turned by set_velocities)
         a, b = 0, 1
-        swarm.formation({a: (x0 + 0.25, cy), b: (x1 - 0.25, cy)}, tol=0.02, timeout_s=60).result(300)
+        y = y1 - 0.14
+        swarm.formation({a: (x0 + 0.2, y), b: (x1 - 0.2, y)}, tol=0.02, timeout_s=40).result(300)
         truth.watch(swarm.frame.floor, swarm.body_radius_m)
 
         def wrap(x):
@@ -105,9 +106,12 @@ def test_set_velocities_head_on_the_filter_stops_them_short_of_touching_and_a_ro
                 break
             swarm.set_velocities({a: (0.0, 2 * ea), b: (0.0, 2 * eb)}, hold=0.5)
             time.sleep(0.05)
-        # both at full speed at each other, through the filter, for 8 s of the system's time
+        with pytest.raises(CommandRejected, match="not a velocity"):
+            swarm.set_velocities({a: (float("inf"), 0.0)})
+        # both at full speed at each other, through the filter, for 4 s of the system's time (0.8 m apart: they
+        # would meet within 3 s)
         with truth.lock:
-            t_end = truth.stamp + 8_000_000_000
+            t_end = truth.stamp + 4_000_000_000
         while True:
             with truth.lock:
                 if truth.stamp >= t_end:
@@ -118,6 +122,7 @@ def test_set_velocities_head_on_the_filter_stops_them_short_of_touching_and_a_ro
             ends = dict(truth.poses)
             clear = truth.clear.summary()
         assert clear["collisions"] == 0, clear
-        # they drove (the filter lets them close) and stopped short of two bodies apart
-        assert math.dist(ends[a][:2], ends[b][:2]) < (x1 - x0) - 0.5 - 0.3
-        assert clear["robots"][str(a)]["robot_m"] >= 0.192
+        # they drove (the filter lets them close) and stopped short of touching, within a centimetre of the least
+        # distance the filter keeps
+        gap = math.dist(ends[a][:2], ends[b][:2])
+        assert swarm.safety.min_distance_m - 0.005 <= gap <= swarm.safety.min_distance_m + 0.01, gap
