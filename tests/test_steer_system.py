@@ -68,7 +68,8 @@ def test_six_robots_to_a_3x2_grid_at_the_centre_each_within_2cm_by_the_truth_wit
         truth.watch(swarm.frame.floor, swarm.body_radius_m)
         with truth.lock:
             t0 = truth.stamp
-        got = swarm.formation(places, tol=0.02, timeout_s=30).result(240)
+        # asked within 1.5 cm (Steering holds a place reached within tol): the truth is to have each within 2 cm
+        got = swarm.formation(places, tol=0.015, timeout_s=30).result(240)
         with truth.lock:
             took = (truth.stamp - t0) / 1e9
         time.sleep(1.0)

@@ -208,6 +208,8 @@ def run(a, ep: str) -> dict:
             res["touches"] = w.touches
             res["floor"] = list(floor)
             res["starts"] = starts
+        with w.lock, swarm._lock:
+            w.predicted = [x for x in swarm.core.predicted if x[3] is not None]
         pe = w.prediction_errors()
         if pe:
             res["run_minus_predicted_s"] = {"n": len(pe), "p10": round(pe[int(0.1 * len(pe))], 4),

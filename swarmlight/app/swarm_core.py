@@ -73,6 +73,7 @@ class SwarmCore:
         self.clock: velocity.StreamClock | None = None   # when a setpoint decided now runs (the streams' frames)
         self._changes: dict[int, list] = {}               # robot -> [(stamp, (left, right))]: its last new setpoints
         self._streamed: dict[int, tuple] = {}             # robot -> the (left, right) its stream sent last
+        self.predicted: list[tuple] = []                  # (robot, stamp, (left, right), run s predicted) a change
         self.frame: ArenaFrame | None = None
         self.planner: control.GoalSet | None = None
         self.poses: dict[int, Pose] = {}
@@ -216,6 +217,9 @@ class SwarmCore:
             if not past or past[-1][1] != lr:
                 past.append((s, lr))
                 del past[:-8]
+                if self.clock is not None:       # for a measurement's sake: when the Swarm expects it to run
+                    self.predicted.append((q["robot"], s, lr, self.clock.effect_s(q["robot"], s)))
+                    del self.predicted[:-20000]
         return commands, setpoints, done
 
     def on_link(self, e: dict) -> Settle:
