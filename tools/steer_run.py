@@ -98,16 +98,23 @@ class Watch:
                     self.ran.setdefault(e["robot"], []).append((int(e["t_ns"]), (c["left"], c["right"])))
 
     def prediction_errors(self) -> list[float]:
-        """Per setpoint change sent whose run the Swarm's StreamClock predicts: the truth's run less the prediction
-        (s); changes overtaken before they ran are left out (the next change came before the run)."""
+        """For each new setpoint a stream carried: the truth's run of it less the run the Swarm predicted when it
+        decided it (its latest change at or before the frame's planning), s. Decisions overtaken before a frame
+        carried them are not counted."""
         out = []
         with self.lock:
+            by_robot: dict[int, list] = {}
             for r, s, lr, p in self.predicted:
-                sent = self.sent.get(r, [])
-                nxt = min((t for t, _ in sent if t > s), default=math.inf)
-                t = next((t for t, x in self.ran.get(r, []) if t >= s and x == lr), None)
-                if t is not None and t <= nxt + 1.5e9 and abs(t / 1e9 - p) < 1.5:
-                    out.append(t / 1e9 - p)
+                by_robot.setdefault(r, []).append((s, lr, p))
+            for r, streamed in self.streamed.items():
+                mine, ran = by_robot.get(r, []), self.ran.get(r, [])
+                for sigma, lr in streamed:
+                    last = max((x for x in mine if x[0] <= sigma), default=None, key=lambda x: x[0])
+                    if last is None or last[1] != lr:
+                        continue
+                    t = next((t for t, x in ran if t >= sigma and x == lr), None)
+                    if t is not None:
+                        out.append(t / 1e9 - last[2])
         return sorted(out)
 
     def latencies(self) -> list[float]:
@@ -216,6 +223,9 @@ def run(a, ep: str) -> dict:
                                             "median": round(pe[len(pe) // 2], 4),
                                             "p90": round(pe[int(0.9 * len(pe))], 4),
                                             "late_by_a_frame": sum(x > 0.2 for x in pe)}
+        with w.lock:
+            res["setpoint_changes"] = {"asked": sum(len(v) for v in w.sent.values()),
+                                       "carried_by_a_frame": sum(len(v) for v in w.streamed.values())}
         res["swarm_step_ms"] = swarm.step_ms()
         res["stream_lag_frames"] = dict(swarm.core.clock.lags) if swarm.core.clock is not None else None
         lat = w.latencies()
