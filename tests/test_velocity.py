@@ -170,3 +170,14 @@ def test_the_filter_predicts_each_robot_to_its_own_time_in_effect():
     assert ahead[0, 0] == pytest.approx(0.3 + 0.1 * 0.4) and ahead[1, 0] == pytest.approx(0.9)
     f.replace({0: (0.05, 0.0)})                      # what robot 0 was really sent last: 0.05 m/s from 0.6 on
     assert f.ahead(0.1, poses, [0, 1], {0: 1.0})[0, 0] == pytest.approx(0.3 + 0.1 * 0.4 + 0.05 * 0.4)
+
+
+def test_a_formation_resolves_with_every_robot_even_one_the_last_frame_missed():
+    poses = {0: (0.3, 0.3, 0.0), 1: (0.9, 0.6, 0.0)}
+    core = core_with(STREAMED, "setpoint", poses)
+    fut: Future = Future()
+    core.formation(fut, {0: (0.35, 0.3), 1: (0.9, 0.6)}, 0.02, 60, None, "formation")
+    assert core.on_detections(det(1.1, poses))[2] == []                # robot 1 in place, robot 0 not yet
+    _, _, done = core.on_detections(det(1.2, {0: (0.35, 0.3, 0.0)}))   # robot 0 there; robot 1 missed
+    assert len(done) == 1 and sorted(done[0][1]) == [0, 1]
+    assert done[0][1][1].x_m == pytest.approx(0.9, abs=1e-6)           # where the camera had it last

@@ -397,6 +397,8 @@ class SwarmCore:
                 continue
             if e.pose is not None:
                 self._group_poses[group][e.robot] = Pose(float(e.pose[0]), float(e.pose[1]), float(e.pose[2]), s)
+            elif e.robot in self.poses:          # not in this frame's detections: where the camera had it last
+                self._group_poses[group][e.robot] = self.poses[e.robot]
         for group in sorted({e.group for e in ended if e.error is None}):
             if group in self._goals and not any(t.group in (group, f"aside-{group}")
                                                 for t in self.steering.tracks.values()):
