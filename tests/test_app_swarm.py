@@ -163,6 +163,34 @@ def test_examples_say_why_when_no_system_answers():
     assert "Traceback" not in p.stderr
 
 
+def test_set_velocities_on_motion8_is_the_nearest_quantised_move_through_the_stop_and_wait_link(live):
+    """The paper's layout carries no setpoints: set_velocities sends, a move at a time, the straight move or spin
+    nearest (v, omega) held 0.4 s (swarmlight/app/velocity.py), through the safety filter, acked by the link."""
+    ep, _, truth = live
+    acked = []
+    with Swarm(connect=ep) as swarm:
+        wait_until(lambda: len(swarm.poses()) == 4 if swarm.frame else False, 60, 0.2, "four robots seen")
+        bus = swarm.bus
+        bus.subscribe("swarm/protocol/link", lambda _t, m: acked.append(m) if m.get("event") == "acked" and
+                      str(m.get("command_id", "")).find("-vel-") > 0 else None)
+        r = 0
+        with truth.lock:
+            start = truth.last[r]
+        h0 = swarm.poses()[r].heading_rad
+        t_end = time.monotonic() + 25
+        while time.monotonic() < t_end and len(acked) < 3:
+            assert swarm.set_velocities({r: (0.0, 1.0)}, hold=1.0) == [r]     # counter-clockwise on the spot
+            time.sleep(0.1)
+        time.sleep(1.5)                       # the last move acked runs out (at most 0.8 s of the system's time)
+        turned = swarm.poses()[r].heading_rad - h0
+        with truth.lock:
+            end = truth.last[r]
+    assert len(acked) >= 3, acked
+    turned = math.atan2(math.sin(turned), math.cos(turned)) % (2 * math.pi)
+    assert 0.6 <= turned <= 2.0, turned                  # three spins of ~0.4 rad each, counter-clockwise
+    assert math.dist(start, end) < 0.02, (start, end)    # on the spot
+
+
 def test_a_bus_that_goes_away_fails_a_pending_goal_with_bus_gone(live):
     ep, up, _ = live
     with Swarm(connect=ep) as swarm:
