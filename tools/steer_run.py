@@ -44,6 +44,7 @@ class Watch:
         self.clear: SessionClearance | None = None
         self.collisions = 0
         self.touches: list = []
+        self.frames = self.missed = 0        # camera frames while measuring, robots missing from them (summed)
         self.sent: dict[int, list] = {}      # robot -> [(detections stamp, (left, right))] at each change
         self.ran: dict[int, list] = {}       # robot -> [(t_ns, (left, right))] at each new setpoint run
         self.bus.subscribe("swarm/arena/truth", self.on_truth)
@@ -69,6 +70,10 @@ class Watch:
     def on_det(self, _t, m):
         with self.lock:
             self.det_stamp = max(self.det_stamp, int(m["stamp_ns"]))
+            if self.clear is not None:
+                self.frames += 1
+                self.missed += max(0, len(self.poses) - len({mk["id"] for mk in m.get("markers", [])
+                                                              if mk.get("corners")}))
 
     def on_cmd(self, _t, m):
         with self.lock:
@@ -213,6 +218,7 @@ def run(a, ep: str) -> dict:
                                                                   "least_robot_distance_m", "diameter_m")}
             res["arena_collisions"] = w.collisions
             res["touches"] = w.touches
+            res["robots_missed_in_frames"] = {"frames": w.frames, "missed": w.missed}
             res["floor"] = list(floor)
             res["starts"] = starts
         with w.lock, swarm._lock:
