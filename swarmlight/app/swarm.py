@@ -45,7 +45,8 @@ class Swarm:
                  multicast: bool | None = None, secure: str | None = None, identity: str = "app",
                  zenoh_config: str | None = None, bus: BusConfig | None = None, config: str | None = None,
                  sets: list[str] = (), arena_frame: str | ArenaFrame | None = None, wait_s: float = 5.0,
-                 outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0):
+                 outcome_timeout_s: float = 15.0, stale_s: float = 60.0, alone_s: float = 2.0,
+                 safety: bool | None = None, join: bool | None = None):
         if bus is None:
             eps = [connect] if isinstance(connect, str) else list(connect or [])
             bus = BusConfig(mode=mode, connect=eps, listen=list(listen),
@@ -62,12 +63,18 @@ class Swarm:
         self.tag_m = float(rt["tag_size_m"])
         self.body_radius_m = float(rt["body_radius"]) * self.tag_m
         self.layout = str(self.cfg["link"].get("layout", linkmod.DEFAULT_LAYOUT))
-        self.core = SwarmCore(f"{identity}-{os.getpid()}", self.layout)
+        # safety None: [safety] enabled (on by default); False turns the filter off for this Swarm, explicitly
+        self.core = SwarmCore(f"{identity}-{os.getpid()}", self.layout, self.cfg, safety)
+        # lockstep without a mission: answer every camera frame's detections, ticked with their stamp, so the
+        # protocol takes each answer with the frame it answers (services/protocol/core.py); None: [app] join_lockstep
+        self.join = bool(self.cfg.get("app", {}).get("join_lockstep", True)) if join is None else bool(join)
+        self._joined = False
         if isinstance(arena_frame, ArenaFrame):
             self.core.frame = arena_frame
         self._lock = threading.RLock()               # every call into the core holds it
         self._inbox: "queue.Queue[tuple[str, dict | None]]" = queue.Queue()
         self._status_cbs: list[Callable[[int, str], None]] = []
+        self._step_s: list[float] = []               # wall time of the core's step per detections (the last 2000)
         self._gone: str | None = None
         self._last_msg = time.monotonic()
         self._stop = threading.Event()
@@ -126,6 +133,13 @@ class Swarm:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(5)
+        if self._joined and self.bus is not None:
+            try:        # the frames no longer wait for this application
+                self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": [],
+                                        "join": self.core.request_prefix, "leave": True})
+            except Exception:
+                pass
+            self._joined = False
         self._fail_all(BusGone("the swarm was closed"))
         if self.bus is not None:
             try:
@@ -232,6 +246,36 @@ class Swarm:
                 self._call(cb, r, "not seen: no setpoint")
         return [s["robot"] for s in setpoints]
 
+    def set_velocities(self, velocities: dict[int, tuple[float, float]], hold: float = 0.5) -> list[int]:
+        """Drive robots by unicycle velocities {robot: (v m/s forward, omega rad/s counter-clockwise)}, through the
+        safety filter (swarmlight/safety.py: no pair closer than two bodies and the margin, every body on the floor,
+        the camera-to-wheels latency of this mode predicted; off only with Swarm(safety=False) or [safety]
+        enabled = false). Asked for until `hold` seconds of the system's time after the latest camera frame: each
+        camera frame the Swarm filters the velocities asked for on the poses seen and sends them, on a layout that
+        streams setpoints ([link] layout = "setpoint"), as wheel setpoints (whole levels, scaled down whole past
+        the top speed); on the paper's layouts (motion8) as the nearest quantised move (a straight move or a spin
+        of 100..800 ms) through the stop-and-wait link, a move at a time. Call it again to change or renew them;
+        a robot whose request runs out is told to stop. CommandRejected for a robot driving to a goal. Returns the
+        robots seen."""
+        self._check()
+        with self._lock:
+            return self.core.set_velocities(velocities, hold)
+
+    def step_ms(self) -> dict:
+        """The wall time the core took per detections message (the last 2000), ms: median, p90, max."""
+        with self._lock:
+            x = sorted(self._step_s)
+        if not x:
+            return {}
+        return {"median": round(1e3 * x[len(x) // 2], 2), "p90": round(1e3 * x[int(0.9 * len(x))], 2),
+                "max": round(1e3 * x[-1], 2)}
+
+    @property
+    def safety(self):
+        """The safety filter's configuration (swarmlight.safety.SafetyConfig: latency_s, min_distance_m, enabled),
+        once the arena frame is known."""
+        return self.core.safety_config
+
     @property
     def wheel_level_mps(self) -> float:
         """One setpoint level's wheel speed (m/s) on this arena."""
@@ -273,10 +317,11 @@ class Swarm:
         if self.bus is None:
             raise BusGone("the swarm is not open (use it in a `with`)")
 
-    def _send(self, commands: list[dict], setpoints: list[dict] | None = None) -> None:
+    def _send(self, commands: list[dict], setpoints: list[dict] | None = None, tick: int | None = None) -> None:
         try:
-            self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": None, "commands": commands,
-                                    **({"setpoints": setpoints} if setpoints else {})})
+            self.bus.put(COMMANDS, {"stamp_ns": time.time_ns(), "tick_stamp_ns": tick, "commands": commands,
+                                    **({"setpoints": setpoints} if setpoints else {}),
+                                    **({"join": self.core.request_prefix} if tick is not None else {})})
         except Exception as e:
             raise BusGone(f"cannot publish on {COMMANDS}: {type(e).__name__}: {e}") from None
 
@@ -304,10 +349,25 @@ class Swarm:
                 self._gone = "the protocol service left the bus (or the bus went away)"
                 self._fail_all(BusGone(self._gone))
             return
-        commands, done, changed = [], [], []
+        commands, setpoints, done, changed = [], [], [], []
+        if topic == DETECTIONS and self.join:
+            try:
+                with self._lock:
+                    t0 = time.perf_counter()
+                    commands, setpoints, done = self.core.on_detections(msg)
+                    self._step_s.append(time.perf_counter() - t0)
+                    del self._step_s[:-2000]
+            finally:        # always an answer: the frames wait for it
+                self._send(commands, setpoints, tick=int(msg["stamp_ns"]))
+                self._joined = True
+            settle(done)
+            return
         with self._lock:
             if topic == DETECTIONS:
-                commands, done = self.core.on_detections(msg)
+                t0 = time.perf_counter()
+                commands, setpoints, done = self.core.on_detections(msg)
+                self._step_s.append(time.perf_counter() - t0)
+                del self._step_s[:-2000]
             elif topic == LINK:
                 done = self.core.on_link(msg)
             elif topic == STATUS:
@@ -315,8 +375,8 @@ class Swarm:
                 cbs = list(self._status_cbs)
             elif topic == TRUTH:
                 self.core.on_truth(msg)
-        if commands:
-            self._send(commands)
+        if commands or setpoints:
+            self._send(commands, setpoints)
         settle(done)
         for r, s in changed:
             for cb in cbs:
