@@ -31,6 +31,9 @@ enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, 
        WHY_CRC = 6, WHY_TRAILER = 7, WHY_UNSYNC = 8, WHY_DONE = 0, WHY_REPLACED = 1 };
 
 typedef uint16_t frame_t;
+#ifdef PROBE
+enum { PROBE_BEGIN = 0xf8, PROBE_END = 0xf0 };   /* trace kind 0: no event; only a -DPROBE build writes them */
+#endif
 
 static void trace(uint8_t kind, uint8_t why, frame_t word)
 {
@@ -604,7 +607,13 @@ int main(void)
             uint8_t level = edge_level[i];
             edge_tail = (uint8_t)((i + 1) % EDGE_QUEUE);
             sei();
+#ifdef PROBE
+            GPIOR0 = PROBE_BEGIN;           /* tools/edge_cycles.py: the cycles an edge costs */
+#endif
             on_edge(t, level);
+#ifdef PROBE
+            GPIOR0 = PROBE_END;
+#endif
         }
         if (ticked) {
             cli();
