@@ -164,6 +164,11 @@ static void run_to(shim_t *s, uint64_t cycle)
         return;
     avr_cycle_timer_register(avr, cycle - avr->cycle, wake, s);   /* a sleeping core wakes here */
     while (avr->cycle < cycle) {
+        /* a SLEEP executed within two cycles of the end would meet this timer as it falls asleep: simavr fires it
+           and then skips the sleep on to the next timer event (a comparator change injected there, 2,500 cycles
+           late: a misread frame); stop short instead, the change comes a cycle or two early */
+        if (cycle - avr->cycle <= 2 && (avr->flash[avr->pc] | avr->flash[avr->pc + 1] << 8) == 0x9588)
+            break;
         int st = avr_run(avr);
         s->steps++;
         if (st == cpu_Done || st == cpu_Crashed) {
