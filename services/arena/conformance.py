@@ -101,7 +101,8 @@ def compare_stream(layout, clock_error, phase_s, skew_name, exchanges, timing, e
     within a slot of the model's, its servos carry the levels, its LED the counter's colour."""
     tally = Tally()
     changes = stream(exchanges, timing, skew(skew_name, timing))
-    t_end = timing.frame_start_ns(exchanges[-1].end + 4)
+    # past the last frame: 4 slots, and at least the 8 ms after its start the servo check reads plus a servo period
+    t_end = max(timing.frame_start_ns(exchanges[-1].end + 4), timing.frame_start_ns(exchanges[-1].end) + 30_000_000)
     model = Firmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
     log: list = []
     avr = AvrFirmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
