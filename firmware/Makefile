@@ -9,7 +9,7 @@ RAM_MAX := 400             # static RAM (.data + .bss); the rest of the 512 B is
 MCU := attiny85
 AVR_CFLAGS := -mmcu=$(MCU) -DF_CPU=8000000UL -Os -std=gnu99 -Wall -Wextra -Werror -ffunction-sections \
 	-fdata-sections -I. -I$(B)
-AVR_LDFLAGS := -Wl,--gc-sections -lm
+AVR_LDFLAGS := -Wl,--gc-sections
 GEN_FROM := gen_link.py ../swarmlight/link.py ../swarmlight/colours.py ../services/arena/firmware.py \
 	../config/swarmlight.toml $(CONFIG)
 

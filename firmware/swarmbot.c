@@ -32,7 +32,8 @@ enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, 
 
 typedef uint16_t frame_t;
 #ifdef PROBE
-enum { PROBE_BEGIN = 0xf8, PROBE_END = 0xf0 };   /* trace kind 0: no event; only a -DPROBE build writes them */
+enum { PROBE_BEGIN = 0xf8, PROBE_END = 0xf0, PROBE_FIT_BEGIN = 0xe8, PROBE_FIT_END = 0xe0 };   /* trace kind 0: no
+                                                                                       event; -DPROBE only */
 #endif
 
 static void trace(uint8_t kind, uint8_t why, frame_t word)
@@ -56,6 +57,8 @@ static volatile uint8_t edge_head, edge_tail;
    start a frame at the next tick (a new motion shows on the wheels within a few ms) */
 static volatile uint8_t servo_cnt[2], servo_rem[2];
 static volatile uint8_t servo_ms, servo_restart, servo_pin, servo_spin;
+static volatile uint8_t servo_at;           /* the count compare B ends the pulse on (servo_pin: the pin; 0: none) */
+static volatile uint8_t wake_armed;         /* compare B is set to wake the main loop for a sample first */
 
 static inline void spin_us(uint8_t us)
 {
@@ -63,10 +66,21 @@ static inline void spin_us(uint8_t us)
         _delay_loop_2((uint16_t)us * (F_CPU / 4000000UL));   /* 4 cycles an iteration */
 }
 
+/* compare B: the end of a servo pulse, or a wake for a sample due before the next tick (then, with a pulse to end
+   in this ms, it is set on to the pulse's end) */
 ISR(TIMER0_COMPB_vect)
 {
-    spin_us(servo_spin);
-    PORTB &= ~servo_pin;
+    if (wake_armed) {
+        wake_armed = 0;
+        if (servo_pin) {
+            OCR0B = servo_at;
+            return;
+        }
+    } else {
+        spin_us(servo_spin);
+        PORTB &= ~servo_pin;
+        servo_pin = 0;
+    }
     TIMSK &= ~_BV(OCIE0B);
 }
 
@@ -85,6 +99,8 @@ ISR(TIMER0_COMPA_vect)
             } else {
                 servo_pin = pin;
                 servo_spin = servo_rem[k];
+                servo_at = cnt;
+                wake_armed = 0;
                 OCR0B = cnt;
                 TIFR = _BV(OCF0B);
                 TIMSK |= _BV(OCIE0B);
@@ -159,13 +175,7 @@ static const uint8_t RGB_OFF[3] PROGMEM = {0, 0, 0};
 /* ------------------------------------------------------------------ the receiver */
 enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };
 
-#define PN ((float)(BIT_US / US_PER_COUNT))                       /* nominal bit period, counts */
-#define SIGMA_EDGE (FIT_SIGMA_EDGE_POLLS * (float)(POLL_US / US_PER_COUNT))
-#define RP ((SIGMA_EDGE / (FIT_SIGMA_PERIOD * PN)) * (SIGMA_EDGE / (FIT_SIGMA_PERIOD * PN)))
-#define RA ((SIGMA_EDGE / (FIT_SIGMA_ASYM_BITS * PN)) * (SIGMA_EDGE / (FIT_SIGMA_ASYM_BITS * PN)))
-#define P_LO (PN * (1.0f - 3 * FIT_SIGMA_PERIOD))
-#define P_HI (PN * (1.0f + 3 * FIT_SIGMA_PERIOD))
-#define ACK_SPAN ((FRAME_SLOTS - 0.5f + ACK_TIMEOUT_BITS) * PN)   /* header centre -> end of the ACK wait */
+#define PN_COUNTS ((int32_t)(FIT_PN_F >> FIT_F))                  /* the nominal bit period, counts (floor) */
 
 static uint8_t state = HUNT;
 static uint8_t line;                        /* the comparator's level after the last edge taken */
@@ -175,26 +185,27 @@ static frame_t word;                        /* the slots sampled so far, slot k 
 static uint8_t crc;                         /* the CRC register over the covered and check slots so far */
 #endif
 static uint8_t nbits, nedges;
-/* the fit's sums over the edges (time y in counts, boundary index j, s = +1 fall / -1 rise), with h = 2j - 1:
-   all integers, so adding an edge costs no float arithmetic */
-static int16_t sh, shh, ss, shs;
-static int32_t sy, shy, ssy;
-static float fc, fp, fa;                    /* the fit: eye centre of slot 0, bit period, asymmetry */
-static float c0;                            /* centre of the header 1 */
+/* the fit's sums per rises (0) and falls (1): edges, sum h, sum h^2, sum r, sum h r, with h = 2j - 1 (j the edge's
+   boundary) and the residual r = 2y - h FIT_PREF (y: counts after origin) */
+struct group { uint8_t n; int16_t sh; int32_t shh, sr, shr, w, x; };   /* w, x: the fit's W and X */
+static struct group grp[2];
+static int32_t ppd;                         /* FIT_RPN (the prior - FIT_PREF), this frame's */
+static int32_t fc, fp;                      /* the fit: eye centre of slot 0, bit period; counts x 2^FIT_F */
+static int32_t c0x2;                        /* twice the centre of the header 1, counts */
 static int32_t sample_at, deadline;         /* counts after origin */
 static uint8_t checksum;
 #ifdef STREAMED
-static float pprior = PN;                   /* the bit period's prior: the last checked frame's period */
+static int32_t pprior = FIT_PN_F;           /* the bit period's prior (x 2^FIT_F): the last checked frame's period */
 static uint8_t due;                         /* the frame being received began where a frame was due */
 static uint8_t have_next;
 static uint32_t next_rise;                  /* the last frame's trailer sample: the next due header rises within a
                                                slot after it */
 /* when the line last went low (the end of the last 1); at reset as if long ago: the first frame is due */
-static uint32_t last_high = (uint32_t)-(int32_t)(IDLE_SLOTS * PN + 1);
+static uint32_t last_high = (uint32_t)-(FIT_IDLE + 1);
 static uint8_t sp_counter;                  /* the running setpoint's counter: its colour */
 static uint16_t sp_data = 0xffff;           /* the running setpoint's data slots, as meant (a repeat: the same) */
 #else
-#define pprior PN
+#define pprior FIT_PN_F
 #endif
 
 static uint8_t moving;
@@ -206,47 +217,132 @@ static uint8_t confirming;                  /* a repeat's yellow, until its ACK 
 static uint32_t confirm_end;
 #endif
 
-/* solve the normal equations (symmetric positive definite: Gauss-Jordan without pivoting, as a loop: small) */
-static void fit(void)
+/* x k, by shift and add over k's bits (the ATtiny85 has no multiplier; libgcc's 32-bit multiply runs over the
+   wider operand): k is at most 11 bits here, so under 170 cycles */
+static int32_t mulk(int32_t x, uint16_t k)
 {
-    float m[3][4] = {
-        {nedges, 0.5f * sh, ss, sy},
-        {0.5f * sh, 0.25f * shh + RP, 0.5f * shs, 0.5f * shy + RP * pprior},
-        {ss, 0.5f * shs, nedges + RA, ssy},
-    };
-    for (uint8_t c = 0; c < 3; c++)
-        for (uint8_t r = 0; r < 3; r++)
-            if (r != c) {
-                float f = m[r][c] / m[c][c];
-                for (uint8_t k = c; k < 4; k++)
-                    m[r][k] -= f * m[c][k];
-            }
-    fc = m[0][3] / m[0][0];
-    fp = m[1][3] / m[1][1];
-    fa = m[2][3] / m[2][2];
-    if (fp < P_LO)
-        fp = P_LO;
-    if (fp > P_HI)
-        fp = P_HI;
+    int32_t acc = 0;
+    while (k) {
+        if (k & 1)
+            acc += x;
+        x <<= 1;
+        k >>= 1;
+    }
+    return acc;
 }
 
-static void add_edge(int32_t y, int8_t s, int8_t j)
+static int32_t mulks(int32_t x, int16_t k)
 {
-    int8_t h = (int8_t)(2 * j - 1);
-    nedges++;
-    sh += h;
-    shh += h * h;
-    ss += s;
-    shs += h * s;
-    sy += y;
-    shy += h * y;
-    ssy += s > 0 ? y : -y;
-    fit();
+    return k < 0 ? -mulk(x, (uint16_t)-k) : mulk(x, (uint16_t)k);
+}
+
+/* floor(n / d) for d > 0 (C's division truncates) */
+static int32_t fdiv32(int32_t n, int32_t d)
+{
+    int32_t q = n / d;
+    return (n % d < 0) ? q - 1 : q;
+}
+
+/* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: a long
+   division in 32-bit words, of the quotient's FIT_QB bits only (a larger one is clamped) */
+static int32_t period_correction(int32_t num, int32_t e, int32_t den)
+{
+    /* n = num 2^S + e as hi:lo (S = FIT_RQ + FIT_F < 32), then its magnitude */
+    uint32_t lo = (uint32_t)num << (FIT_RQ + FIT_F), lo2 = lo + (uint32_t)e;
+    int32_t hi = (num >> (32 - FIT_RQ - FIT_F)) + (e < 0 ? -1 : 0) + (lo2 < lo);
+    uint8_t neg = hi < 0;
+    lo = lo2;
+    if (neg) {
+        hi = ~hi + (lo == 0);
+        lo = -lo;
+    }
+    /* the quotient's bits above FIT_QB must be 0: n >> FIT_QB < den */
+    uint32_t rem = ((uint32_t)hi << (32 - FIT_QB)) | (lo >> FIT_QB);
+    if ((uint32_t)hi >> FIT_QB || rem >= (uint32_t)den)
+        return neg ? FIT_D_LO_F : FIT_D_HI_F;
+    /* the low FIT_QB bits of n, top-aligned, shift into the remainder; the quotient's bits come in below them */
+    uint32_t m = lo << (32 - FIT_QB);
+    for (uint8_t i = FIT_QB; i; i--) {
+        uint8_t top = (uint8_t)(m >> 24) & 0x80;
+        m <<= 1;
+        rem = (rem << 1) | (top != 0);
+        if (rem >= (uint32_t)den) {
+            rem -= den;
+            m |= 1;
+        }
+    }
+    int32_t q = (int32_t)(m & ((1UL << FIT_QB) - 1));
+    int32_t d = neg ? -q - (rem != 0) : q;
+    return d < FIT_D_LO_F ? FIT_D_LO_F : d > FIT_D_HI_F ? FIT_D_HI_F : d;
+}
+
+/* the fit's terms of the falls' group that the next rise's fit takes, with the rises' group one edge larger:
+   n_r' = n_r + 1 times X_f, W_f, sum_f r, sum_f h; pi = n_r' n_f, and the prior's terms for it */
+static int32_t nx_f, nw_f, nsr_f, e_next, rp_next;
+static int16_t nsh_f, pi_next;
+
+/* the least-squares fit of y = C + (j - 1/2) P + s a to the edges, with the period's prior, in integers: the
+   model's fit_fixed (services/arena/firmware.py), quotient for quotient, at a rise (the falls' terms precomputed at
+   the fall before). The rises' line u + hP/2 and the falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
+static void fit(void)
+{
+    const struct group *r = &grp[0];
+    uint8_t nf = grp[1].n;
+    int32_t d = period_correction(mulk(r->x, nf) + nx_f, e_next, ((mulk(r->w, nf) + nw_f) << FIT_RQ) + rp_next);
+    fc = fdiv32(((mulk(r->sr, nf) + nsr_f) << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
+                4 * (int32_t)pi_next);
+    fp = (FIT_PREF << FIT_F) + d;
+}
+
+/* an edge at y (s = +1 fall, -1 rise) into the fit's sums, at the boundary before the slot sampled next (edges come
+   at most one a slot, samples mid-slot). The header's rise alone gives C = P / 2, P the prior, its fall C = y / 2
+   (the fit's own answers for them); after them every rise refits (once a pulse, and the rise's sample is half a slot
+   on, where a fall's comes a front end's fall delay sooner), every fall prepares the terms the next rise needs. */
+static void add_edge(int32_t y, int8_t s)
+{
+    if (++nedges > FIT_EDGES_MAX)
+        return;                             /* a clean frame has at most 26 edges: the fit stays */
+    int8_t h = (int8_t)(2 * nbits - 1);
+    int32_t r32 = 2 * y - mulks(FIT_PREF, h);
+    int16_t r = (int16_t)(r32 > FIT_RMAX ? FIT_RMAX : r32 < -FIT_RMAX ? -FIT_RMAX : r32);
+    struct group *g = &grp[s > 0];
+    g->n++;
+    g->sh += h;
+    g->shh += mulks(h, h);
+    g->sr += r;
+    g->shr += mulks(r, h);
+    g->w = mulk(g->shh, g->n) - mulks(g->sh, g->sh);
+    g->x = mulk(g->shr, g->n) - mulks(g->sr, g->sh);
+    if (s > 0) {
+        uint8_t m = grp[0].n + 1;
+        nx_f = mulk(g->x, m);
+        nw_f = mulk(g->w, m);
+        nsr_f = mulk(g->sr, m);
+        nsh_f = (int16_t)mulks(g->sh, m);
+        pi_next = (int16_t)mulk(g->n, m);
+        e_next = mulk(ppd, (uint16_t)pi_next);
+        rp_next = mulk(FIT_RPN, (uint16_t)pi_next);
+    }
+    if (nedges == 1) {
+        ppd = mulk(pprior - (FIT_PREF << FIT_F), FIT_RPN);
+        fc = pprior >> 1;
+        fp = pprior;
+    } else if (nedges == 2) {
+        fc = y << (FIT_F - 1);
+    } else if (s < 0) {
+#ifdef PROBE
+        GPIOR0 = PROBE_FIT_BEGIN;
+#endif
+        fit();
+#ifdef PROBE
+        GPIOR0 = PROBE_FIT_END;
+#endif
+    }
 }
 
 static void schedule_sample(void)
 {
-    sample_at = (int32_t)(fc + nbits * fp);
+    sample_at = (fc + mulk(fp, nbits)) >> FIT_F;
 }
 
 static inline uint8_t parity16(frame_t x)
@@ -322,8 +418,8 @@ static void end_frame(uint32_t t)
         return;
     checksum = parity16(word & CHECKSUM_MASK0) | (uint8_t)(parity16(word & CHECKSUM_MASK1) << 1);
     if (nedges < 2)
-        c0 = fc;
-    deadline = (int32_t)(c0 + ACK_SPAN);
+        c0x2 = (2 * fc) >> FIT_F;
+    deadline = (c0x2 + FIT_ACK_SPAN2) >> 1;
     trace(EV_DECODED, 0, word);
     state = line ? ACK_LOW : ACK_HIGH;
 #endif
@@ -480,18 +576,18 @@ static void on_edge(uint32_t t, uint8_t level)
 #ifdef STREAMED
             /* due: within the slot after the frame before's trailer sample, or after an idle line */
             int32_t d = (int32_t)(t - next_rise);
-            due = (have_next && d > 0 && d < (int32_t)PN) || (t - last_high) > (uint32_t)(IDLE_SLOTS * PN);
+            due = (have_next && d > 0 && d < PN_COUNTS) || (t - last_high) > (uint32_t)FIT_IDLE;
 #endif
             origin = t;
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
+            nbits = 0;
+            nedges = 0;
+            grp[0] = grp[1] = (struct group){0, 0, 0, 0, 0, 0, 0};
+            add_edge(0, -1);
             nbits = 1;
 #if CHECK_CRC8
             crc = CRC_INIT;
 #endif
-            nedges = 0;
-            sh = shh = ss = shs = 0;
-            sy = shy = ssy = 0;
-            add_edge(0, -1, 0);
             schedule_sample();
             state = FRAME;
         }
@@ -499,16 +595,14 @@ static void on_edge(uint32_t t, uint8_t level)
     case FRAME: {
         int32_t y = (int32_t)(t - origin);
         int8_t s = level ? -1 : 1;
-        float x = ((float)y - (s > 0 ? fa : -fa) - fc) / fp + 0.5f;
-        int8_t j = (int8_t)(x >= 0 ? (int16_t)(x + 0.5f) : -(int16_t)(0.5f - x));
-        if (nedges == 1 && y < 0.5f * PN) {
+        if (nedges == 1 && y * ((int32_t)1 << (FIT_F + 1)) < FIT_PN_F) {
             trace(EV_DISCARDED, WHY_GLITCH, word);
             state = HUNT;
             break;
         }
-        add_edge(y, s, j);
+        add_edge(y, s);
         if (nedges == 2)
-            c0 = 0.5f * (float)y;
+            c0x2 = y;
         schedule_sample();
         break;
     }
@@ -529,6 +623,29 @@ static void on_edge(uint32_t t, uint8_t level)
     }
 }
 
+/* with interrupts off, before sleeping in a frame: compare B wakes the main loop when the next sample is due, if that
+   is before the next tick (else the tick wakes it) and compare B is free or ends a pulse after it. 0: the sample is
+   due within two counts, do not sleep. */
+static uint8_t arm_sample_wake(void)
+{
+    int32_t due = (int32_t)(origin + (uint32_t)sample_at - now_counts());
+    uint8_t c = TCNT0;
+    if (due < 3)
+        return 0;
+    if (c + due > COUNTS_PER_MS - 3)
+        return 1;
+    uint8_t at = (uint8_t)(c + due);
+    if (TIMSK & _BV(OCIE0B)) {
+        if (!servo_pin || wake_armed || at + 3 > servo_at)
+            return 1;                       /* the pulse's end comes first, or too close: it wakes the loop */
+    }
+    wake_armed = 1;
+    OCR0B = at;
+    TIMSK |= _BV(OCIE0B);                   /* a stale OCF0B wakes the loop at once: it arms again (TIFR is not
+                                               written here: simavr then loses a pending interrupt) */
+    return 1;
+}
+
 static void read_battery(void)
 {
     ADCSRA |= _BV(ADSC);
@@ -540,6 +657,7 @@ static void read_battery(void)
 /* what the LED should show: a checksum colour 0..3, or one of these */
 enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
 static uint8_t led_shown = LED_UNKNOWN;
+static uint8_t led_held;                    /* a colour is due but could not go out yet: do not sleep */
 
 static uint8_t led_wanted(uint16_t sms)
 {
@@ -562,9 +680,11 @@ static uint8_t led_wanted(uint16_t sms)
 
 static void show_led(uint8_t want)
 {
-    /* 30 us with interrupts off: not while a servo pulse is high nor just before a tick */
-    if ((PORTB & (_BV(PIN_SERVO_LEFT) | _BV(PIN_SERVO_RIGHT))) || TCNT0 > COUNTS_PER_MS - 12)
-        return;                             /* try again at the next wake */
+    /* 30 us with interrupts off: not just before a tick nor a servo pulse's end (it would stretch the pulse) */
+    uint8_t cnt = TCNT0;
+    led_held = cnt > COUNTS_PER_MS - 12 || (servo_pin && (uint8_t)(servo_at - cnt) < 10);
+    if (led_held)
+        return;                             /* try again at once: the hold is at most 12 counts */
     const uint8_t *c = want < 4 ? RGB_CHECKSUM[want] : want == LED_ACTION ? RGB_ACTION
                      : want == LED_STATUS ? RGB_IDLE : want == LED_LOW_BATTERY ? RGB_LOW_BATTERY : RGB_OFF;
     uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
@@ -593,7 +713,7 @@ int main(void)
     sei();
     for (;;) {
         cli();
-        if (edge_tail == edge_head && !ticked) {
+        if (edge_tail == edge_head && !ticked && !led_held && (state != FRAME || arm_sample_wake())) {
             sleep_enable();
             sei();
             sleep_cpu();
@@ -634,6 +754,14 @@ int main(void)
                 if (sms == 0)
                     read_battery();
             }
+        }
+        if (state == FRAME) {               /* a sample due: take it now, not at the next tick or edge */
+            cli();
+            uint8_t quiet = edge_tail == edge_head;
+            uint32_t t = now_counts();
+            sei();
+            if (quiet && (int32_t)(t - origin) >= sample_at)
+                advance(t);
         }
         uint8_t want = led_wanted(status_ms);
         if (want != led_shown)

@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from services.arena import avr, conformance  # noqa: E402
 from swarmlight import link as linkmod  # noqa: E402
 
-PROBE_BEGIN, PROBE_END = 0xF8, 0xF0
+PROBE_BEGIN, PROBE_END, FIT_BEGIN, FIT_END = 0xF8, 0xF0, 0xE8, 0xE0
 
 
 def probe_elf(layout: str, build: Path, out: Path) -> Path:
@@ -35,8 +35,9 @@ def probe_elf(layout: str, build: Path, out: Path) -> Path:
     return elf
 
 
-def measure(layout: str, timing, frames: int, elf: Path) -> list[int]:
-    """Cycles of each on_edge call over `frames` frames of the layout (skewed front end, clock +5 %)."""
+def measure(layout: str, timing, frames: int, elf: Path) -> tuple[list[int], list[int]]:
+    """Cycles of each on_edge call, and of each fit() in them, over `frames` frames of the layout (the conformance
+    test's, skewed front end)."""
     if conformance.streamed(layout):
         ex = conformance.plan_stream(conformance.every_setpoint(frames))
     else:
@@ -53,19 +54,26 @@ def measure(layout: str, timing, frames: int, elf: Path) -> list[int]:
     if lib.shim_run(h, n, (ctypes.c_uint64 * n)(*cyc), (ctypes.c_uint8 * n)(*lev), end) != 0:
         raise RuntimeError("the core stopped")
     recs = (avr._Rec * 4096)()
-    out, begin = [], None
+    out, fits, begin, fbegin = [], [], None, None
     while True:
         k = lib.shim_take(h, recs, len(recs))
         for r in recs[:k]:
-            if r.kind == avr.REC_TRACE and r.a == PROBE_BEGIN:
+            if r.kind != avr.REC_TRACE:
+                continue
+            if r.a == PROBE_BEGIN:
                 begin = r.cycle
-            elif r.kind == avr.REC_TRACE and r.a == PROBE_END and begin is not None:
+            elif r.a == PROBE_END and begin is not None:
                 out.append(r.cycle - begin)
                 begin = None
+            elif r.a == FIT_BEGIN:
+                fbegin = r.cycle
+            elif r.a == FIT_END and fbegin is not None:
+                fits.append(r.cycle - fbegin)
+                fbegin = None
         if k < len(recs):
             break
     lib.shim_free(h)
-    return out
+    return out, fits
 
 
 def main(argv=None) -> int:
@@ -79,9 +87,10 @@ def main(argv=None) -> int:
     slot = round(timing.bit_s * 8e6)
     with tempfile.TemporaryDirectory() as d:
         for layout in a.layouts:
-            c = measure(layout, timing, a.frames, probe_elf(layout, build, Path(d)))
-            print(f"{layout}: {len(c)} edges, cycles a call mean {sum(c) / len(c):.0f}, max {max(c)} "
-                  f"({max(c) / 8:.0f} us at 8 MHz; a slot is {slot} cycles)")
+            c, f = measure(layout, timing, a.frames, probe_elf(layout, build, Path(d)))
+            print(f"{layout}: {len(c)} edges, cycles an edge mean {sum(c) / len(c):.0f}, max {max(c)} "
+                  f"({max(c) / 8:.0f} us at 8 MHz; a slot is {slot} cycles)" +
+                  (f"; {len(f)} fits, mean {sum(f) / len(f):.0f}, max {max(f)}" if f else ""))
     return 0
 
 

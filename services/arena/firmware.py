@@ -41,21 +41,83 @@ HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH = "hunt", "frame", "wait_low", "ack_low
 
 SIGMA_EDGE_POLLS = 0.5      # edge time noise, in polls
 SIGMA_PERIOD = 0.04         # prior on the bit period: nominal +- 4 %
-SIGMA_ASYM_BITS = 0.15      # prior on the edge asymmetry, in bits
 
 
-def _solve3(A, b):
-    """Gaussian elimination with partial pivoting, 3x3."""
-    M = [list(A[i]) + [b[i]] for i in range(3)]
-    for c in range(3):
-        p = max(range(c, 3), key=lambda r: abs(M[r][c]))
-        M[c], M[p] = M[p], M[c]
-        for r in range(3):
-            if r != c:
-                f = M[r][c] / M[c][c]
-                for k in range(c, 4):
-                    M[r][k] -= f * M[c][k]
-    return [M[i][3] / M[i][i] for i in range(3)]
+COUNT_US = 8                # Timer0's count (firmware/config.h US_PER_COUNT): the fit's unit of time
+FIT_EDGES_MAX = 28          # edges a frame's fit takes (a clean frame has at most 26); later ones are not fitted
+FIT_H_MAX = 49              # |h| = |2j - 1| at most: j, the slots sampled before an edge, is under 26
+
+
+class FitConstants:
+    """The fit's integer constants for a timing: the firmware's (firmware/gen_link.py writes them into link_gen.h)
+    and the model's, one table.
+
+    Times are Timer0 counts (8 us) from the header's rise. C, P and the period prior carry f fraction bits: 8, or
+    fewer where the sums would not fit 32 bits (60 slots a second: 7). pref: the nominal bit period rounded to counts
+    (the residuals' grid); pn_f: the nominal period x 2^f; rq, rpn: the period prior's weight
+    rho = 4 (sigma_edge / (SIGMA_PERIOD Pn))^2 (an edge's is 1) as rpn / 2^rq, rq the fewest fraction bits (at most 8)
+    that give it within 1.5 % (1,440 slots/s: 21/256 for 0.0829; 60: 9/4, exact); p_lo_f, p_hi_f: the period's clamp
+    (nominal -+ 3 SIGMA_PERIOD), d_lo_f, d_hi_f the same as corrections to pref, qb their bits; rmax: the residual
+    clamp (6 bit periods; a clean frame's stay under 4 at a 5 % clock error); idle: IDLE_SLOTS nominal bits in
+    counts. The bounds that keep every sum and product of the firmware in 32 bits are checked here."""
+
+    def __init__(self, timing):
+        pn = timing.bit_s * 1e6 / COUNT_US
+        sigma_edge = SIGMA_EDGE_POLLS * timing.poll_ms * 1e3 / COUNT_US
+        rho = 4 * (sigma_edge / (SIGMA_PERIOD * pn)) ** 2
+        self.rq = next(q for q in range(9) if q == 8 or abs(round(rho * 2 ** q) - rho * 2 ** q) <= 0.015 * rho * 2 ** q)
+        self.rpn = max(1, round(rho * 2 ** self.rq))
+        self.pref = round(pn)
+        self.rmax = 6 * self.pref
+        n, h = FIT_EDGES_MAX, FIT_H_MAX
+        for f in range(8, 3, -1):
+            self.f = f
+            self.pn_f = round(pn * 2 ** f)
+            self.p_lo_f = round(pn * (1 - 3 * SIGMA_PERIOD) * 2 ** f)
+            self.p_hi_f = round(pn * (1 + 3 * SIGMA_PERIOD) * 2 ** f)
+            self.d_lo_f, self.d_hi_f = self.p_lo_f - (self.pref << f), self.p_hi_f - (self.pref << f)
+            dmax = max(-self.d_lo_f, self.d_hi_f)
+            # C's numerator: 2 n_r n_f (n rmax 2^f + n h dmax) over groups of n edges, n_r n_f <= (n/2)^2
+            if 2 * (n // 2) ** 2 * (self.rmax << f) + 2 * (n // 2) ** 2 * h * dmax < 2 ** 31:
+                break
+        self.qb = dmax.bit_length()
+        self.idle = (linkmod.IDLE_SLOTS * self.pn_f) >> self.f
+        # the rest, independent of f: W <= (h + 1)^2 / 4 n^2, the denominator x 2^rq under 2^30 (the long division's
+        # remainder), X and the numerator <= 25 rmax n_r n_f (n_r + n_f)
+        assert ((h + 1) ** 2 // 4 * (n // 2) ** 2 * n << self.rq) + self.rpn * (n // 2) ** 2 < 2 ** 30
+        assert 25 * self.rmax * (n // 2) ** 2 * n < 2 ** 31 and n * n * h * self.rmax < 2 ** 31
+        assert self.rpn * (n // 2) ** 2 * dmax < 2 ** 31
+
+    def ack_span2(self, frame_slots: int, ack_bits: int) -> int:
+        """Twice the counts from the header 1's centre to the end of the ACK wait: (frame - 1/2 + ack) nominal bits."""
+        return ((2 * frame_slots - 1 + 2 * ack_bits) * self.pn_f) >> self.f
+
+
+def fit_fixed(groups, pp_f: int, k: FitConstants) -> tuple[int, int]:
+    """The receiver's fit in integers, as the firmware computes it (firmware/swarmbot.c fit(), quotient for
+    quotient): weighted least squares of the edge times y = C + (j - 1/2) P + s a (s = -1 a rise, +1 a fall, a the
+    front end's asymmetry) with the prior P ~ pp (weight rho), the asymmetry's prior taken to its limit 0 (its weight
+    was 1/676 of an edge's at 1,440 slots a second, 1/25 at 60). groups: per rises and falls (at least one each),
+    [n, sum h, sum h^2, sum r, sum h r] with h = 2j - 1 and the residual r = 2y - h pref (counts); pp_f: the prior, x
+    2^f. With the rises' line y = u + hP/2 and the falls' y = v + hP/2 (C = (u + v)/2, a = (v - u)/2) the normal
+    equations give P = pref + d in closed form,
+        d (n_f W_r + n_r W_f + rho n_r n_f) = n_f X_r + n_r X_f + rho n_r n_f (pp - pref),
+        W = n sum h^2 - (sum h)^2,  X = n sum hr - sum h sum r  (per group),
+    d clamped to P's 3 sigma, then u = (sum_r r - d sum_r h) / 2 n_r and v likewise, so
+        C = (n_f (sum_r r - d sum_r h) + n_r (sum_f r - d sum_f h)) / 4 n_r n_f.
+    Exact integers up to two floored quotients, d and C, each to 2^-f count: C + kP, the sample time of slot k, is
+    off the exact solution (for these weights) by under (k + 1) / 2^f counts: 0.1 count (0.8 us; a tick is 8 us) in a
+    26-slot frame at 1,440 slots a second, 0.2 count at 60. Returns (C, P), counts x 2^f."""
+    (nr, shr, shhr, srr, shrr), (nf, shf, shhf, srf, shrf) = groups
+    f = k.f
+    wr, wf = nr * shhr - shr * shr, nf * shhf - shf * shf
+    xr, xf = nr * shrr - shr * srr, nf * shrf - shf * srf
+    pi = nr * nf
+    num = ((nf * xr + nr * xf) << (k.rq + f)) + k.rpn * (pp_f - (k.pref << f)) * pi
+    den = ((nf * wr + nr * wf) << k.rq) + k.rpn * pi
+    d = min(max(num // den, k.d_lo_f), k.d_hi_f)
+    c = (nf * ((srr << f) - shr * d) + nr * ((srf << f) - shf * d)) // (4 * pi)
+    return c, (k.pref << f) + d
 
 
 class Firmware:
@@ -72,6 +134,8 @@ class Firmware:
         self.pulse_phase = float(pulse_phase_s)
         t = self.timing
         self.Pn = t.bit_s                       # nominal bit period, as its clock counts it
+        self.fk = FitConstants(t)               # the fit's integer constants (the firmware's, link_gen.h)
+        self.count_s = COUNT_US * 1e-6
         self.poll = t.poll_ms * 1e-3
         self.n = self.layout.frame_slots
         self.k = max(0, math.ceil(self.phase / self.poll - 1e-9))     # next poll index
@@ -90,9 +154,9 @@ class Firmware:
         self.pending_seq: int | None = None
         self.repeat_yellow_until_ns = 0         # a repeat's ACK: yellow (no motion) until then
         self.streamed = self.layout.mapping == "setpoint"
-        self.Pp = self.Pn                       # the fit's prior on the bit period: nominal, or carried over
+        self.Pp = self.fk.pn_f                  # the fit's prior on the bit period (x 2^f): nominal, or carried
         self.next_rise: float | None = None     # streamed: local time the next due frame's header rises
-        self.last_high = -math.inf              # local time of the last poll that read 1
+        self.last_high = -math.inf              # local time the line last fell (the edge's estimate)
         self.due = False                        # the frame being received began where a frame was due
         self.motion_led = "yellow"              # the LED while driving: yellow, or a setpoint's counter colour
         self._reset_frame()
@@ -106,33 +170,48 @@ class Firmware:
 
     # ---------------------------------------------------------- the frame grid
     def _reset_frame(self) -> None:
-        self.edges: list[tuple[float, int, int]] = []     # (local time, +1 fall / -1 rise, boundary index)
+        self.origin = 0.0                       # local time of the header's rise: frame times count from it
+        self.nedges = 0
+        self.groups = [[0, 0, 0, 0, 0], [0, 0, 0, 0, 0]]   # rises, falls: n, sum h, sum h^2, sum r, sum h r
         self.bits: list[int] = []
-        self.C, self.P, self.a = 0.0, self.Pp, 0.0
-        self.C0 = 0.0
+        self.C, self.P = 0, self.Pp             # counts x 2^f
+        self.c0x2 = 0                           # twice the header 1's centre, counts
+        self.sample_at = 0                      # counts after origin
         self.sample_ns = None
         self.deadline = math.inf
 
-    def _fit(self) -> None:
-        we = 1.0 / (SIGMA_EDGE_POLLS * self.poll) ** 2
-        wp = 1.0 / (SIGMA_PERIOD * self.Pn) ** 2
-        wa = 1.0 / (SIGMA_ASYM_BITS * self.Pn) ** 2
-        A = [[0.0] * 3 for _ in range(3)]
-        b = [0.0, wp * self.Pp, 0.0]
-        A[1][1] += wp
-        A[2][2] += wa
-        for y, s, j in self.edges:
-            row = (1.0, j - 0.5, float(s))
-            for r in range(3):
-                b[r] += we * row[r] * y
-                for c in range(3):
-                    A[r][c] += we * row[r] * row[c]
-        self.C, self.P, self.a = _solve3(A, b)
-        lo, hi = self.Pn * (1 - 3 * SIGMA_PERIOD), self.Pn * (1 + 3 * SIGMA_PERIOD)
-        self.P = min(max(self.P, lo), hi)
+    def _counts(self, local: float) -> int:
+        """A local time as Timer0 counts after the frame's origin (edges and origin are poll midpoints: an integer)."""
+        return round((local - self.origin) / self.count_s)
+
+    def _add_edge(self, y: int, s: int) -> None:
+        """Edge y (counts after origin), s (+1 fall, -1 rise) into the fit's sums, at the boundary j before the slot
+        sampled next (the edges are at most one a slot, the samples mid-slot). The header's rise alone gives
+        C = pp / 2, P = pp, its fall C = y / 2 (fit_fixed's own answers for them); after them every rise refits
+        (fit_fixed): once a pulse, and a rise's sample is half a slot on, where a fall's comes the front end's fall
+        delay sooner (the firmware's fit has the time)."""
+        self.nedges += 1
+        if self.nedges > FIT_EDGES_MAX:
+            return
+        k = self.fk
+        h = 2 * len(self.bits) - 1
+        r = min(max(2 * y - h * k.pref, -k.rmax), k.rmax)
+        g = self.groups[s > 0]
+        g[0] += 1
+        g[1] += h
+        g[2] += h * h
+        g[3] += r
+        g[4] += h * r
+        if self.nedges == 1:
+            self.C, self.P = self.Pp >> 1, self.Pp
+        elif self.nedges == 2:
+            self.C = y << (k.f - 1)
+        elif s < 0:
+            self.C, self.P = fit_fixed(self.groups, self.Pp, k)
 
     def _schedule_sample(self) -> None:
-        self.sample_ns = self._true_ns(self.C + len(self.bits) * self.P)
+        self.sample_at = (self.C + len(self.bits) * self.P) >> self.fk.f
+        self.sample_ns = self._true_ns(self.origin + self.sample_at * self.count_s)
 
     # ---------------------------------------------------------- API
     def next_wake_ns(self) -> int:
@@ -157,8 +236,8 @@ class Firmware:
         while self._true_ns(self.k * self.poll) <= t_ns:
             self.k += 1
         getattr(self, "_" + self.state)(t_ns, L, level, ev)
-        if level:
-            self.last_high = L
+        if not level and self.prev_level:
+            self.last_high = (self.prev_L + L) / 2
         self.prev_level, self.prev_L = level, L
         return ev
 
@@ -214,29 +293,30 @@ class Firmware:
         if level and self.prev_level == 0:
             self._reset_frame()
             R = (self.prev_L + L) / 2
-            if self.streamed:
-                self.due = (self.next_rise is not None and 0 < R - self.next_rise < self.Pn) or \
-                    R - self.last_high > linkmod.IDLE_SLOTS * self.Pn
-            self.edges.append((R, -1, 0))
+            if self.streamed:         # in counts, as the firmware: within a slot of the due rise, or after idle
+                k = self.fk
+                d = None if self.next_rise is None else round((R - self.next_rise) / self.count_s)
+                self.due = (d is not None and 0 < d < k.pn_f >> self.fk.f) or \
+                    (self.last_high == -math.inf or round((R - self.last_high) / self.count_s) > k.idle)
+            self.origin = R
+            self.bits = []
+            self._add_edge(0, -1)
             self.bits = [1]
-            self._fit()
             self._schedule_sample()
             self.state = FRAME
 
     def _frame(self, t_ns, L, level, ev) -> None:
         if level != self.prev_level:
-            y = (self.prev_L + L) / 2
+            y = self._counts((self.prev_L + L) / 2)
             s = 1 if level == 0 else -1
-            j = round((y - s * self.a - self.C) / self.P + 0.5)
-            if len(self.edges) == 1 and y - self.edges[0][0] < 0.5 * self.Pn:
-                ev.append(self._ev("discarded", t_ns, reason=f"header: the 1 lasted {1e3 * (y - self.edges[0][0]):.1f}"
-                                                           f" ms, under half a bit: a glitch"))
+            if self.nedges == 1 and y << (self.fk.f + 1) < self.fk.pn_f:
+                ev.append(self._ev("discarded", t_ns, reason=f"header: the 1 lasted {y * COUNT_US / 1e3:.3f} ms, under "
+                                                           f"half a bit: a glitch"))
                 self.state = HUNT
                 return
-            self.edges.append((y, s, j))
-            self._fit()
-            if len(self.edges) == 2:
-                self.C0 = (self.edges[0][0] + y) / 2
+            self._add_edge(y, s)
+            if self.nedges == 2:
+                self.c0x2 = y
         if self.sample_ns is not None and t_ns >= self.sample_ns:
             self.bits.append(level)
             if len(self.bits) == 2 and level != self.layout.header[1]:
@@ -265,9 +345,10 @@ class Firmware:
         self.pending = cmd
         self.pending_seq = control["seq"]
         self.checksum = colours.checksum_colour(data, control.get("seq"))
-        if len(self.edges) < 2:
-            self.C0 = self.C
-        self.deadline = self.C0 + (self.n - 0.5 + self.timing.ack_wait_bits) * self.Pn
+        if self.nedges < 2:
+            self.c0x2 = (2 * self.C) >> self.fk.f
+        self.deadline = self.origin + ((self.c0x2 + self.fk.ack_span2(self.n, self.timing.ack_wait_bits)) >> 1) * \
+            self.count_s
         ev.append(self._ev("decoded", t_ns, command=cmd.as_dict(), reason=f"checksum colour {self.checksum}",
                            seq=self.pending_seq))
         self.state = ACK_LOW if level else ACK_HIGH
@@ -276,7 +357,7 @@ class Firmware:
         """A streamed frame's end: the next frame's header is due where this one's trailer ends, if this one was
         due or checks; a checking frame runs if it was due (else it only locks the robot on)."""
         self.state = WAIT_LOW if level else HUNT
-        last_sample = self.C + (self.n - 1) * self.P       # the trailer's: the next header rises within a slot
+        last_sample = self.origin + self.sample_at * self.count_s   # the trailer's: the next header rises within a slot
         try:
             sp = linkmod.setpoint_from_frame(self.bits, self.layout)
         except linkmod.FrameError:
