@@ -18,8 +18,9 @@
 #define SERVO_STOP_US 1500
 #define SERVO_US_PER_SPEED 70
 #define SERVO_PERIOD_MS 20
-/* compare B's interrupt ends a pulse this long after its match (47 cycles: its entry and the spin's set-up) */
-#define SERVO_LATENCY_US 6
+/* a pulse ends this long after its count (compare B comes 3 counts early and waits for it): negative, the pulse
+   begins in the tick interrupt later after its tick than it ends after its count */
+#define SERVO_LATENCY_US (-4)
 
 /* battery: a 3.7 V LiPo (4.2 V full) through 39k over 10k, read against the internal 1.1 V reference;
    the status colour is red below BATTERY_LOW_MV (generated: [arena] battery_low_v) */

@@ -57,7 +57,10 @@ static volatile uint8_t edge_head, edge_tail;
    start a frame at the next tick (a new motion shows on the wheels within a few ms) */
 static volatile uint8_t servo_cnt[2], servo_rem[2];
 static volatile uint8_t servo_ms, servo_restart, servo_pin, servo_spin;
-static volatile uint8_t servo_at;           /* the count compare B ends the pulse on (servo_pin: the pin; 0: none) */
+static volatile uint8_t servo_at;           /* compare B's count for the pulse's end (servo_pin: the pin; 0: none) */
+static volatile uint8_t servo_end;          /* the count the pulse ends on: compare B comes SERVO_EARLY before it */
+#define SERVO_EARLY 3                       /* counts: another interrupt or a cli of up to 24 us before the end does
+                                               not stretch the pulse (one of 17 us flipped a setpoint level) */
 static volatile uint8_t wake_armed;         /* compare B is set to wake the main loop for a sample first */
 
 static inline void spin_us(uint8_t us)
@@ -77,6 +80,8 @@ ISR(TIMER0_COMPB_vect)
             return;
         }
     } else {
+        while (TCNT0 < servo_end)
+            ;
         spin_us(servo_spin);
         PORTB &= ~servo_pin;
         servo_pin = 0;
@@ -99,9 +104,10 @@ ISR(TIMER0_COMPA_vect)
             } else {
                 servo_pin = pin;
                 servo_spin = servo_rem[k];
-                servo_at = cnt;
+                servo_end = cnt;
+                servo_at = cnt > SERVO_EARLY ? cnt - SERVO_EARLY : 1;
                 wake_armed = 0;
-                OCR0B = cnt;
+                OCR0B = servo_at;
                 TIFR = _BV(OCF0B);
                 TIMSK |= _BV(OCIE0B);
             }
