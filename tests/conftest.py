@@ -127,6 +127,18 @@ def firmware_build():
     return ROOT / "firmware" / "build"
 
 
+@pytest.fixture(scope="session")
+def firmware_build_bitplanes(firmware_build):
+    """The firmware built for bit-plane mode (firmware/build-bitplanes: 1,440 slots a second), when stale."""
+    import fcntl
+    with open(ROOT / "firmware" / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        p = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}", "B=build-bitplanes",
+                            "CONFIG=../config/bitplanes.toml"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return ROOT / "firmware" / "build-bitplanes"
+
+
 def start_up(tmp: Path, robots: int, seed: int, *extra: str):
     """`swarmlight up --robots N --seed K` on its own tcp/ endpoint, waited for until it sees its N robots
     (swarmlight.procs.start_up, which tools/goto_bench.py uses too). Returns (endpoint, process, its output so far

@@ -35,10 +35,11 @@ def sizes(elf) -> tuple[int, int]:
     return sec.get(".text", 0) + sec.get(".data", 0), sec.get(".data", 0) + sec.get(".bss", 0) + sec.get(".noinit", 0)
 
 
-def test_every_layout_builds_within_the_trinkets_flash_and_ram(firmware_build):
-    for name in link.LAYOUTS:
-        flash, ram = sizes(firmware_build / f"swarmbot-{name}.elf")
-        assert 1000 < flash <= FLASH_MAX and 0 < ram <= RAM_MAX, (name, flash, ram)
+def test_every_layout_builds_within_the_trinkets_flash_and_ram(firmware_build, firmware_build_bitplanes):
+    for build in (firmware_build, firmware_build_bitplanes):
+        for name in link.LAYOUTS:
+            flash, ram = sizes(build / f"swarmbot-{name}.elf")
+            assert 1000 < flash <= FLASH_MAX and 0 < ram <= RAM_MAX, (build.name, name, flash, ram)
     assert (firmware_build / "swarmbot.hex").read_text().startswith(":")
     meta = json.loads((firmware_build / "link_gen.json").read_text())
     assert meta["timing"] == gen_link.timing_from_config().as_dict()
@@ -117,6 +118,16 @@ def test_the_elf_decides_as_the_model_does():
     r = conformance.run(list(link.LAYOUTS), (-0.05, 0.0, 0.05), (0.3,), list(conformance.SKEWS), sample=8)
     assert r.frames >= 120 and r.mismatches == [], r.mismatches[:5]
     assert r.executed >= 8 * 12 and r.discarded >= 2 * 12
+
+
+def test_the_elf_decides_as_the_model_does_at_1440_slots_a_second(firmware_build_bitplanes):
+    """The same at the bit-plane rate (`python -m services.arena.conformance --bitplanes`: the fast robot's timing and
+    firmware/build-bitplanes): every layout at -5, 0, +5 %, phase 0 ideal and 1/2 bit through the skewed front end.
+    Before the fit was in integers the ELF fell behind its edges (143 mismatches in 168 frames)."""
+    r = conformance.run(list(link.LAYOUTS), (-0.05, 0.0, 0.05), (0.0, 0.5), list(conformance.SKEWS), sample=30,
+                        timing=conformance.bitplanes_timing(), pairs=True)
+    assert r.frames >= 800 and r.mismatches == [], r.mismatches[:5]
+    assert r.executed >= 500 and r.discarded >= 100
 
 
 # ---------------------------------------------------------------- the generator follows the layout table
