@@ -237,3 +237,84 @@ def test_every_setpoint_back_to_back_at_the_clock_error_corners():
                 level = s
             got = [e["command"] for e in evs if e["kind"] == "setpoint"]
             assert got == [sp.as_dict() for sp in sps], (err, phase, [e for e in evs if e["kind"] == "discarded"][:3])
+
+
+# ---------------------------------------------------------------- the fit in integers (the firmware's arithmetic)
+def _exact_fit(edges, pp, k):
+    """The same least squares in exact rationals: y = C + (j - 1/2) P + s a, the prior rho (P - pp)^2, no prior on a."""
+    from fractions import Fraction as Fr
+    rho = Fr(k.rpn, 2 ** k.rq)
+    rows = [(Fr(1), Fr(2 * j - 1, 2), Fr(s), Fr(y)) for y, s, j in edges]
+    A = [[sum(r[i] * r[c] for r in rows) for c in range(3)] for i in range(3)]
+    b = [sum(r[i] * r[3] for r in rows) for i in range(3)]
+    A[1][1] += rho / 4
+    b[1] += rho / 4 * Fr(pp, 2 ** k.f)
+    M = [A[i] + [b[i]] for i in range(3)]
+    for c in range(3):                      # Gauss-Jordan, exact
+        p = next(r for r in range(c, 3) if M[r][c] != 0)
+        M[c], M[p] = M[p], M[c]
+        for r in range(3):
+            if r != c:
+                f = M[r][c] / M[c][c]
+                M[r] = [x - f * y for x, y in zip(M[r], M[c])]
+    C, P = M[0][3] / M[0][0], M[1][3] / M[1][1]
+    return C, P
+
+
+@pytest.mark.parametrize("bitplanes", [False, True])
+def test_the_integer_fit_is_the_least_squares_fit_to_a_tick(bitplanes):
+    """fit_fixed (the firmware's fit, quotient for quotient) against the exact rational solution of the same normal
+    equations, over random clean frames at clock errors to +-5 % with a front end's asymmetry: every sample time
+    C + kP of the frame within (|k - hbar| + 1) / 2^f counts, hbar the edges' mean slot index (so under 27 / 2^f:
+    0.11 count, 0.8 us, at 1,440 slots a second, f = 8; 0.21 count at 60, f = 7; a tick is 8 us)."""
+    import random
+    from services.arena import conformance
+    from services.arena.firmware import FitConstants, fit_fixed
+    t = conformance.bitplanes_timing() if bitplanes else link.LinkTiming()
+    k = FitConstants(t)
+    rnd = random.Random(5)
+    pn = t.bit_s * 1e6 / 8
+    worst = 0.0
+    for _ in range(300):
+        slots = link.encode_setpoint(link.Setpoint(rnd.randint(-14, 14), rnd.randint(-14, 14)))
+        err, asym, c0 = rnd.uniform(-0.05, 0.05), rnd.uniform(-0.1, 0.1) * pn, rnd.uniform(0, 0.2) * pn
+        p = pn * (1 + err)
+        edges = [(0, -1, 0)]
+        for j in range(1, len(slots)):
+            if slots[j] != slots[j - 1]:
+                s = 1 if slots[j - 1] else -1
+                edges.append((round(c0 + j * p + s * asym), s, j))
+        edges = [(y - edges[0][0], s, j) for y, s, j in edges]
+        pp = k.pn_f
+        groups = [[0] * 5, [0] * 5]
+        for n, (y, s, j) in enumerate(edges, 1):
+            h = 2 * j - 1
+            r = min(max(2 * y - h * k.pref, -k.rmax), k.rmax)
+            g = groups[s > 0]
+            for i, v in enumerate((1, h, h * h, r, h * r)):
+                g[i] += v
+            if n < 3 or s > 0:
+                continue
+            c, pf = fit_fixed(groups, pp, k)
+            ce, pe = _exact_fit(edges[:n], pp, k)
+            if not (k.p_lo_f <= pe * 2 ** k.f <= k.p_hi_f):
+                continue                    # clamped: not the exact solution by design
+            hbar = (groups[0][1] / groups[0][0] + groups[1][1] / groups[1][0]) / 4
+            for slot in range(len(slots)):
+                e = abs((c + slot * pf) / 2 ** k.f - float(ce + slot * pe))
+                worst = max(worst, e)
+                assert e < (abs(slot - hbar) + 1) / 2 ** k.f < 27 / 2 ** k.f, (n, slot, e)
+    assert worst > 0
+
+
+def test_the_header_edges_fit_in_closed_form():
+    """The firmware's closed forms for the header's rise (C = pp / 2) and fall (C = y / 2) are fit_fixed's answers."""
+    from services.arena import conformance
+    from services.arena.firmware import FitConstants, fit_fixed
+    for t in (link.LinkTiming(), conformance.bitplanes_timing()):
+        k = FitConstants(t)
+        for pp in (k.p_lo_f, k.pn_f, k.p_hi_f):
+            for y in range(k.pref // 2, 2 * k.pref):
+                r0, r1 = k.pref, 2 * y - k.pref
+                c, p = fit_fixed([[1, -1, 1, r0, -r0], [1, 1, 1, r1, r1]], pp, k)
+                assert (c, p) == (y << (k.f - 1), pp)

@@ -105,9 +105,11 @@ def fit_fixed(groups, pp_f: int, k: FitConstants) -> tuple[int, int]:
         W = n sum h^2 - (sum h)^2,  X = n sum hr - sum h sum r  (per group),
     d clamped to P's 3 sigma, then u = (sum_r r - d sum_r h) / 2 n_r and v likewise, so
         C = (n_f (sum_r r - d sum_r h) + n_r (sum_f r - d sum_f h)) / 4 n_r n_f.
-    Exact integers up to two floored quotients, d and C, each to 2^-f count: C + kP, the sample time of slot k, is
-    off the exact solution (for these weights) by under (k + 1) / 2^f counts: 0.1 count (0.8 us; a tick is 8 us) in a
-    26-slot frame at 1,440 slots a second, 0.2 count at 60. Returns (C, P), counts x 2^f."""
+    Exact integers up to two floored quotients, d and C, each to 2^-f count; d's error reaches C times the edges' mean
+    index hbar, so C + kP, the sample time of slot k, is off the exact solution (for these weights) by under
+    (|k - hbar| + 1) / 2^f counts: under 27 / 2^f in a 26-slot frame, 0.11 count (0.8 us; a tick is 8 us) at 1,440
+    slots a second (f = 8), 0.21 count at 60 (f = 7; tests/test_firmware.py checks it against exact rationals).
+    Returns (C, P), counts x 2^f."""
     (nr, shr, shhr, srr, shrr), (nf, shf, shhf, srf, shrf) = groups
     f = k.f
     wr, wf = nr * shhr - shr * shr, nf * shhf - shf * shf
