@@ -56,6 +56,7 @@ static volatile uint8_t edge_head, edge_tail;
 /* servos: each pulse ends 1000 us + cnt counts + rem us after it began; the 20 ms frame counter; a request to
    start a frame at the next tick (a new motion shows on the wheels within a few ms) */
 static volatile uint8_t servo_cnt[2], servo_rem[2];
+static volatile uint8_t servo_late[2];      /* counts the pulse began after its tick (another interrupt first) */
 static volatile uint8_t servo_ms, servo_restart, servo_pin, servo_spin;
 static volatile uint8_t servo_at;           /* compare B's count for the pulse's end (servo_pin: the pin; 0: none) */
 static volatile uint8_t servo_end;          /* the count the pulse ends on: compare B comes SERVO_EARLY before it */
@@ -80,8 +81,9 @@ ISR(TIMER0_COMPB_vect)
             return;
         }
     } else {
-        while (TCNT0 < servo_end)
-            ;
+        uint8_t at = servo_at, span = (uint8_t)(servo_end - at);
+        while ((uint8_t)(TCNT0 - at) < span)
+            ;                               /* to the end's count (not past a wrap, if this came that late) */
         spin_us(servo_spin);
         PORTB &= ~servo_pin;
         servo_pin = 0;
@@ -96,14 +98,20 @@ ISR(TIMER0_COMPA_vect)
         uint8_t k = s >> 1, pin = k ? _BV(PIN_SERVO_RIGHT) : _BV(PIN_SERVO_LEFT);
         if (!(s & 1)) {
             PORTB |= pin;                   /* the pulse begins */
-        } else {                            /* and ends in this ms */
-            uint8_t cnt = servo_cnt[k];
+            servo_late[k] = TCNT0;
+        } else {                            /* and ends in this ms, as much later as it began */
+            uint8_t cnt = servo_cnt[k] + servo_late[k], rem = servo_rem[k];
+            if (cnt > COUNTS_PER_MS - 1) {  /* past the ms: the last count, and the rest spun */
+                rem += (uint8_t)((cnt - (COUNTS_PER_MS - 1)) * US_PER_COUNT);
+                cnt = COUNTS_PER_MS - 1;
+            }
             if (cnt < 4) {                  /* too near the tick for compare B: end it here */
-                spin_us((uint8_t)(cnt * US_PER_COUNT + servo_rem[k]));
+                uint8_t us = (uint8_t)(cnt * US_PER_COUNT + rem);
+                spin_us(us > SERVO_TICK_LATENCY_US ? us - SERVO_TICK_LATENCY_US : 0);
                 PORTB &= ~pin;
             } else {
                 servo_pin = pin;
-                servo_spin = servo_rem[k];
+                servo_spin = rem;
                 servo_end = cnt;
                 servo_at = cnt > SERVO_EARLY ? cnt - SERVO_EARLY : 1;
                 wake_armed = 0;
