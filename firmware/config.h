@@ -22,7 +22,7 @@
    begins in the tick interrupt later after its tick than it ends after its count */
 #define SERVO_LATENCY_US (-4)
 /* a pulse ended in the tick interrupt itself (its end under 32 us into the ms) ends this much later than its spin */
-#define SERVO_TICK_LATENCY_US 2
+#define SERVO_TICK_LATENCY_US (-2)
 
 /* battery: a 3.7 V LiPo (4.2 V full) through 39k over 10k, read against the internal 1.1 V reference;
    the status colour is red below BATTERY_LOW_MV (generated: [arena] battery_low_v) */

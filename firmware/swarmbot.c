@@ -105,9 +105,10 @@ ISR(TIMER0_COMPA_vect)
                 rem += (uint8_t)((cnt - (COUNTS_PER_MS - 1)) * US_PER_COUNT);
                 cnt = COUNTS_PER_MS - 1;
             }
-            if (cnt < 4) {                  /* too near the tick for compare B: end it here */
-                uint8_t us = (uint8_t)(cnt * US_PER_COUNT + rem);
-                spin_us(us > SERVO_TICK_LATENCY_US ? us - SERVO_TICK_LATENCY_US : 0);
+            if (cnt < 4) {                  /* too near the tick for compare B: end it here, less the counts this
+                                               interrupt came late */
+                int16_t us = (int16_t)((cnt - TCNT0) * US_PER_COUNT + rem - SERVO_TICK_LATENCY_US);
+                spin_us(us > 0 ? (uint8_t)us : 0);
                 PORTB &= ~pin;
             } else {
                 servo_pin = pin;
