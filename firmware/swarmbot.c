@@ -3,7 +3,8 @@
    The comparator's output on PB2 raises INT0 on every change; the interrupt stamps the edge with the robot's
    own clock (Timer0, 8 us a count) into a small queue. The main loop takes edges in order and runs the same
    receiver as the Python model (services/arena/firmware.py): hunt for the header 1; fit the eye centre C, the
-   bit period P and the front end's edge asymmetry a to the frame's edges (weighted least squares with priors);
+   bit period P and the front end's edge asymmetry a to the frame's edges (weighted least squares with the period's
+   prior, in integers: the model's fit_fixed);
    sample each slot at C + kP; slot 1 must be 0; parity; show the checksum colour and wait, on its own clock, a
    bounded time for the ACK; with it drive for the duration (LED yellow), without it discard. A 1 ms tick
    (Timer0 compare A) times the samples, the ACK wait, the motion, the servo pulses and the status pulse

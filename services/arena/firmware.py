@@ -5,7 +5,8 @@ comparator: 1 ms for the paper's robot at 60 slots a second, 8 us (its edges sta
 1,440 (docs/projector.md). Hunting, it waits for a 0 -> 1 (the header 1); then it times every edge of the frame
 against a grid it fits as it goes (eye centre C, bit period P, and the front end's edge asymmetry a: a pulse through
 the panel, RC high-pass and comparator rises late by less than it falls, so its width lies but its centre
-does not). It samples each slot at the fitted eye centre C + k P: slot 1 must be 0 (the header's 0), then
+does not; the fit is in integers, as the firmware computes it: fit_fixed). It samples each slot at the fitted eye
+centre C + k P: slot 1 must be 0 (the header's 0), then
 the data, seq and parity. Parity fails, or no data bit is 1 (never sent: a light held on), discard. Passes:
 show the checksum colour and wait, on its own clock, (frame_slots - 0.5 + ack_wait_bits) nominal bits from
 the header centre for a 0 then a 1: the ACK. With it: if the frame's seq is the seq of the last command it executed
