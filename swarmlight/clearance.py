@@ -36,6 +36,23 @@ def off_floor(poses: dict, floor: tuple[float, float, float, float], radius: flo
     return {r for r, (_, edge) in least_distances(poses, floor).items() if edge < radius}
 
 
+def from_truth(msg: dict) -> tuple[dict, set, set]:
+    """The simulated arena's truth message (swarm/arena/truth) as SessionClearance.add takes it: the poses, the pairs
+    that touched and the robots past an edge since the last one (its physics' own)."""
+    return ({int(b["id"]): (b["x_m"], b["y_m"]) for b in msg.get("robots", []) if "x_m" in b},
+            {tuple(sorted(map(int, p))) for p in msg.get("collisions", [])}, set(map(int, msg.get("off_floor", []))))
+
+
+def for_truth(msg: dict, radius_m: float | None = None) -> "SessionClearance | None":
+    """A session's clearance by the truth, its floor and body radius from the truth's first message (RADIUS_M for
+    a recording from before the truth named it); None when the message names no floor or no radius is known."""
+    r = msg.get("body_radius_m", radius_m)
+    if r is None or not msg.get("floor_m"):
+        return None
+    w, h = msg["floor_m"]
+    return SessionClearance((0.0, 0.0, float(w), float(h)), float(r))
+
+
 @dataclass
 class SessionClearance:
     """The least distances and the episodes of a session, folded over its poses (`add`, one pose set a frame)."""

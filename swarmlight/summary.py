@@ -238,14 +238,11 @@ def summarise_clearance(msgs: list[tuple[str, dict]], radius_m: float | None = N
     `source` says which. None: nothing to go on (no truth, and no arena frame or no radius given)."""
     truth = [m for t, m in msgs if t == topics.ARENA_TRUTH]
     if truth:
-        r = truth[0].get("body_radius_m", radius_m)
-        if r is None or "floor_m" not in truth[0]:     # a recording from before the truth named its radius
+        sc = clearancemod.for_truth(truth[0], radius_m)
+        if sc is None:                                 # a recording from before the truth named its radius
             return None
-        w, h = truth[0]["floor_m"]
-        sc = clearancemod.SessionClearance((0.0, 0.0, float(w), float(h)), float(r))
         for m in truth:
-            sc.add({int(b["id"]): (b["x_m"], b["y_m"]) for b in m["robots"] if "x_m" in b},
-                   {tuple(sorted(map(int, p))) for p in m.get("collisions", [])}, set(map(int, m.get("off_floor", []))))
+            sc.add(*clearancemod.from_truth(m))
         return {"source": "truth", **sc.summary()}
     if radius_m is None or camera_poses is None:
         return None

@@ -320,3 +320,17 @@ def test_the_panels_boxes_hold_all_the_light_they_read_and_the_camera_takes_only
         core.x = core.x + 0.002                            # the robots move: the boxes follow
     assert taken and taken <= {i for i, f in flagged.items() if f}
     assert sum(flagged.values()) <= 21                     # a 12 ms exposure a 33 ms camera frame: every other refresh
+
+
+def test_the_worlds_reference_tags_are_what_calibrate_arena_reads(tmp_path):
+    import json
+    from services.arena.core import ArenaCore
+    from services.arena.emulator import reference_tags
+    from swarmlight import config as configmod
+    from swarmlight.app.frame import load_reference
+    cfg = configmod.load(None, ["arena.robots=5", "arena.seed=2", "arena.duration_s=0"])
+    core = ArenaCore({k: cfg.get(k, {}) for k in ("arena", "projector", "camera", "robot_types", "link")})
+    (tmp_path / "ref.json").write_text(json.dumps(reference_tags(core)))
+    tags, floor = load_reference(tmp_path / "ref.json")
+    assert sorted(tags) == list(range(5)) and floor == pytest.approx((core.floor_w, core.floor_h))
+    assert tags[3] == pytest.approx((core.x[3], core.y[3], core.h[3]), abs=1e-5)

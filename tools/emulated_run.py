@@ -4,6 +4,15 @@ physical world: an MJPEG camera over HTTP, the projector's light grabbed from th
 the projector itself. Prints the emulator's report and up's summary, and the CPU each process used.
 
     .venv/bin/python tools/emulated_run.py --robots 8 --seed 4 --duration 60 --out out/emulated
+
+With --app "SCRIPT ARGS" an application moves the robots instead of the mission: once up has measured its latency,
+`swarmlight calibrate arena` fits the arena frame from where the world says the tags lie (its reference file, as a
+tape measure would give it), then the script runs with the bus endpoint and that frame (its output in app.log);
+up stops when it ends. The emulator's report then says the world's clearance by its truth (collisions, least
+distances):
+
+    .venv/bin/python tools/emulated_run.py --robots 8 --duration 120 --set-both projector.mode=bitplanes \
+        --set-both 'link.layout="setpoint"' --app "examples/formation.py --shape circle"
 """
 from __future__ import annotations
 
@@ -95,7 +104,8 @@ class CpuWatch:
 
 
 def run(robots: int, seed: int, duration: float, out: Path, world_s: float | None = None,
-        up_args: tuple[str, ...] = (), keep_calibration: bool = False, world_args: tuple[str, ...] = ()) -> dict:
+        up_args: tuple[str, ...] = (), keep_calibration: bool = False, world_args: tuple[str, ...] = (),
+        app: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     calib = out / "projector.json"
     if not keep_calibration:
@@ -105,6 +115,12 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
         p.unlink(missing_ok=True)
     port = free_port()
     url = f"http://127.0.0.1:{port}/camera.mjpg"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    reference, arena = out / "reference.json", out / "arena.json"
+    if app:          # the application moves the robots: no mission; it joins the bus on up's endpoint
+        up_args = ("--no-mission", "--listen", endpoint, *up_args)
+        world_args = ("--reference-out", str(reference), *world_args)
+    app_proc, app_code = None, None
     xvfb, display = start_xvfb()
     env = dict(os.environ, DISPLAY=display, PYTHONUNBUFFERED="1")
     procs: list[subprocess.Popen] = []
@@ -131,6 +147,12 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
             t_sampled = time.monotonic()
             if loop0 is None and "measured latency" in (out / "up.log").read_text():
                 loop0 = (time.monotonic(), watch.snapshot())
+                if app:
+                    app_proc = start_app(app, endpoint, reference, arena, out, env, world_args)
+                    procs.append(app_proc)
+            if app_proc is not None and app_code is None and app_proc.poll() is not None:
+                app_code = app_proc.returncode
+                up.send_signal(signal.SIGINT)         # the application is done: so is the session
             time.sleep(1.0)
         up_code = up.wait(10)
         up_wall = time.monotonic() - t0
@@ -144,11 +166,30 @@ def run(robots: int, seed: int, duration: float, out: Path, world_s: float | Non
                 "load_avg_1_5_15": [round(v, 1) for v in load],
                 "report": json.loads(report.read_text()) if report.exists() else None,
                 "summary": json.loads(summary.read_text())["total"] if summary.exists() else None,
-                "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text()}
+                "up_log": (out / "up.log").read_text(), "emulate_log": (out / "emulate.log").read_text(),
+                **({"app_exit": app_code, "app_log": (out / "app.log").read_text()} if app else {})}
     finally:
         for p in procs:
             stop_proc(p, timeout=20)
         stop_xvfb(xvfb)
+
+
+def start_app(app: list[str], endpoint: str, reference: Path, arena: Path, out: Path, env: dict,
+              world_args: tuple[str, ...]) -> subprocess.Popen:
+    """The arena frame from the world's reference tags (the robots standing still, as placed), then the application
+    on up's endpoint with that frame and the world's --set (its layout, its projector mode)."""
+    sets = [a for i, a in enumerate(world_args) if a == "--set" or (i and world_args[i - 1] == "--set")]
+    log = open(out / "app.log", "w")
+    cal = subprocess.run([*SWARMLIGHT, "calibrate", "arena", "--reference", str(reference), "--connect", endpoint,
+                          "--no-multicast", "-o", str(arena), *sets], cwd=ROOT, env=env, stdout=log,
+                         stderr=subprocess.STDOUT, timeout=120)
+    if cal.returncode != 0:       # the application then says what it lacks (no arena frame), as a user would see it
+        log.write(f"emulated_run: calibrate arena exit {cal.returncode}\n")
+    log.flush()
+    # camera stamps are wall-clock times here, not the simulated arena's frame times: no stream timing
+    return subprocess.Popen([sys.executable, *app, "--connect", endpoint, "--no-multicast",
+                             "--set", f'app.arena_frame="{arena}"', "--set", "safety.stream_timing=false", *sets],
+                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 def main() -> int:
@@ -161,14 +202,18 @@ def main() -> int:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="passed to up")
     p.add_argument("--set-both", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="passed to up and to the emulated world (the robots' link: link.layout=\"setpoint\")")
+    p.add_argument("--app", metavar="'SCRIPT ARGS'", help="an application to run instead of the mission (see above)")
     a = p.parse_args()
     both = sum((["--set", s] for s in a.set_both), [])
     res = run(a.robots, a.seed, a.duration, Path(a.out), a.world_duration,
-              [*sum((["--set", s] for s in a.set), []), *both], world_args=both)
+              [*sum((["--set", s] for s in a.set), []), *both], world_args=both,
+              app=a.app.split() if a.app else None)
     print(res.pop("up_log")[-3000:])
+    if a.app:
+        print(res.pop("app_log")[-3000:])
     print(res.pop("emulate_log")[-2000:])
     print(json.dumps(res, indent=2))
-    return 0 if res["up_exit"] == 0 else 1
+    return 0 if res["up_exit"] == 0 and res.get("app_exit") in (None, 0) else 1
 
 
 if __name__ == "__main__":

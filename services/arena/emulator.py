@@ -34,6 +34,13 @@ CARRIED_0 = 0.6          # ... and its 0s below this
 IN_ACK = -1              # a receiver's wait state: the ACK seen, its lit run not over
 
 
+def reference_tags(core) -> dict:
+    """Where the world's tags lie now, as `swarmlight calibrate arena --reference` reads it (a tape measure's
+    figures on hardware): {"tags": {"ID": [x, y, heading]}, "floor_m": [w, h]}, metres and radians."""
+    return {"tags": {str(i): [round(float(core.x[i]), 5), round(float(core.y[i]), 5), round(float(core.h[i]), 5)]
+                     for i in range(core.n)}, "floor_m": [float(core.floor_w), float(core.floor_h)]}
+
+
 def plane_errors(img: np.ndarray, bits) -> int:
     """Bit-plane mode: the planes the path to the screen changed in a grab (RGB), read off the frame code, whose every
     cell is lit in all 24 planes or in none (projector_image.draw_frame_code): a cell's planes that disagree with the

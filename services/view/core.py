@@ -98,16 +98,15 @@ class ViewCore:
                             "height": msg.get("height", 0), "markers": [_marker(m) for m in msg.get("markers", [])]}
             if self.clearance_source != "truth":
                 self._clear({int(m["id"]): (m["pose"]["x_m"], m["pose"]["y_m"]) for m in msg.get("markers", [])
-                             if m.get("pose")}, "camera")
+                             if m.get("pose")}, source="camera")
             self._advance(stamp)
         elif topic == TRUTH:
-            radius = msg.get("body_radius_m") or (self.clearance.radius if self.clearance else None)
-            if self.clearance_source != "truth" and radius:      # the truth knows better: start over by it
-                w, h = msg["floor_m"]
-                self.clearance = clearancemod.SessionClearance((0.0, 0.0, float(w), float(h)), float(radius))
-            self._clear({int(b["id"]): (b["x_m"], b["y_m"]) for b in msg.get("robots", []) if "x_m" in b}, "truth",
-                        {tuple(sorted(map(int, p))) for p in msg.get("collisions", [])},
-                        set(map(int, msg.get("off_floor", []))))
+            if self.clearance_source != "truth":       # the truth knows better: start over by it
+                sc = clearancemod.for_truth(msg, self.clearance.radius if self.clearance else None)
+                if sc is None:
+                    return []
+                self.clearance = sc
+            self._clear(*clearancemod.from_truth(msg), source="truth")
         elif topic == STATUS:
             for r in msg.get("robots", []):
                 rob = self.robot(int(r["robot"]))
@@ -156,7 +155,7 @@ class ViewCore:
             self.outcomes[cid] = {"event": event, "attempt": msg.get("attempt"), "reason": msg.get("reason")}
         self._advance(stamp)
 
-    def _clear(self, poses: dict, source: str, contacts: set | None = None, outside: set | None = None) -> None:
+    def _clear(self, poses: dict, contacts: set | None = None, outside: set | None = None, *, source: str) -> None:
         if self.clearance is None or not poses:
             return
         self.clearance_source = source

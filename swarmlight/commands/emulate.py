@@ -89,11 +89,12 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 def run_emulate(a) -> int:
     from services.arena.core import ArenaCore
-    from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px, plane_errors
+    from services.arena.emulator import FrameCodeLog, LightReceiver, calibration_error_px, plane_errors, reference_tags
     from ..projector_image import frame_code_box, read_frame_code
     from ..calibration import embed_camera_calibration, projector_calibration_path
     from ..priority import raise_priority
     from ..service import Stop
+    from .. import clearance as clearancemod
 
     sets = list(a.set) + [f"arena.robots={a.robots}", f"arena.seed={a.seed}", "arena.duration_s=0"]
     cfg = configmod.load(a.config, sets)
@@ -101,6 +102,9 @@ def run_emulate(a) -> int:
             for k in ("arena", "projector", "camera", "robot_types", "link")}
     host, port = parse_listen(a.camera_listen)
     core = ArenaCore(conf)
+    if a.reference_out:       # where the tags lie, as a tape measure would give them: `calibrate arena --reference`
+        Path(a.reference_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.reference_out).write_text(json.dumps(reference_tags(core), indent=1) + "\n")
     grabber = ScreenGrabber(a.display, core.proj_size, rgb=core.planes > 1)
     cv2.setNumThreads(1)
     stop = Stop().install()
@@ -119,8 +123,14 @@ def run_emulate(a) -> int:
           f"the refresh loop at {got}",
           file=sys.stderr, flush=True)
 
+    clear = [None]                    # the world's clearance by its truth: least distances, collisions, edges
+
     def emit(outs) -> None:
         for topic, state in outs:
+            if clear[0] is None:
+                clear[0] = clearancemod.for_truth(state["truth"])
+            if clear[0] is not None:
+                clear[0].add(*clearancemod.from_truth(state["truth"]))
             for e in state["truth"]["events"]:
                 if e.get("kind") == "executed":
                     light.executed(e)
@@ -213,7 +223,8 @@ def run_emulate(a) -> int:
     report = {"robots": core.n, "commands_right": light.right, "commands_wrong": light.wrong,
               "setpoints_right": light.setpoints_right, "setpoints_wrong": light.setpoints_wrong,
               "projector": {**codes.report(), **({"plane_errors": plane_errs} if core.planes > 1 else {})},
-              "calibration_error_px": err, "wrong_commands": light.wrongs}
+              "calibration_error_px": err, "wrong_commands": light.wrongs,
+              "clearance": clear[0].summary() if clear[0] is not None else None}
     print(f"emulate: {json.dumps(report)}; {grabs} grabs ({whole} of the whole screen), {late} refreshes late, "
           f"{camera.dropped} camera frames dropped, {slipped / float(core.refresh):.1f} s slipped (the machine too "
           f"slow), {codes.unreadable} grabs without a frame code; a refresh: {loop_times(spent, grabs, j)}; "
@@ -237,6 +248,8 @@ def register(sub) -> None:
     p.add_argument("--report", metavar="PATH.json", help="write the world's figures here at the end")
     p.add_argument("--calibration", metavar="FILE",
                    help="the projector calibration to check (default: where `up` saves its own)")
+    p.add_argument("--reference-out", metavar="REF.json", help="write where the robots' tags lie at the start (the "
+                   "world's truth, as a tape measure gives it): `swarmlight calibrate arena --reference REF.json`")
     p.add_argument("--jpeg-quality", type=int, default=90, help="the MJPEG camera's JPEG quality (1..100)")
     configmod.add_config_args(p)
     p.set_defaults(func=run_emulate)
