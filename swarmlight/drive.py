@@ -76,13 +76,21 @@ def motion8_moves(drive: Drive):
 
 
 def nearest_move(drive: Drive, v: float, omega: float, period_s: float,
-                 lookahead_m: float = 0.05) -> tuple[int, int, int]:
+                 lookahead_m: float = 0.05, allowed=None) -> tuple[int, int, int]:
     """(left, right, duration_ms) of the motion8 move nearest (v, omega) held for PERIOD_S (see the module's doc:
-    nearest by the look-ahead point's pose change; ties go to the shorter, slower move, the stop first)."""
+    nearest by the look-ahead point's pose change; ties go to the shorter, slower move, the stop first).
+    ALLOWED ((left, right, duration_ms) -> bool, optional): the nearest of the moves it allows (the safety
+    filter's swept check of a quantised move: swarmlight/safety.py MoveFilter); the stop when it allows none."""
     want = arc(v, omega, period_s)
 
     def cost(move):
         dx, dy, dh = move[3]
         return (dx - want[0]) ** 2 + (dy - want[1]) ** 2 + (lookahead_m * (dh - want[2])) ** 2
-    best = min(motion8_moves(drive), key=cost)
-    return best[0], best[1], best[2]
+    if allowed is None:
+        best = min(motion8_moves(drive), key=cost)
+        return best[0], best[1], best[2]
+    stop = next(motion8_moves(drive))
+    for move in sorted(motion8_moves(drive), key=cost):          # stable: the ties' order as above
+        if move[:3] == stop[:3] or allowed(move[:3]):
+            return move[0], move[1], move[2]
+    return stop[0], stop[1], stop[2]

@@ -22,6 +22,13 @@ unpredicted x latency_s x the top wheel speed (the wheels' gain errors, the whee
 held a frame longer). Rows that cannot bind at any wheel speeds (pairs farther than D + 2 x top / gain, edges
 farther than top / wall_gain) are left out, and robots no row couples are solved apart.
 
+Quantised moves (`MoveFilter`: the paper's stop-and-wait layouts, motion8, whose moves run 0.1-0.8 s each after
+an exchange): a barrier's first instant says nothing of a whole held move, so each candidate move's swept path (the
+centre's path over the whole move, padded by move_error of its wheels' travel) is checked against every other
+robot's region (where it stands, or the whole swept path of a move it has been sent and may still be driving) and
+the floor; the move sent is the nearest quantised move (drive.nearest_move) the check allows, the stop (a wait)
+when it allows none. A pair (or a body and an edge) already inside D may move only so as not to come closer.
+
 Solver: DAQP (a dual active-set solver, dense, exact to its tolerance, with soft constraints), chosen by measurement
 over OSQP and quadprog at 16, 64 and 256 robots (docs/control.md, `python -m swarmlight.bench.safety_qp`)."""
 from __future__ import annotations
@@ -46,6 +53,8 @@ class SafetyConfig:
     pose_error_m: float = 0.002
     unpredicted: float = 0.2                  # the part of the travel over the latency the prediction may miss
     enabled: bool = True                      # False: the filter passes the velocities through (explicit)
+    move_error: float = 0.06                  # a quantised move's swept path: the part of its wheels' travel the
+                                              #   motors' gain errors may stray (+-3 %), beyond the margin
 
     @property
     def margin_m(self) -> float:
@@ -323,3 +332,105 @@ class SafetyFilter:
             t, vw, times = self.history[-1]
             self.history[-1] = (t, {**vw, **{r: tuple(map(float, x)) for r, x in velocities.items() if r in vw}},
                                 times)
+
+
+# -- quantised moves: the swept path of a whole stop-and-wait move (the mission on motion8) -----------------------
+
+def move_path(pose, left_mps: float, right_mps: float, t_s: float, wheel_base_m: float,
+              step_m: float = 0.01) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """The centre's path over a move of wheel speeds (left, right) held t_s from POSE (x, y, heading): a polyline
+    (K, 2) (one point for a spin on the spot, two for a straight move, an arc sampled every step_m) and the end
+    pose. Exact arcs, as services/arena/motion.py drives."""
+    x, y, h = (float(v) for v in pose[:3])
+    v, w = (left_mps + right_mps) / 2, (right_mps - left_mps) / wheel_base_m
+    length = abs(v) * t_s
+    if length < 1e-12:
+        return np.array([[x, y]]), (x, y, h + w * t_s)
+    k = 1 if abs(w) < 1e-12 else max(1, int(np.ceil(length / step_m)))
+    ts = np.linspace(0.0, t_s, k + 1)
+    if abs(w) < 1e-12:
+        xs, ys, hs = x + v * np.cos(h) * ts, y + v * np.sin(h) * ts, np.full_like(ts, h)
+    else:
+        hs = h + w * ts
+        xs, ys = x + v / w * (np.sin(hs) - np.sin(h)), y - v / w * (np.cos(hs) - np.cos(h))
+    return np.stack([xs, ys], 1), (float(xs[-1]), float(ys[-1]), float(hs[-1]))
+
+
+def _seg_point(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
+    ab = b - a
+    L = float(ab @ ab)
+    t = 0.0 if L < 1e-18 else min(1.0, max(0.0, float((p - a) @ ab) / L))
+    return float(np.hypot(*(a + t * ab - p)))
+
+
+def _seg_seg(a0, a1, b0, b1) -> float:
+    """The least distance between segments a0-a1 and b0-b1 (2D): 0 when they cross, else an end to the other."""
+    def orient(p, q, r):
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+    d1, d2, d3, d4 = orient(a0, a1, b0), orient(a0, a1, b1), orient(b0, b1, a0), orient(b0, b1, a1)
+    if d1 * d2 < 0 and d3 * d4 < 0:
+        return 0.0
+    return min(_seg_point(a0, a1, b0), _seg_point(a0, a1, b1), _seg_point(b0, b1, a0), _seg_point(b0, b1, a1))
+
+
+def path_distance(P: np.ndarray, Q: np.ndarray) -> float:
+    """The least distance between two polylines (K, 2) and (M, 2) (a single point is a polyline)."""
+    P, Q = np.asarray(P, float).reshape(-1, 2), np.asarray(Q, float).reshape(-1, 2)
+    Ps = [(P[i], P[min(i + 1, len(P) - 1)]) for i in range(max(1, len(P) - 1))]
+    Qs = [(Q[i], Q[min(i + 1, len(Q) - 1)]) for i in range(max(1, len(Q) - 1))]
+    return min(_seg_seg(a0, a1, b0, b1) for a0, a1 in Ps for b0, b1 in Qs)
+
+
+@dataclass(frozen=True)
+class Region:
+    """Where a robot's centre may be for a while: a polyline (where it stands: one point; a move it may be
+    driving: that move's swept path), padded by pad_m."""
+    points: np.ndarray
+    pad_m: float = 0.0
+
+
+class MoveFilter:
+    """The safety filter for quantised moves (stop-and-wait: a (left, right, duration) move at a time a robot).
+    `safe` gives the nearest quantised move to the one wanted whose whole swept path keeps the robot D (two bodies
+    and the margin) from every other robot's region and radius + margin inside the floor, or the stop (a wait).
+    Pure: a function of its arguments."""
+
+    def __init__(self, cfg: SafetyConfig, wheel_speed_mps: float):
+        self.cfg, self.unit = cfg, float(wheel_speed_mps)
+
+    def region(self, pose, move) -> tuple[Region, tuple[float, float, float]]:
+        """MOVE (left, right, duration_ms in the link's units) from POSE: its swept Region and its end pose."""
+        left, right, ms = move
+        t = ms / 1000.0
+        pts, end = move_path(pose, left * self.unit, right * self.unit, t, self.cfg.wheel_base_m)
+        travel = max(abs(left), abs(right)) * self.unit * t if (left or right) else 0.0
+        return Region(pts, self.cfg.move_error * travel), end
+
+    def clear(self, pose, move, others) -> bool:
+        """Whether MOVE from POSE keeps clear of OTHERS (Regions) and the floor over its whole path."""
+        cfg = self.cfg
+        reg, _ = self.region(pose, move)
+        start = np.asarray(pose[:2], float)
+        D = cfg.min_distance_m
+        for o in others:
+            pads = reg.pad_m + o.pad_m
+            d0 = path_distance(start, o.points) - pads
+            if path_distance(reg.points, o.points) - pads < min(D, d0) - 1e-9:
+                return False
+        x0, y0, x1, y1 = cfg.floor
+        keep = cfg.radius_m + cfg.margin_m
+
+        def room(p):
+            return np.min(np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1), 1)
+        return bool(np.min(room(reg.points)) - reg.pad_m >= min(keep, float(room(start[None])[0]) - reg.pad_m) - 1e-9)
+
+    def safe(self, pose, move, others, drive) -> tuple[int, int, int]:
+        """The move to send for MOVE wanted from POSE: MOVE itself when clear (or the filter is off), else the
+        nearest quantised move (drive.nearest_move: by the look-ahead point's pose change) that is, else the stop."""
+        if not self.cfg.enabled or self.clear(pose, move, others):
+            return tuple(move)
+        from swarmlight.drive import nearest_move
+        left, right, ms = move
+        v, w = drive.unicycle(left * self.unit, right * self.unit)
+        return nearest_move(drive, v, w, ms / 1000.0, self.cfg.lookahead_m,
+                            allowed=lambda m: self.clear(pose, m, others))

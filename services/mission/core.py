@@ -13,15 +13,31 @@ task after.
 [mission] mode = "setpoints" streams instead (Link 2): every robot seen gets a wheel setpoint, a new one every
 setpoint_period_s from its own generator (a random arc, then the same arc backwards: robots stay near where they
 started), asked again in every batch so its stream holds.
+
+The safety filter (on by default; `[safety] enabled = false` turns it off, as for every controller): each
+command's move goes through swarmlight/safety.py MoveFilter before it is sent: the nearest quantised move whose
+whole swept path keeps the robot two bodies and the margin from every other robot (where it stands, or the whole
+path of a move it was sent and may still be driving, until the camera saw it confirm and the move's time is out)
+and inside the floor; none: the robot waits and its next command is drawn a gap later. The poses and the floor in
+metres: services/mission/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
+measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. The setpoint mode
+(the link's load test) is not filtered.
 """
 from __future__ import annotations
 
 import random
 
+import numpy as np
+
 from swarmlight import colours
+from swarmlight import logs
 from swarmlight import link as linkmod
+from swarmlight.drive import Drive
 from swarmlight.lockstep import LatestAnswer
+from swarmlight import safety
 from swarmlight import topics
+
+from .floor import FloorFrame
 
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
 KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
@@ -29,7 +45,7 @@ KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
 
 class MissionCore:
     name = "mission"
-    inputs = (topics.DETECT_MARKERS,)
+    inputs = (topics.DETECT_MARKERS, topics.ARENA_TRUTH)
     outputs = (topics.APP_COMMAND,)
 
     def __init__(self, config: dict):
@@ -76,6 +92,95 @@ class MissionCore:
         self.setpoint_ns = int(float(m.get("setpoint_period_s", 0.5)) * 1e9)
         self.hold_ms = int(m.get("setpoint_hold_ms", 1000))
         self.wheels: dict[int, tuple[int, int]] = {}
+        # the safety filter of the moves ([safety] enabled), on the floor frame (services/mission/floor.py)
+        self.config = config
+        self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode == "commands"
+        a = config.get("arena", {})
+        rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
+        self.tag_m = float(rt.get("tag_size_m", 0.04))
+        self.unit = float(a.get("wheel_speed_mps", 0.02))
+        self.drive = Drive(self.unit, float(a.get("wheel_base_m", 0.15)))
+        self.frame: FloorFrame | None = None
+        self.guard: safety.MoveFilter | None = None
+        if self.filter_on and m.get("arena_frame"):
+            self._use(FloorFrame.from_arena_frame(m["arena_frame"]))
+        self.first_stamp: int | None = None            # the first detections with tags: the frame is fitted on it
+        self.first_markers: list | None = None
+        self.truths: dict[int, dict] = {}
+        self.pose: dict[int, tuple[float, float, float]] = {}     # each robot's last pose seen, metres
+        # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose]
+        self.moves: dict[int, list] = {}
+        self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
+        self.said_unfiltered = False
+        self.filtered = {"sent": 0, "smaller": 0, "waits": 0}
+
+    def _use(self, frame: FloorFrame) -> None:
+        self.frame = frame
+        cfg = safety.SafetyConfig.from_config(self.config, frame.floor)
+        self.guard = safety.MoveFilter(cfg, self.unit)
+
+    def _truth(self, msg: dict) -> None:
+        """The arena's ground truth (the simulated arena only): the floor frame, fitted once on the first
+        detections with tags (whichever of the two messages comes second)."""
+        if self.frame is not None or not self.filter_on:
+            return
+        if self.first_stamp is None:
+            if len(self.truths) < 8:
+                self.truths[msg["stamp_ns"]] = msg
+            return
+        if msg["stamp_ns"] == self.first_stamp:
+            self._fit(msg)
+
+    def _fit(self, truth: dict) -> None:
+        frame = FloorFrame.from_truth(self.first_markers or [], truth, self.tag_m)
+        if frame is not None:
+            self._use(frame)
+        self.truths.clear()
+
+    def _first(self, msg: dict) -> None:
+        if self.first_stamp is not None or not msg.get("markers") or not self.filter_on or self.frame is not None:
+            return
+        self.first_stamp, self.first_markers = msg["stamp_ns"], msg["markers"]
+        if msg["stamp_ns"] in self.truths:
+            self._fit(self.truths[msg["stamp_ns"]])
+        else:
+            self.truths.clear()
+
+    def _regions(self, now: int, robot: int) -> list:
+        """Every other robot's region: where it was last seen, and the moves it may still be driving."""
+        out = []
+        for r, p in self.pose.items():
+            if r == robot:
+                continue
+            out.append(safety.Region(np.array([p[:2]], float)))
+            out.extend(mv[0] for mv in self.moves.get(r, []) if mv[1] > now)
+        return out
+
+    def _guard(self, now: int, rid: int, cmd: dict) -> dict | None:
+        """CMD through the safety filter: itself, a smaller move, or None (a wait)."""
+        if self.guard is None:
+            if not self.said_unfiltered:
+                self.said_unfiltered = True
+                logs.get(self.name).warning("mission: no floor frame (no arena truth, no [mission] arena_frame): "
+                                            "its moves go unfiltered")
+            return cmd
+        live = [mv for mv in self.moves.get(rid, []) if mv[1] > now]
+        self.moves[rid] = live
+        start = live[-1][2] if live else self.pose.get(rid)
+        if start is None:
+            return None
+        want = (cmd["left"], cmd["right"], cmd["duration_ms"])
+        move = self.guard.safe(start, want, self._regions(now, rid), self.drive)
+        if move[0] == 0 and move[1] == 0:
+            self.filtered["waits"] += 1
+            return None
+        self.filtered["smaller" if tuple(move) != want else "sent"] += 1
+        reg, end = self.guard.region(start, move)
+        # until: the next command's time unless the camera sees it confirmed first (then its time is out)
+        self.moves[rid].append([reg, now + self.confirm_timeout_ns + move[2] * 1_000_000 + self.gap_ns
+                                if self.follow_motion else now + self.exchange_est_ns + move[2] * 1_000_000
+                                + self.slack_ns, end])
+        return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
     def _rng(self, robot: int) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
@@ -137,6 +242,8 @@ class MissionCore:
                     w[3] = True
                 elif led.get("colour") == colours.STATUS_COLOURS["doing_action"] and w[3]:
                     del self.awaiting[rid]          # confirmed: the next command once the motion is out
+                    if self.moves.get(rid):         # driving now: its region until the move's time is out
+                        self.moves[rid][-1][1] = min(self.moves[rid][-1][1], now + w[1] + self.slack_ns)
                     self.next_ns[rid] = now + (max(0, w[1] - self.exchange_est_ns) if self.overlap else
                                                w[1] + self.gap_ns)
             if not self.leave_low:
@@ -149,11 +256,17 @@ class MissionCore:
                     self.next_ns.pop(int(mk["id"]), None)       # settles again before its next command
 
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == topics.ARENA_TRUTH:
+            self._truth(msg)
+            return []
         now = msg["stamp_ns"]
         if (again := self.latest.again(now)) is not None:
             return again
         cmds = []
         ids = {mk["id"] for mk in msg.get("markers", [])}
+        self._first(msg)
+        if self.frame is not None:
+            self.pose.update(self.frame.poses(msg.get("markers", [])))
         self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
         if self.mode == "setpoints":
@@ -168,6 +281,12 @@ class MissionCore:
                 self.next_ns[rid] = now + self.settle_ns
             if now >= self.next_ns[rid]:
                 cmd, ms = self.command(rid)
+                if self.filter_on:
+                    cmd = self._guard(now, rid, cmd)
+                    if cmd is None:                 # no safe move: wait, and draw another a gap later
+                        self.next_ns[rid] = now + self.gap_ns
+                        continue
+                    ms = cmd["duration_ms"]
                 cmds.append(cmd)
                 if self.follow_motion:
                     c = linkmod.Command(cmd["left"], cmd["right"], cmd["duration_ms"])
@@ -184,4 +303,5 @@ def core_config(cfg: dict) -> dict:
     """The core's config: the sections of the whole configuration it reads."""
     rates = {"projector": {"refresh_hz": (cfg.get("projector") or {}).get("refresh_hz", 60.0)},
              "camera": {"fps": (cfg.get("camera") or {}).get("fps", 30.0)}}     # the rates only: no run's paths
-    return {**{k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol")}, **rates}
+    return {**{k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol", "safety", "robot_types")},
+            **rates}

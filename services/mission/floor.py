@@ -1,0 +1,110 @@
+"""The mission's floor: camera pixels to metres in the arena frame, so its safety filter (swarmlight/safety.py
+MoveFilter) can keep bodies apart and on the floor. Pure (numpy).
+
+Detect's `pose` is not the arena frame: it is solvePnP's, in the camera's own frame (on the simulated arena, 8 robots,
+30 s: mirrored in y, its scale 3 % short, 1.1 cm off at worst after the best affine fit to the truth), so the
+mission maps each tag's corners (camera px) through a floor homography instead, as the Swarm's arena frame does
+(swarmlight/app/frame.py):
+- on the simulated arena, fitted once from the first detections message with tags and the arena's ground truth of
+  the same stamp (each tag's 4 corners where the truth's pose puts them: the floor's tape measure, as the Swarm
+  calibrates its arena frame), the floor the truth's floor_m: 2.2 mm at worst against the truth (distorted pixels:
+  the simulated lens is near enough to a pinhole for the floor's homography);
+- on hardware, the arena frame file (`[app] arena_frame`, `swarmlight calibrate arena`) as the shell read it into
+  [mission] arena_frame (the core reads no file): its homography of undistorted pixels, its floor_m."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# a tag's corners in its own frame (tag-side units), ArUco order, as the arena draws them (swarmlight/app/frame.py)
+TAG_CORNERS = ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))
+
+
+def tag_corners_on_floor(x: float, y: float, heading: float, tag_m: float) -> np.ndarray:
+    fx, fy = math.cos(heading), math.sin(heading)
+    rx, ry = fy, -fx
+    return np.array([[x + tag_m * (rx * u - fx * v), y + tag_m * (ry * u - fy * v)] for u, v in TAG_CORNERS])
+
+
+def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The least-squares homography (DLT, normalised) taking SRC (N >= 4, 2) to DST."""
+    def norm(p):
+        c = p.mean(0)
+        s = math.sqrt(2) / max(np.sqrt(((p - c) ** 2).sum(1)).mean(), 1e-12)
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
+    Ts, Td = norm(src), norm(dst)
+    a = (Ts @ np.c_[src, np.ones(len(src))].T).T
+    b = (Td @ np.c_[dst, np.ones(len(dst))].T).T
+    rows = []
+    for (x, y, _), (u, v, _) in zip(a, b):
+        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
+        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
+    H = np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)
+    H = np.linalg.inv(Td) @ H @ Ts
+    return H / H[2, 2]
+
+
+def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+    q = np.c_[p, np.ones(len(p))] @ H.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def _diagonals(c: np.ndarray) -> np.ndarray:
+    """Where the quadrilateral's diagonals cross: the centre of a square seen in perspective."""
+    p, r, q, s = c[0], c[2] - c[0], c[1], c[3] - c[1]
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) < 1e-15:
+        return c.mean(axis=0)
+    return p + ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / den * r
+
+
+class FloorFrame:
+    """Camera px -> floor metres (the arena frame), and the floor's edges (x0, y0, x1, y1)."""
+
+    def __init__(self, homography, floor, camera_matrix=None, dist_coeffs=None):
+        self.H = np.asarray(homography, float).reshape(3, 3)
+        self.floor = tuple(float(v) for v in floor)
+        self.K = None if camera_matrix is None else np.asarray(camera_matrix, float).reshape(3, 3)
+        self.dist = None if dist_coeffs is None else np.asarray(dist_coeffs, float).ravel()
+
+    @classmethod
+    def from_truth(cls, markers: list[dict], truth: dict, tag_m: float) -> "FloorFrame | None":
+        """From a detections message's tags and the arena's truth of the same stamp; None with no tag in both."""
+        robots = {int(r["id"]): r for r in truth.get("robots", [])}
+        src, dst = [], []
+        for m in markers:
+            r = robots.get(int(m["id"]))
+            if r is None or not m.get("corners") or "heading_rad" not in r:
+                continue
+            src.extend(np.asarray(m["corners"], float).reshape(4, 2))
+            dst.extend(tag_corners_on_floor(r["x_m"], r["y_m"], r["heading_rad"], tag_m))
+        fw = truth.get("floor_m")
+        if not src or not fw:
+            return None
+        return cls(fit_homography(np.array(src), np.array(dst)), (0.0, 0.0, float(fw[0]), float(fw[1])))
+
+    @classmethod
+    def from_arena_frame(cls, d: dict) -> "FloorFrame":
+        """The arena frame file's content (swarmlight/app/frame.py ArenaFrame.to_json)."""
+        return cls(d["homography"], d["floor_m"], d.get("camera_matrix"), d.get("dist_coeffs"))
+
+    def to_floor(self, px) -> np.ndarray:
+        p = np.asarray(px, float).reshape(-1, 2)
+        if self.K is not None and self.dist is not None and np.any(self.dist):
+            import cv2
+            p = cv2.undistortPoints(p.reshape(-1, 1, 2), self.K, self.dist, P=self.K).reshape(-1, 2)
+        return apply(self.H, p)
+
+    def poses(self, markers: list[dict]) -> dict[int, tuple[float, float, float]]:
+        """Each tag's (x, y, heading) on the floor from its corners."""
+        out = {}
+        for m in markers:
+            if not m.get("corners"):
+                continue
+            c = self.to_floor(m["corners"])
+            centre = _diagonals(c)
+            top, bottom = (c[0] + c[1]) / 2, (c[2] + c[3]) / 2
+            out[int(m["id"])] = (float(centre[0]), float(centre[1]),
+                                 math.atan2(top[1] - bottom[1], top[0] - bottom[0]))
+        return out
