@@ -1,0 +1,157 @@
+"""The mission's moves through the safety filter: MoveFilter's swept check of a quantised move (pure), the floor
+frame from the arena's truth, the mission core choosing smaller moves or waits; and through the real system
+(lockstep, `swarmlight up`), no collision by the truth with the filter, collisions without it on the same seed."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from services.mission.core import MissionCore
+from services.mission.floor import FloorFrame, apply, tag_corners_on_floor
+from swarmlight.drive import Drive, nearest_move
+from swarmlight.replaycheck import check_recording
+from swarmlight.safety import MoveFilter, Region, SafetyConfig, path_distance
+
+from conftest import ROOT
+
+CFG = SafetyConfig(radius_m=0.096, floor=(0.0, 0.0, 1.0, 0.8), wheel_max_mps=0.14, wheel_base_m=0.15)
+D = CFG.min_distance_m
+DRIVE = Drive()
+MF = MoveFilter(CFG, 0.02)
+
+
+def end_distance(pose, move, other):
+    reg, end = MF.region(pose, move)
+    return path_distance(reg.points, np.array([other])) - reg.pad_m, end
+
+
+def test_a_move_that_would_close_on_a_robot_becomes_the_longest_that_keeps_D_over_its_whole_path():
+    other = (0.7, 0.4)
+    for d0 in (0.22, 0.25, 0.3, 0.35):
+        pose = (0.7 - d0, 0.4, 0.0)                                 # facing the other
+        move = MF.safe(pose, (7, 7, 800), [Region(np.array([other]))], DRIVE)
+        d, _ = end_distance(pose, move, other)
+        assert d >= D - 1e-9, (d0, move)
+        if move != (0, 0, 100):
+            assert move[0] == move[1] > 0                           # still forwards, only less of it
+        assert MF.safe(pose, (-7, -7, 800), [Region(np.array([other]))], DRIVE) == (-7, -7, 800)   # away: as asked
+        assert MF.safe(pose, (7, -7, 800), [Region(np.array([other]))], DRIVE) == (7, -7, 800)     # a spin on the spot
+
+
+def test_a_move_crossing_anothers_path_is_checked_against_the_whole_path_not_its_first_instant():
+    # the other stands 0.5 m away now but was sent a move that sweeps across this robot's way
+    other_path = Region(np.array([[0.5, 0.1], [0.5, 0.7]]), 0.005)
+    pose = (0.25, 0.4, 0.0)
+    move = MF.safe(pose, (7, 7, 800), [Region(np.array([[0.5, 0.1]])), other_path], DRIVE)
+    reg, _ = MF.region(pose, move)
+    assert path_distance(reg.points, other_path.points) - reg.pad_m - other_path.pad_m >= D - 1e-9
+    assert move != (7, 7, 800)
+
+
+def test_the_floor_edge_bounds_a_move_and_a_pair_inside_D_may_only_part():
+    keep = CFG.radius_m + CFG.margin_m
+    move = MF.safe((0.2, 0.4, math.pi), (7, 7, 800), [], DRIVE)
+    reg, end = MF.region((0.2, 0.4, math.pi), move)
+    assert end[0] - reg.pad_m >= keep - 1e-9 and move[2] * move[0] > 0
+    # pushed together (0.19 m: inside D): closing is a wait, parting is allowed
+    other = [Region(np.array([[0.69, 0.4]]))]
+    assert MF.safe((0.5, 0.4, 0.0), (3, 3, 200), other, DRIVE) == (0, 0, 100)
+    assert MF.safe((0.5, 0.4, 0.0), (-3, -3, 200), other, DRIVE) == (-3, -3, 200)
+
+
+def test_the_filter_off_passes_every_move():
+    off = MoveFilter(SafetyConfig(**{**CFG.__dict__, "enabled": False}), 0.02)
+    assert off.safe((0.5, 0.4, 0.0), (7, 7, 800), [Region(np.array([[0.6, 0.4]]))], DRIVE) == (7, 7, 800)
+
+
+def test_nearest_move_allowed_is_the_nearest_of_the_allowed_and_the_stop_when_none():
+    assert nearest_move(DRIVE, 0.1, 0.0, 0.5, allowed=lambda m: True) == nearest_move(DRIVE, 0.1, 0.0, 0.5)
+    assert nearest_move(DRIVE, 0.1, 0.0, 0.5, allowed=lambda m: False) == (0, 0, 100)
+    short = nearest_move(DRIVE, 0.14, 0.0, 0.8, allowed=lambda m: abs(m[0]) * m[2] <= 2000)
+    assert short[0] == short[1] > 0 and short[0] * short[2] <= 2000
+
+
+H_TRUE = np.array([[900.0, 30.0, 100.0], [-20.0, -880.0, 700.0], [0.02, 0.01, 1.0]])   # floor m -> "pixels"
+
+
+def markers(poses, tag_m=0.04):
+    Hi = np.linalg.inv(H_TRUE)
+    out = []
+    for r, (x, y, h) in poses.items():
+        px = apply(np.linalg.inv(Hi), tag_corners_on_floor(x, y, h, tag_m))
+        out.append({"id": r, "corners": px.tolist()})
+    return out
+
+
+def truth(stamp, poses, floor=(1.0, 0.8)):
+    return {"stamp_ns": stamp, "floor_m": list(floor),
+            "robots": [{"id": r, "x_m": x, "y_m": y, "heading_rad": h} for r, (x, y, h) in poses.items()]}
+
+
+def test_the_floor_frame_from_the_truth_gives_the_poses_back():
+    poses = {0: (0.3, 0.4, 0.5), 1: (0.7, 0.2, -2.0)}
+    f = FloorFrame.from_truth(markers(poses), truth(0, poses), 0.04)
+    assert f.floor == (0.0, 0.0, 1.0, 0.8)
+    got = f.poses(markers({2: (0.55, 0.6, 2.5)}))
+    assert np.allclose(got[2], (0.55, 0.6, 2.5), atol=1e-6)
+
+
+def mission(poses, safety=True, n=300):
+    """The mission over n frames of robots that stand where POSES puts them (the commands are not driven, nor
+    confirmed: the next goes confirm_timeout_s later, from where the robot stands)."""
+    config = {"mission": {"seed": 5, "confirm_timeout_s": 0.3, "settle_s": 0.1,
+                          "min_sightings": 1, "window": 1},
+              "link": {"layout": "motion8"}, "safety": {"enabled": safety},
+              "arena": {"robot_type": "swarmbot", "wheel_speed_mps": 0.02, "wheel_base_m": 0.15},
+              "robot_types": {"swarmbot": {"body_radius": 2.4, "tag_size_m": 0.04}}}
+    m = MissionCore(config)
+    sent = []
+    for i in range(n):
+        s = i * 33_333_334
+        m.step("swarm/arena/truth", truth(s, poses))
+        for _, msg in m.step("swarm/detect/markers", {"stamp_ns": s, "markers": markers(poses)}):
+            sent.extend(msg["commands"])
+    return m, sent
+
+
+def test_the_mission_sends_only_moves_that_keep_clear_and_waits_when_none_does():
+    poses = {0: (0.35, 0.4, 0.0), 1: (0.56, 0.4, math.pi)}       # face to face, 0.21 m apart
+    m, sent = mission(poses)
+    assert m.guard is not None and sent
+    for c in sent:                                            # no move of either closes the pair (nor leaves the floor)
+        p, q = (poses[0], poses[1]) if c["robot"] == 0 else (poses[1], poses[0])
+        reg, end = m.guard.region(p, (c["left"], c["right"], c["duration_ms"]))
+        assert math.hypot(end[0] - q[0], end[1] - q[1]) - reg.pad_m >= m.guard.cfg.min_distance_m - 1e-9, c
+    assert m.filtered["smaller"] + m.filtered["waits"] > 0
+    _, unfiltered = mission(poses, safety=False)
+    assert any(c["left"] == c["right"] > 0 for c in unfiltered)   # the same seed, unfiltered: some close in
+    assert mission(poses)[1] == sent                          # pure: the same inputs, the same commands
+
+
+def run_up(tmp, name, *extra):
+    rec, summ = tmp / f"{name}.mcap", tmp / f"{name}.json"
+    cmd = [sys.executable, "-m", "swarmlight.cli", "up", "--robots", "8", "--seed", "1", "--duration", "10",
+           "--record", str(rec), "--summary", str(summ), "--logs", str(tmp / name), "--no-view", *extra]
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return rec, json.loads(summ.read_text())["total"]
+
+
+@pytest.mark.integration
+def test_through_the_real_system_the_filter_leaves_no_collision_and_without_it_there_are(tmp_path):
+    rec, t = run_up(tmp_path, "on")
+    c = t["clearance"]
+    assert c["source"] == "truth"
+    assert c["collisions"] == 0 and c["edge_violations"] == 0, c
+    assert c["least_robot_distance_m"] >= c["diameter_m"]
+    decided = t["packets_sent"] - t["packets_in_flight"]
+    assert t["acked_within_3"] >= 0.99 * decided and t["commands_wrong"] == 0, t
+    rep = check_recording(str(rec))
+    assert rep["ok"], rep
+    _, off = run_up(tmp_path, "off", "--no-record", "--set", "safety.enabled=false")
+    assert off["clearance"]["collisions"] + off["clearance"]["edge_violations"] > 0, off["clearance"]
