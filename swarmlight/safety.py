@@ -33,6 +33,7 @@ Solver: DAQP (a dual active-set solver, dense, exact to its tolerance, with soft
 over OSQP and quadprog at 16, 64 and 256 robots (docs/control.md, `python -m swarmlight.bench.safety_qp`)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -356,11 +357,11 @@ def move_path(pose, left_mps: float, right_mps: float, t_s: float, wheel_base_m:
     return np.stack([xs, ys], 1), (float(xs[-1]), float(ys[-1]), float(hs[-1]))
 
 
-def _seg_point(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
-    ab = b - a
-    L = float(ab @ ab)
-    t = 0.0 if L < 1e-18 else min(1.0, max(0.0, float((p - a) @ ab) / L))
-    return float(np.hypot(*(a + t * ab - p)))
+def _seg_point(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> float:
+    abx, aby = bx - ax, by - ay
+    L = abx * abx + aby * aby
+    t = 0.0 if L < 1e-18 else min(1.0, max(0.0, ((px - ax) * abx + (py - ay) * aby) / L))
+    return math.hypot(ax + t * abx - px, ay + t * aby - py)
 
 
 def _seg_seg(a0, a1, b0, b1) -> float:
@@ -370,12 +371,14 @@ def _seg_seg(a0, a1, b0, b1) -> float:
     d1, d2, d3, d4 = orient(a0, a1, b0), orient(a0, a1, b1), orient(b0, b1, a0), orient(b0, b1, a1)
     if d1 * d2 < 0 and d3 * d4 < 0:
         return 0.0
-    return min(_seg_point(a0, a1, b0), _seg_point(a0, a1, b1), _seg_point(b0, b1, a0), _seg_point(b0, b1, a1))
+    return min(_seg_point(*a0, *a1, *b0), _seg_point(*a0, *a1, *b1), _seg_point(*b0, *b1, *a0),
+               _seg_point(*b0, *b1, *a1))
 
 
-def path_distance(P: np.ndarray, Q: np.ndarray) -> float:
+def path_distance(P, Q) -> float:
     """The least distance between two polylines (K, 2) and (M, 2) (a single point is a polyline)."""
-    P, Q = np.asarray(P, float).reshape(-1, 2), np.asarray(Q, float).reshape(-1, 2)
+    P = [tuple(map(float, p)) for p in np.asarray(P, float).reshape(-1, 2)]
+    Q = [tuple(map(float, q)) for q in np.asarray(Q, float).reshape(-1, 2)]
     Ps = [(P[i], P[min(i + 1, len(P) - 1)]) for i in range(max(1, len(P) - 1))]
     Qs = [(Q[i], Q[min(i + 1, len(Q) - 1)]) for i in range(max(1, len(Q) - 1))]
     return min(_seg_seg(a0, a1, b0, b1) for a0, a1 in Ps for b0, b1 in Qs)
@@ -407,30 +410,54 @@ class MoveFilter:
         return Region(pts, self.cfg.move_error * travel), end
 
     def clear(self, pose, move, others) -> bool:
-        """Whether MOVE from POSE keeps clear of OTHERS (Regions) and the floor over its whole path."""
+        """Whether MOVE from POSE keeps clear of OTHERS (Regions) and the floor over its whole path: its path
+        padded by its error keeps D from each (the radius and the margin from each edge); where it starts nearer
+        (the arena's start, a push), its path may not come nearer and its end, with its error, not either (a spin
+        there drifts by the motors' gain errors: a wait)."""
         cfg = self.cfg
-        reg, _ = self.region(pose, move)
-        start = np.asarray(pose[:2], float)
-        D = cfg.min_distance_m
+        reg, end = self.region(pose, move)
+        start, end = np.asarray(pose[:2], float), np.asarray(end[:2], float)
+        D, pad = cfg.min_distance_m, reg.pad_m
         for o in others:
-            pads = reg.pad_m + o.pad_m
-            d0 = path_distance(start, o.points) - pads
-            if path_distance(reg.points, o.points) - pads < min(D, d0) - 1e-9:
+            d0 = path_distance(start, o.points) - o.pad_m
+            d = path_distance(reg.points, o.points) - o.pad_m
+            if d0 >= D:
+                if d - pad < D - 1e-9:
+                    return False
+            elif d < d0 - 1e-9 or path_distance(end, o.points) - o.pad_m - pad < d0 - 1e-9:
                 return False
         x0, y0, x1, y1 = cfg.floor
         keep = cfg.radius_m + cfg.margin_m
 
         def room(p):
-            return np.min(np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1), 1)
-        return bool(np.min(room(reg.points)) - reg.pad_m >= min(keep, float(room(start[None])[0]) - reg.pad_m) - 1e-9)
+            p = np.asarray(p, float).reshape(-1, 2)
+            return float(np.min(np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1)))
+        r0, r = room(start), room(reg.points)
+        if r0 >= keep:
+            return r - pad >= keep - 1e-9
+        return r >= r0 - 1e-9 and room(end) - pad >= r0 - 1e-9
 
     def safe(self, pose, move, others, drive) -> tuple[int, int, int]:
         """The move to send for MOVE wanted from POSE: MOVE itself when clear (or the filter is off), else the
         nearest quantised move (drive.nearest_move: by the look-ahead point's pose change) that is, else the stop."""
-        if not self.cfg.enabled or self.clear(pose, move, others):
+        if not self.cfg.enabled:
+            return tuple(move)
+        # only the regions a move could reach matter (the longest move's travel and its error)
+        reach = linkmod.MAX_SPEED * self.unit * max(linkmod.DURATIONS_MS) / 1000 * (1 + self.cfg.move_error)
+        start = np.asarray(pose[:2], float)
+        others = [o for o in others
+                  if path_distance(start, o.points) - o.pad_m < self.cfg.min_distance_m + reach + 1e-6]
+        if self.clear(pose, move, others):
             return tuple(move)
         from swarmlight.drive import nearest_move
         left, right, ms = move
         v, w = drive.unicycle(left * self.unit, right * self.unit)
-        return nearest_move(drive, v, w, ms / 1000.0, self.cfg.lookahead_m,
-                            allowed=lambda m: self.clear(pose, m, others))
+        seen: dict = {}
+
+        def allowed(m):
+            # a straight move or a spin's path and error depend on its direction and its wheels' travel only
+            key = (m[0] > 0, m[1] > 0, abs(m[0]) * m[2]) if abs(m[0]) == abs(m[1]) else tuple(m)
+            if key not in seen:
+                seen[key] = self.clear(pose, m, others)
+            return seen[key]
+        return nearest_move(drive, v, w, ms / 1000.0, self.cfg.lookahead_m, allowed=allowed)

@@ -62,6 +62,11 @@ def test_the_floor_edge_bounds_a_move_and_a_pair_inside_D_may_only_part():
     other = [Region(np.array([[0.69, 0.4]]))]
     assert MF.safe((0.5, 0.4, 0.0), (3, 3, 200), other, DRIVE) == (0, 0, 100)
     assert MF.safe((0.5, 0.4, 0.0), (-3, -3, 200), other, DRIVE) == (-3, -3, 200)
+    # placed touching the edge (the arena's start): a spin would drift over it (a wait), driving off it is allowed
+    at_edge = (0.5, CFG.radius_m, math.pi / 2)
+    assert MF.safe(at_edge, (7, -7, 800), [], DRIVE) == (0, 0, 100)
+    assert MF.safe(at_edge, (5, 5, 400), [], DRIVE) == (5, 5, 400)
+    assert MF.safe(at_edge, (-5, -5, 400), [], DRIVE) == (0, 0, 100)
 
 
 def test_the_filter_off_passes_every_move():
