@@ -401,21 +401,24 @@ class MoveFilter:
     def __init__(self, cfg: SafetyConfig, wheel_speed_mps: float):
         self.cfg, self.unit = cfg, float(wheel_speed_mps)
 
-    def region(self, pose, move) -> tuple[Region, tuple[float, float, float]]:
-        """MOVE (left, right, duration_ms in the link's units) from POSE: its swept Region and its end pose."""
+    def region(self, pose, move, start_pad: float = 0.0,
+               heading_error: float = 0.0) -> tuple[Region, tuple[float, float, float]]:
+        """MOVE (left, right, duration_ms in the link's units) from POSE: its swept Region and its end pose.
+        START_PAD, HEADING_ERROR (rad): how far off POSE may be (a pose predicted at the end of a move still
+        driven, motion8crc's overlap: that move's error and its turn's)."""
         left, right, ms = move
         t = ms / 1000.0
         pts, end = move_path(pose, left * self.unit, right * self.unit, t, self.cfg.wheel_base_m)
         travel = max(abs(left), abs(right)) * self.unit * t if (left or right) else 0.0
-        return Region(pts, self.cfg.move_error * travel), end
+        return Region(pts, start_pad + (self.cfg.move_error + heading_error) * travel), end
 
-    def clear(self, pose, move, others) -> bool:
+    def clear(self, pose, move, others, start_pad: float = 0.0, heading_error: float = 0.0) -> bool:
         """Whether MOVE from POSE keeps clear of OTHERS (Regions) and the floor over its whole path: its path
         padded by its error keeps D from each (the radius and the margin from each edge); where it starts nearer
         (the arena's start, a push), its path may not come nearer and its end, with its error, not either (a spin
         there drifts by the motors' gain errors: a wait)."""
         cfg = self.cfg
-        reg, end = self.region(pose, move)
+        reg, end = self.region(pose, move, start_pad, heading_error)
         start, end = np.asarray(pose[:2], float), np.asarray(end[:2], float)
         D, pad = cfg.min_distance_m, reg.pad_m
         for o in others:
@@ -437,7 +440,8 @@ class MoveFilter:
             return r - pad >= keep - 1e-9
         return r >= r0 - 1e-9 and room(end) - pad >= r0 - 1e-9
 
-    def safe(self, pose, move, others, drive) -> tuple[int, int, int]:
+    def safe(self, pose, move, others, drive, start_pad: float = 0.0,
+             heading_error: float = 0.0) -> tuple[int, int, int]:
         """The move to send for MOVE wanted from POSE: MOVE itself when clear (or the filter is off), else the
         nearest quantised move (drive.nearest_move: by the look-ahead point's pose change) that is, else the stop."""
         if not self.cfg.enabled:
@@ -447,7 +451,7 @@ class MoveFilter:
         start = np.asarray(pose[:2], float)
         others = [o for o in others
                   if path_distance(start, o.points) - o.pad_m < self.cfg.min_distance_m + reach + 1e-6]
-        if self.clear(pose, move, others):
+        if self.clear(pose, move, others, start_pad, heading_error):
             return tuple(move)
         from swarmlight.drive import nearest_move
         left, right, ms = move
@@ -458,6 +462,6 @@ class MoveFilter:
             # a straight move or a spin's path and error depend on its direction and its wheels' travel only
             key = (m[0] > 0, m[1] > 0, abs(m[0]) * m[2]) if abs(m[0]) == abs(m[1]) else tuple(m)
             if key not in seen:
-                seen[key] = self.clear(pose, m, others)
+                seen[key] = self.clear(pose, m, others, start_pad, heading_error)
             return seen[key]
         return nearest_move(drive, v, w, ms / 1000.0, self.cfg.lookahead_m, allowed=allowed)

@@ -108,7 +108,7 @@ class MissionCore:
         self.first_markers: list | None = None
         self.truths: dict[int, dict] = {}
         self.pose: dict[int, tuple[float, float, float]] = {}     # each robot's last pose seen, metres
-        # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose]
+        # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error]
         self.moves: dict[int, list] = {}
         self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
         self.said_unfiltered = False
@@ -169,17 +169,20 @@ class MissionCore:
         start = live[-1][2] if live else self.pose.get(rid)
         if start is None:
             return None
+        # overlap (motion8crc): from the end of the move it still drives, as far off as that move's error and turn
+        pad, herr = (live[-1][0].pad_m, live[-1][3]) if live else (0.0, 0.0)
         want = (cmd["left"], cmd["right"], cmd["duration_ms"])
-        move = self.guard.safe(start, want, self._regions(now, rid), self.drive)
+        move = self.guard.safe(start, want, self._regions(now, rid), self.drive, pad, herr)
         if move[0] == 0 and move[1] == 0:
             self.filtered["waits"] += 1
             return None
         self.filtered["smaller" if tuple(move) != want else "sent"] += 1
-        reg, end = self.guard.region(start, move)
+        reg, end = self.guard.region(start, move, pad, herr)
+        turn = abs(end[2] - start[2]) * self.guard.cfg.move_error / 2     # the motors' gain error on its turn
         # until: the next command's time unless the camera sees it confirmed first (then its time is out)
         self.moves[rid].append([reg, now + self.confirm_timeout_ns + move[2] * 1_000_000 + self.gap_ns
                                 if self.follow_motion else now + self.exchange_est_ns + move[2] * 1_000_000
-                                + self.slack_ns, end])
+                                + self.slack_ns, end, herr + turn])
         return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
     def _rng(self, robot: int) -> random.Random:
