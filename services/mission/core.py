@@ -245,8 +245,11 @@ class MissionCore:
                     w[3] = True
                 elif led.get("colour") == colours.STATUS_COLOURS["doing_action"] and w[3]:
                     del self.awaiting[rid]          # confirmed: the next command once the motion is out
-                    if self.moves.get(rid):         # driving now: its region until the move's time is out
-                        self.moves[rid][-1][1] = min(self.moves[rid][-1][1], now + w[1] + self.slack_ns)
+                    if self.moves.get(rid):         # driving now: its region until the move's time is out, an
+                        # exchange later (a sync's colours before a robot's first command can pass for its own:
+                        # then the move starts an exchange after this)
+                        self.moves[rid][-1][1] = min(self.moves[rid][-1][1],
+                                                     now + w[1] + self.exchange_est_ns + self.slack_ns)
                     self.next_ns[rid] = now + (max(0, w[1] - self.exchange_est_ns) if self.overlap else
                                                w[1] + self.gap_ns)
             if not self.leave_low:
