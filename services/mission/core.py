@@ -108,7 +108,7 @@ class MissionCore:
         self.first_markers: list | None = None
         self.truths: dict[int, dict] = {}
         self.pose: dict[int, tuple[float, float, float]] = {}     # each robot's last pose seen, metres
-        # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error]
+        # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error, move]
         self.moves: dict[int, list] = {}
         self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
         self.said_unfiltered = False
@@ -146,6 +146,18 @@ class MissionCore:
         else:
             self.truths.clear()
 
+    def _anchor(self, rid: int, mv: list) -> None:
+        """The move MV, confirmed now, from where the camera sees the robot start it (a camera frame late at
+        most: padded by its speed over 2 camera periods): a move sent after it starts from its end, so errors do
+        not add up over a chain of moves (motion8crc sends each while the robot drives the last)."""
+        if self.guard is None or rid not in self.pose:
+            return
+        move = mv[4]
+        late = abs(move[0] + move[1]) / 2 * self.unit * self.slack_ns / 1e9
+        reg, end = self.guard.region(self.pose[rid], move, late)
+        turn = abs(end[2] - self.pose[rid][2]) * self.guard.cfg.move_error / 2
+        self.moves[rid].append([reg, mv[1], end, turn, move])
+
     def _regions(self, now: int, robot: int) -> list:
         """Every other robot's region: where it was last seen, and the moves it may still be driving."""
         out = []
@@ -182,7 +194,7 @@ class MissionCore:
         # until: the next command's time unless the camera sees it confirmed first (then its time is out)
         self.moves[rid].append([reg, now + self.confirm_timeout_ns + move[2] * 1_000_000 + self.gap_ns
                                 if self.follow_motion else now + self.exchange_est_ns + move[2] * 1_000_000
-                                + self.slack_ns, end, herr + turn])
+                                + self.slack_ns, end, herr + turn, tuple(move)])
         return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
     def _rng(self, robot: int) -> random.Random:
@@ -248,8 +260,9 @@ class MissionCore:
                     if self.moves.get(rid):         # driving now: its region until the move's time is out, an
                         # exchange later (a sync's colours before a robot's first command can pass for its own:
                         # then the move starts an exchange after this)
-                        self.moves[rid][-1][1] = min(self.moves[rid][-1][1],
-                                                     now + w[1] + self.exchange_est_ns + self.slack_ns)
+                        mv = self.moves[rid][-1]
+                        mv[1] = min(mv[1], now + w[1] + self.exchange_est_ns + self.slack_ns)
+                        self._anchor(rid, mv)
                     self.next_ns[rid] = now + (max(0, w[1] - self.exchange_est_ns) if self.overlap else
                                                w[1] + self.gap_ns)
             if not self.leave_low:
