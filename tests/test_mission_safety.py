@@ -160,3 +160,28 @@ def test_through_the_real_system_the_filter_leaves_no_collision_and_without_it_t
     assert rep["ok"], rep
     _, off = run_up(tmp_path, "off", "--no-record", "--set", "safety.enabled=false")
     assert off["clearance"]["collisions"] + off["clearance"]["edge_violations"] > 0, off["clearance"]
+
+
+def test_a_confirmed_move_is_anchored_where_the_robot_is_seen_to_start_it():
+    from swarmlight import colours, link
+    poses = {0: (0.3, 0.4, 0.0), 1: (0.75, 0.4, math.pi)}
+    m, _ = mission(poses, n=0)
+    cmd, i = None, 0
+    while cmd is None:
+        s = i * 33_333_334
+        m.step("swarm/arena/truth", truth(s, poses))
+        out = m.step("swarm/detect/markers", {"stamp_ns": s, "markers": markers(poses)})
+        cmd = next((c for _, msg in out for c in msg["commands"] if c["robot"] == 0), None)
+        i += 1
+    seen = {**poses, 0: (0.301, 0.4, 0.0)}                  # where the camera sees it as it starts
+    c = link.Command(cmd["left"], cmd["right"], cmd["duration_ms"])
+    for colour in (colours.checksum_colour(link.data_bits(c), 0), colours.STATUS_COLOURS["doing_action"]):
+        i += 1
+        mk = markers(seen)
+        mk[0]["led"] = {"colour": colour, "confidence": 0.9}
+        m.step("swarm/detect/markers", {"stamp_ns": i * 33_333_334, "markers": mk})
+    anchored = m.moves[0][-1]
+    assert len(m.moves[0]) == 2 and anchored[4] == (cmd["left"], cmd["right"], cmd["duration_ms"])
+    assert np.allclose(anchored[0].points[0], (0.301, 0.4), atol=1e-6)
+    travel = max(abs(cmd["left"]), abs(cmd["right"])) * 0.02 * cmd["duration_ms"] / 1000
+    assert anchored[0].pad_m <= m.guard.cfg.move_error * travel + 0.14 * 0.07 + 1e-9   # its own error, not a chain's
