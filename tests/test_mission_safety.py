@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from services.mission.core import MissionCore
-from services.mission.floor import FloorFrame, apply, tag_corners_on_floor
+from swarmlight.floor import FloorFrame, apply, tag_corners_on_floor
 from swarmlight.drive import Drive, nearest_move
 from swarmlight.replaycheck import check_recording
 from swarmlight.safety import MoveFilter, Region, SafetyConfig, path_distance

@@ -67,26 +67,30 @@ def test_core_table_plots_and_commands():
 
 def test_core_clearance_by_the_truth_else_by_the_camera():
     cfg = {"link": {"layout": "motion8"}, "robot_types": {"swarmbot": {"body_radius": 2.0, "tag_size_m": 0.05}}}
-    core = ViewCore(cfg)                            # a body of 0.1 m radius: 0.2 m across
-    core.step("swarm/detect/markers", {"stamp_ns": 1, "markers": [
-        {"id": 0, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.0, "y_m": 0.0, "heading_rad": 0.0}},
-        {"id": 1, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.15, "y_m": 0.0, "heading_rad": 0.0}},
-        {"id": 2, "corners": [], "centre": [0, 0], "pose": None}]})
+    assert ViewCore(cfg).clearance is None            # no truth and no arena frame: nothing to go on (not detect's
+    #                                                   pose: the camera's frame, not the floor's)
+    # the arena frame: 1 px = 1 mm, the floor 1 x 1 m; a body of 0.1 m radius (0.2 m across)
+    frame = {"homography": [[0.001, 0, 0], [0, 0.001, 0], [0, 0, 1]], "floor_m": [0.0, 0.0, 1.0, 1.0]}
+    core = ViewCore({**cfg, "view": {"arena_frame": frame}})
+
+    def tag(i, x, y):               # a 20 px tag centred at (x, y) px, its top edge up
+        return {"id": i, "corners": [[x - 10, y - 10], [x + 10, y - 10], [x + 10, y + 10], [x - 10, y + 10]],
+                "centre": [x, y], "pose": {"x_m": 9.0, "y_m": 9.0, "heading_rad": 0.0}}
+    core.step("swarm/detect/markers", {"stamp_ns": 1, "markers": [tag(0, 300, 500), tag(1, 450, 500),
+                                                                   tag(2, 950, 500)]})
     c = core.plots()["clearance"]
     assert c["source"] == "camera" and c["least_robot_distance_m"] == pytest.approx(0.15) and c["collisions"] == 1
-    assert c["least_edge_distance_m"] is None and c["edge_violations"] is None     # the camera knows no floor
-    assert core.robot(1).clearance == {"robot_m": pytest.approx(0.15), "edge_m": None}
+    assert c["least_edge_distance_m"] == pytest.approx(0.05) and c["edge_violations"] == 1
+    assert core.robot(1).clearance == {"robot_m": pytest.approx(0.15), "edge_m": pytest.approx(0.45)}
     truth = {"stamp_ns": 2, "floor_m": [1.0, 1.0], "body_radius_m": 0.05, "collisions": [], "off_floor": [2],
              "robots": [{"id": 0, "x_m": 0.3, "y_m": 0.5}, {"id": 1, "x_m": 0.6, "y_m": 0.5},
                         {"id": 2, "x_m": 0.97, "y_m": 0.5}]}
     core.step("swarm/arena/truth", truth)
-    core.step("swarm/detect/markers", {"stamp_ns": 3, "markers": [        # the camera no longer counts
-        {"id": 0, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.0, "y_m": 0.0, "heading_rad": 0.0}},
-        {"id": 1, "corners": [], "centre": [0, 0], "pose": {"x_m": 0.01, "y_m": 0.0, "heading_rad": 0.0}}]})
+    core.step("swarm/detect/markers", {"stamp_ns": 3, "markers": [tag(0, 300, 500), tag(1, 310, 500)]})   # no longer
     c = core.plots()["clearance"]
     assert c["source"] == "truth" and c["diameter_m"] == pytest.approx(0.1) and c["collisions"] == 0
     assert c["least_robot_distance_m"] == pytest.approx(0.3) and c["least_edge_distance_m"] == pytest.approx(0.03)
-    assert c["edge_violations"] == 1
+    assert c["edge_violations"] == 1                   # the truth's own count, started over by it
     assert core.robot(2).clearance == {"robot_m": pytest.approx(0.37), "edge_m": pytest.approx(0.03)}
 
 

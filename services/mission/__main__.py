@@ -1,8 +1,5 @@
 """`swarmlight service mission`: the default mission (commands for every robot seen)."""
-import json
-from pathlib import Path
-
-from swarmlight import config as configmod
+from swarmlight.floor import read_arena_frame
 from swarmlight.loop import run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
@@ -18,9 +15,9 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg)
     # the floor frame of its safety filter: the arena frame file where there is one (hardware: `swarmlight
     # calibrate arena`), read here (the core reads no file); else, on the simulated arena, fitted from the truth
-    path = configmod.resolve_path(str(cfg.get("app", {}).get("arena_frame") or ""))
-    if path and Path(path).is_file():
-        conf["mission"] = {**conf["mission"], "arena_frame": json.loads(Path(path).read_text())}
+    frame = read_arena_frame(cfg)
+    if frame is not None:
+        conf["mission"] = {**conf["mission"], "arena_frame": frame}
     publish_config(bus, "mission", conf)
     if not bus.config.lossless:       # real time: its answers are on the loop's path (the command's start)
         raise_priority()

@@ -19,7 +19,7 @@ command's move goes through swarmlight/safety.py MoveFilter before it is sent: t
 whole swept path keeps the robot two bodies and the margin from every other robot (where it stands, or the whole
 path of a move it was sent and may still be driving, until the camera saw it confirm and the move's time is out)
 and inside the floor; none: the robot waits and its next command is drawn a gap later. The poses and the floor in
-metres: services/mission/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
+metres: swarmlight/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
 measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. The setpoint mode
 (the link's load test) is not filtered.
 """
@@ -37,7 +37,7 @@ from swarmlight.lockstep import LatestAnswer
 from swarmlight import safety
 from swarmlight import topics
 
-from .floor import FloorFrame
+from swarmlight.floor import FloorFrame
 
 # Varied motion8-expressible commands: straight forward/back and spins both ways, every speed and duration.
 KINDS = ("forward", "reverse", "spin_cw", "spin_ccw")
@@ -92,7 +92,7 @@ class MissionCore:
         self.setpoint_ns = int(float(m.get("setpoint_period_s", 0.5)) * 1e9)
         self.hold_ms = int(m.get("setpoint_hold_ms", 1000))
         self.wheels: dict[int, tuple[int, int]] = {}
-        # the safety filter of the moves ([safety] enabled), on the floor frame (services/mission/floor.py)
+        # the safety filter of the moves ([safety] enabled), on the floor frame (swarmlight/floor.py)
         self.config = config
         self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode == "commands"
         a = config.get("arena", {})

@@ -14,6 +14,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from swarmlight import clearance as clearancemod
+from swarmlight.floor import FloorFrame
 from swarmlight import link as linkmod
 from swarmlight.summary import layout_data_bits
 from swarmlight import topics
@@ -70,10 +71,14 @@ class ViewCore:
         self.layout = linkmod.get_layout(config.get("link", {}).get("layout", linkmod.DEFAULT_LAYOUT))
         a = config.get("arena", {})
         rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
-        # the clearance: by the truth on the simulated arena (its floor and radius), else by the camera's poses
-        # (detect's, on the arena plane) with the robot type's radius and no floor known
+        # the clearance: by the truth on the simulated arena (its floor and radius), else by the camera's tags mapped
+        # through the arena frame ([view] arena_frame: the file's content, the shell's reading) with the robot
+        # type's radius; neither: none (detect's own pose is the camera's frame, not the floor's)
         radius = float(rt["body_radius"]) * float(rt["tag_size_m"]) if "body_radius" in rt else None
-        self.clearance = clearancemod.SessionClearance((-1e9, -1e9, 1e9, 1e9), radius) if radius else None
+        af = config.get("view", {}).get("arena_frame")
+        self.floor_frame = FloorFrame.from_arena_frame(af) if af else None
+        self.clearance = (clearancemod.SessionClearance(self.floor_frame.floor, radius)
+                          if radius and self.floor_frame else None)
         self.clearance_source: str | None = None
         self.robots: dict[int, Robot] = {}
         self.markers: dict = {"stamp_ns": None, "width": 0, "height": 0, "markers": []}
@@ -96,9 +101,9 @@ class ViewCore:
         if topic == DETECTIONS:
             self.markers = {"stamp_ns": stamp, "frame_index": msg.get("frame_index"), "width": msg.get("width", 0),
                             "height": msg.get("height", 0), "markers": [_marker(m) for m in msg.get("markers", [])]}
-            if self.clearance_source != "truth":
-                self._clear({int(m["id"]): (m["pose"]["x_m"], m["pose"]["y_m"]) for m in msg.get("markers", [])
-                             if m.get("pose")}, source="camera")
+            if self.clearance_source != "truth" and self.floor_frame is not None:
+                self._clear({r: (x, y) for r, (x, y, _) in self.floor_frame.poses(msg.get("markers", [])).items()},
+                            source="camera")
             self._advance(stamp)
         elif topic == TRUTH:
             if self.clearance_source != "truth":       # the truth knows better: start over by it
@@ -160,10 +165,8 @@ class ViewCore:
             return
         self.clearance_source = source
         self.clearance.add(poses, contacts, outside)
-        camera = source == "camera"
         for rid, (dr, de) in clearancemod.least_distances(poses, self.clearance.floor).items():
-            self.robot(rid).clearance = {"robot_m": clearancemod.finite(dr),
-                                         "edge_m": None if camera else clearancemod.finite(de)}
+            self.robot(rid).clearance = {"robot_m": clearancemod.finite(dr), "edge_m": clearancemod.finite(de)}
 
     def _advance(self, stamp: int) -> None:
         if stamp < self.now_ns - WINDOW_NS:          # time went back a minute or more: a replay started over
@@ -200,14 +203,12 @@ class ViewCore:
                 "clearance": self.session_clearance()}
 
     def session_clearance(self) -> dict | None:
-        """The session's least distances, collisions and edge violations so far (by the truth or the camera, as
-        `source` says; the camera knows no floor, so no edge figures)."""
+        """The session's least distances, collisions and edge violations so far (by the truth, or by the camera
+        through the arena frame, as `source` says)."""
         if self.clearance is None or self.clearance_source is None:
             return None
-        s = {k: v for k, v in self.clearance.summary().items() if k != "robots"}
-        if self.clearance_source == "camera":
-            s.update(least_edge_distance_m=None, edge_violations=None)
-        return {"source": self.clearance_source, **s}
+        return {"source": self.clearance_source,
+                **{k: v for k, v in self.clearance.summary().items() if k != "robots"}}
 
     # ------------------------------------------------------------ commands out
     def command(self, body, request_id: str, stamp_ns: int) -> tuple[str, dict]:

@@ -1,5 +1,6 @@
-"""The mission's floor: camera pixels to metres in the arena frame, so its safety filter (swarmlight/safety.py
-MoveFilter) can keep bodies apart and on the floor. Pure (numpy).
+"""The floor frame of the services: camera pixels to metres in the arena frame, so the mission's safety filter
+(swarmlight/safety.py MoveFilter) can keep bodies apart and on the floor, and the live view can say how near they
+come. Pure (numpy), but for `read_arena_frame`, which a shell calls.
 
 Detect's `pose` is not the arena frame: it is solvePnP's, in the camera's own frame (on the simulated arena, 8 robots,
 30 s: mirrored in y, its scale 3 % short, 1.1 cm off at worst after the best affine fit to the truth), so the
@@ -10,12 +11,29 @@ mission maps each tag's corners (camera px) through a floor homography instead, 
   calibrates its arena frame), the floor the truth's floor_m: 2.2 mm at worst against the truth (distorted pixels:
   the simulated lens is near enough to a pinhole for the floor's homography);
 - on hardware, the arena frame file (`[app] arena_frame`, `swarmlight calibrate arena`) as the shell read it into
-  [mission] arena_frame (the core reads no file): its homography of undistorted pixels, its floor_m."""
+  its core's config (a core reads no file): its homography of undistorted pixels, its floor_m."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from . import config as configmod
+
+def read_arena_frame(cfg: dict) -> dict | None:
+    """The arena frame file's content ([app] arena_frame, `swarmlight calibrate arena`) for a core's config, or None
+    where there is none; a broken one is a CalibrationError naming the file and what is wrong."""
+    from pathlib import Path
+
+    from .calibration import CalibrationError, read_json_file
+    path = configmod.resolve_path(str(cfg.get("app", {}).get("arena_frame") or ""))
+    if not path or not Path(path).is_file():
+        return None
+    d = read_json_file(path, "arena frame (`swarmlight calibrate arena` makes it)")
+    if not isinstance(d, dict) or not {"homography", "floor_m"} <= set(d):
+        raise CalibrationError(f"arena frame {path}: expected an object with homography and floor_m")
+    return d
+
 
 # a tag's corners in its own frame (tag-side units), ArUco order, as the arena draws them (swarmlight/app/frame.py)
 TAG_CORNERS = ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))
