@@ -90,3 +90,18 @@ def test_the_steering_is_deterministic():
         sim.formation(goals.assign(sorted(seen), [(0.3, 0.3), (0.9, 0.3), (0.3, 0.6), (0.9, 0.6)], seen))
         return sim.pose.copy()
     assert np.array_equal(run(), run())
+
+
+def test_the_outer_places_of_a_grid_wait_for_the_enclosed_ones_next_to_them():
+    """A 4 x 4 grid 0.2 m apart: the inner four are enclosed (no way in between their neighbours), go at once; each
+    outer place waits for the inner ones beside it (edge: two, corner: one). A 3 x 2 grid and a ring: none wait."""
+    from swarmlight.app.steer import gates
+    places = {j * 4 + i: (i * 0.2, j * 0.2) for j in range(4) for i in range(4)}
+    w = gates(places, 0.1945)
+    inner = {5, 6, 9, 10}
+    assert not inner & set(w)
+    assert set(w) == set(places) - inner
+    assert w[0] == (5,) and w[15] == (10,) and set(w[1]) == {5, 6} and set(w[4]) == {5, 9}
+    assert gates({j * 3 + i: (i * 0.2, j * 0.2) for j in range(2) for i in range(3)}, 0.1945) == {}
+    ring = {k: (0.4 * math.cos(k * math.pi / 4), 0.4 * math.sin(k * math.pi / 4)) for k in range(8)}
+    assert gates(ring, 0.1945) == {}

@@ -82,6 +82,36 @@ def test_sixteen_robots_to_a_four_by_four_grid(link, spacing, most_s):
     assert res.times_s[0] <= most_s
 
 
+# the arena's own placement of 16 robots (`swarmlight up --robots 16 --seed 7` on 1.43 x 1.08 m): tools/steer_run.py's
+# starts. Before the outer places waited for the inner ones (steer.gates), robot 4 (top right) was given an inner
+# place and walled out by the ring round it: GoalStalled at 45.9 s
+SEED7_STARTS = [
+    (1.0494, 0.1954, -0.0319),
+    (0.3301, 0.238, 0.0566),
+    (0.6308, 0.5415, -2.4654),
+    (1.3251, 0.3681, -0.6288),
+    (1.0645, 0.9014, -0.1863),
+    (0.3553, 0.6964, 2.891),
+    (0.19, 0.4385, 1.6358),
+    (0.554, 0.1783, -2.0264),
+    (1.0156, 0.4974, -2.4587),
+    (0.7977, 0.683, 2.7512),
+    (1.2201, 0.5699, -1.1425),
+    (0.8549, 0.3106, 2.8174),
+    (0.1681, 0.8971, -0.3987),
+    (0.4557, 0.9701, 1.1341),
+    (1.3313, 0.8498, -1.6283),
+    (0.8423, 0.9266, 0.3452)]
+
+
+def test_sixteen_robots_from_the_arenas_placement_are_not_walled_out():
+    floor = (0.0, 0.0, 1.43, 1.08)
+    sim = Sim(16, floor, BITPLANE, 1, SEED7_STARTS, CONFIG)
+    res = sim.formation(places_of(sim, grid(4, 4, 0.2, (floor[2] / 2, floor[3] / 2))), timeout_s=10.0)
+    assert_clean(res)
+    assert res.times_s[0] <= 10.0
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_eight_robots_swap_through_the_centre(seed):
     """Each robot to the point opposite it, on the floor for 8 at fill 0.2 (1.24 x 0.93 m); the seed draws the

@@ -54,6 +54,10 @@ class Watch:
         self.bus.subscribe("swarm/protocol/link", self.on_link)
         self.clock = None
         self.predicted: list = []            # (robot, decided at, (left, right), predicted run s) each change sent
+        self.goals: dict = {}                # robot -> its place (as Steering was given it), once the request is in
+        self.t0 = 0                          # the truth's stamp when the request went in
+        self.within: dict = {}               # robot -> the truth's stamp it last came within tol of its place
+        self.tol = 0.02
 
     def on_link(self, _t, m):
         sp = m.get("setpoint")
@@ -91,6 +95,14 @@ class Watch:
         with self.lock:
             self.stamp = int(m["stamp_ns"])
             self.poses = {r["id"]: (r["x_m"], r["y_m"], r["heading_rad"]) for r in m["robots"]}
+            for r, g in self.goals.items():
+                p = self.poses.get(r)
+                if p is None:
+                    continue
+                if math.dist(p[:2], g) > self.tol:
+                    self.within.pop(r, None)
+                elif r not in self.within:
+                    self.within[r] = self.stamp
             if self.clear is not None:
                 before = self.clear.collisions
                 self.clear.add(self.poses)
@@ -193,6 +205,10 @@ def run(a, ep: str) -> dict:
                 else:
                     fut = swarm.formation(targets if targets is not None else places, tol=a.tol,
                                           timeout_s=a.timeout)
+                with w.lock, swarm._lock:
+                    st = swarm.core.steering
+                    w.goals = {r: tr.goal for r, tr in st.tracks.items()} if st is not None else {}
+                    w.t0, w.tol = s0, a.tol
                 got = fut.result(a.timeout * 4 + 60)
                 outcome = "reached"
             except SwarmError as e:
@@ -220,6 +236,9 @@ def run(a, ep: str) -> dict:
             res["touches"] = w.touches
             res["robots_missed_in_frames"] = {"frames": w.frames, "missed": w.missed}
             res["floor"] = list(floor)
+            # when each robot came within tol of its place for good (by the truth), s from the request
+            res["arrived_s"] = {r: round((w.within[r] - w.t0) / 1e9, 2) if r in w.within else None
+                                for r in sorted(w.goals)}
             res["starts"] = starts
         with w.lock, swarm._lock:
             w.predicted = [x for x in swarm.core.predicted if x[3] is not None]
@@ -232,6 +251,9 @@ def run(a, ep: str) -> dict:
         with w.lock:
             res["setpoint_changes"] = {"asked": sum(len(v) for v in w.sent.values()),
                                        "carried_by_a_frame": sum(len(v) for v in w.streamed.values())}
+        ge = getattr(swarm.core, "gain_est", None)
+        if ge is not None:          # each robot's wheel gains as the Swarm estimated them from its motion
+            res["gains_estimated"] = {r: [round(g, 4) for g in ge.gains(r)] for r in sorted(ge.sums)}
         res["swarm_step_ms"] = swarm.step_ms()
         res["stream_lag_frames"] = dict(swarm.core.clock.lags) if swarm.core.clock is not None else None
         lat = w.latencies()

@@ -56,6 +56,7 @@ class SteerConfig:
     yield_mps: float = 0.05           # how fast a robot in place makes way
     replan_s: float = 0.5             # the way round planned again this often (the others move)
     holding_weight: float = 10.0      # a robot in place weighs this much more in the filter (the others go round)
+    gate_s: float = 10.0              # a place next to an enclosed one waits for it at most this long (see `gates`)
 
 
 @dataclass
@@ -75,6 +76,10 @@ class Track:
     reached: bool = False
     placed: bool = False              # reached once: it makes way for a stalled robot, then comes back
     seen_t: float | None = None
+    after: tuple = ()                 # robots whose (enclosed) places this one's waits for: see `gates`
+    gate_t: float | None = None       # when it began waiting
+    inside: bool = False              # within the ring round its place once (those waiting for it may go)
+    ring: tuple | None = None         # (centre x, y, radius): the request's centre, its place's distance + D / 2
 
 
 @dataclass(frozen=True)
@@ -106,8 +111,13 @@ class Steering:
             self.after[f"aside-{group}"] = {"goals": dict(goals), "tol": tol, "group": group}
             goals = aside
             group, tol = f"aside-{group}", max(tol, 0.03)
+        D = self.safety.cfg.min_distance_m
+        after = gates(goals, D) if not aside else {}
+        inner = {s for w in after.values() for s in w}
+        c = np.mean([g for g in goals.values()], 0) if goals else np.zeros(2)
         for r, g in goals.items():
-            self.tracks[r] = Track((float(g[0]), float(g[1])), float(tol), group)
+            ring = (float(c[0]), float(c[1]), math.dist(c, g) + 0.5 * D) if r in inner else None
+            self.tracks[r] = Track((float(g[0]), float(g[1])), float(tol), group, after=after.get(r, ()), ring=ring)
 
     def cancel(self, group: str) -> None:
         for r in [r for r, t in self.tracks.items() if t.group == group]:
@@ -169,7 +179,7 @@ class Steering:
         cfg, tr = self.cfg, self.tracks[r]
         to = np.array(tr.goal) - here[:2]
         d = float(np.hypot(*to))
-        if tr.placed:
+        if tr.placed or self._gated(t_s, tr):
             # in place once (for this request): it makes way for a stalled robot that presses on it (a ring of
             # places is a wall to the one robot left outside it), aside from that one's way, and comes back after
             for k, s in enumerate(ids):
@@ -184,6 +194,17 @@ class Steering:
                         if np.hypot(*side) < 0.2 * dq:
                             side = _right(way, math.pi / 2)
                         return cfg.yield_mps * side / max(float(np.hypot(*side)), 1e-9)
+        if self._gated(t_s, tr):
+            # waiting: off the places still to be taken (a robot standing where another's body must go)
+            D = self.safety.cfg.min_distance_m
+            push = np.zeros(2)
+            for s, o in self.tracks.items():
+                q = here[:2] - np.array(o.goal)
+                dq = float(np.hypot(*q))
+                if s != r and not o.reached and dq < D + 0.02:
+                    push += q / max(dq, 1e-9)
+            n = float(np.hypot(*push))
+            return np.zeros(2) if n == 0 else cfg.speed_mps * push / n
         if d < cfg.hold_frac * tr.tol:
             return np.zeros(2)
         u = cfg.gain * to
@@ -196,7 +217,8 @@ class Steering:
         way = self._detour(t_s, tr, here[:2], others)
         if way is not None:
             u = min(cfg.speed_mps, cfg.gain * d) * way
-        holding = [self.tracks[s].placed for s in ids if s != r] + [False] * len(obst)
+        holding = [self.tracks[s].placed or self._gated(t_s, self.tracks[s]) for s in ids if s != r] + \
+            [False] * len(obst)
         if way is None and t_s < tr.deflect_until and np.any(near) and holding[int(np.argmin(dist))]:
             return u                      # pressing on robots in place, straight at the goal: they make way
         if way is None and t_s < tr.deflect_until and np.any(near):
@@ -232,6 +254,19 @@ class Steering:
             if n @ u > allowed:
                 u = u - (n @ u - allowed) * n
         return u
+
+    def _gated(self, t_s: float, tr: Track) -> bool:
+        """Waiting for the enclosed places next to its own (`gates`): until their robots are in place, at most
+        gate_s."""
+        if not tr.after or tr.placed:
+            return False
+        if tr.gate_t is None:
+            tr.gate_t = t_s
+        if t_s - tr.gate_t > self.cfg.gate_s or all(
+                s not in self.tracks or self.tracks[s].reached or self.tracks[s].inside for s in tr.after):
+            tr.after = ()
+            return False
+        return True
 
     def _stalled(self, t_s: float, tr: Track) -> bool:
         """Deflecting (no progress for stall_s, a body near, 2 tol or more from its goal): a robot in place makes way
@@ -269,6 +304,12 @@ class Steering:
             if tr is None:
                 continue
             d = math.dist(tr.goal, P[k, :2])
+            tr.inside = tr.inside or d < 0.5 * self.safety.cfg.min_distance_m or (
+                tr.ring is not None and math.dist(tr.ring[:2], P[k, :2]) < tr.ring[2])
+            if self._gated(t_s, tr):
+                tr.progress_t = tr.stall_t = t_s          # waiting is not stalling
+                tr.progress_d, tr.stall_d = d, d
+                continue
             tr.reached = d <= cfg.reached_frac * tr.tol or (tr.reached and d <= tr.tol)
             tr.placed = tr.placed or tr.reached
             if tr.progress_t is None or d < tr.progress_d - PROGRESS_M or tr.reached:
@@ -310,6 +351,38 @@ class Steering:
         self.cancel(group)
         self.after.pop(group, None)
         return [Ended(robot, group, err)] + [Ended(r, group, err) for r in mine if r != robot]
+
+
+def gates(goals: dict, D: float, near: float = 1.5, gap_rad: float = 2.1) -> dict[int, tuple]:
+    """Which robots wait for which (robot -> the robots of its enclosed neighbour places): a place is enclosed when
+    the places within NEAR x D of it leave no way in wider than GAP_RAD round it (a body cannot pass between two
+    neighbours a grid apart: a 4 x 4 grid's inner four); a place next to an enclosed one that lies farther from the
+    request's centre waits until that one's robot is in place, so the outer ring does not wall out a robot still
+    driving to the inside (the 16-robot grid's queue)."""
+    rs = sorted(goals)
+    if len(rs) < 5:
+        return {}
+    P = np.array([goals[r] for r in rs], float)
+    c = P.mean(0)
+    enclosed = []
+    for i in range(len(rs)):
+        q = P - P[i]
+        dist = np.hypot(q[:, 0], q[:, 1])
+        nb = (dist > 1e-9) & (dist < near * D)
+        if nb.sum() < 3:
+            enclosed.append(False)
+            continue
+        a = np.sort(np.arctan2(q[nb, 1], q[nb, 0]))
+        widest = max(np.max(np.diff(a)), a[0] + 2 * math.pi - a[-1])
+        enclosed.append(widest < gap_rad)
+    rc = np.hypot(*(P - c).T)
+    out = {}
+    for i, r in enumerate(rs):
+        w = tuple(rs[j] for j in range(len(rs)) if j != i and enclosed[j] and rc[j] < rc[i] - 1e-6
+                  and math.dist(P[i], P[j]) < near * D)
+        if w:
+            out[r] = w
+    return out
 
 
 def _right(u: np.ndarray, angle: float) -> np.ndarray:
