@@ -158,6 +158,67 @@ def grid_places(cols, rows, spacing, floor):
             for j in range(rows) for i in range(cols)]
 
 
+def goals_run(a, w: Watch, swarm, floor) -> dict:
+    """A stream of random goals: each robot, when its goal ended, a new one drawn uniformly from the free floor (a
+    body and the margin in from each edge, two bodies and the margin and a centimetre from every robot and every
+    pending goal), until A.goals ended. Per goal: the outcome, the simulated time from its request to its end, the
+    truth's distance to it one second after the last."""
+    import random
+    rng = random.Random(a.seed)
+    sc = swarm.safety
+    keep, D = sc.radius_m + (sc.min_distance_m - 2 * sc.radius_m) + 0.01, sc.min_distance_m + 0.01
+    x0, y0, x1, y1 = floor
+    pending, done, issued = {}, [], 0        # robot -> (future, goal, stamp issued)
+    t_end = time.monotonic() + a.timeout * a.goals
+    while (issued < a.goals or pending) and time.monotonic() < t_end:
+        with w.lock:
+            now, poses = w.stamp, dict(w.poses)
+        for r in sorted(poses):
+            if r in pending or issued >= a.goals:
+                continue
+            taken = [p[:2] for p in poses.values()] + [g for _, g, _ in pending.values()]
+            goal = next(((gx, gy) for gx, gy in ((rng.uniform(x0 + keep, x1 - keep), rng.uniform(y0 + keep, y1 - keep))
+                                                for _ in range(2000))
+                         if all(math.dist((gx, gy), q) >= D for q in taken)), None)
+            if goal is None:
+                continue
+            issued += 1
+            try:
+                pending[r] = (swarm.go_to(r, goal[0], goal[1], tol=a.tol, timeout_s=a.timeout), goal, now)
+            except SwarmError as e:
+                done.append({"robot": r, "outcome": type(e).__name__, "why": str(e)[:120]})
+        time.sleep(0.05)
+        with w.lock:
+            now, poses = w.stamp, dict(w.poses)
+        for r, (fut, goal, t0) in list(pending.items()):
+            if fut.done():
+                del pending[r]
+                try:
+                    fut.result(0)
+                    out = "reached"
+                except SwarmError as e:
+                    out = type(e).__name__
+                done.append({"robot": r, "outcome": out, "s": round((now - t0) / 1e9, 2),
+                             "error_m": round(math.dist(poses[r][:2], goal), 4) if r in poses else None})
+    reached = [g for g in done if g["outcome"] == "reached"]
+    times = sorted(g["s"] for g in reached)
+    errs = sorted(g["error_m"] for g in reached if g["error_m"] is not None)
+    with w.lock:
+        clear = {k: w.clear.summary()[k] for k in ("collisions", "edge_violations", "least_robot_distance_m",
+                                                   "diameter_m")}
+        arena = w.collisions
+    return {"case": "goals", "goals": len(done), "reached": len(reached),
+            "within_tol": sum(e <= a.tol for e in errs),
+            "failed": {k: sum(g["outcome"] == k for g in done) for k in sorted({g["outcome"] for g in done}) if k != "reached"},
+            "failures": [g for g in done if g["outcome"] != "reached"][:5],
+            "time_s": {"median": times[len(times) // 2] if times else None,
+                       "p90": times[int(0.9 * len(times))] if times else None},
+            "error_m": {"median": errs[len(errs) // 2] if errs else None, "max": errs[-1] if errs else None},
+            "clearance": clear, "arena_collisions": arena,
+            "filter": {"enabled": sc.enabled, "latency_s": round(sc.latency_s, 4),
+                       "min_distance_m": round(sc.min_distance_m, 4)}}
+
+
 def run(a, ep: str) -> dict:
     w = Watch(ep)
     try:
@@ -174,6 +235,8 @@ def run(a, ep: str) -> dict:
                     w.clock.lags = swarm.core.clock.lags        # as the Swarm observes them
             with w.lock:
                 w.clear = SessionClearance(tuple(floor), swarm.body_radius_m)
+            if a.case == "goals":
+                return goals_run(a, w, swarm, floor)
             if a.case == "grid":
                 places = grid_places(a.cols, a.rows, a.spacing, floor)
                 targets = None
@@ -281,6 +344,8 @@ def main(argv=None) -> int:
     g.add_argument("--rows", type=int, default=2)
     g.add_argument("--spacing", type=float, default=0.2)
     sub.add_parser("swap")
+    gl = sub.add_parser("goals")
+    gl.add_argument("--goals", type=int, default=200)
     t = sub.add_parser("goto")
     t.add_argument("robot", type=int)
     t.add_argument("x", type=float)
@@ -298,7 +363,7 @@ def main(argv=None) -> int:
     else:
         res = run(a, a.connect)
     print(json.dumps(res))
-    return 0 if res["outcome"] == "reached" else 1
+    return 0 if res.get("outcome", "reached") == "reached" else 1
 
 
 if __name__ == "__main__":
