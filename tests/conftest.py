@@ -1,6 +1,7 @@
 """Shared fixtures: a free port per test, a zenoh router in the test process, services as real processes."""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -156,3 +157,17 @@ def rewrite(src, dst, change) -> None:
         if msg is not None:
             w.write(m.topic, messages.pack(msg), m.log_time_ns, m.publish_time_ns, msg.get("seq", 0))
     w.close()
+
+
+@contextlib.contextmanager
+def up_with_truth(tmp: Path, robots: int, seed: int, truth_cls, *args: str):
+    """`swarmlight up --sim` (start_up) and a TRUTH_CLS(endpoint) listening to its ground truth: (endpoint, truth);
+    both stopped after."""
+    from swarmlight import procs as procsmod
+    ep, p, _ = start_up(tmp, robots, seed, *args)
+    truth = truth_cls(ep)
+    try:
+        yield ep, truth
+    finally:
+        procsmod.stop(p, 60)
+        truth.bus.close()

@@ -14,8 +14,7 @@ import pytest
 from swarmlight import CommandRejected, Swarm
 from swarmlight.bus import Bus, BusConfig
 
-from swarmlight import procs as procsmod
-from conftest import start_up, wait_until
+from conftest import up_with_truth, wait_until
 
 
 class Truth:
@@ -38,14 +37,9 @@ class Truth:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("wheels")
-    ep, p, _ = start_up(tmp, 4, 3, "--no-mission", "--no-view", "--set", 'link.layout="setpoint"')
-    truth = Truth(ep)
-    try:
-        yield ep, truth
-    finally:
-        procsmod.stop(p, 60)
-        truth.bus.close()
+    with up_with_truth(tmp_path_factory.mktemp("wheels"), 4, 3, Truth, "--no-mission", "--no-view",
+                       "--set", 'link.layout="setpoint"') as live:
+        yield live
 
 
 @pytest.mark.integration

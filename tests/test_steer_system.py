@@ -11,11 +11,10 @@ import time
 import pytest
 
 from swarmlight import Swarm
-from swarmlight import procs as procsmod
 from swarmlight.app.errors import CommandRejected, GoalUnreachable
 from swarmlight.bus import Bus, BusConfig
 from swarmlight.clearance import SessionClearance
-from conftest import start_up, wait_until
+from conftest import up_with_truth, wait_until
 
 SETS = ['link.layout="setpoint"', "projector.mode=bitplanes", "arena.floor_width_m=1.2", "arena.floor_height_m=0.9"]
 
@@ -43,14 +42,9 @@ class Truth:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("steer")
-    ep, p, _ = start_up(tmp, 6, 7, "--no-mission", "--no-view", *sum((["--set", s] for s in SETS), []))
-    truth = Truth(ep)
-    try:
-        yield ep, truth
-    finally:
-        procsmod.stop(p, 60)
-        truth.bus.close()
+    sets = sum((["--set", s] for s in SETS), [])
+    with up_with_truth(tmp_path_factory.mktemp("steer"), 6, 7, Truth, "--no-mission", "--no-view", *sets) as live:
+        yield live
 
 
 @pytest.mark.integration

@@ -209,7 +209,8 @@ def goals_run(a, w: Watch, swarm, floor) -> dict:
         arena = w.collisions
     return {"case": "goals", "goals": len(done), "reached": len(reached),
             "within_tol": sum(e <= a.tol for e in errs),
-            "failed": {k: sum(g["outcome"] == k for g in done) for k in sorted({g["outcome"] for g in done}) if k != "reached"},
+            "failed": {k: sum(g["outcome"] == k for g in done)
+                       for k in sorted({g["outcome"] for g in done}) if k != "reached"},
             "failures": [g for g in done if g["outcome"] != "reached"][:5],
             "time_s": {"median": times[len(times) // 2] if times else None,
                        "p90": times[int(0.9 * len(times))] if times else None},

@@ -17,8 +17,8 @@ from .server import ViewServer
 def serve(args, cfg, bus, stop, token: str | None) -> int:
     """The page (and with --foxglove, Foxglove's server) until `stop`; the camera frames and detections subscribed
     only while someone watches."""
-    core = ViewCore({"link": cfg.get("link", {}), "arena": cfg.get("arena", {}), "robot_types": cfg.get("robot_types", {}),
-                     "view": {"arena_frame": read_arena_frame(cfg)}})
+    core = ViewCore({"link": cfg.get("link", {}), "arena": cfg.get("arena", {}),
+                     "robot_types": cfg.get("robot_types", {}), "view": {"arena_frame": read_arena_frame(cfg)}})
     lock = threading.Lock()
     frames = Frames()
     watched: list = []                 # the subscriptions a picture needs, held while someone watches
