@@ -70,10 +70,11 @@ def test_exactly_once_with_the_camera_missing_leds(tmp_path):
     # the robots' ACK wait as short as the checks allow (16 bits): the camera then misses the colour or the yellow
     # often enough for retries to be common (at the default 40 bits it has time to see them: 2 retries of 34)
     # and the mission sends a command every 0.55 s whatever it saw (waiting for each yellow, it sent fewer, with
-    # 2 retries in 33)
+    # 2 retries in 33); the mission's safety filter off: its waits in crowds spaced the commands out, 4 retries in 48
+    # (the link's exactly-once is under test here, not the moves)
     _, s, err = run_up(tmp_path, "miss", "--set", "arena.led_miss=0.5", "--set", "link.ack_timeout_bits=16",
                        "--set", "mission.follow_motion=false", "--set", "mission.exchange_s=0.55",
-                       robots=4, seconds=8, seed=2)
+                       "--set", "safety.enabled=false", robots=4, seconds=8, seed=2)
     t = s["total"]
     decided = t["packets_sent"] - t["packets_in_flight"]
     assert decided >= 30 and t["packets_retried"] >= 0.1 * decided, t
