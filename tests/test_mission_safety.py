@@ -62,9 +62,14 @@ def test_the_floor_edge_bounds_a_move_and_a_pair_inside_D_may_only_part():
     other = [Region(np.array([[0.69, 0.4]]))]
     assert MF.safe((0.5, 0.4, 0.0), (3, 3, 200), other, DRIVE) == (0, 0, 100)
     assert MF.safe((0.5, 0.4, 0.0), (-3, -3, 200), other, DRIVE) == (-3, -3, 200)
-    # placed touching the edge (the arena's start): a spin would drift over it (a wait), driving off it is allowed
+    # placed touching the edge (the arena's start): driving off it is allowed, and a spin only so small that its
+    # drift keeps the body on the floor within the pose error (a robot placed along the edge must turn away from it:
+    # when every spin was a wait, 2 of 64 robots were never served); a full spin would drift too far
     at_edge = (0.5, CFG.radius_m, math.pi / 2)
-    assert MF.safe(at_edge, (7, -7, 800), [], DRIVE) == (0, 0, 100)
+    spin = MF.safe(at_edge, (7, -7, 800), [], DRIVE)
+    reg, _ = MF.region(at_edge, spin)
+    assert spin[0] == -spin[1] > 0 and spin != (7, -7, 800) and reg.pad_m <= CFG.pose_error_m, spin
+    assert not MF.clear(at_edge, (7, -7, 800), [])
     assert MF.safe(at_edge, (5, 5, 400), [], DRIVE) == (5, 5, 400)
     assert MF.safe(at_edge, (-5, -5, 400), [], DRIVE) == (0, 0, 100)
 
