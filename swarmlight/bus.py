@@ -52,12 +52,14 @@ QOS: dict[str, QoS] = {
     topics.APP_CALIBRATION: QoS("block", "INTERACTIVE_LOW", why="a new projector calibration, once"),
     topics.APP_OVEN: QoS("block", "INTERACTIVE_LOW", why="the charging zone on or off: a robot docked for it"),
     topics.ARENA_TRUTH: QoS("block", "DATA", why="ground truth: every link figure is checked against it"),
+    topics.FUSE_MARKERS: QoS("block", "INTERACTIVE_HIGH", why="the tiles' detections as one: as detections"),
 }
 TELEMETRY_QOS = QoS("drop", "DATA_LOW", why="measurements: a skipped sample costs nothing")
 CONFIG_QOS = QoS("block", "DATA", why="published once; replay needs it")
 
 
 def qos_for(topic: str, lossless: bool = False) -> QoS:
+    topic = topics.untile(topic)      # a tile's stream has its untiled topic's QoS
     if topic in QOS:
         q = QOS[topic]
         if lossless and q.congestion == "drop":

@@ -34,6 +34,7 @@ TOPICS: dict[str, str] = {
     topics.APP_CALIBRATION: "calibration",
     topics.ARENA_TRUTH: "arena_truth",
     topics.APP_OVEN: "oven_command",
+    topics.FUSE_MARKERS: "detections",
 }
 # The largest payload a topic takes, checked before it is unpacked: a camera frame (2560x1440 bgr8 is 11 MB),
 # anything else is small (a 256-robot detections message is tens of kB). What is over is rejected unread.
@@ -52,6 +53,7 @@ class MessageError(ValueError):
 
 
 def schema_name(topic: str) -> str:
+    topic = topics.untile(topic)      # a tile's stream is its untiled topic's type
     if topic in TOPICS:
         return TOPICS[topic]
     parts = topic.split("/")

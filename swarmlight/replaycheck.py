@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from . import config as configmod
 from . import recording, topics
 from .compare import NONDETERMINISTIC, first_difference, without_resends
+from .tiles import Retopic
 from .topics import CORES, FRAME_TOPICS
 WORLD = ("arena",)          # what-if replays it as recorded
 OPEN_LOOP = "what_if_open_loop"     # in a world core's config written by --write: its outputs were not re-run
@@ -33,8 +34,10 @@ ENVELOPE = ("seq", "source")
 
 
 def load_core(name: str, config: dict):
+    """The core NAME built from its config; a tile's core (config `rename`, docs/tiles.md) under its tile's topics."""
     mod, _, cls = CORES[name].partition(":")
-    return getattr(importlib.import_module(mod), cls)(config)
+    core = getattr(importlib.import_module(mod), cls)(config)
+    return Retopic(core, config["rename"]) if config.get("rename") else core
 
 
 @dataclass

@@ -26,10 +26,29 @@ APP_COMMAND = "swarm/app/command"
 APP_BOARD = "swarm/app/board"
 APP_CALIBRATION = "swarm/app/calibration"
 APP_OVEN = "swarm/app/oven"
+FUSE_MARKERS = "swarm/fuse/markers"            # tiled arenas: every tile's detections as one set of robots
 
 FRAME_TOPICS = (CAPTURE_FRAME, ARENA_FRAME)    # camera_frame messages: the large ones
 ALIVE_PREFIX = "swarm/alive"                   # liveliness tokens: swarm/alive/<service>/<host>/<pid>/<start_ns>
 TELEMETRY_PREFIX = "swarm/telemetry/"          # measured wall-clock figures: left out of every comparison
+
+
+TILE_PREFIX = "swarm/tile/"
+
+
+def tile(k: int, key: str) -> str:
+    """Tile k's own stream of KEY: `swarm/<service>/<what>` -> `swarm/tile/<k>/<service>/<what>` (docs/tiles.md)."""
+    if not key.startswith("swarm/") or key.startswith(TILE_PREFIX):
+        raise ValueError(f"topics.tile: {key!r} is no untiled swarm/<service>/<what> key")
+    return f"{TILE_PREFIX}{int(k)}/{key[len('swarm/'):]}"
+
+
+def untile(key: str) -> str:
+    """The untiled key of a tile's stream (any other key as it is): what its schema and QoS are looked up by."""
+    if not key.startswith(TILE_PREFIX):
+        return key
+    rest = key[len(TILE_PREFIX):].split("/", 1)
+    return f"swarm/{rest[1]}" if len(rest) == 2 and rest[0].isdigit() else key
 
 
 def telemetry(service: str) -> str:
@@ -55,10 +74,11 @@ RECORDER = "record"                            # `swarmlight record`: a process 
 CORES = {
     "capture": "services.capture.core:CaptureCore",
     "detect": "services.detect.core:DetectCore",
+    "fuse": "services.fuse.core:FuseCore",          # tiled arenas only (docs/tiles.md)
     "mission": "services.mission.core:MissionCore",
     "protocol": "services.protocol.core:ProtocolCore",
     "project": "services.project.core:ProjectCore",
-    "arena": "services.arena.core:ArenaCore",
+    "arena": "services.arena.tiled:arena_core",   # ArenaCore, or TiledArenaCore with [tiles] layout
 }
 # the processes `up` starts, in start order: the recorder first (it must hear everything), then the world, the loop
 START_ORDER = (RECORDER, "arena", "capture", "detect", "protocol", "project", "mission")

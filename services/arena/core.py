@@ -27,7 +27,7 @@ from swarmlight.frames import encode_frame
 from swarmlight.link import slots_per_refresh
 from swarmlight.projector_image import packed_values, plane_bits, render as render_projector, render_planes, \
     time_average
-from swarmlight import topics
+from swarmlight import tiles, topics
 
 from . import motion
 from .frontend import FrontEnd
@@ -495,7 +495,8 @@ class ArenaCore:
 def core_config(cfg: dict, robots: int | None = None, seed: int | None = None, realtime: bool = False) -> dict:
     """The core's config from the whole configuration (the camera calibration embedded) and the shell's options:
     --robots and --seed over [arena], --realtime."""
-    conf = core_sections(cfg, ("arena", "projector", "camera", "robot_types", "link"))
+    conf = core_sections(cfg, ("arena", "projector", "camera", "robot_types", "link") +
+                         (("tiles",) if tiles.layout_of(cfg) else ()))      # [tiles] only where it changes anything
     conf["arena"] = dict(conf["arena"])
     if robots is not None:
         conf["arena"]["robots"] = robots

@@ -38,6 +38,62 @@ def _circle(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> np.ndarra
     return np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], axis=1)
 
 
+class ProjectorView:
+    """One projector as one camera sees it: where each camera pixel reads the projector's image on the floor,
+    which camera tiles read which projector tiles, and the floor it covers (a fixed part of the renderer)."""
+
+    def __init__(self, projector_h, projector_size, ideal_xy: np.ndarray, g_floor: np.ndarray, w: int, h: int):
+        self.w, self.h = w, h
+        to_proj = np.asarray(projector_h, float) @ np.linalg.inv(g_floor)   # ideal camera px -> projector px
+        pq = apply_h(to_proj, ideal_xy).astype(np.float32)
+        self.proj_map = cv2.convertMaps(pq[..., 0], pq[..., 1], cv2.CV_16SC2)
+        self.size = tuple(int(v) for v in projector_size)
+        self._tiles(pq)
+        self.cover = self.from_projector(np.full(self.size[::-1], 255, np.uint8)) * np.float32(1 / 255)
+
+    def _tiles(self, pq: np.ndarray) -> None:
+        """Which camera tiles (CAMERA_TILE px) read which projector tiles (PROJECTOR_TILE px): a projector image is
+        mostly dark (a few spots), and only the camera tiles that read a lit projector tile are remapped."""
+        pw, ph = self.size
+        self.prow = np.arange(0, ph, PROJECTOR_TILE)
+        self.pcol = np.arange(0, pw, PROJECTOR_TILE)
+        self.crow = np.arange(0, self.h, CAMERA_TILE)
+        self.ccol = np.arange(0, self.w, CAMERA_TILE)
+        yy, xx = np.mgrid[0:self.h, 0:self.w]
+        cam_tile = (yy // CAMERA_TILE) * len(self.ccol) + xx // CAMERA_TILE
+        reads = np.zeros((len(self.crow) * len(self.ccol), len(self.prow) * len(self.pcol)), bool)
+        for dx in (0, 1):            # bilinear: the pixel at floor(x) and the one after it
+            for dy in (0, 1):
+                u, v = np.floor(pq[..., 0]) + dx, np.floor(pq[..., 1]) + dy
+                inside = (u >= 0) & (u < pw) & (v >= 0) & (v < ph)
+                pt = ((v[inside] // PROJECTOR_TILE).astype(int) * len(self.pcol)
+                      + (u[inside] // PROJECTOR_TILE).astype(int))
+                reads[cam_tile[inside], pt] = True
+        self.tile_reads = reads.astype(np.float32)
+
+    def from_projector(self, img: np.ndarray, into: np.ndarray | None = None, gain: float = 1.0) -> np.ndarray:
+        """A projector image (uint8, the projector's size) as the camera sees it on the floor: a uint8 image, or
+        added (times gain) into the float image `into`, only where a lit projector tile reaches."""
+        m1, m2 = self.proj_map
+        if into is None:
+            return cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        th, tw, t = len(self.prow), len(self.pcol), PROJECTOR_TILE
+        if img.shape != (th * t, tw * t):        # a projector size that is no multiple of the tile
+            img = np.pad(img, ((0, th * t - img.shape[0]), (0, tw * t - img.shape[1])))
+        lit = img.reshape(th, t, tw * t).max(axis=1).reshape(th, tw, t).max(axis=2)
+        cams = (self.tile_reads @ (lit.ravel() > 0).astype(np.float32)).reshape(len(self.crow), len(self.ccol)) > 0
+        edges = np.diff(np.pad(cams.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+        for r, c0 in zip(*np.nonzero(edges == 1)):          # runs of lit tiles in a row: one remap each
+            c1 = c0 + int(np.argmax(edges[r, c0 + 1:] == -1)) + 1
+            y0, y1 = self.crow[r], min(self.crow[r] + CAMERA_TILE, self.h)
+            x0, x1 = self.ccol[c0], min(self.ccol[c0] + CAMERA_TILE * (c1 - c0), self.w)
+            seen = cv2.remap(img, m1[y0:y1, x0:x1], m2[y0:y1, x0:x1], cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            roi = into[y0:y1, x0:x1]
+            cv2.scaleAdd(seen.astype(np.float32), gain, roi, dst=roi)
+        return into
+
+
 class CameraRenderer:
     def __init__(self, p: dict, camera: Pinhole, dist: np.ndarray, floor_size, projector_h: np.ndarray,
                  projector_size, robot_type: dict, robot_height_m: float, dictionary, ids, seed: int):
@@ -55,12 +111,15 @@ class CameraRenderer:
         m1, m2, pad = distortion_maps(self.K, self.dist, self.w, self.h)
         fx, fy = cv2.convertMaps(m1, m2, cv2.CV_32FC1)
         ideal_xy = np.stack([fx - pad, fy - pad], -1).astype(np.float64)
-        to_proj = projector_h @ np.linalg.inv(g_floor)                  # ideal camera px -> projector px (floor)
-        pq = apply_h(to_proj, ideal_xy).astype(np.float32)
-        self.proj_map = cv2.convertMaps(pq[..., 0], pq[..., 1], cv2.CV_16SC2)
-        self.proj_size = tuple(int(v) for v in projector_size)
-        self._tiles(pq)
-        self.cover = self._from_projector(np.full(self.proj_size[::-1], 255, np.uint8)) * np.float32(1 / 255)
+        # one projector (a 3x3 homography) or a tiled arena's several (a list of them, one size): each its own map
+        hs = np.asarray(projector_h, float)
+        self.single = hs.ndim == 2
+        self.views = [ProjectorView(H, projector_size, ideal_xy, g_floor, self.w, self.h)
+                      for H in ([hs] if self.single else list(hs))]
+        self.proj_size = self.views[0].size
+        self.cover = self.views[0].cover
+        for v in self.views[1:]:
+            self.cover = self.cover + v.cover
         self.floor_albedo = self._floor(g_floor, floor_size, seed, m1, m2, pad)
         ts = float(robot_type["tag_size_m"])
         self.tag_size = ts
@@ -101,47 +160,9 @@ class CameraRenderer:
         reach = int(sig * math.sqrt(2 * math.log(1 / BLUR_TAP))) if sig > 0 else 0
         self.blur_ksize = 2 * max(1, reach) + 1 if sig > 0 else 0
 
-    def _tiles(self, pq: np.ndarray) -> None:
-        """Which camera tiles (CAMERA_TILE px) read which projector tiles (PROJECTOR_TILE px): a projector image is
-        mostly dark (a few spots), and only the camera tiles that read a lit projector tile are remapped."""
-        pw, ph = self.proj_size
-        self.prow = np.arange(0, ph, PROJECTOR_TILE)
-        self.pcol = np.arange(0, pw, PROJECTOR_TILE)
-        self.crow = np.arange(0, self.h, CAMERA_TILE)
-        self.ccol = np.arange(0, self.w, CAMERA_TILE)
-        yy, xx = np.mgrid[0:self.h, 0:self.w]
-        cam_tile = (yy // CAMERA_TILE) * len(self.ccol) + xx // CAMERA_TILE
-        reads = np.zeros((len(self.crow) * len(self.ccol), len(self.prow) * len(self.pcol)), bool)
-        for dx in (0, 1):            # bilinear: the pixel at floor(x) and the one after it
-            for dy in (0, 1):
-                u, v = np.floor(pq[..., 0]) + dx, np.floor(pq[..., 1]) + dy
-                inside = (u >= 0) & (u < pw) & (v >= 0) & (v < ph)
-                pt = ((v[inside] // PROJECTOR_TILE).astype(int) * len(self.pcol)
-                      + (u[inside] // PROJECTOR_TILE).astype(int))
-                reads[cam_tile[inside], pt] = True
-        self.tile_reads = reads.astype(np.float32)
-
     def _from_projector(self, img: np.ndarray, into: np.ndarray | None = None, gain: float = 1.0) -> np.ndarray:
-        """A projector image (uint8, the projector's size) as the camera sees it on the floor: a uint8 image, or
-        added (times gain) into the float image `into`, only where a lit projector tile reaches."""
-        m1, m2 = self.proj_map
-        if into is None:
-            return cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        th, tw, t = len(self.prow), len(self.pcol), PROJECTOR_TILE
-        if img.shape != (th * t, tw * t):        # a projector size that is no multiple of the tile
-            img = np.pad(img, ((0, th * t - img.shape[0]), (0, tw * t - img.shape[1])))
-        lit = img.reshape(th, t, tw * t).max(axis=1).reshape(th, tw, t).max(axis=2)
-        cams = (self.tile_reads @ (lit.ravel() > 0).astype(np.float32)).reshape(len(self.crow), len(self.ccol)) > 0
-        edges = np.diff(np.pad(cams.astype(np.int8), ((0, 0), (1, 1))), axis=1)
-        for r, c0 in zip(*np.nonzero(edges == 1)):          # runs of lit tiles in a row: one remap each
-            c1 = c0 + int(np.argmax(edges[r, c0 + 1:] == -1)) + 1
-            y0, y1 = self.crow[r], min(self.crow[r] + CAMERA_TILE, self.h)
-            x0, x1 = self.ccol[c0], min(self.ccol[c0] + CAMERA_TILE * (c1 - c0), self.w)
-            seen = cv2.remap(img, m1[y0:y1, x0:x1], m2[y0:y1, x0:x1], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            roi = into[y0:y1, x0:x1]
-            cv2.scaleAdd(seen.astype(np.float32), gain, roi, dst=roi)
-        return into
+        """The (first) projector's image as the camera sees it (ProjectorView.from_projector)."""
+        return self.views[0].from_projector(img, into, gain)
 
     def _floor(self, g_floor, floor_size, seed, m1, m2, pad) -> np.ndarray:
         """The floor's albedo through the lens (made once on the ideal image, a little larger, then remapped)."""
@@ -193,17 +214,25 @@ class CameraRenderer:
         p = self.p
         inten, black = float(p["projector_intensity"]), float(p["projector_black"])
         illum = cv2.addWeighted(self.cover, inten * black, self.cover, 0.0, ambient * float(p["camera_ambient"]))
+        if self.single:
+            self._add_light(self.views[0], proj_frames, illum, inten, black)
+        else:                    # tiled: each frame an image a projector; their light adds on the floor
+            for j, view in enumerate(self.views):
+                self._add_light(view, [(wgt, imgs[j]) for wgt, imgs in proj_frames], illum, inten, black)
+        return illum
+
+    @staticmethod
+    def _add_light(view: ProjectorView, proj_frames, illum: np.ndarray, inten: float, black: float) -> None:
         lit = [(wgt, img) for wgt, img in proj_frames if wgt > 0 and img.any()]
         if len(lit) == 1:
-            self._from_projector(lit[0][1], illum, lit[0][0] * inten * (1 - black) / 255.0)
+            view.from_projector(lit[0][1], illum, lit[0][0] * inten * (1 - black) / 255.0)
         elif lit:                # the exposure's frames summed on the projector's side first: one remap
             total, mix, acc = lit[0][0], lit[0][1], lit[0][0]
             for wgt, img in lit[1:]:
                 total += wgt
                 mix = cv2.addWeighted(mix, acc / total, img, wgt / total, 0.0)    # uint8, rounded
                 acc = total
-            self._from_projector(mix, illum, total * inten * (1 - black) / 255.0)
-        return illum
+            view.from_projector(mix, illum, total * inten * (1 - black) / 255.0)
 
     def draw_robots(self, albedo: np.ndarray, emissive: list, ids, A: np.ndarray, led_rgb) -> None:
         """Paint bodies, panels and tags into the albedo image; collect LED sprites. A: tag->floor per robot."""

@@ -52,6 +52,8 @@ class ProjectCore:
         h = config.get("homography_cam_to_proj")   # None: not calibrated yet; no spots until a calibration comes
         self.H = None if h is None else _homography(h)
         self.lockstep = bool(config.get("lockstep", True))
+        # a tiled arena's projector k (docs/tiles.md): only the entries the protocol gave tile k; None: every entry
+        self.tile = None if config.get("tile") is None else int(config["tile"])
         self.timeline: dict[int, dict[int, int]] = {}   # robot -> frame index -> level
         self.spots: dict[int, list] = {}                # robot -> outline in projector px (latest)
         self.markers_by_stamp: dict[int, dict] = {}
@@ -135,6 +137,8 @@ class ProjectCore:
 
     def _add_entries(self, sched: dict) -> None:
         for e in sched.get("entries", []):
+            if self.tile is not None and e.get("tile") != self.tile:
+                continue
             first, fpb = int(e["first_frame"]), int(e.get("frames_per_bit", 1))
             if self.next_frame is not None and first < self.next_frame * self.planes:
                 self.late_entries += 1

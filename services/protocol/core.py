@@ -41,9 +41,10 @@ import math
 from swarmlight import colours
 from swarmlight import config as configmod
 from swarmlight import link as linkmod
-from swarmlight import topics
+from swarmlight import tiles, topics
 
 from .link_state import CHECKSUM as CHECKSUM_COLOURS, Pending, RobotLink
+from .owners import Owners
 from .stream import RobotStream
 
 DETECTIONS = topics.DETECT_MARKERS
@@ -129,6 +130,7 @@ class ProtocolCore:
         self.presented_ref: tuple[int, int] | None = None   # (frame index, wall ns it went on screen), latest
         self.projected: int | None = None                   # real time: the latest frame index the projector showed
         self.stretched: list[int] = []   # frames k whose previous frame stayed on screen longer (missed refreshes)
+        self.owners = Owners(config)     # tiled arenas: each robot's tile, each entry its tile (docs/tiles.md)
 
     # ------------------------------------------------------------ the core interface
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
@@ -309,7 +311,7 @@ class ProtocolCore:
                 out += [(LINK, {"stamp_ns": stamp, **x}) for x in ev]
             if entries:
                 out.append((SCHEDULE, {"stamp_ns": stamp, "based_on_stamp_ns": self.last_stamp,
-                                       "horizon_frame": horizon, "entries": entries}))
+                                       "horizon_frame": horizon, "entries": self.owners.tag(entries)}))
         return out
 
     def _leds(self, msg: dict) -> list[tuple[str, dict]]:
@@ -328,7 +330,7 @@ class ProtocolCore:
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         if entries:
             out.append((SCHEDULE, {"stamp_ns": S, "based_on_stamp_ns": self.last_stamp, "horizon_frame": horizon,
-                                   "entries": entries}))
+                                   "entries": self.owners.tag(entries)}))
         return out
 
     def _detections(self, msg: dict) -> list[tuple[str, dict]]:
@@ -354,6 +356,7 @@ class ProtocolCore:
                 r["last_pulse_ns"], r["status"] = S, STATUS_OF_COLOUR[name]
             self._link(int(m["id"]))
         self._sighted(msg.get("markers", []))
+        self.owners.update(msg, horizon, lambda r: self.links[r].attempt is not None)
         crowded = overlapping_spots(msg.get("markers", []), self.spot_margin)
         entries, out = [], []
         self.clear = set()
@@ -384,7 +387,7 @@ class ProtocolCore:
             e, ev = rl.step(T, horizon, colour, conf, clear, self.stretched)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
-        sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
+        sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": self.owners.tag(entries)}
         self.last_schedule = [(SCHEDULE, sched)]
         return [(SCHEDULE, sched)] + out + [(STATUS, self._status(S))]
 
@@ -424,6 +427,8 @@ def core_config(cfg: dict, realtime: bool = False, epoch: str = "unix") -> dict:
     """The core's config from the whole configuration and the shell's options: lockstep unless --realtime; in real
     time on wall-clock stamps (--epoch unix: a camera) it follows the frames the projector presented."""
     conf = configmod.core_sections(cfg, ("projector", "camera", "link", "protocol"))
+    if tiles.layout_of(cfg):        # [tiles] only where it changes anything: the default config as it was
+        conf["tiles"] = dict(tiles.section(cfg))
     conf["lockstep"] = not realtime
     conf["projector_clock"] = "presented" if realtime and epoch == "unix" else "frames"
     return conf

@@ -1,0 +1,157 @@
+"""Fuse's pure core: every tile's detections of a camera frame -> one set of robots in the mosaic frame.
+
+Inputs `swarm/tile/<k>/detect/markers` (camera k's pixels), output `swarm/fuse/markers`: a `detections` message
+whose pixels are the mosaic frame's (arena millimetres from the floor's corner: swarmlight.tiles.MOSAIC_PX_PER_M),
+so the protocol, the mission and every projector read it as they read one camera's (docs/tiles.md). Each tile's
+points are mapped through its camera's floor homography (`[fuse] tiles[k].homography`: camera px -> floor m,
+fitted from reference points as `calibrate arena` fits one camera's).
+
+- Counted once: a tag id seen by several cameras is one robot.
+- The better view: the camera whose view has the tag's centre farthest from its image's edge (lens and blur are
+  worst there, and a tag cut by the edge is not seen at all); the view of the last frame is kept until another is
+  better by `view_margin_px`, so a robot standing in the overlap does not flip between two calibrations.
+- Its track across the seam: the id is the track; the fused centre moves only by the calibrations' difference.
+Lockstep: the fused message of stamp S goes out once every tile's detections of S are in (one output an input
+stamp, as every lockstep core answers); a stamp seen again is answered as before (swarmlight.lockstep).
+Each marker gains `tile` (its view) and `views` (how many cameras saw it); `pose` is the arena frame's.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from swarmlight import topics
+from swarmlight.lockstep import LatestAnswer
+from swarmlight.tiles import MOSAIC_PX_PER_M
+
+OUTPUT = topics.FUSE_MARKERS
+DEFAULTS = {"view_margin_px": 8.0}
+
+
+class FuseConfigError(ValueError):
+    pass
+
+
+def _apply(H: np.ndarray, p) -> np.ndarray:
+    p = np.asarray(p, float).reshape(-1, 2)
+    q = np.c_[p, np.ones(len(p))] @ H.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def edge_distance(centre, width: int, height: int) -> float:
+    """Pixels from a point to the nearest edge of a width x height image (negative outside it)."""
+    x, y = float(centre[0]), float(centre[1])
+    return min(x, y, width - 1 - x, height - 1 - y)
+
+
+class FuseCore:
+    name = "fuse"
+    outputs = (OUTPUT,)
+
+    def __init__(self, config: dict):
+        f = {**DEFAULTS, **(config.get("fuse") or {})}
+        views = f.get("tiles") or []
+        if not views:
+            raise FuseConfigError("fuse: [fuse] tiles is empty: one {homography} a tile's camera (docs/tiles.md)")
+        try:
+            self.H = [np.asarray(v["homography"], float).reshape(3, 3) for v in views]
+        except (KeyError, TypeError, ValueError) as e:
+            raise FuseConfigError(f"fuse: [fuse] tiles: each needs a 3x3 homography (camera px -> floor m): {e}") \
+                from None
+        floor = f.get("floor_m") or []
+        if len(floor) != 2 or min(float(v) for v in floor) <= 0:
+            raise FuseConfigError(f"fuse: [fuse] floor_m = {floor!r}: the floor's [width, height] in m")
+        self.size = (int(round(float(floor[0]) * MOSAIC_PX_PER_M)), int(round(float(floor[1]) * MOSAIC_PX_PER_M)))
+        self.margin = float(f["view_margin_px"])
+        self.inputs = tuple(topics.tile(k, topics.DETECT_MARKERS) for k in range(len(self.H)))
+        self.index = {t: k for k, t in enumerate(self.inputs)}
+        self.pending: dict[int, dict[int, dict]] = {}     # stamp -> tile -> its detections
+        self.view: dict[int, int] = {}                    # robot -> the tile its last pose came from
+        self.latest = LatestAnswer()
+        self.counters: Counter = Counter()
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        k = self.index.get(topic)
+        if k is None:
+            self.counters["ignored_topic"] += 1
+            return []
+        stamp = int(msg["stamp_ns"])
+        if (again := self.latest.again(stamp)) is not None:
+            return again
+        got = self.pending.setdefault(stamp, {})
+        got[k] = msg
+        if len(got) < len(self.H):
+            return []
+        for s in [s for s in self.pending if s < stamp]:   # stamps some tile never answered: never fused
+            self.counters["incomplete_frames"] += 1
+            del self.pending[s]
+        return self.latest.answered(stamp, [(OUTPUT, self.fuse(self.pending.pop(stamp)))])
+
+    def fuse(self, by_tile: dict[int, dict]) -> dict:
+        """One detections message of the mosaic frame from each tile's detections of the same camera frame."""
+        seen: dict[int, list[tuple[float, int, dict]]] = {}
+        for k in sorted(by_tile):
+            d = by_tile[k]
+            w, h = int(d["width"]), int(d["height"])
+            for m in d.get("markers", []):
+                seen.setdefault(int(m["id"]), []).append((edge_distance(m["centre"], w, h), k, m))
+        markers = []
+        for rid in sorted(seen):
+            views = seen[rid]
+            best = max(views, key=lambda v: (v[0], -v[1]))
+            last = next((v for v in views if v[1] == self.view.get(rid)), None)
+            pick = last if last is not None and last[0] >= best[0] - self.margin else best
+            if len(views) > 1:
+                self.counters["in_overlap"] += 1
+            if rid in self.view and pick[1] != self.view[rid]:
+                self.counters["view_switches"] += 1
+            self.view[rid] = pick[1]
+            markers.append(self._mapped(pick[2], pick[1], len(views)))
+        first = by_tile[min(by_tile)]
+        return {"stamp_ns": int(first["stamp_ns"]), "frame_stamp_ns": int(first.get("frame_stamp_ns",
+                                                                                   first["stamp_ns"])),
+                "frame_index": int(first.get("frame_index", 0)), "width": self.size[0], "height": self.size[1],
+                "dictionary": first.get("dictionary", ""), "markers": markers}
+
+    def _mapped(self, m: dict, k: int, views: int) -> dict:
+        """A marker of camera k's pixels in the mosaic frame's (floor m x MOSAIC_PX_PER_M)."""
+        H = self.H[k]
+        s = MOSAIC_PX_PER_M
+
+        def px(p):
+            return np.round(_apply(H, p) * s, 3)
+        corners = px(m["corners"])
+        centre = px([m["centre"]])[0]
+        top = (corners[0] + corners[1]) / 2
+        heading = math.atan2(float(top[1] - centre[1]), float(top[0] - centre[0]))
+        out = {"id": int(m["id"]), "corners": corners.tolist(), "centre": centre.tolist(),
+               "heading_rad": round(heading, 6),
+               "pose": {"x_m": round(float(centre[0]) / s, 6), "y_m": round(float(centre[1]) / s, 6),
+                        "heading_rad": round(heading, 6)},
+               "tile": k, "views": views}
+        spot = m.get("spot")
+        if spot:
+            c_cam = np.asarray(spot["centre"], float)
+            o_cam = np.asarray(spot["outline"], float).reshape(-1, 2)
+            c, o = px([c_cam])[0], px(o_cam)
+            scale = float(np.linalg.norm(o - c, axis=1).mean() / max(np.linalg.norm(o_cam - c_cam, axis=1).mean(),
+                                                                     1e-9))
+            pr = spot.get("panel_radius")
+            out["spot"] = {"centre": c.tolist(), "outline": o.tolist(),
+                           "panel_radius": None if pr is None else round(float(pr) * scale, 3)}
+        led = m.get("led")
+        if led:
+            out["led"] = {**led, **({"centre": px([led["centre"]])[0].tolist()} if led.get("centre") else {})}
+        else:
+            out["led"] = led
+        return out
+
+
+def core_config(cfg: dict, homographies: list, floor_m) -> dict:
+    """The core's config: [fuse] with each tile camera's floor homography (the shell's calibration) and the floor."""
+    f = {**DEFAULTS, **(cfg.get("fuse") or {})}
+    f["tiles"] = [{"homography": np.asarray(H, float).tolist()} for H in homographies]
+    f["floor_m"] = [float(v) for v in floor_m]
+    return {"fuse": f}

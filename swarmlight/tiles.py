@@ -1,0 +1,149 @@
+"""Tiled arenas (docs/tiles.md): the layout of C x R tiles over the floor, the owner rule of the handoff, and
+the renaming that runs an unchanged core as tile k's. Pure data and arithmetic: no service, no I/O.
+
+Tile k = row * C + column, row 0 at y = 0 (the floor frame: metres from its corner, x right, y up). Its cell is
+its share of the floor; its field is the cell grown by `overlap_m` on every side it shares with a neighbour:
+where its camera sees and its projector lights.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from . import topics
+
+MOSAIC_PX_PER_M = 1000.0      # the mosaic frame: arena millimetres as pixels, what fuse gives and protocol plans in
+LAYOUT = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+DEFAULTS = {"layout": "", "overlap_m": 0.2, "mount_offset_m": 0.02, "mount_yaw_deg": 2.0, "mount_tilt_deg": 3.0,
+            "lens_error": 0.03}
+
+
+class TileConfigError(ValueError):
+    pass
+
+
+def parse_layout(layout: str) -> tuple[int, int] | None:
+    """"CxR" -> (C, R); "" -> None (one camera and one projector)."""
+    if layout is None or str(layout).strip() == "":
+        return None
+    m = LAYOUT.match(str(layout))
+    if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise TileConfigError(f"[tiles] layout = {layout!r}: expected \"CxR\" (columns x rows, each >= 1, e.g. "
+                              f"\"2x2\") or \"\" for one camera")
+    return int(m.group(1)), int(m.group(2))
+
+
+def section(cfg: dict) -> dict:
+    """[tiles] with its defaults."""
+    return {**DEFAULTS, **(cfg.get("tiles") or {})}
+
+
+def layout_of(cfg: dict) -> tuple[int, int] | None:
+    return parse_layout(section(cfg)["layout"])
+
+
+@dataclass(frozen=True)
+class Grid:
+    cols: int
+    rows: int
+    floor_w: float
+    floor_h: float
+    overlap_m: float
+
+    @property
+    def count(self) -> int:
+        return self.cols * self.rows
+
+    def check(self, body_radius_m: float) -> "Grid":
+        """The grid, or a TileConfigError naming what cannot work."""
+        cw, ch = self.floor_w / self.cols, self.floor_h / self.rows
+        if self.overlap_m < 0:
+            raise TileConfigError(f"[tiles] overlap_m = {self.overlap_m}: negative, neighbouring tiles would leave "
+                                  f"a gap of {-self.overlap_m:.3f} m of floor that no camera sees")
+        if self.count > 1 and self.overlap_m < 2 * body_radius_m:
+            raise TileConfigError(f"[tiles] overlap_m = {self.overlap_m}: under a robot's body "
+                                  f"({2 * body_radius_m:.3f} m across): a robot crossing a seam would never be "
+                                  f"seen and lit whole by one tile, so it could not be handed over")
+        if self.overlap_m >= min(cw if self.cols > 1 else float("inf"), ch if self.rows > 1 else float("inf")):
+            raise TileConfigError(f"[tiles] overlap_m = {self.overlap_m}: not less than a cell "
+                                  f"({cw:.3f} x {ch:.3f} m): a tile's field would swallow its neighbour's cell")
+        return self
+
+    def cell(self, k: int) -> tuple[float, float, float, float]:
+        """Tile k's share of the floor (x0, y0, x1, y1), m."""
+        if not 0 <= k < self.count:
+            raise TileConfigError(f"tile {k}: the layout {self.cols}x{self.rows} has tiles 0..{self.count - 1}")
+        c, r = k % self.cols, k // self.cols
+        cw, ch = self.floor_w / self.cols, self.floor_h / self.rows
+        return c * cw, r * ch, (c + 1) * cw, (r + 1) * ch
+
+    def field(self, k: int) -> tuple[float, float, float, float]:
+        """Tile k's cell grown by the overlap towards its neighbours (never past the floor's edge)."""
+        x0, y0, x1, y1 = self.cell(k)
+        o = self.overlap_m
+        return max(x0 - o, 0.0), max(y0 - o, 0.0), min(x1 + o, self.floor_w), min(y1 + o, self.floor_h)
+
+    def tile_at(self, x: float, y: float) -> int:
+        """The tile whose cell holds (x, y); a point off the floor counts for the nearest cell."""
+        c = min(max(int(x / (self.floor_w / self.cols)), 0), self.cols - 1)
+        r = min(max(int(y / (self.floor_h / self.rows)), 0), self.rows - 1)
+        return r * self.cols + c
+
+    def in_field(self, k: int, x: float, y: float) -> bool:
+        x0, y0, x1, y1 = self.field(k)
+        return x0 <= x <= x1 and y0 <= y <= y1
+
+    def in_overlap(self, x: float, y: float) -> bool:
+        """(x, y) lies in more than one tile's field."""
+        return sum(self.in_field(k, x, y) for k in range(self.count)) > 1
+
+
+def grid_from_config(cfg: dict, floor_w: float, floor_h: float, body_radius_m: float) -> Grid | None:
+    """The grid of [tiles] over a floor of floor_w x floor_h m (None: untiled), checked."""
+    lay = layout_of(cfg)
+    if lay is None:
+        return None
+    return Grid(lay[0], lay[1], float(floor_w), float(floor_h), float(section(cfg)["overlap_m"])).check(body_radius_m)
+
+
+def hand_over(grid: Grid, owner: int | None, x: float, y: float, free: bool) -> tuple[int, bool]:
+    """The owner rule (docs/tiles.md): (owner now, forced). A robot with no owner yet takes the tile whose cell
+    holds it. An owner is kept while the robot is in its cell, and while its link is busy (not `free`) and it is
+    in the owner's field (the overlap); a free robot out of its owner's cell passes to the cell it is in. Only a
+    busy robot that left its owner's field is handed over at once: forced (its exchange is lost and retried)."""
+    here = grid.tile_at(x, y)
+    if owner is None or owner == here:
+        return here, False
+    if free:
+        return here, False
+    if grid.in_field(owner, x, y):
+        return owner, False
+    return here, True
+
+
+class Retopic:
+    """A core run under other topic names: inputs renamed to the core's own before a step, outputs after it.
+    How tile k's capture, detect and project run the unchanged cores on `swarm/tile/<k>/...` (docs/tiles.md).
+    `rename` maps outside -> inside for inputs and inside -> outside for outputs (one map: a core's input and
+    output topics never coincide)."""
+
+    def __init__(self, core, rename: dict[str, str]):
+        self.core = core
+        self.name = core.name
+        self.to_inside = {o: i for o, i in rename.items() if i in core.inputs}
+        self.to_outside = {i: o for o, i in rename.items() if i in core.outputs}
+        outside = {i: o for o, i in self.to_inside.items()}
+        self.inputs = tuple(outside.get(t, t) for t in core.inputs)
+        self.outputs = tuple(self.to_outside.get(t, t) for t in core.outputs)
+
+    def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        out = self.core.step(self.to_inside.get(topic, topic), msg)
+        return [(self.to_outside.get(t, t), m) for t, m in out]
+
+    def __getattr__(self, name):          # everything else (counters, initial, shell_fields ...) is the core's
+        return getattr(self.core, name)
+
+
+def tile_rename(k: int, keys: tuple[str, ...], shared: dict[str, str] | None = None) -> dict[str, str]:
+    """The rename map of tile k's core: each of KEYS as tile k's stream, plus SHARED (outside -> inside)."""
+    return {**{topics.tile(k, key): key for key in keys}, **(shared or {})}
