@@ -1,0 +1,63 @@
+"""A tiled session's own figures (docs/tiles.md, issue 30's "done when"), from its messages and the arena's truth:
+how far the fused poses are from the truth (in the overlaps too), robots counted twice, tracks lost in an overlap,
+packets sent to robots in an overlap and how many of their commands were acked, commands whose entries went to
+two tiles. Pure: messages in, a dict out."""
+from __future__ import annotations
+
+import bisect
+import math
+from collections import defaultdict
+
+from . import topics
+from .tiles import Grid
+
+
+def _q(a: list[float], p: float) -> float | None:
+    return round(a[min(len(a) - 1, int(p * len(a)))] * 1000, 2) if a else None
+
+
+def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
+    truth = {m["stamp_ns"]: {r["id"]: r for r in m["robots"]} for t, m in msgs if t == topics.ARENA_TRUTH}
+    stamps = sorted(truth)
+
+    def truth_at(s: int) -> dict:
+        return truth[stamps[min(bisect.bisect_left(stamps, s), len(stamps) - 1)]] if stamps else {}
+
+    err, err_overlap, twice, lost = [], [], 0, 0
+    seen_last: set[int] = set()
+    for m in (m for t, m in msgs if t == topics.FUSE_MARKERS):
+        ids = [x["id"] for x in m["markers"]]
+        twice += len(ids) - len(set(ids))
+        tr = truth.get(m["stamp_ns"], {})
+        for x in m["markers"]:
+            r = tr.get(x["id"])
+            if r is not None and x.get("pose"):
+                e = math.hypot(x["pose"]["x_m"] - r["x_m"], x["pose"]["y_m"] - r["y_m"])
+                err.append(e)
+                if grid.in_overlap(r["x_m"], r["y_m"]):
+                    err_overlap.append(e)
+        lost += sum(1 for rid in seen_last - set(ids) if rid in tr and grid.in_overlap(tr[rid]["x_m"], tr[rid]["y_m"]))
+        seen_last = set(ids)
+    sent_in_overlap, acked = set(), set()
+    for t, m in msgs:
+        if t != topics.PROTOCOL_LINK:
+            continue
+        if m["event"] == "sent":
+            r = truth_at(m["stamp_ns"]).get(m["robot"])
+            if r is not None and grid.in_overlap(r["x_m"], r["y_m"]):
+                sent_in_overlap.add(m["command_id"])
+        elif m["event"] == "acked":
+            acked.add(m["command_id"])
+    tiles_of = defaultdict(set)
+    for t, m in msgs:
+        if t == topics.PROTOCOL_SCHEDULE:
+            for e in m["entries"]:
+                tiles_of[e.get("command_id")].add(e.get("tile"))
+    err.sort()
+    err_overlap.sort()
+    return {"pose_err_mm": {"median": _q(err, 0.5), "p95": _q(err, 0.95), "max": _q(err, 1.0)},
+            "overlap_pose_err_mm": {"median": _q(err_overlap, 0.5), "max": _q(err_overlap, 1.0)},
+            "counted_twice": twice, "tracks_lost_in_overlap": lost,
+            "commands_sent_in_overlap": len(sent_in_overlap),
+            "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
+            "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1)}
