@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from . import config as configmod
 from . import recording, topics
 from .compare import NONDETERMINISTIC, first_difference, without_resends
-from .tiles import Retopic
+from .tiles import Retopic, parse_instance
 from .topics import CORES, FRAME_TOPICS
 WORLD = ("arena",)          # what-if replays it as recorded
 OPEN_LOOP = "what_if_open_loop"     # in a world core's config written by --write: its outputs were not re-run
@@ -61,7 +61,7 @@ class Session:
         for i, m in enumerate(recs):
             msg = s.message(i) if m.topic not in FRAME_TOPICS else None
             if m.topic.endswith("/config"):
-                if msg.get("service") in CORES and msg["service"] not in s.configs:
+                if parse_instance(str(msg.get("service")))[0] in CORES and msg["service"] not in s.configs:
                     s.configs[msg["service"]] = msg["config"]
             src, seq = _envelope(m, msg)
             s.index[(m.topic, src, seq)] = i
@@ -200,8 +200,10 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
         i = s.index.get((topic, source, seq))
         return None if i is None else s.message(i)
 
-    for name in [n for n in CORES if n in configs]:
-        core = load_core(name, configs[name])
+    # in the order data flows; a tiled arena's instances (detect-0 ...) in tile order within their service's place
+    order = sorted(configs, key=lambda n: (list(CORES).index(parse_instance(n)[0]), parse_instance(n)[1] or 0))
+    for name in order:
+        core = load_core(parse_instance(name)[0], configs[name])
         if not getattr(core, "replayable", True):   # it read a device (a camera): its output is the input
             report["cores"][name] = {"skipped": core.replayable_why, "config": _device(configs[name])}
             continue

@@ -32,3 +32,20 @@ def scene_for(robots: int) -> tuple[str | None, list[str]]:
     raise SceneError(f"--robots {robots}: the largest built-in scene is {SCENES[-1][0]} robots "
                      f"({SCENES[-1][1]}); for more give a --config with a larger camera mode "
                      f"(camera.width/height), a larger dictionary (camera.dictionary) and [arena] floor_fill")
+
+
+DICTIONARIES = (50, 100, 250, 1000)      # DICT_4X4_<n>: the ids a scene's dictionary may need
+
+
+def tiled_scene_for(robots: int, count: int) -> tuple[str | None, list[str]]:
+    """`up --tiles CxR --robots N`: each tile's camera the scene of its share of the robots (N / tiles), its
+    dictionary large enough for all N ids (docs/tiles.md)."""
+    path, sets = scene_for(-(-robots // max(count, 1)))
+    have = configmod.load(path, sets)["camera"]["dictionary"]
+    size = int(str(have).rsplit("_", 1)[-1])
+    if robots > size:
+        need = next((n for n in DICTIONARIES if n >= robots), None)
+        if need is None:
+            raise SceneError(f"--robots {robots}: no 4x4 dictionary has that many ids (at most {DICTIONARIES[-1]})")
+        sets = [*sets, f'camera.dictionary="DICT_4X4_{need}"']
+    return path, sets

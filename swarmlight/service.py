@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 
-from . import config as configmod, logs, topics
+from . import config as configmod, logs, tiles, topics
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
 
 STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
@@ -107,5 +107,7 @@ def run_parsed(name: str, args: argparse.Namespace) -> int:
     cfg = configmod.load(args.config, args.set)
     stop = Stop(STOP_GRACE_S).install()
     bus_cfg: BusConfig = bus_config_from_args(args)
-    with Bus(bus_cfg, name) as bus:
+    # a tiled arena's instance of a per-tile service publishes as itself (detect-2: docs/tiles.md)
+    who = name if getattr(args, "tile", None) is None else tiles.instance(name, args.tile)
+    with Bus(bus_cfg, who) as bus:
         return int(mod.run(args, cfg, bus, stop) or 0)

@@ -56,13 +56,6 @@ def calibrate(cfg: dict) -> dict:
     return out
 
 
-def mosaic_to_projector(cam_to_proj, cam_to_floor) -> np.ndarray:
-    """Mosaic px (floor mm) -> projector px, through the tile's camera: what its project service maps spots by."""
-    s = 1.0 / tiles.MOSAIC_PX_PER_M
-    H = np.asarray(cam_to_proj, float) @ np.linalg.inv(np.asarray(cam_to_floor, float)) @ np.diag([s, s, 1.0])
-    return H / H[2, 2]
-
-
 def core_configs(cfg: dict, calib: dict) -> dict[str, tuple[str, dict]]:
     """Every core of the tiled loop: instance name -> (core name, config). Tile k's capture, detect and project
     run as `capture/k` ... under tile k's topics (tiles.Retopic, the map in their config: `rename`)."""
@@ -73,16 +66,16 @@ def core_configs(cfg: dict, calib: dict) -> dict[str, tuple[str, dict]]:
     from services.protocol.core import core_config as protocol_cc
     full = cal.embed_camera_calibration(cfg)
     n = len(calib["cam_to_floor"])
-    fused = {topics.FUSE_MARKERS: topics.DETECT_MARKERS}
+    fused = tiles.FUSED
     out: dict[str, tuple[str, dict]] = {"arena": ("arena", arena_config(cfg))}
     for k in range(n):
         out[f"capture/{k}"] = ("capture", {"encoding": "as_received", "jpeg_quality": 90,
-                                           "rename": tiles.tile_rename(k, (topics.ARENA_FRAME, topics.CAPTURE_FRAME))})
+                                           "rename": tiles.tile_rename(k, tiles.TILE_KEYS["capture"])})
         out[f"detect/{k}"] = ("detect", {**detect_cc(full), "rename": tiles.tile_rename(
-            k, (topics.CAPTURE_FRAME, topics.DETECT_MARKERS, topics.DETECT_LEDS))})
-        H = mosaic_to_projector(calib["cam_to_proj"][k], calib["cam_to_floor"][k])
+            k, tiles.TILE_KEYS["detect"])})
+        H = tiles.mosaic_to_projector(calib["cam_to_proj"][k], calib["cam_to_floor"][k])
         out[f"project/{k}"] = ("project", {**project_cc(full, H.tolist(), lockstep=True), "tile": k,
-                                           "rename": tiles.tile_rename(k, (topics.PROJECT_FRAME,), fused)})
+                                           "rename": tiles.tile_rename(k, tiles.TILE_KEYS["project"], fused)})
     out["fuse"] = ("fuse", fuse_cc(full, calib["cam_to_floor"], calib["floor_m"]))
     out["mission"] = ("mission", {**mission_cc(full), "rename": dict(fused)})
     out["protocol"] = ("protocol", {**protocol_cc(full), "rename": dict(fused)})
@@ -91,3 +84,10 @@ def core_configs(cfg: dict, calib: dict) -> dict[str, tuple[str, dict]]:
 
 def build_cores(configs: dict[str, tuple[str, dict]]) -> dict:
     return {inst: load_core(name, c) for inst, (name, c) in configs.items()}
+
+
+def save_calibration(calib: dict, path) -> None:
+    """The calibration as the services read it back ([tiles] calibration, swarmlight.tiles.read_calibration)."""
+    import json
+    with open(path, "w") as f:
+        json.dump(calib, f)

@@ -10,12 +10,14 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+import numpy as np
+
 from . import topics
 
 MOSAIC_PX_PER_M = 1000.0      # the mosaic frame: arena millimetres as pixels, what fuse gives and protocol plans in
 LAYOUT = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 DEFAULTS = {"layout": "", "overlap_m": 0.2, "mount_offset_m": 0.02, "mount_yaw_deg": 2.0, "mount_tilt_deg": 3.0,
-            "lens_error": 0.03}
+            "lens_error": 0.03, "calibration": ""}
 
 
 class TileConfigError(ValueError):
@@ -127,9 +129,9 @@ class Retopic:
     `rename` maps outside -> inside for inputs and inside -> outside for outputs (one map: a core's input and
     output topics never coincide)."""
 
-    def __init__(self, core, rename: dict[str, str]):
+    def __init__(self, core, rename: dict[str, str], name: str | None = None):
         self.core = core
-        self.name = core.name
+        self.name = name or core.name
         self.to_inside = {o: i for o, i in rename.items() if i in core.inputs}
         self.to_outside = {i: o for o, i in rename.items() if i in core.outputs}
         outside = {i: o for o, i in self.to_inside.items()}
@@ -147,3 +149,70 @@ class Retopic:
 def tile_rename(k: int, keys: tuple[str, ...], shared: dict[str, str] | None = None) -> dict[str, str]:
     """The rename map of tile k's core: each of KEYS as tile k's stream, plus SHARED (outside -> inside)."""
     return {**{topics.tile(k, key): key for key in keys}, **(shared or {})}
+
+
+# the cores that read detections read fuse's in a tiled arena (outside -> inside)
+FUSED = {topics.FUSE_MARKERS: topics.DETECT_MARKERS}
+# each tile's own streams, by the core that runs once a tile
+TILE_KEYS = {"capture": (topics.ARENA_FRAME, topics.CAPTURE_FRAME),
+             "detect": (topics.CAPTURE_FRAME, topics.DETECT_MARKERS, topics.DETECT_LEDS),
+             "project": (topics.PROJECT_FRAME,)}
+
+
+def instance(service: str, k: int) -> str:
+    """Tile k's instance of a service: its name on the bus (liveliness, telemetry, config) and in `up`."""
+    return f"{service}-{int(k)}"
+
+
+def parse_instance(name: str) -> tuple[str, int | None]:
+    """"detect-2" -> ("detect", 2); "protocol" -> ("protocol", None)."""
+    base, _, k = name.rpartition("-")
+    return (base, int(k)) if base and k.isdigit() else (name, None)
+
+
+def as_tile(core_cls, conf: dict, k: int | None):
+    """(core, its config): tile k's instance of a per-tile core (CORE_CLS built from CONF) under tile k's topics,
+    its config with the rename and, for a projector, its tile (replay rebuilds it from that); k None: untiled."""
+    if k is None:
+        return core_cls(conf), conf
+    name = core_cls.name
+    rename = tile_rename(k, TILE_KEYS[name], FUSED if name == "project" else None)
+    conf = {**conf, "rename": rename, **({"tile": int(k)} if name == "project" else {})}
+    return Retopic(core_cls(conf), rename, instance(name, k)), conf
+
+
+def reading_fused(core_cls, conf: dict, cfg: dict):
+    """(core, its config): in a tiled arena a core that reads detections reads fuse's; untiled: as they are."""
+    if layout_of(cfg) is None:
+        return core_cls(conf), conf
+    conf = {**conf, "rename": dict(FUSED)}
+    return Retopic(core_cls(conf), dict(FUSED)), conf
+
+
+def mosaic_to_projector(cam_to_proj, cam_to_floor) -> np.ndarray:
+    """Mosaic px (floor mm) -> projector px, through the tile's camera: what its project service maps spots by."""
+    s = 1.0 / MOSAIC_PX_PER_M
+    H = np.asarray(cam_to_proj, float) @ np.linalg.inv(np.asarray(cam_to_floor, float)) @ np.diag([s, s, 1.0])
+    return H / H[2, 2]
+
+
+def read_calibration(cfg: dict) -> dict:
+    """The tiles' calibration ([tiles] calibration: `up` writes it, swarmlight/tileloop.py fits it): each tile's
+    cam_to_proj and cam_to_floor homographies and the floor; a missing or broken one is a TileConfigError."""
+    import json
+    from .config import resolve_path
+    path = str(section(cfg).get("calibration") or "")
+    if not path:
+        raise TileConfigError("[tiles] calibration is not set: `swarmlight up --tiles CxR` fits one and sets it")
+    try:
+        with open(resolve_path(path)) as f:
+            d = json.load(f)
+    except (OSError, ValueError) as e:
+        raise TileConfigError(f"[tiles] calibration {path}: {e}") from None
+    lay = layout_of(cfg)
+    n = lay[0] * lay[1] if lay else 0
+    for key in ("cam_to_proj", "cam_to_floor"):
+        if len(d.get(key) or []) != n:
+            raise TileConfigError(f"[tiles] calibration {path}: {key} has {len(d.get(key) or [])} tiles, the layout "
+                                  f"{section(cfg)['layout']!r} {n}")
+    return d

@@ -16,6 +16,27 @@ def _q(a: list[float], p: float) -> float | None:
     return round(a[min(len(a) - 1, int(p * len(a)))] * 1000, 2) if a else None
 
 
+def spots_off_their_tile(msgs: list[tuple[str, dict]]) -> tuple[int, int]:
+    """(spots shown, of them shown by a projector other than the tile their entry named): each robot's light
+    from its owner's projector only."""
+    tile_of: dict[tuple[int, int], int] = {}
+    for t, m in msgs:
+        if t == topics.PROTOCOL_SCHEDULE:
+            for e in m["entries"]:
+                for i in range(len(e["bits"]) * int(e.get("frames_per_bit", 1))):
+                    tile_of[(e["robot"], e["first_frame"] + i)] = e.get("tile")
+    shown = off = 0
+    for t, m in msgs:
+        base = topics.untile(t)
+        if base != topics.PROJECT_FRAME or base == t:
+            continue
+        k = int(t[len(topics.TILE_PREFIX):].split("/", 1)[0])
+        for s in m["spots"]:
+            shown += 1
+            off += tile_of.get((s["robot"], m["frame_index"])) != k
+    return shown, off
+
+
 def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
     truth = {m["stamp_ns"]: {r["id"]: r for r in m["robots"]} for t, m in msgs if t == topics.ARENA_TRUTH}
     stamps = sorted(truth)
@@ -60,4 +81,5 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
             "counted_twice": twice, "tracks_lost_in_overlap": lost,
             "commands_sent_in_overlap": len(sent_in_overlap),
             "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
-            "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1)}
+            "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1),
+            "spots_shown": spots_off_their_tile(msgs)[0], "spots_off_their_tile": spots_off_their_tile(msgs)[1]}

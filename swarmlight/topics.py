@@ -67,7 +67,7 @@ def inputs(service: str) -> str:
 
 # ---------------------------------------------------------------------------------------------- the services
 # what `swarmlight service NAME` starts: services/NAME/__main__.py
-SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "view")
+SERVICES = ("capture", "detect", "protocol", "project", "arena", "mission", "view", "fuse")
 RECORDER = "record"                            # `swarmlight record`: a process of `up`, no service of its own
 # each service's pure core (module:class), in the order data flows through the loop: `replay --check` and its
 # what-if run them in this order, each fed the outputs of the ones before it
@@ -82,3 +82,4 @@ CORES = {
 }
 # the processes `up` starts, in start order: the recorder first (it must hear everything), then the world, the loop
 START_ORDER = (RECORDER, "arena", "capture", "detect", "protocol", "project", "mission")
+TILED = ("capture", "detect", "project")        # a tiled arena runs these once a tile (capture-0, ...), and fuse

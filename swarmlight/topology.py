@@ -8,7 +8,8 @@ section [roles] (pi = [...], pc = [...]) moves any service.
 """
 from __future__ import annotations
 
-from .topics import START_ORDER
+from .tiles import instance, parse_instance
+from .topics import START_ORDER, TILED
 
 ROLES: dict[str, list[str]] = {
     "pi": ["capture", "project"],
@@ -55,19 +56,34 @@ def services(role: str = "all", sim: bool = True, roles: dict[str, list[str]] | 
     return [n for n in START_ORDER if n in names]
 
 
-def awaited(record: bool = True, mission: bool = True) -> list[str]:
+def tiled_names(names: list[str], count: int) -> list[str]:
+    """A tiled arena's processes: each of TILED once a tile (capture-0, ..., docs/tiles.md), fuse after the detects."""
+    out: list[str] = []
+    for n in names:
+        out += [instance(n, k) for k in range(count)] if n in TILED and count else [n]
+        if n == "detect" and count:
+            out.append("fuse")
+    return out
+
+
+def awaited(record: bool = True, mission: bool = True, tiles: int = 0) -> list[str]:
     """What the lockstep arena waits for before its first frame: every other service of the loop."""
-    return ["capture", "detect", "protocol", "project"] + (["mission"] if mission else []) + \
+    return tiled_names(["capture", "detect", "protocol", "project"], tiles) + (["mission"] if mission else []) + \
         (["record"] if record else [])
 
 
 def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lockstep: bool = True,
                  display: str = "null", jpeg: int | None = None, record_path: str | None = None,
                  record: bool = True, sim: bool = True, source: str = "arena", monitor: int = 0,
-                 view_port: int | None = None, mission: bool = True) -> list[str]:
+                 view_port: int | None = None, mission: bool = True, tiles: int = 0) -> list[str]:
     """The `swarmlight ...` arguments (without the program) that start service NAME, as `up` runs it.
     bus: the bus options (--mode/--connect/...; empty when they come from SWARM_* variables);
     common: --config/--set options every service gets."""
+    base, k = parse_instance(name)
+    if k is not None and base in TILED:         # tile k's instance: the service's own argv, for tile k
+        return [*service_argv(base, bus=bus, common=common, lockstep=lockstep, display=display, jpeg=jpeg,
+                              sim=sim, source=source, monitor=monitor, mission=mission, tiles=tiles),
+                "--tile", str(k)]
     bus, common = list(bus), list(common)
     mode = [] if lockstep else ["--realtime"]
     lossless = ["--lossless"] if lockstep else []
@@ -76,7 +92,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
             raise ValueError("the recorder needs a recording path")
         return ["record", record_path, *bus, *lossless]
     specs = {
-        "arena": ["--await", ",".join(awaited(record, mission)), *mode],
+        "arena": ["--await", ",".join(awaited(record, mission, tiles)), *mode],
         "capture": ["--source", source, *(["--jpeg", str(jpeg)] if jpeg else [])],
         "detect": [],
         "protocol": [*mode, *(["--epoch", "start"] if sim and not lockstep else []),
@@ -84,6 +100,7 @@ def service_argv(name: str, *, bus: list[str] = (), common: list[str] = (), lock
         "project": ["--display", display, *(["--monitor", str(monitor)] if monitor else []), *mode,
                     *(["--epoch", "start"] if sim and not lockstep else [])],
         "mission": [],
+        "fuse": [],
         "view": ["--port", str(view_port)] if view_port else [],
     }
     if name not in specs:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from swarmlight import config as configmod, tileloop, topics
+from swarmlight import config as configmod, tileloop
 from swarmlight.inprocess import run
 from swarmlight.summary import summarise
-from swarmlight.tilesummary import tile_figures
+from swarmlight.tilesummary import spots_off_their_tile, tile_figures
 
 
 @pytest.fixture(scope="module")
@@ -40,17 +40,5 @@ def test_packets_are_acked_across_the_seams_and_none_is_wrong(session):
 
 def test_each_projector_shows_only_its_own_robots_spots(session):
     _, msgs, _ = session
-    owner_entries = {}
-    for tp, m in msgs:
-        if tp == topics.PROTOCOL_SCHEDULE:
-            for e in m["entries"]:
-                for i in range(len(e["bits"])):
-                    owner_entries[(e["robot"], e["first_frame"] + i)] = e["tile"]
-    shown = 0
-    for k in range(4):
-        for tp, m in msgs:
-            if tp == topics.tile(k, topics.PROJECT_FRAME):
-                for s in m["spots"]:
-                    assert owner_entries[(s["robot"], m["frame_index"])] == k
-                    shown += 1
-    assert shown > 100
+    shown, off = spots_off_their_tile(msgs)
+    assert shown > 100 and off == 0

@@ -16,7 +16,8 @@ from swarmlight.loop import Shutter, run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
 
-from .core import SHUTTER_TOPIC, ArenaCore, core_config
+from .core import SHUTTER_TOPIC, core_config
+from .tiled import arena_core
 from .stall import Resend
 
 
@@ -35,7 +36,7 @@ def add_args(p) -> None:
 
 def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args.robots, args.seed, args.realtime)
-    core = ArenaCore(conf)
+    core = arena_core(conf)              # tiled with [tiles] layout (services/arena/tiled.py)
     publish_config(bus, "arena", conf)
     bus.announce("arena")
     missing = bus.wait_for([s for s in args.await_.split(",") if s], args.await_timeout)

@@ -16,10 +16,12 @@ class Resend:
     def turn(self, loop) -> None:
         item = loop.inbox.get(timeout=0.1)
         outs = loop.take(*item) if item is not None else self.idle(loop.core.end_ns)
-        for topic, msg in outs:
+        frames = [(t, m) for t, m in outs if topics.untile(t) == topics.ARENA_FRAME]   # a tiled arena: every camera's
+        if outs:
             self.t = time.monotonic()
-            if topic == topics.ARENA_FRAME:
-                self.last = [(topic, msg)]
+        if frames:                  # the newest camera frame (of every camera)
+            newest = max(m["stamp_ns"] for _, m in frames)
+            self.last = [(t, m) for t, m in frames if m["stamp_ns"] == newest]
         loop.publish(outs)
 
     def idle(self, end_ns: int | None) -> list:

@@ -7,11 +7,12 @@ service is announced; one lost mid-run is reconnected with back-off, shown on sw
 (counters.source_connected 0 while it is away, counters.source_lost, counters.reconnects)."""
 import sys
 
-from swarmlight import logs, topics
+from swarmlight import logs
 from swarmlight.frames import AS_RECEIVED
 from swarmlight.loop import run_core
 from swarmlight.priority import PATH_PRIORITY, raise_priority
 from swarmlight.service import main, publish_config
+from swarmlight.tiles import as_tile
 
 from .core import CaptureCore, core_config
 from .grabber import Grabber
@@ -28,16 +29,18 @@ def add_args(p) -> None:
     p.add_argument("--width", type=int, help="camera: the width asked for ([camera] width)")
     p.add_argument("--height", type=int, help="camera: the height asked for ([camera] height)")
     p.add_argument("--exposure", type=float, help="camera exposure (driver units; [capture] exposure)")
+    p.add_argument("--tile", type=int, metavar="K", help="a tiled arena's camera K: swarm/tile/K/... (docs/tiles.md)")
 
 
 def run(args, cfg, bus, stop) -> int:
     source = args.source or (cfg.get("capture") or {}).get("source") or "arena"
     conf = core_config(cfg, args.jpeg, args.mono, source)
     if source == "arena":
-        publish_config(bus, "capture", conf)
+        core, conf = as_tile(CaptureCore, conf, args.tile)
+        publish_config(bus, core.name, conf)
         if not bus.config.lossless:      # real time: a frame is worth nothing once a newer one is here
             raise_priority()
-        run_core(bus, CaptureCore(conf), stop, latest_only=() if bus.config.lossless else (topics.ARENA_FRAME,))
+        run_core(bus, core, stop, latest_only=() if bus.config.lossless else (core.inputs[0],))
         return 0
     opts, state = source_options(cfg, args, conf["encoding"] == AS_RECEIVED), SourceState()
     try:

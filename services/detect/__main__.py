@@ -10,7 +10,7 @@ from swarmlight.calibration import embed_camera_calibration
 from swarmlight.loop import run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
-from swarmlight import topics
+from swarmlight.tiles import as_tile
 
 from .core import DetectCore, core_config
 
@@ -19,6 +19,7 @@ def add_args(p) -> None:
     p.add_argument("--calib", help="camera calibration file (default: [camera] calibration in the config)")
     p.add_argument("--dict", dest="dictionary", help="ArUco dictionary, e.g. DICT_4X4_50")
     p.add_argument("--worker", metavar="K/N", help="worker K of N sharing the frames (frame_index %% N == K)")
+    p.add_argument("--tile", type=int, metavar="K", help="a tiled arena's camera K: swarm/tile/K/... (docs/tiles.md)")
 
 
 class WorkerBus:
@@ -45,9 +46,9 @@ def run(args, cfg, bus, stop) -> int:
     if args.calib:          # a calibration file of its own, read here into the config the core gets
         cfg = dict(cfg, camera=dict(cfg.get("camera", {}), calibration=args.calib, intrinsics=None))
     conf = core_config(embed_camera_calibration(cfg), args.dictionary, args.worker)
-    core = DetectCore(conf)
-    publish_config(bus, "detect", conf)
-    latest = () if bus.config.lossless else (topics.CAPTURE_FRAME,)
+    core, conf = as_tile(DetectCore, conf, args.tile)
+    publish_config(bus, core.name, conf)
+    latest = () if bus.config.lossless else (core.inputs[0],)
     if latest:               # real time: part of the loop's latency
         # a fair share at the real-time nice, not SCHED_FIFO (why: docs/realtime.md)
         raise_priority()

@@ -3,6 +3,7 @@ from swarmlight.floor import read_arena_frame
 from swarmlight.loop import run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
+from swarmlight.tiles import reading_fused
 
 from .core import MissionCore, core_config
 
@@ -18,10 +19,11 @@ def run(args, cfg, bus, stop) -> int:
     frame = read_arena_frame(cfg)
     if frame is not None:
         conf["mission"] = {**conf["mission"], "arena_frame": frame}
+    core, conf = reading_fused(MissionCore, conf, cfg)     # a tiled arena: fuse's detections
     publish_config(bus, "mission", conf)
     if not bus.config.lossless:       # real time: its answers are on the loop's path (the command's start)
         raise_priority()
-    run_core(bus, MissionCore(conf), stop, on_path=True)
+    run_core(bus, core, stop, on_path=True)
     return 0
 
 

@@ -7,7 +7,7 @@ The window draws the frame code (swarmlight/projector_image.py) over every frame
 `--display window` with no display is a named error before the service is announced (exit 2)."""
 import sys
 
-from swarmlight import config as configmod
+from swarmlight import config as configmod, tiles
 from swarmlight.calibration import load_cam_to_proj
 from swarmlight.loop import run_core
 from swarmlight.projector_image import draw_frame_code, render, render_planes
@@ -24,6 +24,8 @@ def add_args(p) -> None:
     p.add_argument("--monitor", type=int, default=0, help="display index for --display window")
     p.add_argument("--realtime", action="store_true", help="clock frames out at the refresh (default: lockstep)")
     p.add_argument("--calibration", help="projector.json (default: [projector] calibration in the config)")
+    p.add_argument("--tile", type=int, metavar="K", help="a tiled arena's projector K: the entries of tile K, mapped "
+                   "from the mosaic frame by [tiles] calibration (docs/tiles.md)")
     p.add_argument("--epoch", choices=("unix", "start"), default="unix",
                    help="real time: frame 0 at the Unix epoch (stamps are wall-clock, machines in sync), or at "
                         "this service's start (the simulated arena, whose stamps count from 0)")
@@ -31,8 +33,13 @@ def add_args(p) -> None:
 
 def run(args, cfg, bus, stop) -> int:
     path = args.calibration or cfg["projector"].get("calibration")   # none: spots once `up` has calibrated
-    conf = core_config(cfg, load_cam_to_proj(configmod.resolve_path(path)) if path else None, not args.realtime)
-    core = ProjectCore(conf)
+    if args.tile is not None:          # a tile's projector: mosaic frame -> its pixels, through its camera
+        cal = tiles.read_calibration(cfg)
+        cam_to_proj = tiles.mosaic_to_projector(cal["cam_to_proj"][args.tile], cal["cam_to_floor"][args.tile]).tolist()
+    else:
+        cam_to_proj = load_cam_to_proj(configmod.resolve_path(path)) if path else None
+    conf = core_config(cfg, cam_to_proj, not args.realtime)
+    core, conf = tiles.as_tile(ProjectCore, conf, args.tile)
     try:
         window = Window(args.monitor, (core.width, core.height), exact=core.planes > 1) \
             if args.display == "window" else None
@@ -40,7 +47,7 @@ def run(args, cfg, bus, stop) -> int:
         print(f"project: {e}", file=sys.stderr, flush=True)
         return 2
     vsync = window.vsync_period_ns(1e9 / core.refresh_hz) if window is not None else None
-    publish_config(bus, "project", conf)
+    publish_config(bus, core.name, conf)
     frame_code = bool(cfg["projector"].get("frame_code", True))
 
     def draw(msg):

@@ -3,6 +3,7 @@ from swarmlight import logs
 from swarmlight.loop import run_core
 from swarmlight.priority import PATH_PRIORITY, raise_priority
 from swarmlight.service import main, publish_config
+from swarmlight.tiles import reading_fused
 
 from .core import ProtocolCore, core_config
 
@@ -16,7 +17,7 @@ def add_args(p) -> None:
 
 def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, args.realtime, args.epoch)
-    core = ProtocolCore(conf)
+    core, conf = reading_fused(ProtocolCore, conf, cfg)    # a tiled arena: fuse's detections
     publish_config(bus, "protocol", conf)
     if args.realtime:      # cheap and on the loop's path: ahead of the machine where allowed
         logs.get("protocol").info("at %s", raise_priority(deadline=True, fifo_priority=PATH_PRIORITY,

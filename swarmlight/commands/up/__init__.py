@@ -59,6 +59,14 @@ def run_up(a) -> int:
             print(f"projector calibration on the simulated arena: {res['points']} points, "
                   f"RMS back-projection {res['rms_px']:.3f} px -> {calib}", file=sys.stderr)
             extra = ["--set", f"projector.calibration=\"{calib}\""]
+        if plan.tiles:          # every tile's projector and camera, fitted in the simulated arena (tileloop.py)
+            from ...tileloop import calibrate as calibrate_tiles, save_calibration
+            path = logdir / "tiles.json"
+            cal = calibrate_tiles(plan.cfg)
+            save_calibration(cal, path)
+            print(f"tiles: {plan.tiles} projectors calibrated (RMS {max(cal['rms_px']):.3f} px at worst), cameras "
+                  f"fitted to the floor from {min(cal['tags'])}+ tags each -> {path}", file=sys.stderr)
+            extra = ["--set", f"tiles.calibration=\"{path}\""]
         if not plan.sim and Path(plan.proj_calib).is_file() and not a.calibrate:
             extra = ["--set", f"projector.calibration=\"{plan.proj_calib}\""]
         view_sock = view_socket(a.view_port) if "view" in plan.names else None
@@ -109,6 +117,8 @@ def register(sub) -> None:
                    "whose tags the camera reads is picked for N (1..256; default [arena] robots, 8)")
     p.add_argument("--seed", type=int, metavar="K", help="the simulated arena's seed: where the robots start, the "
                    "camera's noise, the mission's commands (default [arena] seed, 1)")
+    p.add_argument("--tiles", metavar="CxR", help="a tiled arena on the simulated arena: C x R tiles, each its own "
+                   "camera and projector (docs/tiles.md); with --robots, each camera the scene of its share")
     p.add_argument("--firmware", choices=("model", "avr"),
                    help="the robots' firmware: the Python model, or the real ELF under simavr (`make firmware`)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds: simulated seconds in "

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ... import config as configmod
-from ... import scenes, topology
+from ... import scenes, tiles, topology
 from ...bus import BusConfig
 from ...calibration import projector_calibration_path
 from ...link import get_layout
@@ -36,6 +36,7 @@ class Plan:
     sim_calibration: bool         # calibrate the simulated projector first (no [projector] calibration)
     proj_calib: str               # hardware: the projector calibration the first run saves or reuses
     view_token_needed: bool       # secured with a view: the page needs a token too
+    tiles: int = 0                # a tiled arena's tiles (docs/tiles.md); 0: one camera and one projector
 
     @property
     def refresh_hz(self) -> float:
@@ -52,18 +53,29 @@ class Plan:
         return {n: topology.service_argv(n, bus=self.child_bus, common=common, lockstep=self.lockstep,
                                          display=self.display, jpeg=a.jpeg, record_path=self.record,
                                          record=bool(self.record), sim=self.sim, source=a.camera or "arena",
-                                         monitor=a.monitor, view_port=view_port, mission=not a.no_mission)
+                                         monitor=a.monitor, view_port=view_port, mission=not a.no_mission,
+                                         tiles=self.tiles)
                 for n in self.names}
 
 
 def plan_up(a) -> Plan:
     sets = list(a.set)
+    try:
+        layout = tiles.parse_layout(getattr(a, "tiles", None) or "")
+    except tiles.TileConfigError as e:
+        raise PlanError(f"--tiles {a.tiles}: {e}") from None
+    count = layout[0] * layout[1] if layout else 0
     if a.sim and a.robots is not None and not a.config:   # a scene whose tags the camera reads (swarmlight/scenes.py)
         try:
-            a.config, scene_sets = scenes.scene_for(a.robots)
+            a.config, scene_sets = scenes.tiled_scene_for(a.robots, count) if count else scenes.scene_for(a.robots)
         except scenes.SceneError as e:
             raise PlanError(str(e)) from None
         sets = scene_sets + sets
+    if layout:
+        if a.camera or a.realtime or a.role != "all":
+            raise PlanError("--tiles: a tiled arena runs on the simulated arena, in lockstep, on one host (for now): "
+                            "drop --camera, --realtime and --role")
+        sets.append(f'tiles.layout="{layout[0]}x{layout[1]}"')
     if a.robots is not None:
         sets.append(f"arena.robots={a.robots}")
     if a.seed is not None:
@@ -84,7 +96,7 @@ def plan_up(a) -> Plan:
                                                        / f"session-{stamp}.mcap"))
     roles = topology.roles_from_config(cfg)
     view = not a.no_view and topology.runs_view(a.role)
-    names = topology.services(a.role, sim=sim, roles=roles)
+    names = topology.tiled_names(topology.services(a.role, sim=sim, roles=roles), count)
     if not record:
         names = [n for n in names if n != "record"]
     if a.no_mission:                                   # an application owns the robots
@@ -102,10 +114,10 @@ def plan_up(a) -> Plan:
     return Plan(cfg=cfg, sets=sets, sim=sim, lockstep=lockstep, display=a.display or ("null" if sim else "window"),
                 record=record, names=names + (["view"] if view else []),
                 here=record if "record" in names else None, hub=hub, child_bus=child_bus, local=local,
-                sim_calibration=sim and not cfg["projector"].get("calibration") and
+                sim_calibration=sim and not count and not cfg["projector"].get("calibration") and
                 "project" in topology.services(a.role, sim=True, roles=roles),
                 proj_calib=a.projector_calibration or projector_calibration_path(cfg),
-                view_token_needed=bool(secure) and view)
+                view_token_needed=bool(secure) and view, tiles=count)
 
 
 def secure_bus(a, names: list[str], lossless: bool) -> tuple[BusConfig, list[str]]:
