@@ -54,3 +54,26 @@ def test_the_two_sides_split_the_services():
     _, pc = plan("--role", "pc", "--no-record", "--no-view", "--connect", "tcp/127.0.0.1:7447")
     assert {"capture", "project"} <= set(pi.names) and not {"detect", "protocol"} & set(pi.names)
     assert {"detect", "protocol"} <= set(pc.names) and not {"capture", "project"} & set(pc.names)
+
+
+def test_tiles_start_a_capture_detect_and_project_a_tile_and_fuse(tmp_path):
+    a, p = plan("--tiles", "2x2", "--robots", "256", "--no-view", "--record", str(tmp_path / "t.mcap"))
+    assert p.tiles == 4 and not p.sim_calibration         # every tile is calibrated by up, not the one projector
+    assert [n for n in p.names if n.startswith(("capture", "detect", "fuse", "project"))] == \
+        ["capture-0", "capture-1", "capture-2", "capture-3", "detect-0", "detect-1", "detect-2", "detect-3", "fuse",
+         "project-0", "project-1", "project-2", "project-3"]
+    argv = p.argv(a, [], None)
+    assert argv["detect-2"][:2] == ["service", "detect"] and argv["detect-2"][-2:] == ["--tile", "2"]
+    assert argv["fuse"][:2] == ["service", "fuse"]
+    waits = argv["arena"][argv["arena"].index("--await") + 1].split(",")
+    assert {"capture-3", "detect-0", "fuse", "project-1", "protocol", "mission", "record"} <= set(waits)
+    s = " ".join(argv["arena"])
+    # each camera the scene of its share (64 robots: config/arena64.toml), a dictionary holding all 256 ids
+    assert 'tiles.layout="2x2"' in s and "arena64.toml" in s and "DICT_4X4_1000" in s
+
+
+def test_tiles_that_cannot_run_are_refused_before_anything_starts():
+    with pytest.raises(PlanError, match="CxR"):
+        plan("--tiles", "2by2")
+    with pytest.raises(PlanError, match="lockstep"):
+        plan("--tiles", "2x2", "--realtime")
