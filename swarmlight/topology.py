@@ -66,6 +66,32 @@ def tiled_names(names: list[str], count: int) -> list[str]:
     return out
 
 
+def tile_role(role: str) -> int | None:
+    """"tile:K" -> K (a tiled arena's tile host: its camera and projector); any other role -> None."""
+    if not role.startswith("tile:"):
+        return None
+    k = role[len("tile:"):]
+    if not k.isdigit():
+        raise ValueError(f"--role {role}: a tile's role is tile:K, K its number (tile:0, tile:1, ...)")
+    return int(k)
+
+
+def tiled_services(role: str, count: int, sim: bool = True, roles: dict[str, list[str]] | None = None) -> list[str]:
+    """A tiled arena's processes on ROLE (docs/tiles.md): all of them; tile:K its capture, detect and project
+    (beside its camera and projector); pc the rest (the arena with --sim, fuse, protocol, mission, the recorder)."""
+    every = tiled_names(services("all", sim=sim, roles=roles), count)
+    k = tile_role(role)
+    if k is not None:
+        if k >= count:
+            raise ValueError(f"--role {role}: the layout has tiles 0..{count - 1}")
+        return [instance(n, k) for n in TILED]
+    if role == "all":
+        return every
+    if role != "pc":
+        raise ValueError(f"--role {role}: a tiled arena's roles are tile:K (0..{count - 1}), pc or all")
+    return [n for n in every if parse_instance(n)[1] is None]
+
+
 def awaited(record: bool = True, mission: bool = True, tiles: int = 0) -> list[str]:
     """What the lockstep arena waits for before its first frame: every other service of the loop."""
     return tiled_names(["capture", "detect", "protocol", "project"], tiles) + (["mission"] if mission else []) + \

@@ -77,3 +77,17 @@ def test_tiles_that_cannot_run_are_refused_before_anything_starts():
         plan("--tiles", "2by2")
     with pytest.raises(PlanError, match="lockstep"):
         plan("--tiles", "2x2", "--realtime")
+
+
+def test_a_tile_host_runs_its_tiles_camera_and_projector_and_the_pc_the_rest(tmp_path):
+    a, tile = plan("--tiles", "2x2", "--role", "tile:3", "--connect", "tcp/10.0.0.1:7447", "--no-record")
+    assert tile.names == ["capture-3", "detect-3", "project-3"]
+    assert tile.argv(a, [], None)["project-3"][-2:] == ["--tile", "3"]
+    _, pc = plan("--tiles", "2x2", "--role", "pc", "--listen", "tcp/0.0.0.0:7447", "--record", str(tmp_path / "r"))
+    assert [n for n in pc.names if n != "view"] == ["record", "arena", "fuse", "protocol", "mission"]
+    with pytest.raises(PlanError, match="tiles 0..3"):
+        plan("--tiles", "2x2", "--role", "tile:4")
+    with pytest.raises(PlanError, match="needs --tiles"):
+        plan("--role", "tile:0")
+    with pytest.raises(PlanError, match="tile:K"):
+        plan("--tiles", "2x2", "--role", "pi")

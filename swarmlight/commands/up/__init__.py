@@ -26,6 +26,14 @@ from .sessions import camera_clearance, report_summary
 from .supervisor import DRAIN_S, Child, Supervisor
 
 
+def role_arg(text: str) -> str:
+    """--role: all, pi, pc or tile:K."""
+    import argparse
+    if text in ("all", "pi", "pc") or (text.startswith("tile:") and text[5:].isdigit()):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: expected all, pi, pc or tile:K")
+
+
 def view_socket(port: int) -> socket.socket:
     """The live view's socket, bound here and inherited by the view (so two `up`s started together cannot both
     take the port): PORT, or any free one (said so) when PORT is taken."""
@@ -148,9 +156,10 @@ def register(sub) -> None:
     p.add_argument("--no-view", action="store_true", help="do not start the live view (swarmlight view)")
     p.add_argument("--log-level", choices=logs.LEVELS, help="the services' diagnostics in their logs from this "
                    "level up (default info)")
-    p.add_argument("--role", choices=("all", "pi", "pc"), default="all",
+    p.add_argument("--role", type=role_arg, default="all",
                    help="start only this side's services (see [roles] in the config): pi = camera and projector "
-                        "side (and the arena with --sim), pc = detect, protocol, recorder, mission")
+                        "side (and the arena with --sim), pc = detect, protocol, recorder, mission; with --tiles: "
+                        "tile:K = tile K's capture, detect and project, pc = the rest (docs/tiles.md)")
     configmod.add_config_args(p)
     add_bus_args(p, secure_help="a keys folder made by `swarmlight keys make`: up hosts the router on TLS only "
                  "(--listen tls/..., default tls/127.0.0.1:<free port>) and starts every service, the recorder "

@@ -72,10 +72,12 @@ def plan_up(a) -> Plan:
             raise PlanError(str(e)) from None
         sets = scene_sets + sets
     if layout:
-        if a.camera or a.realtime or a.role != "all":
-            raise PlanError("--tiles: a tiled arena runs on the simulated arena, in lockstep, on one host (for now): "
-                            "drop --camera, --realtime and --role")
+        if a.camera or a.realtime:
+            raise PlanError("--tiles: a tiled arena runs on the simulated arena, in lockstep (for now): drop "
+                            "--camera and --realtime")
         sets.append(f'tiles.layout="{layout[0]}x{layout[1]}"')
+    elif topology.tile_role(a.role) is not None:
+        raise PlanError(f"--role {a.role}: a tile's role needs --tiles CxR")
     if a.robots is not None:
         sets.append(f"arena.robots={a.robots}")
     if a.seed is not None:
@@ -96,7 +98,11 @@ def plan_up(a) -> Plan:
                                                        / f"session-{stamp}.mcap"))
     roles = topology.roles_from_config(cfg)
     view = not a.no_view and topology.runs_view(a.role)
-    names = topology.tiled_names(topology.services(a.role, sim=sim, roles=roles), count)
+    try:
+        names = topology.tiled_services(a.role, count, sim, roles) if count else \
+            topology.services(a.role, sim=sim, roles=roles)
+    except ValueError as e:
+        raise PlanError(str(e)) from None
     if not record:
         names = [n for n in names if n != "record"]
     if a.no_mission:                                   # an application owns the robots
@@ -115,6 +121,7 @@ def plan_up(a) -> Plan:
                 record=record, names=names + (["view"] if view else []),
                 here=record if "record" in names else None, hub=hub, child_bus=child_bus, local=local,
                 sim_calibration=sim and not count and not cfg["projector"].get("calibration") and
+                topology.tile_role(a.role) is None and
                 "project" in topology.services(a.role, sim=True, roles=roles),
                 proj_calib=a.projector_calibration or projector_calibration_path(cfg),
                 view_token_needed=bool(secure) and view, tiles=count)
