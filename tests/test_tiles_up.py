@@ -42,3 +42,32 @@ def test_a_bad_tiling_is_refused_before_anything_starts(tmp_path):
     p = subprocess.run([sys.executable, "-m", "swarmlight.cli", "up", "--sim", "--tiles", "2by2", "--no-view",
                         "--no-record"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "--tiles 2by2" in p.stderr and "CxR" in p.stderr
+
+
+def test_tile_hosts_and_a_pc_make_one_tiled_arena(tmp_path):
+    """`up --role pc` (the arena, fuse, protocol, mission, the recorder) and four `up --role tile:K`, each its own
+    router, joined over loopback TCP as hosts are: the same loop as one `up`."""
+    from swarmlight.procs import free_port
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    rec, summ = tmp_path / "pc.mcap", tmp_path / "pc.json"
+    common = [sys.executable, "-m", "swarmlight.cli", "up", "--sim", "--tiles", "2x2", "--robots", "16",
+              "--duration", "2", "--no-view"]
+    pc = subprocess.Popen([*common, "--role", "pc", "--listen", ep, "--record", str(rec), "--summary", str(summ),
+                           "--logs", str(tmp_path / "pc")], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, text=True)
+    hosts = [subprocess.Popen([*common, "--role", f"tile:{k}", "--connect", ep, "--no-record",
+                               "--logs", str(tmp_path / f"tile{k}")], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for k in range(4)]
+    try:
+        out = pc.communicate(timeout=300)[0]
+        assert pc.returncode == 0, out
+        for h in hosts:
+            assert h.wait(timeout=60) == 0, h.communicate()[0]
+    finally:
+        for p in [pc, *hosts]:
+            if p.poll() is None:
+                p.kill()
+    t = json.loads(summ.read_text())["total"]
+    assert t["robots"] == 16 and t["commands_wrong"] == 0 and t["packets_acked"] >= 15
+    sources = {m.message().get("source") for m in recording.read(str(rec)) if m.topic.startswith(topics.TILE_PREFIX)}
+    assert {"detect-0", "detect-3", "project-2", "capture-1"} <= sources

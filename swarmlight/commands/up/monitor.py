@@ -5,6 +5,7 @@ import time
 from collections import Counter
 
 from ... import topics
+from ...tiles import parse_instance
 from ...bus import Bus
 
 
@@ -25,7 +26,8 @@ class Monitor:
         self.open: set[str] = set()         # commands the link queued and has not decided (acked or failed) yet
         self.pace_from: tuple[float, float] | None = None   # (wall, simulated s) the pace is measured from
         for k in (topics.PROTOCOL_LINK, topics.PROTOCOL_STATUS, topics.ARENA_TRUTH, topics.APP_COMMAND,
-                  topics.PROJECT_FRAME, topics.PROTOCOL_SCHEDULE, "swarm/telemetry/*"):
+                  topics.PROJECT_FRAME, topics.PROTOCOL_SCHEDULE, "swarm/telemetry/*",
+                  f"{topics.TILE_PREFIX}*/project/frame"):           # a tiled arena's projectors
             bus.subscribe(k, self.on)
 
     def on(self, topic: str, msg: dict) -> None:
@@ -49,7 +51,7 @@ class Monitor:
                 else:
                     self.states[r["robot"]] = r.get("link_state", "?")
                     self.robots_seen.add(r["robot"])
-        elif topic == topics.PROJECT_FRAME:
+        elif topics.untile(topic) == topics.PROJECT_FRAME:
             self.spots += len(msg.get("spots", []))
         elif topic.startswith(topics.TELEMETRY_PREFIX):
             self.times[topic.rsplit("/", 1)[1]] = msg.get("times_ms", {})
@@ -81,7 +83,8 @@ class Monitor:
             st = " ".join(f"{k}:{v}" for k, v in sorted(Counter(self.states.values()).items()))
         bps = self.spots / sim if sim else 0.0     # bits clocked to all robots per second (1 frame a bit)
         data = self.data_bits * self.links["acked"] / max(sim, 1e-9) if sim else 0.0
-        det = self.times.get("detect", {}).get("step_ms")
+        det = max((v.get("step_ms") or 0 for k, v in self.times.items() if parse_instance(k)[0] == "detect"),
+                  default=None)             # the slowest detect (a tiled arena runs one a camera)
         proto = self.times.get("protocol", {}).get("step_ms")
         streamed = f" setpoint frames {self.links['streamed']}" if self.links["streamed"] else ""
         return (f"{bar}{clock}{pace} | robots {len(self.robots_seen)} | "
