@@ -142,6 +142,22 @@ class Retopic:
         out = self.core.step(self.to_inside.get(topic, topic), msg)
         return [(self.to_outside.get(t, t), m) for t, m in out]
 
+    @property
+    def early(self):
+        """The core's early step (real time: detect's LEDs), renamed as `step` is; none where the core has none."""
+        first = self.core.early
+        return lambda topic, msg: [(self.to_outside.get(t, t), m) for t, m in first(self.to_inside.get(topic, topic),
+                                                                                     msg)]
+
+    @property
+    def clock(self):
+        """The core's clock readings (topic, the inputs they come before), those inputs by their outside names."""
+        c = getattr(self.core, "clock", None)
+        if c is None:
+            return None
+        outside = {i: o for o, i in self.to_inside.items()}
+        return c[0], tuple(outside.get(t, t) for t in c[1])
+
     def __getattr__(self, name):          # everything else (counters, initial, shell_fields ...) is the core's
         return getattr(self.core, name)
 

@@ -69,3 +69,16 @@ def test_retopic_runs_a_core_unchanged_under_its_tiles_topics():
     frame = {"stamp_ns": 5, "frame_index": 0, "width": 2, "height": 1, "encoding": "mono8", "data": b"\x00\x01"}
     out = core.step(topics.tile(2, topics.ARENA_FRAME), frame)
     assert [t for t, _ in out] == [topics.tile(2, topics.CAPTURE_FRAME)] and out[0][1]["data"] == b"\x00\x01"
+
+
+def test_retopic_renames_the_early_step_and_the_clock_and_hides_what_the_core_lacks():
+    from services.detect.core import DetectCore
+    from services.protocol.core import ProtocolCore
+    det = tiles.Retopic(DetectCore({}), tiles.tile_rename(1, tiles.TILE_KEYS["detect"]))
+    frame = {"stamp_ns": 5, "frame_index": 0, "width": 8, "height": 8, "encoding": "mono8", "data": bytes(64)}
+    leds = det.early(topics.tile(1, topics.CAPTURE_FRAME), frame)
+    assert [t for t, _ in leds] == [topics.tile(1, topics.DETECT_LEDS)]
+    assert not hasattr(tiles.Retopic(CaptureCore({}), {}), "early")
+    prot = tiles.Retopic(ProtocolCore({"protocol": {}, "projector_clock": "presented"}), dict(tiles.FUSED))
+    assert topics.FUSE_MARKERS in prot.clock[1] and topics.DETECT_MARKERS not in prot.clock[1]
+    assert tiles.Retopic(ProtocolCore({"lockstep": True}), dict(tiles.FUSED)).clock is None
