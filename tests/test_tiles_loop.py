@@ -42,3 +42,10 @@ def test_each_projector_shows_only_its_own_robots_spots(session):
     _, msgs, _ = session
     shown, off = spots_off_their_tile(msgs)
     assert shown > 100 and off == 0
+
+
+def test_a_tile_whose_camera_sees_too_few_tags_to_fit_the_floor_is_named():
+    from swarmlight.calibration import CalibrationError
+    cfg = configmod.load(None, ["tiles.layout=2x2", "arena.robots=2"])
+    with pytest.raises(CalibrationError, match=r"tile \d: camera \d sees [01] tag"):
+        tileloop.calibrate(cfg)
