@@ -1,6 +1,6 @@
 """The floor frame of the services: camera pixels to metres in the arena frame, so the mission's safety filter
 (swarmlight/safety.py MoveFilter) can keep bodies apart and on the floor, and the live view can say how near they
-come. Pure (numpy), but for `read_arena_frame`, which a shell calls.
+come. Pure (numpy, OpenCV), but for `read_arena_frame`, which a shell calls.
 
 Detect's `pose` is not the arena frame: it is solvePnP's, in the camera's own frame (on the simulated arena, 8 robots,
 30 s: mirrored in y, its scale 3 % short, 1.1 cm off at worst after the best affine fit to the truth), so the
@@ -35,41 +35,32 @@ def read_arena_frame(cfg: dict) -> dict | None:
     return d
 
 
-# a tag's corners in its own frame (tag-side units), ArUco order, as the arena draws them (swarmlight/app/frame.py)
+# a tag's corners in its own frame (tag-side units), ArUco order, as the arena draws them (services/arena/geometry.py
+# tag_to_floor)
 TAG_CORNERS = ((-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5))
 
 
 def tag_corners_on_floor(x: float, y: float, heading: float, tag_m: float) -> np.ndarray:
+    """A tag's 4 corners on the floor (m) for a robot at x, y facing heading: as the arena draws it."""
     fx, fy = math.cos(heading), math.sin(heading)
     rx, ry = fy, -fx
     return np.array([[x + tag_m * (rx * u - fx * v), y + tag_m * (ry * u - fy * v)] for u, v in TAG_CORNERS])
 
 
 def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """The least-squares homography (DLT, normalised) taking SRC (N >= 4, 2) to DST."""
-    def norm(p):
-        c = p.mean(0)
-        s = math.sqrt(2) / max(np.sqrt(((p - c) ** 2).sum(1)).mean(), 1e-12)
-        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
-    Ts, Td = norm(src), norm(dst)
-    a = (Ts @ np.c_[src, np.ones(len(src))].T).T
-    b = (Td @ np.c_[dst, np.ones(len(dst))].T).T
-    rows = []
-    for (x, y, _), (u, v, _) in zip(a, b):
-        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
-        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
-    H = np.linalg.svd(np.array(rows))[2][-1].reshape(3, 3)
-    H = np.linalg.inv(Td) @ H @ Ts
-    return H / H[2, 2]
+    """The least-squares homography taking SRC (N >= 4, 2) to DST (OpenCV's, all points, no outlier rejection)."""
+    import cv2
+    H, _ = cv2.findHomography(np.asarray(src, np.float64), np.asarray(dst, np.float64), 0)
+    return H
 
 
 def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
-    q = np.c_[p, np.ones(len(p))] @ H.T
+    q = np.c_[p, np.ones(len(p))] @ np.asarray(H).T
     return q[:, :2] / q[:, 2:3]
 
 
-def _diagonals(c: np.ndarray) -> np.ndarray:
-    """Where the quadrilateral's diagonals cross: the centre of a square seen in perspective."""
+def quad_centre(c: np.ndarray) -> np.ndarray:
+    """Where the quadrilateral's diagonals (0-2, 1-3) cross: the centre of a square seen in perspective."""
     p, r, q, s = c[0], c[2] - c[0], c[1], c[3] - c[1]
     den = r[0] * s[1] - r[1] * s[0]
     if abs(den) < 1e-15:
@@ -77,8 +68,17 @@ def _diagonals(c: np.ndarray) -> np.ndarray:
     return p + ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / den * r
 
 
+def tag_pose(c: np.ndarray) -> tuple[float, float, float]:
+    """A tag's (x, y, heading) from its 4 corners on the floor: the centre where the diagonals cross, the heading
+    from the tag's bottom edge to its top edge (the robot drives along the tag's -y, config [robot_types])."""
+    centre = quad_centre(c)
+    top, bottom = (c[0] + c[1]) / 2, (c[2] + c[3]) / 2
+    return float(centre[0]), float(centre[1]), math.atan2(top[1] - bottom[1], top[0] - bottom[0])
+
+
 class FloorFrame:
-    """Camera px -> floor metres (the arena frame), and the floor's edges (x0, y0, x1, y1)."""
+    """Camera px (distorted, as detect gives them) -> floor metres (the arena frame), and the floor's edges
+    (x0, y0, x1, y1). The one mapping of the services and the Swarm (swarmlight/app/frame.py ArenaFrame)."""
 
     def __init__(self, homography, floor, camera_matrix=None, dist_coeffs=None):
         self.H = np.asarray(homography, float).reshape(3, 3)
@@ -116,13 +116,4 @@ class FloorFrame:
 
     def poses(self, markers: list[dict]) -> dict[int, tuple[float, float, float]]:
         """Each tag's (x, y, heading) on the floor from its corners."""
-        out = {}
-        for m in markers:
-            if not m.get("corners"):
-                continue
-            c = self.to_floor(m["corners"])
-            centre = _diagonals(c)
-            top, bottom = (c[0] + c[1]) / 2, (c[2] + c[3]) / 2
-            out[int(m["id"])] = (float(centre[0]), float(centre[1]),
-                                 math.atan2(top[1] - bottom[1], top[0] - bottom[0]))
-        return out
+        return {int(m["id"]): tag_pose(self.to_floor(m["corners"])) for m in markers if m.get("corners")}

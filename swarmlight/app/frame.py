@@ -10,17 +10,14 @@ the tag's bottom edge to its top edge (the robot drives along the tag's -y, conf
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from ..floor import FloorFrame, quad_centre, tag_corners_on_floor, tag_pose
 from .errors import NoArenaFrame
-
-# tag corners in the tag's own frame (tag-side units), ArUco order: as services/arena/geometry.tag_to_floor
-TAG_CORNERS = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
 
 
 @dataclass(frozen=True)
@@ -49,21 +46,20 @@ class ArenaFrame:
         p = np.asarray(px, np.float64).reshape(-1, 1, 2)
         return cv2.undistortPoints(p, self.camera_matrix, self.dist_coeffs, P=self.camera_matrix).reshape(-1, 2)
 
+    def floor_frame(self) -> FloorFrame:
+        """The mapping itself, as the services use it (swarmlight/floor.py)."""
+        return FloorFrame(self.homography, self.floor, self.camera_matrix, self.dist_coeffs)
+
     def to_floor(self, px) -> np.ndarray:
         """Camera px (distorted, as detect gives them) -> floor metres, (N, 2)."""
-        u = self.undistort(px)
-        return cv2.perspectiveTransform(u.reshape(-1, 1, 2), self.homography).reshape(-1, 2)
+        return self.floor_frame().to_floor(px)
 
     def pose(self, corners, stamp_ns: int) -> Pose:
-        c = self.to_floor(corners)
-        centre = _diagonals(c)
-        top, bottom = (c[0] + c[1]) / 2, (c[2] + c[3]) / 2
-        return Pose(float(centre[0]), float(centre[1]), math.atan2(top[1] - bottom[1], top[0] - bottom[0]),
-                    int(stamp_ns))
+        return Pose(*tag_pose(self.to_floor(corners)), int(stamp_ns))
 
     def poses(self, detections: dict) -> dict[int, Pose]:
-        return {int(m["id"]): self.pose(m["corners"], detections["stamp_ns"]) for m in detections.get("markers", [])
-                if m.get("corners")}
+        stamp = int(detections["stamp_ns"])
+        return {i: Pose(*p, stamp) for i, p in self.floor_frame().poses(detections.get("markers", [])).items()}
 
     def inside(self, x: float, y: float, radius: float) -> bool:
         x0, y0, x1, y1 = self.floor
@@ -105,24 +101,6 @@ def load_arena_frame(path: str | Path) -> ArenaFrame:
     return ArenaFrame.from_json(d, str(path))
 
 
-def _diagonals(c: np.ndarray) -> np.ndarray:
-    """Where the quadrilateral's diagonals (0-2, 1-3) cross: the centre of a square seen in perspective."""
-    p, r = c[0], c[2] - c[0]
-    q, s = c[1], c[3] - c[1]
-    den = r[0] * s[1] - r[1] * s[0]
-    if abs(den) < 1e-15:
-        return c.mean(axis=0)
-    t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / den
-    return p + t * r
-
-
-def tag_corners_on_floor(x: float, y: float, heading: float, tag_m: float) -> np.ndarray:
-    """A tag's 4 corners on the floor (m) for a robot at x, y facing heading: as the arena draws it."""
-    fx, fy = math.cos(heading), math.sin(heading)
-    rx, ry = fy, -fx
-    return np.array([[x + tag_m * (rx * u - fx * v), y + tag_m * (ry * u - fy * v)] for u, v in TAG_CORNERS])
-
-
 def fit_arena_frame(pairs, camera_matrix, dist_coeffs, image_size, floor, tag_m: float | None = None,
                     source: str = "") -> ArenaFrame:
     """The arena frame from reference sightings: pairs of (detected corners (4, 2) px, (x, y[, heading]) on the
@@ -136,7 +114,7 @@ def fit_arena_frame(pairs, camera_matrix, dist_coeffs, image_size, floor, tag_m:
             img += list(u)
             flo += list(tag_corners_on_floor(ref[0], ref[1], ref[2], tag_m))
         else:
-            img.append(_diagonals(u))
+            img.append(quad_centre(u))
             flo.append(ref[:2])
     if len(img) < 4:
         raise NoArenaFrame(f"arena calibration: {len(img)} reference points; at least 4 (4 tags without a "
