@@ -27,9 +27,9 @@ from conftest import ROOT, free_port, wait_until
 
 # bad payloads a topic; the measured run: SWARM_FUZZ_N=10000 SWARM_FUZZ_SECONDS=... (docs/benchmarks.md)
 N = int(os.environ.get("SWARM_FUZZ_N", "100"))
-# simulated: the run ends by itself (after the fuzz is counted), so the loop drains and every output is recorded
-# (25: 12-15 s of wall time on a fast machine, against 3-6 s for the fuzz and its count)
-SECONDS = float(os.environ.get("SWARM_FUZZ_SECONDS", "25"))
+# simulated: a bound on the run, which is stopped as a user stops it (Ctrl-C) once the fuzz is counted (3-6 s of wall
+# time); the recording's tail cut by the stop is the replay check's `after_end`, not a divergence
+SECONDS = float(os.environ.get("SWARM_FUZZ_SECONDS", "300"))
 INPUTS = {c.name: c.inputs for c in (ArenaCore, CaptureCore, DetectCore, MissionCore, ProjectCore, ProtocolCore)}
 INPUTS["record"] = tuple(messages.TOPICS)
 
@@ -76,7 +76,9 @@ def test_fuzz_every_topic_of_a_running_up(tmp_path):
                     from None
             with lock:
                 got = {s: {t: counters[s].get(f"rejected:{t}") for t in ins} for s, ins in INPUTS.items()}
-        assert up.wait(300 + 10 * SECONDS) == 0, text()       # the run ends by itself, after the fuzz
+        assert up.poll() is None, text()                      # it outlived the fuzz ...
+        up.send_signal(signal.SIGINT)                          # ... and stops cleanly at Ctrl-C
+        assert up.wait(120) == 0, text()
     finally:
         if up.poll() is None:
             up.send_signal(signal.SIGTERM)
