@@ -268,7 +268,7 @@ class SafetyFilter:
     Robots are named by IDS (default: the row numbers), so rows may come and go between steps.
 
     EFFECT_S (optional, robot -> time): when the velocities decided now take effect for that robot, where the link
-    says so (a setpoint stream's frames: swarmlight/app/velocity.py); the others at t_s + latency_s. Each robot runs
+    says so (a setpoint stream's frames: swarmlight/velocity.py); the others at t_s + latency_s. Each robot runs
     the latest velocities decided whose time has come (a later decision may take effect before an earlier guess)."""
 
     def __init__(self, cfg: SafetyConfig, solver: str = "daqp"):

@@ -165,7 +165,7 @@ def test_examples_say_why_when_no_system_answers():
 
 def test_set_velocities_on_motion8_is_the_nearest_quantised_move_through_the_stop_and_wait_link(live):
     """The paper's layout carries no setpoints: set_velocities sends, a move at a time, the straight move or spin
-    nearest (v, omega) held 0.4 s (swarmlight/app/velocity.py), through the safety filter, acked by the link."""
+    nearest (v, omega) held 0.4 s (swarmlight/velocity.py), through the safety filter, acked by the link."""
     ep, _, truth = live
     acked = []
     with Swarm(connect=ep) as swarm:

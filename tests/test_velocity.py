@@ -1,4 +1,4 @@
-"""Velocity control through the link, its pure parts (swarmlight/app/velocity.py and SwarmCore's use of it): the
+"""Velocity control through the link, its pure parts (swarmlight/velocity.py and SwarmCore's use of it): the
 camera-to-wheels latency per mode, (v, omega) to setpoint levels, the filter between set_velocities and the link
 (on by default, off only when said), a request that runs out told to stop once, go_to/formation on Steering refused
 at once with the named reason, and the paper's layout sent the nearest quantised move a move at a time."""
@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from swarmlight import config as configmod
-from swarmlight.app import control, velocity
+from swarmlight import velocity
+from swarmlight.app import control
 from swarmlight.app.errors import CommandRejected, GoalUnreachable
 from swarmlight.app.frame import ArenaFrame
 from swarmlight.app.swarm_core import SwarmCore

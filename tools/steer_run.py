@@ -230,7 +230,7 @@ def run(a, ep: str) -> dict:
                 time.sleep(0.2)
             floor = swarm.frame.floor
             if swarm.core.clock is not None:
-                from swarmlight.app.velocity import StreamClock
+                from swarmlight.velocity import StreamClock
                 with w.lock:
                     w.clock = StreamClock(swarm.core.clock.t)
                     w.clock.lags = swarm.core.clock.lags        # as the Swarm observes them

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarmlight.safety import SafetyFilter, heading_vectors
+from swarmlight.velocity import held_s
 
 from . import goals as goalsmod, paths
 from .errors import GoalError, GoalStalled, RobotLost
@@ -389,3 +390,10 @@ def _right(u: np.ndarray, angle: float) -> np.ndarray:
     """U turned ANGLE clockwise (to the right)."""
     c, s = math.cos(angle), math.sin(angle)
     return np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
+
+
+def steer_config(config: dict) -> SteerConfig:
+    """Steering's gains for this mode: a loop that holds each velocity HELD s keeps gain x HELD below 0.8 (a
+    discrete loop's stability: the position and the turn do not overshoot from one velocity to the next)."""
+    d, h = SteerConfig(), held_s(config)
+    return SteerConfig(gain=min(d.gain, 0.8 / h), turn_gain=min(d.turn_gain, 0.8 / h))

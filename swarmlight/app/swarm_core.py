@@ -12,13 +12,14 @@ from __future__ import annotations
 from concurrent.futures import Future
 from dataclasses import dataclass
 
+from swarmlight import velocity
 from swarmlight.drive import Drive
 from swarmlight.safety import SafetyFilter
 
-from . import control, goals, velocity
+from . import control, goals
 from .errors import (CommandRejected, GoalError, GoalTimeout, GoalUnreachable, LinkFailed, NoArenaFrame, RobotLost,
                      RobotNotSeen, SwarmError)
-from .steer import Steering
+from .steer import Steering, steer_config
 from .frame import ArenaFrame, Pose, fit_arena_frame, pairs_from_truth
 from .. import link as linkmod, topics
 
@@ -53,7 +54,7 @@ def settle(done: Settle) -> None:
 class SwarmCore:
     """Poses, sightings, statuses, the drives awaiting their link outcome and the goals in the planner.
 
-    With CONFIG (the Swarm's): velocity control (swarmlight/app/velocity.py) once the arena frame is known:
+    With CONFIG (the Swarm's): velocity control (swarmlight/velocity.py) once the arena frame is known:
     `set_velocities` through the safety filter (SAFETY None: [safety] enabled; False turns it off, explicitly),
     and, on a layout that streams setpoints, go_to/formation on Steering (swarmlight/app/steer.py), their
     velocities sent as setpoints each detections message; on the paper's layouts go_to/formation stay on
@@ -122,7 +123,7 @@ class SwarmCore:
             self.level_mps = 7 * self.motor.wheel_speed_mps / linkmod.SETPOINT_MAX
             self.velocities = velocity.Velocities(SafetyFilter(sc), self.motor, self.level_mps)
             if self.streams:
-                self.steering = Steering(SafetyFilter(sc), velocity.steer_config(self.config))
+                self.steering = Steering(SafetyFilter(sc), steer_config(self.config))
                 if timed:
                     self.clock = velocity.StreamClock(velocity.link_timing(self.config))
 

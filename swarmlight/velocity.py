@@ -1,7 +1,7 @@
 """Velocity control through the link, pure: unicycle (v m/s, omega rad/s) a robot, through the safety filter, to what
 the link carries. Used by SwarmCore (swarmlight/app/swarm_core.py) each detections message, for
-`Swarm.set_velocities` and for go_to/formation on Steering; deterministic over its inputs (the poses, the stamps),
-so it runs as it ran in a replay.
+`Swarm.set_velocities` and for go_to/formation on Steering, and by the mission's setpoint mode (services/mission);
+deterministic over its inputs (the poses, the stamps), so it runs as it ran in a replay.
 
 - Link 2 (a layout whose mapping is "setpoint"): each robot's (v, omega) to its two wheel speeds (drive.py), scaled
   down whole past the top speed (the curvature kept), rounded to whole setpoint levels (`[arena] wheel_speed_mps`
@@ -107,14 +107,6 @@ def held_s(config: dict) -> float:
     (0.433 s at 60 slots a second: a stream's frames are what change a robot's wheels)."""
     t = link_timing(config)
     return max(1 / t.camera_fps, frame_slots(t) / t.slot_hz)
-
-
-def steer_config(config: dict):
-    """Steering's gains for this mode: a loop that holds each velocity HELD s keeps gain x HELD below 0.8 (a
-    discrete loop's stability: the position and the turn do not overshoot from one velocity to the next)."""
-    from .steer import SteerConfig
-    d, h = SteerConfig(), held_s(config)
-    return SteerConfig(gain=min(d.gain, 0.8 / h), turn_gain=min(d.turn_gain, 0.8 / h))
 
 
 def safety_config(config: dict, floor, enabled: bool | None = None, timed: bool = False) -> SafetyConfig:
