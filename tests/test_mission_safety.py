@@ -111,12 +111,12 @@ def test_the_floor_frame_from_the_truth_gives_the_poses_back():
     assert np.allclose(got[2], (0.55, 0.6, 2.5), atol=1e-6)
 
 
-def mission(poses, safety=True, n=300):
+def mission(poses, safety=True, n=300, mode="commands"):
     """The mission over n frames of robots that stand where POSES puts them (the commands are not driven, nor
     confirmed: the next goes confirm_timeout_s later, from where the robot stands)."""
     config = {"mission": {"seed": 5, "confirm_timeout_s": 0.3, "settle_s": 0.1,
-                          "min_sightings": 1, "window": 1},
-              "link": {"layout": "motion8"}, "safety": {"enabled": safety},
+                          "min_sightings": 1, "window": 1, "mode": mode},
+              "link": {"layout": "motion8" if mode == "commands" else "setpoint"}, "safety": {"enabled": safety},
               "arena": {"robot_type": "swarmbot", "wheel_speed_mps": 0.02, "wheel_base_m": 0.15},
               "robot_types": {"swarmbot": {"body_radius": 2.4, "tag_size_m": 0.04}}}
     m = MissionCore(config)
@@ -125,7 +125,7 @@ def mission(poses, safety=True, n=300):
         s = i * 33_333_334
         m.step("swarm/arena/truth", truth(s, poses))
         for _, msg in m.step("swarm/detect/markers", {"stamp_ns": s, "markers": markers(poses)}):
-            sent.extend(msg["commands"])
+            sent.extend(msg["commands"] if mode == "commands" else msg["setpoints"])
     return m, sent
 
 
@@ -141,6 +141,48 @@ def test_the_mission_sends_only_moves_that_keep_clear_and_waits_when_none_does()
     _, unfiltered = mission(poses, safety=False)
     assert any(c["left"] == c["right"] > 0 for c in unfiltered)   # the same seed, unfiltered: some close in
     assert mission(poses)[1] == sent                          # pure: the same inputs, the same commands
+
+
+def first_setpoints(poses, **kw):
+    m, sent = mission(poses, mode="setpoints", n=200, **kw)
+    first = {}
+    for q in sent:
+        first.setdefault(q["robot"], q)
+    return m, sent, {r: m.drive.unicycle(q["left"] * m.level_mps, q["right"] * m.level_mps)[0]
+                     for r, q in first.items()}
+
+
+def test_the_setpoint_mission_streams_its_setpoints_through_the_barrier_filter():
+    """The setpoint mode through the barrier filter (the Swarm's, its latency the link's): two robots 0.21 m apart
+    (inside D at 60 Hz's latency), each turned so that its first setpoint unfiltered drives it at the other, are
+    first streamed setpoints that do not close them. (The loop closed through the arena:
+    test_the_setpoint_mission_through_the_arena_keeps_every_pair_apart.)"""
+    poses = {0: (0.35, 0.4, 0.0), 1: (0.56, 0.4, math.pi)}
+    _, unfiltered, v = first_setpoints(poses, safety=False)
+    # facing the other when its first setpoint is forwards, away when it is backwards: either way it closes in
+    poses = {r: (x, y, h if v[r] > 0 else h + math.pi) for r, (x, y, h) in poses.items()}
+    assert all(abs(x) > 0.01 for x in v.values())
+    m, sent, v = first_setpoints(poses)
+    assert m.barrier is not None and len(sent) > 100
+    assert math.dist(poses[0][:2], poses[1][:2]) < m.barrier.cfg.min_distance_m
+    to_other = {r: math.atan2(poses[1 - r][1] - poses[r][1], poses[1 - r][0] - poses[r][0]) for r in v}
+    closing = {r: v[r] * math.cos(poses[r][2] - to_other[r]) for r in v}
+    assert all(x <= 1e-9 for x in closing.values()), closing        # none closes the pair
+    assert m.filtered["smaller"] > 0 and m.filtered["sent"] > 0
+    assert first_setpoints(poses)[1] == sent                         # pure: the same inputs, the same setpoints
+
+
+def test_the_setpoint_mission_through_the_arena_keeps_every_pair_apart():
+    """Every core in one process, lockstep (swarmlight.inprocess): the setpoint mission on a crowded floor, by the
+    arena's truth: with the filter no collision and no edge violation, each robot still streamed >= 2 setpoints a
+    second; on the same seed without it the robots collide."""
+    from swarmlight.bench import link as linkbench
+    sets = ["mission.mode=setpoints", 'link.layout="setpoint"', "arena.seed=3", "arena.floor_fill=0.5"]
+    on = linkbench.session(sets, 8, 6.0)[0]["total"]
+    assert on["clearance"]["collisions"] == 0 and on["clearance"]["edge_violations"] == 0, on["clearance"]
+    assert on["setpoints"]["executed_per_s_min"] >= 2 and on["setpoints"]["wrong"] == 0, on["setpoints"]
+    off = linkbench.session(sets + ["safety.enabled=false"], 8, 6.0)[0]["total"]
+    assert off["clearance"]["collisions"] > 0, off["clearance"]
 
 
 def run_up(tmp, name, *extra):

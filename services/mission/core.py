@@ -20,8 +20,9 @@ whole swept path keeps the robot two bodies and the margin from every other robo
 path of a move it was sent and may still be driving, until the camera saw it confirm and the move's time is out)
 and inside the floor; none: the robot waits and its next command is drawn a gap later. The poses and the floor in
 metres: swarmlight/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
-measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. The setpoint mode
-(the link's load test) is not filtered.
+measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. In the setpoint mode
+each batch's setpoints go through the barrier-certificate filter (swarmlight/safety.py SafetyFilter, the Swarm's own:
+swarmlight/velocity.py, its latency the link's) as velocities: the nearest safe ones, as whole setpoint levels.
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ from swarmlight.drive import Drive
 from swarmlight.lockstep import LatestAnswer
 from swarmlight import safety
 from swarmlight import topics
+from swarmlight import velocity
 
 from swarmlight.floor import FloorFrame
 
@@ -94,14 +96,16 @@ class MissionCore:
         self.wheels: dict[int, tuple[int, int]] = {}
         # the safety filter of the moves ([safety] enabled), on the floor frame (swarmlight/floor.py)
         self.config = config
-        self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode == "commands"
+        self.filter_on = bool(config.get("safety", {}).get("enabled", True))
         a = config.get("arena", {})
         rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
         self.tag_m = float(rt.get("tag_size_m", 0.04))
         self.unit = float(a.get("wheel_speed_mps", 0.02))
         self.drive = Drive(self.unit, float(a.get("wheel_base_m", 0.15)))
         self.frame: FloorFrame | None = None
-        self.guard: safety.MoveFilter | None = None
+        self.guard: safety.MoveFilter | None = None           # commands: each move's swept path
+        self.barrier: safety.SafetyFilter | None = None        # setpoints: the velocities of every robot at once
+        self.level_mps = 7 * self.unit / linkmod.SETPOINT_MAX  # a setpoint level, m/s
         if self.filter_on and m.get("arena_frame"):
             self._use(FloorFrame.from_arena_frame(m["arena_frame"]))
         self.first_stamp: int | None = None            # the first detections with tags: the frame is fitted on it
@@ -116,8 +120,16 @@ class MissionCore:
 
     def _use(self, frame: FloorFrame) -> None:
         self.frame = frame
-        cfg = safety.SafetyConfig.from_config(self.config, frame.floor)
-        self.guard = safety.MoveFilter(cfg, self.unit)
+        if self.mode == "setpoints":
+            self.barrier = safety.SafetyFilter(velocity.safety_config(self.config, frame.floor))
+        else:
+            self.guard = safety.MoveFilter(safety.SafetyConfig.from_config(self.config, frame.floor), self.unit)
+
+    def _unfiltered(self) -> None:
+        if not self.said_unfiltered:
+            self.said_unfiltered = True
+            logs.get(self.name).warning("mission: no floor frame (no arena truth, no [mission] arena_frame): "
+                                        "its moves go unfiltered")
 
     def _truth(self, msg: dict) -> None:
         """The arena's ground truth (the simulated arena only): the floor frame, fitted once on the first
@@ -171,10 +183,7 @@ class MissionCore:
     def _guard(self, now: int, rid: int, cmd: dict) -> dict | None:
         """CMD through the safety filter: itself, a smaller move, or None (a wait)."""
         if self.guard is None:
-            if not self.said_unfiltered:
-                self.said_unfiltered = True
-                logs.get(self.name).warning("mission: no floor frame (no arena truth, no [mission] arena_frame): "
-                                            "its moves go unfiltered")
+            self._unfiltered()
             return cmd
         live = [mv for mv in self.moves.get(rid, []) if mv[1] > now]
         self.moves[rid] = live
@@ -243,7 +252,31 @@ class MissionCore:
                 self.next_ns[rid] = now
             left, right = self.wheels[rid]
             out.append({"robot": rid, "left": left, "right": right, "hold_ms": self.hold_ms})
-        return out
+        return self._filter_setpoints(out, now) if self.filter_on else out
+
+    def _filter_setpoints(self, wanted: list[dict], now: int) -> list[dict]:
+        """WANTED through the barrier filter as velocities (every robot streamed at once; the others stand in the
+        way where they were last seen): the nearest safe ones as whole levels; one with no pose yet: the stop."""
+        if self.barrier is None:
+            self._unfiltered()
+            return wanted
+        ids = [q["robot"] for q in wanted if q["robot"] in self.pose]
+        want = {q["robot"]: self.drive.unicycle(q["left"] * self.level_mps, q["right"] * self.level_mps)
+                for q in wanted}
+        standing = np.array([p[:2] for r, p in sorted(self.pose.items()) if r not in want], float)
+        safe = {}
+        if ids:
+            out = self.barrier.step(now / 1e9, np.array([self.pose[r] for r in ids], float),
+                                    np.array([want[r] for r in ids], float), ids, standing.reshape(-1, 2))
+            safe = {r: (float(v), float(w)) for r, (v, w) in zip(ids, out)}
+        reqs = velocity.setpoint_requests(self.drive, {r: safe.get(r, (0.0, 0.0)) for r in want}, self.level_mps,
+                                          self.hold_ms)
+        self.barrier.replace(velocity.sent_velocities(self.drive, [q for q in reqs if q["robot"] in safe],
+                                                      self.level_mps))
+        wheels = {q["robot"]: (q["left"], q["right"]) for q in wanted}
+        for q in reqs:
+            self.filtered["sent" if (q["left"], q["right"]) == wheels[q["robot"]] else "smaller"] += 1
+        return reqs
 
     def _statuses(self, markers: list[dict], now: int) -> None:
         for mk in markers:
@@ -320,7 +353,9 @@ class MissionCore:
 
 def core_config(cfg: dict) -> dict:
     """The core's config: the sections of the whole configuration it reads."""
-    rates = {"projector": {"refresh_hz": (cfg.get("projector") or {}).get("refresh_hz", 60.0)},
-             "camera": {"fps": (cfg.get("camera") or {}).get("fps", 30.0)}}     # the rates only: no run's paths
+    proj = cfg.get("projector") or {}
+    # the rates only (the slots a refresh: the setpoint frames' length, the filter's latency), no run's paths
+    rates = {"projector": {k: proj[k] for k in ("refresh_hz", "mode", "planes") if k in proj},
+             "camera": {"fps": (cfg.get("camera") or {}).get("fps", 30.0)}}
     return {**{k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol", "safety", "robot_types")},
             **rates}
