@@ -13,7 +13,7 @@ AVR_LDFLAGS := -Wl,--gc-sections
 GEN_FROM := gen_link.py ../swarmlight/link.py ../swarmlight/colours.py ../services/arena/firmware.py \
 	../config/swarmlight.toml $(CONFIG)
 
-.PHONY: all sizes flash clean
+.PHONY: all sizes dual flash clean
 
 all: sizes $(B)/libswarmshim.so
 
@@ -24,9 +24,12 @@ $(B)/link_gen.h $(B)/link_gen.json $(B)/layouts.mk: $(GEN_FROM)
 
 -include $(B)/layouts.mk
 ELFS := $(LAYOUTS:%=$(B)/swarmbot-%.elf)
+# the dual receivers (setpoints and commands in one ELF, docs/protocol.md): `make dual`, not yet in `all`: over the
+# flash limit so far (firmware/README.md)
+DUAL_ELFS := $(DUAL_LAYOUTS:%=$(B)/swarmbot-%.elf)
 
 $(B)/swarmbot-%.elf: swarmbot.c config.h $(B)/link_gen.h
-	avr-gcc $(AVR_CFLAGS) -DLAYOUT_ID=LAYOUT_$(shell echo $* | tr a-z A-Z) -o $@ swarmbot.c $(AVR_LDFLAGS)
+	avr-gcc $(AVR_CFLAGS) -DLAYOUT_ID=LAYOUT_$(shell echo $* | tr a-z+ A-Z_) -o $@ swarmbot.c $(AVR_LDFLAGS)
 
 $(B)/swarmbot.elf: $(B)/swarmbot-$(DEFAULT_LAYOUT).elf
 	cp $< $@
@@ -43,6 +46,12 @@ sizes: $(ELFS) $(B)/swarmbot.elf $(B)/swarmbot.hex
 		'$$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} $$1==".noinit"{n=$$2} \
 		END{fl=t+d; ram=d+b+n; printf "%s: flash %d B (limit %d), RAM %d B static (limit %d)\n", f, fl, fm, ram, rm; \
 		if (fl > fm || ram > rm) {print f ": over the limit"; exit 1}}' || exit 1; done
+
+dual: $(DUAL_ELFS) $(B)/libswarmshim.so
+	@for f in $(DUAL_ELFS); do avr-size -A $$f | awk -v f=$$f -v fm=$(FLASH_MAX) -v rm=$(RAM_MAX) \
+		'$$1==".text"{t=$$2} $$1==".data"{d=$$2} $$1==".bss"{b=$$2} $$1==".noinit"{n=$$2} \
+		END{fl=t+d; ram=d+b+n; printf "%s: flash %d B (limit %d), RAM %d B static (limit %d)%s\n", f, fl, fm, ram, rm, \
+		(fl > fm || ram > rm) ? ": OVER THE LIMIT" : ""}'; done
 
 # the Trinket's bootloader: press its reset button, then flash within 10 s (udev rule: firmware/README.md)
 flash: $(B)/swarmbot.hex

@@ -227,43 +227,66 @@ def header_text(timing: link.LinkTiming, battery_low_v: float | None = None) -> 
     L.append("#define CHECKSUM_RGB {" + ", ".join(_rgb(n) for n in colours.CHECKSUM_PALETTE) + "}    /* "
              + ", ".join(colours.CHECKSUM_PALETTE) + " */")
     L += ["", "/* layouts: slot k of a frame is bit k of a frame word; select one with -DLAYOUT_ID=n */"]
-    names = list(link.LAYOUTS)
+    names = list(link.LAYOUTS) + list(link.DUAL_RECEIVERS)
     for i, name in enumerate(names):
-        L.append(f"#define LAYOUT_{name.upper()} {i}")
+        L.append(f"#define LAYOUT_{macro(name)} {i}")
     L += ["#ifndef LAYOUT_ID", f"#define LAYOUT_ID LAYOUT_{link.DEFAULT_LAYOUT.upper()}", "#endif"]
     for i, name in enumerate(names):
-        lay = link.LAYOUTS[name]
+        L += ["", f"#{'if' if i == 0 else 'elif'} LAYOUT_ID == LAYOUT_{macro(name)}", f"#define LAYOUT_NAME \"{name}\""]
+        if name in link.DUAL_RECEIVERS:
+            # a receiver of both: the stream's layout as itself, the command layout's defines as CMD_*, both in the
+            # stream's frame word (its WORD_BASE): told apart by slot 1 (0: a setpoint, 1: a command's 1 1 0)
+            sp, cmd = (link.LAYOUTS[n] for n in link.DUAL_RECEIVERS[name])
+            if sp.header[:2] != (1, 0) or cmd.header != (1, 1, 0) or sp.mapping != "setpoint" or cmd.check != "crc8":
+                raise LayoutError(f"{name}: the firmware's dual receiver takes a setpoint 1 0 and a CRC command 1 1 0")
+            base = word_base(sp)
+            L += ["#define DUAL 1"] + layout_lines(sp, t, fk, base) + layout_lines(cmd, t, fk, base, "CMD_")
+        else:
+            lay = link.LAYOUTS[name]
+            L += layout_lines(lay, t, fk, word_base(lay))
+    L += ["#else", "#error unknown LAYOUT_ID", "#endif", "", "#endif", ""]
+    return "\n".join(L)
+
+
+def macro(name: str) -> str:
+    return name.upper().replace("+", "_")
+
+
+def layout_lines(lay: link.Layout, t: link.LinkTiming, fk, base: int, prefix: str = "") -> list[str]:
+    """One layout's defines, its frame word from slot `base` (positions as slots; a prefixed layout's, a dual
+    receiver's command layout, as bits of the word: less base)."""
+    if True:
+        name = lay.name
         hdr = sum(b << k for k, b in enumerate(lay.header))
         pos = positions(lay)
         # the frame word: 16 slots from WORD_BASE (a longer frame's header is not kept: slot 0 is the 1 the frame
         # began on, slot 1 is checked as it is sampled)
-        base = word_base(lay)
         if base + 16 < len(lay.header) + covered_bits(lay):
             raise LayoutError(f"{name}: {covered_bits(lay)} covered slots do not fit the firmware's 16-slot word")
-        L += ["", f"#{'if' if i == 0 else 'elif'} LAYOUT_ID == LAYOUT_{name.upper()}",
-              f"#define LAYOUT_NAME \"{name}\"",
-              f"#define FRAME_SLOTS {lay.frame_slots}          /* header + data + check + trailer, before any ACK */",
+        rb = base if prefix else 0
+        L = [f"#define FRAME_SLOTS {lay.frame_slots}          /* header + data + check + trailer, before any ACK */",
               f"#define HEADER_LEN {len(lay.header)}",
               f"#define HEADER_BITS 0x{hdr:x}", *check_defines(lay),
               f"#define FIT_ACK_SPAN2 {fk.ack_span2(lay.frame_slots, t.ack_wait_bits)}L   /* twice the counts from "
               "the header 1's centre to the ACK wait's end */",
               f"#define DATA_MASK 0x{data_mask(lay) >> base:x}u   /* one of these slots is 1 in every frame sent */"]
-        L.append(f"#define WORD_BASE {base}")
+        if not prefix:
+            L.append(f"#define WORD_BASE {base}")
         for f in all_fields(lay):
-            L.append(f"#define FIELD_{f.name.upper()}_POS {pos[f.name][0]}")
+            L.append(f"#define FIELD_{f.name.upper()}_POS {pos[f.name][0] - rb}")
             L.append(f"#define FIELD_{f.name.upper()}_WIDTH {pos[f.name][1]}")
         if lay.mapping == "setpoint":
-            L += setpoint_defines(lay)
-            continue
+            return L + setpoint_defines(lay)
         m0, m1 = checksum_masks(lay)
         L += [f"#define CHECKSUM_MASK0 0x{m0 >> base:x}", f"#define CHECKSUM_MASK1 0x{m1 >> base:x}"]
         for name, (first, width, table) in wheel_tables(lay).items():
-            L += [f"#define {name.upper()}_POS {first}", f"#define {name.upper()}_WIDTH {width}",
+            L += [f"#define {name.upper()}_POS {first - rb}", f"#define {name.upper()}_WIDTH {width}",
                   f"#define {name.upper()}_TABLE {{" + ", ".join(str(v if v < 128 else v - 256) for v in table) +
                   "}  /* speed by the value of those slots */"]
         L.append("#define DURATIONS_MS {" + ", ".join(map(str, duration_table(lay))) + "}")
-    L += ["#else", "#error unknown LAYOUT_ID", "#endif", "", "#endif", ""]
-    return "\n".join(L)
+        if prefix:
+            L = [ln.replace("#define ", "#define " + prefix, 1) for ln in L]
+        return L
 
 
 def main(argv: list[str]) -> int:
@@ -287,7 +310,7 @@ def main(argv: list[str]) -> int:
     q = out / "link_gen.json"
     if not q.exists() or q.read_text() != meta:
         q.write_text(meta)
-    mk = f"LAYOUTS := {' '.join(link.LAYOUTS)}\nDEFAULT_LAYOUT := {link.DEFAULT_LAYOUT}\n"
+    mk = f"LAYOUTS := {' '.join(link.LAYOUTS)}\nDUAL_LAYOUTS := {' '.join(link.DUAL_RECEIVERS)}\nDEFAULT_LAYOUT := {link.DEFAULT_LAYOUT}\n"
     r = out / "layouts.mk"
     if not r.exists() or r.read_text() != mk:
         r.write_text(mk)

@@ -26,6 +26,22 @@
 #include "config.h"
 #include "link_gen.h"
 
+/* DUAL (a receiver of the stream's setpoints and stop-and-wait commands, told apart by slot 1: a setpoint's header
+   1 0, a command's 1 1 0): the setpoint layout's defines as they are, the command layout's as CMD_* (its positions in
+   the setpoint's frame word); K(x) is this frame's, C_(x) the command layout's */
+#ifdef DUAL
+#define C_(x) CMD_##x
+#define K(x) (is_cmd ? CMD_##x : x)
+#define FIELD_SEQ_POS CMD_FIELD_SEQ_POS
+#define HAS_ACK 1
+#else
+#define C_(x) x
+#define K(x) (x)
+#ifndef STREAMED
+#define HAS_ACK 1
+#endif
+#endif
+
 /* ------------------------------------------------------------------ the trace (GPIOR2:GPIOR1 = frame word) */
 enum { EV_DECODED = 1, EV_EXECUTED = 2, EV_DISCARDED = 3, EV_FINISHED = 4, EV_REPEAT = 5, EV_SETPOINT = 6 };
 enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, WHY_NO_ACK = 4, WHY_NO_DATA = 5,
@@ -201,6 +217,12 @@ static frame_t word;                        /* the slots sampled so far, slot k 
 static uint8_t crc;                         /* the CRC register over the covered and check slots so far */
 #endif
 static uint8_t nbits, nedges;
+#ifdef DUAL
+static uint8_t is_cmd;                      /* the frame is a command's (slot 1 read 1) */
+static uint8_t cmd_moving;                  /* a command drives until cmd_end, over the stream's setpoint */
+static uint32_t cmd_end;
+static int16_t sp_us[2];                    /* the setpoint's servo offsets: it resumes after the command */
+#endif
 /* the fit's sums per rises (0) and falls (1): edges, sum h, sum h^2, sum r, sum h r, with h = 2j - 1 (j the edge's
    boundary) and the residual r = 2y - h FIT_PREF (y: counts after origin) */
 struct group { uint8_t n; int16_t sh; int32_t shh, sr, shr, w, x; };   /* w, x: the fit's W and X */
@@ -345,6 +367,12 @@ static void add_edge(int32_t y, int8_t s)
         fp = pprior;
     } else if (nedges == 2) {
         fc = y << (FIT_F - 1);
+#if HEADER_LEN > 2
+        fc >>= 1;                           /* the header's 1 1 (motion8crc) ends at y */
+#elif defined(DUAL)
+        if (nbits == 2)
+            fc >>= 1;
+#endif
     } else if (s < 0) {
 #ifdef PROBE
         GPIOR0 = PROBE_FIT_BEGIN;
@@ -404,16 +432,27 @@ static uint8_t frame_ok(void)
     if (!check_ok())
         return discard(CHECK_CRC8 ? WHY_CRC : WHY_PARITY);
 #ifdef TRAILER_BIT
-    if (line != TRAILER_BIT)                /* the trailer is the last slot: the one just sampled */
+    if (line != K(TRAILER_BIT))             /* the trailer is the last slot: the one just sampled */
         return discard(WHY_TRAILER);
 #endif
-    if (!(word & DATA_MASK))            /* never sent: a light held on, or a lone flash, through the front end */
+    if (!(word & K(DATA_MASK)))            /* never sent: a light held on, or a lone flash, through the front end */
         return discard(WHY_NO_DATA);
     return 1;
 }
 
 static void end_frame(uint32_t t)
 {
+#ifdef DUAL
+    if (is_cmd) {
+        if (!frame_ok())
+            return;
+        checksum = parity16(word & CMD_CHECKSUM_MASK0) | (uint8_t)(parity16(word & CMD_CHECKSUM_MASK1) << 1);
+        deadline = (c0x2 + CMD_FIT_ACK_SPAN2) >> 1;
+        trace(EV_DECODED, 0, word);
+        state = line ? ACK_LOW : ACK_HIGH;
+        return;
+    }
+#endif
 #ifdef STREAMED
     /* the next frame is due where this one's trailer ends, if this one was due or checks */
     uint8_t ok = frame_ok();
@@ -449,15 +488,25 @@ static void take_sample(uint32_t t)
 #if CHECK_CRC8
     /* the CRC-8 (swarmlight.link.crc8) run over the covered slots and on through the check: a frame whose check is
        the covered slots' CRC leaves the register at 0 (no final XOR) */
-    if ((uint8_t)(k - COVERED_POS) < COVERED_LEN + 8) {
+    if ((uint8_t)(k - K(COVERED_POS)) < K(COVERED_LEN) + 8) {
         uint8_t fb = (uint8_t)((crc >> 7) ^ line);
         crc = (uint8_t)(crc << 1);
         if (fb)
-            crc ^= CRC_POLY;
+            crc ^= K(CRC_POLY);
     }
 #endif
     nbits++;
+#ifdef DUAL
+    if (nbits == 2 && line) {               /* 1 1: a command's header; the stream's next frame is not due */
+        is_cmd = 1;
+        have_next = 0;
+    }
+    if (nbits == 3 && is_cmd && line) {     /* its 0 */
+#elif HEADER_LEN == 2
     if (nbits == 2 && line != ((HEADER_BITS >> 1) & 1)) {
+#else                                       /* 1 1 0 (motion8crc): slots 1 and 2 as sampled */
+    if ((uint8_t)(nbits - 2) < 2 && line != (nbits == 2)) {
+#endif
         trace(EV_DISCARDED, WHY_HEADER_SLOT, word);
 #ifdef STREAMED
         have_next = 0;                      /* the next frame is not due: it locks the robot on again */
@@ -465,16 +514,16 @@ static void take_sample(uint32_t t)
         state = WAIT_LOW;
         return;
     }
-    if (nbits == FRAME_SLOTS) {
+    if (nbits == K(FRAME_SLOTS)) {
         end_frame(t);
         return;
     }
     schedule_sample();
 }
 
-#ifndef STREAMED
-static const int8_t LEFT[] PROGMEM = LEFT_TABLE;
-static const int8_t RIGHT[] PROGMEM = RIGHT_TABLE;
+#ifdef HAS_ACK
+static const int8_t LEFT[] PROGMEM = C_(LEFT_TABLE);
+static const int8_t RIGHT[] PROGMEM = C_(RIGHT_TABLE);
 #endif
 
 /* each wheel's pulse: SERVO_STOP_US + left_us, SERVO_STOP_US - right_us */
@@ -512,11 +561,23 @@ static void run_setpoint(uint32_t t)
         w ^= SETPOINT_DATA_SLOTS;           /* the line code: the data slots were sent inverted */
     uint16_t data = w & SETPOINT_DATA_SLOTS;
     uint8_t repeat = moving && data == sp_data;
+#ifdef DUAL
+    if (!repeat) {
+        sp_us[0] = level_us((w >> (LEFT_POS - WORD_BASE)) & ((1u << LEFT_WIDTH) - 1));
+        sp_us[1] = level_us((w >> (RIGHT_POS - WORD_BASE)) & ((1u << RIGHT_WIDTH) - 1));
+        if (!cmd_moving) {                  /* a command drives: the setpoint waits behind it, its hold running */
+            if (moving)
+                trace(EV_FINISHED, WHY_REPLACED, 0);
+            set_servos_us(sp_us[0], sp_us[1]);
+        }
+    }
+#else
     if (moving && !repeat)
         trace(EV_FINISHED, WHY_REPLACED, 0);
     if (!repeat)
         set_servos_us(level_us((w >> (LEFT_POS - WORD_BASE)) & ((1u << LEFT_WIDTH) - 1)),
                       level_us((w >> (RIGHT_POS - WORD_BASE)) & ((1u << RIGHT_WIDTH) - 1)));
+#endif
     sp_data = data;
     sp_counter = (uint8_t)((w >> (FIELD_COUNTER_POS - WORD_BASE)) & ((1u << FIELD_COUNTER_WIDTH) - 1));
     moving = 1;
@@ -524,14 +585,15 @@ static void run_setpoint(uint32_t t)
                                                     ((1u << FIELD_HOLD_WIDTH) - 1)]) * COUNTS_PER_MS;
     trace(EV_SETPOINT, repeat, word);
 }
-#else
-static const uint16_t DURATIONS[] PROGMEM = DURATIONS_MS;
+#endif
+#ifdef HAS_ACK
+static const uint16_t DURATIONS[] PROGMEM = C_(DURATIONS_MS);
 
 static void execute(uint32_t t)
 {
-    uint16_t ms = pgm_read_word(&DURATIONS[field(FIELD_DURATION_POS, FIELD_DURATION_WIDTH)]);
+    uint16_t ms = pgm_read_word(&DURATIONS[field(C_(FIELD_DURATION_POS), C_(FIELD_DURATION_WIDTH))]);
 #ifdef FIELD_SEQ_POS
-    uint8_t seq = field(FIELD_SEQ_POS, FIELD_SEQ_WIDTH);
+    uint8_t seq = field(FIELD_SEQ_POS, C_(FIELD_SEQ_WIDTH));
     if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
         trace(EV_REPEAT, 0, word);
         confirming = 1;
@@ -541,12 +603,19 @@ static void execute(uint32_t t)
     }
     last_seq = seq;
 #endif
+#ifdef DUAL
+    if (moving || cmd_moving)
+        trace(EV_FINISHED, WHY_REPLACED, 0);
+    cmd_moving = 1;
+    cmd_end = t + (uint32_t)ms * COUNTS_PER_MS;   /* the stream's setpoint (moving) holds on behind it */
+#else
     if (moving)
         trace(EV_FINISHED, WHY_REPLACED, 0);
-    set_servos((int8_t)pgm_read_byte(&LEFT[field(LEFT_POS, LEFT_WIDTH)]),
-               (int8_t)pgm_read_byte(&RIGHT[field(RIGHT_POS, RIGHT_WIDTH)]));
     moving = 1;
     motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
+#endif
+    set_servos((int8_t)pgm_read_byte(&LEFT[field(C_(LEFT_POS), C_(LEFT_WIDTH))]),
+               (int8_t)pgm_read_byte(&RIGHT[field(C_(RIGHT_POS), C_(RIGHT_WIDTH))]));
     trace(EV_EXECUTED, 0, word);
     state = WAIT_LOW;
 }
@@ -555,8 +624,23 @@ static void execute(uint32_t t)
 /* everything due by time t (samples, the ACK deadline, the motion's end), with the line as it was */
 static void advance(uint32_t t)
 {
+#ifdef DUAL
+    if (cmd_moving && (int32_t)(t - cmd_end) >= 0) {
+        cmd_moving = 0;
+        trace(EV_FINISHED, WHY_DONE, 0);
+        if (moving && (int32_t)(motion_end - cmd_end) > 0)
+            set_servos_us(sp_us[0], sp_us[1]);   /* the setpoint resumes: its hold has not run out */
+        else
+            set_servos(0, 0);
+        moving = moving && (int32_t)(motion_end - cmd_end) > 0;
+    }
+    if (moving && (int32_t)(t - motion_end) >= 0) {
+        if (!cmd_moving)
+            set_servos(0, 0);
+#else
     if (moving && (int32_t)(t - motion_end) >= 0) {
         set_servos(0, 0);
+#endif
         trace(EV_FINISHED, WHY_DONE, 0);
         moving = 0;
 #ifdef STREAMED
@@ -595,6 +679,9 @@ static void on_edge(uint32_t t, uint8_t level)
             due = (have_next && d > 0 && d < PN_COUNTS) || (t - last_high) > (uint32_t)FIT_IDLE;
 #endif
             origin = t;
+#ifdef DUAL
+            is_cmd = 0;
+#endif
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
             nbits = 0;
             nedges = 0;
@@ -602,7 +689,7 @@ static void on_edge(uint32_t t, uint8_t level)
             add_edge(0, -1);
             nbits = 1;
 #if CHECK_CRC8
-            crc = CRC_INIT;
+            crc = CRC_INIT;                 /* both layouts' (DUAL) */
 #endif
             schedule_sample();
             state = FRAME;
@@ -618,11 +705,15 @@ static void on_edge(uint32_t t, uint8_t level)
         }
         add_edge(y, s);
         if (nedges == 2)
-            c0x2 = y;
+#ifdef DUAL
+            c0x2 = nbits == 2 ? y >> 1 : y;
+#else
+            c0x2 = HEADER_LEN > 2 ? y >> 1 : y;
+#endif
         schedule_sample();
         break;
     }
-#ifndef STREAMED
+#ifdef HAS_ACK
     case ACK_LOW:
         if (!level)
             state = ACK_HIGH;
@@ -679,6 +770,10 @@ static uint8_t led_wanted(uint16_t sms)
 {
     if (state == ACK_LOW || state == ACK_HIGH)
         return checksum;
+#ifdef DUAL
+    if (cmd_moving)
+        return LED_ACTION;
+#endif
 #ifdef STREAMED
     if (moving)
         return sp_counter;                  /* the running setpoint's counter colour (the checksum palette) */
@@ -759,7 +854,9 @@ int main(void)
             uint16_t sms = status_ms;
             sei();
             if (quiet) {
-#ifdef FIELD_SEQ_POS
+#ifdef DUAL
+                if (state != HUNT || moving || cmd_moving || confirming)
+#elif defined(FIELD_SEQ_POS)
                 if (state != HUNT || moving || confirming)
 #else
                 if (state != HUNT || moving)

@@ -132,7 +132,7 @@ class Layout:
 
     @property
     def slots(self) -> int:
-        """All slots, the ACK included (motion8: 13, wheels11: 16, motion8crc: 21, setpoint: 26)."""
+        """All slots, the ACK included (motion8: 13, wheels11: 16, motion8crc: 22, setpoint: 26)."""
         return self.frame_slots + int(self.ack)
 
 
@@ -154,7 +154,8 @@ LAYOUTS: dict[str, Layout] = {
     # trailer 1: a robot that missed the header's 1 starts on a later edge, and its frame then ends in the dark
     # after the frame (BadTrailer), where the CRC alone passed 1 such read in 256 (1 wrong in 2,000 frames with 1-3
     # slots flipped, fed to the ELF, the colour matching by chance)
-    "motion8crc": Layout("motion8crc", (1, 0), MOTION8_FIELDS, mapping="motion", control=(SEQ,), check="crc8",
+    # The header 1 1 0 (a setpoint's is 1 0): a receiver of both (DUAL_RECEIVERS) tells them apart at slot 1
+    "motion8crc": Layout("motion8crc", (1, 1, 0), MOTION8_FIELDS, mapping="motion", control=(SEQ,), check="crc8",
                          poly=CRC8_F5, trailer=(1,)),
     # a velocity setpoint, streamed back to back: no seq, no ACK; the trailer 0 gives the next header its edge
     "setpoint": Layout("setpoint", (1, 0), (Field("left", 5), Field("right", 5), Field("hold", 2),
@@ -162,6 +163,17 @@ LAYOUTS: dict[str, Layout] = {
                        mapping="setpoint", control=(INVERT,), check="crc8", poly=CRC8_F6, trailer=(0,), ack=False),
 }
 COMMAND_LAYOUTS = tuple(n for n, lay in LAYOUTS.items() if lay.mapping != "setpoint")
+# receivers of two layouts in one ELF ([link] layout = "setpoint+motion8crc"): the stream and stop-and-wait commands,
+# told apart by slot 1 of their headers (docs/protocol.md "One robot, both kinds of frame")
+DUAL_RECEIVERS: dict[str, tuple[str, str]] = {"setpoint+motion8crc": ("setpoint", "motion8crc")}
+
+
+def receiver_layouts(name: str) -> tuple[str, ...]:
+    """The frame layouts a receiver (a [link] layout name) takes: itself, or a dual receiver's (stream, command)."""
+    if name in DUAL_RECEIVERS:
+        return DUAL_RECEIVERS[name]
+    get_layout(name)
+    return (name,)
 DEFAULT_LAYOUT = "motion8"
 MAX_SPEED = 7
 DURATIONS_MS = tuple(range(100, 801, 100))
@@ -553,7 +565,7 @@ class LinkTiming:
                     camera_fps: float | None = None, planes: int | None = None) -> "LinkTiming":
         """From the [link] section (`layout` names the robots' layout; other unknown keys are ignored) and the
         system's rates (planes: slots_per_refresh of the [projector] section). Validated for the paper's layouts (a
-        command may ask for either) and the configured one: a longer frame (motion8crc's 20 slots) needs a longer ACK
+        command may ask for either) and the configured one: a longer frame (motion8crc's 21 slots) needs a longer ACK
         wait only where it is the layout in use."""
         names = {f.name for f in dc_fields(cls)} - {"planes"}
         kw = {k: v for k, v in (link or {}).items() if k in names}
@@ -564,7 +576,8 @@ class LinkTiming:
         if camera_fps is not None:
             kw["camera_fps"] = float(camera_fps)
         t = cls(**kw)
-        for name in {"motion8", "wheels11", str((link or {}).get("layout", DEFAULT_LAYOUT))}:
+        for name in {"motion8", "wheels11", *DUAL_RECEIVERS.get(str((link or {}).get("layout", DEFAULT_LAYOUT)), ()),
+                     str((link or {}).get("layout", DEFAULT_LAYOUT))}:
             lay = LAYOUTS.get(name)
             if lay is not None and lay.ack:
                 t.validate(lay.frame_slots)

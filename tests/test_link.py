@@ -111,8 +111,8 @@ setpoints = st.builds(link.Setpoint, levels, levels, st.sampled_from(link.HOLDS_
 def test_motion8crc_round_trip_carries_motion8s_data_seq_and_colour(v, spin, ms, seq):
     c = Command(v, -v if spin else v, ms)
     slots = link.encode(c, "motion8crc", seq=seq)
-    assert len(slots) == 20 and slots[-1] == 1 and link.decode(slots, "motion8crc") == c
-    assert slots[:11] == link.encode(c, "motion8", seq=seq)[:11]          # motion8's header, data and seq
+    assert len(slots) == 21 and slots[:3] == [1, 1, 0] and slots[-1] == 1 and link.decode(slots, "motion8crc") == c
+    assert slots[3:12] == link.encode(c, "motion8", seq=seq)[2:11]         # motion8's data and seq
     assert link.expected_colour(c, "motion8crc", seq) == link.expected_colour(c, "motion8", seq)
 
 
@@ -222,15 +222,15 @@ def test_packet_encode_and_decode_the_new_layouts():
     assert "chartreuse" in text and link.decode_setpoint(link.parse_slots(slots)) == link.Setpoint(-5, 12, 1000, 2)
     assert "left=-5 right=12 hold_ms=1000 counter=2" in packet.decode_text(slots)          # found by its length
     crc = packet.encode_text(-5, -5, 700, "motion8crc", 1).splitlines()[0]
-    assert crc == "10 01101011 1 11000011 1 A" and "duration_ms=700" in packet.decode_text(crc)
+    assert crc == "110 01101011 1 11000011 1 A" and "duration_ms=700" in packet.decode_text(crc)
     with pytest.raises(link.CRCError):
-        packet.decode_text("10 01101011 1 11000111 1")
+        packet.decode_text("110 01101011 1 11000111 1")
     with pytest.raises(link.BadTrailer):
-        packet.decode_text("10 01101011 1 11000011 0")
+        packet.decode_text("110 01101011 1 11000011 0")
 
 
 def test_the_ack_budget_is_checked_for_the_paper_layouts_and_the_configured_one():
-    """16 bits of ACK wait fit motion8 and wheels11 but not motion8crc's 20-slot frame: refused only where it is the
+    """16 bits of ACK wait fit motion8 and wheels11 but not motion8crc's 21-slot frame: refused only where it is the
     layout in use (a streamed setpoint has no ACK at all)."""
     link.LinkTiming.from_config({"ack_timeout_bits": 16})
     link.LinkTiming.from_config({"ack_timeout_bits": 16, "layout": "setpoint"})

@@ -117,10 +117,13 @@ class AvrFirmware:
                  log: list | None = None):
         self.robot_id = int(robot_id)
         self.timing = timing if isinstance(timing, linkmod.LinkTiming) else linkmod.LinkTiming.from_config(timing)
-        self.layout = linkmod.get_layout(layout)
+        name = layout if isinstance(layout, str) else linkmod.get_layout(layout).name
+        self.dual = name in linkmod.DUAL_RECEIVERS          # setpoints and commands (the setpoint's frame word)
+        kinds = [linkmod.get_layout(n) for n in linkmod.receiver_layouts(name)]
+        self.layout, self.cmd_layout = kinds[0], kinds[-1]
         if status not in BATTERY_MV:
             raise ValueError(f"robot {robot_id}: status {status!r}: the firmware shows {', '.join(BATTERY_MV)}")
-        path = Path(elf) if elf else elf_path(self.layout.name, self.timing)
+        path = Path(elf) if elf else elf_path(name, self.timing)
         _need(path)
         check_timing(self.timing)
         self.freq = round(F_NOMINAL * (1.0 + float(clock_error)))
@@ -247,6 +250,19 @@ class AvrFirmware:
         return head + cov + linkmod.check_slots_of(lay, cov) + list(lay.trailer)
 
     def _event(self, t: int, kind: int, why: int, word: int) -> dict | None:
+        if self.dual and (kind in (EV_DECODED, EV_EXECUTED, EV_REPEAT) or (kind == EV_DISCARDED and why == 4)):
+            # a command frame: its word holds slots from the setpoint's WORD_BASE (2); as the command layout's (0)
+            lay, self.layout = self.layout, self.cmd_layout
+            try:
+                return self._event1(t, kind, why, ((word << 2) | 3) & 0xFFFF)
+            finally:
+                self.layout = lay
+        if self.dual and kind == EV_DISCARDED:             # which layout's frame, the trace does not say
+            return _ev("discarded", t, [], None, f"{WHY_ERROR[why].__name__ if why in WHY_ERROR else why} "
+                                                 "(the firmware's)")
+        return self._event1(t, kind, why, word)
+
+    def _event1(self, t: int, kind: int, why: int, word: int) -> dict | None:
         n = self.layout.frame_slots
         bits = self._bits(word, n)
         if kind == EV_SETPOINT:

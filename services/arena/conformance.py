@@ -96,6 +96,70 @@ def plan_stream(setpoints, turn: int = 0) -> list["Exchange"]:
     return out
 
 
+DUAL = "setpoint+motion8crc"
+
+
+def plan_dual(setpoints, commands, timing: linkmod.LinkTiming, turn: int = 0, run: int = 3) -> list["Exchange"]:
+    """A dual receiver's traffic: the stream (plan_stream's setpoints and corruptions, back to back) with a
+    motion8crc exchange (plan's commands and corruptions) after every `run` frames, right after the last frame's
+    trailer (a command mid-stream); the stream resumes after the exchange's gap (an idle line: due), and its
+    setpoints arrive while the command drives (the command overrides them for its duration)."""
+    sp = plan_stream(setpoints, turn)
+    cmd_layout = linkmod.DUAL_RECEIVERS[DUAL][1]
+    cmds = plan(cmd_layout, commands, timing, turn)
+    out, f, i = [], F_FIRST, 0
+    for k, ex in enumerate(sp):
+        out.append(Exchange(ex.kind, ex.command, f, ex.slots, None, f + len(ex.slots)))
+        f += len(ex.slots)
+        if k % run == run - 1 and i < len(cmds):
+            c = cmds[i]
+            i += 1
+            ack = None if c.ack is None else c.ack - c.first + f
+            # after an ACK the stream resumes once the line was idle (IDLE_SLOTS, and 8 more for a 5 % clock: due),
+            # while the command drives; without one, after the exchange's gap (every robot has given up on the ACK)
+            end = f + (c.end - c.first) if ack is None else ack + 1 + linkmod.IDLE_SLOTS + 8
+            out.append(Exchange(c.kind, c.command, f, c.slots, ack, end))
+            f = end
+    return out
+
+
+def compare_dual(clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> "Tally":
+    """The dual receiver: per exchange (a setpoint frame or a command's exchange) the same decisions, the same
+    checksum colours on the ELF's LED."""
+    tally = Tally()
+    changes = stream(exchanges, timing, skew(skew_name, timing))
+    t_end = timing.frame_start_ns(exchanges[-1].end)
+    model = Firmware(0, timing, layout=DUAL, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
+    log: list = []
+    avr = AvrFirmware(0, timing, layout=DUAL, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
+                      elf=elf, log=log)
+    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
+    leds = [(t, v) for k, t, v in log if k == 0]
+    where = f"{DUAL} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
+
+    def at(hist, t):
+        i = bisect_right([h[0] for h in hist], t) - 1
+        return hist[i][1] if i >= 0 else None
+    for ex in exchanges:
+        tally.frames += 1
+        a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
+        wm = [e for e in em if a <= e["t_ns"] < b]
+        wa = [e for e in ea if a <= e["t_ns"] < b]
+        why = []
+        if _decisions(wm) != _decisions(wa):
+            why.append(f"decisions: model {_decisions(wm)}, ELF {_decisions(wa)}")
+        # the checksum colour on the ELF's LED just after its decision (a setpoint's counter colour may be the same:
+        # the LED need not change)
+        want = [e["reason"].split()[-1] for e in wm if e["kind"] == "decoded"]
+        shown = [at(leds, e["t_ns"] + 2_000_000) for e in wa if e["kind"] == "decoded"]
+        if want != shown:
+            why.append(f"checksum colour: model {want}, ELF's LED {shown}")
+        ran = [e for e in wm if e["kind"] in ("executed", "setpoint")]
+        tally.judge(where, ex, bool(ran) and bool([e for e in wa if e["kind"] in ("executed", "setpoint")]),
+                    bool(ran), why)
+    return tally
+
+
 def compare_stream(layout, clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> "Tally":
     """The model and the ELF fed the same stream: per frame the same decisions; each setpoint the ELF runs starts
     within a slot of the model's, its servos carry the levels, its LED the counter's colour."""
@@ -312,18 +376,26 @@ def run(layouts, clock_errors, phases, skews, sample: int | None = None, timing=
     timing = timing or linkmod.LinkTiming()
     total = Tally()
     for layout in layouts:
-        cmds = every_setpoint() if streamed(layout) else list(every_command(layout))
+        dual = layout in linkmod.DUAL_RECEIVERS
+        cmds = every_setpoint() if dual or streamed(layout) else list(every_command(layout))
+        cmd_all = list(every_command(linkmod.DUAL_RECEIVERS[layout][1])) if dual else []
         for ci, err in enumerate(clock_errors):
             for pi, ph in enumerate(phases):
                 for si, skew in enumerate(skews):
                     if pairs and pi != si:
                         continue
-                    chosen = cmds
+                    chosen, cmd_chosen = cmds, cmd_all
+                    k = ci * 7 + pi * 3 + si
                     if sample:
-                        k = ci * 7 + pi * 3 + si
                         chosen = [cmds[(k + i * (len(cmds) // sample)) % len(cmds)] for i in range(sample)]
+                        cmd_chosen = cmd_all and [cmd_all[(k + i * (len(cmd_all) // sample)) % len(cmd_all)]
+                                                  for i in range(sample)]
                     t0 = time.perf_counter()
-                    if streamed(layout):
+                    if dual:                    # a command after every third frame: every command, the setpoints
+                        run_len = max(1, len(chosen) // max(1, len(cmd_chosen)))   # spread over the stream
+                        ex = plan_dual(chosen, cmd_chosen, timing, turn=ci + pi + si, run=min(3, run_len))
+                        r = compare_dual(err, ph * timing.bit_s, skew, ex, timing, elf)
+                    elif streamed(layout):
                         ex = plan_stream(chosen, turn=ci + pi + si)
                         r = compare_stream(layout, err, ph * timing.bit_s, skew, ex, timing, elf)
                     else:
@@ -480,6 +552,8 @@ def main(argv=None) -> int:
                     help="robot phases in bits, for the ideal and the skewed front end")
     ap.add_argument("--corrupt", type=int, metavar="N", help="feed the ELF N frames with 1-3 slots flipped, per CRC "
                     "layout, and count the wrong executions instead")
+    ap.add_argument("--dual", action="store_true", help="the dual receivers only (setpoints and commands in one ELF: "
+                    "`make -C firmware dual`)")
     ap.add_argument("--bitplanes", action="store_true", help="at 1,440 slots a second: the fast robot's timing "
                     "(config/bitplanes.toml) and its ELFs (firmware/build-bitplanes)")
     a = ap.parse_args(argv)
@@ -494,7 +568,8 @@ def main(argv=None) -> int:
         return 0
     t0 = time.perf_counter()
     timing = bitplanes_timing() if a.bitplanes else None
-    r = run(list(linkmod.LAYOUTS), (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, timing=timing, out=sys.stdout,
+    layouts = list(linkmod.DUAL_RECEIVERS) if a.dual else list(linkmod.LAYOUTS)
+    r = run(layouts, (-0.05, 0.0, 0.05), a.phases, list(SKEWS), a.sample, timing=timing, out=sys.stdout,
             pairs=True)
     for m in r.mismatches[:20]:
         print("MISMATCH", m)

@@ -128,7 +128,11 @@ class Firmware:
                  status: str = "idle", pulse_phase_s: float = 0.0):
         self.robot_id = int(robot_id)
         self.timing = timing if isinstance(timing, linkmod.LinkTiming) else linkmod.LinkTiming.from_config(timing)
-        self.layout = linkmod.get_layout(layout)
+        name = layout if isinstance(layout, str) else linkmod.get_layout(layout).name
+        self.dual = name in linkmod.DUAL_RECEIVERS      # the stream's setpoints and stop-and-wait commands, one ELF
+        kinds = [linkmod.get_layout(n) for n in linkmod.receiver_layouts(name)]
+        self.sp_layout, self.cmd_layout = (kinds[0], kinds[1]) if self.dual else (kinds[0], kinds[0])
+        self.layout = kinds[0]                  # the frame being received's layout (a dual receiver: its slot 1's)
         self.k_ratio = 1.0 + float(clock_error)
         if self.k_ratio <= 0:
             raise ValueError(f"robot {robot_id}: clock_error = {clock_error} must be > -1")
@@ -157,6 +161,8 @@ class Firmware:
         self.pending_seq: int | None = None
         self.repeat_yellow_until_ns = 0         # a repeat's ACK: yellow (no motion) until then
         self.streamed = self.layout.mapping == "setpoint"
+        self.cmd_end_ns: int | None = None      # dual: a command drives until then, over the stream's setpoint
+        self.sp_saved: tuple | None = None      # dual: the setpoint a command overrides (wheels, values, start, end, led)
         self.Pp = self.fk.pn_f                  # the fit's prior on the bit period (x 2^f): nominal, or carried
         self.next_rise: float | None = None     # streamed: local time the next due frame's header rises
         self.last_high = -math.inf              # local time the line last fell (the edge's estimate)
@@ -207,10 +213,19 @@ class Firmware:
         g[4] += h * r
         if self.nedges == 1:
             self.C, self.P = self.Pp >> 1, self.Pp
-        elif self.nedges == 2:
-            self.C = y << (k.f - 1)
+        elif self.nedges == 2:                  # the header's 1 (1 1 in motion8crc) ended at y
+            self.C = (y << (k.f - 1)) >> self._header_shift()
         elif s < 0:
             self.C, self.P = fit_fixed(self.groups, self.Pp, k)
+
+    def _kind(self, lay) -> None:
+        """Dual: the frame being received is of this layout (a setpoint's header 1 0, a command's 1 1 0)."""
+        self.layout, self.n, self.streamed = lay, lay.frame_slots, lay.mapping == "setpoint"
+
+    def _header_shift(self) -> int:
+        """log2 of the header pulse's slots at its fall (the firmware's: a constant of its layout, or the slot the
+        fall came after in a dual receiver)."""
+        return len(self.bits) - 1 if self.dual else len(self.layout.header) - 2
 
     def _schedule_sample(self) -> None:
         self.sample_at = (self.C + len(self.bits) * self.P) >> self.fk.f
@@ -235,7 +250,17 @@ class Firmware:
         if self.motion_end_ns is not None and t_ns >= self.motion_end_ns:
             ev.append({"kind": "finished", "t_ns": self.motion_end_ns, "bits": None, "command": self.motion_cmd,
                        "reason": "done"})
+            end = self.motion_end_ns
             self.motion, self.motion_end_ns, self.motion_cmd = (0, 0), None, None
+            if self.cmd_end_ns is not None:     # dual: the command's end; the stream's setpoint resumes if it holds
+                self.cmd_end_ns, saved, self.sp_saved = None, self.sp_saved, None
+                if saved is not None and saved[3] > end:
+                    self.motion, self.motion_cmd, _, self.motion_end_ns, self.motion_led = saved
+                    self.motion_start_ns = end
+                    if t_ns >= self.motion_end_ns:
+                        ev.append({"kind": "finished", "t_ns": self.motion_end_ns, "bits": None,
+                                   "command": self.motion_cmd, "reason": "done"})
+                        self.motion, self.motion_end_ns, self.motion_cmd = (0, 0), None, None
         while self._true_ns(self.k * self.poll) <= t_ns:
             self.k += 1
         getattr(self, "_" + self.state)(t_ns, L, level, ev)
@@ -296,6 +321,8 @@ class Firmware:
         if level and self.prev_level == 0:
             self._reset_frame()
             R = (self.prev_L + L) / 2
+            if self.dual:                 # a setpoint's header until slot 1 says otherwise
+                self._kind(self.sp_layout)
             if self.streamed:         # in counts, as the firmware: within a slot of the due rise, or after idle
                 k = self.fk
                 d = None if self.next_rise is None else round((R - self.next_rise) / self.count_s)
@@ -319,11 +346,15 @@ class Firmware:
                 return
             self._add_edge(y, s)
             if self.nedges == 2:
-                self.c0x2 = y
+                self.c0x2 = y >> self._header_shift()
         if self.sample_ns is not None and t_ns >= self.sample_ns:
             self.bits.append(level)
-            if len(self.bits) == 2 and level != self.layout.header[1]:
-                ev.append(self._ev("discarded", t_ns, reason="header: slot 2 read 1, expected 0"))
+            if self.dual and len(self.bits) == 2 and level:
+                self._kind(self.cmd_layout)     # 1 1 0: a command; the stream's next frame is not due after it
+                self.next_rise = None
+            if len(self.bits) <= len(self.layout.header) and level != self.layout.header[len(self.bits) - 1]:
+                ev.append(self._ev("discarded", t_ns, reason=f"header: slot {len(self.bits)} read {level}, expected "
+                                                           f"{1 - level}"))
                 if self.streamed:       # the next frame is not due: it locks the robot on again
                     self.next_rise = None
                 self.state = WAIT_LOW
@@ -376,6 +407,13 @@ class Firmware:
         """Execute a setpoint whose frame checked: replace whatever runs, hold it `hold_ms` on this robot's clock."""
         k = linkmod.MAX_SPEED / linkmod.SETPOINT_MAX
         wheels = (sp.left * k, sp.right * k)
+        if self.cmd_end_ns is not None:         # dual: a command drives; the setpoint waits behind it, its hold running
+            s = self.sp_saved
+            repeat = s is not None and s[3] > t_ns and s[1] == sp.as_dict()
+            end = self._true_ns(self._local(t_ns) + sp.hold_ms * 1e-3)
+            self.sp_saved = (wheels, sp.as_dict(), s[2] if repeat else t_ns, end, linkmod.setpoint_colour(sp))
+            ev.append(self._ev("setpoint", t_ns, command=sp.as_dict(), reason="repeat" if repeat else "new"))
+            return
         running = self.motion_end_ns is not None and self.motion_start_ns <= t_ns < self.motion_end_ns
         repeat = running and self.motion_cmd == sp.as_dict()
         if running and not repeat:
@@ -406,6 +444,11 @@ class Firmware:
         elif level:
             cmd = self.pending.as_dict()
             self.last_seq = self.pending_seq
+            if self.dual and self.cmd_end_ns is None and self.motion_end_ns is not None and \
+                    self.motion_start_ns <= t_ns < self.motion_end_ns:
+                # a setpoint runs: the command overrides it for its duration, its hold running on
+                self.sp_saved = (self.motion, self.motion_cmd, self.motion_start_ns, self.motion_end_ns,
+                                 self.motion_led)
             if self.motion_end_ns is not None:
                 ev.append({"kind": "finished", "t_ns": t_ns, "bits": None, "command": self.motion_cmd,
                            "reason": "replaced"})
@@ -414,6 +457,8 @@ class Firmware:
             self.motion_cmd = cmd
             self.motion_start_ns = t_ns
             self.motion_end_ns = self._true_ns(L + self.pending.duration_ms * 1e-3)
+            if self.dual:
+                self.cmd_end_ns = self.motion_end_ns
             ev.append(self._ev("executed", t_ns, command=cmd, reason="ACK", seq=self.pending_seq))
             self.checksum = None
             self.state = WAIT_LOW
