@@ -32,11 +32,13 @@
 #ifdef DUAL
 #define C_(x) CMD_##x
 #define K(x) (is_cmd ? CMD_##x : x)
+#define KV(v, x) (v)                        /* this frame's, kept in a variable from slot 1 on */
 #define FIELD_SEQ_POS CMD_FIELD_SEQ_POS
 #define HAS_ACK 1
 #else
 #define C_(x) x
 #define K(x) (x)
+#define KV(v, x) (x)
 #ifndef STREAMED
 #define HAS_ACK 1
 #endif
@@ -219,6 +221,7 @@ static uint8_t crc;                         /* the CRC register over the covered
 static uint8_t nbits, nedges;
 #ifdef DUAL
 static uint8_t is_cmd;                      /* the frame is a command's (slot 1 read 1) */
+static uint8_t f_slots, f_cpos, f_cn, f_poly;   /* its FRAME_SLOTS, COVERED_POS, COVERED_LEN + 8, CRC_POLY */
 static uint8_t cmd_moving;                  /* a command drives until cmd_end, over the stream's setpoint */
 static uint32_t cmd_end;
 static int16_t sp_us[2];                    /* the setpoint's servo offsets: it resumes after the command */
@@ -488,11 +491,11 @@ static void take_sample(uint32_t t)
 #if CHECK_CRC8
     /* the CRC-8 (swarmlight.link.crc8) run over the covered slots and on through the check: a frame whose check is
        the covered slots' CRC leaves the register at 0 (no final XOR) */
-    if ((uint8_t)(k - K(COVERED_POS)) < K(COVERED_LEN) + 8) {
+    if ((uint8_t)(k - KV(f_cpos, COVERED_POS)) < KV(f_cn, COVERED_LEN + 8)) {
         uint8_t fb = (uint8_t)((crc >> 7) ^ line);
         crc = (uint8_t)(crc << 1);
         if (fb)
-            crc ^= K(CRC_POLY);
+            crc ^= KV(f_poly, CRC_POLY);
     }
 #endif
     nbits++;
@@ -500,6 +503,10 @@ static void take_sample(uint32_t t)
     if (nbits == 2 && line) {               /* 1 1: a command's header; the stream's next frame is not due */
         is_cmd = 1;
         have_next = 0;
+        f_slots = CMD_FRAME_SLOTS;
+        f_cpos = CMD_COVERED_POS;
+        f_cn = CMD_COVERED_LEN + 8;
+        f_poly = CMD_CRC_POLY;
     }
     if (nbits == 3 && is_cmd && line) {     /* its 0 */
 #elif HEADER_LEN == 2
@@ -514,7 +521,7 @@ static void take_sample(uint32_t t)
         state = WAIT_LOW;
         return;
     }
-    if (nbits == K(FRAME_SLOTS)) {
+    if (nbits == KV(f_slots, FRAME_SLOTS)) {
         end_frame(t);
         return;
     }
@@ -681,6 +688,10 @@ static void on_edge(uint32_t t, uint8_t level)
             origin = t;
 #ifdef DUAL
             is_cmd = 0;
+            f_slots = FRAME_SLOTS;
+            f_cpos = COVERED_POS;
+            f_cn = COVERED_LEN + 8;
+            f_poly = CRC_POLY;
 #endif
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
             nbits = 0;

@@ -11,6 +11,7 @@ import pytest
 
 from services.arena import conformance
 from services.arena.avr import AvrFirmware
+from services.arena.firmware import Firmware
 from swarmlight import colours, link
 
 from conftest import ROOT
@@ -256,3 +257,34 @@ def test_the_closed_loop_runs_on_the_elf_and_replay_checks_it(tmp_path):
 def test_an_elf_built_for_another_link_timing_is_refused():
     with pytest.raises(ValueError, match="ack_timeout_bits 40 \\(built\\) vs 20"):
         AvrFirmware(0, link.LinkTiming(ack_timeout_bits=20))
+
+
+# ---------------------------------------------------------------- the dual receiver: setpoints and commands
+def test_the_dual_receiver_elf_decides_as_the_model_does(firmware_build):
+    """setpoint+motion8crc (`make -C firmware dual`; the full run: `python -m services.arena.conformance --dual`):
+    the stream with a motion8crc exchange after every third frame, -5, 0, +5 %, both front ends."""
+    p = subprocess.run(["make", "-C", str(ROOT / "firmware"), f"PYTHON={sys.executable}", "dual"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    r = conformance.run([conformance.DUAL], (-0.05, 0.0, 0.05), (0.0, 0.5), list(conformance.SKEWS), sample=24,
+                        pairs=True)
+    assert r.frames >= 150 and r.mismatches == [], r.mismatches[:5]
+    assert r.executed >= 100 and r.discarded >= 20
+
+
+def test_a_command_mid_stream_overrides_the_setpoint_for_its_duration_then_the_setpoint_resumes():
+    """The model's rule (services/arena/firmware.py): the ACKed command drives (yellow) for its duration while the
+    stream's setpoint holds on behind it; then the setpoint's wheels and colour come back until its hold ends."""
+    t = link.LinkTiming.from_config({"layout": conformance.DUAL})
+    sp = link.Setpoint(10, 10, 2000, 1)
+    cmd = link.Command(-3, -3, 300)
+    ex = conformance.plan_dual([sp, sp], [cmd], t, run=2)[:3]
+    changes = conformance.stream(ex, t, (0, 0))
+    fw = Firmware(0, t, layout=conformance.DUAL)
+    go = ex[2].ack
+    evs = conformance.run_model(fw, changes, t.frame_start_ns(go + 3))
+    assert [e["kind"] for e in evs if e["kind"] != "finished"] == ["setpoint", "setpoint", "decoded", "executed"]
+    start = next(e["t_ns"] for e in evs if e["kind"] == "executed")
+    assert fw.wheels(start + 1) == (-3, -3) and fw.led(start + 1) == "yellow"
+    fw.skip_polls_until(start + 350_000_000, 0)
+    assert fw.wheels(start + 350_000_000) == (5.0, 5.0) and fw.led(start + 350_000_000) == link.setpoint_colour(1)

@@ -27,6 +27,14 @@ idle line (dark for link.IDLE_SLOTS); a checking frame that was not due is `Unsy
 due but is not executed (a robot hunting in the middle of a stream would otherwise run 1 in 256 of the frames it
 cuts out of two).
 
+The dual receiver (link.DUAL_RECEIVERS: "setpoint+motion8crc") takes both: a frame starts as a setpoint's; slot 1
+read 1 makes it a command's (header 1 1 0; its length, CRC and trailer from then on), and the stream's next frame is
+then not due. A setpoint frame follows the setpoint rules, a command frame motion8crc's (checksum colour, ACK wait,
+seq). An ACKed command drives for its duration over the setpoint; setpoints that check meanwhile are taken (their
+events, their repeats) and wait behind it, their hold running; at the command's end the last setpoint resumes if its
+hold has not run out (its wheels, its colour), else the robot stops. During the ACK wait a setpoint's header 1 is
+taken for the ACK, as in motion8crc: the base station does not stream to the robot then.
+
 API for the arena: next_wake_ns() (true ns of its next poll or sample), wake(t_ns, comparator) -> events,
 led(t_ns) -> colour name or None, wheels(t_ns) -> (left, right); skip_polls_until(t_ns, level) is an
 optional fast path equal to calling wake at every poll before t_ns with that level.
