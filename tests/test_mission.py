@@ -87,11 +87,11 @@ def test_the_next_command_waits_for_the_robots_yellow_and_its_motion():
 
 def test_with_a_crc_layout_the_next_command_goes_while_the_robot_still_drives():
     """motion8crc: a frame lit on a moving panel fails its CRC rather than pass wrong, so the next command is sent
-    an exchange before the motion ends (20 slots + the ACK at 60 Hz and two camera frames: 0.417 s), never before
+    an exchange before the motion ends (21 slots + the ACK at 60 Hz and two camera frames: 0.433 s), never before
     the yellow; the paper's parity layout waits for the motion's end."""
     stamps: list = []
     cmds = run(lambda i: [1], n=400, confirm_after=5, stamps=stamps, layout="motion8crc")
-    lead_ns = round((21 / 60 + 2 / 30) * 1e9)
+    lead_ns = round((link.LAYOUTS["motion8crc"].slots / 60 + 2 / 30) * 1e9)     # 21 + the ACK (header 1 1 0)
     for (r, k), (r2, k2), c in zip(stamps, stamps[1:], cmds):
         want = 5 * PERIOD + max(0, c["duration_ms"] * 1_000_000 - lead_ns)
         assert 0 <= (k2 - k) * PERIOD - want < PERIOD, (k, k2, c)
