@@ -1,4 +1,5 @@
 """`swarmlight service mission`: the default mission (commands for every robot seen)."""
+from swarmlight.floor import read_arena_frame
 from swarmlight.loop import run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
@@ -12,6 +13,11 @@ def add_args(p) -> None:
 
 def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg)
+    # the floor frame of its safety filter: the arena frame file where there is one (hardware: `swarmlight
+    # calibrate arena`), read here (the core reads no file); else, on the simulated arena, fitted from the truth
+    frame = read_arena_frame(cfg)
+    if frame is not None:
+        conf["mission"] = {**conf["mission"], "arena_frame": frame}
     publish_config(bus, "mission", conf)
     if not bus.config.lossless:       # real time: its answers are on the loop's path (the command's start)
         raise_priority()
