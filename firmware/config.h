@@ -34,5 +34,6 @@
 /* Timer0: prescaler 64, so one count is 8 us of the robot's clock; CTC at 125 counts = the 1 ms tick */
 #define US_PER_COUNT 8
 #define COUNTS_PER_MS 125
+#define MS_COUNTS(ms) ((ms) * (uint32_t)COUNTS_PER_MS)   /* the tables of durations and holds: no multiply at run time */
 
 #endif

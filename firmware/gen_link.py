@@ -115,7 +115,7 @@ def setpoint_defines(lay: link.Layout) -> list[str]:
     zero = {f.name: 0 for f in lay.fields}
     out = ["#define STREAMED 1", f"#define IDLE_SLOTS {link.IDLE_SLOTS}   /* dark this long: the next frame is due */",
            f"#define MAX_SPEED {link.MAX_SPEED}", f"#define SETPOINT_MAX {link.SETPOINT_MAX}",
-           "#define HOLDS_MS {" + ", ".join(map(str, link.HOLDS_MS)) + "}",
+           "#define HOLDS_COUNTS {" + ", ".join(f"MS_COUNTS({h})" for h in link.HOLDS_MS) + "}   /* by the hold's value */",
 
            f"#define SETPOINT_DATA_SLOTS 0x{(1 << lay.data_bits) - 1:x}u   /* in the word, from WORD_BASE */"]
     tables = {}
@@ -283,7 +283,8 @@ def layout_lines(lay: link.Layout, t: link.LinkTiming, fk, base: int, prefix: st
             L += [f"#define {name.upper()}_POS {first - rb}", f"#define {name.upper()}_WIDTH {width}",
                   f"#define {name.upper()}_TABLE {{" + ", ".join(str(v if v < 128 else v - 256) for v in table) +
                   "}  /* speed by the value of those slots */"]
-        L.append("#define DURATIONS_MS {" + ", ".join(map(str, duration_table(lay))) + "}")
+        L.append("#define DURATIONS_COUNTS {" + ", ".join(f"MS_COUNTS({ms})" for ms in duration_table(lay)) +
+                 "}   /* by the duration's value */")
         if prefix:
             L = [ln.replace("#define ", "#define " + prefix, 1) for ln in L]
         return L

@@ -32,7 +32,7 @@
 #ifdef DUAL
 #define C_(x) CMD_##x
 #define K(x) (is_cmd ? CMD_##x : x)
-#define KV(v, x) (v)                        /* this frame's, kept in a variable from slot 1 on */
+#define KV(v, x) (kind.v)                   /* this frame's, kept in RAM (set_kind) */
 #define FIELD_SEQ_POS CMD_FIELD_SEQ_POS
 #define HAS_ACK 1
 #else
@@ -200,11 +200,11 @@ static void ws2812_send(const uint8_t *rgb)
     SREG = sreg;
 }
 
-static const uint8_t RGB_CHECKSUM[4][3] PROGMEM = CHECKSUM_RGB;
-static const uint8_t RGB_IDLE[3] PROGMEM = STATUS_RGB_IDLE;
-static const uint8_t RGB_LOW_BATTERY[3] PROGMEM = STATUS_RGB_LOW_BATTERY;
-static const uint8_t RGB_ACTION[3] PROGMEM = STATUS_RGB_DOING_ACTION;
-static const uint8_t RGB_OFF[3] PROGMEM = {0, 0, 0};
+/* what the LED shows, by the value led_wanted gives: a checksum colour 0..3, or one of these (one table) */
+enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
+static const struct { uint8_t checksum[4][3], action[3], status[3], low_battery[3], off[3]; } RGB PROGMEM = {
+    CHECKSUM_RGB, STATUS_RGB_DOING_ACTION, STATUS_RGB_IDLE, STATUS_RGB_LOW_BATTERY, {0, 0, 0}};   /* 3 B each, in
+                                                                                                 that order */
 
 /* ------------------------------------------------------------------ the receiver */
 enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };
@@ -221,18 +221,23 @@ static uint8_t crc;                         /* the CRC register over the covered
 static uint8_t nbits, nedges;
 #ifdef DUAL
 static uint8_t is_cmd;                      /* the frame is a command's (slot 1 read 1) */
-static uint8_t f_slots, f_cpos, f_cn, f_poly;   /* its FRAME_SLOTS, COVERED_POS, COVERED_LEN + 8, CRC_POLY */
+/* this frame's FRAME_SLOTS, COVERED_POS, COVERED_LEN + 8, CRC_POLY (set_kind) */
+struct kind { uint8_t slots, cpos, cn, poly; };
+static struct kind kind;
 static uint8_t cmd_moving;                  /* a command drives until cmd_end, over the stream's setpoint */
 static uint32_t cmd_end;
 static int16_t sp_us[2];                    /* the setpoint's servo offsets: it resumes after the command */
 #endif
 /* the fit's sums per rises (0) and falls (1): edges, sum h, sum h^2, sum r, sum h r, with h = 2j - 1 (j the edge's
    boundary) and the residual r = 2y - h FIT_PREF (y: counts after origin) */
-struct group { uint8_t n; int16_t sh; int32_t shh, sr, shr, w, x; };   /* w, x: the fit's W and X */
+struct group { uint8_t n; int16_t sh; int32_t shh, shr, v[3]; };   /* v: the fit's X, W and sum r (in that order:
+                                                                        the fit's terms, loops over them) */
+enum { VX, VW, VSR };
 static struct group grp[2];
 static int32_t ppd;                         /* FIT_RPN (the prior - FIT_PREF), this frame's */
 static int32_t fc, fp;                      /* the fit: eye centre of slot 0, bit period; counts x 2^FIT_F */
-static int32_t c0x2;                        /* twice the centre of the header 1, counts */
+static int32_t c0x2;                        /* twice the centre of the header 1, counts: set at the header's fall,
+                                               which every frame that ends has (its slot 1 or 2 is read 0) */
 static int32_t sample_at, deadline;         /* counts after origin */
 static uint8_t checksum;
 #ifdef STREAMED
@@ -244,7 +249,8 @@ static uint32_t next_rise;                  /* the last frame's trailer sample: 
 /* when the line last went low (the end of the last 1); at reset as if long ago: the first frame is due */
 static uint32_t last_high = (uint32_t)-(FIT_IDLE + 1);
 static uint8_t sp_counter;                  /* the running setpoint's counter: its colour */
-static uint16_t sp_data = 0xffff;           /* the running setpoint's data slots, as meant (a repeat: the same) */
+static uint16_t sp_data;                    /* the running setpoint's data slots, as meant (a repeat: the same,
+                                               while it runs) */
 #else
 #define pprior FIT_PN_F
 #endif
@@ -319,7 +325,7 @@ static int32_t period_correction(int32_t num, int32_t e, int32_t den)
 
 /* the fit's terms of the falls' group that the next rise's fit takes, with the rises' group one edge larger:
    n_r' = n_r + 1 times X_f, W_f, sum_f r, sum_f h; pi = n_r' n_f, and the prior's terms for it */
-static int32_t nx_f, nw_f, nsr_f, e_next, rp_next;
+static int32_t nv_f[3], e_next, rp_next;   /* nv_f: n_r' times the falls' v */
 static int16_t nsh_f, pi_next;
 
 /* the least-squares fit of y = C + (j - 1/2) P + s a to the edges, with the period's prior, in integers: the
@@ -329,8 +335,11 @@ static void fit(void)
 {
     const struct group *r = &grp[0];
     uint8_t nf = grp[1].n;
-    int32_t d = period_correction(mulk(r->x, nf) + nx_f, e_next, ((mulk(r->w, nf) + nw_f) << FIT_RQ) + rp_next);
-    fc = fdiv32(((mulk(r->sr, nf) + nsr_f) << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
+    int32_t a[3];                           /* X, W and sum r over both groups, as n_r n_f-weighted sums */
+    for (uint8_t i = 0; i < 3; i++)
+        a[i] = mulk(r->v[i], nf) + nv_f[i];
+    int32_t d = period_correction(a[VX], e_next, (a[VW] << FIT_RQ) + rp_next);
+    fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
                 4 * (int32_t)pi_next);
     fp = (FIT_PREF << FIT_F) + d;
 }
@@ -350,15 +359,14 @@ static void add_edge(int32_t y, int8_t s)
     g->n++;
     g->sh += h;
     g->shh += mulks(h, h);
-    g->sr += r;
+    g->v[VSR] += r;
     g->shr += mulks(r, h);
-    g->w = mulk(g->shh, g->n) - mulks(g->sh, g->sh);
-    g->x = mulk(g->shr, g->n) - mulks(g->sr, g->sh);
+    g->v[VW] = mulk(g->shh, g->n) - mulks(g->sh, g->sh);
+    g->v[VX] = mulk(g->shr, g->n) - mulks(g->v[VSR], g->sh);
     if (s > 0) {
         uint8_t m = grp[0].n + 1;
-        nx_f = mulk(g->x, m);
-        nw_f = mulk(g->w, m);
-        nsr_f = mulk(g->sr, m);
+        for (uint8_t i = 0; i < 3; i++)
+            nv_f[i] = mulk(g->v[i], m);
         nsh_f = (int16_t)mulks(g->sh, m);
         pi_next = (int16_t)mulk(g->n, m);
         e_next = mulk(ppd, (uint16_t)pi_next);
@@ -392,7 +400,8 @@ static void schedule_sample(void)
     sample_at = (fc + mulk(fp, nbits)) >> FIT_F;
 }
 
-static inline uint8_t parity16(frame_t x)
+/* not inlined: 50 B a use */
+static __attribute__((noinline, unused)) uint8_t parity16(frame_t x)
 {
     x ^= x >> 8;
     x ^= x >> 4;
@@ -445,43 +454,49 @@ static uint8_t frame_ok(void)
 
 static void end_frame(uint32_t t)
 {
+#ifdef STREAMED
 #ifdef DUAL
-    if (is_cmd) {
-        if (!frame_ok())
+    if (!is_cmd)
+#endif
+    {
+        /* the next frame is due where this one's trailer ends, if this one was due or checks */
+        uint8_t ok = frame_ok();
+        next_rise = origin + (uint32_t)sample_at;
+        have_next = ok || due;
+        if (!ok)
             return;
-        checksum = parity16(word & CMD_CHECKSUM_MASK0) | (uint8_t)(parity16(word & CMD_CHECKSUM_MASK1) << 1);
-        deadline = (c0x2 + CMD_FIT_ACK_SPAN2) >> 1;
-        trace(EV_DECODED, 0, word);
-        state = line ? ACK_LOW : ACK_HIGH;
+        pprior = fp;
+        if (!due) {
+            discard(WHY_UNSYNC);
+            return;
+        }
+        run_setpoint(t);
+        state = line ? WAIT_LOW : HUNT;
         return;
     }
 #endif
-#ifdef STREAMED
-    /* the next frame is due where this one's trailer ends, if this one was due or checks */
-    uint8_t ok = frame_ok();
-    next_rise = origin + (uint32_t)sample_at;
-    have_next = ok || due;
-    if (!ok)
-        return;
-    pprior = fp;
-    if (!due) {
-        discard(WHY_UNSYNC);
-        return;
-    }
-    run_setpoint(t);
-    state = line ? WAIT_LOW : HUNT;
-#else
+#ifdef HAS_ACK                              /* a command (the dual's is_cmd): its checksum colour, the ACK wait */
     (void)t;
     if (!frame_ok())
         return;
-    checksum = parity16(word & CHECKSUM_MASK0) | (uint8_t)(parity16(word & CHECKSUM_MASK1) << 1);
-    if (nedges < 2)
-        c0x2 = (2 * fc) >> FIT_F;
-    deadline = (c0x2 + FIT_ACK_SPAN2) >> 1;
+    checksum = parity16(word & C_(CHECKSUM_MASK0)) | (uint8_t)(parity16(word & C_(CHECKSUM_MASK1)) << 1);
+    deadline = (c0x2 + C_(FIT_ACK_SPAN2)) >> 1;
     trace(EV_DECODED, 0, word);
     state = line ? ACK_LOW : ACK_HIGH;
 #endif
 }
+
+#ifdef DUAL
+/* this frame's kind: a setpoint's (0) or a command's (1) */
+static void set_kind(uint8_t cmd)
+{
+    is_cmd = cmd;
+    kind.slots = cmd ? CMD_FRAME_SLOTS : FRAME_SLOTS;
+    kind.cpos = cmd ? CMD_COVERED_POS : COVERED_POS;
+    kind.cn = cmd ? CMD_COVERED_LEN + 8 : COVERED_LEN + 8;
+    kind.poly = cmd ? CMD_CRC_POLY : CRC_POLY;
+}
+#endif
 
 static void take_sample(uint32_t t)
 {
@@ -491,22 +506,18 @@ static void take_sample(uint32_t t)
 #if CHECK_CRC8
     /* the CRC-8 (swarmlight.link.crc8) run over the covered slots and on through the check: a frame whose check is
        the covered slots' CRC leaves the register at 0 (no final XOR) */
-    if ((uint8_t)(k - KV(f_cpos, COVERED_POS)) < KV(f_cn, COVERED_LEN + 8)) {
+    if ((uint8_t)(k - KV(cpos, COVERED_POS)) < KV(cn, COVERED_LEN + 8)) {
         uint8_t fb = (uint8_t)((crc >> 7) ^ line);
         crc = (uint8_t)(crc << 1);
         if (fb)
-            crc ^= KV(f_poly, CRC_POLY);
+            crc ^= KV(poly, CRC_POLY);
     }
 #endif
     nbits++;
 #ifdef DUAL
     if (nbits == 2 && line) {               /* 1 1: a command's header; the stream's next frame is not due */
-        is_cmd = 1;
+        set_kind(1);
         have_next = 0;
-        f_slots = CMD_FRAME_SLOTS;
-        f_cpos = CMD_COVERED_POS;
-        f_cn = CMD_COVERED_LEN + 8;
-        f_poly = CMD_CRC_POLY;
     }
     if (nbits == 3 && is_cmd && line) {     /* its 0 */
 #elif HEADER_LEN == 2
@@ -521,7 +532,7 @@ static void take_sample(uint32_t t)
         state = WAIT_LOW;
         return;
     }
-    if (nbits == KV(f_slots, FRAME_SLOTS)) {
+    if (nbits == KV(slots, FRAME_SLOTS)) {
         end_frame(t);
         return;
     }
@@ -552,8 +563,18 @@ static void set_servos(int8_t left, int8_t right)
     set_servos_us((int16_t)(SERVO_US_PER_SPEED * left), (int16_t)(SERVO_US_PER_SPEED * right));
 }
 
+#ifdef DUAL
+/* the wheels as the stream's setpoint has them: its levels while it runs (moving), else stopped */
+static void setpoint_wheels(void)
+{
+    if (!moving)
+        sp_us[0] = sp_us[1] = 0;
+    set_servos_us(sp_us[0], sp_us[1]);
+}
+#endif
+
 #ifdef STREAMED
-static const uint16_t HOLDS[] PROGMEM = HOLDS_MS;
+static const uint32_t HOLDS[] PROGMEM = HOLDS_COUNTS;   /* counts: no 32-bit multiply */
 
 /* a level L of SETPOINT_MAX drives the wheel as command speed L * MAX_SPEED / SETPOINT_MAX would: the pulse's
    offset in us, by the wheel field's value (the generator's table of levels, the same for both wheels) */
@@ -588,17 +609,16 @@ static void run_setpoint(uint32_t t)
     sp_data = data;
     sp_counter = (uint8_t)((w >> (FIELD_COUNTER_POS - WORD_BASE)) & ((1u << FIELD_COUNTER_WIDTH) - 1));
     moving = 1;
-    motion_end = t + (uint32_t)pgm_read_word(&HOLDS[(w >> (FIELD_HOLD_POS - WORD_BASE)) &
-                                                    ((1u << FIELD_HOLD_WIDTH) - 1)]) * COUNTS_PER_MS;
+    motion_end = t + pgm_read_dword(&HOLDS[(w >> (FIELD_HOLD_POS - WORD_BASE)) & ((1u << FIELD_HOLD_WIDTH) - 1)]);
     trace(EV_SETPOINT, repeat, word);
 }
 #endif
 #ifdef HAS_ACK
-static const uint16_t DURATIONS[] PROGMEM = C_(DURATIONS_MS);
+static const uint32_t DURATIONS[] PROGMEM = C_(DURATIONS_COUNTS);   /* counts */
 
 static void execute(uint32_t t)
 {
-    uint16_t ms = pgm_read_word(&DURATIONS[field(C_(FIELD_DURATION_POS), C_(FIELD_DURATION_WIDTH))]);
+    uint32_t counts = pgm_read_dword(&DURATIONS[field(C_(FIELD_DURATION_POS), C_(FIELD_DURATION_WIDTH))]);
 #ifdef FIELD_SEQ_POS
     uint8_t seq = field(FIELD_SEQ_POS, C_(FIELD_SEQ_WIDTH));
     if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
@@ -614,12 +634,12 @@ static void execute(uint32_t t)
     if (moving || cmd_moving)
         trace(EV_FINISHED, WHY_REPLACED, 0);
     cmd_moving = 1;
-    cmd_end = t + (uint32_t)ms * COUNTS_PER_MS;   /* the stream's setpoint (moving) holds on behind it */
+    cmd_end = t + counts;                   /* the stream's setpoint (moving) holds on behind it */
 #else
     if (moving)
         trace(EV_FINISHED, WHY_REPLACED, 0);
     moving = 1;
-    motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
+    motion_end = t + counts;
 #endif
     set_servos((int8_t)pgm_read_byte(&LEFT[field(C_(LEFT_POS), C_(LEFT_WIDTH))]),
                (int8_t)pgm_read_byte(&RIGHT[field(C_(RIGHT_POS), C_(RIGHT_WIDTH))]));
@@ -635,24 +655,20 @@ static void advance(uint32_t t)
     if (cmd_moving && (int32_t)(t - cmd_end) >= 0) {
         cmd_moving = 0;
         trace(EV_FINISHED, WHY_DONE, 0);
-        if (moving && (int32_t)(motion_end - cmd_end) > 0)
-            set_servos_us(sp_us[0], sp_us[1]);   /* the setpoint resumes: its hold has not run out */
-        else
-            set_servos(0, 0);
-        moving = moving && (int32_t)(motion_end - cmd_end) > 0;
+        if ((int32_t)(motion_end - cmd_end) <= 0)
+            moving = 0;                     /* the setpoint's hold ran out behind the command */
+        setpoint_wheels();                  /* else it resumes */
     }
+#endif
     if (moving && (int32_t)(t - motion_end) >= 0) {
+        moving = 0;
+#ifdef DUAL
         if (!cmd_moving)
-            set_servos(0, 0);
+            setpoint_wheels();
 #else
-    if (moving && (int32_t)(t - motion_end) >= 0) {
         set_servos(0, 0);
 #endif
         trace(EV_FINISHED, WHY_DONE, 0);
-        moving = 0;
-#ifdef STREAMED
-        sp_data = 0xffff;
-#endif
     }
 #ifdef FIELD_SEQ_POS
     if (confirming && (int32_t)(t - confirm_end) >= 0)
@@ -687,16 +703,12 @@ static void on_edge(uint32_t t, uint8_t level)
 #endif
             origin = t;
 #ifdef DUAL
-            is_cmd = 0;
-            f_slots = FRAME_SLOTS;
-            f_cpos = COVERED_POS;
-            f_cn = COVERED_LEN + 8;
-            f_poly = CRC_POLY;
+            set_kind(0);
 #endif
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
             nbits = 0;
             nedges = 0;
-            grp[0] = grp[1] = (struct group){0, 0, 0, 0, 0, 0, 0};
+            grp[0] = grp[1] = (struct group){0};
             add_edge(0, -1);
             nbits = 1;
 #if CHECK_CRC8
@@ -772,8 +784,6 @@ static void read_battery(void)
     low_battery = ADC < BATTERY_LOW_ADC;
 }
 
-/* what the LED should show: a checksum colour 0..3, or one of these */
-enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
 static uint8_t led_shown = LED_UNKNOWN;
 static uint8_t led_held;                    /* a colour is due but could not go out yet: do not sleep */
 
@@ -807,8 +817,7 @@ static void show_led(uint8_t want)
     led_held = cnt > COUNTS_PER_MS - 12 || (servo_pin && (uint8_t)(servo_at - cnt) < 10);
     if (led_held)
         return;                             /* try again at once: the hold is at most 12 counts */
-    const uint8_t *c = want < 4 ? RGB_CHECKSUM[want] : want == LED_ACTION ? RGB_ACTION
-                     : want == LED_STATUS ? RGB_IDLE : want == LED_LOW_BATTERY ? RGB_LOW_BATTERY : RGB_OFF;
+    const uint8_t *c = &RGB.checksum[0][0] + 3 * want;
     uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
     ws2812_send(rgb);
     led_shown = want;
