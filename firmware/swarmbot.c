@@ -290,36 +290,44 @@ static int32_t fdiv32(int32_t n, int32_t d)
     return (n % d < 0) ? q - 1 : q;
 }
 
-/* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: a long
-   division in 32-bit words, of the quotient's FIT_QB bits only (a larger one is clamped) */
+/* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: n = num 2^S + e
+   (S = FIT_RQ + FIT_F) as H 2^FIT_QB + L, 0 <= L < 2^FIT_QB, in 32 bits (FitConstants checks the bounds); for n < 0
+   the division is of ~n = -n - 1 and the quotient ~q' = -q' - 1, the floor. A quotient of FIT_QB bits or more
+   (H >= den) is clamped; else a long division of FIT_QB steps. */
+#define FIT_S (FIT_RQ + FIT_F)
+#if FIT_QB > 15
+#error "the period's correction is an int16_t quotient of FIT_QB bits"
+#endif
+#define QB_MASK ((1L << FIT_QB) - 1)
 static int32_t period_correction(int32_t num, int32_t e, int32_t den)
 {
-    /* n = num 2^S + e as hi:lo (S = FIT_RQ + FIT_F < 32), then its magnitude */
-    uint32_t lo = (uint32_t)num << (FIT_RQ + FIT_F), lo2 = lo + (uint32_t)e;
-    int32_t hi = (num >> (32 - FIT_RQ - FIT_F)) + (e < 0 ? -1 : 0) + (lo2 < lo);
-    uint8_t neg = hi < 0;
-    lo = lo2;
+#if FIT_S >= FIT_QB
+    int32_t hq = (int32_t)((uint32_t)num << (FIT_S - FIT_QB)) + (e >> FIT_QB);
+    uint16_t lq = (uint16_t)(e & QB_MASK);
+#else
+    int32_t t = ((num & ((1L << (FIT_QB - FIT_S)) - 1)) << FIT_S) + e;
+    int32_t hq = (num >> (FIT_QB - FIT_S)) + (t >> FIT_QB);
+    uint16_t lq = (uint16_t)(t & QB_MASK);
+#endif
+    uint8_t neg = hq < 0;
     if (neg) {
-        hi = ~hi + (lo == 0);
-        lo = -lo;
+        hq = ~hq;
+        lq ^= QB_MASK;
     }
-    /* the quotient's bits above FIT_QB must be 0: n >> FIT_QB < den */
-    uint32_t rem = ((uint32_t)hi << (32 - FIT_QB)) | (lo >> FIT_QB);
-    if ((uint32_t)hi >> FIT_QB || rem >= (uint32_t)den)
+    if (hq >= den)
         return neg ? FIT_D_LO_F : FIT_D_HI_F;
-    /* the low FIT_QB bits of n, top-aligned, shift into the remainder; the quotient's bits come in below them */
-    uint32_t m = lo << (32 - FIT_QB);
-    for (uint8_t i = FIT_QB; i; i--) {
-        uint8_t top = (uint8_t)(m >> 24) & 0x80;
-        m <<= 1;
-        rem = (rem << 1) | (top != 0);
+    uint32_t rem = (uint32_t)hq;
+    int16_t q = 0;
+    for (uint8_t i = FIT_QB; i; i--) {      /* rem < den < 2^30: 2 rem + 1 fits */
+        rem = (rem << 1) | ((lq >> (FIT_QB - 1)) & 1);
+        lq <<= 1;
+        q <<= 1;
         if (rem >= (uint32_t)den) {
             rem -= den;
-            m |= 1;
+            q |= 1;
         }
     }
-    int32_t q = (int32_t)(m & ((1UL << FIT_QB) - 1));
-    int32_t d = neg ? -q - (rem != 0) : q;
+    int32_t d = neg ? ~(int32_t)q : q;
     return d < FIT_D_LO_F ? FIT_D_LO_F : d > FIT_D_HI_F ? FIT_D_HI_F : d;
 }
 

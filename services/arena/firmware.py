@@ -96,6 +96,11 @@ class FitConstants:
         assert ((h + 1) ** 2 // 4 * (n // 2) ** 2 * n << self.rq) + self.rpn * (n // 2) ** 2 < 2 ** 30
         assert 25 * self.rmax * (n // 2) ** 2 * n < 2 ** 31 and n * n * h * self.rmax < 2 ** 31
         assert self.rpn * (n // 2) ** 2 * dmax < 2 ** 31
+        # the firmware's period_correction splits num 2^(rq + f) + e at bit qb into 32-bit words: num's bound (X's,
+        # above) shifted up by the bits of rq + f over qb, and e's (the prior's term) plus 2^qb, in 31 bits
+        emax, s = self.rpn * (n // 2) ** 2 * dmax, self.rq + self.f
+        assert (25 * self.rmax * (n // 2) ** 2 * n << max(0, s - self.qb)) + (emax >> self.qb) < 2 ** 31
+        assert emax + 2 ** self.qb < 2 ** 31 and self.qb <= 15
 
     def ack_span2(self, frame_slots: int, ack_bits: int) -> int:
         """Twice the counts from the header 1's centre to the end of the ACK wait: (frame - 1/2 + ack) nominal bits."""
