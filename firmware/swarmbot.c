@@ -55,12 +55,13 @@ enum { PROBE_BEGIN = 0xf8, PROBE_END = 0xf0, PROBE_FIT_BEGIN = 0xe8, PROBE_FIT_E
                                                                                        event; -DPROBE only */
 #endif
 
-static void trace(uint8_t kind, uint8_t why, frame_t word)
+static __attribute__((noinline)) void trace_ev(uint8_t ev, frame_t word)   /* not inlined: 15 uses */
 {
     GPIOR1 = (uint8_t)word;
     GPIOR2 = (uint8_t)(word >> 8);
-    GPIOR0 = (uint8_t)(kind | (why << 3));
+    GPIOR0 = ev;
 }
+#define trace(kind, why, word) trace_ev((uint8_t)((kind) | ((why) << 3)), word)
 
 /* ------------------------------------------------------------------ the clock */
 static volatile uint32_t tick_counts;      /* Timer0 counts at the last tick */
@@ -283,11 +284,25 @@ static int32_t mulks(int32_t x, int16_t k)
     return k < 0 ? -mulk(x, (uint16_t)-k) : mulk(x, (uint16_t)k);
 }
 
-/* floor(n / d) for d > 0 (C's division truncates) */
-static int32_t fdiv32(int32_t n, int32_t d)
+/* floor(n / d) for 0 < d < 2^15: a long division of n's magnitude (of ~n = -n - 1 for n < 0, the quotient then ~q,
+   the floor), 32 steps with a 16-bit remainder; libgcc's 32-bit division took 134 B */
+#if 4 * (FIT_EDGES_MAX / 2) * (FIT_EDGES_MAX / 2) >= 32768
+#error "the fit's divisor 4 n_r n_f must stay under 2^15"
+#endif
+static int32_t fdiv32(int32_t n, uint16_t d)
 {
-    int32_t q = n / d;
-    return (n % d < 0) ? q - 1 : q;
+    uint8_t neg = n < 0;
+    uint32_t m = (uint32_t)(neg ? ~n : n);
+    uint16_t rem = 0;
+    for (uint8_t i = 32; i; i--) {          /* m's bits shift out at the top, the quotient's in at the bottom */
+        rem = (uint16_t)((rem << 1) | (uint8_t)(m >> 31));
+        m <<= 1;
+        if (rem >= d) {
+            rem -= d;
+            m |= 1;
+        }
+    }
+    return neg ? ~(int32_t)m : (int32_t)m;
 }
 
 /* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: n = num 2^S + e
@@ -348,7 +363,7 @@ static void fit(void)
         a[i] = mulk(r->v[i], nf) + nv_f[i];
     int32_t d = period_correction(a[VX], e_next, (a[VW] << FIT_RQ) + rp_next);
     fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
-                4 * (int32_t)pi_next);
+                (uint16_t)(4 * pi_next));
     fp = (FIT_PREF << FIT_F) + d;
 }
 
