@@ -295,8 +295,9 @@ static int32_t fdiv32(int32_t n, uint16_t d)
     uint32_t m = (uint32_t)(neg ? ~n : n);
     uint16_t rem = 0;
     for (uint8_t i = 32; i; i--) {          /* m's bits shift out at the top, the quotient's in at the bottom */
-        rem = (uint16_t)((rem << 1) | (uint8_t)(m >> 31));
+        uint8_t top = (int32_t)m < 0;      /* a sign test: m >> 31 is a 32-bit shift on the AVR */
         m <<= 1;
+        rem = (uint16_t)((rem << 1) | top);
         if (rem >= d) {
             rem -= d;
             m |= 1;
@@ -333,9 +334,11 @@ static int32_t period_correction(int32_t num, int32_t e, int32_t den)
         return neg ? FIT_D_LO_F : FIT_D_HI_F;
     uint32_t rem = (uint32_t)hq;
     int16_t q = 0;
+    lq <<= 16 - FIT_QB;                     /* top-aligned: its next bit is the sign */
     for (uint8_t i = FIT_QB; i; i--) {      /* rem < den < 2^30: 2 rem + 1 fits */
-        rem = (rem << 1) | ((lq >> (FIT_QB - 1)) & 1);
+        uint8_t top = (int16_t)lq < 0;
         lq <<= 1;
+        rem = (rem << 1) | top;
         q <<= 1;
         if (rem >= (uint32_t)den) {
             rem -= den;
