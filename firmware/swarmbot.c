@@ -231,9 +231,9 @@ static int16_t sp_us[2];                    /* the setpoint's servo offsets: it 
 #endif
 /* the fit's sums per rises (0) and falls (1): edges, sum h, sum h^2, sum r, sum h r, with h = 2j - 1 (j the edge's
    boundary) and the residual r = 2y - h FIT_PREF (y: counts after origin) */
-struct group { uint8_t n; int16_t sh; int32_t shh, shr, v[3]; };   /* v: the fit's X, W and sum r (in that order:
-                                                                        the fit's terms, loops over them) */
-enum { VX, VW, VSR };
+struct group { uint8_t n; int32_t shh, shr, v[4]; };   /* v: the fit's X, W, sum r and sum h (the terms the fit
+                                                          weights by the other group's n, in a loop) */
+enum { VX, VW, VSR, VSH };
 static struct group grp[2];
 static int32_t ppd;                         /* FIT_RPN (the prior - FIT_PREF), this frame's */
 static int32_t fc, fp;                      /* the fit: eye centre of slot 0, bit period; counts x 2^FIT_F */
@@ -286,7 +286,7 @@ static int32_t mulks(int32_t x, int16_t k)
 
 /* floor(n / d) for 0 < d < 2^15: a long division of n's magnitude (of ~n = -n - 1 for n < 0, the quotient then ~q,
    the floor), 32 steps with a 16-bit remainder; libgcc's 32-bit division took 134 B */
-#if 4 * (FIT_EDGES_MAX / 2) * (FIT_EDGES_MAX / 2) >= 32768
+#if 4 * (FIT_EDGES_MAX / 2) * (FIT_EDGES_MAX / 2) >= 1024   /* and n_r n_f fits a byte */
 #error "the fit's divisor 4 n_r n_f must stay under 2^15"
 #endif
 static int32_t fdiv32(int32_t n, uint16_t d)
@@ -349,31 +349,25 @@ static int32_t period_correction(int32_t num, int32_t e, int32_t den)
     return d < FIT_D_LO_F ? FIT_D_LO_F : d > FIT_D_HI_F ? FIT_D_HI_F : d;
 }
 
-/* the fit's terms of the falls' group that the next rise's fit takes, with the rises' group one edge larger:
-   n_r' = n_r + 1 times X_f, W_f, sum_f r, sum_f h; pi = n_r' n_f, and the prior's terms for it */
-static int32_t nv_f[3], e_next, rp_next;   /* nv_f: n_r' times the falls' v */
-static int16_t nsh_f, pi_next;
-
 /* the least-squares fit of y = C + (j - 1/2) P + s a to the edges, with the period's prior, in integers: the
-   model's fit_fixed (services/arena/firmware.py), quotient for quotient, at a rise (the falls' terms precomputed at
-   the fall before). The rises' line u + hP/2 and the falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
+   model's fit_fixed (services/arena/firmware.py), quotient for quotient, at a rise. The rises' line u + hP/2 and the
+   falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
 static void fit(void)
 {
-    const struct group *r = &grp[0];
-    uint8_t nf = grp[1].n;
-    int32_t a[3];                           /* X, W and sum r over both groups, as n_r n_f-weighted sums */
-    for (uint8_t i = 0; i < 3; i++)
-        a[i] = mulk(r->v[i], nf) + nv_f[i];
-    int32_t d = period_correction(a[VX], e_next, (a[VW] << FIT_RQ) + rp_next);
-    fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
-                (uint16_t)(4 * pi_next));
+    int32_t a[4] = {0, 0, 0, 0};            /* n_f X_r + n_r X_f, the same of W, sum r and sum h */
+    for (uint8_t g = 0; g < 2; g++)
+        for (uint8_t i = 0; i < 4; i++)
+            a[i] += mulk(grp[g].v[i], grp[!g].n);
+    uint8_t pi = (uint8_t)mulk(grp[0].n, grp[1].n);   /* n_r n_f <= (FIT_EDGES_MAX / 2)^2 */
+    int32_t d = period_correction(a[VX], mulk(ppd, pi), (a[VW] << FIT_RQ) + mulk(FIT_RPN, pi));
+    fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)a[VSH]), (uint16_t)(4 * pi));
     fp = (FIT_PREF << FIT_F) + d;
 }
 
 /* an edge at y (s = +1 fall, -1 rise) into the fit's sums, at the boundary before the slot sampled next (edges come
    at most one a slot, samples mid-slot). The header's rise alone gives C = P / 2, P the prior, its fall C = y / 2
    (the fit's own answers for them); after them every rise refits (once a pulse, and the rise's sample is half a slot
-   on, where a fall's comes a front end's fall delay sooner), every fall prepares the terms the next rise needs. */
+   on, where a fall's comes a front end's fall delay sooner). */
 static void add_edge(int32_t y, int8_t s)
 {
     if (++nedges > FIT_EDGES_MAX)
@@ -383,21 +377,13 @@ static void add_edge(int32_t y, int8_t s)
     int16_t r = (int16_t)(r32 > FIT_RMAX ? FIT_RMAX : r32 < -FIT_RMAX ? -FIT_RMAX : r32);
     struct group *g = &grp[s > 0];
     g->n++;
-    g->sh += h;
+    g->v[VSH] += h;
     g->shh += mulks(h, h);
     g->v[VSR] += r;
     g->shr += mulks(r, h);
-    g->v[VW] = mulk(g->shh, g->n) - mulks(g->sh, g->sh);
-    g->v[VX] = mulk(g->shr, g->n) - mulks(g->v[VSR], g->sh);
-    if (s > 0) {
-        uint8_t m = grp[0].n + 1;
-        for (uint8_t i = 0; i < 3; i++)
-            nv_f[i] = mulk(g->v[i], m);
-        nsh_f = (int16_t)mulks(g->sh, m);
-        pi_next = (int16_t)mulk(g->n, m);
-        e_next = mulk(ppd, (uint16_t)pi_next);
-        rp_next = mulk(FIT_RPN, (uint16_t)pi_next);
-    }
+    int16_t sh = (int16_t)g->v[VSH];
+    g->v[VW] = mulk(g->shh, g->n) - mulks(sh, sh);
+    g->v[VX] = mulk(g->shr, g->n) - mulks(g->v[VSR], sh);
     if (nedges == 1) {
         ppd = mulk(pprior - (FIT_PREF << FIT_F), FIT_RPN);
         fc = pprior >> 1;
