@@ -32,13 +32,11 @@
 #ifdef DUAL
 #define C_(x) CMD_##x
 #define K(x) (is_cmd ? CMD_##x : x)
-#define KV(v, x) (kind.v)                   /* this frame's, kept in RAM (set_kind) */
 #define FIELD_SEQ_POS CMD_FIELD_SEQ_POS
 #define HAS_ACK 1
 #else
 #define C_(x) x
 #define K(x) (x)
-#define KV(v, x) (x)
 #ifndef STREAMED
 #define HAS_ACK 1
 #endif
@@ -208,7 +206,7 @@ static const struct { uint8_t checksum[4][3], action[3], status[3], low_battery[
                                                                                                  that order */
 
 /* ------------------------------------------------------------------ the receiver */
-enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };
+enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };   /* the ACK wait last: state >= ACK_LOW */
 
 #define PN_COUNTS ((int32_t)(FIT_PN_F >> FIT_F))                  /* the nominal bit period, counts (floor) */
 
@@ -222,9 +220,6 @@ static uint8_t crc;                         /* the CRC register over the covered
 static uint8_t nbits, nedges;
 #ifdef DUAL
 static uint8_t is_cmd;                      /* the frame is a command's (slot 1 read 1) */
-/* this frame's FRAME_SLOTS, COVERED_POS, COVERED_LEN + 8, CRC_POLY (set_kind) */
-struct kind { uint8_t slots, cpos, cn, poly; };
-static struct kind kind;
 static uint8_t cmd_moving;                  /* a command drives until cmd_end, over the stream's setpoint */
 static uint32_t cmd_end;
 static int16_t sp_us[2];                    /* the setpoint's servo offsets: it resumes after the command */
@@ -354,10 +349,9 @@ static int32_t period_correction(int32_t num, int32_t e, int32_t den)
    falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
 static void fit(void)
 {
-    int32_t a[4] = {0, 0, 0, 0};            /* n_f X_r + n_r X_f, the same of W, sum r and sum h */
-    for (uint8_t g = 0; g < 2; g++)
-        for (uint8_t i = 0; i < 4; i++)
-            a[i] += mulk(grp[g].v[i], grp[!g].n);
+    int32_t a[4];                           /* n_f X_r + n_r X_f, the same of W, sum r and sum h */
+    for (uint8_t i = 0; i < 4; i++)
+        a[i] = mulk(grp[0].v[i], grp[1].n) + mulk(grp[1].v[i], grp[0].n);
     uint8_t pi = (uint8_t)mulk(grp[0].n, grp[1].n);   /* n_r n_f <= (FIT_EDGES_MAX / 2)^2 */
     int32_t d = period_correction(a[VX], mulk(ppd, pi), (a[VW] << FIT_RQ) + mulk(FIT_RPN, pi));
     fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)a[VSH]), (uint16_t)(4 * pi));
@@ -498,17 +492,6 @@ static void end_frame(uint32_t t)
 #endif
 }
 
-#ifdef DUAL
-/* this frame's kind: a setpoint's (0) or a command's (1) */
-static void set_kind(uint8_t cmd)
-{
-    is_cmd = cmd;
-    kind.slots = cmd ? CMD_FRAME_SLOTS : FRAME_SLOTS;
-    kind.cpos = cmd ? CMD_COVERED_POS : COVERED_POS;
-    kind.cn = cmd ? CMD_COVERED_LEN + 8 : COVERED_LEN + 8;
-    kind.poly = cmd ? CMD_CRC_POLY : CRC_POLY;
-}
-#endif
 
 static void take_sample(uint32_t t)
 {
@@ -518,17 +501,17 @@ static void take_sample(uint32_t t)
 #if CHECK_CRC8
     /* the CRC-8 (swarmlight.link.crc8) run over the covered slots and on through the check: a frame whose check is
        the covered slots' CRC leaves the register at 0 (no final XOR) */
-    if ((uint8_t)(k - KV(cpos, COVERED_POS)) < KV(cn, COVERED_LEN + 8)) {
+    if ((uint8_t)(k - K(COVERED_POS)) < K(COVERED_LEN) + 8) {
         uint8_t fb = (uint8_t)((crc >> 7) ^ line);
         crc = (uint8_t)(crc << 1);
         if (fb)
-            crc ^= KV(poly, CRC_POLY);
+            crc ^= K(CRC_POLY);
     }
 #endif
     nbits++;
 #ifdef DUAL
     if (nbits == 2 && line) {               /* 1 1: a command's header; the stream's next frame is not due */
-        set_kind(1);
+        is_cmd = 1;
         have_next = 0;
     }
     if (nbits == 3 && is_cmd && line) {     /* its 0 */
@@ -544,7 +527,7 @@ static void take_sample(uint32_t t)
         state = WAIT_LOW;
         return;
     }
-    if (nbits == KV(slots, FRAME_SLOTS)) {
+    if (nbits == K(FRAME_SLOTS)) {
         end_frame(t);
         return;
     }
@@ -689,7 +672,7 @@ static void advance(uint32_t t)
     int32_t rel = (int32_t)(t - origin);
     while (state == FRAME && rel >= sample_at)
         take_sample(t);
-    if ((state == ACK_LOW || state == ACK_HIGH) && rel >= deadline) {
+    if ((state >= ACK_LOW) && rel >= deadline) {
         trace(EV_DISCARDED, WHY_NO_ACK, word);
         state = line ? WAIT_LOW : HUNT;
     }
@@ -711,11 +694,11 @@ static void on_edge(uint32_t t, uint8_t level)
 #ifdef STREAMED
             /* due: within the slot after the frame before's trailer sample, or after an idle line */
             int32_t d = (int32_t)(t - next_rise);
-            due = (have_next && d > 0 && d < PN_COUNTS) || (t - last_high) > (uint32_t)FIT_IDLE;
+            due = (have_next && (uint32_t)d - 1u < PN_COUNTS - 1) || (t - last_high) > (uint32_t)FIT_IDLE;
 #endif
             origin = t;
 #ifdef DUAL
-            set_kind(0);
+            is_cmd = 0;
 #endif
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
             nbits = 0;
@@ -801,7 +784,7 @@ static uint8_t led_held;                    /* a colour is due but could not go 
 
 static uint8_t led_wanted(uint16_t sms)
 {
-    if (state == ACK_LOW || state == ACK_HIGH)
+    if (state >= ACK_LOW)
         return checksum;
 #ifdef DUAL
     if (cmd_moving)
