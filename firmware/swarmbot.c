@@ -234,7 +234,8 @@ static int32_t ppd;                         /* FIT_RPN (the prior - FIT_PREF), t
 static int32_t fc, fp;                      /* the fit: eye centre of slot 0, bit period; counts x 2^FIT_F */
 static int32_t c0x2;                        /* twice the centre of the header 1, counts: set at the header's fall,
                                                which every frame that ends has (its slot 1 or 2 is read 0) */
-static int32_t sample_at, deadline;         /* counts after origin */
+static uint32_t sample_t;                   /* the next sample's time (origin + C + kP), counts */
+static uint32_t deadline;                   /* the ACK wait's end, counts */
 static uint8_t checksum;
 #ifdef STREAMED
 static int32_t pprior = FIT_PN_F;           /* the bit period's prior (x 2^FIT_F): the last checked frame's period */
@@ -403,7 +404,7 @@ static void add_edge(int32_t y, int8_t s)
 
 static void schedule_sample(void)
 {
-    sample_at = (fc + mulk(fp, nbits)) >> FIT_F;
+    sample_t = origin + (uint32_t)((fc + mulk(fp, nbits)) >> FIT_F);
 }
 
 /* not inlined: 50 B a use */
@@ -467,7 +468,7 @@ static void end_frame(uint32_t t)
     {
         /* the next frame is due where this one's trailer ends, if this one was due or checks */
         uint8_t ok = frame_ok();
-        next_rise = origin + (uint32_t)sample_at;
+        next_rise = sample_t;
         have_next = ok || due;
         if (!ok)
             return;
@@ -486,7 +487,7 @@ static void end_frame(uint32_t t)
     if (!frame_ok())
         return;
     checksum = parity16(word & C_(CHECKSUM_MASK0)) | (uint8_t)(parity16(word & C_(CHECKSUM_MASK1)) << 1);
-    deadline = (c0x2 + C_(FIT_ACK_SPAN2)) >> 1;
+    deadline = origin + (uint32_t)((c0x2 + C_(FIT_ACK_SPAN2)) >> 1);
     trace(EV_DECODED, 0, word);
     state = line ? ACK_LOW : ACK_HIGH;
 #endif
@@ -619,7 +620,7 @@ static void execute(uint32_t t)
     if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
         trace(EV_REPEAT, 0, word);
         confirming = 1;
-        confirm_end = origin + (uint32_t)deadline;
+        confirm_end = deadline;
         state = WAIT_LOW;
         return;
     }
@@ -669,10 +670,9 @@ static void advance(uint32_t t)
     if (confirming && (int32_t)(t - confirm_end) >= 0)
         confirming = 0;
 #endif
-    int32_t rel = (int32_t)(t - origin);
-    while (state == FRAME && rel >= sample_at)
+    while (state == FRAME && (int32_t)(t - sample_t) >= 0)
         take_sample(t);
-    if ((state >= ACK_LOW) && rel >= deadline) {
+    if (state >= ACK_LOW && (int32_t)(t - deadline) >= 0) {
         trace(EV_DISCARDED, WHY_NO_ACK, word);
         state = line ? WAIT_LOW : HUNT;
     }
@@ -753,7 +753,7 @@ static void on_edge(uint32_t t, uint8_t level)
    due within two counts, do not sleep. */
 static uint8_t arm_sample_wake(void)
 {
-    int32_t due = (int32_t)(origin + (uint32_t)sample_at - now_counts());
+    int32_t due = (int32_t)(sample_t - now_counts());
     uint8_t c = TCNT0;
     if (due < 3)
         return 0;
@@ -888,7 +888,7 @@ int main(void)
             uint8_t quiet = edge_tail == edge_head;
             uint32_t t = now_counts();
             sei();
-            if (quiet && (int32_t)(t - origin) >= sample_at)
+            if (quiet && (int32_t)(t - sample_t) >= 0)
                 advance(t);
         }
         uint8_t want = led_wanted(status_ms);

@@ -28,7 +28,9 @@ PROBE_BEGIN, PROBE_END, FIT_BEGIN, FIT_END = 0xF8, 0xF0, 0xE8, 0xE0
 
 def probe_elf(layout: str, build: Path, out: Path) -> Path:
     elf = out / f"probe-{layout}.elf"
-    subprocess.run(["avr-gcc", "-mmcu=attiny85", "-DF_CPU=8000000UL", "-Os", "-std=gnu99", "-ffunction-sections",
+    flags = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware"), "cflags"], capture_output=True, text=True,
+                           check=True).stdout.split()       # the ELFs' own: -Os and the size flags
+    subprocess.run(["avr-gcc", "-mmcu=attiny85", "-DF_CPU=8000000UL", *flags, "-std=gnu99", "-ffunction-sections",
                     "-fdata-sections", f"-I{ROOT / 'firmware'}", f"-I{build}", "-DPROBE",
                     f"-DLAYOUT_ID=LAYOUT_{layout.upper()}", "-o", str(elf), str(ROOT / "firmware" / "swarmbot.c"),
                     "-Wl,--gc-sections", "-lm"], check=True)
