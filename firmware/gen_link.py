@@ -115,7 +115,7 @@ def setpoint_defines(lay: link.Layout) -> list[str]:
     zero = {f.name: 0 for f in lay.fields}
     out = ["#define STREAMED 1", f"#define IDLE_SLOTS {link.IDLE_SLOTS}   /* dark this long: the next frame is due */",
            f"#define MAX_SPEED {link.MAX_SPEED}", f"#define SETPOINT_MAX {link.SETPOINT_MAX}",
-           "#define HOLDS_COUNTS {" + ", ".join(f"MS_COUNTS({h})" for h in link.HOLDS_MS) + "}   /* by the hold's value */",
+           "#define HOLDS_COUNTS {" + ", ".join(f"MS_COUNTS({h})" for h in link.HOLDS_MS) + "}   /* by the hold */",
 
            f"#define SETPOINT_DATA_SLOTS 0x{(1 << lay.data_bits) - 1:x}u   /* in the word, from WORD_BASE */"]
     tables = {}
@@ -311,7 +311,8 @@ def main(argv: list[str]) -> int:
     q = out / "link_gen.json"
     if not q.exists() or q.read_text() != meta:
         q.write_text(meta)
-    mk = f"LAYOUTS := {' '.join(link.LAYOUTS)}\nDUAL_LAYOUTS := {' '.join(link.DUAL_RECEIVERS)}\nDEFAULT_LAYOUT := {link.DEFAULT_LAYOUT}\n"
+    mk = (f"LAYOUTS := {' '.join(link.LAYOUTS)}\nDUAL_LAYOUTS := {' '.join(link.DUAL_RECEIVERS)}\n"
+          f"DEFAULT_LAYOUT := {link.DEFAULT_LAYOUT}\n")
     r = out / "layouts.mk"
     if not r.exists() or r.read_text() != mk:
         r.write_text(mk)

@@ -174,6 +174,12 @@ def receiver_layouts(name: str) -> tuple[str, ...]:
         return DUAL_RECEIVERS[name]
     get_layout(name)
     return (name,)
+
+
+def command_layout(name: str) -> Layout:
+    """The layout a receiver (a [link] layout name) takes stop-and-wait commands in: its own, or a dual receiver's
+    command layout (its stream's is receiver_layouts(name)[0])."""
+    return get_layout(receiver_layouts(name)[-1])
 DEFAULT_LAYOUT = "motion8"
 MAX_SPEED = 7
 DURATIONS_MS = tuple(range(100, 801, 100))

@@ -77,6 +77,25 @@ def test_the_light_carries_packets_and_executed_commands_are_checked_against_the
     assert rx.wrongs[1]["light_carried"] == []
 
 
+def test_a_dual_receivers_commands_and_setpoints_are_judged_each_in_its_own_layout():
+    """[link] layout = "setpoint+motion8crc": a motion8crc command (header 1 1 0) and its ACK, then setpoint frames
+    (header 1 0): the ideal receiver parses the command (the setpoints' 1 0 is no command header), and each executed
+    command and run setpoint is judged against the light in its own layout; the dual name was refused before."""
+    rx = LightReceiver(1, "setpoint+motion8crc")
+    cmd, sp = linkmod.Command(3, -3, 400), linkmod.Setpoint(4, 2, 1000, 1)
+    light = [0] * 5 + linkmod.encode(cmd, "motion8crc", 1) + [0] * 6 + [1] + [0] * 20
+    light += linkmod.encode_setpoint(sp) * 2 + [0] * 5
+    for k, bit in enumerate(light):
+        rx.step(np.array([bit], bool), k * 16_666_667)
+        if k == len(light) - 58:                             # judged as the events come: the command after its ACK
+            assert rx.executed({"robot": 0, "t_ns": (k + 1) * 16_666_667, "command": cmd.as_dict()}) is True
+    t = len(light) * 16_666_667
+    assert (rx.packets, rx.acks) == (1, 1)
+    assert rx.setpoint({"robot": 0, "t_ns": t, "command": sp.as_dict()}) is True
+    assert rx.setpoint({"robot": 0, "t_ns": t, "command": {**sp.as_dict(), "counter": 2}}) is False
+    assert (rx.right, rx.wrong, rx.setpoints_right, rx.setpoints_wrong) == (1, 0, 1, 1)
+
+
 def test_the_packet_after_an_unacknowledged_one_is_seen():
     """A packet the robot decoded but the base station never acknowledged, then (at retry_frame, when every robot
     has given up waiting) a different command, acknowledged and executed: the light carried it, so it is right."""

@@ -4,6 +4,7 @@ the stream ends with the requests, crowded or unseen robots get none, a command 
 from swarmlight import link
 from services.arena.firmware import Firmware
 from services.protocol.core import COMMANDS, DETECTIONS, LINK, SCHEDULE, STATUS, ProtocolCore
+from services.protocol.link_state import SYNC_COMMAND, SYNC_SEQ
 
 T = link.LinkTiming()
 CAM_NS = [-(-m * 10**9 // 30) for m in range(4000)]
@@ -163,3 +164,74 @@ def test_a_stream_that_pauses_resumes_after_no_gap_or_a_whole_one():
     es = entries(outs)
     gaps = [b["first_frame"] - (a["first_frame"] + len(a["bits"])) for a, b in zip(es, es[1:])]
     assert any(g > 0 for g in gaps) and all(g == 0 or g >= c.streams[0].gap_frames for g in gaps), gaps
+
+
+def run_dual(n_s, drop_packets_until_s, command_at_s=2.0, counter_for=None):
+    """A robot served both ways ([link] layout = "setpoint+motion8crc"), closed through the dual receiver's model: a
+    stream of setpoints, one command queued at command_at_s; the robot's panel misses every command packet lit
+    before drop_packets_until_s (the spot off its panel: the ACKs and setpoints still reach it). counter_for: the
+    setpoint colour the stream is brought to before the command (new setpoints until its counter shows it)."""
+    c = ProtocolCore({"projector": {"refresh_hz": 60.0}, "camera": {"fps": 30.0},
+                      "link": {"layout": "setpoint+motion8crc"}, "protocol": {}, "lockstep": False})
+    fw = Firmware(0, T, layout="setpoint+motion8crc", clock_error=0.02, phase_s=0.003)
+    bits: dict[int, int] = {}
+    outs, fw_events = [], []
+    m0 = next(m for m in range(len(CAM_NS)) if T.frame_of(CAM_NS[m]) >= T.frame_of(fw.k * fw.poll * 1e9) + 2)
+    wheels = [(5, 5), (4, 6), (6, 4), (3, 3)]
+    k = 0
+    for m in range(m0, m0 + int(30 * n_s)):
+        s = CAM_NS[m]
+        st = c.streams.get(0)
+        if counter_for is not None and st is not None and st.want is not None and s < command_at_s * 1e9:
+            if link.setpoint_colour(st.want) != counter_for and m % 15 == 0:
+                k += 1                              # a new setpoint: the next counter
+        outs += ask(c, s, {0: wheels[k % 4]})
+        if abs(s - command_at_s * 1e9) < 1e9 / 60:
+            outs += c.step(COMMANDS, {"stamp_ns": s, "tick_stamp_ns": None, "commands": [
+                {"robot": 0, "left": 4, "right": -4, "duration_ms": 500, "layout": None, "request_id": "turn"}]})
+        o = c.step(DETECTIONS, det(s, {0: fw.led(s)}))
+        outs += o
+        for e in entries(o) + entries(o, "packet") + entries(o, "ack"):
+            if e["kind"] == "packet" and T.frame_start_ns(e["first_frame"]) < drop_packets_until_s * 1e9:
+                continue
+            for i, b in enumerate(e["bits"]):
+                bits[e["first_frame"] + i] = b
+        while fw.next_wake_ns() < CAM_NS[m + 1]:
+            tw = fw.next_wake_ns()
+            fw_events += fw.wake(tw, bits.get(T.frame_of(tw), 0)) or []
+    return c, outs, fw_events
+
+
+def test_a_dual_robot_that_missed_a_command_gets_no_ack_on_its_setpoints_colour():
+    """The command's checksum colour must not be the one the robot shows for its setpoint: a robot that missed the
+    packet would show the expected colour and get the ACK for a frame it never decoded. The stream is brought to the
+    colour of the exchange to come (the sync's, the robot's seq unknown); the core gives the setpoint the next counter
+    and waits until the robot is seen showing it. Without that, the first attempt is 'acked' on the setpoint's
+    colour (a checksum match, the ACK sent) though the robot's panel never saw the packet."""
+    sync = link.expected_colour(SYNC_COMMAND, "motion8crc", SYNC_SEQ)
+    c, outs, fw_events = run_dual(7.0, drop_packets_until_s=7.0, counter_for=sync)
+    assert events(outs, "sent"), "the sync was never sent"
+    matches = [e for e in events(outs, "checksum") if (e["reason"] or "").startswith("match")]
+    assert matches == [], matches[:2]
+    assert any(e["event"] == "queued" and "not the next command's checksum colour" in (e["reason"] or "")
+               for e in events(outs))
+    assert not any(e["kind"] in ("decoded", "executed") for e in fw_events)
+
+
+def test_a_dual_robot_runs_the_stream_and_the_command_and_no_setpoint_frame_enters_an_exchange():
+    """Delivered, the sync and the command are acked and executed once each over the running stream, the stream
+    resumes after; no setpoint frame starts between a packet and its ACK (or, without one, its retry frame): a
+    setpoint's header 1 in the ACK wait would be taken for the ACK."""
+    c, outs, fw_events = run_dual(8.0, drop_packets_until_s=0.0)
+    acked = [e for e in events(outs, "acked")]
+    assert len(acked) == 2 and acked[1]["command_id"] == "turn"
+    ran = [e for e in fw_events if e["kind"] == "executed"]
+    assert len(ran) == 2 and ran[1]["command"] == {"left": 4, "right": -4, "duration_ms": 500}
+    sps = entries(outs)
+    t_turn = next(e["t_ns"] for e in ran if e["command"]["duration_ms"] == 500)
+    assert sum(e["kind"] == "setpoint" and e["t_ns"] > t_turn for e in fw_events) >= 5   # the stream runs on after
+    acks = {e["command_id"]: e["ack_frame"] for e in events(outs, "checksum") if "ack_frame" in e}
+    for p in entries(outs, "packet"):
+        limit = acks.get(p["command_id"], T.retry_frame(p["first_frame"], len(p["bits"])))
+        inside = [s["first_frame"] for s in sps if p["first_frame"] <= s["first_frame"] <= limit]
+        assert inside == [], (p["command_id"], inside)

@@ -130,11 +130,13 @@ class LightReceiver:
     the base station may send the next header (retry_frame). Waiting longer (it waited 37 bits, the robots ~17)
     took the header of the packet after an unacknowledged one for an ACK and missed that packet: a robot that then
     executed it was judged wrong (4-8 "wrong" commands in loaded runs, each the command after a failed one).
-    frames_per_bit projector frames make a bit (read at the middle one)."""
+    frames_per_bit projector frames make a bit (read at the middle one). layout: the receiver's ([link] layout); a
+    dual receiver's commands are parsed and judged in its command layout, its setpoints in its stream's."""
 
     def __init__(self, n: int, layout: str = linkmod.DEFAULT_LAYOUT, frames_per_bit: int = 1,
                  timing: linkmod.LinkTiming | None = None):
-        self.layout = linkmod.get_layout(layout)
+        self.layout = linkmod.command_layout(layout)
+        self.sp_layout = linkmod.get_layout(linkmod.receiver_layouts(layout)[0])
         self.fpb = max(1, int(frames_per_bit))
         self.slots = self.layout.frame_slots
         timing = timing or linkmod.LinkTiming()
@@ -180,8 +182,9 @@ class LightReceiver:
             if self.streamed or (not got and not on):
                 continue
             got.append(int(on))
-            if len(got) == 2 and got[1] != 0:     # a header is 1 0: a lit run is no header, start again
-                got[:] = [1]
+            hdr = self.layout.header
+            if len(got) <= len(hdr) and got[-1] != hdr[len(got) - 1]:   # not the header (1 0, motion8crc's 1 1 0,
+                got[:] = [1] if on else []        # a dual's setpoint 1 0 ...): start again, a lit slot as its 1
             if len(got) == self.slots:
                 try:
                     # a frame with no 1 in its data (a lone 1: an ACK the receiver was not waiting for) is no packet
@@ -220,7 +223,7 @@ class LightReceiver:
         r, t, c = int(event["robot"]), int(event["t_ns"]), event.get("command") or {}
         try:
             frame = linkmod.encode_setpoint(linkmod.Setpoint(int(c["left"]), int(c["right"]), int(c["hold_ms"]),
-                                                             int(c["counter"])), self.layout)
+                                                             int(c["counter"])), self.sp_layout)
         except (KeyError, TypeError, ValueError):
             frame = None
         ok = frame is not None and 0 <= r < len(self.history) and self._carried(r, [frame], t)

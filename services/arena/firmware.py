@@ -175,7 +175,8 @@ class Firmware:
         self.repeat_yellow_until_ns = 0         # a repeat's ACK: yellow (no motion) until then
         self.streamed = self.layout.mapping == "setpoint"
         self.cmd_end_ns: int | None = None      # dual: a command drives until then, over the stream's setpoint
-        self.sp_saved: tuple | None = None      # dual: the setpoint a command overrides (wheels, values, start, end, led)
+        self.sp_saved: tuple | None = None      # dual: the setpoint a command overrides (wheels, values, start, end,
+        #                                         led)
         self.Pp = self.fk.pn_f                  # the fit's prior on the bit period (x 2^f): nominal, or carried
         self.next_rise: float | None = None     # streamed: local time the next due frame's header rises
         self.last_high = -math.inf              # local time the line last fell (the edge's estimate)

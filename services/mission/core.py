@@ -12,7 +12,9 @@ task after.
 
 [mission] mode = "setpoints" streams instead (Link 2): every robot seen gets a wheel setpoint, a new one every
 setpoint_period_s from its own generator (a random arc, then the same arc backwards: robots stay near where they
-started), asked again in every batch so its stream holds.
+started), asked again in every batch so its stream holds. mode = "both" (a dual receiver, [link] layout =
+"setpoint+motion8crc"): every robot gets the stream and the commands, each paced as in its own mode; a command
+drives over the running setpoint, which resumes after it (docs/protocol.md "One robot, both kinds of frame").
 
 The safety filter (on by default; `[safety] enabled = false` turns it off, as for every controller): each
 command's move goes through swarmlight/safety.py MoveFilter before it is sent: the nearest quantised move whose
@@ -21,7 +23,7 @@ path of a move it was sent and may still be driving, until the camera saw it con
 and inside the floor; none: the robot waits and its next command is drawn a gap later. The poses and the floor in
 metres: swarmlight/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
 measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. The setpoint mode
-(the link's load test) is not filtered.
+(the link's load test) and "both" are not filtered.
 """
 from __future__ import annotations
 
@@ -63,7 +65,7 @@ class MissionCore:
         # follow_motion with a layout whose check catches every 1-3 slot error (a CRC): the next command is sent
         # while the robot still drives the last, to arrive as it ends (a frame lit on a moving panel may fail, never
         # pass wrong; parity lets 18 % of double errors through, so the paper's layouts wait for the motion's end)
-        lay = linkmod.get_layout(str(config.get("link", {}).get("layout", "motion8")))
+        lay = linkmod.command_layout(str(config.get("link", {}).get("layout", "motion8")))   # a dual's: its command one
         self.overlap = lay.check != "parity" and bool(m.get("overlap_motion", True))
         refresh = float(config.get("projector", {}).get("refresh_hz", 60.0))
         fps = float(config.get("camera", {}).get("fps", 30.0))
@@ -74,7 +76,7 @@ class MissionCore:
         self.min_sightings = int(m.get("min_sightings", 10))
         self.window = int(m.get("window", 15))
         self.recent: list[set[int]] = []
-        self.layout = str(config.get("link", {}).get("layout", "motion8"))
+        self.layout = lay.name
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
@@ -85,11 +87,14 @@ class MissionCore:
         # robot -> [stamp of its last command, its motion ns, its checksum colours (either seq), one seen since]
         self.awaiting: dict[int, list] = {}
         # "commands": stop-and-wait moves; "setpoints": wheel setpoints streamed to every robot (Link 2), a new one
-        # every setpoint_period_s, asked again each camera frame so the stream holds
+        # every setpoint_period_s, asked again each camera frame so the stream holds; "both": the two to every robot
         self.mode = str(m.get("mode", "commands"))
-        if self.mode not in ("commands", "setpoints"):
-            raise ValueError(f"[mission] mode = {self.mode!r}: commands or setpoints")
+        if self.mode not in ("commands", "setpoints", "both"):
+            raise ValueError(f"[mission] mode = {self.mode!r}: commands, setpoints or both")
         self.setpoint_ns = int(float(m.get("setpoint_period_s", 0.5)) * 1e9)
+        # the stream's own pacing and generator ("both": apart from the commands'; "setpoints": the same dicts)
+        self.sp_next_ns = self.next_ns if self.mode == "setpoints" else {}
+        self.sp_count = self.count if self.mode == "setpoints" else {}
         self.hold_ms = int(m.get("setpoint_hold_ms", 1000))
         self.wheels: dict[int, tuple[int, int]] = {}
         # the safety filter of the moves ([safety] enabled), on the floor frame (swarmlight/floor.py)
@@ -197,8 +202,8 @@ class MissionCore:
                                 + self.slack_ns, end, herr + turn, tuple(move)])
         return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
-    def _rng(self, robot: int) -> random.Random:
-        return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
+    def _rng(self, robot: int, count: dict | None = None) -> random.Random:
+        return random.Random(f"{self.seed}:{robot}:{(self.count if count is None else count).get(robot, 0)}")
 
     def command(self, robot: int) -> tuple[dict, int]:
         rng = self._rng(robot)
@@ -220,12 +225,12 @@ class MissionCore:
         """The next wheel levels: a random arc (every level of the layout in use), then the same arc backwards, so
         a robot comes back to where it started (a differential drive retraces an arc run backwards for as long) and
         robots that start apart stay apart."""
-        n = self.count.get(robot, 0)
-        self.count[robot] = n + 1
+        n = self.sp_count.get(robot, 0)
+        self.sp_count[robot] = n + 1
         if n % 2:
             left, right = self.wheels[robot]
             return -left, -right
-        rng = self._rng(robot)
+        rng = self._rng(robot, self.sp_count)
         speed = rng.randint(2 * self.min_speed, linkmod.SETPOINT_MAX)
         turn = rng.randint(-speed // 2, speed // 2)
         left, right = min(speed + turn, linkmod.SETPOINT_MAX), min(speed - turn, linkmod.SETPOINT_MAX)
@@ -234,13 +239,13 @@ class MissionCore:
     def _setpoints(self, ids: list[int], now: int) -> list[dict]:
         out = []
         for rid in ids:
-            if rid not in self.next_ns:
-                self.next_ns[rid] = now + self.settle_ns
-            if now < self.next_ns[rid]:
+            if rid not in self.sp_next_ns:
+                self.sp_next_ns[rid] = now + self.settle_ns
+            if now < self.sp_next_ns[rid]:
                 continue
-            if rid not in self.wheels or now >= self.next_ns[rid] + self.setpoint_ns:
+            if rid not in self.wheels or now >= self.sp_next_ns[rid] + self.setpoint_ns:
                 self.wheels[rid] = self.setpoint(rid)
-                self.next_ns[rid] = now
+                self.sp_next_ns[rid] = now
             left, right = self.wheels[rid]
             out.append({"robot": rid, "left": left, "right": right, "hold_ms": self.hold_ms})
         return out
@@ -288,11 +293,14 @@ class MissionCore:
             self.pose.update(self.frame.poses(msg.get("markers", [])))
         self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
-        if self.mode == "setpoints":
+        setpoints = None
+        if self.mode != "commands":
             robots = [r for r in sorted(ids) if sum(r in f for f in self.recent) >= self.min_sightings
                       and r not in self.left_alone]
+            setpoints = self._setpoints(robots, now)
+        if self.mode == "setpoints":
             return self.latest.answered(now, [(topics.APP_COMMAND, {
-                "stamp_ns": now, "commands": [], "setpoints": self._setpoints(robots, now), "tick_stamp_ns": now})])
+                "stamp_ns": now, "commands": [], "setpoints": setpoints, "tick_stamp_ns": now})])
         for rid in sorted(ids):
             if sum(rid in f for f in self.recent) < self.min_sightings or rid in self.left_alone:
                 continue
@@ -315,7 +323,8 @@ class MissionCore:
                 else:
                     self.next_ns[rid] = now + self.exchange_ns
         return self.latest.answered(now, [(topics.APP_COMMAND, {"stamp_ns": now, "commands": cmds,
-                                                                "tick_stamp_ns": now})])
+                                                                **({"setpoints": setpoints} if setpoints is not None
+                                                                   else {}), "tick_stamp_ns": now})])
 
 
 def core_config(cfg: dict) -> dict:

@@ -80,7 +80,9 @@ class ProtocolCore:
         self.timing = linkmod.LinkTiming.from_config(link, proj.get("refresh_hz", 60.0), cam.get("fps", 30.0),
                                                      linkmod.slots_per_refresh(proj))
         self.planes = self.timing.planes    # the project service's frame k holds slots k x planes ..
-        self.layout = linkmod.get_layout(link.get("layout", linkmod.DEFAULT_LAYOUT))
+        # the commands' layout: a dual receiver's ("setpoint+motion8crc") is its command layout; its stream's frames
+        # are the setpoint layout's (stream.py)
+        self.layout = linkmod.command_layout(str(link.get("layout", linkmod.DEFAULT_LAYOUT)))
         self.lockstep = bool(config.get("lockstep", prot.get("lockstep", False)))
         # lockstep: each camera frame waits for the mission's batch answering it; false (`up --no-mission`): no
         # batch answers the frames, an application's commands are applied as they arrive
@@ -303,7 +305,8 @@ class ProtocolCore:
             # answers a detections message: the next is a whole camera period away)
             horizon = self._horizon()
             entries = []
-            for robot in sorted({int(c["robot"]) for c in msg.get("commands", [])} & self.clear):
+            # (a streamed robot's command waits for its detections: the stream's frame in flight, its colour)
+            for robot in sorted({int(c["robot"]) for c in msg.get("commands", [])} & self.clear - set(self.streams)):
                 e, ev = self.links[robot].start(horizon)
                 entries += e
                 out += [(LINK, {"stamp_ns": stamp, **x}) for x in ev]
@@ -371,22 +374,41 @@ class ProtocolCore:
             clear = alone and not waiting
             if clear:
                 self.clear.add(robot)
+            may_start = True
             if st is not None:
-                out += [(LINK, {"stamp_ns": S, **x}) for x in st.seen(colour, conf >= self.min_conf, t.frame_of(T))]
-                if colour in CHECKSUM_COLOURS and conf >= self.min_conf and robot in self.robots:
+                sure = conf >= self.min_conf
+                out += [(LINK, {"stamp_ns": S, **x}) for x in st.seen(colour, sure, t.frame_of(T))]
+                if colour in CHECKSUM_COLOURS and sure and robot in self.robots:
                     self.robots[robot]["running_ns"] = S     # running a setpoint: alive, its status pulse waits
-                if rl.attempt is not None or rl.current is not None or rl.queue:   # a command first, after the frame
+                may_start = self._clash_free(rl, st, T, colour if sure else None, out, S)
+                if rl.attempt is not None or (may_start and (rl.current is not None or rl.queue)):
+                    # a command first, after the frame in flight; no setpoint frame until its exchange is over (a
+                    # setpoint's header in the ACK wait would be taken for the ACK) or its retry time
                     rl.next_free_frame = max(rl.next_free_frame, st.busy_until())
                 else:
                     e, ev = st.step(T, horizon, alone, rl.next_free_frame)
                     entries += e
                     out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
-            e, ev = rl.step(T, horizon, colour, conf, clear, self.stretched)
+            e, ev = rl.step(T, horizon, colour, conf, clear and may_start, self.stretched)
             entries += e
             out += [(LINK, {"stamp_ns": S, **x}) for x in ev]
         sched = {"stamp_ns": S, "based_on_stamp_ns": S, "horizon_frame": horizon, "entries": entries}
         self.last_schedule = [(SCHEDULE, sched)]
         return [(SCHEDULE, sched)] + out + [(STATUS, self._status(S))]
+
+    def _clash_free(self, rl: RobotLink, st: RobotStream, T: int, colour: str | None, out: list, S: int) -> bool:
+        """A streamed robot's next exchange may start: the robot shows no setpoint colour that is the command's
+        checksum colour (it would read as the checksum of a command the robot missed: an ACK to a robot that never
+        decoded it). A clash with the setpoint being streamed gives it the next counter that does not clash
+        (RobotStream.recolour); the exchange then waits until the robot is seen showing neither."""
+        if rl.attempt is not None:
+            return True
+        expected = rl.next_expected()
+        if expected is None:
+            return True
+        if st.active(T) and linkmod.setpoint_colour(st.want) == expected:
+            out.append((LINK, {"stamp_ns": S, **st.recolour(expected)}))
+        return colour != expected and st.may_show(T) != expected
 
     def _sighted(self, markers: list[dict]) -> None:
         """Each tag's run of consecutive sightings at a steady place (within its own side of the last centre)."""

@@ -110,6 +110,18 @@ class RobotLink:
         p.expected = linkmod.expected_colour(p.command, p.layout, p.seq)     # the seq is in the colour too
         return p
 
+    def next_expected(self) -> str | None:
+        """The checksum colour the next attempt will wait for (the current command's, a retry's, or what _next would
+        choose: a sync's, or the queue's head with the seq the robot does not hold); None: nothing to send."""
+        if self.current is not None:
+            return self.current.expected
+        if not self.queue:
+            return None
+        lay = self.queue[0].layout
+        if self.robot_seq is None:
+            return linkmod.expected_colour(SYNC_COMMAND, lay, SYNC_SEQ)
+        return linkmod.expected_colour(self.queue[0].command, lay, 1 - self.robot_seq)
+
     def state(self, now_frame: int) -> str:
         a = self.attempt
         if a is not None:

@@ -62,6 +62,28 @@ class RobotStream:
     def active(self, now_ns: int) -> bool:
         return self.want is not None and now_ns < self.until_ns
 
+    def may_show(self, now_ns: int) -> str | None:
+        """The setpoint colour the robot may show now: the streamed setpoint's while it is asked for or its last
+        frame's hold may run on (the robot stops by itself a hold after the last frame it decoded)."""
+        if self.want is None:
+            return None
+        last_end_ns = self.t.frame_start_ns(self.next_frame) if self.frames_sent else 0
+        holding = now_ns < last_end_ns + self.want.hold_ms * 1_000_000
+        return linkmod.setpoint_colour(self.want) if self.active(now_ns) or holding else None
+
+    def recolour(self, avoid: str) -> dict:
+        """The setpoint being streamed, under the next counter whose colour is not `avoid` (a command's checksum
+        colour): the robot takes it as a new setpoint (its wheels the same, its hold from this frame) and shows the
+        new colour. Returns its "queued" event."""
+        for k in range(1, 5):
+            sp = linkmod.Setpoint(self.want.left, self.want.right, self.want.hold_ms, (self.want.counter + k) % 4)
+            if linkmod.setpoint_colour(sp) != avoid:
+                break
+        self.want = sp
+        self.setpoints += 1
+        return self._event("queued", sp, f"setpoint {self.setpoints}: counter {sp.counter}, its colour not the "
+                                         f"next command's checksum colour {avoid}")
+
     def busy_until(self) -> int:
         """No other frame (a command's) may start before this frame: the stream's frame in flight ends here."""
         return self.next_frame

@@ -68,7 +68,7 @@ class ViewCore:
     outputs = (COMMANDS,)
 
     def __init__(self, config: dict):
-        self.layout = linkmod.get_layout(config.get("link", {}).get("layout", linkmod.DEFAULT_LAYOUT))
+        self.layout = linkmod.command_layout(str(config.get("link", {}).get("layout", linkmod.DEFAULT_LAYOUT)))
         a = config.get("arena", {})
         rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
         # the clearance: by the truth on the simulated arena (its floor and radius), else by the camera's tags mapped

@@ -12,7 +12,7 @@ from ... import config as configmod
 from ... import scenes, topology
 from ...bus import BusConfig
 from ...calibration import projector_calibration_path
-from ...link import get_layout
+from ...link import command_layout
 from ...procs import free_port
 
 
@@ -43,7 +43,7 @@ class Plan:
 
     @property
     def data_bits(self) -> int:
-        return get_layout(self.cfg["link"].get("layout", "motion8")).data_bits
+        return command_layout(str(self.cfg["link"].get("layout", "motion8"))).data_bits
 
     def argv(self, a, extra: list[str], view_port: int | None) -> dict[str, list[str]]:
         """Each process's command line. extra: --set options found at start (the projector's calibration)."""
