@@ -19,5 +19,5 @@ def test_commands_under_a_stream_are_acked_and_none_goes_wrong(tmp_path):
     assert t["commands_wrong"] == 0 and t["setpoints"]["wrong"] == 0, (t, err[-2000:])
     for r in map(str, range(ROBOTS)):
         d = s["robots"][r]
-        assert d["commands_right"] >= 2, (r, d)            # acked commands the truth saw executed once each
-        assert d["setpoints"]["executed"] >= 8, (r, d)     # and the stream, around them
+        assert d["commands_right"] >= 3, (r, d)            # acked commands the truth saw executed once each
+        assert d["setpoints"]["executed"] >= 3, (r, d)     # and the stream's setpoints, between them (7 each, a run)

@@ -67,6 +67,8 @@ class MissionCore:
         # pass wrong; parity lets 18 % of double errors through, so the paper's layouts wait for the motion's end)
         lay = linkmod.command_layout(str(config.get("link", {}).get("layout", "motion8")))   # a dual's: its command one
         self.overlap = lay.check != "parity" and bool(m.get("overlap_motion", True))
+        if str(m.get("mode", "commands")) == "both":
+            self.overlap = False     # the stream's time is between an exchange and the next: none while one overlaps
         refresh = float(config.get("projector", {}).get("refresh_hz", 60.0))
         fps = float(config.get("camera", {}).get("fps", 30.0))
         self.exchange_est_ns = int(((lay.slots if lay.ack else lay.frame_slots) / refresh + 2 / fps) * 1e9)

@@ -105,6 +105,10 @@ class RobotStream:
         entries, events = [], []
         while clear and self.active(now_ns) and max(self.next_frame, not_before) < until:
             start = max(self.next_frame, not_before)
+            if self.frames_sent and not_before > self.next_frame:
+                # after a command's exchange (the link busy past this stream's last frame): the robot's next frame
+                # is not due after a command frame, so it goes after a dark gap, due, rather than one to lock on by
+                start = not_before + self.gap_frames
             if self.resync:      # after a dark gap: the robot's next frame is due however it lost the last ones
                 start += self.gap_frames
                 self.resync, self.resyncs = False, self.resyncs + 1
