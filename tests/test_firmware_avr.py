@@ -38,7 +38,7 @@ def sizes(elf) -> tuple[int, int]:
 
 def test_every_layout_builds_within_the_trinkets_flash_and_ram(firmware_build, firmware_build_bitplanes):
     for build in (firmware_build, firmware_build_bitplanes):
-        for name in link.LAYOUTS:
+        for name in [*link.LAYOUTS, *link.DUAL_RECEIVERS]:        # the dual receiver too (6,208 B once)
             flash, ram = sizes(build / f"swarmbot-{name}.elf")
             assert 1000 < flash <= FLASH_MAX and 0 < ram <= RAM_MAX, (build.name, name, flash, ram)
     assert (firmware_build / "swarmbot.hex").read_text().startswith(":")
