@@ -553,7 +553,7 @@ def main(argv=None) -> int:
     ap.add_argument("--corrupt", type=int, metavar="N", help="feed the ELF N frames with 1-3 slots flipped, per CRC "
                     "layout, and count the wrong executions instead")
     ap.add_argument("--dual", action="store_true", help="the dual receivers only (setpoints and commands in one ELF: "
-                    "`make -C firmware dual`)")
+                    "`make firmware` builds it with the others)")
     ap.add_argument("--bitplanes", action="store_true", help="at 1,440 slots a second: the fast robot's timing "
                     "(config/bitplanes.toml) and its ELFs (firmware/build-bitplanes)")
     a = ap.parse_args(argv)
