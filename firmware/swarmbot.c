@@ -283,7 +283,7 @@ static int32_t mulks(int32_t x, int16_t k)
 /* floor(n / d) for 0 < d < 2^15: a long division of n's magnitude (of ~n = -n - 1 for n < 0, the quotient then ~q,
    the floor), 32 steps with a 16-bit remainder; libgcc's 32-bit division took 134 B */
 #if 4 * (FIT_EDGES_MAX / 2) * (FIT_EDGES_MAX / 2) >= 1024   /* and n_r n_f fits a byte */
-#error "the fit's divisor 4 n_r n_f must stay under 2^15"
+#error "the fit's n_r n_f must fit a byte, its divisor 4 n_r n_f under 2^15"
 #endif
 static int32_t fdiv32(int32_t n, uint16_t d)
 {
