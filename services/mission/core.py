@@ -12,7 +12,9 @@ task after.
 
 [mission] mode = "setpoints" streams instead (Link 2): every robot seen gets a wheel setpoint, a new one every
 setpoint_period_s from its own generator (a random arc, then the same arc backwards: robots stay near where they
-started), asked again in every batch so its stream holds.
+started), asked again in every batch so its stream holds. mode = "both" (a dual receiver, [link] layout =
+"setpoint+motion8crc"): every robot gets the stream and the commands, each paced as in its own mode; a command
+drives over the running setpoint, which resumes after it (docs/protocol.md "One robot, both kinds of frame").
 
 The safety filter (on by default; `[safety] enabled = false` turns it off, as for every controller): each
 command's move goes through swarmlight/safety.py MoveFilter before it is sent: the nearest quantised move whose
@@ -23,6 +25,7 @@ metres: swarmlight/floor.py (on the simulated arena fitted once from the arena's
 measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. In the setpoint mode
 each batch's setpoints go through the barrier-certificate filter (swarmlight/safety.py SafetyFilter, the Swarm's own:
 swarmlight/velocity.py, its latency the link's) as velocities: the nearest safe ones, as whole setpoint levels.
+"both" (the dual receiver's link test: commands over a stream) is not filtered.
 """
 from __future__ import annotations
 
@@ -65,8 +68,10 @@ class MissionCore:
         # follow_motion with a layout whose check catches every 1-3 slot error (a CRC): the next command is sent
         # while the robot still drives the last, to arrive as it ends (a frame lit on a moving panel may fail, never
         # pass wrong; parity lets 18 % of double errors through, so the paper's layouts wait for the motion's end)
-        lay = linkmod.get_layout(str(config.get("link", {}).get("layout", "motion8")))
+        lay = linkmod.command_layout(str(config.get("link", {}).get("layout", "motion8")))   # a dual's: its command one
         self.overlap = lay.check != "parity" and bool(m.get("overlap_motion", True))
+        if str(m.get("mode", "commands")) == "both":
+            self.overlap = False     # the stream's time is between an exchange and the next: none while one overlaps
         refresh = float(config.get("projector", {}).get("refresh_hz", 60.0))
         fps = float(config.get("camera", {}).get("fps", 30.0))
         self.exchange_est_ns = int(((lay.slots if lay.ack else lay.frame_slots) / refresh + 2 / fps) * 1e9)
@@ -76,7 +81,7 @@ class MissionCore:
         self.min_sightings = int(m.get("min_sightings", 10))
         self.window = int(m.get("window", 15))
         self.recent: list[set[int]] = []
-        self.layout = str(config.get("link", {}).get("layout", "motion8"))
+        self.layout = lay.name
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
@@ -87,16 +92,19 @@ class MissionCore:
         # robot -> [stamp of its last command, its motion ns, its checksum colours (either seq), one seen since]
         self.awaiting: dict[int, list] = {}
         # "commands": stop-and-wait moves; "setpoints": wheel setpoints streamed to every robot (Link 2), a new one
-        # every setpoint_period_s, asked again each camera frame so the stream holds
+        # every setpoint_period_s, asked again each camera frame so the stream holds; "both": the two to every robot
         self.mode = str(m.get("mode", "commands"))
-        if self.mode not in ("commands", "setpoints"):
-            raise ValueError(f"[mission] mode = {self.mode!r}: commands or setpoints")
+        if self.mode not in ("commands", "setpoints", "both"):
+            raise ValueError(f"[mission] mode = {self.mode!r}: commands, setpoints or both")
         self.setpoint_ns = int(float(m.get("setpoint_period_s", 0.5)) * 1e9)
+        # the stream's own pacing and generator ("both": apart from the commands'; "setpoints": the same dicts)
+        self.sp_next_ns = self.next_ns if self.mode == "setpoints" else {}
+        self.sp_count = self.count if self.mode == "setpoints" else {}
         self.hold_ms = int(m.get("setpoint_hold_ms", 1000))
         self.wheels: dict[int, tuple[int, int]] = {}
         # the safety filter of the moves ([safety] enabled), on the floor frame (swarmlight/floor.py)
         self.config = config
-        self.filter_on = bool(config.get("safety", {}).get("enabled", True))
+        self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode != "both"
         a = config.get("arena", {})
         rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
         self.tag_m = float(rt.get("tag_size_m", 0.04))
@@ -206,8 +214,8 @@ class MissionCore:
                                 + self.slack_ns, end, herr + turn, tuple(move)])
         return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
-    def _rng(self, robot: int) -> random.Random:
-        return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
+    def _rng(self, robot: int, count: dict | None = None) -> random.Random:
+        return random.Random(f"{self.seed}:{robot}:{(self.count if count is None else count).get(robot, 0)}")
 
     def command(self, robot: int) -> tuple[dict, int]:
         rng = self._rng(robot)
@@ -229,12 +237,12 @@ class MissionCore:
         """The next wheel levels: a random arc (every level of the layout in use), then the same arc backwards, so
         a robot comes back to where it started (a differential drive retraces an arc run backwards for as long) and
         robots that start apart stay apart."""
-        n = self.count.get(robot, 0)
-        self.count[robot] = n + 1
+        n = self.sp_count.get(robot, 0)
+        self.sp_count[robot] = n + 1
         if n % 2:
             left, right = self.wheels[robot]
             return -left, -right
-        rng = self._rng(robot)
+        rng = self._rng(robot, self.sp_count)
         speed = rng.randint(2 * self.min_speed, linkmod.SETPOINT_MAX)
         turn = rng.randint(-speed // 2, speed // 2)
         left, right = min(speed + turn, linkmod.SETPOINT_MAX), min(speed - turn, linkmod.SETPOINT_MAX)
@@ -243,13 +251,13 @@ class MissionCore:
     def _setpoints(self, ids: list[int], now: int) -> list[dict]:
         out = []
         for rid in ids:
-            if rid not in self.next_ns:
-                self.next_ns[rid] = now + self.settle_ns
-            if now < self.next_ns[rid]:
+            if rid not in self.sp_next_ns:
+                self.sp_next_ns[rid] = now + self.settle_ns
+            if now < self.sp_next_ns[rid]:
                 continue
-            if rid not in self.wheels or now >= self.next_ns[rid] + self.setpoint_ns:
+            if rid not in self.wheels or now >= self.sp_next_ns[rid] + self.setpoint_ns:
                 self.wheels[rid] = self.setpoint(rid)
-                self.next_ns[rid] = now
+                self.sp_next_ns[rid] = now
             left, right = self.wheels[rid]
             out.append({"robot": rid, "left": left, "right": right, "hold_ms": self.hold_ms})
         return self._filter_setpoints(out, now) if self.filter_on else out
@@ -321,11 +329,14 @@ class MissionCore:
             self.pose.update(self.frame.poses(msg.get("markers", [])))
         self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
-        if self.mode == "setpoints":
+        setpoints = None
+        if self.mode != "commands":
             robots = [r for r in sorted(ids) if sum(r in f for f in self.recent) >= self.min_sightings
                       and r not in self.left_alone]
+            setpoints = self._setpoints(robots, now)
+        if self.mode == "setpoints":
             return self.latest.answered(now, [(topics.APP_COMMAND, {
-                "stamp_ns": now, "commands": [], "setpoints": self._setpoints(robots, now), "tick_stamp_ns": now})])
+                "stamp_ns": now, "commands": [], "setpoints": setpoints, "tick_stamp_ns": now})])
         for rid in sorted(ids):
             if sum(rid in f for f in self.recent) < self.min_sightings or rid in self.left_alone:
                 continue
@@ -348,7 +359,8 @@ class MissionCore:
                 else:
                     self.next_ns[rid] = now + self.exchange_ns
         return self.latest.answered(now, [(topics.APP_COMMAND, {"stamp_ns": now, "commands": cmds,
-                                                                "tick_stamp_ns": now})])
+                                                                **({"setpoints": setpoints} if setpoints is not None
+                                                                   else {}), "tick_stamp_ns": now})])
 
 
 def core_config(cfg: dict) -> dict:
