@@ -26,6 +26,22 @@
 #include "config.h"
 #include "link_gen.h"
 
+/* DUAL (a receiver of the stream's setpoints and stop-and-wait commands, told apart by slot 1: a setpoint's header
+   1 0, a command's 1 1 0): the setpoint layout's defines as they are, the command layout's as CMD_* (its positions in
+   the setpoint's frame word); K(x) is this frame's, C_(x) the command layout's */
+#ifdef DUAL
+#define C_(x) CMD_##x
+#define K(x) (is_cmd ? CMD_##x : x)
+#define FIELD_SEQ_POS CMD_FIELD_SEQ_POS
+#define HAS_ACK 1
+#else
+#define C_(x) x
+#define K(x) (x)
+#ifndef STREAMED
+#define HAS_ACK 1
+#endif
+#endif
+
 /* ------------------------------------------------------------------ the trace (GPIOR2:GPIOR1 = frame word) */
 enum { EV_DECODED = 1, EV_EXECUTED = 2, EV_DISCARDED = 3, EV_FINISHED = 4, EV_REPEAT = 5, EV_SETPOINT = 6 };
 enum { WHY_GLITCH = 0, WHY_HEADER_SLOT = 1, WHY_BAD_HEADER = 2, WHY_PARITY = 3, WHY_NO_ACK = 4, WHY_NO_DATA = 5,
@@ -37,12 +53,13 @@ enum { PROBE_BEGIN = 0xf8, PROBE_END = 0xf0, PROBE_FIT_BEGIN = 0xe8, PROBE_FIT_E
                                                                                        event; -DPROBE only */
 #endif
 
-static void trace(uint8_t kind, uint8_t why, frame_t word)
+static __attribute__((noinline)) void trace_ev(uint8_t ev, frame_t word)   /* not inlined: 15 uses */
 {
     GPIOR1 = (uint8_t)word;
     GPIOR2 = (uint8_t)(word >> 8);
-    GPIOR0 = (uint8_t)(kind | (why << 3));
+    GPIOR0 = ev;
 }
+#define trace(kind, why, word) trace_ev((uint8_t)((kind) | ((why) << 3)), word)
 
 /* ------------------------------------------------------------------ the clock */
 static volatile uint32_t tick_counts;      /* Timer0 counts at the last tick */
@@ -182,14 +199,14 @@ static void ws2812_send(const uint8_t *rgb)
     SREG = sreg;
 }
 
-static const uint8_t RGB_CHECKSUM[4][3] PROGMEM = CHECKSUM_RGB;
-static const uint8_t RGB_IDLE[3] PROGMEM = STATUS_RGB_IDLE;
-static const uint8_t RGB_LOW_BATTERY[3] PROGMEM = STATUS_RGB_LOW_BATTERY;
-static const uint8_t RGB_ACTION[3] PROGMEM = STATUS_RGB_DOING_ACTION;
-static const uint8_t RGB_OFF[3] PROGMEM = {0, 0, 0};
+/* what the LED shows, by the value led_wanted gives: a checksum colour 0..3, or one of these (one table) */
+enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
+static const struct { uint8_t checksum[4][3], action[3], status[3], low_battery[3], off[3]; } RGB PROGMEM = {
+    CHECKSUM_RGB, STATUS_RGB_DOING_ACTION, STATUS_RGB_IDLE, STATUS_RGB_LOW_BATTERY, {0, 0, 0}};   /* 3 B each, in
+                                                                                                 that order */
 
 /* ------------------------------------------------------------------ the receiver */
-enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };
+enum { HUNT, FRAME, WAIT_LOW, ACK_LOW, ACK_HIGH };   /* the ACK wait last: state >= ACK_LOW */
 
 #define PN_COUNTS ((int32_t)(FIT_PN_F >> FIT_F))                  /* the nominal bit period, counts (floor) */
 
@@ -201,14 +218,24 @@ static frame_t word;                        /* the slots sampled so far, slot k 
 static uint8_t crc;                         /* the CRC register over the covered and check slots so far */
 #endif
 static uint8_t nbits, nedges;
+#ifdef DUAL
+static uint8_t is_cmd;                      /* the frame is a command's (slot 1 read 1) */
+static uint8_t cmd_moving;                  /* a command drives until cmd_end, over the stream's setpoint */
+static uint32_t cmd_end;
+static int16_t sp_us[2];                    /* the setpoint's servo offsets: it resumes after the command */
+#endif
 /* the fit's sums per rises (0) and falls (1): edges, sum h, sum h^2, sum r, sum h r, with h = 2j - 1 (j the edge's
    boundary) and the residual r = 2y - h FIT_PREF (y: counts after origin) */
-struct group { uint8_t n; int16_t sh; int32_t shh, sr, shr, w, x; };   /* w, x: the fit's W and X */
+struct group { uint8_t n; int32_t shh, shr, v[4]; };   /* v: the fit's X, W, sum r and sum h (the terms the fit
+                                                          weights by the other group's n, in a loop) */
+enum { VX, VW, VSR, VSH };
 static struct group grp[2];
 static int32_t ppd;                         /* FIT_RPN (the prior - FIT_PREF), this frame's */
 static int32_t fc, fp;                      /* the fit: eye centre of slot 0, bit period; counts x 2^FIT_F */
-static int32_t c0x2;                        /* twice the centre of the header 1, counts */
-static int32_t sample_at, deadline;         /* counts after origin */
+static int32_t c0x2;                        /* twice the centre of the header 1, counts: set at the header's fall,
+                                               which every frame that ends has (its slot 1 or 2 is read 0) */
+static uint32_t sample_t;                   /* the next sample's time (origin + C + kP), counts */
+static uint32_t deadline;                   /* the ACK wait's end, counts */
 static uint8_t checksum;
 #ifdef STREAMED
 static int32_t pprior = FIT_PN_F;           /* the bit period's prior (x 2^FIT_F): the last checked frame's period */
@@ -219,7 +246,8 @@ static uint32_t next_rise;                  /* the last frame's trailer sample: 
 /* when the line last went low (the end of the last 1); at reset as if long ago: the first frame is due */
 static uint32_t last_high = (uint32_t)-(FIT_IDLE + 1);
 static uint8_t sp_counter;                  /* the running setpoint's counter: its colour */
-static uint16_t sp_data = 0xffff;           /* the running setpoint's data slots, as meant (a repeat: the same) */
+static uint16_t sp_data;                    /* the running setpoint's data slots, as meant (a repeat: the same,
+                                               while it runs) */
 #else
 #define pprior FIT_PN_F
 #endif
@@ -252,68 +280,89 @@ static int32_t mulks(int32_t x, int16_t k)
     return k < 0 ? -mulk(x, (uint16_t)-k) : mulk(x, (uint16_t)k);
 }
 
-/* floor(n / d) for d > 0 (C's division truncates) */
-static int32_t fdiv32(int32_t n, int32_t d)
+/* floor(n / d) for 0 < d < 2^15: a long division of n's magnitude (of ~n = -n - 1 for n < 0, the quotient then ~q,
+   the floor), 32 steps with a 16-bit remainder; libgcc's 32-bit division took 134 B */
+#if 4 * (FIT_EDGES_MAX / 2) * (FIT_EDGES_MAX / 2) >= 1024   /* and n_r n_f fits a byte */
+#error "the fit's n_r n_f must fit a byte, its divisor 4 n_r n_f under 2^15"
+#endif
+static int32_t fdiv32(int32_t n, uint16_t d)
 {
-    int32_t q = n / d;
-    return (n % d < 0) ? q - 1 : q;
-}
-
-/* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: a long
-   division in 32-bit words, of the quotient's FIT_QB bits only (a larger one is clamped) */
-static int32_t period_correction(int32_t num, int32_t e, int32_t den)
-{
-    /* n = num 2^S + e as hi:lo (S = FIT_RQ + FIT_F < 32), then its magnitude */
-    uint32_t lo = (uint32_t)num << (FIT_RQ + FIT_F), lo2 = lo + (uint32_t)e;
-    int32_t hi = (num >> (32 - FIT_RQ - FIT_F)) + (e < 0 ? -1 : 0) + (lo2 < lo);
-    uint8_t neg = hi < 0;
-    lo = lo2;
-    if (neg) {
-        hi = ~hi + (lo == 0);
-        lo = -lo;
-    }
-    /* the quotient's bits above FIT_QB must be 0: n >> FIT_QB < den */
-    uint32_t rem = ((uint32_t)hi << (32 - FIT_QB)) | (lo >> FIT_QB);
-    if ((uint32_t)hi >> FIT_QB || rem >= (uint32_t)den)
-        return neg ? FIT_D_LO_F : FIT_D_HI_F;
-    /* the low FIT_QB bits of n, top-aligned, shift into the remainder; the quotient's bits come in below them */
-    uint32_t m = lo << (32 - FIT_QB);
-    for (uint8_t i = FIT_QB; i; i--) {
-        uint8_t top = (uint8_t)(m >> 24) & 0x80;
+    uint8_t neg = n < 0;
+    uint32_t m = (uint32_t)(neg ? ~n : n);
+    uint16_t rem = 0;
+    for (uint8_t i = 32; i; i--) {          /* m's bits shift out at the top, the quotient's in at the bottom */
+        uint8_t top = (int32_t)m < 0;      /* a sign test: m >> 31 is a 32-bit shift on the AVR */
         m <<= 1;
-        rem = (rem << 1) | (top != 0);
-        if (rem >= (uint32_t)den) {
-            rem -= den;
+        rem = (uint16_t)((rem << 1) | top);
+        if (rem >= d) {
+            rem -= d;
             m |= 1;
         }
     }
-    int32_t q = (int32_t)(m & ((1UL << FIT_QB) - 1));
-    int32_t d = neg ? -q - (rem != 0) : q;
+    return neg ? ~(int32_t)m : (int32_t)m;
+}
+
+/* floor((num 2^(FIT_RQ + FIT_F) + e) / den) for den in (0, 2^30), clamped to FIT_D_LO_F..FIT_D_HI_F: n = num 2^S + e
+   (S = FIT_RQ + FIT_F) as H 2^FIT_QB + L, 0 <= L < 2^FIT_QB, in 32 bits (FitConstants checks the bounds); for n < 0
+   the division is of ~n = -n - 1 and the quotient ~q' = -q' - 1, the floor. A quotient of FIT_QB bits or more
+   (H >= den) is clamped; else a long division of FIT_QB steps. */
+#define FIT_S (FIT_RQ + FIT_F)
+#if FIT_QB > 15
+#error "the period's correction is an int16_t quotient of FIT_QB bits"
+#endif
+#define QB_MASK ((1L << FIT_QB) - 1)
+static int32_t period_correction(int32_t num, int32_t e, int32_t den)
+{
+#if FIT_S >= FIT_QB
+    int32_t hq = (int32_t)((uint32_t)num << (FIT_S - FIT_QB)) + (e >> FIT_QB);
+    uint16_t lq = (uint16_t)(e & QB_MASK);
+#else
+    int32_t t = ((num & ((1L << (FIT_QB - FIT_S)) - 1)) << FIT_S) + e;
+    int32_t hq = (num >> (FIT_QB - FIT_S)) + (t >> FIT_QB);
+    uint16_t lq = (uint16_t)(t & QB_MASK);
+#endif
+    uint8_t neg = hq < 0;
+    if (neg) {
+        hq = ~hq;
+        lq ^= QB_MASK;
+    }
+    if (hq >= den)
+        return neg ? FIT_D_LO_F : FIT_D_HI_F;
+    uint32_t rem = (uint32_t)hq;
+    int16_t q = 0;
+    lq <<= 16 - FIT_QB;                     /* top-aligned: its next bit is the sign */
+    for (uint8_t i = FIT_QB; i; i--) {      /* rem < den < 2^30: 2 rem + 1 fits */
+        uint8_t top = (int16_t)lq < 0;
+        lq <<= 1;
+        rem = (rem << 1) | top;
+        q <<= 1;
+        if (rem >= (uint32_t)den) {
+            rem -= den;
+            q |= 1;
+        }
+    }
+    int32_t d = neg ? ~(int32_t)q : q;
     return d < FIT_D_LO_F ? FIT_D_LO_F : d > FIT_D_HI_F ? FIT_D_HI_F : d;
 }
 
-/* the fit's terms of the falls' group that the next rise's fit takes, with the rises' group one edge larger:
-   n_r' = n_r + 1 times X_f, W_f, sum_f r, sum_f h; pi = n_r' n_f, and the prior's terms for it */
-static int32_t nx_f, nw_f, nsr_f, e_next, rp_next;
-static int16_t nsh_f, pi_next;
-
 /* the least-squares fit of y = C + (j - 1/2) P + s a to the edges, with the period's prior, in integers: the
-   model's fit_fixed (services/arena/firmware.py), quotient for quotient, at a rise (the falls' terms precomputed at
-   the fall before). The rises' line u + hP/2 and the falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
+   model's fit_fixed (services/arena/firmware.py), quotient for quotient, at a rise. The rises' line u + hP/2 and the
+   falls' v + hP/2 share P = FIT_PREF + d; C = (u + v) / 2. */
 static void fit(void)
 {
-    const struct group *r = &grp[0];
-    uint8_t nf = grp[1].n;
-    int32_t d = period_correction(mulk(r->x, nf) + nx_f, e_next, ((mulk(r->w, nf) + nw_f) << FIT_RQ) + rp_next);
-    fc = fdiv32(((mulk(r->sr, nf) + nsr_f) << FIT_F) - mulks(d, (int16_t)(mulks(r->sh, nf) + nsh_f)),
-                4 * (int32_t)pi_next);
+    int32_t a[4];                           /* n_f X_r + n_r X_f, the same of W, sum r and sum h */
+    for (uint8_t i = 0; i < 4; i++)
+        a[i] = mulk(grp[0].v[i], grp[1].n) + mulk(grp[1].v[i], grp[0].n);
+    uint8_t pi = (uint8_t)mulk(grp[0].n, grp[1].n);   /* n_r n_f <= (FIT_EDGES_MAX / 2)^2 */
+    int32_t d = period_correction(a[VX], mulk(ppd, pi), (a[VW] << FIT_RQ) + mulk(FIT_RPN, pi));
+    fc = fdiv32((a[VSR] << FIT_F) - mulks(d, (int16_t)a[VSH]), (uint16_t)(4 * pi));
     fp = (FIT_PREF << FIT_F) + d;
 }
 
 /* an edge at y (s = +1 fall, -1 rise) into the fit's sums, at the boundary before the slot sampled next (edges come
    at most one a slot, samples mid-slot). The header's rise alone gives C = P / 2, P the prior, its fall C = y / 2
    (the fit's own answers for them); after them every rise refits (once a pulse, and the rise's sample is half a slot
-   on, where a fall's comes a front end's fall delay sooner), every fall prepares the terms the next rise needs. */
+   on, where a fall's comes a front end's fall delay sooner). */
 static void add_edge(int32_t y, int8_t s)
 {
     if (++nedges > FIT_EDGES_MAX)
@@ -323,28 +372,25 @@ static void add_edge(int32_t y, int8_t s)
     int16_t r = (int16_t)(r32 > FIT_RMAX ? FIT_RMAX : r32 < -FIT_RMAX ? -FIT_RMAX : r32);
     struct group *g = &grp[s > 0];
     g->n++;
-    g->sh += h;
+    g->v[VSH] += h;
     g->shh += mulks(h, h);
-    g->sr += r;
+    g->v[VSR] += r;
     g->shr += mulks(r, h);
-    g->w = mulk(g->shh, g->n) - mulks(g->sh, g->sh);
-    g->x = mulk(g->shr, g->n) - mulks(g->sr, g->sh);
-    if (s > 0) {
-        uint8_t m = grp[0].n + 1;
-        nx_f = mulk(g->x, m);
-        nw_f = mulk(g->w, m);
-        nsr_f = mulk(g->sr, m);
-        nsh_f = (int16_t)mulks(g->sh, m);
-        pi_next = (int16_t)mulk(g->n, m);
-        e_next = mulk(ppd, (uint16_t)pi_next);
-        rp_next = mulk(FIT_RPN, (uint16_t)pi_next);
-    }
+    int16_t sh = (int16_t)g->v[VSH];
+    g->v[VW] = mulk(g->shh, g->n) - mulks(sh, sh);
+    g->v[VX] = mulk(g->shr, g->n) - mulks(g->v[VSR], sh);
     if (nedges == 1) {
         ppd = mulk(pprior - (FIT_PREF << FIT_F), FIT_RPN);
         fc = pprior >> 1;
         fp = pprior;
     } else if (nedges == 2) {
         fc = y << (FIT_F - 1);
+#if HEADER_LEN > 2
+        fc >>= 1;                           /* the header's 1 1 (motion8crc) ends at y */
+#elif defined(DUAL)
+        if (nbits == 2)
+            fc >>= 1;
+#endif
     } else if (s < 0) {
 #ifdef PROBE
         GPIOR0 = PROBE_FIT_BEGIN;
@@ -358,10 +404,11 @@ static void add_edge(int32_t y, int8_t s)
 
 static void schedule_sample(void)
 {
-    sample_at = (fc + mulk(fp, nbits)) >> FIT_F;
+    sample_t = origin + (uint32_t)((fc + mulk(fp, nbits)) >> FIT_F);
 }
 
-static inline uint8_t parity16(frame_t x)
+/* not inlined: 50 B a use */
+static __attribute__((noinline, unused)) uint8_t parity16(frame_t x)
 {
     x ^= x >> 8;
     x ^= x >> 4;
@@ -404,10 +451,10 @@ static uint8_t frame_ok(void)
     if (!check_ok())
         return discard(CHECK_CRC8 ? WHY_CRC : WHY_PARITY);
 #ifdef TRAILER_BIT
-    if (line != TRAILER_BIT)                /* the trailer is the last slot: the one just sampled */
+    if (line != K(TRAILER_BIT))             /* the trailer is the last slot: the one just sampled */
         return discard(WHY_TRAILER);
 #endif
-    if (!(word & DATA_MASK))            /* never sent: a light held on, or a lone flash, through the front end */
+    if (!(word & K(DATA_MASK)))            /* never sent: a light held on, or a lone flash, through the front end */
         return discard(WHY_NO_DATA);
     return 1;
 }
@@ -415,31 +462,37 @@ static uint8_t frame_ok(void)
 static void end_frame(uint32_t t)
 {
 #ifdef STREAMED
-    /* the next frame is due where this one's trailer ends, if this one was due or checks */
-    uint8_t ok = frame_ok();
-    next_rise = origin + (uint32_t)sample_at;
-    have_next = ok || due;
-    if (!ok)
-        return;
-    pprior = fp;
-    if (!due) {
-        discard(WHY_UNSYNC);
+#ifdef DUAL
+    if (!is_cmd)
+#endif
+    {
+        /* the next frame is due where this one's trailer ends, if this one was due or checks */
+        uint8_t ok = frame_ok();
+        next_rise = sample_t;
+        have_next = ok || due;
+        if (!ok)
+            return;
+        pprior = fp;
+        if (!due) {
+            discard(WHY_UNSYNC);
+            return;
+        }
+        run_setpoint(t);
+        state = line ? WAIT_LOW : HUNT;
         return;
     }
-    run_setpoint(t);
-    state = line ? WAIT_LOW : HUNT;
-#else
+#endif
+#ifdef HAS_ACK                              /* a command (the dual's is_cmd): its checksum colour, the ACK wait */
     (void)t;
     if (!frame_ok())
         return;
-    checksum = parity16(word & CHECKSUM_MASK0) | (uint8_t)(parity16(word & CHECKSUM_MASK1) << 1);
-    if (nedges < 2)
-        c0x2 = (2 * fc) >> FIT_F;
-    deadline = (c0x2 + FIT_ACK_SPAN2) >> 1;
+    checksum = parity16(word & C_(CHECKSUM_MASK0)) | (uint8_t)(parity16(word & C_(CHECKSUM_MASK1)) << 1);
+    deadline = origin + (uint32_t)((c0x2 + C_(FIT_ACK_SPAN2)) >> 1);
     trace(EV_DECODED, 0, word);
     state = line ? ACK_LOW : ACK_HIGH;
 #endif
 }
+
 
 static void take_sample(uint32_t t)
 {
@@ -449,15 +502,25 @@ static void take_sample(uint32_t t)
 #if CHECK_CRC8
     /* the CRC-8 (swarmlight.link.crc8) run over the covered slots and on through the check: a frame whose check is
        the covered slots' CRC leaves the register at 0 (no final XOR) */
-    if ((uint8_t)(k - COVERED_POS) < COVERED_LEN + 8) {
+    if ((uint8_t)(k - K(COVERED_POS)) < K(COVERED_LEN) + 8) {
         uint8_t fb = (uint8_t)((crc >> 7) ^ line);
         crc = (uint8_t)(crc << 1);
         if (fb)
-            crc ^= CRC_POLY;
+            crc ^= K(CRC_POLY);
     }
 #endif
     nbits++;
+#ifdef DUAL
+    if (nbits == 2 && line) {               /* 1 1: a command's header; the stream's next frame is not due */
+        is_cmd = 1;
+        have_next = 0;
+    }
+    if (nbits == 3 && is_cmd && line) {     /* its 0 */
+#elif HEADER_LEN == 2
     if (nbits == 2 && line != ((HEADER_BITS >> 1) & 1)) {
+#else                                       /* 1 1 0 (motion8crc): slots 1 and 2 as sampled */
+    if ((uint8_t)(nbits - 2) < 2 && line != (nbits == 2)) {
+#endif
         trace(EV_DISCARDED, WHY_HEADER_SLOT, word);
 #ifdef STREAMED
         have_next = 0;                      /* the next frame is not due: it locks the robot on again */
@@ -465,16 +528,16 @@ static void take_sample(uint32_t t)
         state = WAIT_LOW;
         return;
     }
-    if (nbits == FRAME_SLOTS) {
+    if (nbits == K(FRAME_SLOTS)) {
         end_frame(t);
         return;
     }
     schedule_sample();
 }
 
-#ifndef STREAMED
-static const int8_t LEFT[] PROGMEM = LEFT_TABLE;
-static const int8_t RIGHT[] PROGMEM = RIGHT_TABLE;
+#ifdef HAS_ACK
+static const int8_t LEFT[] PROGMEM = C_(LEFT_TABLE);
+static const int8_t RIGHT[] PROGMEM = C_(RIGHT_TABLE);
 #endif
 
 /* each wheel's pulse: SERVO_STOP_US + left_us, SERVO_STOP_US - right_us */
@@ -496,8 +559,18 @@ static void set_servos(int8_t left, int8_t right)
     set_servos_us((int16_t)(SERVO_US_PER_SPEED * left), (int16_t)(SERVO_US_PER_SPEED * right));
 }
 
+#ifdef DUAL
+/* the wheels as the stream's setpoint has them: its levels while it runs (moving), else stopped */
+static void setpoint_wheels(void)
+{
+    if (!moving)
+        sp_us[0] = sp_us[1] = 0;
+    set_servos_us(sp_us[0], sp_us[1]);
+}
+#endif
+
 #ifdef STREAMED
-static const uint16_t HOLDS[] PROGMEM = HOLDS_MS;
+static const uint32_t HOLDS[] PROGMEM = HOLDS_COUNTS;   /* counts: no 32-bit multiply */
 
 /* a level L of SETPOINT_MAX drives the wheel as command speed L * MAX_SPEED / SETPOINT_MAX would: the pulse's
    offset in us, by the wheel field's value (the generator's table of levels, the same for both wheels) */
@@ -512,41 +585,60 @@ static void run_setpoint(uint32_t t)
         w ^= SETPOINT_DATA_SLOTS;           /* the line code: the data slots were sent inverted */
     uint16_t data = w & SETPOINT_DATA_SLOTS;
     uint8_t repeat = moving && data == sp_data;
+#ifdef DUAL
+    if (!repeat) {
+        sp_us[0] = level_us((w >> (LEFT_POS - WORD_BASE)) & ((1u << LEFT_WIDTH) - 1));
+        sp_us[1] = level_us((w >> (RIGHT_POS - WORD_BASE)) & ((1u << RIGHT_WIDTH) - 1));
+        if (!cmd_moving) {                  /* a command drives: the setpoint waits behind it, its hold running */
+            if (moving)
+                trace(EV_FINISHED, WHY_REPLACED, 0);
+            set_servos_us(sp_us[0], sp_us[1]);
+        }
+    }
+#else
     if (moving && !repeat)
         trace(EV_FINISHED, WHY_REPLACED, 0);
     if (!repeat)
         set_servos_us(level_us((w >> (LEFT_POS - WORD_BASE)) & ((1u << LEFT_WIDTH) - 1)),
                       level_us((w >> (RIGHT_POS - WORD_BASE)) & ((1u << RIGHT_WIDTH) - 1)));
+#endif
     sp_data = data;
     sp_counter = (uint8_t)((w >> (FIELD_COUNTER_POS - WORD_BASE)) & ((1u << FIELD_COUNTER_WIDTH) - 1));
     moving = 1;
-    motion_end = t + (uint32_t)pgm_read_word(&HOLDS[(w >> (FIELD_HOLD_POS - WORD_BASE)) &
-                                                    ((1u << FIELD_HOLD_WIDTH) - 1)]) * COUNTS_PER_MS;
+    motion_end = t + pgm_read_dword(&HOLDS[(w >> (FIELD_HOLD_POS - WORD_BASE)) & ((1u << FIELD_HOLD_WIDTH) - 1)]);
     trace(EV_SETPOINT, repeat, word);
 }
-#else
-static const uint16_t DURATIONS[] PROGMEM = DURATIONS_MS;
+#endif
+#ifdef HAS_ACK
+static const uint32_t DURATIONS[] PROGMEM = C_(DURATIONS_COUNTS);   /* counts */
 
 static void execute(uint32_t t)
 {
-    uint16_t ms = pgm_read_word(&DURATIONS[field(FIELD_DURATION_POS, FIELD_DURATION_WIDTH)]);
+    uint32_t counts = pgm_read_dword(&DURATIONS[field(C_(FIELD_DURATION_POS), C_(FIELD_DURATION_WIDTH))]);
 #ifdef FIELD_SEQ_POS
-    uint8_t seq = field(FIELD_SEQ_POS, FIELD_SEQ_WIDTH);
+    uint8_t seq = field(FIELD_SEQ_POS, C_(FIELD_SEQ_WIDTH));
     if (seq == last_seq) {                  /* a repeat of the command executed last: confirm, do not drive */
         trace(EV_REPEAT, 0, word);
         confirming = 1;
-        confirm_end = origin + (uint32_t)deadline;
+        confirm_end = deadline;
         state = WAIT_LOW;
         return;
     }
     last_seq = seq;
 #endif
+#ifdef DUAL
+    if (moving || cmd_moving)
+        trace(EV_FINISHED, WHY_REPLACED, 0);
+    cmd_moving = 1;
+    cmd_end = t + counts;                   /* the stream's setpoint (moving) holds on behind it */
+#else
     if (moving)
         trace(EV_FINISHED, WHY_REPLACED, 0);
-    set_servos((int8_t)pgm_read_byte(&LEFT[field(LEFT_POS, LEFT_WIDTH)]),
-               (int8_t)pgm_read_byte(&RIGHT[field(RIGHT_POS, RIGHT_WIDTH)]));
     moving = 1;
-    motion_end = t + (uint32_t)ms * COUNTS_PER_MS;
+    motion_end = t + counts;
+#endif
+    set_servos((int8_t)pgm_read_byte(&LEFT[field(C_(LEFT_POS), C_(LEFT_WIDTH))]),
+               (int8_t)pgm_read_byte(&RIGHT[field(C_(RIGHT_POS), C_(RIGHT_WIDTH))]));
     trace(EV_EXECUTED, 0, word);
     state = WAIT_LOW;
 }
@@ -555,22 +647,32 @@ static void execute(uint32_t t)
 /* everything due by time t (samples, the ACK deadline, the motion's end), with the line as it was */
 static void advance(uint32_t t)
 {
-    if (moving && (int32_t)(t - motion_end) >= 0) {
-        set_servos(0, 0);
+#ifdef DUAL
+    if (cmd_moving && (int32_t)(t - cmd_end) >= 0) {
+        cmd_moving = 0;
         trace(EV_FINISHED, WHY_DONE, 0);
-        moving = 0;
-#ifdef STREAMED
-        sp_data = 0xffff;
+        if ((int32_t)(motion_end - cmd_end) <= 0)
+            moving = 0;                     /* the setpoint's hold ran out behind the command */
+        setpoint_wheels();                  /* else it resumes */
+    }
 #endif
+    if (moving && (int32_t)(t - motion_end) >= 0) {
+        moving = 0;
+#ifdef DUAL
+        if (!cmd_moving)
+            setpoint_wheels();
+#else
+        set_servos(0, 0);
+#endif
+        trace(EV_FINISHED, WHY_DONE, 0);
     }
 #ifdef FIELD_SEQ_POS
     if (confirming && (int32_t)(t - confirm_end) >= 0)
         confirming = 0;
 #endif
-    int32_t rel = (int32_t)(t - origin);
-    while (state == FRAME && rel >= sample_at)
+    while (state == FRAME && (int32_t)(t - sample_t) >= 0)
         take_sample(t);
-    if ((state == ACK_LOW || state == ACK_HIGH) && rel >= deadline) {
+    if (state >= ACK_LOW && (int32_t)(t - deadline) >= 0) {
         trace(EV_DISCARDED, WHY_NO_ACK, word);
         state = line ? WAIT_LOW : HUNT;
     }
@@ -592,17 +694,20 @@ static void on_edge(uint32_t t, uint8_t level)
 #ifdef STREAMED
             /* due: within the slot after the frame before's trailer sample, or after an idle line */
             int32_t d = (int32_t)(t - next_rise);
-            due = (have_next && d > 0 && d < PN_COUNTS) || (t - last_high) > (uint32_t)FIT_IDLE;
+            due = (have_next && (uint32_t)d - 1u < PN_COUNTS - 1) || (t - last_high) > (uint32_t)FIT_IDLE;
 #endif
             origin = t;
+#ifdef DUAL
+            is_cmd = 0;
+#endif
             word = WORD_BASE == 0;          /* slot 0: the header's 1 */
             nbits = 0;
             nedges = 0;
-            grp[0] = grp[1] = (struct group){0, 0, 0, 0, 0, 0, 0};
+            grp[0] = grp[1] = (struct group){0};
             add_edge(0, -1);
             nbits = 1;
 #if CHECK_CRC8
-            crc = CRC_INIT;
+            crc = CRC_INIT;                 /* both layouts' (DUAL) */
 #endif
             schedule_sample();
             state = FRAME;
@@ -618,11 +723,15 @@ static void on_edge(uint32_t t, uint8_t level)
         }
         add_edge(y, s);
         if (nedges == 2)
-            c0x2 = y;
+#ifdef DUAL
+            c0x2 = nbits == 2 ? y >> 1 : y;
+#else
+            c0x2 = HEADER_LEN > 2 ? y >> 1 : y;
+#endif
         schedule_sample();
         break;
     }
-#ifndef STREAMED
+#ifdef HAS_ACK
     case ACK_LOW:
         if (!level)
             state = ACK_HIGH;
@@ -644,7 +753,7 @@ static void on_edge(uint32_t t, uint8_t level)
    due within two counts, do not sleep. */
 static uint8_t arm_sample_wake(void)
 {
-    int32_t due = (int32_t)(origin + (uint32_t)sample_at - now_counts());
+    int32_t due = (int32_t)(sample_t - now_counts());
     uint8_t c = TCNT0;
     if (due < 3)
         return 0;
@@ -670,15 +779,17 @@ static void read_battery(void)
     low_battery = ADC < BATTERY_LOW_ADC;
 }
 
-/* what the LED should show: a checksum colour 0..3, or one of these */
-enum { LED_ACTION = 4, LED_STATUS, LED_LOW_BATTERY, LED_OFF, LED_UNKNOWN };
 static uint8_t led_shown = LED_UNKNOWN;
 static uint8_t led_held;                    /* a colour is due but could not go out yet: do not sleep */
 
 static uint8_t led_wanted(uint16_t sms)
 {
-    if (state == ACK_LOW || state == ACK_HIGH)
+    if (state >= ACK_LOW)
         return checksum;
+#ifdef DUAL
+    if (cmd_moving)
+        return LED_ACTION;
+#endif
 #ifdef STREAMED
     if (moving)
         return sp_counter;                  /* the running setpoint's counter colour (the checksum palette) */
@@ -701,8 +812,7 @@ static void show_led(uint8_t want)
     led_held = cnt > COUNTS_PER_MS - 12 || (servo_pin && (uint8_t)(servo_at - cnt) < 10);
     if (led_held)
         return;                             /* try again at once: the hold is at most 12 counts */
-    const uint8_t *c = want < 4 ? RGB_CHECKSUM[want] : want == LED_ACTION ? RGB_ACTION
-                     : want == LED_STATUS ? RGB_IDLE : want == LED_LOW_BATTERY ? RGB_LOW_BATTERY : RGB_OFF;
+    const uint8_t *c = &RGB.checksum[0][0] + 3 * want;
     uint8_t rgb[3] = {pgm_read_byte(c), pgm_read_byte(c + 1), pgm_read_byte(c + 2)};
     ws2812_send(rgb);
     led_shown = want;
@@ -759,7 +869,9 @@ int main(void)
             uint16_t sms = status_ms;
             sei();
             if (quiet) {
-#ifdef FIELD_SEQ_POS
+#ifdef DUAL
+                if (state != HUNT || moving || cmd_moving || confirming)
+#elif defined(FIELD_SEQ_POS)
                 if (state != HUNT || moving || confirming)
 #else
                 if (state != HUNT || moving)
@@ -776,7 +888,7 @@ int main(void)
             uint8_t quiet = edge_tail == edge_head;
             uint32_t t = now_counts();
             sei();
-            if (quiet && (int32_t)(t - origin) >= sample_at)
+            if (quiet && (int32_t)(t - sample_t) >= 0)
                 advance(t);
         }
         uint8_t want = led_wanted(status_ms);

@@ -12,7 +12,9 @@ task after.
 
 [mission] mode = "setpoints" streams instead (Link 2): every robot seen gets a wheel setpoint, a new one every
 setpoint_period_s from its own generator (a random arc, then the same arc backwards: robots stay near where they
-started), asked again in every batch so its stream holds.
+started), asked again in every batch so its stream holds. mode = "both" (a dual receiver, [link] layout =
+"setpoint+motion8crc"): every robot gets the stream and the commands, each paced as in its own mode; a command
+drives over the running setpoint, which resumes after it (docs/protocol.md "One robot, both kinds of frame").
 
 The safety filter (on by default; `[safety] enabled = false` turns it off, as for every controller): each
 command's move goes through swarmlight/safety.py MoveFilter before it is sent: the nearest quantised move whose
@@ -20,8 +22,10 @@ whole swept path keeps the robot two bodies and the margin from every other robo
 path of a move it was sent and may still be driving, until the camera saw it confirm and the move's time is out)
 and inside the floor; none: the robot waits and its next command is drawn a gap later. The poses and the floor in
 metres: swarmlight/floor.py (on the simulated arena fitted once from the arena's truth, the floor's tape
-measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. The setpoint mode
-(the link's load test) is not filtered.
+measure; on hardware the arena frame file). No floor frame: the moves go unfiltered, said once. In the setpoint mode
+each batch's setpoints go through the barrier-certificate filter (swarmlight/safety.py SafetyFilter, the Swarm's own:
+swarmlight/velocity.py, its latency the link's) as velocities: the nearest safe ones, as whole setpoint levels.
+"both" (the dual receiver's link test: commands over a stream) is not filtered.
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ from swarmlight.drive import Drive
 from swarmlight.lockstep import LatestAnswer
 from swarmlight import safety
 from swarmlight import topics
+from swarmlight import velocity
 
 from swarmlight.floor import FloorFrame
 
@@ -63,8 +68,10 @@ class MissionCore:
         # follow_motion with a layout whose check catches every 1-3 slot error (a CRC): the next command is sent
         # while the robot still drives the last, to arrive as it ends (a frame lit on a moving panel may fail, never
         # pass wrong; parity lets 18 % of double errors through, so the paper's layouts wait for the motion's end)
-        lay = linkmod.get_layout(str(config.get("link", {}).get("layout", "motion8")))
+        lay = linkmod.command_layout(str(config.get("link", {}).get("layout", "motion8")))   # a dual's: its command one
         self.overlap = lay.check != "parity" and bool(m.get("overlap_motion", True))
+        if str(m.get("mode", "commands")) == "both":
+            self.overlap = False     # the stream's time is between an exchange and the next: none while one overlaps
         refresh = float(config.get("projector", {}).get("refresh_hz", 60.0))
         fps = float(config.get("camera", {}).get("fps", 30.0))
         self.exchange_est_ns = int(((lay.slots if lay.ack else lay.frame_slots) / refresh + 2 / fps) * 1e9)
@@ -74,7 +81,7 @@ class MissionCore:
         self.min_sightings = int(m.get("min_sightings", 10))
         self.window = int(m.get("window", 15))
         self.recent: list[set[int]] = []
-        self.layout = str(config.get("link", {}).get("layout", "motion8"))
+        self.layout = lay.name
         self.next_ns: dict[int, int] = {}
         self.count: dict[int, int] = {}
         self.last_kind: dict[int, str] = {}
@@ -85,23 +92,28 @@ class MissionCore:
         # robot -> [stamp of its last command, its motion ns, its checksum colours (either seq), one seen since]
         self.awaiting: dict[int, list] = {}
         # "commands": stop-and-wait moves; "setpoints": wheel setpoints streamed to every robot (Link 2), a new one
-        # every setpoint_period_s, asked again each camera frame so the stream holds
+        # every setpoint_period_s, asked again each camera frame so the stream holds; "both": the two to every robot
         self.mode = str(m.get("mode", "commands"))
-        if self.mode not in ("commands", "setpoints"):
-            raise ValueError(f"[mission] mode = {self.mode!r}: commands or setpoints")
+        if self.mode not in ("commands", "setpoints", "both"):
+            raise ValueError(f"[mission] mode = {self.mode!r}: commands, setpoints or both")
         self.setpoint_ns = int(float(m.get("setpoint_period_s", 0.5)) * 1e9)
+        # the stream's own pacing and generator ("both": apart from the commands'; "setpoints": the same dicts)
+        self.sp_next_ns = self.next_ns if self.mode == "setpoints" else {}
+        self.sp_count = self.count if self.mode == "setpoints" else {}
         self.hold_ms = int(m.get("setpoint_hold_ms", 1000))
         self.wheels: dict[int, tuple[int, int]] = {}
         # the safety filter of the moves ([safety] enabled), on the floor frame (swarmlight/floor.py)
         self.config = config
-        self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode == "commands"
+        self.filter_on = bool(config.get("safety", {}).get("enabled", True)) and self.mode != "both"
         a = config.get("arena", {})
         rt = config.get("robot_types", {}).get(a.get("robot_type", "swarmbot"), {})
         self.tag_m = float(rt.get("tag_size_m", 0.04))
         self.unit = float(a.get("wheel_speed_mps", 0.02))
         self.drive = Drive(self.unit, float(a.get("wheel_base_m", 0.15)))
         self.frame: FloorFrame | None = None
-        self.guard: safety.MoveFilter | None = None
+        self.guard: safety.MoveFilter | None = None           # commands: each move's swept path
+        self.barrier: safety.SafetyFilter | None = None        # setpoints: the velocities of every robot at once
+        self.level_mps = 7 * self.unit / linkmod.SETPOINT_MAX  # a setpoint level, m/s
         if self.filter_on and m.get("arena_frame"):
             self._use(FloorFrame.from_arena_frame(m["arena_frame"]))
         self.first_stamp: int | None = None            # the first detections with tags: the frame is fitted on it
@@ -116,8 +128,16 @@ class MissionCore:
 
     def _use(self, frame: FloorFrame) -> None:
         self.frame = frame
-        cfg = safety.SafetyConfig.from_config(self.config, frame.floor)
-        self.guard = safety.MoveFilter(cfg, self.unit)
+        if self.mode == "setpoints":
+            self.barrier = safety.SafetyFilter(velocity.safety_config(self.config, frame.floor))
+        else:
+            self.guard = safety.MoveFilter(safety.SafetyConfig.from_config(self.config, frame.floor), self.unit)
+
+    def _unfiltered(self) -> None:
+        if not self.said_unfiltered:
+            self.said_unfiltered = True
+            logs.get(self.name).warning("mission: no floor frame (no arena truth, no [mission] arena_frame): "
+                                        "its moves go unfiltered")
 
     def _truth(self, msg: dict) -> None:
         """The arena's ground truth (the simulated arena only): the floor frame, fitted once on the first
@@ -171,10 +191,7 @@ class MissionCore:
     def _guard(self, now: int, rid: int, cmd: dict) -> dict | None:
         """CMD through the safety filter: itself, a smaller move, or None (a wait)."""
         if self.guard is None:
-            if not self.said_unfiltered:
-                self.said_unfiltered = True
-                logs.get(self.name).warning("mission: no floor frame (no arena truth, no [mission] arena_frame): "
-                                            "its moves go unfiltered")
+            self._unfiltered()
             return cmd
         live = [mv for mv in self.moves.get(rid, []) if mv[1] > now]
         self.moves[rid] = live
@@ -197,8 +214,8 @@ class MissionCore:
                                 + self.slack_ns, end, herr + turn, tuple(move)])
         return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
 
-    def _rng(self, robot: int) -> random.Random:
-        return random.Random(f"{self.seed}:{robot}:{self.count.get(robot, 0)}")
+    def _rng(self, robot: int, count: dict | None = None) -> random.Random:
+        return random.Random(f"{self.seed}:{robot}:{(self.count if count is None else count).get(robot, 0)}")
 
     def command(self, robot: int) -> tuple[dict, int]:
         rng = self._rng(robot)
@@ -220,12 +237,12 @@ class MissionCore:
         """The next wheel levels: a random arc (every level of the layout in use), then the same arc backwards, so
         a robot comes back to where it started (a differential drive retraces an arc run backwards for as long) and
         robots that start apart stay apart."""
-        n = self.count.get(robot, 0)
-        self.count[robot] = n + 1
+        n = self.sp_count.get(robot, 0)
+        self.sp_count[robot] = n + 1
         if n % 2:
             left, right = self.wheels[robot]
             return -left, -right
-        rng = self._rng(robot)
+        rng = self._rng(robot, self.sp_count)
         speed = rng.randint(2 * self.min_speed, linkmod.SETPOINT_MAX)
         turn = rng.randint(-speed // 2, speed // 2)
         left, right = min(speed + turn, linkmod.SETPOINT_MAX), min(speed - turn, linkmod.SETPOINT_MAX)
@@ -234,16 +251,40 @@ class MissionCore:
     def _setpoints(self, ids: list[int], now: int) -> list[dict]:
         out = []
         for rid in ids:
-            if rid not in self.next_ns:
-                self.next_ns[rid] = now + self.settle_ns
-            if now < self.next_ns[rid]:
+            if rid not in self.sp_next_ns:
+                self.sp_next_ns[rid] = now + self.settle_ns
+            if now < self.sp_next_ns[rid]:
                 continue
-            if rid not in self.wheels or now >= self.next_ns[rid] + self.setpoint_ns:
+            if rid not in self.wheels or now >= self.sp_next_ns[rid] + self.setpoint_ns:
                 self.wheels[rid] = self.setpoint(rid)
-                self.next_ns[rid] = now
+                self.sp_next_ns[rid] = now
             left, right = self.wheels[rid]
             out.append({"robot": rid, "left": left, "right": right, "hold_ms": self.hold_ms})
-        return out
+        return self._filter_setpoints(out, now) if self.filter_on else out
+
+    def _filter_setpoints(self, wanted: list[dict], now: int) -> list[dict]:
+        """WANTED through the barrier filter as velocities (every robot streamed at once; the others stand in the
+        way where they were last seen): the nearest safe ones as whole levels; one with no pose yet: the stop."""
+        if self.barrier is None:
+            self._unfiltered()
+            return wanted
+        ids = [q["robot"] for q in wanted if q["robot"] in self.pose]
+        want = {q["robot"]: self.drive.unicycle(q["left"] * self.level_mps, q["right"] * self.level_mps)
+                for q in wanted}
+        standing = np.array([p[:2] for r, p in sorted(self.pose.items()) if r not in want], float)
+        safe = {}
+        if ids:
+            out = self.barrier.step(now / 1e9, np.array([self.pose[r] for r in ids], float),
+                                    np.array([want[r] for r in ids], float), ids, standing.reshape(-1, 2))
+            safe = {r: (float(v), float(w)) for r, (v, w) in zip(ids, out)}
+        reqs = velocity.setpoint_requests(self.drive, {r: safe.get(r, (0.0, 0.0)) for r in want}, self.level_mps,
+                                          self.hold_ms)
+        self.barrier.replace(velocity.sent_velocities(self.drive, [q for q in reqs if q["robot"] in safe],
+                                                      self.level_mps))
+        wheels = {q["robot"]: (q["left"], q["right"]) for q in wanted}
+        for q in reqs:
+            self.filtered["sent" if (q["left"], q["right"]) == wheels[q["robot"]] else "smaller"] += 1
+        return reqs
 
     def _statuses(self, markers: list[dict], now: int) -> None:
         for mk in markers:
@@ -288,11 +329,14 @@ class MissionCore:
             self.pose.update(self.frame.poses(msg.get("markers", [])))
         self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
-        if self.mode == "setpoints":
+        setpoints = None
+        if self.mode != "commands":
             robots = [r for r in sorted(ids) if sum(r in f for f in self.recent) >= self.min_sightings
                       and r not in self.left_alone]
+            setpoints = self._setpoints(robots, now)
+        if self.mode == "setpoints":
             return self.latest.answered(now, [(topics.APP_COMMAND, {
-                "stamp_ns": now, "commands": [], "setpoints": self._setpoints(robots, now), "tick_stamp_ns": now})])
+                "stamp_ns": now, "commands": [], "setpoints": setpoints, "tick_stamp_ns": now})])
         for rid in sorted(ids):
             if sum(rid in f for f in self.recent) < self.min_sightings or rid in self.left_alone:
                 continue
@@ -315,12 +359,15 @@ class MissionCore:
                 else:
                     self.next_ns[rid] = now + self.exchange_ns
         return self.latest.answered(now, [(topics.APP_COMMAND, {"stamp_ns": now, "commands": cmds,
-                                                                "tick_stamp_ns": now})])
+                                                                **({"setpoints": setpoints} if setpoints is not None
+                                                                   else {}), "tick_stamp_ns": now})])
 
 
 def core_config(cfg: dict) -> dict:
     """The core's config: the sections of the whole configuration it reads."""
-    rates = {"projector": {"refresh_hz": (cfg.get("projector") or {}).get("refresh_hz", 60.0)},
-             "camera": {"fps": (cfg.get("camera") or {}).get("fps", 30.0)}}     # the rates only: no run's paths
+    proj = cfg.get("projector") or {}
+    # the rates only (the slots a refresh: the setpoint frames' length, the filter's latency), no run's paths
+    rates = {"projector": {k: proj[k] for k in ("refresh_hz", "mode", "planes") if k in proj},
+             "camera": {"fps": (cfg.get("camera") or {}).get("fps", 30.0)}}
     return {**{k: cfg.get(k, {}) for k in ("mission", "arena", "link", "protocol", "safety", "robot_types")},
             **rates}
