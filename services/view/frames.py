@@ -18,6 +18,9 @@ JPEG_QUALITY = 80
 
 
 def to_jpeg(frame: dict, quality: int = JPEG_QUALITY) -> bytes:
+    """A camera frame's JPEG; a picture made on demand (`render`: a tiled arena's mosaic) rendered first."""
+    if "render" in frame:
+        return cv2.imencode(".jpg", frame["render"](), [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
     if frame["encoding"] == "jpeg":
         return bytes(frame["data"])
     ch = 1 if frame["encoding"] == "mono8" else 3

@@ -7,11 +7,24 @@ import socket
 import sys
 import threading
 
+from swarmlight import tiles, topics
 from swarmlight.floor import read_arena_frame
+from swarmlight.frames import decode_frame
+from swarmlight.mosaic import Collector, Mosaic
 
 from .core import DETECTIONS, FRAME, ViewCore
 from .frames import Frames
 from .server import ViewServer
+
+
+def tiled_mosaic(cfg: dict) -> Mosaic | None:
+    """A tiled arena's picture ([tiles] layout and calibration, docs/tiles.md); None: one camera."""
+    lay = tiles.layout_of(cfg)
+    if lay is None:
+        return None
+    cal = tiles.read_calibration(cfg)
+    grid = tiles.Grid(lay[0], lay[1], *map(float, cal["floor_m"]), float(tiles.section(cfg)["overlap_m"]))
+    return Mosaic(grid, cal["cam_to_floor"])
 
 
 def serve(args, cfg, bus, stop, token: str | None) -> int:
@@ -22,12 +35,33 @@ def serve(args, cfg, bus, stop, token: str | None) -> int:
     lock = threading.Lock()
     frames = Frames()
     watched: list = []                 # the subscriptions a picture needs, held while someone watches
+    try:
+        mosaic = tiled_mosaic(cfg)
+    except tiles.TileConfigError as e:
+        print(f"view: {e}", file=sys.stderr, flush=True)
+        return 2
+    # a tiled arena: every tile's camera frames as one picture, fuse's detections (mosaic px) scaled onto it
+    detections = DETECTIONS if mosaic is None else topics.FUSE_MARKERS
+    collector = None if mosaic is None else Collector(mosaic.grid.count)
+    collecting = threading.Lock()
+
+    def tile_frame(k: int, msg: dict) -> None:
+        with collecting:
+            done = collector.add(k, msg)
+        if done is not None:           # composed once, when a page or Foxglove asks for the picture
+            stamp, parts = done
+            frames.frame({"stamp_ns": stamp, "width": mosaic.size[0], "height": mosaic.size[1],
+                          "render": lambda: mosaic.compose({k: decode_frame(m) for k, m in parts.items()})})
 
     def watch(on: bool) -> None:
         """Camera frames and detections only while a page (or, with --foxglove, the Foxglove server) shows them."""
         if on and not watched:
-            watched.append(bus.subscribe(FRAME, lambda t, m: frames.frame(m)))
-            watched.append(bus.subscribe(DETECTIONS, on_message))
+            if mosaic is None:
+                watched.append(bus.subscribe(FRAME, lambda t, m: frames.frame(m)))
+            else:
+                for k in range(mosaic.grid.count):
+                    watched.append(bus.subscribe(topics.tile(k, FRAME), lambda t, m, k=k: tile_frame(k, m)))
+            watched.append(bus.subscribe(detections, on_message))
         elif not on:
             while watched:
                 bus.unsubscribe(watched.pop())
@@ -44,11 +78,12 @@ def serve(args, cfg, bus, stop, token: str | None) -> int:
     frames.on_new = server.notify if fox is None else (lambda: (server.notify(), fox.picture()))
 
     def on_message(topic: str, msg: dict) -> None:
+        topic = DETECTIONS if topic == detections else topic
         with lock:
             core.step(topic, msg)
             overlay = core.overlay() if topic == DETECTIONS else None
         if overlay is not None:
-            frames.detections(msg["stamp_ns"], overlay)
+            frames.detections(msg["stamp_ns"], overlay if mosaic is None else mosaic.overlay(overlay))
         if fox is not None:
             fox.message(topic, msg)
 

@@ -1,0 +1,118 @@
+"""A tiled arena's cameras as one picture (docs/tiles.md): each tile's camera frame warped onto the floor through
+its camera's floor homography, the cells side by side, the seams drawn, in the mosaic frame's orientation (x right,
+y down the picture: floor metres from its corner, as fuse's markers are) at a scale a page can show. What the live
+view and Foxglove show of a tiled arena, and `export --foxglove` writes. Pure (numpy, OpenCV): no I/O.
+
+Each pixel of a cell comes from that cell's own camera (the seam is where the picture changes camera); the cell
+borders are drawn solid (SEAM_BGR), each field's border dashed (FIELD_BGR), so the overlap bands, where a robot is
+seen by two cameras and handed over, show as the strips between them. A tile whose frame is missing leaves its
+cell black.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .tiles import MOSAIC_PX_PER_M, Grid
+
+SEAM_BGR = (0, 220, 255)        # the cells' borders: yellow
+FIELD_BGR = (255, 160, 0)       # each field's border (the overlap's far side): blue
+DASH_PX = 8
+
+
+class Mosaic:
+    """GRID's cameras (CAM_TO_FLOOR[k]: camera k px -> floor m) as one picture WIDTH_PX wide (the floor's aspect)."""
+
+    def __init__(self, grid: Grid, cam_to_floor: list, width_px: int = 1280):
+        if len(cam_to_floor) != grid.count:
+            raise ValueError(f"mosaic: {len(cam_to_floor)} camera homographies for {grid.count} tiles")
+        self.grid = grid
+        self.px_per_m = float(width_px) / grid.floor_w
+        self.size = (int(width_px), max(1, int(round(grid.floor_h * self.px_per_m))))
+        S = np.diag([self.px_per_m, self.px_per_m, 1.0])
+        self.boxes, self.H = [], []
+        for k in range(grid.count):
+            x0, y0, x1, y1 = (int(round(v * self.px_per_m)) for v in grid.cell(k))
+            x1, y1 = min(x1, self.size[0]), min(y1, self.size[1])
+            self.boxes.append((x0, y0, x1, y1))
+            # camera k px -> this cell's own pixels (the warp fills the cell alone)
+            T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+            self.H.append(T @ S @ np.asarray(cam_to_floor[k], float).reshape(3, 3))
+
+    @property
+    def scale(self) -> float:
+        """Picture px per mosaic-frame px (fuse's markers, floor mm): what their overlay is scaled by."""
+        return self.px_per_m / MOSAIC_PX_PER_M
+
+    def compose(self, images: dict[int, np.ndarray]) -> np.ndarray:
+        """Tile k's camera image (IMAGES[k], mono or BGR) in its cell; the seams over them. BGR, self.size."""
+        out = np.zeros((self.size[1], self.size[0], 3), np.uint8)
+        for k, img in images.items():
+            x0, y0, x1, y1 = self.boxes[k]
+            if x1 <= x0 or y1 <= y0:
+                continue
+            if img.ndim == 2:
+                img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+            out[y0:y1, x0:x1] = cv2.warpPerspective(img, self.H[k], (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+        self.draw_seams(out)
+        return out
+
+    def draw_seams(self, img: np.ndarray) -> None:
+        for k in range(self.grid.count):
+            fx0, fy0, fx1, fy1 = (v * self.px_per_m for v in self.grid.field(k))
+            _dashed_rect(img, (fx0, fy0), (fx1 - 1, fy1 - 1), FIELD_BGR)
+        for k in range(self.grid.count):
+            x0, y0, x1, y1 = self.boxes[k]
+            cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), SEAM_BGR, 2)
+
+    def frame(self, stamp_ns: int, images: dict[int, np.ndarray]) -> dict:
+        """The picture as a camera_frame message (bgr8), stamped as the tiles' frames it is made of."""
+        img = self.compose(images)
+        return {"stamp_ns": int(stamp_ns), "width": self.size[0], "height": self.size[1], "encoding": "bgr8",
+                "data": img.tobytes()}
+
+    def overlay(self, detections: dict) -> dict:
+        """Fuse's detections (mosaic-frame px) in this picture's px: what the page and Foxglove draw over it."""
+        s = self.scale
+
+        def pts(p):
+            return (np.asarray(p, float) * s).round(2).tolist()
+        def part(d):      # a spot or an LED: its points scaled, whichever it carries
+            return d if not d else {**d, **{k: pts(d[k]) for k in ("centre", "outline") if d.get(k) is not None}}
+        out = [{**m, "corners": pts(m["corners"]), "centre": pts(m["centre"]), "spot": part(m.get("spot")),
+                "led": part(m.get("led"))} for m in detections.get("markers", [])]
+        return {**detections, "width": self.size[0], "height": self.size[1], "markers": out}
+
+
+def _dashed_rect(img, p0, p1, colour) -> None:
+    (x0, y0), (x1, y1) = p0, p1
+    for a, b in (((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))):
+        n = max(1, int(np.hypot(b[0] - a[0], b[1] - a[1]) // DASH_PX))
+        for i in range(0, n, 2):
+            t0, t1 = i / n, min(1.0, (i + 1) / n)
+            cv2.line(img, (int(round(a[0] + (b[0] - a[0]) * t0)), int(round(a[1] + (b[1] - a[1]) * t0))),
+                     (int(round(a[0] + (b[0] - a[0]) * t1)), int(round(a[1] + (b[1] - a[1]) * t1))), colour, 1)
+
+
+class Collector:
+    """Tiles' camera frames in, a picture out once every tile's frame of a stamp is in (lockstep; real time alike:
+    each tile's camera is triggered at the same instants in the simulated arena). Older stamps left incomplete are
+    dropped. Not thread-safe: the caller holds its lock."""
+
+    def __init__(self, tiles: int, held: int = 4):
+        self.tiles, self.held = tiles, held
+        self.pending: dict[int, dict[int, dict]] = {}
+
+    def add(self, k: int, msg: dict) -> tuple[int, dict[int, dict]] | None:
+        stamp = int(msg["stamp_ns"])
+        got = self.pending.setdefault(stamp, {})
+        got[int(k)] = msg
+        for s in sorted(self.pending)[:-self.held]:
+            del self.pending[s]
+        if len(got) < self.tiles:
+            return None
+        for s in [s for s in self.pending if s <= stamp]:
+            done = self.pending.pop(s)
+            if s == stamp:
+                return stamp, done
+        return None
