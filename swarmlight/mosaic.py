@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .tiles import MOSAIC_PX_PER_M, Grid
+from .tiles import MOSAIC_PX_PER_M, Grid, parse_layout
 
 SEAM_BGR = (0, 220, 255)        # the cells' borders: yellow
 FIELD_BGR = (255, 160, 0)       # each field's border (the overlap's far side): blue
@@ -82,6 +82,17 @@ class Mosaic:
         out = [{**m, "corners": pts(m["corners"]), "centre": pts(m["centre"]), "spot": part(m.get("spot")),
                 "led": part(m.get("led"))} for m in detections.get("markers", [])]
         return {**detections, "width": self.size[0], "height": self.size[1], "markers": out}
+
+
+def from_fuse(conf: dict, width_px: int = 1280) -> Mosaic | None:
+    """The mosaic of fuse's config (its `fuse` section, as recorded: each camera's floor homography, the floor, the
+    layout); None where it names no layout (a recording made before fuse kept it)."""
+    f = conf.get("fuse") or {}
+    lay = parse_layout(f.get("layout") or "")
+    if lay is None or not f.get("tiles") or not f.get("floor_m"):
+        return None
+    grid = Grid(lay[0], lay[1], float(f["floor_m"][0]), float(f["floor_m"][1]), float(f.get("overlap_m", 0.0)))
+    return Mosaic(grid, [t["homography"] for t in f["tiles"]], width_px)
 
 
 def _dashed_rect(img, p0, p1, colour) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from swarmlight import topics
 from swarmlight.lockstep import LatestAnswer
-from swarmlight.tiles import MOSAIC_PX_PER_M
+from swarmlight.tiles import MOSAIC_PX_PER_M, section as tiles_section
 
 OUTPUT = topics.FUSE_MARKERS
 DEFAULTS = {"view_margin_px": 8.0}
@@ -154,4 +154,7 @@ def core_config(cfg: dict, homographies: list, floor_m) -> dict:
     f = {**DEFAULTS, **(cfg.get("fuse") or {})}
     f["tiles"] = [{"homography": np.asarray(H, float).tolist()} for H in homographies]
     f["floor_m"] = [float(v) for v in floor_m]
+    # the layout, for what shows the tiles from a recording (swarmlight/mosaic.py from_fuse): fuse itself needs none
+    t = tiles_section(cfg)
+    f["layout"], f["overlap_m"] = str(t["layout"]), float(t["overlap_m"])
     return {"fuse": f}

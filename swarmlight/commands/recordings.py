@@ -6,10 +6,12 @@ import datetime
 import json
 from collections import defaultdict
 
-from .. import recording
+from .. import recording, topics as topicsmod
 from ..compare import diff_recordings
-from ..foxglove import SCHEMAS, foxglove_annotations, foxglove_image, scene_update, schema_text
+from ..foxglove import SCHEMAS, compressed_image, foxglove_annotations, foxglove_image, scene_update, schema_text
 from ..topics import DETECT_MARKERS
+
+MOSAIC = "swarm/mosaic"         # export --foxglove of a tiled arena: its cameras as one picture (swarmlight/mosaic.py)
 
 
 # ---------------------------------------------------------------------------------------------- inspect
@@ -87,15 +89,50 @@ def _jsonable(x):
     return x
 
 
+class _Mosaic:
+    """A tiled recording's mosaic channel (MOSAIC, its annotations and scene): from fuse's recorded config, every
+    tile's capture frames of a stamp composed once all are in, fuse's robots scaled onto it."""
+
+    def __init__(self, out, fox: dict, conf: dict):
+        import cv2
+
+        from ..frames import decode_frame
+        from ..mosaic import Collector, from_fuse
+        self.out, self.fox, self.cv2, self.decode = out, fox, cv2, decode_frame
+        self.mosaic = from_fuse(conf)
+        self.collector = Collector(self.mosaic.grid.count) if self.mosaic else None
+        self.tile_of = {} if self.mosaic is None else {
+            topicsmod.tile(k, topicsmod.CAPTURE_FRAME): k for k in range(self.mosaic.grid.count)}
+
+    def message(self, m, msg: dict) -> None:
+        if m.topic in self.tile_of:
+            done = self.collector.add(self.tile_of[m.topic], msg)
+            if done is not None:
+                img = self.mosaic.compose({k: self.decode(f) for k, f in done[1].items()})
+                jpeg = self.cv2.imencode(".jpg", img, [self.cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
+                self.out.write(MOSAIC, "foxglove.CompressedImage", self.fox["CompressedImage"],
+                               compressed_image(done[0], jpeg, "jpeg"), m.log_time_ns, m.publish_time_ns)
+        elif m.topic == topicsmod.FUSE_MARKERS and self.mosaic is not None:
+            self.out.write(MOSAIC + "/annotations", "foxglove.ImageAnnotations", self.fox["ImageAnnotations"],
+                           foxglove_annotations(self.mosaic.overlay(msg)), m.log_time_ns, m.publish_time_ns)
+            self.out.write(MOSAIC + "/scene", "foxglove.SceneUpdate", self.fox["SceneUpdate"], scene_update(msg),
+                           m.log_time_ns, m.publish_time_ns)
+
+
 def export_foxglove(src: str, dst: str) -> dict:
     rec = recording.read(src)
     out = recording.JsonRecordingWriter(dst)
     fox = {n: schema_text(n) for n in SCHEMAS}
     counts: dict[str, int] = defaultdict(int)
+    tiled = None
     for m in rec:
         msg = m.message()
         if not isinstance(msg, dict):
             continue
+        if m.topic == topicsmod.config("fuse") and isinstance(msg.get("config"), dict):
+            tiled = _Mosaic(out, fox, msg["config"])
+        if tiled is not None:
+            tiled.message(m, msg)
         if m.topic.endswith("/frame") and "encoding" in msg:
             out.write(m.topic, "foxglove.CompressedImage", fox["CompressedImage"], foxglove_image(msg),
                       m.log_time_ns, m.publish_time_ns)
