@@ -54,7 +54,9 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return H
 
 
-def apply(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+def apply(H: np.ndarray, p) -> np.ndarray:
+    """Points P (N, 2, or any shape of N x 2 numbers) through the homography H: (N, 2)."""
+    p = np.asarray(p, float).reshape(-1, 2)
     q = np.c_[p, np.ones(len(p))] @ np.asarray(H).T
     return q[:, :2] / q[:, 2:3]
 

@@ -23,6 +23,7 @@ from collections import Counter
 import numpy as np
 
 from swarmlight import topics
+from swarmlight.floor import apply
 from swarmlight.lockstep import LatestAnswer
 from swarmlight.tiles import MOSAIC_PX_PER_M, section as tiles_section
 
@@ -32,12 +33,6 @@ DEFAULTS = {"view_margin_px": 8.0}
 
 class FuseConfigError(ValueError):
     pass
-
-
-def _apply(H: np.ndarray, p) -> np.ndarray:
-    p = np.asarray(p, float).reshape(-1, 2)
-    q = np.c_[p, np.ones(len(p))] @ H.T
-    return q[:, :2] / q[:, 2:3]
 
 
 def edge_distance(centre, width: int, height: int) -> float:
@@ -121,7 +116,7 @@ class FuseCore:
         s = MOSAIC_PX_PER_M
 
         def px(p):
-            return np.round(_apply(H, p) * s, 3)
+            return np.round(apply(H, p) * s, 3)
         corners = px(m["corners"])
         centre = px([m["centre"]])[0]
         top = (corners[0] + corners[1]) / 2
