@@ -441,8 +441,9 @@ class MoveFilter:
         if r >= r0 - 1e-9 and room(end) - pad >= r0 - 1e-9:
             return True
         # a spin inside the margin (its path the start alone): allowed while its drift keeps the body on the floor
-        # within the pose error, else a robot placed along an edge could never turn away from it (it waited forever)
-        return len(reg.points) == 1 and room(end) - pad >= cfg.radius_m - cfg.pose_error_m
+        # within the pose error, or drifts no more than the pose error itself (the camera cannot place the start
+        # closer: a robot pressed along an edge, seen 4 mm over it, could never turn away from it and waited forever)
+        return len(reg.points) == 1 and (pad <= cfg.pose_error_m or room(end) - pad >= cfg.radius_m - cfg.pose_error_m)
 
     def safe(self, pose, move, others, drive, start_pad: float = 0.0,
              heading_error: float = 0.0) -> tuple[int, int, int]:
