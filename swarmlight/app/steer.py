@@ -227,7 +227,8 @@ class Steering:
             j = int(np.argmin(dist))
             away = -rel[j] / max(dist[j], 1e-9)
             w = away + _right(to / max(d, 1e-9), math.pi / 2 if tr.deflections % 2 else -math.pi / 2)
-            return cfg.speed_mps * w / max(np.hypot(*w), 1e-9)
+            w = self._off_edges(here[:2], w / max(float(np.hypot(*w)), 1e-9))
+            return cfg.speed_mps * w / max(float(np.hypot(*w)), 1e-9)
         u = self._slide(u, rel, dist)
         if np.any(near) and d > 0.5 * cfg.ahead_m:
             # the right-hand rule as a field: each body ahead within ahead_m beyond the least distance bends the
@@ -241,6 +242,21 @@ class Steering:
                     bend += cfg.pass_right * closeness * ahead_cos * _right(q / max(dq, 1e-9), math.pi / 2)
             w = dirn + bend
             return self._slide(speed * w / max(float(np.hypot(*w)), 1e-9), rel, dist)
+        return u
+
+    def _off_edges(self, here: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """U less its part into each edge of the floor the body stands at (within 2 cm of the filter's keep): a
+        robot backing off from a body slides along the edge instead. Backing straight into an edge, the filter
+        stops it dead, and it stayed there (robot 1 of 200 goals, seed 1, 30 s in a corner: GoalStalled, and a
+        neighbour whose goal it stood on stalled with it)."""
+        c = self.safety.cfg
+        keep = c.radius_m + c.margin_m + 0.02
+        x0, y0, x1, y1 = c.floor
+        u = np.array(u, float)
+        if (here[0] < x0 + keep and u[0] < 0) or (here[0] > x1 - keep and u[0] > 0):
+            u[0] = 0.0
+        if (here[1] < y0 + keep and u[1] < 0) or (here[1] > y1 - keep and u[1] > 0):
+            u[1] = 0.0
         return u
 
     def _slide(self, u: np.ndarray, rel: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -325,7 +341,8 @@ class Steering:
                 ended += self._fail(tr.group, r, GoalStalled(
                     f"robot {r}: no progress for {idle:.0f} s, {d:.3f} m from ({tr.goal[0]:.3f}, {tr.goal[1]:.3f}); "
                     f"nearest robots: {', '.join(f'{s} at {x:.2f} m' for x, s in near[:3])}"))
-            elif (t_s >= tr.deflect_until and t_s - tr.stall_t > cfg.stall_s and near and d > 2 * tr.tol
+            elif (t_s >= tr.deflect_until and t_s - tr.stall_t > cfg.stall_s and near
+                  and (d > 2 * tr.tol or self._goal_taken(tr, P, ids, r, standing))
                   and near[0][0] < self.safety.cfg.min_distance_m + cfg.ahead_m):
                 tr.deflect_until = t_s + cfg.deflect_s        # stalled by a body: the way round a while
                 tr.deflections += 1
@@ -344,6 +361,15 @@ class Steering:
                         self.tracks[r] = Track((float(g[0]), float(g[1])), float(nxt["tol"]), nxt["group"])
                     ended = [x for x in ended if x.group != group]
         return ended
+
+    def _goal_taken(self, tr: Track, P, ids, r, standing) -> bool:
+        """A body stands so near TR's goal that it cannot be reached (within D less reached_frac x tol of it): near
+        its goal but stalled, the robot backs off like one stalled on its way, for that body may be boxed in by it
+        (robot 3 of 200 goals, seed 1: 3 cm from its goal, pressing robot 1 into the corner its goal's room was
+        in; both GoalStalled after 30 s)."""
+        reach = self.safety.cfg.min_distance_m - self.cfg.reached_frac * tr.tol
+        return any(math.dist(tr.goal, p[:2]) < reach for p in
+                   [*(P[j] for j, s in enumerate(ids) if s != r), *standing.values()])
 
     def _fail(self, group: str, robot: int, err: GoalError) -> list[Ended]:
         """A goal failed: its whole request ends with it (the others of it are called off)."""
