@@ -124,14 +124,15 @@ def test_eight_robots_swap_through_the_centre(seed):
 
 
 def test_two_hundred_random_goals():
-    """goto_bench's floor for 8 robots (1.24 x 0.93 m). The issue asks >= 99 % within 2 cm; this loop reaches 97 to
-    98.5 % (the rest GoalStalled, named, in crowds of 3 or more: docs/control.md), so that is what is held here."""
+    """goto_bench's floor for 8 robots (1.24 x 0.93 m). The issue asks >= 99 % within 2 cm; this loop reaches 98 to
+    99.5 % over seeds 1-3 (198, 199, 196 of 200; the rest GoalStalled, named, in crowds of 3 near an edge:
+    docs/control.md), so 98 % is what is held here."""
     floor = default_floor(8, CONFIG, 0.2)
     sim = Sim(8, floor, BITPLANE, 1, config=CONFIG)
     res = sim.goals(200)
     s = res.summary()
     assert s["collisions"] == 0 and s["edge_violations"] == 0
-    assert s["within_2cm"] >= 0.97 * 200, s
+    assert s["within_2cm"] >= 0.98 * 200, s
     assert all(name == "GoalStalled" for _, name, _ in res.failed), res.failed[:3]     # named, never a timeout
     assert s["least_robot_distance_m"] > s["diameter_m"]
     assert math.isfinite(s["time_s"]["median"])
