@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -76,7 +76,15 @@ class Sim:
         self.rng = np.random.default_rng(seed)
         self.drive = Drive.from_config(self.config)
         latency = sim.camera_latency_s + sim.link_latency_s
-        self.safety_cfg = SafetyConfig.from_config(self.config, self.floor, latency_s=latency, enabled=sim.safety)
+        # a velocity held HELD s (a setpoint interval): the barriers' and the controller's gains x HELD at most 0.8,
+        # as the system's own (velocity.safety_config, steer_config): at 3 setpoints a second the default gain 3
+        # gave gain x held = 1, the certificate void in discrete time (a pair allowed to close at gain x (d - D)
+        # reaches D in one held step; 3 contacts in 200 goals at 60 Hz, bodies at exactly their diameter)
+        held = max(1 / sim.camera_hz, 1 / sim.setpoint_hz)
+        gains = {k: min(float(self.config.get("safety", {}).get(k, 3.0)), 0.8 / held) for k in ("gain", "wall_gain")}
+        self.safety_cfg = SafetyConfig.from_config(self.config, self.floor, latency_s=latency, enabled=sim.safety,
+                                                   **gains)
+        steer = replace(steer, gain=min(steer.gain, 0.8 / held), turn_gain=min(steer.turn_gain, 0.8 / held))
         r = self.safety_cfg.radius_m
         if starts is None:
             x, y, h = motion.place(n, floor[2] - floor[0], floor[3] - floor[1], r, self.rng)
