@@ -130,6 +130,27 @@ def safety_config(config: dict, floor, enabled: bool | None = None, timed: bool 
     return SafetyConfig.from_config(config, tuple(floor), **over)
 
 
+class SeenLag:
+    """Where no stream says when a setpoint runs (StreamClock needs camera stamps in frame time; a real camera's are
+    wall clock): the latency the camera itself shows. Each new setpoint decided on the camera frame stamped S is
+    confirmed by the protocol when the camera first sees the robot's LED show its counter's colour, in the frame
+    stamped S2: S2 - S is its run's latency, late by at most a camera period (so never short). The estimate is the
+    QUANTILE of the last N samples, once there are MIN_SAMPLES."""
+
+    def __init__(self, n: int = 32, quantile: float = 0.75, min_samples: int = 5):
+        self.samples: list[float] = []
+        self.n, self.quantile, self.min_samples = n, quantile, min_samples
+
+    def add(self, lag_s: float) -> None:
+        if lag_s >= 0:
+            self.samples = (self.samples + [float(lag_s)])[-self.n:]
+
+    def value_s(self) -> float | None:
+        if len(self.samples) < self.min_samples:
+            return None
+        return float(np.quantile(self.samples, self.quantile))
+
+
 class Velocities:
     """The velocities an application asked for (`set_velocities`), filtered and turned into link requests once a
     camera frame. Robots are steered by one caller at a time: a robot with a goal is not here."""

@@ -182,3 +182,35 @@ def test_a_formation_resolves_with_every_robot_even_one_the_last_frame_missed():
     _, _, done = core.on_detections(det(1.2, {0: (0.35, 0.3, 0.0)}))   # robot 0 there; robot 1 missed
     assert len(done) == 1 and sorted(done[0][1]) == [0, 1]
     assert done[0][1][1].x_m == pytest.approx(0.9, abs=1e-6)           # where the camera had it last
+
+
+def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_setpoint_take():
+    """A real camera (stamps in wall time: [safety] stream_timing = false): each new setpoint's latency is from the
+    frame it was decided on to the frame whose LED colour the protocol confirmed it by (SeenLag); the filters'
+    latency becomes the estimate, never below the mode's own, and stays as said with latency_from_link = false."""
+    lag = velocity.SeenLag(n=4, quantile=0.5, min_samples=3)
+    for x in (0.2, 0.3):
+        lag.add(x)
+    assert lag.value_s() is None
+    for x in (0.25, 1.0, 0.26):
+        lag.add(x)
+    assert lag.value_s() == pytest.approx(0.28)                    # the median of the last 4: 0.3, 0.25, 1.0, 0.26
+    cfg = configmod.load(None, ['link.layout="setpoint"', "projector.mode=bitplanes", "safety.stream_timing=false"])
+    poses = {0: (0.3, 0.3, 0.0), 1: (0.9, 0.6, 0.0)}
+    core = core_with(cfg, "setpoint", poses)
+    base = core.velocities.safety.cfg.latency_s
+    assert core.clock is None and core.lag is not None and base == pytest.approx(velocity.link_latency_s(cfg))
+    t = 1.1
+    for k in range(8):                        # a new velocity each frame; each seen running 0.25 s after it
+        core.set_velocities({0: (0.02 * (k % 2 + 1), 0.0)}, 1.0)
+        _, sps, _ = core.on_detections(det(t, poses))
+        sp = next(q for q in sps if q["robot"] == 0)
+        core.on_link({"robot": 0, "event": "confirmed", "stamp_ns": int(round((t + 0.25) * S)), "command_id": None,
+                      "setpoint": {"left": sp["left"], "right": sp["right"], "hold_ms": sp["hold_ms"], "counter": k}})
+        t += 0.3
+    assert core.velocities.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6) and base < 0.2
+    assert core.steering.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6)
+    assert core.velocities.safety.cfg.margin_m > velocity.safety_config(cfg, FLOOR).margin_m
+    fixed = core_with(configmod.load(None, ['link.layout="setpoint"', "safety.stream_timing=false",
+                                            "safety.latency_from_link=false"]), "setpoint", poses)
+    assert fixed.lag is None

@@ -10,7 +10,7 @@ Swarm)."""
 from __future__ import annotations
 
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from swarmlight import velocity
 from swarmlight.drive import Drive
@@ -73,6 +73,8 @@ class SwarmCore:
         self._m8_busy: dict[int, str] = {}         # robot -> the request id of its velocity move in flight (motion8)
         self.clock: velocity.StreamClock | None = None   # when a setpoint decided now runs (the streams' frames)
         self._changes: dict[int, list] = {}               # robot -> [(stamp, (left, right))]: its last new setpoints
+        self.lag: velocity.SeenLag | None = None          # no stream timing: the latency the camera shows
+        self.lag_floor_s = 0.0
         self._streamed: dict[int, tuple] = {}             # robot -> the (left, right) its stream sent last
         self.predicted: list[tuple] = []                  # (robot, stamp, (left, right), run s predicted) a change
         self.frame: ArenaFrame | None = None
@@ -126,6 +128,8 @@ class SwarmCore:
                 self.steering = Steering(SafetyFilter(sc), steer_config(self.config))
                 if timed:
                     self.clock = velocity.StreamClock(velocity.link_timing(self.config))
+                elif bool(self.config.get("safety", {}).get("latency_from_link", True)):    # else latency_s as said
+                    self.lag, self.lag_floor_s = velocity.SeenLag(), sc.latency_s
 
     @property
     def safety_config(self):
@@ -225,6 +229,8 @@ class SwarmCore:
 
     def on_link(self, e: dict) -> Settle:
         rid, ev = e.get("command_id"), e["event"]
+        if ev == "confirmed" and self.lag is not None and e.get("setpoint"):
+            self._seen_running(int(e["robot"]), e["setpoint"], int(e["stamp_ns"]))
         if ev == "streamed" and self.clock is not None and e.get("end_frame") is not None:
             r = int(e["robot"])
             self.clock.streamed(r, int(e["end_frame"]))
@@ -337,6 +343,22 @@ class SwarmCore:
         return self._ended(self.planner.add([control.Goal(int(r), float(x), float(y), float(tol), None,
                                                           int(timeout_s * 1e9), group)
                                              for r, (x, y) in targets.items()]))
+
+    def _seen_running(self, robot: int, sp: dict, seen_ns: int) -> None:
+        """A setpoint the camera saw ROBOT run at SEEN_NS: its latency from the frame it was decided on (SeenLag), and
+        the filters' latency (their prediction and margin) from the estimate, never below the mode's own."""
+        lr = (sp.get("left"), sp.get("right"))
+        decided = next((s for s, v in reversed(self._changes.get(robot, [])) if v == lr and s <= seen_ns), None)
+        if decided is None:
+            return
+        self.lag.add((seen_ns - decided) / 1e9)
+        est = self.lag.value_s()
+        if est is None:
+            return
+        want = max(self.lag_floor_s, est)
+        for f in (self.velocities.safety, self.steering.safety):
+            if abs(f.cfg.latency_s - want) > 0.005:
+                f.cfg = replace(f.cfg, latency_s=want)
 
     def _effect(self, robots, s: int) -> dict[int, float] | None:
         """When the setpoints decided now run, for the robots whose streams say (StreamClock)."""
