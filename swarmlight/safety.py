@@ -56,11 +56,13 @@ class SafetyConfig:
     enabled: bool = True                      # False: the filter passes the velocities through (explicit)
     move_error: float = 0.06                  # a quantised move's swept path: the part of its wheels' travel the
                                               #   motors' gain errors may stray (+-3 %), beyond the margin
+    jitter_s: float = 0.0                     # how far the latency strays beyond latency_s (a real camera's, measured:
+                                              #   swarmlight/velocity.py SeenLag): its travel at top speed is kept too
 
     @property
     def margin_m(self) -> float:
         """Kept beyond touching, between two bodies and between a body and an edge."""
-        return self.pose_error_m + self.unpredicted * self.latency_s * self.wheel_max_mps
+        return self.pose_error_m + (self.unpredicted * self.latency_s + self.jitter_s) * self.wheel_max_mps
 
     @property
     def min_distance_m(self) -> float:
@@ -235,6 +237,9 @@ def _solve(H, f, A, b, top, soft, solver):
         lo = np.concatenate([np.full(m, -top), np.full(len(b), -1e30)])
         sense = np.concatenate([np.zeros(m, np.int32), np.where(soft, 8, 0).astype(np.int32)])
         x, _, flag, _ = daqp.solve(H, f, np.ascontiguousarray(A), hi, lo, sense)
+        if flag < 1 and soft.any():       # the soft rows (pairs parting inside the margin) out of DAQP's reach
+            # (exit -1, infeasible, seen through the emulated hardware): the hard rows alone, always feasible
+            return _solve(H, f, A[~soft], b[~soft], top, soft[~soft], solver)
         if flag < 1:                      # 1: solved; 2: solved with a soft row unmet
             raise QPFailed(f"daqp exit flag {flag}")
         return np.asarray(x)

@@ -135,7 +135,8 @@ class SeenLag:
     wall clock): the latency the camera itself shows. Each new setpoint decided on the camera frame stamped S is
     confirmed by the protocol when the camera first sees the robot's LED show its counter's colour, in the frame
     stamped S2: S2 - S is its run's latency, late by at most a camera period (so never short). The estimate is the
-    QUANTILE of the last N samples, once there are MIN_SAMPLES."""
+    QUANTILE of the last N samples, once there are MIN_SAMPLES; its spread, how far the 90th percentile lies beyond the
+    median (what a prediction at the estimate may miss)."""
 
     def __init__(self, n: int = 32, quantile: float = 0.75, min_samples: int = 5):
         self.samples: list[float] = []
@@ -149,6 +150,11 @@ class SeenLag:
         if len(self.samples) < self.min_samples:
             return None
         return float(np.quantile(self.samples, self.quantile))
+
+    def spread_s(self) -> float:
+        if len(self.samples) < self.min_samples:
+            return 0.0
+        return float(np.quantile(self.samples, 0.9) - np.quantile(self.samples, 0.5))
 
 
 class Velocities:

@@ -5,6 +5,7 @@ at once with the named reason, and the paper's layout sent the nearest quantised
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from concurrent.futures import Future
 
 import numpy as np
@@ -195,6 +196,7 @@ def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_set
     for x in (0.25, 1.0, 0.26):
         lag.add(x)
     assert lag.value_s() == pytest.approx(0.28)                    # the median of the last 4: 0.3, 0.25, 1.0, 0.26
+    assert lag.spread_s() == pytest.approx(0.79 - 0.28)            # their 90th percentile beyond it
     cfg = configmod.load(None, ['link.layout="setpoint"', "projector.mode=bitplanes", "safety.stream_timing=false"])
     poses = {0: (0.3, 0.3, 0.0), 1: (0.9, 0.6, 0.0)}
     core = core_with(cfg, "setpoint", poses)
@@ -211,6 +213,9 @@ def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_set
     assert core.velocities.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6) and base < 0.2
     assert core.steering.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6)
     assert core.velocities.safety.cfg.margin_m > velocity.safety_config(cfg, FLOOR).margin_m
+    assert core.velocities.safety.cfg.jitter_s == 0.0              # every one took 0.25 s: no spread
+    jit = velocity.safety_config(cfg, FLOOR)
+    assert replace(jit, jitter_s=0.05).margin_m == pytest.approx(jit.margin_m + 0.05 * jit.wheel_max_mps)
     fixed = core_with(configmod.load(None, ['link.layout="setpoint"', "safety.stream_timing=false",
                                             "safety.latency_from_link=false"]), "setpoint", poses)
     assert fixed.lag is None

@@ -346,7 +346,8 @@ class SwarmCore:
 
     def _seen_running(self, robot: int, sp: dict, seen_ns: int) -> None:
         """A setpoint the camera saw ROBOT run at SEEN_NS: its latency from the frame it was decided on (SeenLag), and
-        the filters' latency (their prediction and margin) from the estimate, never below the mode's own."""
+        the filters' latency (their prediction and margin) from the estimate, never below the mode's own, and their
+        margin for its spread."""
         lr = (sp.get("left"), sp.get("right"))
         decided = next((s for s, v in reversed(self._changes.get(robot, [])) if v == lr and s <= seen_ns), None)
         if decided is None:
@@ -355,10 +356,10 @@ class SwarmCore:
         est = self.lag.value_s()
         if est is None:
             return
-        want = max(self.lag_floor_s, est)
+        want, spread = max(self.lag_floor_s, est), self.lag.spread_s()
         for f in (self.velocities.safety, self.steering.safety):
-            if abs(f.cfg.latency_s - want) > 0.005:
-                f.cfg = replace(f.cfg, latency_s=want)
+            if abs(f.cfg.latency_s - want) > 0.005 or abs(f.cfg.jitter_s - spread) > 0.005:
+                f.cfg = replace(f.cfg, latency_s=want, jitter_s=spread)
 
     def _effect(self, robots, s: int) -> dict[int, float] | None:
         """When the setpoints decided now run, for the robots whose streams say (StreamClock)."""
