@@ -123,19 +123,25 @@ def plan_dual(setpoints, commands, timing: linkmod.LinkTiming, turn: int = 0, ru
     return out
 
 
+def _run_both(layout, clock_error, phase_s, skew_name, exchanges, timing, elf, t_end=None):
+    """The same light into the model and the ELF under simavr, to T_END (the last exchange's end): (the model's
+    events, the ELF's, the ELF's pin log, its LED's changes, where this run stands for a message)."""
+    changes = stream(exchanges, timing, skew(skew_name, timing))
+    t_end = timing.frame_start_ns(exchanges[-1].end) if t_end is None else t_end
+    model = Firmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
+    log: list = []
+    avr = AvrFirmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
+                      elf=elf, log=log)
+    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
+    leds = [(t, v) for k, t, v in log if k == 0]
+    return em, ea, log, leds, f"{layout} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
+
+
 def compare_dual(clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> "Tally":
     """The dual receiver: per exchange (a setpoint frame or a command's exchange) the same decisions, the same
     checksum colours on the ELF's LED."""
     tally = Tally()
-    changes = stream(exchanges, timing, skew(skew_name, timing))
-    t_end = timing.frame_start_ns(exchanges[-1].end)
-    model = Firmware(0, timing, layout=DUAL, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
-    log: list = []
-    avr = AvrFirmware(0, timing, layout=DUAL, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
-                      elf=elf, log=log)
-    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
-    leds = [(t, v) for k, t, v in log if k == 0]
-    where = f"{DUAL} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
+    em, ea, log, leds, where = _run_both(DUAL, clock_error, phase_s, skew_name, exchanges, timing, elf)
 
     def at(hist, t):
         i = bisect_right([h[0] for h in hist], t) - 1
@@ -164,17 +170,11 @@ def compare_stream(layout, clock_error, phase_s, skew_name, exchanges, timing, e
     """The model and the ELF fed the same stream: per frame the same decisions; each setpoint the ELF runs starts
     within a slot of the model's, its servos carry the levels, its LED the counter's colour."""
     tally = Tally()
-    changes = stream(exchanges, timing, skew(skew_name, timing))
     # past the last frame: 4 slots, and at least the 8 ms after its start the servo check reads plus a servo period
     t_end = max(timing.frame_start_ns(exchanges[-1].end + 4), timing.frame_start_ns(exchanges[-1].end) + 30_000_000)
-    model = Firmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
-    log: list = []
-    avr = AvrFirmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
-                      elf=elf, log=log)
-    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
+    em, ea, log, _, where = _run_both(layout, clock_error, phase_s, skew_name, exchanges, timing, elf, t_end)
     hist = {k: [(t, v) for kk, t, v in log if kk == k] for k in (0, 1, 2)}
     bit_ns = timing.bit_s * 1e9
-    where = f"{layout} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
     scale = linkmod.MAX_SPEED / linkmod.SETPOINT_MAX
 
     def at(h, t):
@@ -322,17 +322,9 @@ def _decisions(evs: list[dict]) -> list[tuple]:
 
 def compare(layout, clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> Tally:
     tally = Tally()
-    changes = stream(exchanges, timing, skew(skew_name, timing))
-    t_end = timing.frame_start_ns(exchanges[-1].end)
-    model = Firmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s)
-    log: list = []
-    avr = AvrFirmware(0, timing, layout=layout, clock_error=clock_error, phase_s=phase_s, pulse_phase_s=phase_s,
-                      elf=elf, log=log)
-    em, ea = run_model(model, changes, t_end), run_elf(avr, changes, t_end)
-    leds = [(t, v) for k, t, v in log if k == 0]
+    em, ea, log, leds, where = _run_both(layout, clock_error, phase_s, skew_name, exchanges, timing, elf)
     wheels = {1: [(t, v) for k, t, v in log if k == 1], 2: [(t, v) for k, t, v in log if k == 2]}
     bit_ns = timing.bit_s * 1e9
-    where = f"{layout} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
 
     def window(evs, ex):
         a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
