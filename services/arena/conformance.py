@@ -137,6 +137,16 @@ def _run_both(layout, clock_error, phase_s, skew_name, exchanges, timing, elf, t
     return em, ea, log, leds, f"{layout} clock {clock_error:+.0%} phase {phase_s * 1e3:.1f} ms {skew_name}"
 
 
+def _frame(tally, ex, em, ea, timing) -> tuple[list, list, list]:
+    """Exchange EX counted: the model's and the ELF's events within it, and the first difference (their decisions)."""
+    tally.frames += 1
+    a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
+    wm = [e for e in em if a <= e["t_ns"] < b]
+    wa = [e for e in ea if a <= e["t_ns"] < b]
+    why = [] if _decisions(wm) == _decisions(wa) else [f"decisions: model {_decisions(wm)}, ELF {_decisions(wa)}"]
+    return wm, wa, why
+
+
 def compare_dual(clock_error, phase_s, skew_name, exchanges, timing, elf=None) -> "Tally":
     """The dual receiver: per exchange (a setpoint frame or a command's exchange) the same decisions, the same
     checksum colours on the ELF's LED."""
@@ -147,13 +157,7 @@ def compare_dual(clock_error, phase_s, skew_name, exchanges, timing, elf=None) -
         i = bisect_right([h[0] for h in hist], t) - 1
         return hist[i][1] if i >= 0 else None
     for ex in exchanges:
-        tally.frames += 1
-        a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
-        wm = [e for e in em if a <= e["t_ns"] < b]
-        wa = [e for e in ea if a <= e["t_ns"] < b]
-        why = []
-        if _decisions(wm) != _decisions(wa):
-            why.append(f"decisions: model {_decisions(wm)}, ELF {_decisions(wa)}")
+        wm, wa, why = _frame(tally, ex, em, ea, timing)
         # the checksum colour on the ELF's LED just after its decision (a setpoint's counter colour may be the same:
         # the LED need not change)
         want = [e["reason"].split()[-1] for e in wm if e["kind"] == "decoded"]
@@ -182,13 +186,7 @@ def compare_stream(layout, clock_error, phase_s, skew_name, exchanges, timing, e
         return h[i][1] if i >= 0 else 0
 
     for ex in exchanges:
-        tally.frames += 1
-        a, b = timing.frame_start_ns(ex.first), timing.frame_start_ns(ex.end)
-        wm = [e for e in em if a <= e["t_ns"] < b]
-        wa = [e for e in ea if a <= e["t_ns"] < b]
-        why = []
-        if _decisions(wm) != _decisions(wa):
-            why.append(f"decisions: model {_decisions(wm)}, ELF {_decisions(wa)}")
+        wm, wa, why = _frame(tally, ex, em, ea, timing)
         xm = [e for e in wm if e["kind"] == "setpoint"]
         xa = [e for e in wa if e["kind"] == "setpoint"]
         if xm and xa:
