@@ -68,9 +68,15 @@ class Container:
              f"--bind-ro={dropin}:/etc/systemd/system/{NAMES[0]}.d/test.conf",
              f"--bind-ro={python}", "-b", "systemd.firstboot=off"],
             stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
-        self.leader = wait_until(self._leader, 30, 0.2, what="the container's init")
-        wait_until(lambda: self.systemctl("is-system-running").stdout.strip() in ("running", "degraded"), 90, 0.5,
-                   what="the container's system booted")
+        try:
+            self.leader = wait_until(self._leader, 30, 0.2, what="the container's init")
+            # a whole system's boot (its own postgresql, dbus, logind ...): over 90 s once on this 2-core machine
+            # beside the rest of the lockstep pass, so the bound is generous; a container that never boots is closed
+            wait_until(lambda: self.systemctl("is-system-running").stdout.strip() in ("running", "degraded"), 240,
+                       0.5, what="the container's system booted")
+        except BaseException:
+            self.close()           # no container left behind (one left running took a core from the next tests)
+            raise
 
     def _leader(self) -> int | None:
         if self.proc.poll() is not None:
@@ -101,6 +107,8 @@ class Container:
 
     def close(self) -> None:
         try:
+            if getattr(self, "leader", None) is None:
+                raise RuntimeError("no init to power off")
             self.systemctl("poweroff")
             self.proc.wait(30)
         except Exception:
