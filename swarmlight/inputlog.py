@@ -8,7 +8,8 @@ real-time shell logs every input it hands its core, in order: a bus message by i
 and a clock reading as the message the core is given (project's `swarm/project/tick`, `{frame_index}`). The log
 goes out on `swarm/<service>/inputs` (schemas/input_log.json) before the outputs of the step that ends it, so a
 recording holds, for every output, the inputs that made it; `swarmlight replay --check` feeds the core exactly
-that sequence (swarmlight/replaycheck.py)."""
+that sequence (swarmlight/replaycheck.py). A lockstep core that joins tiles logs too (`lockstep: true`): when a dead
+tile drops out of its join depends on arrival (swarmlight.tiles.Join)."""
 from __future__ import annotations
 
 import time
@@ -21,6 +22,7 @@ class InputLog:
 
     def __init__(self, bus, service: str):
         self.bus, self.service, self.topic = bus, service, topics.inputs(service)
+        self.lockstep = bool(bus.config.lossless)
         self.entries: list[dict] = []
 
     def took(self, topic: str, msg: dict) -> None:
@@ -34,5 +36,6 @@ class InputLog:
 
     def publish(self) -> None:
         if self.entries:
-            self.bus.put(self.topic, {"stamp_ns": time.time_ns(), "service": self.service, "inputs": self.entries})
+            body = {"stamp_ns": time.time_ns(), "service": self.service, "inputs": self.entries}
+            self.bus.put(self.topic, {**body, "lockstep": True} if self.lockstep else body)
             self.entries = []

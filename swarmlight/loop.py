@@ -12,6 +12,8 @@ In real time (a bus that is not lossless) every input the core takes is logged o
 (swarmlight/inputlog.py) before the outputs it led to, and a core with a `clock` (topic, inputs) is handed the wall
 clock ({now_ns}, logged as a tick) before each of those; a core with an `early` step (detect's LEDs) has it
 called first with each input, its outputs published before `step` runs (`replay --check` calls both alike).
+A lockstep core whose outputs depend on when its inputs came (`log_inputs`: one that joins tiles, which drops a
+dead tile at a stall) logs them too.
 """
 from __future__ import annotations
 
@@ -42,7 +44,8 @@ class Loop:
     def __init__(self, bus, core: Any, latest_only: tuple[str, ...] = (),
                  on_output: Callable[[str, dict], None] | None = None):
         self.bus, self.core, self.name = bus, core, core.name
-        self.log = None if bus.config.lossless else InputLog(bus, core.name)
+        logged = not bus.config.lossless or getattr(core, "log_inputs", False)
+        self.log = InputLog(bus, core.name) if logged else None
         self.inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
         self.clock = getattr(core, "clock", None)   # (topic, inputs): the wall clock read before these inputs
         self.early = self.log is not None and hasattr(core, "early")
@@ -127,6 +130,44 @@ class Messages:
             loop.publish(loop.take(*item))
         elif self.on_idle is not None:
             loop.publish(self.on_idle())
+
+
+class Stalls:
+    """Lockstep, a core that joins tiles (`core.waiting`, swarmlight.tiles.Join): the stall tick (TOPIC, logged),
+    when the core has waited stall_s wall seconds with nothing in and one of SERVICES (its tiles' services) is not
+    alive (its host died: its liveliness tokens went with it). So a dead tile host holds the rest for stall_s,
+    and a slow one never drops out. `check(loop)` -> the tick's outputs, or []; `seen()` when an input came."""
+
+    def __init__(self, bus, topic: str, services: list[str], stall_s: float):
+        self.topic, self.stall_s, self.ticks = topic, float(stall_s), 0
+        self.dead = set(services)           # until their tokens are seen
+        self.t = time.monotonic()
+        for name in services:
+            bus.watch_alive(name, lambda alive, name=name: (self.dead.discard if alive else self.dead.add)(name))
+
+    def seen(self) -> None:
+        self.t = time.monotonic()
+
+    def check(self, loop: "Loop") -> list:
+        if not (loop.core.waiting and self.dead and time.monotonic() - self.t > self.stall_s):
+            return []
+        self.t = time.monotonic()
+        self.ticks += 1
+        logs.get(loop.name).warning("waited %ss for %s: going on without it (stall %d)", self.stall_s,
+                                    ", ".join(sorted(self.dead)), self.ticks)
+        return loop.tick(self.topic, {})
+
+    def turn(self, loop: "Loop") -> None:
+        """A source of its own (fuse): bus messages, and the stall tick when due."""
+        item = loop.inbox.get(timeout=0.1)
+        if item is not None:
+            self.seen()
+            loop.publish(loop.take(*item))
+        else:
+            loop.publish(self.check(loop))
+
+    def telemetry(self) -> tuple[dict, dict]:
+        return {"stall_ticks": self.ticks, "tiles_dead": len(self.dead)}, {}
 
 
 class Shutter:

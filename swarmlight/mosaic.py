@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .tiles import MOSAIC_PX_PER_M, Grid, parse_layout
+from .tiles import MOSAIC_PX_PER_M, Grid, grid_of_fuse
 
 SEAM_BGR = (0, 220, 255)        # the cells' borders: yellow
 FIELD_BGR = (255, 160, 0)       # each field's border (the overlap's far side): blue
@@ -87,12 +87,9 @@ class Mosaic:
 def from_fuse(conf: dict, width_px: int = 1280) -> Mosaic | None:
     """The mosaic of fuse's config (its `fuse` section, as recorded: each camera's floor homography, the floor, the
     layout); None where it names no layout (a recording made before fuse kept it)."""
-    f = conf.get("fuse") or {}
-    lay = parse_layout(f.get("layout") or "")
-    if lay is None or not f.get("tiles") or not f.get("floor_m"):
-        return None
-    grid = Grid(lay[0], lay[1], float(f["floor_m"][0]), float(f["floor_m"][1]), float(f.get("overlap_m", 0.0)))
-    return Mosaic(grid, [t["homography"] for t in f["tiles"]], width_px)
+    grid = grid_of_fuse(conf)
+    tiles = (conf.get("fuse") or {}).get("tiles")
+    return None if grid is None or not tiles else Mosaic(grid, [t["homography"] for t in tiles], width_px)
 
 
 def _dashed_rect(img, p0, p1, colour) -> None:
@@ -103,27 +100,3 @@ def _dashed_rect(img, p0, p1, colour) -> None:
             t0, t1 = i / n, min(1.0, (i + 1) / n)
             cv2.line(img, (int(round(a[0] + (b[0] - a[0]) * t0)), int(round(a[1] + (b[1] - a[1]) * t0))),
                      (int(round(a[0] + (b[0] - a[0]) * t1)), int(round(a[1] + (b[1] - a[1]) * t1))), colour, 1)
-
-
-class Collector:
-    """Tiles' camera frames in, a picture out once every tile's frame of a stamp is in (lockstep; real time alike:
-    each tile's camera is triggered at the same instants in the simulated arena). Older stamps left incomplete are
-    dropped. Not thread-safe: the caller holds its lock."""
-
-    def __init__(self, tiles: int, held: int = 4):
-        self.tiles, self.held = tiles, held
-        self.pending: dict[int, dict[int, dict]] = {}
-
-    def add(self, k: int, msg: dict) -> tuple[int, dict[int, dict]] | None:
-        stamp = int(msg["stamp_ns"])
-        got = self.pending.setdefault(stamp, {})
-        got[int(k)] = msg
-        for s in sorted(self.pending)[:-self.held]:
-            del self.pending[s]
-        if len(got) < self.tiles:
-            return None
-        for s in [s for s in self.pending if s <= stamp]:
-            done = self.pending.pop(s)
-            if s == stamp:
-                return stamp, done
-        return None

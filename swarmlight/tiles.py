@@ -108,19 +108,94 @@ def grid_from_config(cfg: dict, floor_w: float, floor_h: float, body_radius_m: f
     return Grid(lay[0], lay[1], float(floor_w), float(floor_h), float(section(cfg)["overlap_m"])).check(body_radius_m)
 
 
-def hand_over(grid: Grid, owner: int | None, x: float, y: float, free: bool) -> tuple[int, bool]:
+def grid_of_fuse(conf: dict) -> Grid | None:
+    """The grid fuse's recorded config names (its `fuse` section: layout, overlap_m, floor_m); None where it names
+    none (a recording made before fuse kept them)."""
+    f = conf.get("fuse") or {}
+    lay = parse_layout(f.get("layout") or "")
+    if lay is None or not f.get("floor_m"):
+        return None
+    return Grid(lay[0], lay[1], float(f["floor_m"][0]), float(f["floor_m"][1]), float(f.get("overlap_m", 0.0)))
+
+
+def hand_over(grid: Grid, owner: int | None, x: float, y: float, free: bool,
+              absent: frozenset | set = frozenset()) -> tuple[int, bool]:
     """The owner rule (docs/tiles.md): (owner now, forced). A robot with no owner yet takes the tile whose cell
     holds it. An owner is kept while the robot is in its cell, and while its link is busy (not `free`) and it is
     in the owner's field (the overlap); a free robot out of its owner's cell passes to the cell it is in. Only a
-    busy robot that left its owner's field is handed over at once: forced (its exchange is lost and retried)."""
+    busy robot that left its owner's field is handed over at once: forced (its exchange is lost and retried).
+    ABSENT: tiles whose host died (fuse's `tiles_absent`): a robot they own passes at once (forced if busy) to the
+    tile whose cell holds it, or else to the first live tile whose field holds it; none: it stays (unlit)."""
     here = grid.tile_at(x, y)
-    if owner is None or owner == here:
+    live = here if here not in absent else next((j for j in range(grid.count)
+                                                 if j not in absent and grid.in_field(j, x, y)), None)
+    if owner is None:
+        return (here if live is None else live), False
+    if owner in absent:
+        return (owner, False) if live is None else (live, not free)
+    if owner == here:
         return here, False
-    if free:
-        return here, False
-    if grid.in_field(owner, x, y):
-        return owner, False
-    return here, True
+    target = owner if here in absent and grid.in_field(owner, x, y) else live
+    if free or not grid.in_field(owner, x, y):
+        return (owner, False) if target is None else (target, not free and target != owner)
+    return owner, False
+
+
+class Join:
+    """Each tile's message of a key in (a camera frame's stamp, a projector frame's index); the keys out in order,
+    each once every tile not absent has given it or a later one (a tile that skipped a key has nothing of it: fuse
+    has no view of it there, the arena's projector was dark). A tile is absent from a stall until it gives a
+    message again: `stall()` marks absent every tile that lacks the oldest key waiting, so a dead host holds the
+    rest for one stall only, and its robots come back with its first message. `held`: at most this many keys wait
+    (a live picture), older ones go out as at a stall. Pure: what goes out depends on the calls' order only."""
+
+    def __init__(self, count: int, held: int | None = None):
+        self.count, self.held = int(count), held
+        self.pending: dict[int, dict[int, dict]] = {}
+        self.latest: list[int | None] = [None] * self.count    # the last key each tile gave
+        self.absent: set[int] = set()
+        self.done: int | None = None                            # the last key out
+        self.partial = 0                                        # keys out without every tile's message
+        self.late = 0                                           # messages of a key already out
+
+    def add(self, k: int, key: int, msg: dict) -> list[tuple[int, dict[int, dict]]]:
+        """Tile k's message of KEY; returns the keys now out, oldest first, each with its tiles' messages."""
+        k, key = int(k), int(key)
+        self.absent.discard(k)
+        self.latest[k] = key if self.latest[k] is None else max(self.latest[k], key)
+        if self.done is not None and key <= self.done:
+            self.late += 1
+            return []
+        self.pending.setdefault(key, {})[k] = msg
+        out = self._ready()
+        while self.held is not None and len(self.pending) > self.held:
+            out += self.stall()
+        return out
+
+    def stall(self) -> list[tuple[int, dict[int, dict]]]:
+        """Nothing came for a while: the tiles that lack the oldest key waiting are absent; the keys now out."""
+        if not self.pending:
+            return []
+        oldest = min(self.pending)
+        self.absent |= {j for j in range(self.count) if self.latest[j] is None or self.latest[j] < oldest}
+        return self._ready()
+
+    def ready(self, key: int) -> bool:
+        return all(j in self.absent or (self.latest[j] is not None and self.latest[j] >= key)
+                   for j in range(self.count))
+
+    @property
+    def waiting(self) -> bool:
+        return bool(self.pending)
+
+    def _ready(self) -> list[tuple[int, dict[int, dict]]]:
+        out = []
+        while self.pending and self.ready(key := min(self.pending)):
+            got = self.pending.pop(key)
+            self.partial += len(got) < self.count
+            self.done = key
+            out.append((key, got))
+        return out
 
 
 class Retopic:

@@ -9,7 +9,7 @@ import math
 from collections import defaultdict
 
 from . import topics
-from .tiles import Grid
+from .tiles import Grid, grid_of_fuse
 
 
 def _q(a: list[float], p: float) -> float | None:
@@ -83,3 +83,53 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
             "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
             "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1),
             "spots_shown": spots_off_their_tile(msgs)[0], "spots_off_their_tile": spots_off_their_tile(msgs)[1]}
+
+
+def outages(msgs: list[tuple[str, dict]]) -> list[dict]:
+    """Each stretch of fused frames with a tile absent (its host died, docs/tiles.md): the tiles, its first and last
+    stamp and frames; the robots it took out of sight (seen in the frame before it, in none of its frames); how many
+    of those were seen again after it, and got a command acked after it; the commands acked during it (the rest
+    still served)."""
+    fused = [m for t, m in msgs if t == topics.FUSE_MARKERS]
+    acked = [(m["stamp_ns"], m["robot"]) for t, m in msgs if t == topics.PROTOCOL_LINK and m["event"] == "acked"]
+    ids = [{x["id"] for x in m["markers"]} for m in fused]
+    out, i = [], 0
+    while i < len(fused):
+        if not fused[i].get("tiles_absent"):
+            i += 1
+            continue
+        j = i
+        while j < len(fused) and fused[j].get("tiles_absent"):
+            j += 1
+        t0, t1 = fused[i]["stamp_ns"], fused[j - 1]["stamp_ns"]
+        gone = (ids[i - 1] if i else set()) - set().union(*ids[i:j])
+        after = set().union(*ids[j:]) if j < len(fused) else set()
+        out.append({"tiles": sorted({k for m in fused[i:j] for k in m["tiles_absent"]}), "from_ns": t0, "to_ns": t1,
+                    "frames": j - i, "robots_lost": len(gone), "robots_seen_again": len(gone & after),
+                    "robots_acked_again": len(gone & {r for s, r in acked if s > t1}),
+                    "acked_during": sum(1 for s, _ in acked if t0 <= s <= t1),
+                    "robots_acked_during": len({r for s, r in acked if t0 <= s <= t1})})
+        i = j
+    return out
+
+
+def session_figures(msgs: list[tuple[str, dict]]) -> dict | None:
+    """A tiled session's figures from its recording (`swarmlight inspect --tiles`): the seams' (tile_figures), each
+    tile's outages, and the commands acked per robot (the issue's "every robot >= 30 acked"); None: not tiled."""
+    conf = next((m.get("config") or {} for t, m in msgs if t == topics.config("fuse")), None)
+    grid = grid_of_fuse(conf) if conf is not None else None
+    if grid is None:
+        return None
+    acked: dict[int, int] = defaultdict(int)
+    decided = 0
+    for t, m in msgs:
+        if t == topics.PROTOCOL_LINK and not m.get("sync") and not m.get("stream"):
+            acked[m["robot"]] += m["event"] == "acked"
+            decided += m["event"] in ("acked", "failed")
+    seen = {x["id"] for t, m in msgs if t == topics.FUSE_MARKERS for x in m["markers"]}
+    per = [acked.get(r, 0) for r in sorted(seen)]
+    return {"layout": f"{grid.cols}x{grid.rows}", "robots_seen": len(seen),
+            "acked_per_robot": {"least": min(per) if per else 0, "median": sorted(per)[len(per) // 2] if per else 0,
+                                "robots_30_or_more": sum(a >= 30 for a in per)},
+            "acked_of_decided": round(sum(acked.values()) / decided, 4) if decided else None,
+            **tile_figures(msgs, grid), "outages": outages(msgs)}

@@ -1,7 +1,8 @@
 """Every topic name and the service registry, each written once: the rest of the code imports them from here.
 
 A topic's message type is in swarmlight/messages.py (TOPICS), its QoS in swarmlight/bus.py (QOS), its body in
-docs/architecture.md. Ticks (PROJECT_TICK, ARENA_SHUTTER, PROTOCOL_CLOCK) are clock readings a shell hands its core
+docs/architecture.md. Ticks (PROJECT_TICK, ARENA_SHUTTER, PROTOCOL_CLOCK, the
+STALLs) are clock readings a shell hands its core
 as messages: never on the bus by themselves, only inside an input log. CAPTURE_GRAB is a device's reading handed
 to the core, never on the bus nor in a log. Pure data: this module imports nothing.
 """
@@ -27,6 +28,8 @@ APP_BOARD = "swarm/app/board"
 APP_CALIBRATION = "swarm/app/calibration"
 APP_OVEN = "swarm/app/oven"
 FUSE_MARKERS = "swarm/fuse/markers"            # tiled arenas: every tile's detections as one set of robots
+FUSE_STALL = "swarm/fuse/stall"                # tick: lockstep, no tile's detections for a while (a tile host died)
+ARENA_STALL = "swarm/arena/stall"              # tick: lockstep, a tiled arena's projector frames stopped coming
 
 FRAME_TOPICS = (CAPTURE_FRAME, ARENA_FRAME)    # camera_frame messages: the large ones
 ALIVE_PREFIX = "swarm/alive"                   # liveliness tokens: swarm/alive/<service>/<host>/<pid>/<start_ns>

@@ -77,6 +77,24 @@ def test_a_projector_frame_is_applied_once_every_projector_sent_it():
     assert a.counters["frames_applied"] == 2
 
 
+def test_a_projector_whose_host_died_is_dark_from_a_stall_until_its_frames_come_again():
+    a = arena_core(conf())
+    for j in range(3):                    # projector 3 never sends frame 0
+        assert a.step(topics.tile(j, topics.PROJECT_FRAME), frame(j, 0)) == []
+    assert a.waiting and a.step(topics.ARENA_STALL, {}) == [] and a.counters["frames_applied"] == 1
+    out = []
+    for j in range(3):                    # frame 1 needs only the three live ones: camera frame 1 goes out
+        out += a.step(topics.tile(j, topics.PROJECT_FRAME), frame(j, 1))
+    assert [t for t, _ in out] == [topics.tile(c, topics.ARENA_FRAME) for c in range(4)] + [topics.ARENA_TRUTH]
+    assert a.step(topics.tile(3, topics.PROJECT_FRAME), frame(3, 1)) == []      # back, late for 1
+    for j in range(3):
+        assert a.step(topics.tile(j, topics.PROJECT_FRAME), frame(j, 2)) == []   # waited for again
+    a.step(topics.tile(3, topics.PROJECT_FRAME), frame(3, 2))
+    assert a.counters["frames_applied"] == 3 and a.counters["frames_without_a_projector"] == 2
+    with pytest.raises(ValueError, match="1024x768"):        # a frame of the wrong size is refused, as untiled
+        a.step(topics.tile(0, topics.PROJECT_FRAME), {**frame(0, 3), "width": 800})
+
+
 def test_a_tiling_that_cannot_work_is_refused_with_its_reason():
     with pytest.raises(TileConfigError, match="under a robot's body"):
         arena_core(conf("tiles.overlap_m=0.05"))

@@ -59,6 +59,20 @@ def test_waits_for_every_tile_and_answers_a_stamp_again_as_before():
     assert c.step(topics.tile(0, topics.DETECT_MARKERS), dets(0, [])) == []         # older: nothing
 
 
+def test_a_dead_tile_is_fused_without_at_a_stall_and_waited_for_again_once_it_answers():
+    c = core()
+    d0, d1 = topics.tile(0, topics.DETECT_MARKERS), topics.tile(1, topics.DETECT_MARKERS)
+    assert c.step(d0, dets(10, [marker(1, 100, 100)])) == [] and c.waiting
+    (t, m), = c.step(topics.FUSE_STALL, {})                       # tile 1's host died: stamp 10 without it
+    assert t == topics.FUSE_MARKERS and m["tiles_absent"] == [1] and [x["id"] for x in m["markers"]] == [1]
+    assert c.step(topics.FUSE_STALL, {}) == [] and not c.waiting
+    assert c.step(d0, dets(20, []))[0][1]["tiles_absent"] == [1]  # not waited for
+    assert c.step(d1, dets(20, [])) == []                         # back (late for 20) ...
+    assert c.step(d0, dets(30, [])) == []                         # ... and waited for again
+    assert c.step(d1, dets(30, []))[0][1]["tiles_absent"] == []
+    assert c.counters["frames_without_a_tile"] == 2 and c.counters["stalls"] == 2
+
+
 def test_a_robot_in_the_overlap_is_counted_once_from_the_better_view_in_the_mosaic_frame():
     c = core()
     m = fuse(c, 10, {1: (0.45, 0.2), 2: (0.1, 0.1), 3: (0.6, 0.3)})

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarmlight.mosaic import FIELD_BGR, SEAM_BGR, Collector, Mosaic
+from swarmlight.mosaic import FIELD_BGR, SEAM_BGR, Mosaic
 from swarmlight.tiles import Grid
 
 GRID = Grid(2, 2, 2.0, 1.5, 0.2)
@@ -57,12 +57,3 @@ def test_fuses_markers_are_scaled_onto_the_picture():
     assert mk["centre"] == [400.0, 200.0] and mk["corners"][0] == [396.0, 196.0]
     assert mk["spot"]["outline"][1] == [402.0, 190.0] and mk["led"]["centre"] == [400.0, 212.0]
     assert det["markers"][0]["centre"] == [1000.0, 500.0]                 # the message itself is left as it was
-
-
-def test_the_collector_answers_once_every_tile_of_a_stamp_is_in():
-    c = Collector(2)
-    assert c.add(0, {"stamp_ns": 1}) is None
-    assert c.add(0, {"stamp_ns": 2}) is None
-    stamp, parts = c.add(1, {"stamp_ns": 2, "x": 1})
-    assert stamp == 2 and set(parts) == {0, 1} and 1 not in c.pending        # the older, incomplete one dropped
-    assert c.add(1, {"stamp_ns": 1}) is None                                # late: never a picture out of order

@@ -5,7 +5,7 @@ import pytest
 
 from services.capture.core import CaptureCore
 from swarmlight import bus, messages, tiles, topics
-from swarmlight.tiles import Grid, TileConfigError, hand_over, parse_layout
+from swarmlight.tiles import Grid, Join, TileConfigError, hand_over, parse_layout
 
 
 def test_layout_parses_and_bad_ones_say_what_is_expected():
@@ -82,3 +82,35 @@ def test_retopic_renames_the_early_step_and_the_clock_and_hides_what_the_core_la
     prot = tiles.Retopic(ProtocolCore({"protocol": {}, "projector_clock": "presented"}), dict(tiles.FUSED))
     assert topics.FUSE_MARKERS in prot.clock[1] and topics.DETECT_MARKERS not in prot.clock[1]
     assert tiles.Retopic(ProtocolCore({"lockstep": True}), dict(tiles.FUSED)).clock is None
+
+
+def test_a_dead_tile_owns_nobody_its_robots_pass_to_a_live_tile_that_lights_them():
+    g = Grid(2, 1, 1.0, 0.5, 0.2).check(0.05)           # cells split at x = 0.5, overlap 0.3 .. 0.7
+    dead = {1}
+    assert hand_over(g, 1, 0.6, 0.2, free=True, absent=dead) == (0, False)      # in tile 0's field: tile 0's
+    assert hand_over(g, 1, 0.6, 0.2, free=False, absent=dead) == (0, True)      # busy: its exchange is lost
+    assert hand_over(g, 1, 0.9, 0.2, free=True, absent=dead) == (1, False)      # no live tile reaches it: kept
+    assert hand_over(g, 0, 0.6, 0.2, free=True, absent=dead) == (0, False)      # never passed to a dead tile
+    assert hand_over(g, None, 0.6, 0.2, free=True, absent=dead) == (0, False)
+
+
+def test_the_join_waits_for_every_tile_then_a_stall_leaves_a_dead_one_out_until_it_gives_again():
+    j = Join(3)
+    assert j.add(0, 10, "a") == [] and j.add(1, 10, "b") == []
+    assert j.add(2, 10, "c") == [(10, {0: "a", 1: "b", 2: "c"})] and j.partial == 0
+    assert j.add(0, 20, "a") == [] and j.add(1, 20, "b") == [] and j.waiting
+    assert j.stall() == [(20, {0: "a", 1: "b"})] and j.absent == {2} and j.partial == 1
+    assert j.add(0, 30, "a") == [] and j.add(1, 30, "b") == [(30, {0: "a", 1: "b"})]      # 2 is not waited for
+    assert j.add(2, 30, "c") == [] and j.late == 1 and j.absent == set()   # back, late for 30: waited for from 40
+    assert j.add(0, 40, "a") == [] and j.add(1, 40, "b") == []
+    assert j.add(2, 40, "c") == [(40, {0: "a", 1: "b", 2: "c"})]
+
+
+def test_the_join_lets_a_tile_skip_a_key_and_holds_at_most_held_keys():
+    j = Join(2)
+    assert j.add(0, 1, "a") == []
+    assert j.add(1, 2, "b") == [(1, {0: "a"})]             # tile 1 skipped key 1: it has nothing of it
+    assert j.add(0, 2, "a") == [(2, {0: "a", 1: "b"})]
+    view = Join(2, held=2)
+    assert view.add(0, 1, "a") == [] and view.add(0, 2, "a") == []
+    assert view.add(0, 3, "a") == [(1, {0: "a"}), (2, {0: "a"}), (3, {0: "a"})] and view.absent == {1}

@@ -11,13 +11,13 @@ the arena could not render in time are dropped (their truth is still published),
 so what the camera shows is never older than one render (why: docs/realtime.md)."""
 import time
 
-from swarmlight import logs
-from swarmlight.loop import Shutter, run_core
+from swarmlight import logs, tiles
+from swarmlight.loop import Shutter, Stalls, run_core
 from swarmlight.priority import raise_priority
 from swarmlight.service import main, publish_config
 
 from .core import SHUTTER_TOPIC, core_config
-from .tiled import arena_core
+from .tiled import STALL_TOPIC, arena_core
 from .stall import Resend
 
 
@@ -49,7 +49,11 @@ def run(args, cfg, bus, stop) -> int:
         bus.put(topic, msg)
     if args.realtime:
         raise_priority()
-    run_core(bus, core, stop, Shutter(SHUTTER_TOPIC) if args.realtime else Resend(first, args.stall_s))
+    stalls = None
+    if getattr(core, "waiting", None) is not None:      # a tiled arena: a projector whose host died is left out
+        stalls = Stalls(bus, STALL_TOPIC, [tiles.instance("project", k) for k in range(core.grid.count)],
+                        args.stall_s)
+    run_core(bus, core, stop, Shutter(SHUTTER_TOPIC) if args.realtime else Resend(first, args.stall_s, stalls))
     return 0
 
 

@@ -226,13 +226,10 @@ class ArenaCore:
         if topic != FRAME_TOPIC:
             self.counters["ignored_topic"] += 1
             return []
-        k = int(msg["frame_index"])
+        k = self._frame_index(msg)
         if k < self.next_frame:
             self.counters["frames_repeated"] += 1
             return []
-        if (int(msg["width"]), int(msg["height"])) != self.proj_size:
-            raise ValueError(f"arena: projector_frame {k} is {msg['width']}x{msg['height']}, but [projector] "
-                             f"width x height is {self.proj_size[0]}x{self.proj_size[1]}")
         out: list = []
         if k > self.next_frame:      # frames never received: the projector showed nothing (dark)
             self.counters["frames_skipped"] += k - self.next_frame
@@ -242,6 +239,14 @@ class ArenaCore:
         self.counters["frames_applied"] += 1
         out += self._apply(k, render_planes(msg) if self.planes > 1 else render_projector(msg))
         return out
+
+    def _frame_index(self, msg: dict) -> int:
+        """A projector frame's index, once it is known to be of [projector]'s size."""
+        k = int(msg["frame_index"])
+        if (int(msg["width"]), int(msg["height"])) != self.proj_size:
+            raise ValueError(f"arena: projector_frame {k} is {msg['width']}x{msg['height']}, but [projector] "
+                             f"width x height is {self.proj_size[0]}x{self.proj_size[1]}")
+        return k
 
     def show(self, image: np.ndarray, light: np.ndarray | None = None) -> list[tuple[str, dict]]:
         """The projector's light for the next frame, as an image (uint8 HxW, the projector's size; bit-plane mode:

@@ -1,6 +1,7 @@
 """The arena's tick source in lockstep (swarmlight/loop.py): bus messages, and when no projector frame came for
 stall_s wall seconds (a service died and is being restarted) its last camera frame again, so the loop picks up
-where it stopped. Never after the run's end."""
+where it stopped. Never after the run's end. A tiled arena's frames waiting for a projector whose host died go on
+without it first (swarmlight.loop.Stalls: the stall tick)."""
 from __future__ import annotations
 
 import time
@@ -9,13 +10,16 @@ from swarmlight import logs, topics
 
 
 class Resend:
-    def __init__(self, first: list, stall_s: float):
-        self.last, self.stall_s = list(first), stall_s
+    def __init__(self, first: list, stall_s: float, stalls=None):
+        self.last, self.stall_s, self.stalls = list(first), stall_s, stalls
         self.t, self.resent = time.monotonic(), 0
 
     def turn(self, loop) -> None:
         item = loop.inbox.get(timeout=0.1)
-        outs = loop.take(*item) if item is not None else self.idle(loop.core.end_ns)
+        if item is not None and self.stalls is not None:
+            self.stalls.seen()
+        outs = loop.take(*item) if item is not None else \
+            (self.stalls is not None and self.stalls.check(loop)) or self.idle(loop.core.end_ns)
         frames = [(t, m) for t, m in outs if topics.untile(t) == topics.ARENA_FRAME]   # a tiled arena: every camera's
         if outs:
             self.t = time.monotonic()
@@ -35,4 +39,5 @@ class Resend:
         return list(self.last)
 
     def telemetry(self) -> tuple[dict, dict]:
-        return {"resent": self.resent}, {}
+        more = self.stalls.telemetry()[0] if self.stalls is not None else {}
+        return {"resent": self.resent, **more}, {}

@@ -7,8 +7,11 @@ arena's (services/arena/core.py): one floor, one set of robots and firmware, one
 - Light: a panel's light is the sum of every projector's on it; each camera sees the floor lit by every
   projector that reaches it (services/arena/render.py ProjectorView, one a projector).
 - Lockstep only (video mode): projector frame i is applied once every projector's frame i is in
-  (`swarm/tile/<j>/project/frame`); camera frame m goes out of every camera (`swarm/tile/<c>/arena/frame`),
-  then the truth.
+  (`swarm/tile/<j>/project/frame`, swarmlight.tiles.Join); camera frame m goes out of every camera
+  (`swarm/tile/<c>/arena/frame`), then the truth. A projector that gave no frame i showed nothing (dark).
+- A tile host that died: the shell's stall tick (`swarm/arena/stall`, services/arena/stall.py, logged) applies the
+  frame waiting without its projector, which is then dark until its frames come again. Its camera's frames still
+  go out (the floor is still there): a host that comes back finds them.
 """
 from __future__ import annotations
 
@@ -25,6 +28,8 @@ from .core import CAMERA_TOPIC, FRAME_TOPIC, OVEN_TOPIC, TRUTH_TOPIC, ArenaCore
 from .geometry import Pinhole, apply_h, mount_height, tag_to_floor
 from .render import CameraRenderer
 
+STALL_TOPIC = topics.ARENA_STALL    # a tick: the shell saw no projector frame for stall_s
+
 
 class TiledArenaError(ValueError):
     pass
@@ -36,6 +41,8 @@ def arena_core(config: dict):
 
 
 class TiledArenaCore(ArenaCore):
+    log_inputs = True           # when a projector drops out or comes back depends on arrival: replay feeds the log
+
     def __init__(self, config: dict):
         self.layout = tiles.layout_of(config)
         self.tcfg = tiles.section(config)
@@ -46,6 +53,7 @@ class TiledArenaCore(ArenaCore):
         super().__init__(config)
         P = self.grid.count
         self.inputs = tuple(topics.tile(j, FRAME_TOPIC) for j in range(P)) + (OVEN_TOPIC,)
+        self.tile_of = {t: j for j, t in enumerate(self.inputs[:-1])}
         self.outputs = tuple(topics.tile(c, CAMERA_TOPIC) for c in range(P)) + (TRUTH_TOPIC,)
         a, rt = self.cfg, self.rt
         hs = [p.floor_homography() for p in self.projectors]
@@ -54,7 +62,7 @@ class TiledArenaCore(ArenaCore):
                           for cam in self.cameras]
         self.H_tops = [p.plane_homography(self.top_m) for p in self.projectors]
         self._tile_panel_cache: dict[int, tuple] = {}
-        self.waiting: dict[int, dict[int, dict]] = {}     # projector frame index -> projector -> its frame
+        self.join = tiles.Join(P)                               # projector frame index -> projector -> its frame
 
     # ------------------------------------------------------------------ setup
     def _floor(self, a: dict) -> None:
@@ -99,24 +107,38 @@ class TiledArenaCore(ArenaCore):
             self.projectors.append(devs[1][1])
 
     # ------------------------------------------------------------------ the core interface
+    @property
+    def waiting(self) -> bool:
+        """A projector frame some projector has not given yet (what the shell's stall tick is for)."""
+        return self.join.waiting
+
     def _step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
         if topic == OVEN_TOPIC:
             return super()._step(topic, msg)
-        j = next((i for i, t in enumerate(self.inputs[:-1]) if t == topic), None)
+        if topic == STALL_TOPIC:
+            self.counters["stalls"] += 1
+            return self._frames(self.join.stall())
+        j = self.tile_of.get(topic)
         if j is None:
             self.counters["ignored_topic"] += 1
             return []
-        k = int(msg["frame_index"])
-        if k < self.next_frame:
-            self.counters["frames_repeated"] += 1
-            return []
-        self.waiting.setdefault(k, {})[j] = msg
-        out: list = []
-        while len(self.waiting.get(self.next_frame, {})) == self.grid.count:
-            got = self.waiting.pop(self.next_frame)
-            images = tuple(render_projector(got[i]) for i in range(self.grid.count))
+        late = self.join.late
+        out = self._frames(self.join.add(j, self._frame_index(msg), msg))
+        self.counters["frames_repeated"] += self.join.late - late
+        return out
+
+    def _frames(self, done: list) -> list[tuple[str, dict]]:
+        """The projector frames out of the join applied in order; a frame no projector gave: every one dark."""
+        P, out = self.grid.count, []
+        dark = np.zeros(self.proj_size[::-1], np.uint8)
+        for k, got in done:
+            while self.next_frame < k:
+                self.counters["frames_skipped"] += 1
+                out += self._apply(self.next_frame, (dark,) * P, np.zeros(self.n))
+            images = tuple(render_projector(got[i]) if i in got else dark for i in range(P))
             self.counters["frames_applied"] += 1
-            out += self._apply(self.next_frame, images, self.tiles_light(images))
+            self.counters["frames_without_a_projector"] += len(got) < P
+            out += self._apply(k, images, self.tiles_light(images))
         return out
 
     # ------------------------------------------------------------------ physics

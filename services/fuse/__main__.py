@@ -3,8 +3,8 @@ It reads each tile camera's floor fit from [tiles] calibration (`swarmlight up -
 publishes swarm/fuse/markers, which the protocol, the mission and every projector read."""
 import sys
 
-from swarmlight import tiles
-from swarmlight.loop import run_core
+from swarmlight import tiles, topics
+from swarmlight.loop import Stalls, run_core
 from swarmlight.service import main, publish_config
 
 from .core import FuseCore, core_config
@@ -23,7 +23,8 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, cal["cam_to_floor"], cal["floor_m"])
     core = FuseCore(conf)
     publish_config(bus, "fuse", conf)
-    run_core(bus, core, stop, on_path=True)
+    stalls = Stalls(bus, topics.FUSE_STALL, [tiles.instance("detect", k) for k in range(len(core.H))], core.stall_s)
+    run_core(bus, core, stop, stalls, on_path=True)
     return 0
 
 

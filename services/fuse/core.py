@@ -11,8 +11,12 @@ fitted from reference points as `calibrate arena` fits one camera's).
   worst there, and a tag cut by the edge is not seen at all); the view of the last frame is kept until another is
   better by `view_margin_px`, so a robot standing in the overlap does not flip between two calibrations.
 - Its track across the seam: the id is the track; the fused centre moves only by the calibrations' difference.
-Lockstep: the fused message of stamp S goes out once every tile's detections of S are in (one output an input
-stamp, as every lockstep core answers); a stamp seen again is answered as before (swarmlight.lockstep).
+Lockstep: the fused message of stamp S goes out once every tile's detections of S are in (swarmlight.tiles.Join;
+one output an input stamp, as every lockstep core answers); a stamp seen again is answered as before
+(swarmlight.lockstep). A tile host that died: the shell's stall tick (`swarm/fuse/stall`, after [fuse] stall_s
+without any input, logged) fuses the stamp waiting without it, and it is left out (`tiles_absent`) until its
+detections come again; its robots are then not seen, the rest are served. Logged inputs (`log_inputs`): when a
+tile drops out or comes back depends on arrival, so replay feeds exactly what the core took.
 Each marker gains `tile` (its view) and `views` (how many cameras saw it); `pose` is the arena frame's.
 """
 from __future__ import annotations
@@ -25,10 +29,10 @@ import numpy as np
 from swarmlight import topics
 from swarmlight.floor import apply
 from swarmlight.lockstep import LatestAnswer
-from swarmlight.tiles import MOSAIC_PX_PER_M, section as tiles_section
+from swarmlight.tiles import MOSAIC_PX_PER_M, Join, section as tiles_section
 
 OUTPUT = topics.FUSE_MARKERS
-DEFAULTS = {"view_margin_px": 8.0}
+DEFAULTS = {"view_margin_px": 8.0, "stall_s": 2.0}
 
 
 class FuseConfigError(ValueError):
@@ -44,6 +48,7 @@ def edge_distance(centre, width: int, height: int) -> float:
 class FuseCore:
     name = "fuse"
     outputs = (OUTPUT,)
+    log_inputs = True
 
     def __init__(self, config: dict):
         f = {**DEFAULTS, **(config.get("fuse") or {})}
@@ -60,29 +65,43 @@ class FuseCore:
             raise FuseConfigError(f"fuse: [fuse] floor_m = {floor!r}: the floor's [width, height] in m")
         self.size = (int(round(float(floor[0]) * MOSAIC_PX_PER_M)), int(round(float(floor[1]) * MOSAIC_PX_PER_M)))
         self.margin = float(f["view_margin_px"])
+        self.stall_s = float(f["stall_s"])
         self.inputs = tuple(topics.tile(k, topics.DETECT_MARKERS) for k in range(len(self.H)))
         self.index = {t: k for k, t in enumerate(self.inputs)}
-        self.pending: dict[int, dict[int, dict]] = {}     # stamp -> tile -> its detections
+        self.join = Join(len(self.H))                     # stamp -> tile -> its detections
         self.view: dict[int, int] = {}                    # robot -> the tile its last pose came from
         self.latest = LatestAnswer()
         self.counters: Counter = Counter()
 
+    @property
+    def waiting(self) -> bool:
+        """A stamp some tile has not answered yet (what the shell's stall tick is for)."""
+        return self.join.waiting
+
     def step(self, topic: str, msg: dict) -> list[tuple[str, dict]]:
+        if topic == topics.FUSE_STALL:
+            return self._out(self.join.stall(), stalled=True)
         k = self.index.get(topic)
         if k is None:
             self.counters["ignored_topic"] += 1
             return []
         stamp = int(msg["stamp_ns"])
+        gave = self.join.latest[k]
         if (again := self.latest.again(stamp)) is not None:
-            return again
-        got = self.pending.setdefault(stamp, {})
-        got[k] = msg
-        if len(got) < len(self.H):
-            return []
-        for s in [s for s in self.pending if s < stamp]:   # stamps some tile never answered: never fused
-            self.counters["incomplete_frames"] += 1
-            del self.pending[s]
-        return self.latest.answered(stamp, [(OUTPUT, self.fuse(self.pending.pop(stamp)))])
+            self.join.add(k, stamp, msg)        # a tile back with a stamp answered already: no longer absent
+            return again if gave is not None and gave >= stamp else []    # a re-send, not a tile come back
+        return self._out(self.join.add(k, stamp, msg))
+
+    def _out(self, done: list, stalled: bool = False) -> list[tuple[str, dict]]:
+        if stalled:
+            self.counters["stalls"] += 1
+        out = []
+        for _, by_tile in done:
+            self.counters["frames_without_a_tile"] += len(by_tile) < len(self.H)
+            out.append((OUTPUT, self.fuse(by_tile)))
+        if done:
+            self.latest.answered(done[-1][0], out[-1:])
+        return out
 
     def fuse(self, by_tile: dict[int, dict]) -> dict:
         """One detections message of the mosaic frame from each tile's detections of the same camera frame."""
@@ -108,7 +127,8 @@ class FuseCore:
         return {"stamp_ns": int(first["stamp_ns"]), "frame_stamp_ns": int(first.get("frame_stamp_ns",
                                                                                    first["stamp_ns"])),
                 "frame_index": int(first.get("frame_index", 0)), "width": self.size[0], "height": self.size[1],
-                "dictionary": first.get("dictionary", ""), "markers": markers}
+                "dictionary": first.get("dictionary", ""), "markers": markers,
+                "tiles_absent": sorted(k for k in range(len(self.H)) if k not in by_tile)}
 
     def _mapped(self, m: dict, k: int, views: int) -> dict:
         """A marker of camera k's pixels in the mosaic frame's (floor m x MOSAIC_PX_PER_M)."""

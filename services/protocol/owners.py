@@ -2,7 +2,8 @@
 tiled arena. Its detections are fuse's, in the mosaic frame (swarmlight.tiles.MOSAIC_PX_PER_M); a robot's place
 is its panel spot's centre. The owner changes only between exchanges (swarmlight.tiles.hand_over): never while a
 packet, its checksum wait or its ACK is under way, nor while an entry planned for it is not yet final, so a link
-frame starts and ends on one projector. Every schedule entry then names its tile (`tile`)."""
+frame starts and ends on one projector. Every schedule entry then names its tile (`tile`). A tile fuse reports
+absent (`tiles_absent`: its host died) owns nobody: its robots pass to a live tile that lights them."""
 from __future__ import annotations
 
 from collections import Counter
@@ -30,13 +31,14 @@ class Owners:
         if self.grid is None:       # the floor is the mosaic's (the overlap was checked where the tiles were made)
             s = tiles.MOSAIC_PX_PER_M
             self.grid = tiles.Grid(*self.layout, float(msg["width"]) / s, float(msg["height"]) / s, self.overlap_m)
+        absent = frozenset(int(k) for k in msg.get("tiles_absent") or ())
         for m in msg.get("markers", []):
             rid = int(m["id"])
             c = (m.get("spot") or {}).get("centre") or m["centre"]
             free = not busy(rid) and self.planned_until.get(rid, -1) <= horizon
             before = self.owner.get(rid)
             now, forced = tiles.hand_over(self.grid, before, c[0] / tiles.MOSAIC_PX_PER_M,
-                                          c[1] / tiles.MOSAIC_PX_PER_M, free)
+                                          c[1] / tiles.MOSAIC_PX_PER_M, free, absent)
             if before is not None and now != before:
                 self.counters["forced_handoffs" if forced else "handoffs"] += 1
             self.owner[rid] = now

@@ -10,11 +10,15 @@ import threading
 from swarmlight import tiles, topics
 from swarmlight.floor import read_arena_frame
 from swarmlight.frames import decode_frame
-from swarmlight.mosaic import Collector, Mosaic
+from swarmlight.mosaic import Mosaic
+from swarmlight.tiles import Join
 
 from .core import DETECTIONS, FRAME, ViewCore
 from .frames import Frames
 from .server import ViewServer
+
+
+HELD = 4
 
 
 def tiled_mosaic(cfg: dict) -> Mosaic | None:
@@ -42,14 +46,15 @@ def serve(args, cfg, bus, stop, token: str | None) -> int:
         return 2
     # a tiled arena: every tile's camera frames as one picture, fuse's detections (mosaic px) scaled onto it
     detections = DETECTIONS if mosaic is None else topics.FUSE_MARKERS
-    collector = None if mosaic is None else Collector(mosaic.grid.count)
+    # a picture once every tile's frame of a stamp is in, or HELD stamps later with what came (a tile host died)
+    collector = None if mosaic is None else Join(mosaic.grid.count, held=HELD)
     collecting = threading.Lock()
 
     def tile_frame(k: int, msg: dict) -> None:
         with collecting:
-            done = collector.add(k, msg)
-        if done is not None:           # composed once, when a page or Foxglove asks for the picture
-            stamp, parts = done
+            done = collector.add(k, msg["stamp_ns"], msg)
+        if done:                       # the newest, composed once, when a page or Foxglove asks for the picture
+            stamp, parts = done[-1]
             frames.frame({"stamp_ns": stamp, "width": mosaic.size[0], "height": mosaic.size[1],
                           "render": lambda: mosaic.compose({k: decode_frame(m) for k, m in parts.items()})})
 
