@@ -5,8 +5,9 @@ reporting where the outputs change; `--write OUT.mcap`: the recomputed session a
 What a core is fed:
 - lockstep (no input log): its input topics in file order (a lockstep core joins its inputs by stamp, so the
   order they arrived in does not matter);
-- real time: exactly the sequence its shell logged (swarm/<service>/inputs, swarmlight/inputlog.py): each bus
-  message by its envelope, each clock reading (project's tick) as it was given.
+- real time, and a lockstep core that joins tiles (`log_inputs`): exactly the sequence its shell logged
+  (swarm/<service>/inputs, swarmlight/inputlog.py): each bus message by its envelope, each clock reading (project's
+  tick) as it was given.
 A recording that ends early (truncated, or an input the recorder never got) is checked up to there and says so:
 the outputs after it are not compared, nor counted against a core.
 
@@ -50,6 +51,9 @@ class Session:
     index: dict[tuple[str, str, int], int] = field(default_factory=dict)   # (topic, source, seq) -> position
     decoded: dict[int, dict] = field(default_factory=dict)
     realtime: bool = False      # its shells logged their cores' inputs (real time; lockstep ones need not)
+    logged: set = field(default_factory=set)    # the services whose inputs were logged (real time, or log_inputs)
+    sources: dict[int, str] = field(default_factory=dict)   # position -> its source's lifetime name, if started again
+    spans: dict[str, tuple[int, int]] = field(default_factory=dict)     # a lifetime's positions, if started again
 
     @classmethod
     def read(cls, path: str) -> "Session":
@@ -58,14 +62,29 @@ class Session:
         why = (f"the file ends at byte {rd.end_offset}, after {rd.read_messages} messages ({rd.error})"
                if rd.truncated else None)
         s = cls(path, recs, why)
+        lives: dict[str, int] = {}      # service -> its lifetimes so far (a config message starts each)
+        last: dict[str, int] = {}       # source (lifetime) -> the position of its last message
         for i, m in enumerate(recs):
             msg = s.message(i) if m.topic not in FRAME_TOPICS else None
-            if m.topic.endswith("/config"):
-                if parse_instance(str(msg.get("service")))[0] in CORES and msg["service"] not in s.configs:
-                    s.configs[msg["service"]] = msg["config"]
+            if m.topic.endswith("/config") and parse_instance(base_name(str(msg.get("service"))))[0] in CORES:
+                svc = str(msg["service"])
+                lives[svc] = lives.get(svc, 0) + 1
+                if lives[svc] > 1:   # the lifetime before ended with the last message it sent (it died then)
+                    before = life_name(svc, lives[svc] - 2)
+                    s.spans[before] = (s.spans.get(before, (0, 0))[0], last.get(before, i) + 1)
+                    s.spans[life_name(svc, lives[svc] - 1)] = (i, len(recs))
+                s.configs[life_name(svc, lives[svc] - 1)] = msg["config"]
             src, seq = _envelope(m, msg)
+            if lives.get(src, 0) > 1:
+                src = s.sources[i] = life_name(src, lives[src] - 1)
             s.index[(m.topic, src, seq)] = i
-            s.realtime = s.realtime or m.topic.endswith("/inputs")
+            last[src] = i
+            if m.topic.endswith("/inputs"):
+                for e in msg["inputs"]:     # what it took, of the lifetime of each source that made it
+                    if lives.get(e.get("source"), 0) > 1:
+                        e["source"] = life_name(e["source"], lives[e["source"]] - 1)
+                s.logged.add(src)
+                s.realtime = s.realtime or not msg.get("lockstep")
         return s
 
     def message(self, i: int) -> dict:
@@ -80,6 +99,19 @@ class Session:
         """A publisher's messages on a topic, in seq order."""
         out = [self.message(i) for (t, s, _), i in self.index.items() if t == topic and s == source]
         return sorted(out, key=lambda m: m["seq"])
+
+
+LIFE = "#"
+
+
+def life_name(service: str, life: int) -> str:
+    """A service started again in a session (a tile host back, a service up restarted) is checked as one core a
+    lifetime: its first is its own name, the next NAME#1, NAME#2 ... (its seqs start again at 0 with each)."""
+    return service if life == 0 else f"{service}{LIFE}{life}"
+
+
+def base_name(name: str) -> str:
+    return name.split(LIFE, 1)[0]
 
 
 def _envelope(m, msg: dict | None) -> tuple[str, int]:
@@ -119,7 +151,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
     produced = list(core.initial()) if hasattr(core, "initial") else []
     logs = s.stream(topics.inputs(name), name)
     fed, stopped = 0, None
-    if s.realtime:      # a core with no log took nothing the recording shows outputs of
+    if s.realtime or name in s.logged:      # real time, a core with no log took nothing the recording shows outputs of
         for log in logs:
             for e in log["inputs"]:
                 if "tick" in e:
@@ -136,9 +168,11 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
                 produced += core.step(e["topic"], msg)
         return produced, stopped, fed, []
     last: list = []
-    for m in s.recs:
+    start, end = s.spans.get(name, (0, len(s.recs)))
+    for i, m in enumerate(s.recs[start:end], start):
         if m.topic in core.inputs:
-            msg = current(m.topic, *_envelope(m, None))
+            src, seq = _envelope(m, None)
+            msg = current(m.topic, s.sources.get(i, src), seq)
             if msg is None:
                 continue
             fed += 1
@@ -201,9 +235,10 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
         return None if i is None else s.message(i)
 
     # in the order data flows; a tiled arena's instances (detect-0 ...) in tile order within their service's place
-    order = sorted(configs, key=lambda n: (list(CORES).index(parse_instance(n)[0]), parse_instance(n)[1] or 0))
+    order = sorted(configs, key=lambda n: (list(CORES).index(parse_instance(base_name(n))[0]),
+                                           parse_instance(base_name(n))[1] or 0, n))
     for name in order:
-        core = load_core(parse_instance(name)[0], configs[name])
+        core = load_core(parse_instance(base_name(name))[0], configs[name])
         if not getattr(core, "replayable", True):   # it read a device (a camera): its output is the input
             report["cores"][name] = {"skipped": core.replayable_why, "config": _device(configs[name])}
             continue
@@ -219,7 +254,7 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
         produced, stopped, fed, last = feed(core, name, s, current)
         partial = bool(stopped or s.truncated)
         topics = compare(name, core, s, produced, lockstep, partial, last)
-        r = {"inputs": fed, "outputs": len(produced), "topics": topics, "input_log": not lockstep,
+        r = {"inputs": fed, "outputs": len(produced), "topics": topics, "input_log": not lockstep or name in s.logged,
              "stopped": stopped, "mismatch": None}
         for topic, t in topics.items():
             if t["first"] and r["mismatch"] is None:

@@ -208,3 +208,15 @@ def test_a_schedule_sent_twice_before_it_was_shown_does_not_hold_the_next_back()
     assert [m["frame_index"] for _, m in c.step("swarm/detect/markers", markers(S))] == [30, 31]
     c.step("swarm/protocol/schedule", schedule(T, 34, []))
     assert [m["frame_index"] for _, m in c.step("swarm/detect/markers", markers(T))] == [32, 33]
+
+
+def test_a_project_started_late_drops_the_schedule_whose_detections_it_never_got():
+    """Lockstep: started again mid-session (a tile host back), its first schedule is for S, whose detections went
+    out before it subscribed; once T's detections are here S can never be shown: dropped, T shown (it held every
+    later schedule back for ever)."""
+    c = core()
+    S, T = 500_000_000, 533_333_333
+    assert c.step("swarm/protocol/schedule", schedule(S, 32, [])) == []
+    assert c.step("swarm/detect/markers", markers(T)) == []
+    assert [m["frame_index"] for _, m in c.step("swarm/protocol/schedule", schedule(T, 34, []))] == [31, 32, 33]
+    assert c.unmatched == 1

@@ -60,6 +60,7 @@ class ProjectCore:
         self.pending: list[dict] = []                   # schedules waiting for their detections
         self.next_frame: int | None = None
         self.late_entries = 0
+        self.unmatched = 0                              # lockstep: schedules whose detections never came
         self.board: dict | None = None                  # a calibration board shown instead of the spots
         self.done_stamp: int | None = None              # lockstep: the last detections stamp planned from
         self.last_frames: list = []                     # ... and the frames shown for it
@@ -102,6 +103,12 @@ class ProjectCore:
                 self.pending.pop(0)
                 continue
             if stamp not in self.markers_by_stamp:
+                if stamp is not None and any(s > stamp for s in self.markers_by_stamp):
+                    # its detections came before this service did (started again: a tile host back), and a
+                    # later camera frame's are here: it can never be shown, and at the head it would hold the rest
+                    self.pending.pop(0)
+                    self.unmatched += 1
+                    continue
                 break
             sched = self.pending.pop(0)
             self.done_stamp = stamp
