@@ -1,8 +1,10 @@
-"""Two hosts on one machine: two network namespaces joined by a veth pair (iproute2).
+"""Hosts on one machine: network namespaces joined by veth pairs (iproute2); two directly, more through a bridge.
 
     with TwoHosts() as net:            # fails the test (pytest.fail) with the reason where the machine cannot
         p = net.start("pi", "-m", "swarmlight.cli", "router", "--listen", f"tcp/{net.ip['pi']}:7447")
         net.cut(2.0)                   # the link down for 2 s, then up again
+    with Hosts(tmp, ("pc", "tile0", "tile1")) as net:    # three hosts on one switch
+        net.kill_host("tile1")         # every process in it SIGKILLed: a host that lost its power
 
 Everything is removed at the end (processes, then both namespaces and with them the veth pair), also when the
 test fails. `python tests/netns.py pace ENDPOINT SECONDS HZ` is a paced publisher for the link-cut test.
@@ -37,31 +39,44 @@ def unavailable() -> str | None:
     return None
 
 
-class TwoHosts:
-    """Namespaces "pi" and "pc" (ip addresses in .ip), joined by veth; processes started in them."""
+class Hosts:
+    """Network namespaces, one a host (ip addresses in .ip), joined by veth pairs: two hosts directly ("pi" and
+    "pc"), more through a bridge in a namespace of its own (a switch); processes started in them."""
 
-    def __init__(self, tmp: Path | None = None, names: tuple[str, str] = ("pi", "pc")):
-        self.roles = names
+    def __init__(self, tmp: Path | None = None, names: tuple[str, ...] = ("pi", "pc")):
+        self.roles = tuple(names)
         tag = f"{os.getpid() % 10000}"
         self.ns = {n: f"sl{tag}{n}" for n in names}
-        self.dev = {n: f"slv{tag}{n}" for n in names}
+        self.dev = {n: f"slv{tag}{i}" for i, n in enumerate(names)}
+        self.switch = f"sl{tag}sw" if len(names) > 2 else None
         net = os.getpid() % 200 + 20
         self.ip = {n: SUBNET.format(net, i + 1) for i, n in enumerate(names)}
         self.tmp = Path(tmp) if tmp else None
         self.procs: list[subprocess.Popen] = []
 
     # -- set up / tear down
-    def __enter__(self) -> "TwoHosts":
+    def __enter__(self) -> "Hosts":
         why = unavailable()
         if why:
             import pytest
-            pytest.fail(f"two hosts need network namespaces (run as root, iproute2): {why}")
+            pytest.fail(f"hosts need network namespaces (run as root, iproute2): {why}")
         try:
-            a, b = self.roles
             for n in self.roles:
                 self._ip("netns", "add", self.ns[n])
-            self._ip("link", "add", self.dev[a], "netns", self.ns[a], "type", "veth",
-                     "peer", "name", self.dev[b], "netns", self.ns[b])
+            if self.switch is None:
+                a, b = self.roles
+                self._ip("link", "add", self.dev[a], "netns", self.ns[a], "type", "veth",
+                         "peer", "name", self.dev[b], "netns", self.ns[b])
+            else:
+                self._ip("netns", "add", self.switch)
+                self._ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
+                self._ip("-n", self.switch, "link", "set", "br0", "up")
+                for i, n in enumerate(self.roles):
+                    port = f"slp{i}"
+                    self._ip("link", "add", self.dev[n], "netns", self.ns[n], "type", "veth",
+                             "peer", "name", port, "netns", self.switch)
+                    self._ip("-n", self.switch, "link", "set", port, "master", "br0")
+                    self._ip("-n", self.switch, "link", "set", port, "up")
             for n in self.roles:
                 self._ip("-n", self.ns[n], "addr", "add", f"{self.ip[n]}/24", "dev", self.dev[n])
                 self._ip("-n", self.ns[n], "link", "set", self.dev[n], "up")
@@ -78,7 +93,29 @@ class TwoHosts:
         for p in self.procs:
             self.stop(p)
         for n in self.roles:
+            self.kill_host(n)
             subprocess.run(["ip", "netns", "del", self.ns[n]], capture_output=True)
+        if self.switch is not None:
+            subprocess.run(["ip", "netns", "del", self.switch], capture_output=True)
+
+    def kill_host(self, host: str) -> int:
+        """Every process in HOST's namespace killed at once (SIGKILL), as a host that loses its power: returns how
+        many there were."""
+        r = subprocess.run(["ip", "netns", "pids", self.ns[host]], capture_output=True, text=True)
+        pids = [int(p) for p in r.stdout.split()] if r.returncode == 0 else []
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        for p in self.procs:
+            if getattr(p, "host", None) == host:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    pass
+        return len(pids)
+
 
     def _ip(self, *args: str) -> None:
         r = subprocess.run(["ip", *args], capture_output=True, text=True)
@@ -93,7 +130,7 @@ class TwoHosts:
         e = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         p = subprocess.Popen(["ip", "netns", "exec", self.ns[host], sys.executable, *argv], stdout=log,
                              stderr=subprocess.STDOUT, env=e, cwd=ROOT, start_new_session=True)
-        p.log_path = log.name
+        p.log_path, p.host = log.name, host
         self.procs.append(p)
         return p
 
@@ -127,6 +164,9 @@ class TwoHosts:
             time.sleep(seconds)
         finally:
             self.link(True)
+
+
+TwoHosts = Hosts      # the two-host tests' name: "pi" and "pc" joined directly
 
 
 def pace(endpoint: str, seconds: float, hz: float) -> None:
