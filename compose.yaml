@@ -4,7 +4,8 @@
 #
 # The services and their commands are the ones `swarmlight up --role pi` and `--role pc` run
 # (swarmlight/topology.py; tests/test_compose.py checks that the two agree). The label swarmlight.role says which
-# side of a two-machine site each service belongs to. The secured variant: compose.secure.yaml (docs/security.md).
+# side of a two-machine site each service belongs to. The secured variant: compose.secure.yaml (docs/security.md);
+# a tiled arena (four tile hosts and a PC): compose.tiles.yaml (docs/tiles.md).
 name: swarmlight
 
 x-service: &service

@@ -205,3 +205,23 @@ def test_secure_variant_commands_open_their_own_identity_from_the_keys(secure_co
         bus.zenoh_config(name)                   # zenoh takes it
         for k in ("SWARM_MODE", "SWARM_CONNECT", "SWARM_SECURE"):
             monkeypatch.delenv(k, raising=False)
+
+
+def test_the_tiled_variant_is_four_tile_hosts_and_a_pc_that_up_accepts():
+    """compose.tiles.yaml: valid, and its commands are `up --role tile:K` for each tile and `up --role pc`, through
+    up's own parser and plan: together every service of the tiled arena, each once."""
+    from swarmlight.commands.up.plan import plan_up
+    tiled = yaml.safe_load((ROOT / "compose.tiles.yaml").read_text())
+    schema = json.loads(SCHEMA.read_text())
+    errors = list(jsonschema.validators.validator_for(schema)(schema).iter_errors(tiled))
+    assert not errors, [e.message for e in errors]
+    svcs = tiled["services"]
+    assert set(svcs) == {"pc", "tile-0", "tile-1", "tile-2", "tile-3"}
+    names = []
+    for name, s in svcs.items():
+        assert s["command"][:2] == ["swarmlight", "up"], name
+        a = build_parser().parse_args(s["command"][1:])
+        assert a.role == ("pc" if name == "pc" else f"tile:{name[5:]}"), name
+        assert (a.connect or a.listen) == (["tcp/0.0.0.0:7447"] if name == "pc" else ["tcp/pc:7447"]), name
+        names += plan_up(a).names
+    assert sorted(names) == sorted(topology.tiled_services("all", 4)), names

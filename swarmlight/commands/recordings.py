@@ -4,6 +4,7 @@ from __future__ import annotations
 import base64
 import datetime
 import json
+import sys
 from collections import defaultdict
 
 from .. import recording, topics as topicsmod
@@ -45,6 +46,17 @@ def clock_of(stamp_ns: int) -> str:
 
 
 def cmd_inspect(a) -> int:
+    if a.tiles:
+        from ..tilesummary import session_figures
+        figures = session_figures([(m.topic, m.message()) for m in recording.read(a.path)
+                                   if m.topic not in topicsmod.FRAME_TOPICS and topicsmod.untile(m.topic)
+                                   not in topicsmod.FRAME_TOPICS])
+        if figures is None:
+            print(f"inspect: {a.path} is not a tiled arena's recording (no fuse config with a layout)",
+                  file=sys.stderr)
+            return 1
+        print(json.dumps(figures, indent=2))
+        return 0
     info = inspect_recording(a.path)
     if a.json:
         print(json.dumps(info, indent=2))
@@ -97,21 +109,21 @@ class _Mosaic:
         import cv2
 
         from ..frames import decode_frame
-        from ..mosaic import Collector, from_fuse
+        from ..mosaic import from_fuse
+        from ..tiles import Join
         self.out, self.fox, self.cv2, self.decode = out, fox, cv2, decode_frame
         self.mosaic = from_fuse(conf)
-        self.collector = Collector(self.mosaic.grid.count) if self.mosaic else None
+        self.collector = Join(self.mosaic.grid.count, held=4) if self.mosaic else None
         self.tile_of = {} if self.mosaic is None else {
             topicsmod.tile(k, topicsmod.CAPTURE_FRAME): k for k in range(self.mosaic.grid.count)}
 
     def message(self, m, msg: dict) -> None:
         if m.topic in self.tile_of:
-            done = self.collector.add(self.tile_of[m.topic], msg)
-            if done is not None:
-                img = self.mosaic.compose({k: self.decode(f) for k, f in done[1].items()})
+            for stamp, parts in self.collector.add(self.tile_of[m.topic], msg["stamp_ns"], msg):
+                img = self.mosaic.compose({k: self.decode(f) for k, f in parts.items()})
                 jpeg = self.cv2.imencode(".jpg", img, [self.cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
                 self.out.write(MOSAIC, "foxglove.CompressedImage", self.fox["CompressedImage"],
-                               compressed_image(done[0], jpeg, "jpeg"), m.log_time_ns, m.publish_time_ns)
+                               compressed_image(stamp, jpeg, "jpeg"), m.log_time_ns, m.publish_time_ns)
         elif m.topic == topicsmod.FUSE_MARKERS and self.mosaic is not None:
             self.out.write(MOSAIC + "/annotations", "foxglove.ImageAnnotations", self.fox["ImageAnnotations"],
                            foxglove_annotations(self.mosaic.overlay(msg)), m.log_time_ns, m.publish_time_ns)
@@ -161,6 +173,8 @@ def register(sub) -> None:
     p = sub.add_parser("inspect", help="per topic: schema, count, stamps, rate")
     p.add_argument("path", help="a recording (MCAP)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--tiles", action="store_true", help="a tiled arena's figures (JSON): the seams, each tile's "
+                   "outages, the commands acked per robot (docs/tiles.md)")
     p.set_defaults(func=cmd_inspect)
     p = sub.add_parser("diff", help="compare two recordings message by message (exit 1 on a difference)")
     p.add_argument("a", help="a recording (MCAP)")
