@@ -169,6 +169,64 @@ class Hosts:
 TwoHosts = Hosts      # the two-host tests' name: "pi" and "pc" joined directly
 
 
+def simulated_s(text: str) -> float:
+    """The last simulated time `up`'s status line showed."""
+    import re
+    got = re.findall(r"simulated\s+([\d.]+)", text)
+    return float(got[-1]) if got else 0.0
+
+
+def _until(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.5)
+
+
+def tile_hosts(tmp: Path, robots: int = 16, seed: int = 1, duration: float = 24, layout: str = "2x2",
+               kill: tuple[int, float, float] | None = None, timeout_s: float = 900) -> tuple[Path, Path]:
+    """A tiled arena over hosts: `up --role pc` in namespace pc, `up --role tile:K` in tileK, on one bridge, zenoh
+    over TCP. KILL (tile, at_s, back_after_s): every process of that tile's namespace SIGKILLed once the run
+    reaches at_s simulated seconds, its `up` started again once the loop went back_after_s simulated seconds on
+    without it. Returns (the pc's recording, its summary); raises with the host's output where one fails."""
+    tiles = int(layout.split("x")[0]) * int(layout.split("x")[1])
+    with Hosts(tmp, ("pc", *(f"tile{k}" for k in range(tiles)))) as net:
+        ep = f"tcp/{net.ip['pc']}:7447"
+        common = ["up", "--sim", "--tiles", layout, "--robots", str(robots), "--seed", str(seed), "--duration",
+                  str(duration), "--no-view"]
+        rec, summ = tmp / "pc.mcap", tmp / "pc.json"
+        pc = net.swarmlight("pc", *common, "--role", "pc", "--listen", ep, "--record", str(rec),
+                            "--summary", str(summ), "--logs", str(tmp / "pc"), name="pc")
+
+        def tile(k: int, run: int = 0):
+            return net.swarmlight(f"tile{k}", *common, "--role", f"tile:{k}", "--connect", ep, "--no-record",
+                                  "--logs", str(tmp / f"tile{k}-{run}"), name=f"tile{k}-{run}")
+        hosts = {k: tile(k) for k in range(tiles)}
+        if kill is not None:
+            k, at_s, after_s = kill
+            _until(lambda: simulated_s(net.output(pc)) >= at_s or pc.poll() is not None, timeout_s,
+                   f"{at_s} simulated s")
+            if pc.poll() is not None:
+                raise RuntimeError(f"the pc side ended before the kill:\n{net.output(pc)[-3000:]}")
+            if net.kill_host(f"tile{k}") < 3:
+                raise RuntimeError(f"tile {k}'s host had not its processes running")
+            killed = simulated_s(net.output(pc))
+            _until(lambda: simulated_s(net.output(pc)) >= killed + after_s or pc.poll() is not None, timeout_s,
+                   "the loop going on without the dead tile")
+            hosts[k] = tile(k, 1)
+        try:
+            rc = pc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"the pc side did not end in {timeout_s:.0f} s:\n{net.output(pc)[-3000:]}") from None
+        if rc != 0:
+            raise RuntimeError(f"the pc side exited {rc}:\n{net.output(pc)[-3000:]}")
+        for k, h in hosts.items():
+            if h.wait(120) != 0:
+                raise RuntimeError(f"tile {k}'s host exited {h.returncode}:\n{net.output(h)[-3000:]}")
+    return rec, summ
+
+
 def pace(endpoint: str, seconds: float, hz: float) -> None:
     """Publish link events at HZ for SECONDS (after the recorder is alive), then print how many."""
     from swarmlight.bus import Bus, BusConfig
@@ -193,8 +251,39 @@ def pace(endpoint: str, seconds: float, hz: float) -> None:
     print(f"published {n}", flush=True)
 
 
+def main(argv: list[str]) -> int:
+    import argparse
+    import json
+    p = argparse.ArgumentParser(prog="python tests/netns.py")
+    sub = p.add_subparsers(dest="what", required=True)
+    q = sub.add_parser("pace", help="a paced publisher for the link-cut test")
+    q.add_argument("endpoint")
+    q.add_argument("seconds", type=float)
+    q.add_argument("hz", type=float)
+    q = sub.add_parser("tiles", help="a tiled arena over hosts (namespaces), its figures (inspect --tiles) printed")
+    q.add_argument("out", type=Path, help="a folder for the recording, the summary and every host's logs")
+    q.add_argument("--robots", type=int, default=16)
+    q.add_argument("--seed", type=int, default=1)
+    q.add_argument("--duration", type=float, default=24)
+    q.add_argument("--layout", default="2x2")
+    q.add_argument("--kill", nargs=3, type=float, metavar=("TILE", "AT_S", "BACK_AFTER_S"))
+    q.add_argument("--timeout", type=float, default=900, help="wall seconds for the run")
+    a = p.parse_args(argv)
+    if a.what == "pace":
+        pace(a.endpoint, a.seconds, a.hz)
+        return 0
+    a.out.mkdir(parents=True, exist_ok=True)
+    kill = None if a.kill is None else (int(a.kill[0]), a.kill[1], a.kill[2])
+    t0 = time.monotonic()
+    rec, summ = tile_hosts(a.out, a.robots, a.seed, a.duration, a.layout, kill, a.timeout)
+    from swarmlight import recording, topics
+    from swarmlight.tilesummary import session_figures
+    msgs = [(m.topic, m.message()) for m in recording.read(str(rec))
+            if topics.untile(m.topic) not in topics.FRAME_TOPICS]
+    print(json.dumps({"wall_s": round(time.monotonic() - t0, 1), "summary": json.loads(summ.read_text())["total"],
+                      "tiles": session_figures(msgs)}, indent=2))
+    return 0
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 5 and sys.argv[1] == "pace":
-        pace(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]))
-    else:
-        sys.exit("usage: python tests/netns.py pace ENDPOINT SECONDS HZ")
+    sys.exit(main(sys.argv[1:]))
