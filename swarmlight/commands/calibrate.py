@@ -104,7 +104,9 @@ def register(sub) -> None:
     j.add_argument("--wait", type=float, default=20.0, help="live: seconds to wait for services and frames")
     add_bus_args(j)
     j.set_defaults(func=run_projector)
-    f = s.add_parser("arena", help="the arena frame (poses in metres on the floor) from tags at known positions")
+    f = s.add_parser("arena", help="the arena frame (poses in metres on the floor) from tags at known positions; "
+                     "with [tiles] layout every tile camera at once, through the tags their overlaps share "
+                     "(docs/tiles.md), into [tiles] calibration")
     g = f.add_mutually_exclusive_group(required=True)
     g.add_argument("--reference", metavar="REF.json", help='{"tags": {"ID": [x, y]}, "floor_m": [w, h]}: where '
                    "the tags lie on the floor, metres")
