@@ -88,11 +88,13 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
 def outages(msgs: list[tuple[str, dict]]) -> list[dict]:
     """Each stretch of fused frames with a tile absent (its host died, docs/tiles.md): the tiles, its first and last
     stamp and frames; the robots it took out of sight (seen in the frame before it, in none of its frames); how many
-    of those were seen again after it, and got a command acked after it; the commands acked during it (the rest
-    still served)."""
+    of those the protocol reported lost during it (swarm/protocol/status), were seen again after it, and got a
+    command acked after it; the commands acked during it (the rest still served)."""
     fused = [m for t, m in msgs if t == topics.FUSE_MARKERS]
     acked = [(m["stamp_ns"], m["robot"]) for t, m in msgs if t == topics.PROTOCOL_LINK and m["event"] == "acked"]
     ids = [{x["id"] for x in m["markers"]} for m in fused]
+    reported = [(m["stamp_ns"], {r["robot"] for r in m["robots"] if r.get("lost")}) for t, m in msgs
+                if t == topics.PROTOCOL_STATUS]
     out, i = [], 0
     while i < len(fused):
         if not fused[i].get("tiles_absent"):
@@ -107,6 +109,7 @@ def outages(msgs: list[tuple[str, dict]]) -> list[dict]:
         out.append({"tiles": sorted({k for m in fused[i:j] for k in m["tiles_absent"]}), "from_ns": t0, "to_ns": t1,
                     "frames": j - i, "robots_lost": len(gone), "robots_seen_again": len(gone & after),
                     "robots_acked_again": len(gone & {r for s, r in acked if s > t1}),
+                    "robots_reported_lost": len(gone & set().union(*(r for s, r in reported if t0 <= s <= t1))),
                     "acked_during": sum(1 for s, _ in acked if t0 <= s <= t1),
                     "robots_acked_during": len({r for s, r in acked if t0 <= s <= t1})})
         i = j

@@ -187,6 +187,19 @@ def test_schedule_per_detections_and_stale_status():
     assert horizons == sorted(horizons)
 
 
+def test_a_robot_no_camera_sees_for_a_second_is_reported_lost_until_it_is_seen_again():
+    c = core(lockstep=False)
+
+    def status(m, robots):
+        return [x for t, x in c.step(DETECTIONS, det(CAM_NS[m], robots)) if t == STATUS][0]["robots"]
+    assert [r["lost"] for r in status(0, {1: None, 2: None})] == [False, False]
+    for m in range(1, 31):                      # robot 2 out of every camera's sight for one second ...
+        st = status(m, {1: None})
+    assert [r["lost"] for r in st] == [False, False]
+    assert [r["lost"] for r in status(31, {1: None})] == [False, True]       # ... and then some: lost
+    assert [r["lost"] for r in status(32, {1: None, 2: None})] == [False, False]
+
+
 def test_rejected_command_says_why():
     c = core(lockstep=False)
     out = c.step(COMMANDS, cmd_msg(1, 3, 5, 200, "arc"))

@@ -29,6 +29,7 @@ def test_a_tile_host_that_dies_leaves_the_rest_served_and_its_robots_come_back_w
     assert [o["tiles"] for o in out] == [[DEAD]], out
     o = out[0]
     assert o["robots_lost"] >= 1, o                          # tile 2's own robots: out of every other camera's sight
+    assert o["robots_reported_lost"] == o["robots_lost"], o  # ... said so (swarm/protocol/status: lost)
     assert o["robots_seen_again"] == o["robots_lost"], o     # ... back with their host
     assert o["robots_acked_again"] == o["robots_lost"], o    # ... and served again
     assert o["robots_acked_during"] >= 8, o                  # the rest served while it was gone

@@ -355,6 +355,7 @@ class ProtocolCore:
                 name, conf = colours.classify(led["rgb"])
             seen[int(m["id"])] = (name, conf)
             r = self.robots.setdefault(int(m["id"]), {"first_seen_ns": S, "last_pulse_ns": None, "status": "unknown"})
+            r["last_seen_ns"] = S
             if name in STATUS_OF_COLOUR and conf >= self.min_conf:
                 r["last_pulse_ns"], r["status"] = S, STATUS_OF_COLOUR[name]
             self._link(int(m["id"]))
@@ -439,10 +440,15 @@ class ProtocolCore:
                 state = "streaming"
             robots.append({"robot": robot, "status": r["status"], "link_state": state,
                            "stale": S - ref > 2 * period, "last_pulse_ns": r["last_pulse_ns"],
+                           "lost": S - r.get("last_seen_ns", S) > LOST_AFTER_NS,
                            "queued": len(rl.queue) + (rl.current is not None and not rl.current.sync) if rl else 0,
                            **({"setpoint": {**st.want.as_dict(), "shown": st.shown,
                                             "frames_sent": st.frames_sent}} if st is not None and st.want else {})})
         return {"stamp_ns": S, "robots": robots}
+
+
+LOST_AFTER_NS = 1_000_000_000   # a robot no camera saw for this long is reported lost (a tile host that died, a
+#                                 robot carried off the floor); the camera seeing it again ends it
 
 
 def core_config(cfg: dict, realtime: bool = False, epoch: str = "unix") -> dict:

@@ -20,6 +20,7 @@ class Monitor:
         self.links: Counter = Counter()
         self.states: dict[int, str] = {}
         self.robots_seen: set[int] = set()
+        self.lost: set[int] = set()         # robots no camera saw for a second (swarm/protocol/status `lost`)
         self.times: dict[str, dict] = {}
         self.last_msg = time.monotonic()
         self.spots = 0                      # robot-frames of bits shown: the bits clocked out
@@ -51,6 +52,7 @@ class Monitor:
                 else:
                     self.states[r["robot"]] = r.get("link_state", "?")
                     self.robots_seen.add(r["robot"])
+                (self.lost.add if r.get("lost") else self.lost.discard)(r["robot"])
         elif topics.untile(topic) == topics.PROJECT_FRAME:
             self.spots += len(msg.get("spots", []))
         elif topic.startswith(topics.TELEMETRY_PREFIX):
@@ -87,7 +89,8 @@ class Monitor:
                   default=None)             # the slowest detect (a tiled arena runs one a camera)
         proto = self.times.get("protocol", {}).get("step_ms")
         streamed = f" setpoint frames {self.links['streamed']}" if self.links["streamed"] else ""
-        return (f"{bar}{clock}{pace} | robots {len(self.robots_seen)} | "
+        lost = f" ({len(self.lost)} lost: {' '.join(map(str, sorted(self.lost)[:8]))})" if self.lost else ""
+        return (f"{bar}{clock}{pace} | robots {len(self.robots_seen)}{lost} | "
                 f"sent {self.links['sent']} acked {self.links['acked']} retried {self.links['retried']} "
                 f"failed {self.links['failed']}{streamed} | {bps:.0f} bit/s out, {data:.0f} data bit/s acked | {st} | "
                 f"detect {det or 0:.1f} ms protocol {proto or 0:.1f} ms")
