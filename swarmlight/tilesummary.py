@@ -44,12 +44,18 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
     def truth_at(s: int) -> dict:
         return truth[stamps[min(bisect.bisect_left(stamps, s), len(stamps) - 1)]] if stamps else {}
 
-    err, err_overlap, twice, lost = [], [], 0, 0
-    seen_last: set[int] = set()
+    err, err_overlap, twice = [], [], 0
+    seen_ever: set[int] = set()
+    missed = {True: [0, 0], False: [0, 0]}      # in an overlap or not: [robot-frames, of them unseen]
     for m in (m for t, m in msgs if t == topics.FUSE_MARKERS):
         ids = [x["id"] for x in m["markers"]]
         twice += len(ids) - len(set(ids))
         tr = truth.get(m["stamp_ns"], {})
+        for rid in seen_ever & set(tr):         # a camera's miss, for a frame: in an overlap, and elsewhere
+            n = missed[grid.in_overlap(tr[rid]["x_m"], tr[rid]["y_m"])]
+            n[0] += 1
+            n[1] += rid not in ids
+        seen_ever |= set(ids)
         for x in m["markers"]:
             r = tr.get(x["id"])
             if r is not None and x.get("pose"):
@@ -57,8 +63,12 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
                 err.append(e)
                 if grid.in_overlap(r["x_m"], r["y_m"]):
                     err_overlap.append(e)
-        lost += sum(1 for rid in seen_last - set(ids) if rid in tr and grid.in_overlap(tr[rid]["x_m"], tr[rid]["y_m"]))
-        seen_last = set(ids)
+    lost = set()        # a track lost: a robot in an overlap the protocol reported lost (unseen for its while)
+    for t, m in msgs:
+        if t == topics.PROTOCOL_STATUS:
+            tr = truth_at(m["stamp_ns"])
+            lost |= {r["robot"] for r in m["robots"] if r.get("lost") and r["robot"] in tr
+                     and grid.in_overlap(tr[r["robot"]]["x_m"], tr[r["robot"]]["y_m"])}
     sent_in_overlap, acked = set(), set()
     for t, m in msgs:
         if t != topics.PROTOCOL_LINK:
@@ -78,7 +88,9 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
     err_overlap.sort()
     return {"pose_err_mm": {"median": _q(err, 0.5), "p95": _q(err, 0.95), "max": _q(err, 1.0)},
             "overlap_pose_err_mm": {"median": _q(err_overlap, 0.5), "max": _q(err_overlap, 1.0)},
-            "counted_twice": twice, "tracks_lost_in_overlap": lost,
+            "counted_twice": twice, "tracks_lost_in_overlap": len(lost),
+            "missed_in_overlap": {"robot_frames": missed[True][0], "unseen": missed[True][1]},
+            "missed_elsewhere": {"robot_frames": missed[False][0], "unseen": missed[False][1]},
             "commands_sent_in_overlap": len(sent_in_overlap),
             "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
             "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1),
