@@ -21,3 +21,5 @@ def test_commands_under_a_stream_are_acked_and_none_goes_wrong(tmp_path):
         d = s["robots"][r]
         assert d["commands_right"] >= 3, (r, d)            # acked commands the truth saw executed once each
         assert d["setpoints"]["executed"] >= 3, (r, d)     # and the stream's setpoints, between them (7 each, a run)
+    # every frame the ELF threw away named by its reason, never by the firmware's number (a header's glitch was "0")
+    assert not [k for k in t["setpoints"]["discarded"] if k.isdigit()], t["setpoints"]["discarded"]

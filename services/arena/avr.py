@@ -33,6 +33,7 @@ EV_DECODED, EV_EXECUTED, EV_DISCARDED, EV_FINISHED, EV_REPEAT, EV_SETPOINT = 1, 
 # why a frame was discarded (firmware/swarmbot.c WHY_*), for the checks the trace word cannot show (a CRC's)
 WHY_ERROR = {2: linkmod.BadHeader, 3: linkmod.ParityError, 5: linkmod.NoData, 6: linkmod.CRCError,
              7: linkmod.BadTrailer, 8: linkmod.Unsynchronised}
+WHY_HEADER = {0: "header: the 1 lasted under half a bit: a glitch", 1: "header: slot 2 read 1, expected 0"}
 HISTORY_NS = 500_000_000             # LED and wheel changes kept for queries this far back
 
 
@@ -258,8 +259,8 @@ class AvrFirmware:
             finally:
                 self.layout = lay
         if self.dual and kind == EV_DISCARDED:             # which layout's frame, the trace does not say
-            return _ev("discarded", t, [], None, f"{WHY_ERROR[why].__name__ if why in WHY_ERROR else why} "
-                                                 "(the firmware's)")
+            why_s = WHY_ERROR[why].__name__ if why in WHY_ERROR else WHY_HEADER.get(why, str(why))
+            return _ev("discarded", t, [], None, f"{why_s} (the firmware's)")
         return self._event1(t, kind, why, word)
 
     def _event1(self, t: int, kind: int, why: int, word: int) -> dict | None:
@@ -291,10 +292,8 @@ class AvrFirmware:
             return {"kind": "finished", "t_ns": t, "bits": None, "command": done,
                     "reason": "replaced" if why else "done", "seq": None}
         if kind == EV_DISCARDED:
-            if why == 0:
-                return _ev("discarded", t, bits[:1], None, "header: the 1 lasted under half a bit: a glitch")
-            if why == 1:
-                return _ev("discarded", t, bits[:2], None, "header: slot 2 read 1, expected 0")
+            if why in WHY_HEADER:
+                return _ev("discarded", t, bits[:why + 1], None, WHY_HEADER[why])
             if why == 4:
                 return _ev("discarded", t, bits, cmd(), f"no ACK within {self.timing.ack_wait_bits} bit periods",
                            seq)
