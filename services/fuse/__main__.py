@@ -23,7 +23,8 @@ def run(args, cfg, bus, stop) -> int:
     conf = core_config(cfg, cal["cam_to_floor"], cal["floor_m"])
     core = FuseCore(conf)
     publish_config(bus, "fuse", conf)
-    stalls = Stalls(bus, topics.FUSE_STALL, [tiles.instance("detect", k) for k in range(len(core.H))], core.stall_s)
+    feeds = [tiles.instance(n, k) for k in range(len(core.H)) for n in ("capture", "detect")]   # a tile's detections
+    stalls = Stalls(bus, topics.FUSE_STALL, feeds, core.stall_s)
     run_core(bus, core, stop, stalls, on_path=True)
     return 0
 
