@@ -50,6 +50,26 @@ def aruco_dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(aruco_dictionary_id(name))
 
 
+# The predefined dictionaries a swarm's tags are drawn from, smallest first: ids 0..N-1 of the first that holds N.
+# 4x4 tags (6 cells across with the border) up to 1000 ids, then the original ArUco's 1024 5x5 (7 cells across: at
+# the same side, each cell 6/7 the size; swarmlight/scenes.py scales the camera to keep the cell's pixels).
+TAG_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000", "DICT_ARUCO_ORIGINAL")
+
+
+def dictionary_ids(name: str) -> int:
+    """How many ids the dictionary holds."""
+    return int(aruco_dictionary(name).bytesList.shape[0])
+
+
+def dictionary_for(ids: int) -> str:
+    """The smallest of TAG_DICTIONARIES holding ids 0..ids-1; a CalibrationError where none does."""
+    for name in TAG_DICTIONARIES:
+        if ids <= dictionary_ids(name):
+            return name
+    raise CalibrationError(f"{ids} tag ids: the largest predefined ArUco dictionary ({TAG_DICTIONARIES[-1]}) holds "
+                           f"{dictionary_ids(TAG_DICTIONARIES[-1])}; more robots need a larger (custom) dictionary")
+
+
 # ---------------------------------------------------------------------------------------------- boards
 
 @dataclass(frozen=True)

@@ -34,18 +34,23 @@ def scene_for(robots: int) -> tuple[str | None, list[str]]:
                      f"(camera.width/height), a larger dictionary (camera.dictionary) and [arena] floor_fill")
 
 
-DICTIONARIES = (50, 100, 250, 1000)      # DICT_4X4_<n>: the ids a scene's dictionary may need
-
-
 def tiled_scene_for(robots: int, count: int) -> tuple[str | None, list[str]]:
     """`up --tiles CxR --robots N`: each tile's camera the scene of its share of the robots (N / tiles), its
-    dictionary large enough for all N ids (docs/tiles.md)."""
+    dictionary the smallest holding all N ids (calibration.dictionary_for, docs/tiles.md). A dictionary of more
+    cells across than the scene's (5x5 past 1000 ids) gets a camera larger by as much, so a cell keeps its pixels."""
+    from .calibration import CalibrationError, aruco_dictionary, dictionary_for
     path, sets = scene_for(-(-robots // max(count, 1)))
-    have = configmod.load(path, sets)["camera"]["dictionary"]
-    size = int(str(have).rsplit("_", 1)[-1])
-    if robots > size:
-        need = next((n for n in DICTIONARIES if n >= robots), None)
-        if need is None:
-            raise SceneError(f"--robots {robots}: no 4x4 dictionary has that many ids (at most {DICTIONARIES[-1]})")
-        sets = [*sets, f'camera.dictionary="DICT_4X4_{need}"']
+    cam = configmod.load(path, sets)["camera"]
+    have = str(cam["dictionary"])
+    if robots <= aruco_dictionary(have).bytesList.shape[0]:
+        return path, sets
+    try:
+        need = dictionary_for(robots)
+    except CalibrationError as e:
+        raise SceneError(f"--robots {robots}: {e}") from None
+    sets = [*sets, f'camera.dictionary="{need}"']
+    cells, cells0 = aruco_dictionary(need).markerSize + 2, aruco_dictionary(have).markerSize + 2
+    if cells > cells0:
+        w, h = (2 * round(int(cam[k]) * cells / cells0 / 2) for k in ("width", "height"))
+        sets += [f"camera.width={w}", f"camera.height={h}"]
     return path, sets

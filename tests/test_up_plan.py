@@ -72,6 +72,22 @@ def test_tiles_start_a_capture_detect_and_project_a_tile_and_fuse(tmp_path):
     assert 'tiles.layout="2x2"' in s and "arena64.toml" in s and "DICT_4X4_1000" in s
 
 
+def test_more_robots_than_4x4_ids_get_the_5x5_dictionary_and_a_camera_whose_cells_keep_their_pixels():
+    from swarmlight import config as configmod, scenes
+    from swarmlight.calibration import aruco_dictionary, dictionary_for
+    assert [dictionary_for(n) for n in (50, 51, 1000, 1001, 1024)] == \
+        ["DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_1000", "DICT_ARUCO_ORIGINAL", "DICT_ARUCO_ORIGINAL"]
+    path, sets = scenes.tiled_scene_for(1024, 4)
+    cam = configmod.load(path, sets)["camera"]
+    base = configmod.load(path, [])["camera"]          # the 256-robot scene's camera: 4x4 tags, 6 cells across
+    assert path.endswith("arena256.toml") and cam["dictionary"] == "DICT_ARUCO_ORIGINAL"
+    assert aruco_dictionary(cam["dictionary"]).bytesList.shape[0] >= 1024
+    for k in ("width", "height"):                        # 7 cells across a 5x5 tag: the camera 7/6 as large
+        assert abs(cam[k] / base[k] - 7 / 6) < 0.01
+    with pytest.raises(PlanError, match="1025 tag ids.*DICT_ARUCO_ORIGINAL.*1024"):
+        plan("--tiles", "3x3", "--robots", "1025")
+
+
 def test_tiles_that_cannot_run_are_refused_before_anything_starts():
     with pytest.raises(PlanError, match="CxR"):
         plan("--tiles", "2by2")

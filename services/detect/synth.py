@@ -94,16 +94,6 @@ def moved(tags: list[SynthTag], k: int, step_px: float = 1.5, turn_rad: float = 
     return out
 
 
-def dictionary_for(n_tags: int) -> str:
-    """The smallest 4x4 ArUco dictionary holding ids 0..n-1."""
-    for size in (50, 100, 250, 1000):
-        if n_tags <= size:
-            return f"DICT_4X4_{size}"
-    if n_tags <= 1024:
-        return "DICT_ARUCO_ORIGINAL"     # 5x5, 1024 ids
-    raise ValueError(f"{n_tags} tags: no predefined ArUco dictionary holds more than 1024")
-
-
 def grid_tags(n: int, size: tuple[int, int] = (640, 480), side_px: float | None = None, seed: int = 0,
               led_bgr=(40, 40, 220)) -> list[SynthTag]:
     """n tags (ids 0..n-1) on a jittered grid over the frame, each at its own seeded angle."""

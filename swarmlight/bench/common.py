@@ -21,7 +21,7 @@ from services.detect import synth
 from services.detect.core import DetectCore
 from services.project.core import ProjectCore
 from swarmlight import config as configmod
-from swarmlight.calibration import embed_camera_calibration
+from swarmlight.calibration import dictionary_for, embed_camera_calibration
 from swarmlight.projector_image import render
 from .. import topics
 
@@ -81,7 +81,7 @@ class Scene:
     side_px: float = field(init=False)
 
     def __post_init__(self):
-        self.dictionary = synth.dictionary_for(self.n)
+        self.dictionary = dictionary_for(self.n)
         w, h = self.size
         cols = max(1, math.ceil(math.sqrt(self.n * w / h)))
         cell = min(w / cols, h / max(1, math.ceil(self.n / cols)))

@@ -27,16 +27,11 @@ from services.arena import motion
 from services.arena.core import ArenaCore
 from services.arena.geometry import tag_to_floor
 from services.detect.core import DetectCore
-from swarmlight.calibration import aruco_dictionary
+from swarmlight.calibration import aruco_dictionary, dictionary_for
 
 from .common import Clock, base_config, scene, stats
 
 CELLS = 6                     # cells across a 4x4 tag: the bits and the black border
-
-
-def dictionary_for(n: int) -> str:
-    return "DICT_4X4_50" if n <= 50 else "DICT_4X4_100" if n <= 100 else "DICT_4X4_250" if n <= 250 \
-        else "DICT_4X4_1000"
 
 
 class Scene:
