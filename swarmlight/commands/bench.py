@@ -4,7 +4,8 @@ Sections (swarmlight/bench/): table1 (the paper's Table I, ours beside the paper
 tags at 640x480..1920x1080 against the camera period and the refresh, refined where either pipeline's largest
 swarm steps from served to not), bus (zenoh frame latency, recorder throughput), link (lockstep simulations of
 1..256 robots), detection (tags found against px a cell, ours beside OpenCV's defaults; its cost at 256 tags),
-bitplanes (the project service's CPU a refresh in bit-plane mode, 16..256 robots, against the 16.7 ms refresh).
+bitplanes (the project service's CPU a refresh in bit-plane mode, 16..256 robots, against the 16.7 ms refresh),
+tiles (each tile camera's detect of 1,024 robots over 2x2 against its camera period, pinned to one core).
 --quick runs a subset of each in under two minutes.
 Every ratio is measured side by side in the same run; OpenCV runs single-threaded so CPU time is all the CPU.
 """
@@ -19,7 +20,7 @@ import time
 
 from .. import config as configmod, topics
 
-SECTIONS = ("table1", "scaling", "bus", "link", "detection", "bitplanes")
+SECTIONS = ("table1", "scaling", "bus", "link", "detection", "bitplanes", "tiles")
 
 
 def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
@@ -33,7 +34,8 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                 "bus": {"frames": 12, "sizes": [[640, 480]], "session_robots": 1, "session_s": 0.5},
                 "link": {"robots": [1], "seconds": 1.0},
                 "detection": {"ppcs": [3.0], "tags": 4, "seeds": [1], "frames": 1, "false_frames": 0,
-                              "cost_frames": 1, "cost_tags": 8, "cost_size": [640, 480]}}
+                              "cost_frames": 1, "cost_tags": 8, "cost_size": [640, 480]},
+                "tiles": {"robots": 16, "layout": "2x2", "frames": 2}}
     if quick:
         return {"table1": {"markers": [1, 8], "messages": int(b.get("quick_messages", 4))},
                 # the points either pipeline's largest swarm is decided at in the full run, unrefined
@@ -44,7 +46,8 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                 "bus": {"frames": 40, "sizes": [[640, 480]], "session_robots": 8, "session_s": 2.0},
                 "link": {"robots": [1, 8], "seconds": 4.0},
                 "detection": {"ppcs": [2.5, 3.0, 4.0, 6.0], "tags": 16, "seeds": [1], "frames": 3,
-                              "false_frames": 0, "cost_frames": 10, "cost_tags": 256, "cost_size": [1920, 1080]}}
+                              "false_frames": 0, "cost_frames": 10, "cost_tags": 256, "cost_size": [1920, 1080]},
+                "tiles": {"robots": 1024, "layout": "2x2", "frames": 10}}
     return {"table1": {"markers": list(range(1, 9)), "messages": int(b.get("messages", 10))},
             "scaling": {"markers": list(b.get("markers", [8, 16, 32, 64, 128, 256, 1024])),
                         "sizes": list(b.get("sizes", [[640, 480], [1280, 720], [1920, 1080]])),
@@ -59,7 +62,9 @@ def plan(quick: bool, cfg: dict, smoke: bool = False) -> dict:
                           "seeds": [1, 2, 3], "frames": int(b.get("detection_frames", 20)),
                           "false_frames": int(b.get("false_identity_frames", 10000)),
                           "cost_frames": int(b.get("camera_frames", 60)), "cost_tags": 256,
-                          "cost_size": [1920, 1080]}}
+                          "cost_size": [1920, 1080]},
+            "tiles": {"robots": int(b.get("tiles_robots", 1024)), "layout": str(b.get("tiles_layout", "2x2")),
+                      "frames": int(b.get("tiles_frames", 60))}}
 
 
 def run(a) -> int:
@@ -151,6 +156,11 @@ def run(a) -> int:
         from ..bench import bitplanes
         res["bitplanes_project"] = bitplanes.run((16, 256) if a.quick else (16, 64, 256), 20 if a.quick else 120)
         bitplanes.print_table(res["bitplanes_project"])
+    if "tiles" in sections:
+        from ..bench import tiled
+        tp = p["tiles"]
+        res["tiles_detect"] = tiled.run(tp["robots"], tp["layout"], tp["frames"], sets=sets)
+        tiled.print_table(res["tiles_detect"])
     res["seconds"] = round(time.perf_counter() - t_start, 1)
     print(f"\nbench: {res['seconds']} s")
     if a.json:
