@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -396,6 +397,28 @@ class Region:
     points: np.ndarray
     pad_m: float = 0.0
 
+    @cached_property
+    def box(self) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1): the box round its points."""
+        p = np.asarray(self.points, float).reshape(-1, 2)
+        return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
+
+
+def within(point, regions: list[Region], distance: float) -> list[Region]:
+    """The regions whose padded polyline comes nearer POINT than DISTANCE: path_distance(point, o.points) - o.pad_m
+    < distance, exactly; the distance to each one's box (never more than to its points) first, in one pass, so
+    that only the near ones are measured (1,024 robots: 7 M path_distance calls in 2 s of a run, 60 % of its time)."""
+    if not regions:
+        return []
+    x, y = float(point[0]), float(point[1])
+    b = np.array([o.box for o in regions])
+    pad = np.array([o.pad_m for o in regions])
+    dx = np.maximum(np.maximum(b[:, 0] - x, x - b[:, 2]), 0.0)
+    dy = np.maximum(np.maximum(b[:, 1] - y, y - b[:, 3]), 0.0)
+    near = np.flatnonzero(np.hypot(dx, dy) - pad < distance)
+    start = np.array([x, y])
+    return [regions[i] for i in near if path_distance(start, regions[i].points) - regions[i].pad_m < distance]
+
 
 class MoveFilter:
     """The safety filter for quantised moves (stop-and-wait: a (left, right, duration) move at a time a robot).
@@ -458,9 +481,7 @@ class MoveFilter:
             return tuple(move)
         # only the regions a move could reach matter (the longest move's travel and its error)
         reach = linkmod.MAX_SPEED * self.unit * max(linkmod.DURATIONS_MS) / 1000 * (1 + self.cfg.move_error)
-        start = np.asarray(pose[:2], float)
-        others = [o for o in others
-                  if path_distance(start, o.points) - o.pad_m < self.cfg.min_distance_m + reach + 1e-6]
+        others = within(pose[:2], others, self.cfg.min_distance_m + reach + 1e-6)
         if self.clear(pose, move, others, start_pad, heading_error):
             return tuple(move)
         from swarmlight.drive import nearest_move

@@ -118,3 +118,15 @@ def test_prediction_follows_the_arena_motion():
     left, right = 0.1 - 0.8 * 0.075, 0.1 + 0.8 * 0.075
     x, y, h = motion.drive(poses[:, 0], poses[:, 1], poses[:, 2], np.array([left]), np.array([right]), 0.15, 0.5)
     assert np.allclose(ahead[0], [x[0], y[0], h[0]])
+
+
+def test_the_regions_within_a_distance_are_exactly_those_path_distance_puts_there():
+    import numpy as np
+    from swarmlight.safety import Region, path_distance, within
+    rng = np.random.default_rng(4)
+    regions = [Region(rng.uniform(0, 2, (int(rng.integers(1, 6)), 2)), float(rng.uniform(0, 0.05)))
+               for _ in range(400)]
+    for p in rng.uniform(0, 2, (20, 2)):
+        for d in (0.05, 0.3, 1.0):
+            want = [o for o in regions if path_distance(p, o.points) - o.pad_m < d]
+            assert within(p, regions, d) == want
