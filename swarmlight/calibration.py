@@ -200,6 +200,16 @@ class CameraCalibration:
         return cls(k, dist, tuple(int(v) for v in size) if size else None, d.get("rms_px"))
 
 
+def camera_lens(cam: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """The [camera] section's lens for its own mode, (K, dist_coeffs), from its embedded intrinsics
+    (embed_camera_calibration); None without them."""
+    intr = cam.get("intrinsics")
+    if not intr:
+        return None
+    c = CameraCalibration.from_dict(intr, "[camera] intrinsics")
+    return scaled_intrinsics(c.camera_matrix, c.image_size, (int(cam["width"]), int(cam["height"]))), c.dist_coeffs
+
+
 def scaled_intrinsics(K, calib_size: tuple[int, int] | None, frame_size: tuple[int, int]) -> np.ndarray:
     """The intrinsics of a calibration made at calib_size (w, h) for the camera's frame_size mode: scaled by
     the width, then centre-cropped vertically, as a webcam's modes share its sensor (the C270's 4:3 modes and

@@ -57,7 +57,8 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def apply(H: np.ndarray, p) -> np.ndarray:
     """Points P (N, 2, or any shape of N x 2 numbers) through the homography H: (N, 2)."""
     p = np.asarray(p, float).reshape(-1, 2)
-    q = np.c_[p, np.ones(len(p))] @ np.asarray(H).T
+    H = np.asarray(H, float)
+    q = p @ H[:, :2].T + H[:, 2]
     return q[:, :2] / q[:, 2:3]
 
 
@@ -89,8 +90,12 @@ class FloorFrame:
         self.dist = None if dist_coeffs is None else np.asarray(dist_coeffs, float).ravel()
 
     @classmethod
-    def from_truth(cls, markers: list[dict], truth: dict, tag_m: float) -> "FloorFrame | None":
-        """From a detections message's tags and the arena's truth of the same stamp; None with no tag in both."""
+    def from_truth(cls, markers: list[dict], truth: dict, tag_m: float, camera_matrix=None,
+                   dist_coeffs=None) -> "FloorFrame | None":
+        """From a detections message's tags and the arena's truth of the same stamp; None with no tag in both. With
+        the camera's lens (camera_matrix, dist_coeffs) the homography is fitted on undistorted pixels and to_floor
+        undistorts: a lens's distortion is no plane's homography (the C270's puts a tile camera's corners ~7 mm off
+        the floor, docs/tiles.md)."""
         robots = {int(r["id"]): r for r in truth.get("robots", [])}
         src, dst = [], []
         for m in markers:
@@ -102,19 +107,25 @@ class FloorFrame:
         fw = truth.get("floor_m")
         if not src or not fw:
             return None
-        return cls(fit_homography(np.array(src), np.array(dst)), (0.0, 0.0, float(fw[0]), float(fw[1])))
+        lens = cls(np.eye(3), (0.0, 0.0, 1.0, 1.0), camera_matrix, dist_coeffs)
+        return cls(fit_homography(lens.undistorted(src), np.array(dst)), (0.0, 0.0, float(fw[0]), float(fw[1])),
+                   camera_matrix, dist_coeffs)
 
     @classmethod
     def from_arena_frame(cls, d: dict) -> "FloorFrame":
         """The arena frame file's content (swarmlight/app/frame.py ArenaFrame.to_json)."""
         return cls(d["homography"], d["floor_m"], d.get("camera_matrix"), d.get("dist_coeffs"))
 
-    def to_floor(self, px) -> np.ndarray:
+    def undistorted(self, px) -> np.ndarray:
+        """Camera px (distorted) -> the pinhole's px of the same camera (unchanged without a lens)."""
         p = np.asarray(px, float).reshape(-1, 2)
         if self.K is not None and self.dist is not None and np.any(self.dist):
             import cv2
             p = cv2.undistortPoints(p.reshape(-1, 1, 2), self.K, self.dist, P=self.K).reshape(-1, 2)
-        return apply(self.H, p)
+        return p
+
+    def to_floor(self, px) -> np.ndarray:
+        return apply(self.H, self.undistorted(px))
 
     def poses(self, markers: list[dict]) -> dict[int, tuple[float, float, float]]:
         """Each tag's (x, y, heading) on the floor from its corners."""

@@ -5,7 +5,9 @@ Calibration, per tile k, as on hardware and with nothing taken from the arena's 
 - projector k: its ChArUco board shown alone, seen by camera k, fitted as `calibrate projector` fits one
   (camera k px -> projector k px);
 - camera k to the floor: the tags camera k sees in its first frame against the arena's truth (the tape measure,
-  as `calibrate arena --truth` does for one camera): camera k px -> floor m.
+  as `calibrate arena --truth` does for one camera): camera k px, undistorted by the camera's known lens
+  ([camera] calibration, as `calibrate camera` gives it), -> floor m. Both homographies are of undistorted px, so
+  mosaic -> projector k through them is a pinhole's (a lens's distortion is no homography: docs/tiles.md).
 The project service of tile k then maps the mosaic frame to its projector through both.
 Orchestration layer: it builds the services' cores.
 """
@@ -15,7 +17,7 @@ import numpy as np
 
 from . import calibration as cal
 from . import tiles, topics
-from .floor import FloorFrame
+from .floor import FloorFrame, fit_homography
 from .replaycheck import load_core
 from .startup import live_board
 
@@ -39,19 +41,26 @@ def calibrate(cfg: dict) -> dict:
     first = dict(arena.initial())
     truth = first[topics.ARENA_TRUTH]
     tag_m = float(arena.tag_m)
+    full = cal.embed_camera_calibration(cfg)
+    K, dist = cal.camera_lens(full["camera"]) or (None, None)
+    lens = FloorFrame(np.eye(3), (0, 0, 1, 1), K, dist)
     out = {"cam_to_proj": [], "cam_to_floor": [], "floor_m": [arena.floor_w, arena.floor_h], "rms_px": [],
-           "tags": []}
+           "tags": [], "camera_matrix": [], "dist_coeffs": []}
     for k in range(arena.grid.count):
         res = cal.find_projector_homography(arena.render_tile_view(k, k, image), board, size)
-        out["cam_to_proj"].append(np.asarray(res.homography_cam_to_proj, float).tolist())
+        inl = res.inliers
+        out["cam_to_proj"].append(fit_homography(lens.undistorted(res.points_cam[inl]),
+                                                 res.points_proj[inl]).tolist())
         out["rms_px"].append(float(res.rms_px))
-        det = DetectCore(detect_cc(cal.embed_camera_calibration(cfg)))
+        det = DetectCore(detect_cc(full))
         markers = det.detections(decode_frame(first[topics.tile(k, topics.ARENA_FRAME)]))["markers"]
         if len(markers) < 2:
             raise cal.CalibrationError(f"tile {k}: camera {k} sees {len(markers)} tag(s) in its first frame; its "
                                        f"floor fit needs at least 2 (more robots, or a smaller overlap)")
-        frame = FloorFrame.from_truth(markers, truth, tag_m)
+        frame = FloorFrame.from_truth(markers, truth, tag_m, K, dist)
         out["cam_to_floor"].append(frame.H.tolist())
+        out["camera_matrix"].append(None if K is None else np.asarray(K).tolist())
+        out["dist_coeffs"].append(None if dist is None else np.asarray(dist).ravel().tolist())
         out["tags"].append(len(markers))
     return out
 
@@ -76,7 +85,7 @@ def core_configs(cfg: dict, calib: dict) -> dict[str, tuple[str, dict]]:
         H = tiles.mosaic_to_projector(calib["cam_to_proj"][k], calib["cam_to_floor"][k])
         out[f"project/{k}"] = ("project", {**project_cc(full, H.tolist(), lockstep=True), "tile": k,
                                            "rename": tiles.tile_rename(k, tiles.TILE_KEYS["project"], fused)})
-    out["fuse"] = ("fuse", fuse_cc(full, calib["cam_to_floor"], calib["floor_m"]))
+    out["fuse"] = ("fuse", fuse_cc(full, calib["cam_to_floor"], calib["floor_m"], tiles.lenses(calib)))
     out["mission"] = ("mission", {**mission_cc(full), "rename": dict(fused)})
     out["protocol"] = ("protocol", {**protocol_cc(full), "rename": dict(fused)})
     return out

@@ -212,6 +212,14 @@ def mosaic_to_projector(cam_to_proj, cam_to_floor) -> np.ndarray:
     return H / H[2, 2]
 
 
+def lenses(calib: dict) -> list[dict | None]:
+    """Each tile camera's lens of a calibration ({camera_matrix, dist_coeffs}, None where it has none): its
+    cam_to_floor and cam_to_proj are homographies of pixels undistorted by it (swarmlight/tileloop.py)."""
+    n = len(calib["cam_to_floor"])
+    Ks, ds = calib.get("camera_matrix") or [None] * n, calib.get("dist_coeffs") or [None] * n
+    return [None if K is None else {"camera_matrix": K, "dist_coeffs": d or []} for K, d in zip(Ks, ds)]
+
+
 def read_calibration(cfg: dict) -> dict:
     """The tiles' calibration ([tiles] calibration: `up` writes it, swarmlight/tileloop.py fits it): each tile's
     cam_to_proj and cam_to_floor homographies and the floor; a missing or broken one is a TileConfigError."""

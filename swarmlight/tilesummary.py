@@ -83,3 +83,33 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
             "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
             "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1),
             "spots_shown": spots_off_their_tile(msgs)[0], "spots_off_their_tile": spots_off_their_tile(msgs)[1]}
+
+
+def view_pose_errors(msgs: list[tuple[str, dict]], grid: Grid, to_floor: list) -> list[dict]:
+    """Each camera's own view of the robots in an overlap, against the truth (issue 30: "within 5 mm of the truth in
+    both cameras' views"): tile k's detections mapped by to_floor[k] (camera px -> floor m, as fuse maps them), the
+    tag's centre against the robot's true x, y. Per tile: how many views, the median and the largest error (mm), and
+    the worst one's robot, stamp and distance of its tag from its image's edge (px)."""
+    truth = {m["stamp_ns"]: {r["id"]: r for r in m["robots"]} for t, m in msgs if t == topics.ARENA_TRUTH}
+    out = []
+    for k, f in enumerate(to_floor):
+        key = topics.tile(k, topics.DETECT_MARKERS)
+        errs, worst = [], None
+        for m in (m for t, m in msgs if t == key):
+            tr = truth.get(m["stamp_ns"], {})
+            w, h = int(m["width"]), int(m["height"])
+            for x in m["markers"]:
+                r = tr.get(x["id"])
+                if r is None or not grid.in_overlap(r["x_m"], r["y_m"]):
+                    continue
+                p = f(x["centre"])
+                e = math.hypot(float(p[0]) - r["x_m"], float(p[1]) - r["y_m"])
+                errs.append(e)
+                if worst is None or e > worst[0]:
+                    c = x["centre"]
+                    worst = (e, x["id"], m["stamp_ns"], min(c[0], c[1], w - 1 - c[0], h - 1 - c[1]))
+        errs.sort()
+        out.append({"tile": k, "views": len(errs), "median_mm": _q(errs, 0.5), "max_mm": _q(errs, 1.0),
+                    "worst": None if worst is None else {"robot": worst[1], "stamp_ns": worst[2],
+                                                         "edge_px": round(float(worst[3]), 1)}})
+    return out

@@ -7,7 +7,7 @@ import pytest
 from swarmlight import config as configmod, tileloop
 from swarmlight.inprocess import run
 from swarmlight.summary import summarise
-from swarmlight.tilesummary import spots_off_their_tile, tile_figures
+from swarmlight.tilesummary import spots_off_their_tile, tile_figures, view_pose_errors
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +36,12 @@ def test_packets_are_acked_across_the_seams_and_none_is_wrong(session):
     assert f["pose_err_mm"]["max"] < 5.0                      # fused poses against the truth
     assert cores["protocol"].owners.counters["handoffs"] >= 1
     assert cores["fuse"].counters["in_overlap"] > 0
+
+
+def test_every_cameras_own_view_of_the_robots_in_an_overlap_is_within_5_mm_of_the_truth(session):
+    cores, msgs, _ = session
+    views = view_pose_errors(msgs, cores["arena"].grid, [lambda p, f=f: f.to_floor([p])[0] for f in cores["fuse"].frames])
+    assert all(v["views"] > 50 and v["max_mm"] < 5.0 for v in views), views
 
 
 def test_each_projector_shows_only_its_own_robots_spots(session):

@@ -20,7 +20,7 @@ def run(args, cfg, bus, stop) -> int:
     except tiles.TileConfigError as e:
         print(f"fuse: {e}", file=sys.stderr, flush=True)
         return 2
-    conf = core_config(cfg, cal["cam_to_floor"], cal["floor_m"])
+    conf = core_config(cfg, cal["cam_to_floor"], cal["floor_m"], tiles.lenses(cal))
     core = FuseCore(conf)
     publish_config(bus, "fuse", conf)
     run_core(bus, core, stop, on_path=True)

@@ -3,8 +3,9 @@
 Inputs `swarm/tile/<k>/detect/markers` (camera k's pixels), output `swarm/fuse/markers`: a `detections` message
 whose pixels are the mosaic frame's (arena millimetres from the floor's corner: swarmlight.tiles.MOSAIC_PX_PER_M),
 so the protocol, the mission and every projector read it as they read one camera's (docs/tiles.md). Each tile's
-points are mapped through its camera's floor homography (`[fuse] tiles[k].homography`: camera px -> floor m,
-fitted from reference points as `calibrate arena` fits one camera's).
+points are mapped through its camera's floor frame (swarmlight.floor.FloorFrame: `[fuse] tiles[k].homography`,
+camera px -> floor m, fitted from reference points as `calibrate arena` fits one camera's, of pixels undistorted by
+`tiles[k].camera_matrix` and `dist_coeffs` where the tile has them).
 
 - Counted once: a tag id seen by several cameras is one robot.
 - The better view: the camera whose view has the tag's centre farthest from its image's edge (lens and blur are
@@ -23,7 +24,7 @@ from collections import Counter
 import numpy as np
 
 from swarmlight import topics
-from swarmlight.floor import apply
+from swarmlight.floor import FloorFrame
 from swarmlight.lockstep import LatestAnswer
 from swarmlight.tiles import MOSAIC_PX_PER_M, section as tiles_section
 
@@ -58,6 +59,8 @@ class FuseCore:
         floor = f.get("floor_m") or []
         if len(floor) != 2 or min(float(v) for v in floor) <= 0:
             raise FuseConfigError(f"fuse: [fuse] floor_m = {floor!r}: the floor's [width, height] in m")
+        self.frames = [FloorFrame(H, (0.0, 0.0, *map(float, floor)), v.get("camera_matrix"), v.get("dist_coeffs"))
+                       for H, v in zip(self.H, views)]
         self.size = (int(round(float(floor[0]) * MOSAIC_PX_PER_M)), int(round(float(floor[1]) * MOSAIC_PX_PER_M)))
         self.margin = float(f["view_margin_px"])
         self.inputs = tuple(topics.tile(k, topics.DETECT_MARKERS) for k in range(len(self.H)))
@@ -112,13 +115,18 @@ class FuseCore:
 
     def _mapped(self, m: dict, k: int, views: int) -> dict:
         """A marker of camera k's pixels in the mosaic frame's (floor m x MOSAIC_PX_PER_M)."""
-        H = self.H[k]
         s = MOSAIC_PX_PER_M
-
-        def px(p):
-            return np.round(apply(H, p) * s, 3)
-        corners = px(m["corners"])
-        centre = px([m["centre"]])[0]
+        spot, led = m.get("spot"), m.get("led")
+        # every point of the marker through the floor frame at once: corners, centre, [spot centre, outline], [LED]
+        pts = [np.asarray(m["corners"], float).reshape(-1, 2), np.asarray(m["centre"], float).reshape(1, 2)]
+        if spot:
+            pts += [np.asarray(spot["centre"], float).reshape(1, 2), np.asarray(spot["outline"], float).reshape(-1, 2)]
+        if led and led.get("centre"):
+            pts.append(np.asarray(led["centre"], float).reshape(1, 2))
+        mapped = iter(np.split(np.round(self.frames[k].to_floor(np.concatenate(pts)) * s, 3),
+                               np.cumsum([len(p) for p in pts])[:-1]))
+        corners = next(mapped)
+        centre = next(mapped)[0]
         top = (corners[0] + corners[1]) / 2
         heading = math.atan2(float(top[1] - centre[1]), float(top[0] - centre[0]))
         out = {"id": int(m["id"]), "corners": corners.tolist(), "centre": centre.tolist(),
@@ -126,28 +134,27 @@ class FuseCore:
                "pose": {"x_m": round(float(centre[0]) / s, 6), "y_m": round(float(centre[1]) / s, 6),
                         "heading_rad": round(heading, 6)},
                "tile": k, "views": views}
-        spot = m.get("spot")
         if spot:
-            c_cam = np.asarray(spot["centre"], float)
-            o_cam = np.asarray(spot["outline"], float).reshape(-1, 2)
-            c, o = px([c_cam])[0], px(o_cam)
+            c_cam, o_cam = pts[2][0], pts[3]
+            c, o = next(mapped)[0], next(mapped)
             scale = float(np.linalg.norm(o - c, axis=1).mean() / max(np.linalg.norm(o_cam - c_cam, axis=1).mean(),
                                                                      1e-9))
             pr = spot.get("panel_radius")
             out["spot"] = {"centre": c.tolist(), "outline": o.tolist(),
                            "panel_radius": None if pr is None else round(float(pr) * scale, 3)}
-        led = m.get("led")
         if led:
-            out["led"] = {**led, **({"centre": px([led["centre"]])[0].tolist()} if led.get("centre") else {})}
+            out["led"] = {**led, **({"centre": next(mapped)[0].tolist()} if led.get("centre") else {})}
         else:
             out["led"] = led
         return out
 
 
-def core_config(cfg: dict, homographies: list, floor_m) -> dict:
-    """The core's config: [fuse] with each tile camera's floor homography (the shell's calibration) and the floor."""
+def core_config(cfg: dict, homographies: list, floor_m, lenses: list | None = None) -> dict:
+    """The core's config: [fuse] with each tile camera's floor homography and lens (the shell's calibration:
+    swarmlight.tiles.lenses) and the floor."""
     f = {**DEFAULTS, **(cfg.get("fuse") or {})}
-    f["tiles"] = [{"homography": np.asarray(H, float).tolist()} for H in homographies]
+    f["tiles"] = [{"homography": np.asarray(H, float).tolist(), **(lens or {})}
+                  for H, lens in zip(homographies, lenses or [None] * len(homographies))]
     f["floor_m"] = [float(v) for v in floor_m]
     # the layout, for what shows the tiles from a recording (swarmlight/mosaic.py from_fuse): fuse itself needs none
     t = tiles_section(cfg)
