@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -397,12 +396,6 @@ class Region:
     points: np.ndarray
     pad_m: float = 0.0
 
-    @cached_property
-    def box(self) -> tuple[float, float, float, float]:
-        """(x0, y0, x1, y1): the box round its points."""
-        p = np.asarray(self.points, float).reshape(-1, 2)
-        return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
-
 
 def within(point, regions: list[Region], distance: float) -> list[Region]:
     """The regions whose padded polyline comes nearer POINT than DISTANCE: path_distance(point, o.points) - o.pad_m
@@ -411,10 +404,13 @@ def within(point, regions: list[Region], distance: float) -> list[Region]:
     if not regions:
         return []
     x, y = float(point[0]), float(point[1])
-    b = np.array([o.box for o in regions])
+    pts = [np.asarray(o.points, float).reshape(-1, 2) for o in regions]
+    first = np.cumsum([0] + [len(q) for q in pts[:-1]])
+    allp = np.concatenate(pts)
+    lo, hi = np.minimum.reduceat(allp, first, axis=0), np.maximum.reduceat(allp, first, axis=0)
     pad = np.array([o.pad_m for o in regions])
-    dx = np.maximum(np.maximum(b[:, 0] - x, x - b[:, 2]), 0.0)
-    dy = np.maximum(np.maximum(b[:, 1] - y, y - b[:, 3]), 0.0)
+    dx = np.maximum(np.maximum(lo[:, 0] - x, x - hi[:, 0]), 0.0)
+    dy = np.maximum(np.maximum(lo[:, 1] - y, y - hi[:, 1]), 0.0)
     near = np.flatnonzero(np.hypot(dx, dy) - pad < distance)
     start = np.array([x, y])
     return [regions[i] for i in near if path_distance(start, regions[i].points) - regions[i].pad_m < distance]

@@ -120,6 +120,7 @@ class MissionCore:
         self.first_markers: list | None = None
         self.truths: dict[int, dict] = {}
         self.pose: dict[int, tuple[float, float, float]] = {}     # each robot's last pose seen, metres
+        self._standing: dict[int, tuple] = {}      # robot -> (its pose, the Region where it stands)
         # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error, move]
         self.moves: dict[int, list] = {}
         self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
@@ -184,7 +185,10 @@ class MissionCore:
         for r, p in self.pose.items():
             if r == robot:
                 continue
-            out.append(safety.Region(np.array([p[:2]], float)))
+            stand = self._standing.get(r)
+            if stand is None or stand[0] != p:          # made once a pose: a robot's regions are asked for each move
+                stand = self._standing[r] = (p, safety.Region(np.array([p[:2]], float)))
+            out.append(stand[1])
             out.extend(mv[0] for mv in self.moves.get(r, []) if mv[1] > now)
         return out
 
