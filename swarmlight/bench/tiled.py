@@ -2,7 +2,7 @@
 `up --sim --tiles CxR --robots N` runs (swarmlight/scenes.py tiled_scene_for), each tile's camera frames of it as
 the tiled arena renders them (services/arena/tiled.py: its own mount and lens), the robots moving between frames as
 the detection section's scene moves them; each tile's DetectCore (its own, as on its own host; tracking as
-configured) times its frames, pinned to one core (os.sched_setaffinity), against the camera period (1000 / camera.fps).
+configured) times its frames (DetectCore.detections: the whole stage, as the detect service runs it), pinned to one core (os.sched_setaffinity), against the camera period (1000 / camera.fps).
 Beside each tile's figures: that core's load and steal over its frames from /proc/stat (a shared machine's other
 work shows there), the tags whole in its view and the ones found (within a cell of the truth: detection.score).
 The tiles are timed one after another on the same core: each tile's figure is what one core a tile gives it.
@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import statistics
 
-import cv2
 import numpy as np
 
 from services.arena import motion
@@ -93,10 +92,11 @@ def run(robots: int = 1024, layout: str = "2x2", count: int = 30, seed: int = 5,
         for k, views in enumerate(frames(arena, count, seed)):
             stamp = int(round((k + 1) * 1e9 / float(cfg["camera"]["fps"])))
             for t, (img, truth) in enumerate(views):
-                gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
                 a = cpu_times(core)
-                with Clock() as c:
-                    ids, corners = dets[t].track_tags(gray, stamp) if dets[t].tracking else dets[t].find_tags(gray)
+                with Clock() as c:         # the whole stage: tags, poses, LED colours, spots, the message
+                    markers = dets[t].detections(img, stamp, k)["markers"]
+                ids = np.array([m["id"] for m in markers], int)
+                corners = np.array([m["corners"] for m in markers], float).reshape(-1, 4, 2)
                 p = per[t]
                 p["stat"].append((a, cpu_times(core)))
                 whole = ((truth[..., 0] >= 0) & (truth[..., 0] < w) & (truth[..., 1] >= 0)
