@@ -108,6 +108,7 @@ class DetectCore:
         self.dictionary = aruco_dictionary_name(det.get("dictionary") or cam.get("dictionary") or "DICT_4X4_50")
         self._params = detector_parameters(det)
         self._perimeter_rates = (self._params.minMarkerPerimeterRate, self._params.maxMarkerPerimeterRate)
+        self._frame_side = 0          # the larger side of the frame being tracked: its windows' least perimeter
         self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), self._params)
         types = config.get("robot_types") or {}
         self.robot_types = {n: RobotGeometry.from_config(t, f"robot_types.{n}") for n, t in types.items()}
@@ -212,9 +213,13 @@ class DetectCore:
         the quiet zone's own square as a candidate at the edge, and the tag's square nested in it with it)."""
         p = SEARCH_PAD
         # ArUco's perimeter bounds are rates of the image's larger side: kept to the same px as the image's own, or
-        # the padding would raise the least perimeter a tag needs (docs/benchmarks.md, issue 25)
+        # the padding would raise the least perimeter a tag needs (docs/benchmarks.md, issue 25); a window of the
+        # frame (tracking's searches) keeps the frame's least perimeter in px, as a search of the whole frame has it
+        # (of a window's own side, a 106 px window took every 2 px contour for a candidate: 1.8 ms a window, 14 to
+        # 25 a frame at 400 tags of 2986x1680; 0.9 ms with the frame's)
         big = max(gray.shape[:2])
-        self._params.minMarkerPerimeterRate = self._perimeter_rates[0] * big / (big + 2 * p)
+        least = max(big, self._frame_side)
+        self._params.minMarkerPerimeterRate = self._perimeter_rates[0] * least / (big + 2 * p)
         self._params.maxMarkerPerimeterRate = self._perimeter_rates[1] * big / (big + 2 * p)
         self.detector.setDetectorParameters(self._params)
         corners, ids, _ = self.detector.detectMarkers(cv2.copyMakeBorder(gray, p, p, p, p, cv2.BORDER_REPLICATE))
@@ -229,6 +234,7 @@ class DetectCore:
         (tracking.mask_tags); an id found there that is also tracked is dropped at both places (one of them is
         false), and, as after a tag lost, the next frame is searched whole."""
         size = gray.shape[:2]
+        self._frame_side = max(size)
         tr = self._tracks
         whole = (tr is None or not len(tr[0]) or tr[2] != size or self._last_stamp is None
                  or stamp_ns <= self._last_stamp or self._search_whole)
@@ -284,6 +290,7 @@ class DetectCore:
         self._tracks = (ids, corners, size)
         self._last_stamp = int(stamp_ns)
         self.last_counters = counts
+        self._frame_side = 0
         return ids, corners
 
     def _reanchor(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
