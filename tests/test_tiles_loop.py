@@ -40,7 +40,8 @@ def test_packets_are_acked_across_the_seams_and_none_is_wrong(session):
 
 def test_every_cameras_own_view_of_the_robots_in_an_overlap_is_within_5_mm_of_the_truth(session):
     cores, msgs, _ = session
-    views = view_pose_errors(msgs, cores["arena"].grid, [lambda p, f=f: f.to_floor([p])[0] for f in cores["fuse"].frames])
+    to_floor = [lambda p, f=f: f.to_floor([p])[0] for f in cores["fuse"].frames]     # as fuse maps each view
+    views = view_pose_errors(msgs, cores["arena"].grid, to_floor)
     assert all(v["views"] > 50 and v["max_mm"] < 5.0 for v in views), views
 
 

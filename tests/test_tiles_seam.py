@@ -12,7 +12,8 @@ from swarmlight import config as configmod, tileloop, tiles, topics
 from swarmlight.calibration import embed_camera_calibration
 from swarmlight.frames import decode_frame
 
-# the 256-robot tiled scene's floor and cameras (5.1 x 2.9 m, config/arena64.toml's 1280x720 a tile), 44 robots (as many as stand on its seams 0.26 m apart)
+# the 256-robot tiled scene's floor and cameras (5.1 x 2.9 m, config/arena64.toml's 1280x720 a tile), 44 robots
+# (as many as stand on its seams 0.26 m apart)
 SCENE = ['tiles.layout="2x2"', "arena.robots=44", 'arena.robot_type="swarmbot5"', 'detect.robot_type="swarmbot5"',
          "camera.width=1280", "camera.height=720", "arena.floor_width_m=5.1", "arena.floor_height_m=2.9",
          "arena.seed=5"]

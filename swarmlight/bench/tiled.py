@@ -1,11 +1,12 @@
 """Tiled detect section (issue 30: "each tile's detect within its camera period, one core a tile"): the scene
 `up --sim --tiles CxR --robots N` runs (swarmlight/scenes.py tiled_scene_for), each tile's camera frames of it as
 the tiled arena renders them (services/arena/tiled.py: its own mount and lens), the robots moving between frames as
-the detection section's scene moves them; each tile's DetectCore (its own, as on its own host; tracking as
-configured) times its frames (DetectCore.detections: the whole stage, as the detect service runs it), pinned to one core (os.sched_setaffinity), against the camera period (1000 / camera.fps).
-Beside each tile's figures: that core's load and steal over its frames from /proc/stat (a shared machine's other
-work shows there), the tags whole in its view and the ones found (within a cell of the truth: detection.score).
-The tiles are timed one after another on the same core: each tile's figure is what one core a tile gives it.
+the detection section's scene moves them. Each tile's own DetectCore (as on its own host; tracking as configured)
+times its frames (DetectCore.detections: the whole stage, as the detect service runs it), pinned to one core
+(os.sched_setaffinity), against the camera period (1000 / camera.fps). Beside each tile's figures: that core's load
+and steal over its frames from /proc/stat (a shared machine's other work shows there), the tags whole in its view
+and the ones found (within a cell of the truth: detection.score). The tiles are timed one after another on the same
+core: each tile's figure is what one core a tile gives it.
 """
 from __future__ import annotations
 
