@@ -397,6 +397,25 @@ class Region:
     pad_m: float = 0.0
 
 
+def within(point, regions: list[Region], distance: float) -> list[Region]:
+    """The regions whose padded polyline comes nearer POINT than DISTANCE: path_distance(point, o.points) - o.pad_m
+    < distance, exactly; the distance to each one's box (never more than to its points) first, in one pass, so
+    that only the near ones are measured (1,024 robots: 7 M path_distance calls in 2 s of a run, 60 % of its time)."""
+    if not regions:
+        return []
+    x, y = float(point[0]), float(point[1])
+    pts = [np.asarray(o.points, float).reshape(-1, 2) for o in regions]
+    first = np.cumsum([0] + [len(q) for q in pts[:-1]])
+    allp = np.concatenate(pts)
+    lo, hi = np.minimum.reduceat(allp, first, axis=0), np.maximum.reduceat(allp, first, axis=0)
+    pad = np.array([o.pad_m for o in regions])
+    dx = np.maximum(np.maximum(lo[:, 0] - x, x - hi[:, 0]), 0.0)
+    dy = np.maximum(np.maximum(lo[:, 1] - y, y - hi[:, 1]), 0.0)
+    near = np.flatnonzero(np.hypot(dx, dy) - pad < distance)
+    start = np.array([x, y])
+    return [regions[i] for i in near if path_distance(start, regions[i].points) - regions[i].pad_m < distance]
+
+
 class MoveFilter:
     """The safety filter for quantised moves (stop-and-wait: a (left, right, duration) move at a time a robot).
     `safe` gives the nearest quantised move to the one wanted whose whole swept path keeps the robot D (two bodies
@@ -458,9 +477,7 @@ class MoveFilter:
             return tuple(move)
         # only the regions a move could reach matter (the longest move's travel and its error)
         reach = linkmod.MAX_SPEED * self.unit * max(linkmod.DURATIONS_MS) / 1000 * (1 + self.cfg.move_error)
-        start = np.asarray(pose[:2], float)
-        others = [o for o in others
-                  if path_distance(start, o.points) - o.pad_m < self.cfg.min_distance_m + reach + 1e-6]
+        others = within(pose[:2], others, self.cfg.min_distance_m + reach + 1e-6)
         if self.clear(pose, move, others, start_pad, heading_error):
             return tuple(move)
         from swarmlight.drive import nearest_move
