@@ -214,13 +214,18 @@ class Sim:
         """A goal a body fits on, away from every robot and pending goal; None when the floor has none now."""
         c = self.safety_cfg
         keep, D = c.radius_m + c.margin_m + 0.01, c.min_distance_m + 0.01     # room for the camera's error
-        taken = [tuple(p[:2]) for p in self.pose] + [g for g, _, _ in pending.values()]
+        taken = np.array([tuple(p[:2]) for p in self.pose] + [g for g, _, _ in pending.values()], float)
         x0, y0, x1, y1 = self.floor
-        for _ in range(2000):
-            g = (float(self.rng.uniform(x0 + keep, x1 - keep)), float(self.rng.uniform(y0 + keep, y1 - keep)))
-            if all(math.dist(g, q) >= D for q in taken):
-                return g
-        return None
+        # the 2000 draws at once (the run's time went here), the generator then left as one draw at a time would
+        # leave it: the first that fits and every draw before it taken, the rest given back (the same goals)
+        state = self.rng.bit_generator.state
+        g = self.rng.uniform((x0 + keep, y0 + keep), (x1 - keep, y1 - keep), (2000, 2))
+        ok = np.flatnonzero(np.all(np.hypot(*(g[:, None, :] - taken[None, :, :]).transpose(2, 0, 1)) >= D, 1))
+        if not len(ok):
+            return None
+        self.rng.bit_generator.state = state
+        self.rng.uniform(size=2 * ok[0] + 2)
+        return float(g[ok[0], 0]), float(g[ok[0], 1])
 
     def _done(self, res: Result) -> Result:
         res.sim_s = self.t
