@@ -16,6 +16,7 @@ CONFIG = configmod.load()
 FLOOR_6 = (0.0, 0.0, 1.2, 0.9)
 BITPLANE = SimConfig()                                           # 30 Hz setpoints, 0.1 s camera to wheels
 SIXTY_HZ = SimConfig(setpoint_hz=3.0, link_latency_s=0.3)       # a setpoint frame at 60 slots a second: ~0.3 s
+MOTION8 = SimConfig(setpoint_hz=1 / 0.3, link_latency_s=0.27, motion8=True)   # one quantised move an exchange
 
 
 def places_of(sim: Sim, places):
@@ -59,6 +60,23 @@ def test_six_robots_to_any_grid_on_a_small_floor(case):
     sim = Sim(6, FLOOR_6, BITPLANE, seed, config=CONFIG)
     res = sim.formation(places_of(sim, places), timeout_s=60)
     assert_clean(res)
+
+
+def test_motion8_six_robots_to_a_grid_by_quantised_moves():
+    """The paper's layout through the same steering: the nearest quantised move of the safe velocity, one an
+    exchange (0.27 s, the stop-and-wait link's median); the issue's 3 x 2 grid at 0.21 m (the margin for 0.32 s of
+    latency: D = 0.203 m), every move a motion8 move."""
+    sim = Sim(6, FLOOR_6, MOTION8, 7, config=CONFIG)
+    sent = []
+    moves = sim._moves
+    sim._moves = lambda out: sent.append(moves(out)) or sent[-1]
+    res = sim.formation(places_of(sim, grid(3, 2, 0.21, (0.6, 0.45))), timeout_s=40)
+    assert_clean(res)
+    u = sim.drive.wheel_speed_mps
+    every = [lr for cmd in sent for lr in cmd.values()]
+    assert every and all(round(left / u) in (round(right / u), -round(right / u)) and ms in range(100, 801, 100)
+                         for left, right, ms in every)
+    assert any(lr[0] != 0 for lr in every)
 
 
 def test_sixteen_robots_to_a_grid_tighter_than_a_body_are_told_at_once():

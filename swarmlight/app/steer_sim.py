@@ -20,7 +20,7 @@ import numpy as np
 from services.arena import motion
 from swarmlight import config as configmod
 from swarmlight.clearance import SessionClearance
-from swarmlight.drive import Drive
+from swarmlight.drive import Drive, arc, nearest_move
 from swarmlight.safety import SafetyConfig, SafetyFilter
 
 from . import goals as goalsmod
@@ -40,6 +40,11 @@ class SimConfig:
     heading_noise_rad: float = 0.01
     substeps: int = 4                 # motion steps a camera frame
     safety: bool = True
+    # the paper's motion8 (stop-and-wait): each decision the nearest quantised move (drive.nearest_move) of the safe
+    # velocity held a setpoint interval, never farther along the heading than it; it runs link_latency_s later (the
+    # exchange) for its duration, then the robot stops, unless the next move has replaced it (firmware: a new command
+    # replaces the command); with setpoint_hz 1 / 0.3, one move an exchange
+    motion8: bool = False
 
 
 @dataclass
@@ -97,6 +102,7 @@ class Sim:
         self.t = 0.0
         self.k = 0
         self.wheels = np.zeros((self.n, 2))                 # in effect now, m/s (each motor's gain in it)
+        self.until = np.full(self.n, np.inf)                # motion8: when the move in effect ends
         self.queue: list[tuple[float, dict]] = []           # (time in effect, {robot: (left, right) m/s})
         self.past: list[tuple[float, np.ndarray]] = [(0.0, self.pose.copy())]
         self.period = 1 / sim.camera_hz
@@ -119,7 +125,9 @@ class Sim:
             standing = {r: p for r, p in seen.items() if r not in steered}
             out, ended = self.steering.step(self.t - self.sim.camera_latency_s, seen, standing)
             cmd = {}
-            for r, (v, w) in out.items():
+            if self.sim.motion8:
+                cmd = self._moves(out)
+            for r, (v, w) in ({} if self.sim.motion8 else out).items():
                 if self.sim.quantise:
                     ul, ur = self.drive.units(v, w, r)
                     cmd[r] = (ul * self.drive.wheel_speed_mps, ur * self.drive.wheel_speed_mps)
@@ -129,8 +137,14 @@ class Sim:
         dt = self.period / self.sim.substeps
         for _ in range(self.sim.substeps):
             while self.queue and self.queue[0][0] <= self.t + 1e-9:
-                for r, lr in self.queue.pop(0)[1].items():
-                    self.wheels[r] = np.array(lr) * self.gain[r]
+                t_on, lrs = self.queue.pop(0)
+                for r, lr in lrs.items():
+                    self.wheels[r] = np.array(lr[:2]) * self.gain[r]
+                    if len(lr) > 2:
+                        self.until[r] = t_on + lr[2] / 1000
+            ended_moves = self.until <= self.t + 1e-9
+            self.wheels[ended_moves] = 0.0
+            self.until[ended_moves] = np.inf
             x, y, h = motion.drive(self.pose[:, 0], self.pose[:, 1], self.pose[:, 2], self.wheels[:, 0],
                                    self.wheels[:, 1], self.drive.wheel_base_m, dt)
             self.clear.add({i: (x[i], y[i]) for i in range(self.n)})
@@ -143,6 +157,28 @@ class Sim:
         self.past = self.past[-4 * self.sim.substeps * 30:]
         self.k += 1
         return ended
+
+    def _moves(self, out: dict) -> dict:
+        """motion8: robot -> (left, right m/s, duration ms), the nearest move to each safe (v, omega) held a setpoint
+        interval that goes no farther along the heading than it (a move that ends sooner at a higher speed would
+        pass where the filter certified); the filter's history then holds each move's mean over the interval (its
+        prediction moves the robots on as they drive)."""
+        period, u = self.every / self.sim.camera_hz, self.drive.wheel_speed_mps
+        cmd, sent = {}, {}
+        for r, (v, w) in out.items():
+            reach = v * period
+
+            def allowed(move, reach=reach):
+                ran = min(move[2] / 1000, period)
+                x = arc(*self.drive.unicycle(move[0] * u, move[1] * u), ran)[0]
+                return (0 <= x <= reach + 1e-9) if reach >= 0 else (reach - 1e-9 <= x <= 0)
+            left, right, ms = nearest_move(self.drive, v, w, period, allowed=allowed)
+            cmd[r] = (left * u, right * u, ms)
+            ran = min(ms / 1000, period)
+            vm, wm = self.drive.unicycle(left * u, right * u)
+            sent[r] = (vm * ran / period, wm * ran / period)
+        self.steering.safety.replace(sent)
+        return cmd
 
     def true_error(self, robot: int, goal) -> float:
         return math.dist(self.pose[robot, :2], goal)
@@ -272,12 +308,15 @@ def main(argv=None) -> None:
     ap.add_argument("--link-latency", type=float, default=SimConfig.link_latency_s)
     ap.add_argument("--setpoint-hz", type=float, default=SimConfig.setpoint_hz)
     ap.add_argument("--no-safety", action="store_true", help="the safety filter off (to see what it prevents)")
+    ap.add_argument("--motion8", action="store_true",
+                    help="the paper's stop-and-wait moves: one quantised move an exchange (with --setpoint-hz 3.33 "
+                         "--link-latency 0.27: the exchange's median)")
     ap.add_argument("--timeout", type=float, default=90.0)
     args = ap.parse_args(argv)
     config = configmod.load()
     floor = (0.0, 0.0, *args.floor) if args.floor else default_floor(args.robots, config, args.fill)
     sim_cfg = SimConfig(camera_latency_s=args.camera_latency, link_latency_s=args.link_latency,
-                        setpoint_hz=args.setpoint_hz, safety=not args.no_safety)
+                        setpoint_hz=args.setpoint_hz, safety=not args.no_safety, motion8=args.motion8)
     if args.case == "swap":
         c = SafetyConfig.from_config(config, floor)
         starts, targets = swap_starts(args.robots, floor, c.radius_m + c.margin_m + 0.01)
@@ -294,6 +333,7 @@ def main(argv=None) -> None:
             res = sim.goals(args.goals, timeout_s=args.timeout)
     out = {"case": args.case, "robots": args.robots, "floor_m": [round(v, 3) for v in floor], "seed": args.seed,
            "latency_s": sim.safety_cfg.latency_s, "setpoint_hz": args.setpoint_hz, "safety": not args.no_safety,
+           "motion8": args.motion8,
            **res.summary()}
     print(json.dumps(out))
 
