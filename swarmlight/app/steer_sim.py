@@ -28,6 +28,12 @@ from .errors import GoalError
 from .steer import Steering, SteerConfig
 
 
+# motion8: a move's heading change weighed as the look-ahead point of 0.1 m (twice the filter's) in the nearest move:
+# at 0.05 m a straight move nearly always won over the turn the way needed, and the robot drove on along its old
+# heading (one robot 0.78 m on an open floor: 16.2 s, 13.5 s at 0.1 m; bit-planes 6.8 s)
+MOTION8_LOOKAHEAD_M = 0.1
+
+
 @dataclass(frozen=True)
 class SimConfig:
     camera_hz: float = 30.0
@@ -165,14 +171,19 @@ class Sim:
         prediction moves the robots on as they drive)."""
         period, u = self.every / self.sim.camera_hz, self.drive.wheel_speed_mps
         cmd, sent = {}, {}
+        # a move longer than the interval (rounded up to the 100 ms a duration code is) is replaced before its end, so
+        # none is offered: the nearest move compares whole moves (a slow 700 ms move for a fast 300 ms one: 30.9 s)
+        longest = math.ceil(period * 10 - 1e-6) * 100
         for r, (v, w) in out.items():
             reach = v * period
 
             def allowed(move, reach=reach):
+                if move[2] > longest:
+                    return False
                 ran = min(move[2] / 1000, period)
                 x = arc(*self.drive.unicycle(move[0] * u, move[1] * u), ran)[0]
                 return (0 <= x <= reach + 1e-9) if reach >= 0 else (reach - 1e-9 <= x <= 0)
-            left, right, ms = nearest_move(self.drive, v, w, period, allowed=allowed)
+            left, right, ms = nearest_move(self.drive, v, w, period, MOTION8_LOOKAHEAD_M, allowed=allowed)
             cmd[r] = (left * u, right * u, ms)
             ran = min(ms / 1000, period)
             vm, wm = self.drive.unicycle(left * u, right * u)
