@@ -94,7 +94,7 @@ def tile_figures(msgs: list[tuple[str, dict]], grid: Grid) -> dict:
             "commands_sent_in_overlap": len(sent_in_overlap),
             "commands_sent_in_overlap_acked": len(sent_in_overlap & acked),
             "commands_on_two_tiles": sum(1 for v in tiles_of.values() if len(v) > 1),
-            "spots_shown": spots_off_their_tile(msgs)[0], "spots_off_their_tile": spots_off_their_tile(msgs)[1]}
+            **dict(zip(("spots_shown", "spots_off_their_tile"), spots_off_their_tile(msgs)))}
 
 
 def outages(msgs: list[tuple[str, dict]]) -> list[dict]:
