@@ -12,8 +12,9 @@ In real time (a bus that is not lossless) every input the core takes is logged o
 (swarmlight/inputlog.py) before the outputs it led to, and a core with a `clock` (topic, inputs) is handed the wall
 clock ({now_ns}, logged as a tick) before each of those; a core with an `early` step (detect's LEDs) has it
 called first with each input, its outputs published before `step` runs (`replay --check` calls both alike).
-A lockstep core whose outputs depend on when its inputs came (`log_inputs`: one that joins tiles, which drops a
-dead tile at a stall) logs them too.
+A lockstep core whose outputs depend on when its inputs came logs them too (`log_inputs`): one that joins tiles,
+which drops a dead tile at a stall, and a tile's own, whose host may die and come back (which inputs a service
+started again took is not in the recording otherwise).
 """
 from __future__ import annotations
 
@@ -44,11 +45,12 @@ class Loop:
     def __init__(self, bus, core: Any, latest_only: tuple[str, ...] = (),
                  on_output: Callable[[str, dict], None] | None = None):
         self.bus, self.core, self.name = bus, core, core.name
-        logged = not bus.config.lossless or getattr(core, "log_inputs", False)
-        self.log = InputLog(bus, core.name) if logged else None
+        realtime = not bus.config.lossless
+        self.log = InputLog(bus, core.name) if realtime or getattr(core, "log_inputs", False) else None
         self.inbox = bus.inbox(list(core.inputs), latest_only=latest_only)
-        self.clock = getattr(core, "clock", None)   # (topic, inputs): the wall clock read before these inputs
-        self.early = self.log is not None and hasattr(core, "early")
+        # real time only: the wall clock read before these inputs (topic, inputs), and the early step
+        self.clock = getattr(core, "clock", None) if realtime else None
+        self.early = realtime and hasattr(core, "early")
         self.on_output = on_output
         self.counters: Counter = Counter()
         self.times: dict[str, float] = {}

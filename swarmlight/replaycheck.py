@@ -149,7 +149,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
     the outputs of the last input fed in lockstep). current(topic, source, seq) -> the message to feed (the
     recorded one, or a recomputed one in what-if)."""
     produced = list(core.initial()) if hasattr(core, "initial") else []
-    logs = s.stream(topics.inputs(name), name)
+    logs = s.stream(topics.inputs(base_name(name)), name)      # a lifetime's log is on its service's topic
     fed, stopped = 0, None
     if s.realtime or name in s.logged:      # real time, a core with no log took nothing the recording shows outputs of
         for log in logs:
@@ -163,7 +163,7 @@ def feed(core, name: str, s: Session, current) -> tuple[list[tuple[str, dict]], 
                                    f"recording (input log seq {log['seq']})")
                         return produced, stopped, fed, []
                 fed += 1
-                if "tick" not in e and hasattr(core, "early"):      # as run_core: the early step first
+                if "tick" not in e and s.realtime and hasattr(core, "early"):   # as run_core: the early step first
                     produced += core.early(e["topic"], msg)
                 produced += core.step(e["topic"], msg)
         return produced, stopped, fed, []

@@ -202,7 +202,10 @@ class Retopic:
     """A core run under other topic names: inputs renamed to the core's own before a step, outputs after it.
     How tile k's capture, detect and project run the unchanged cores on `swarm/tile/<k>/...` (docs/tiles.md).
     `rename` maps outside -> inside for inputs and inside -> outside for outputs (one map: a core's input and
-    output topics never coincide)."""
+    output topics never coincide). Its inputs are logged in lockstep too (`log_inputs`): a tile's host may die and
+    come back, and which inputs a service started again took is not in the recording otherwise."""
+
+    log_inputs = True
 
     def __init__(self, core, rename: dict[str, str], name: str | None = None):
         self.core = core
