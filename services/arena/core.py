@@ -264,6 +264,12 @@ class ArenaCore:
         """The camera's bgr8 image of the bare floor (no robots) lit by one projector image (uint8 HxW,
         the projector's size) plus ambient light, with the lens, blur, exposure and noise of every frame.
         For the calibration of the system; each call draws fresh noise (seeded by the call count)."""
+        img, rng = self._calibration_view(projector_image)
+        return self.renderer.render([(1.0, img)], self.front.ambient_level(0), [], None, [], rng)
+
+    def _calibration_view(self, projector_image: np.ndarray) -> tuple[np.ndarray, np.random.Generator]:
+        """A calibration view's projector image, grey uint8 of [projector]'s size (a ValueError naming both sizes
+        where it is not), and the call's own noise (seeded by the count of calibration views)."""
         img = np.asarray(projector_image)
         if img.ndim == 3:
             img = img.mean(axis=2)
@@ -271,9 +277,7 @@ class ArenaCore:
             raise ValueError(f"arena: projector image is {img.shape[1]}x{img.shape[0]}, expected "
                              f"{self.proj_size[0]}x{self.proj_size[1]}")
         self.calib_views += 1
-        rng = np.random.default_rng([self.seed, 7, self.calib_views])
-        amb = self.front.ambient_level(0)
-        return self.renderer.render([(1.0, img.astype(np.uint8))], amb, [], None, [], rng)
+        return img.astype(np.uint8), np.random.default_rng([self.seed, 7, self.calib_views])
 
     # ------------------------------------------------------------------ physics
     def _panel_px(self) -> tuple[np.ndarray, np.ndarray]:

@@ -182,16 +182,9 @@ class TiledArenaCore(ArenaCore):
     def render_tile_view(self, camera: int, projector: int, projector_image: np.ndarray) -> np.ndarray:
         """Camera CAMERA's bgr8 image of the bare floor lit by projector PROJECTOR's image alone (the others dark):
         a tile's projector calibration, as render_camera_view is the single camera's."""
-        img = np.asarray(projector_image)
-        if img.ndim == 3:
-            img = img.mean(axis=2)
-        if img.shape != self.proj_size[::-1]:
-            raise ValueError(f"arena: projector image is {img.shape[1]}x{img.shape[0]}, expected "
-                             f"{self.proj_size[0]}x{self.proj_size[1]}")
+        img, rng = self._calibration_view(projector_image)
         dark = np.zeros(self.proj_size[::-1], np.uint8)
-        imgs = tuple(img.astype(np.uint8) if j == projector else dark for j in range(self.grid.count))
-        self.calib_views += 1
-        rng = np.random.default_rng([self.seed, 7, self.calib_views])
+        imgs = tuple(img if j == projector else dark for j in range(self.grid.count))
         return self.renderers[camera].render([(1.0, imgs)], self.front.ambient_level(0), [], None, [], rng)
 
     # ------------------------------------------------------------------ for tests and tools
