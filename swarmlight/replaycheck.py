@@ -54,6 +54,8 @@ class Session:
     logged: set = field(default_factory=set)    # the services whose inputs were logged (real time, or log_inputs)
     sources: dict[int, str] = field(default_factory=dict)   # position -> its source's lifetime name, if started again
     spans: dict[str, tuple[int, int]] = field(default_factory=dict)     # a lifetime's positions, if started again
+    unannounced: dict[str, tuple[str, int]] = field(default_factory=dict)   # lifetime -> (topic, position) where
+    #   its seqs began again with no config of a new lifetime before them (the config never reached the recorder)
 
     @classmethod
     def read(cls, path: str) -> "Session":
@@ -64,6 +66,7 @@ class Session:
         s = cls(path, recs, why)
         lives: dict[str, int] = {}      # service -> its lifetimes so far (a config message starts each)
         last: dict[str, int] = {}       # source (lifetime) -> the position of its last message
+        seqs: dict[tuple[str, str], int] = {}   # (topic, source lifetime) -> its last seq
         for i, m in enumerate(recs):
             msg = s.message(i) if m.topic not in FRAME_TOPICS else None
             if m.topic.endswith("/config") and parse_instance(base_name(str(msg.get("service"))))[0] in CORES:
@@ -77,6 +80,9 @@ class Session:
             src, seq = _envelope(m, msg)
             if lives.get(src, 0) > 1:
                 src = s.sources[i] = life_name(src, lives[src] - 1)
+            if seq <= seqs.get((m.topic, src), -1) and base_name(src) in lives and not m.topic.endswith("/config"):
+                s.unannounced.setdefault(src, (m.topic, i))
+            seqs[(m.topic, src)] = seq
             s.index[(m.topic, src, seq)] = i
             last[src] = i
             if m.topic.endswith("/inputs"):
@@ -259,6 +265,11 @@ def check_session(s: Session, sets: list[str] | None = None) -> dict:
         for topic, t in topics.items():
             if t["first"] and r["mismatch"] is None:
                 r["mismatch"] = {"topic": topic, **t["first"]}
+        if name in s.unannounced:       # two lifetimes read as one: what it is compared with is not its own
+            topic, i = s.unannounced[name]
+            r["mismatch"] = {"topic": topic, "seq": 0, "field": (
+                f"(started again at message {i}, its seqs from 0, with no config of that lifetime before: its "
+                f"config never reached the recorder)")}
         if r["mismatch"] and not whatif:
             report["ok"] = False
         report["cores"][name] = r

@@ -111,3 +111,32 @@ def test_a_truncated_recording_is_checked_up_to_where_it_ends(realtime, swarmlig
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.startswith("recording truncated: the file ends at byte "), p.stdout
     assert "DIVERGES" not in p.stdout and "checked what is there" in p.stdout
+
+
+def _twice(rec, dst, configs_again: bool) -> None:
+    """The session, then the same session again after it: every service as if started again (its seqs from 0),
+    with or without the config each sends at its start."""
+    msgs = list(recording.read(str(rec)))
+    span = msgs[-1].log_time_ns - msgs[0].log_time_ns + 1
+    w = recording.RecordingWriter(str(dst))
+    for again in (0, 1):
+        for m in msgs:
+            if again and not configs_again and m.topic.endswith("/config"):
+                continue
+            w.write(m.topic, m.payload, m.log_time_ns + again * span, m.publish_time_ns + again * span,
+                    m.message().get("seq", 0))
+    w.close()
+
+
+def test_a_service_started_again_is_checked_a_lifetime_at_a_time_and_one_whose_config_was_lost_is_named(realtime):
+    tmp, rec, _ = realtime
+    both, lost = tmp / "twice.mcap", tmp / "twice-no-config.mcap"
+    _twice(rec, both, configs_again=True)
+    rep = check_recording(str(both))
+    assert set(rep["cores"]) == CORES | {f"{c}#1" for c in CORES} and rep["ok"], \
+        {n: c.get("mismatch") for n, c in rep["cores"].items()}
+    _twice(rec, lost, configs_again=False)
+    rep = check_recording(str(lost))
+    assert set(rep["cores"]) == CORES and not rep["ok"]
+    for name in CORES:
+        assert "no config of that lifetime" in rep["cores"][name]["mismatch"]["field"], (name, rep["cores"][name])

@@ -17,6 +17,7 @@ from ... import procs
 from ...bus import Bus, BusConfig
 from ...calibration import CalibrationError
 from ...startup import first_run
+from ...topics import RECORDER
 from .monitor import Monitor
 from .plan import Plan
 from .sessions import prune_sessions, say_pruned
@@ -91,6 +92,24 @@ def await_live(hub: Bus, children: dict[str, Child], names: list[str], timeout_s
             return f"{', '.join(missing)} did not come up"
 
 
+def await_link(hub: Bus, endpoints: list[str], timeout_s: float) -> str | None:
+    """A side that joins another's router (--connect): wait until the link is up, and a moment more for the other
+    side's recorder to be seen, before any service starts. A service publishes its config once, at its start
+    (service.publish_config): started before the link, a tile host's services sent theirs into nothing, and the
+    pc's recording had no config for that lifetime (replay then cannot tell it from the one before). None when
+    linked; else why not."""
+    deadline, said = time.monotonic() + timeout_s, time.monotonic()
+    while not hub.connected():
+        if time.monotonic() > deadline:
+            return f"no link to {', '.join(endpoints)} in {timeout_s:.0f} s (is the other side up?)"
+        if time.monotonic() - said > 10:
+            print(f"up: waiting for {', '.join(endpoints)}", file=sys.stderr, flush=True)
+            said = time.monotonic()
+        time.sleep(0.05)
+    hub.wait_for([RECORDER], 2.0)      # its declarations, if it runs, reach this side's router with its token
+    return None
+
+
 def failed_start(children: dict[str, Child], here: str | None) -> int:
     """A start that failed (exit 1): every child stopped, and the recording it began removed: it holds only the
     start-up, and one a failed start piles up (`up --camera` with a wrong camera left one each time)."""
@@ -143,6 +162,11 @@ class Supervisor:
 
     def start_all(self) -> int | None:
         children, names, here, hub = self.children, self.plan.names, self.plan.here, self.hub
+        if self.plan.hub.connect:
+            why = await_link(hub, self.plan.hub.connect, 120)
+            if why:
+                print(f"up: {why}", file=sys.stderr)
+                return failed_start(children, here)
         if here:
             children["record"].start()
             why = await_live(hub, children, ["record"], 30)
