@@ -21,23 +21,27 @@ DASH_PX = 8
 
 
 class Mosaic:
-    """GRID's cameras (CAM_TO_FLOOR[k]: camera k px -> floor m) as one picture WIDTH_PX wide (the floor's aspect)."""
+    """GRID's cameras (CAM_TO_FLOOR[k]: camera k px -> floor m) as one picture WIDTH_PX wide (the floor's aspect).
+    LENSES[k] ({camera_matrix, dist_coeffs}, or None): camera k's lens, when its homography is of pixels undistorted
+    by it (swarmlight.tiles.lenses): each cell's pixel is then looked up where the lens put it in the camera's
+    image, so the picture's straight lines are the floor's."""
 
-    def __init__(self, grid: Grid, cam_to_floor: list, width_px: int = 1280):
+    def __init__(self, grid: Grid, cam_to_floor: list, width_px: int = 1280, lenses: list | None = None):
         if len(cam_to_floor) != grid.count:
             raise ValueError(f"mosaic: {len(cam_to_floor)} camera homographies for {grid.count} tiles")
         self.grid = grid
         self.px_per_m = float(width_px) / grid.floor_w
         self.size = (int(width_px), max(1, int(round(grid.floor_h * self.px_per_m))))
         S = np.diag([self.px_per_m, self.px_per_m, 1.0])
-        self.boxes, self.H = [], []
+        self.boxes, self.maps = [], []
         for k in range(grid.count):
             x0, y0, x1, y1 = (int(round(v * self.px_per_m)) for v in grid.cell(k))
             x1, y1 = min(x1, self.size[0]), min(y1, self.size[1])
             self.boxes.append((x0, y0, x1, y1))
-            # camera k px -> this cell's own pixels (the warp fills the cell alone)
+            # camera k px -> this cell's own pixels (the picture fills the cell alone)
             T = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-            self.H.append(T @ S @ np.asarray(cam_to_floor[k], float).reshape(3, 3))
+            H = T @ S @ np.asarray(cam_to_floor[k], float).reshape(3, 3)
+            self.maps.append(source_map(H, (x1 - x0, y1 - y0), (lenses or [None] * grid.count)[k]))
 
     @property
     def scale(self) -> float:
@@ -53,7 +57,8 @@ class Mosaic:
                 continue
             if img.ndim == 2:
                 img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-            out[y0:y1, x0:x1] = cv2.warpPerspective(img, self.H[k], (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+            mx, my = self.maps[k]
+            out[y0:y1, x0:x1] = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         self.draw_seams(out)
         return out
 
@@ -84,12 +89,36 @@ class Mosaic:
         return {**detections, "width": self.size[0], "height": self.size[1], "markers": out}
 
 
+def source_map(H: np.ndarray, size: tuple[int, int], lens: dict | None) -> tuple[np.ndarray, np.ndarray]:
+    """For each pixel of a SIZE (w, h) picture, the camera pixel it shows (cv2.remap's maps): H (camera px ->
+    picture px) inverted, then, with a LENS, distorted as the lens does (cv2.projectPoints on the pinhole's ray).
+    Rays far outside the lens's field (where its polynomial folds back) map off the image: black."""
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    q = np.stack([u.ravel(), v.ravel(), np.ones(u.size)]) if w and h else np.zeros((3, 0))
+    q = np.linalg.inv(H) @ q
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px = (q[:2] / q[2]).T
+    K = None if lens is None or lens.get("camera_matrix") is None else np.asarray(lens["camera_matrix"], float)
+    dist = None if K is None else np.asarray(lens.get("dist_coeffs") or [], float).ravel()
+    if K is not None and dist.size and np.any(dist):
+        ray = (np.c_[px, np.ones(len(px))] @ np.linalg.inv(K).T)
+        reach = 1.5 * np.hypot(K[0, 2] / K[0, 0], K[1, 2] / K[1, 1])    # the image's corner ray, and then some
+        out = ~np.isfinite(ray).all(axis=1) | (np.hypot(ray[:, 0], ray[:, 1]) > reach)
+        ray[out] = (0.0, 0.0, 1.0)
+        px = cv2.projectPoints(ray.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)[0].reshape(-1, 2)
+        px[out] = -1.0
+    px[~np.isfinite(px).all(axis=1)] = -1.0
+    return px[:, 0].reshape(h, w).astype(np.float32), px[:, 1].reshape(h, w).astype(np.float32)
+
+
 def from_fuse(conf: dict, width_px: int = 1280) -> Mosaic | None:
-    """The mosaic of fuse's config (its `fuse` section, as recorded: each camera's floor homography, the floor, the
-    layout); None where it names no layout (a recording made before fuse kept it)."""
+    """The mosaic of fuse's config (its `fuse` section, as recorded: each camera's floor homography and lens, the
+    floor, the layout); None where it names no layout (a recording made before fuse kept it)."""
     grid = grid_of_fuse(conf)
     tiles = (conf.get("fuse") or {}).get("tiles")
-    return None if grid is None or not tiles else Mosaic(grid, [t["homography"] for t in tiles], width_px)
+    return None if grid is None or not tiles else Mosaic(grid, [t["homography"] for t in tiles], width_px,
+                                                         [t if t.get("camera_matrix") else None for t in tiles])
 
 
 def _dashed_rect(img, p0, p1, colour) -> None:

@@ -108,6 +108,13 @@ def grid_from_config(cfg: dict, floor_w: float, floor_h: float, body_radius_m: f
     return Grid(lay[0], lay[1], float(floor_w), float(floor_h), float(section(cfg)["overlap_m"])).check(body_radius_m)
 
 
+def edge_distance(centre, width: int, height: int) -> float:
+    """Pixels from a point to the nearest edge of a width x height image (negative outside it): of two cameras'
+    views of one tag, the one farther from its image's edge is the better (fuse), and the worst view is said so."""
+    x, y = float(centre[0]), float(centre[1])
+    return min(x, y, width - 1 - x, height - 1 - y)
+
+
 def grid_of_fuse(conf: dict) -> Grid | None:
     """The grid fuse's recorded config names (its `fuse` section: layout, overlap_m, floor_m); None where it names
     none (a recording made before fuse kept them)."""

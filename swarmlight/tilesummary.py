@@ -9,7 +9,8 @@ import math
 from collections import defaultdict
 
 from . import topics
-from .tiles import Grid, grid_of_fuse
+from .summary import summarise
+from .tiles import Grid, edge_distance, grid_of_fuse
 
 
 def _q(a: list[float], p: float) -> float | None:
@@ -135,18 +136,15 @@ def session_figures(msgs: list[tuple[str, dict]]) -> dict | None:
     grid = grid_of_fuse(conf) if conf is not None else None
     if grid is None:
         return None
-    acked: dict[int, int] = defaultdict(int)
-    decided = 0
-    for t, m in msgs:
-        if t == topics.PROTOCOL_LINK and not m.get("sync") and not m.get("stream"):
-            acked[m["robot"]] += m["event"] == "acked"
-            decided += m["event"] in ("acked", "failed")
+    link = summarise(msgs)          # the packets acked per robot, as every session's summary counts them
+    acked = {int(r): d["packets_acked"] for r, d in link["robots"].items()}
+    decided = link["total"]["packets_acked"] + link["total"]["packets_failed"]
     seen = {x["id"] for t, m in msgs if t == topics.FUSE_MARKERS for x in m["markers"]}
     per = [acked.get(r, 0) for r in sorted(seen)]
     return {"layout": f"{grid.cols}x{grid.rows}", "robots_seen": len(seen),
             "acked_per_robot": {"least": min(per) if per else 0, "median": sorted(per)[len(per) // 2] if per else 0,
                                 "robots_30_or_more": sum(a >= 30 for a in per)},
-            "acked_of_decided": round(sum(acked.values()) / decided, 4) if decided else None,
+            "acked_of_decided": round(link["total"]["packets_acked"] / decided, 4) if decided else None,
             **tile_figures(msgs, grid), "outages": outages(msgs)}
 
 
@@ -171,8 +169,7 @@ def view_pose_errors(msgs: list[tuple[str, dict]], grid: Grid, to_floor: list) -
                 e = math.hypot(float(p[0]) - r["x_m"], float(p[1]) - r["y_m"])
                 errs.append(e)
                 if worst is None or e > worst[0]:
-                    c = x["centre"]
-                    worst = (e, x["id"], m["stamp_ns"], min(c[0], c[1], w - 1 - c[0], h - 1 - c[1]))
+                    worst = (e, x["id"], m["stamp_ns"], edge_distance(x["centre"], w, h))
         errs.sort()
         out.append({"tile": k, "views": len(errs), "median_mm": _q(errs, 0.5), "max_mm": _q(errs, 1.0),
                     "worst": None if worst is None else {"robot": worst[1], "stamp_ns": worst[2],

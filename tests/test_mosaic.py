@@ -57,3 +57,26 @@ def test_fuses_markers_are_scaled_onto_the_picture():
     assert mk["centre"] == [400.0, 200.0] and mk["corners"][0] == [396.0, 196.0]
     assert mk["spot"]["outline"][1] == [402.0, 190.0] and mk["led"]["centre"] == [400.0, 212.0]
     assert det["markers"][0]["centre"] == [1000.0, 500.0]                 # the message itself is left as it was
+
+
+def test_a_lens_is_undone_a_point_near_the_image_corner_lands_where_the_floor_has_it():
+    """A tile camera's homography is of pixels undistorted by its lens (swarmlight.tiles.lenses): the picture looks
+    each pixel up where the lens put it. A dot the lens moved by ~10 px, judged by OpenCV's own undistortPoints."""
+    import cv2
+    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    dist = [-0.25, 0.08, 0, 0, 0]                          # barrel, as a webcam's
+    lenses = [{"camera_matrix": K.tolist(), "dist_coeffs": dist}] * 4
+    m = Mosaic(GRID, [cam_to_floor(k) for k in range(4)], width_px=800, lenses=lenses)
+    plain = Mosaic(GRID, [cam_to_floor(k) for k in range(4)], width_px=800)
+    d = np.array([590.0, 440.0])                            # a dot near camera 3's lower right corner, as imaged
+    img = np.zeros((CAM[1], CAM[0]), np.uint8)
+    cv2.circle(img, (int(d[0]), int(d[1])), 3, 255, -1)
+    und = cv2.undistortPoints(d.reshape(1, 1, 2), K, np.array(dist), P=K).reshape(2)
+    assert np.hypot(*(und - d)) > 10                        # the lens matters here
+    want = cam_to_floor(3) @ [und[0], und[1], 1.0]
+    want = want[:2] / want[2] * 400                         # floor m -> picture px (800 px / 2 m)
+    for mosaic, off in ((m, False), (plain, True)):
+        out = mosaic.compose({3: img})
+        ys, xs = np.nonzero(out.min(axis=2) > 128)      # the white dot (every line drawn has a dark channel)
+        err = np.hypot(xs.mean() - want[0], ys.mean() - want[1])
+        assert (err > 3) if off else (err < 1.0), (off, err)

@@ -30,7 +30,7 @@ import numpy as np
 from swarmlight import topics
 from swarmlight.floor import FloorFrame
 from swarmlight.lockstep import LatestAnswer
-from swarmlight.tiles import MOSAIC_PX_PER_M, Join, section as tiles_section
+from swarmlight.tiles import MOSAIC_PX_PER_M, Join, edge_distance, section as tiles_section
 
 OUTPUT = topics.FUSE_MARKERS
 DEFAULTS = {"view_margin_px": 8.0, "stall_s": 2.0}
@@ -38,12 +38,6 @@ DEFAULTS = {"view_margin_px": 8.0, "stall_s": 2.0}
 
 class FuseConfigError(ValueError):
     pass
-
-
-def edge_distance(centre, width: int, height: int) -> float:
-    """Pixels from a point to the nearest edge of a width x height image (negative outside it)."""
-    x, y = float(centre[0]), float(centre[1])
-    return min(x, y, width - 1 - x, height - 1 - y)
 
 
 class FuseCore:

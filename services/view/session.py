@@ -28,7 +28,7 @@ def tiled_mosaic(cfg: dict) -> Mosaic | None:
         return None
     cal = tiles.read_calibration(cfg)
     grid = tiles.Grid(lay[0], lay[1], *map(float, cal["floor_m"]), float(tiles.section(cfg)["overlap_m"]))
-    return Mosaic(grid, cal["cam_to_floor"])
+    return Mosaic(grid, cal["cam_to_floor"], lenses=tiles.lenses(cal))
 
 
 def serve(args, cfg, bus, stop, token: str | None) -> int:

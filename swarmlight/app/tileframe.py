@@ -38,14 +38,20 @@ class TileFit:
         return out
 
 
-def _centres(frame: ArenaFrame, dets: list[dict]) -> dict[int, np.ndarray]:
-    """Each tag's floor point in FRAME, its mean over the frames."""
+def _mean_centres(dets: list[dict], to_point, only=None) -> dict[int, np.ndarray]:
+    """Each tag's centre over the frames of DETS, mapped by to_point(corners) -> points and averaged (the tags in
+    ONLY, if given)."""
     pts: dict[int, list] = {}
     for d in dets:
         for m in d.get("markers", []):
-            if m.get("corners"):
-                pts.setdefault(int(m["id"]), []).append(frame.to_floor(m["corners"]).mean(axis=0))
+            if m.get("corners") and (only is None or int(m["id"]) in only):
+                pts.setdefault(int(m["id"]), []).append(to_point(m["corners"]).mean(axis=0))
     return {k: np.mean(v, axis=0) for k, v in pts.items()}
+
+
+def _centres(frame: ArenaFrame, dets: list[dict]) -> dict[int, np.ndarray]:
+    """Each tag's floor point in FRAME, its mean over the frames."""
+    return _mean_centres(dets, frame.to_floor)
 
 
 def fit_tiles(dets: list[list[dict]], reference: dict[int, tuple], camera_matrix, dist_coeffs, image_size,
@@ -105,12 +111,7 @@ def _refine(frames: list[ArenaFrame], dets: list[list[dict]], reference: dict[in
     from scipy.optimize import least_squares
     obs = []                                        # (camera, tag, undistorted centre px)
     for k, (f, ds) in enumerate(zip(frames, dets)):
-        per: dict[int, list] = {}
-        for d in ds:
-            for m in d.get("markers", []):
-                if m.get("corners") and int(m["id"]) in start:
-                    per.setdefault(int(m["id"]), []).append(f.undistort(m["corners"]).mean(axis=0))
-        obs += [(k, t, np.mean(v, axis=0)) for t, v in per.items()]
+        obs += [(k, t, u) for t, u in _mean_centres(ds, f.undistort, start).items()]
     free = sorted({t for _, t, _ in obs} - set(reference))
     slot = {t: i for i, t in enumerate(free)}
     n = len(frames)
