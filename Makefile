@@ -46,7 +46,7 @@ TEST_WORKERS ?= 2
 test: setup system-deps node-deps
 	$(BIN)/ruff check .; l=$$?; \
 	$(BIN)/lint-imports; i=$$?; \
-	$(BIN)/python -m pytest -q -m "not realtime" -n $(TEST_WORKERS) --dist loadfile; a=$$?; \
+	$(BIN)/python -m pytest -q -m "not realtime" -n $(TEST_WORKERS) --dist loadfile --durations=15; a=$$?; \
 	$(BIN)/python -m pytest -q -m realtime; b=$$?; \
 	echo "make test: ruff exit $$l, import contracts exit $$i, lockstep pass exit $$a, real-time pass exit $$b"; \
 	test $$l -eq 0 -a $$i -eq 0 -a $$a -eq 0 -a $$b -eq 0

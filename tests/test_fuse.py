@@ -14,8 +14,9 @@ W, H = 640, 480
 CAM_TO_FLOOR = [np.diag([1e-3, 1e-3, 1.0]), np.array([[1e-3, 0, 0.4], [0, 1e-3, 0], [0, 0, 1]])]
 
 
-def core(margin: float = 8.0) -> FuseCore:
-    return FuseCore(core_config({"fuse": {"view_margin_px": margin}}, CAM_TO_FLOOR, [1.04, 0.48]))
+def core(margin: float = 8.0, confirm: int = 1) -> FuseCore:
+    return FuseCore(core_config({"fuse": {"view_margin_px": margin, "confirm_frames": confirm}}, CAM_TO_FLOOR,
+                                [1.04, 0.48]))
 
 
 def marker(rid: int, cx: float, cy: float, side: float = 20.0) -> dict:
@@ -113,3 +114,15 @@ def test_bad_config_says_what_is_missing():
         FuseCore({"fuse": {"tiles": [{"homography": [1, 2]}], "floor_m": [1, 1]}})
     with pytest.raises(FuseConfigError, match="floor_m"):
         FuseCore({"fuse": {"tiles": [{"homography": np.eye(3).tolist()}]}})
+
+
+def test_a_new_id_is_a_robot_from_its_second_frame_running_and_a_one_frame_false_decode_never():
+    c = core(confirm=2)
+    ids = [[x["id"] for x in fuse(c, 10 * (i + 1), robots)["markers"]] for i, robots in enumerate([
+        {1: (0.1, 0.1), 823: (0.3, 0.3)},     # robot 1 new; 823 a false decode, this frame alone
+        {1: (0.1, 0.1)},                      # robot 1 seen again: a robot
+        {},                                   # missed a frame ...
+        {1: (0.1, 0.1), 2: (0.5, 0.2)},       # ... back at once (confirmed); robot 2 new, held a frame
+        {1: (0.1, 0.1), 2: (0.5, 0.2)}])]
+    assert ids == [[], [1], [], [1], [1, 2]]
+    assert c.counters["held_unconfirmed"] == 3

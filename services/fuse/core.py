@@ -18,6 +18,9 @@ one output an input stamp, as every lockstep core answers); a stamp seen again i
 without any input, logged) fuses the stamp waiting without it, and it is left out (`tiles_absent`) until its
 detections come again; its robots are then not seen, the rest are served. Logged inputs (`log_inputs`): when a
 tile drops out or comes back depends on arrival, so replay feeds exactly what the core took.
+- A new id is a robot once it is seen in `confirm_frames` frames running: a false decode (a camera's noise read as
+  a tag of an id no robot has, seen in one frame at 256 robots) is never a robot, so the protocol never plans for it
+  nor reports it lost. An id once confirmed stays so (a robot missed for a frame is not held again).
 Each marker gains `tile` (its view) and `views` (how many cameras saw it); `pose` is the arena frame's.
 """
 from __future__ import annotations
@@ -33,7 +36,7 @@ from swarmlight.lockstep import LatestAnswer
 from swarmlight.tiles import MOSAIC_PX_PER_M, Join, edge_distance, section as tiles_section
 
 OUTPUT = topics.FUSE_MARKERS
-DEFAULTS = {"view_margin_px": 8.0, "stall_s": 2.0}
+DEFAULTS = {"view_margin_px": 8.0, "stall_s": 2.0, "confirm_frames": 2}
 
 
 class FuseConfigError(ValueError):
@@ -67,6 +70,9 @@ class FuseCore:
         self.index = {t: k for k, t in enumerate(self.inputs)}
         self.join = Join(len(self.H))                     # stamp -> tile -> its detections
         self.view: dict[int, int] = {}                    # robot -> the tile its last pose came from
+        self.confirm = max(1, int(f["confirm_frames"]))
+        self.running: dict[int, int] = {}                 # an id not yet confirmed -> the frames running it was seen
+        self.confirmed: set[int] = set()
         self.latest = LatestAnswer()
         self.counters: Counter = Counter()
 
@@ -109,7 +115,13 @@ class FuseCore:
             for m in d.get("markers", []):
                 seen.setdefault(int(m["id"]), []).append((edge_distance(m["centre"], w, h), k, m))
         markers = []
+        self.running = {rid: self.running.get(rid, 0) + 1 for rid in seen if rid not in self.confirmed}
         for rid in sorted(seen):
+            if rid not in self.confirmed:
+                if self.running[rid] < self.confirm:
+                    self.counters["held_unconfirmed"] += 1
+                    continue
+                self.confirmed.add(rid)
             views = seen[rid]
             best = max(views, key=lambda v: (v[0], -v[1]))
             last = next((v for v in views if v[1] == self.view.get(rid)), None)
