@@ -232,3 +232,20 @@ def test_a_confirmed_move_is_anchored_where_the_robot_is_seen_to_start_it():
     assert np.allclose(anchored[0].points[0], (0.301, 0.4), atol=1e-6)
     travel = max(abs(cmd["left"]), abs(cmd["right"])) * 0.02 * cmd["duration_ms"] / 1000
     assert anchored[0].pad_m <= m.guard.cfg.move_error * travel + 0.14 * 0.07 + 1e-9   # its own error, not a chain's
+
+
+def test_a_pose_inside_a_robot_seen_since_is_forgotten_so_a_false_decode_does_not_wall_a_robot_in():
+    """A camera's false decode read off robot 0's own tag (id 9, 2.5 cm from it, one frame): its pose, kept, stood
+    beside robot 0 as an obstacle for good. A robot unseen elsewhere (5, behind the dead tile) is kept."""
+    poses = {0: (0.5, 0.4, 0.0), 5: (0.15, 0.15, 0.0)}
+    config = {"mission": {"seed": 5, "confirm_timeout_s": 0.3, "settle_s": 0.1, "min_sightings": 1, "window": 1},
+              "link": {"layout": "motion8"}, "safety": {"enabled": True},
+              "arena": {"robot_type": "swarmbot", "wheel_speed_mps": 0.02, "wheel_base_m": 0.15},
+              "robot_types": {"swarmbot": {"body_radius": 2.4, "tag_size_m": 0.04}}}
+    m = MissionCore(config)
+    m.step("swarm/arena/truth", truth(0, poses))
+    m.step("swarm/detect/markers", {"stamp_ns": 0, "markers": markers(poses)})
+    m.step("swarm/detect/markers", {"stamp_ns": 33_333_334, "markers": markers({**poses, 9: (0.525, 0.4, 1.8)})})
+    assert set(m.pose) == {0, 5, 9}
+    m.step("swarm/detect/markers", {"stamp_ns": 66_666_668, "markers": markers({0: poses[0]})})
+    assert set(m.pose) == {0, 5} and m.forgotten == 1

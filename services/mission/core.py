@@ -121,6 +121,7 @@ class MissionCore:
         self.truths: dict[int, dict] = {}
         self.pose: dict[int, tuple[float, float, float]] = {}     # each robot's last pose seen, metres
         self._standing: dict[int, tuple] = {}      # robot -> (its pose, the Region where it stands)
+        self.forgotten = 0                          # poses dropped: inside the body of a robot seen since
         # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error, move]
         self.moves: dict[int, list] = {}
         self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
@@ -178,6 +179,25 @@ class MissionCore:
         reg, end = self.guard.region(self.pose[rid], move, late)
         turn = abs(end[2] - self.pose[rid][2]) * self.guard.cfg.move_error / 2
         self.moves[rid].append([reg, mv[1], end, turn, move])
+
+    def _forget_inside(self, seen: dict) -> None:
+        """A pose kept of a robot not seen now whose centre lies inside the body of one seen now is no robot's (two
+        bodies cannot overlap): a false decode of a tag, next to the robot it was read off, stood there for good as
+        an obstacle and hemmed that robot in (robot 221 of the 256-robot run: 17 commands in 60 s)."""
+        radius = self._radius()
+        if not seen or radius is None:
+            return
+        now = np.array([p[:2] for p in seen.values()], float)
+        for r in [r for r in self.pose if r not in seen]:
+            if float(np.min(np.hypot(*(now - np.asarray(self.pose[r][:2], float)).T))) < radius:
+                del self.pose[r]
+                self.moves.pop(r, None)
+                self._standing.pop(r, None)
+                self.forgotten += 1
+
+    def _radius(self) -> float | None:
+        cfg = self.guard.cfg if self.guard is not None else getattr(self.barrier, "cfg", None)
+        return None if cfg is None else float(cfg.radius_m)
 
     def _regions(self, now: int, robot: int) -> list:
         """Every other robot's region: where it was last seen, and the moves it may still be driving."""
@@ -330,7 +350,9 @@ class MissionCore:
         ids = {mk["id"] for mk in msg.get("markers", [])}
         self._first(msg)
         if self.frame is not None:
-            self.pose.update(self.frame.poses(msg.get("markers", [])))
+            seen = self.frame.poses(msg.get("markers", []))
+            self.pose.update(seen)
+            self._forget_inside(seen)
         self._statuses(msg.get("markers", []), now)
         self.recent = (self.recent + [ids])[-self.window:]
         setpoints = None
