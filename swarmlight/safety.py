@@ -439,15 +439,20 @@ class MoveFilter:
     def clear(self, pose, move, others, start_pad: float = 0.0, heading_error: float = 0.0) -> bool:
         """Whether MOVE from POSE keeps clear of OTHERS (Regions) and the floor over its whole path: its path
         padded by its error keeps D from each (the radius and the margin from each edge); where it starts nearer
-        (the arena's start, a push), its path may not come nearer and its end, with its error, not either (a spin
-        there drifts by the motors' gain errors: a wait)."""
+        (the arena's start, a push), its path may not come nearer and its end, with its error, not either. A spin
+        on the spot may drift nearer (the motors' gain errors) while it keeps two radii and the pose error: the
+        margin beyond that is for a translation's unpredicted travel, which a spin has not."""
         cfg = self.cfg
         reg, end = self.region(pose, move, start_pad, heading_error)
         start, end = np.asarray(pose[:2], float), np.asarray(end[:2], float)
         D, pad = cfg.min_distance_m, reg.pad_m
+        spin = len(reg.points) == 1     # a spin on the spot: its path the start alone, its drift its pad
         for o in others:
             d0 = path_distance(start, o.points) - o.pad_m
             d = path_distance(reg.points, o.points) - o.pad_m
+            if spin and path_distance(end, o.points) - o.pad_m - pad >= 2 * cfg.radius_m + cfg.pose_error_m:
+                continue    # its drift keeps the bodies apart by the camera's error (as at an edge, below): a robot
+                # ringed by others just inside D could turn no way and waited a minute (robot 23, 256 robots)
             if d0 >= D:
                 if d - pad < D - 1e-9:
                     return False

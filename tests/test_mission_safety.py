@@ -249,3 +249,15 @@ def test_a_pose_inside_a_robot_seen_since_is_forgotten_so_a_false_decode_does_no
     assert set(m.pose) == {0, 5, 9}
     m.step("swarm/detect/markers", {"stamp_ns": 66_666_668, "markers": markers({0: poses[0]})})
     assert set(m.pose) == {0, 5} and m.forgotten == 1
+
+
+def test_a_robot_ringed_just_inside_D_may_spin_on_the_spot_but_not_drift_into_contact():
+    """Three robots round it 0.197 m off (D 0.1968 m): no translation keeps clear of all three, and a spin's drift
+    (its pad) took it under D, so it waited for good (robot 23 of the 256-robot run: 17 commands in 60 s). A spin
+    may drift while it keeps two radii and the pose error."""
+    pose = (0.5, 0.4, 0.0)
+    ring = [Region(np.array([[0.5 + 0.197 * math.cos(a), 0.4 + 0.197 * math.sin(a)]])) for a in (0.3, 2.4, 4.4)]
+    assert MF.safe(pose, (3, -3, 200), ring, DRIVE) == (3, -3, 200)
+    assert MF.safe(pose, (7, 7, 400), ring, DRIVE)[:2] != (7, 7)          # a translation still may not close in
+    touching = [Region(np.array([[0.5 + 2 * CFG.radius_m + CFG.pose_error_m / 2, 0.4]]))]
+    assert not MF.clear(pose, (7, -7, 800), touching)                    # a spin pressed to a body: its drift waits

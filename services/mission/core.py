@@ -125,6 +125,7 @@ class MissionCore:
         # robot -> its moves sent that it may still be driving: [Region, until_ns, end pose, end heading error, move]
         self.moves: dict[int, list] = {}
         self.slack_ns = int(2 / fps * 1e9)              # a confirmed move is over this long after its time
+        self.turn_late_s = 3 / fps                      # a confirmed move may have turned this long already
         self.said_unfiltered = False
         self.filtered = {"sent": 0, "smaller": 0, "waits": 0}
 
@@ -177,7 +178,11 @@ class MissionCore:
         move = mv[4]
         late = abs(move[0] + move[1]) / 2 * self.unit * self.slack_ns / 1e9
         reg, end = self.guard.region(self.pose[rid], move, late)
-        turn = abs(end[2] - self.pose[rid][2]) * self.guard.cfg.move_error / 2
+        # ... and as far turned: a spin seen mid-way is predicted to turn its whole angle again from there (robot 66
+        # of a 256-robot run: 0.16 rad too far, its next 800 ms forward drove into robot 151)
+        # (its action colour was seen 3 camera frames into that spin)
+        spun = abs(move[1] - move[0]) * self.unit / self.drive.wheel_base_m * self.turn_late_s
+        turn = abs(end[2] - self.pose[rid][2]) * self.guard.cfg.move_error / 2 + spun
         self.moves[rid].append([reg, mv[1], end, turn, move])
 
     def _forget_inside(self, seen: dict) -> None:
