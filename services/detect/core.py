@@ -11,11 +11,13 @@ its own code word read at its cells' centres (`find_tags`).
 Every stage runs on all tags of the frame at once (numpy arrays; the message's lists rounded in bulk).
 
 Tracking ([detect] tracking = true, the default): `step` finds each tag of the last frame around its last corners
-moved on by its last move (services/detect/tracking.py); every `full_search_every` frames it searches the frame
-for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), and finds each
-tracked tag again with the detector in a window round it once in that many frames (a track cannot lock off its tag for
-good), and it searches the whole frame on the first frame, on the frame after one that lost a tag, when no tag is left
-to track, and when a frame is not later than the last one (a replay restarting, a video looping). The detections are
+moved on by its last move (services/detect/tracking.py); once in `full_search_every` frames it searches the frame
+for tags new to it, with the tracked ones filled in (cheap: ArUco's cost is in its candidates), one of
+`search_slices` bands at a time (spread over those frames), and finds each tracked tag again with the detector in a
+window round it once in that many frames (a track cannot lock off its tag for good); a tag lost is searched for in
+a wider window where it was lost, the next frame. It searches the whole frame only on the first frame, when no tag is
+left to track, and when a frame is not later than the last one (a replay restarting, a video looping): no frame of a
+steady run costs a whole search (a 2986x1680 frame's is ~150 ms, its camera period 33). The detections are
 then a function of the config and the ordered sequence of frames (with several workers, [detect] worker = K of
 workers = N, of the frames this worker takes: frame_index % N == K, so each worker's tracking is deterministic for its
 ordered subsequence); with tracking = false, and in `detect_image` without a stamp, of the frame alone. The stage times
@@ -143,6 +145,9 @@ class DetectCore:
         self.full_search_every = int(det.get("full_search_every", 30))
         if self.full_search_every < 1:
             raise DetectConfigError(f"detect.full_search_every = {self.full_search_every}: expected 1 or more")
+        self.search_slices = int(det.get("search_slices", 1))
+        if not 1 <= self.search_slices <= self.full_search_every:
+            raise DetectConfigError(f"detect.search_slices = {self.search_slices}: expected 1 .. full_search_every")
         self.codes = tracking.TagCodes(aruco_dictionary(self.dictionary))
         self.upsample = float(det.get("upsample", 2))
         self.upsample_below_px = float(det.get("upsample_below_px", 48))
@@ -153,10 +158,12 @@ class DetectCore:
         self.last_rejected = 0
         self._tracks: tuple | None = None        # (ids, corners, frame size) of the last frame
         self._prev_tracks: tuple | None = None   # (ids, corners) of the frame before it, for the tags' motion
+        self._last_gray: np.ndarray | None = None  # the last frame, for a tag's optical flow (tracking.flow)
         self._last_stamp: int | None = None
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
-        self._search_whole = False
+        self._lost = np.zeros((0, 4, 2))         # the corners of each place a tag was lost at in the last frame
+        self._slice = 0                          # the band of the frame the next search for new tags takes
         self._anchor = 0                         # the next tracked tag to find again with the detector (_reanchor)
         self._frames_tracked = 0
         self.last_counters: dict[str, int] = {}
@@ -230,68 +237,101 @@ class DetectCore:
     def track_tags(self, gray: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """This frame's (ids, corners): tracked from the last frame's, or by a whole search (see the module doc).
 
-        Every `full_search_every` frames the frame is searched for new tags with the tracked ones filled in
-        (tracking.mask_tags); an id found there that is also tracked is dropped at both places (one of them is
-        false), and, as after a tag lost, the next frame is searched whole."""
+        The search for new tags, of the frame with the tracked ones filled in (tracking.mask_tags), takes one of
+        `search_slices` bands of it (tracking.band) every full_search_every // search_slices frames, the bands in
+        turn; an id found there that is also tracked is dropped at both places (one of them is false) and is lost.
+        A tag lost (that, or not found in a window round its prediction) is searched for in a wider window round
+        each place it was lost (tracking.LOST_MARGIN) in the next frame, and no more: then it is the search for new
+        tags' to find. So no frame but one that starts tracking costs a whole search."""
         size = gray.shape[:2]
         self._frame_side = max(size)
         tr = self._tracks
         whole = (tr is None or not len(tr[0]) or tr[2] != size or self._last_stamp is None
-                 or stamp_ns <= self._last_stamp or self._search_whole)
-        new_search = not whole and self._since_full + 1 >= self.full_search_every
+                 or stamp_ns <= self._last_stamp)
+        new_search = not whole and self._since_full + 1 >= max(1, self.full_search_every // self.search_slices)
         counts = {"full_search": int(whole), "new_search": int(new_search), "tracked": 0, "recovered": 0, "lost": 0,
-                  "left": 0, "new": 0}
+                  "left": 0, "new": 0, "found_again": 0, "flowed": 0}
+        lost_at: list[np.ndarray] = []            # the corners of each place a tag was lost at in this frame
         if whole:
             ids, corners = self.find_tags(gray)
+            self._lost = np.zeros((0, 4, 2))
         else:
             t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
             ref, ok = tracking.follow(gray, t_ids, t_c, self.codes, tr[1])
+            if not ok.all() and self._last_gray is not None and self._last_gray.shape == gray.shape:
+                bad = np.flatnonzero(~ok)
+                again, ok_again = tracking.follow(gray, t_ids[bad], tracking.flow(self._last_gray, gray, tr[1][bad]),
+                                                  self.codes)
+                ref[bad[ok_again]] = again[ok_again]
+                ok[bad[ok_again]] = True
+                counts["flowed"] = int(ok_again.sum())
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
-            if not len(missing):     # every tag tracked (the common case): no lists to make
+            if not len(missing) and not len(self._lost):     # every tag tracked (the common case): no lists to make
                 ids, corners = t_ids, ref
             else:
                 ids_l, c_l = list(t_ids[ok]), list(ref[ok])
-                # a window of the frame is searched as the frame is: upsampled only where the whole frame would be
-                f_ids, f_c = tracking.search_windows(
-                    lambda g: self.find_tags(g, frame_pixels=size[0] * size[1]), gray, t_c[missing])
+
+                def find(g):      # a window of the frame is searched as the frame is: upsampled only where it would be
+                    return self.find_tags(g, frame_pixels=size[0] * size[1])
+                f_ids, f_c = tracking.search_windows(find, gray, t_c[missing])
+                a_ids, a_c = _once(*tracking.search_windows(find, gray, self._lost, tracking.LOST_MARGIN))
                 want = {int(t_ids[k]) for k in missing}
                 have = set(int(i) for i in ids_l)
-                for i, c in zip(f_ids, f_c):
+                for i, c in zip(f_ids + a_ids, f_c + a_c):
                     if i not in have:
                         have.add(i)
                         ids_l.append(i)
                         c_l.append(c)
                         counts["recovered"] += int(i in want)
+                        counts["found_again"] += int(i not in want and i in a_ids)
                 # a tag not found again whose predicted corners are off the image has left it: no reason to search
-                # the whole frame (the periodic search finds it when it is back in)
+                # for it again (the search for new tags finds it when it is back in)
                 gone = [k for k in missing if int(t_ids[k]) not in have]
-                counts["left"] = int((~tracking.in_image(t_c[gone], size)).sum()) if gone else 0
-                counts["lost"] = len(missing) - counts["recovered"] - counts["left"]
+                inside = tracking.in_image(t_c[gone], size) if gone else np.zeros(0, bool)
+                counts["left"] = int((~inside).sum())
+                counts["lost"] = int(inside.sum())
+                lost_at += [t_c[k] for k, i in zip(gone, inside) if i]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
             corners = self._reanchor(gray, ids, corners)
             if new_search:
-                n_ids, n_c = self.find_tags(tracking.mask_tags(gray, corners, self.codes),
-                                            float(np.median(geo.side_px(corners))) if len(ids) else None)
+                n_ids, n_c = self._search_band(gray, ids, corners)
                 twice = np.isin(ids, n_ids)
                 counts["lost"] += int(twice.sum())
                 counts["new"] = int((~np.isin(n_ids, ids)).sum())
                 keep = ~np.isin(n_ids, ids)
+                lost_at += list(corners[twice]) + list(n_c[~keep])
                 ids = np.concatenate([ids[~twice], n_ids[keep]])
                 corners = np.concatenate([corners[~twice], n_c[keep]]).reshape(-1, 4, 2)
             if len(ids):
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
+            self._lost = np.asarray(lost_at, np.float64).reshape(-1, 4, 2)
         self._since_full = 0 if whole or new_search else self._since_full + 1
-        # a tag lost here and not found around where it was (or found twice): the next frame searched whole
-        self._search_whole = bool(counts["lost"])
         self._prev_tracks = None if whole or tr is None else (tr[0], tr[1])
         self._tracks = (ids, corners, size)
+        self._last_gray = gray
         self._last_stamp = int(stamp_ns)
         self.last_counters = counts
         self._frame_side = 0
         return ids, corners
+
+    def _search_band(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The search for new tags in the next band of the frame (tracking.band; the whole frame at search_slices
+        = 1), the tracked tags filled in: (ids, corners) in frame coordinates. Neighbouring bands share twice the
+        largest tracked tag's quiet zone (3 sides: its square turned 45 degrees spans 2.1), so a tag in view, quiet
+        zone and all, is whole in one of them."""
+        k, self._slice = self._slice, (self._slice + 1) % self.search_slices
+        sides = geo.side_px(corners) if len(ids) else np.zeros(0)
+        over = int(np.ceil(tracking.QUIET_ZONE * sides.max())) if len(sides) else 0
+        y0, y1 = tracking.band(k, self.search_slices, gray.shape[0], over)
+        ys = corners[..., 1] if len(ids) else np.zeros((0, 4))
+        near = (ys.max(axis=1) >= y0 - over) & (ys.min(axis=1) < y1 + over)      # tags (and quiet zones) in it
+        part = tracking.mask_tags(gray[y0:y1], corners[near] - (0.0, y0), self.codes)
+        n_ids, n_c = self.find_tags(part, float(np.median(sides)) if len(sides) else None,
+                                    frame_pixels=gray.shape[0] * gray.shape[1])
+        return n_ids, n_c + (0.0, y0)
 
     def _reanchor(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
         """Tracked tags found again by ArUco's detector in a window round each, in turn, so that each is once every
@@ -444,6 +484,19 @@ class DetectCore:
         image = decoded[1] if decoded is not None and decoded[0] == msg["stamp_ns"] else decode_frame(msg)
         det = self.detections(image, msg["stamp_ns"], msg.get("frame_index", 0))
         return self.latest.answered(msg["stamp_ns"], [(OUTPUT, det)])
+
+
+def _once(ids: list[int], corners: list[np.ndarray]) -> tuple[list[int], list[np.ndarray]]:
+    """The tags of several windows' searches, an id found at two places (centres half a side apart) dropped at
+    both: one of them is false, and nothing tells which (as find_tags does in one image)."""
+    drop = set()
+    for a in range(len(ids)):
+        for b in range(a):
+            if ids[a] == ids[b] and (np.linalg.norm(corners[a].mean(0) - corners[b].mean(0))
+                                     > 0.5 * float(geo.side_px(corners[a][None])[0])):
+                drop.add(ids[a])
+    keep = [k for k, i in enumerate(ids) if i not in drop]
+    return [ids[k] for k in keep], [corners[k] for k in keep]
 
 
 def parse_worker(worker, workers=1) -> tuple[int, int]:

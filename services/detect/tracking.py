@@ -15,10 +15,13 @@ For each tag of the last frame, in one batch:
    inner cell's corner can leave the code word readable); after the fine pass, also that they form a
    parallelogram, as a small square's image does (`parallelogram`: a corner slid along an edge reads and moves
    with the others), else the tag goes on to the coarse pass.
-A tag that fails is searched for with the full ArUco detector in a small window around its predicted
-corners; one that is not there either is lost, and DetectCore searches the next frame whole. Tags that come
-into view are found by DetectCore's search every `full_search_every` frames, of the frame with the tracked tags
-filled in (`mask_tags`: the search then costs a fraction of a whole one).
+A tag that fails is followed again from where its centre's optical flow from the last frame puts it (`flow`: a tag
+new to the last frame has no move to go on yet; a tag that turned back). One that fails that too is searched for
+with the full ArUco detector in a small window around its predicted
+corners; one that is not there either is lost, and DetectCore searches for it in a wider window there the next
+frame (LOST_MARGIN), then leaves it to the search for new tags. Tags that come into view are found by
+DetectCore's search for new tags, of the frame with the tracked tags filled in (`mask_tags`: the search then costs a
+fraction of a whole one), one band of the frame at a time (`band`: [detect] search_slices).
 """
 from __future__ import annotations
 
@@ -165,6 +168,26 @@ def follow(gray: np.ndarray, ids: np.ndarray, predicted: np.ndarray, codes: "Tag
     return ref, ok
 
 
+def flow(last_gray: np.ndarray, gray: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """(N,4,2): each tag's last corners shifted by its centre's optical flow from the last frame to this one
+    (pyramidal Lucas-Kanade on a window of the tag and half a side round it: the pyramid of that window, not of the
+    whole frame, 0.15 ms a tag where a window's search with the detector costs 0.6); a tag whose flow is not found
+    keeps its corners. For `follow` to refine from."""
+    out = np.asarray(corners, np.float64).copy()
+    for k, c in enumerate(out):
+        if not np.all(np.isfinite(c)):
+            continue
+        x0, y0, x1, y1 = window(c, gray.shape, 0.5)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            continue
+        at = (c.mean(axis=0) - (x0, y0)).reshape(1, 1, 2).astype(np.float32)
+        to, found, _ = cv2.calcOpticalFlowPyrLK(last_gray[y0:y1, x0:x1], gray[y0:y1, x0:x1], at, None,
+                                                winSize=(21, 21), maxLevel=2)
+        if found[0, 0]:
+            out[k] += (to - at).reshape(2)
+    return out
+
+
 def in_image(corners: np.ndarray, shape) -> np.ndarray:
     """(N,) bool: all four corners of each tag finite and on the image, within [0, w-1] x [0, h-1]."""
     c = np.asarray(corners, np.float64)
@@ -308,6 +331,11 @@ def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> np.ndar
     return out
 
 
+# a lost tag's window the frame after, in tag sides on every side of its predicted corners: it moved on another frame
+# (a tag moves at most a fifth of its side a frame in the scenes) and its prediction was off by what lost it
+LOST_MARGIN = 2.0
+
+
 def window(corners: np.ndarray, shape, margin: float = 1.0) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1): the corners' box grown by margin x the tag side on every side, within the image."""
     side = float(geo.side_px(corners[None])[0])
@@ -317,15 +345,16 @@ def window(corners: np.ndarray, shape, margin: float = 1.0) -> tuple[int, int, i
     return max(0, int(x0)), max(0, int(y0)), min(w, int(np.ceil(x1)) + 1), min(h, int(np.ceil(y1)) + 1)
 
 
-def search_windows(find, gray: np.ndarray, predicted: np.ndarray) -> tuple[list[int], list[np.ndarray]]:
-    """The full detector `find(image) -> (ids, corners)` in a window around each predicted tag; every tag it
-    finds there, in frame coordinates."""
+def search_windows(find, gray: np.ndarray, predicted: np.ndarray, margin: float = 1.0
+                   ) -> tuple[list[int], list[np.ndarray]]:
+    """The full detector `find(image) -> (ids, corners)` in a window around each predicted tag (`window`, margin
+    tag sides); every tag it finds there, in frame coordinates."""
     ids_out: list[int] = []
     corners_out: list[np.ndarray] = []
     for c in predicted:
         if not np.all(np.isfinite(c)):
             continue
-        x0, y0, x1, y1 = window(c, gray.shape)
+        x0, y0, x1, y1 = window(c, gray.shape, margin)
         if x1 - x0 < 8 or y1 - y0 < 8:
             continue
         ids, cs = find(gray[y0:y1, x0:x1])
@@ -333,3 +362,10 @@ def search_windows(find, gray: np.ndarray, predicted: np.ndarray) -> tuple[list[
             ids_out.append(int(i))
             corners_out.append(q + (x0, y0))
     return ids_out, corners_out
+
+
+def band(k: int, slices: int, height: int, overlap: int) -> tuple[int, int]:
+    """(y0, y1): the rows of band k of `slices` equal bands of a frame `height` rows high, each grown by `overlap`
+    rows on the sides it shares with a neighbour (a tag with its quiet zone across two bands is whole in one)."""
+    y0, y1 = k * height // slices, (k + 1) * height // slices
+    return max(0, y0 - overlap), min(height, y1 + overlap)
