@@ -94,3 +94,26 @@ def test_a_tags_optical_flow_puts_its_last_corners_where_it_moved():
     b = cv2.cvtColor(synth.render_tag_frame(moved), cv2.COLOR_BGR2GRAY)
     last = np.array([synth.tag_corners(t) for t in tags])
     assert np.abs(tracking.flow(a, b, last) - (last + (5.0, -3.0))).max() < 0.5
+
+
+def test_a_tags_window_is_searched_upsampled_where_its_tags_are_small_whatever_the_frames_size():
+    """A frame over upsample_max_pixels is not searched upsampled whole (its cost), but the window round a tag the
+    tracker missed is: in the 1,024-robot scene's 2986x1680 frames, 5x5 tags of ~21 px (3 px a cell) were found at the
+    frame's scale only now and then, and robots 75, 350, 626 and 921 of `tools/tiles_run.py --robots 1024 --seed 5`,
+    once lost by the tracker, stayed unseen for up to 20 frames (their window found each upsampled, docs/tiles.md)."""
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "full_search_every": 1000, "upsample_max_pixels": 100_000}})
+    tags = synth.grid_tags(6, (640, 480), side_px=20, seed=1)
+    img = synth.render_tag_frame(tags)
+    core = DetectCore(cfg)
+    core.detect_image(img, stamp_ns=1)
+    ids, corners, size = core._tracks
+    searched = []
+    search = core._search
+    core._search = lambda g: (searched.append(g.shape[:2]), search(g))[1]
+    moved = corners.copy()
+    moved[0] += 0.6 * float(tracking.geo.side_px(corners[:1])[0])     # the tracker misses tag 0 there, its window not
+    core._tracks, core._prev_tracks = (ids, moved, size), None
+    got = [m["id"] for m in core.detect_image(img, stamp_ns=2)]
+    assert int(ids[0]) in got and core.last_counters["recovered"] == 1, core.last_counters
+    assert searched and max(h for h, w in searched) > 100           # the window (~70 px and its pad) upsampled twice

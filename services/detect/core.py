@@ -272,10 +272,11 @@ class DetectCore:
             else:
                 ids_l, c_l = list(t_ids[ok]), list(ref[ok])
 
-                def find(g):      # a window of the frame is searched as the frame is: upsampled only where it would be
-                    return self.find_tags(g, frame_pixels=size[0] * size[1])
-                f_ids, f_c = tracking.search_windows(find, gray, t_c[missing])
-                a_ids, a_c = _once(*tracking.search_windows(find, gray, self._lost, tracking.LOST_MARGIN))
+                # a window is upsampled where its tags are small, whatever the frame's size (upsample_max_pixels bounds
+                # a whole search's cost, not a window's): at 2986x1680, 5x5 tags of ~21 px (3 px a cell) are found
+                # at the frame's scale only now and then, and a tag lost there was not found again for seconds
+                f_ids, f_c = tracking.search_windows(self.find_tags, gray, t_c[missing])
+                a_ids, a_c = _once(*tracking.search_windows(self.find_tags, gray, self._lost, tracking.LOST_MARGIN))
                 want = {int(t_ids[k]) for k in missing}
                 have = set(int(i) for i in ids_l)
                 for i, c in zip(f_ids + a_ids, f_c + a_c):
