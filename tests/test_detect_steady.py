@@ -29,17 +29,20 @@ def tile_frames(count: int):
 
 
 def test_a_tag_lost_is_found_round_where_it_was_and_no_frame_after_the_first_is_a_whole_search():
+    """One robot's tag covered in frames 4-6 (as its own spot's bits and its checksum colour beside it made a 3 px a
+    cell tag unreadable for up to 11 frames in the 1,024-robot run): lost at 4, searched for where it was lost, found
+    there at 7; every other tag in view found in every frame, none false, and no frame but the first a whole search."""
     cfg, frames = tile_frames(9)
     core = DetectCore(detect_cc(cfg))
     lost_id = None
     for k, (img, truth, whole) in enumerate(frames):
-        if k == 4:     # one tag's track put 1.5 sides off it: the tracker and its window there miss it, it is lost
-            ids, corners, size = core._tracks
-            j = int(np.flatnonzero(whole[ids])[0])
-            lost_id = int(ids[j])
-            corners = corners.copy()
-            corners[j] += (1.5 * float(tracking.geo.side_px(corners[j][None])[0]), 0.0)
-            core._tracks, core._prev_tracks = (ids, corners, size), None
+        if k == 4:
+            lost_id = int(np.flatnonzero(whole)[0])
+        if 4 <= k <= 6:
+            img = img.copy()
+            q = truth[lost_id]
+            c = q.mean(axis=0)
+            cv2.fillConvexPoly(img, np.round((q - c) * 1.6 + c).astype(np.int32), (60, 60, 60))
         markers = core.detections(img, k + 1, k)["markers"]
         c = core.last_counters
         got = np.array([m["id"] for m in markers], int)
@@ -48,13 +51,15 @@ def test_a_tag_lost_is_found_round_where_it_was_and_no_frame_after_the_first_is_
         if k == 1:           # no move known yet: the tags the fine and coarse passes miss are followed by their flow
             assert c["recovered"] == 0 and c["flowed"] >= 1, c
         if k == 4:
-            assert c["lost"] == 1 and lost_id not in got, c
-        if k == 5:
+            assert c["lost"] == 1, c
+        if 4 <= k <= 6:
+            assert lost_id not in got
+        if k == 7:
             assert c["found_again"] == 1 and lost_id in got, c
         keep = np.flatnonzero(whole[got])
         cs = np.array([m["corners"] for m in markers], float).reshape(-1, 4, 2)
         found, false = score(got[keep], cs[keep], truth)
-        assert false == 0 and found == int(whole.sum()) - int(k == 4), (k, found, int(whole.sum()))
+        assert false == 0 and found == int(whole.sum()) - int(4 <= k <= 6), (k, found, int(whole.sum()))
 
 
 def test_the_search_for_new_tags_takes_one_band_of_the_frame_at_a_time_and_finds_a_tag_in_any():
@@ -117,3 +122,18 @@ def test_a_tags_window_is_searched_upsampled_where_its_tags_are_small_whatever_t
     got = [m["id"] for m in core.detect_image(img, stamp_ns=2)]
     assert int(ids[0]) in got and core.last_counters["recovered"] == 1, core.last_counters
     assert searched and max(h for h, w in searched) > 100           # the window (~70 px and its pad) upsampled twice
+
+
+def test_the_search_that_starts_tracking_is_upsampled_whatever_the_frames_size():
+    cfg = configmod.merge(embed_camera_calibration(configmod.load()),
+                          {"detect": {"tracking": True, "upsample_max_pixels": 100_000}})
+    core = DetectCore(cfg)
+    searched = []
+    search = core._search
+    core._search = lambda g: (searched.append(g.shape[:2]), search(g))[1]
+    img = synth.render_tag_frame(synth.grid_tags(6, (640, 480), side_px=20, seed=1))
+    assert len(core.detect_image(img, stamp_ns=1)) == 6
+    assert searched == [(480, 640), (960, 1280)]
+    searched.clear()
+    core.detect_image(img)                       # a search of one image alone: as the limit says
+    assert searched == [(480, 640)]

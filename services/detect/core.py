@@ -162,7 +162,7 @@ class DetectCore:
         self._last_stamp: int | None = None
         self.latest = LatestAnswer()     # a camera frame sent again (a healed lockstep stall): the same answer
         self._since_full = 0
-        self._lost = np.zeros((0, 4, 2))         # the corners of each place a tag was lost at in the last frame
+        self._lost = _no_lost()                  # (ids, corners, frames since) of each place a tag was lost at
         self._slice = 0                          # the band of the frame the next search for new tags takes
         self._anchor = 0                         # the next tracked tag to find again with the detector (_reanchor)
         self._frames_tracked = 0
@@ -183,20 +183,21 @@ class DetectCore:
             self._pose_solvers[size] = geo.PoseSolver(scaled_intrinsics(k, csize, size), dist, self.extrinsics)
         return self._pose_solvers[size]
 
-    def find_tags(self, gray: np.ndarray, side_px: float | None = None, frame_pixels: int | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def find_tags(self, gray: np.ndarray, side_px: float | None = None, frame_pixels: int | None = None,
+                  any_size: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(ids (N,), corners (N,4,2)) sorted by id, then by position (a deterministic order).
 
         The search at the frame's own scale; where its tags are small (median side under `upsample_below_px`;
         where it finds none, `side_px`, the tags' side if known, else always) and the frame allows it (at most
-        `upsample_max_pixels`; `frame_pixels`: those of the frame this is a window of), once more on the frame upsampled
-        `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the place of the
-        first search's. Then every tag is verified (its border dark against its quiet zone, its cells sampled at their
-        sub-pixel centres read its own code word, tracking.verify) and an id found at two places is dropped at both: one
-        of them is false and nothing tells which."""
+        `upsample_max_pixels`; `frame_pixels`: those of the frame this is a window of; any_size: any size), once more
+        upsampled `upsample` times (bicubic: a tag of 2-3 px a cell is then found as one of 5-6), its tags taking the
+        place of the first search's. Then every tag is verified (its border dark against its quiet zone, its cells
+        sampled at their sub-pixel centres read its own code word, tracking.verify) and an id found at two places is
+        dropped at both: one of them is false and nothing tells which."""
         ids, c = self._search(gray)
         side = float(np.median(geo.side_px(c))) if len(ids) else side_px
-        if (self.upsample > 1 and (frame_pixels or gray.shape[0] * gray.shape[1]) <= self.upsample_max_pixels
+        pixels = frame_pixels or gray.shape[0] * gray.shape[1]
+        if (self.upsample > 1 and (any_size or pixels <= self.upsample_max_pixels)
                 and (side is None or side < self.upsample_below_px)):
             big = cv2.resize(gray, None, fx=self.upsample, fy=self.upsample, interpolation=cv2.INTER_CUBIC)
             u_ids, u_c = self._search(big)
@@ -241,8 +242,10 @@ class DetectCore:
         `search_slices` bands of it (tracking.band) every full_search_every // search_slices frames, the bands in
         turn; an id found there that is also tracked is dropped at both places (one of them is false) and is lost.
         A tag lost (that, or not found in a window round its prediction) is searched for in a wider window round
-        each place it was lost (tracking.LOST_MARGIN) in the next frame, and no more: then it is the search for new
-        tags' to find. So no frame but one that starts tracking costs a whole search."""
+        each place it was lost (tracking.LOST_MARGIN) in each of the next tracking.LOST_FRAMES frames until it is
+        found, then it is the search for new tags' to find. So no frame but one that starts tracking costs a whole
+        search; that one is upsampled where its tags are small, whatever the frame's size (find_tags `any_size`): it
+        is the one search of the whole frame at that scale."""
         size = gray.shape[:2]
         self._frame_side = max(size)
         tr = self._tracks
@@ -251,10 +254,10 @@ class DetectCore:
         new_search = not whole and self._since_full + 1 >= max(1, self.full_search_every // self.search_slices)
         counts = {"full_search": int(whole), "new_search": int(new_search), "tracked": 0, "recovered": 0, "lost": 0,
                   "left": 0, "new": 0, "found_again": 0, "flowed": 0}
-        lost_at: list[np.ndarray] = []            # the corners of each place a tag was lost at in this frame
+        lost_at: list[tuple] = []                 # (id, corners, frames since) of each place a tag is lost at
         if whole:
-            ids, corners = self.find_tags(gray)
-            self._lost = np.zeros((0, 4, 2))
+            ids, corners = self.find_tags(gray, any_size=True)
+            self._lost = _no_lost()
         else:
             t_ids, t_c = tr[0], tracking.predict(tr[0], tr[1], self._prev_tracks, self.codes.m + 2)
             ref, ok = tracking.follow(gray, t_ids, t_c, self.codes, tr[1])
@@ -267,7 +270,7 @@ class DetectCore:
                 counts["flowed"] = int(ok_again.sum())
             counts["tracked"] = int(ok.sum())
             missing = np.flatnonzero(~ok)
-            if not len(missing) and not len(self._lost):     # every tag tracked (the common case): no lists to make
+            if not len(missing) and not len(self._lost[0]):  # every tag tracked (the common case): no lists to make
                 ids, corners = t_ids, ref
             else:
                 ids_l, c_l = list(t_ids[ok]), list(ref[ok])
@@ -276,7 +279,7 @@ class DetectCore:
                 # a whole search's cost, not a window's): at 2986x1680, 5x5 tags of ~21 px (3 px a cell) are found
                 # at the frame's scale only now and then, and a tag lost there was not found again for seconds
                 f_ids, f_c = tracking.search_windows(self.find_tags, gray, t_c[missing])
-                a_ids, a_c = _once(*tracking.search_windows(self.find_tags, gray, self._lost, tracking.LOST_MARGIN))
+                a_ids, a_c = _once(*tracking.search_windows(self.find_tags, gray, self._lost[1], tracking.LOST_MARGIN))
                 want = {int(t_ids[k]) for k in missing}
                 have = set(int(i) for i in ids_l)
                 for i, c in zip(f_ids + a_ids, f_c + a_c):
@@ -292,7 +295,8 @@ class DetectCore:
                 inside = tracking.in_image(t_c[gone], size) if gone else np.zeros(0, bool)
                 counts["left"] = int((~inside).sum())
                 counts["lost"] = int(inside.sum())
-                lost_at += [t_c[k] for k, i in zip(gone, inside) if i]
+                lost_at += [(int(t_ids[k]), t_c[k], 0) for k, i in zip(gone, inside) if i]
+                lost_at += [(int(i), c, int(n) + 1) for i, c, n in zip(*self._lost) if n + 1 < tracking.LOST_FRAMES]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
             corners = self._reanchor(gray, ids, corners)
@@ -302,13 +306,18 @@ class DetectCore:
                 counts["lost"] += int(twice.sum())
                 counts["new"] = int((~np.isin(n_ids, ids)).sum())
                 keep = ~np.isin(n_ids, ids)
-                lost_at += list(corners[twice]) + list(n_c[~keep])
+                lost_at += [(int(i), c, 0) for i, c in zip(ids[twice], corners[twice])]
+                lost_at += [(int(i), c, 0) for i, c in zip(n_ids[~keep], n_c[~keep])]
                 ids = np.concatenate([ids[~twice], n_ids[keep]])
                 corners = np.concatenate([corners[~twice], n_c[keep]]).reshape(-1, 4, 2)
             if len(ids):
                 order = np.lexsort((corners[:, :, 1].mean(1), corners[:, :, 0].mean(1), ids))
                 ids, corners = ids[order], corners[order]
-            self._lost = np.asarray(lost_at, np.float64).reshape(-1, 4, 2)
+            now = set(ids.tolist())
+            lost_at = [e for e in lost_at if e[0] not in now]
+            self._lost = (np.array([e[0] for e in lost_at], int), np.array([e[1] for e in lost_at], np.float64
+                                                                           ).reshape(-1, 4, 2),
+                          np.array([e[2] for e in lost_at], int))
         self._since_full = 0 if whole or new_search else self._since_full + 1
         self._prev_tracks = None if whole or tr is None else (tr[0], tr[1])
         self._tracks = (ids, corners, size)
@@ -485,6 +494,10 @@ class DetectCore:
         image = decoded[1] if decoded is not None and decoded[0] == msg["stamp_ns"] else decode_frame(msg)
         det = self.detections(image, msg["stamp_ns"], msg.get("frame_index", 0))
         return self.latest.answered(msg["stamp_ns"], [(OUTPUT, det)])
+
+
+def _no_lost() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros(0, int), np.zeros((0, 4, 2)), np.zeros(0, int)
 
 
 def _once(ids: list[int], corners: list[np.ndarray]) -> tuple[list[int], list[np.ndarray]]:

@@ -18,8 +18,8 @@ For each tag of the last frame, in one batch:
 A tag that fails is followed again from where its centre's optical flow from the last frame puts it (`flow`: a tag
 new to the last frame has no move to go on yet; a tag that turned back). One that fails that too is searched for
 with the full ArUco detector in a small window around its predicted
-corners; one that is not there either is lost, and DetectCore searches for it in a wider window there the next
-frame (LOST_MARGIN), then leaves it to the search for new tags. Tags that come into view are found by
+corners; one that is not there either is lost, and DetectCore searches for it in a wider window there in the next
+frames (LOST_MARGIN, LOST_FRAMES), then leaves it to the search for new tags. Tags that come into view are found by
 DetectCore's search for new tags, of the frame with the tracked tags filled in (`mask_tags`: the search then costs a
 fraction of a whole one), one band of the frame at a time (`band`: [detect] search_slices).
 """
@@ -334,6 +334,9 @@ def mask_tags(gray: np.ndarray, corners: np.ndarray, codes: TagCodes) -> np.ndar
 # a lost tag's window the frame after, in tag sides on every side of its predicted corners: it moved on another frame
 # (a tag moves at most a fifth of its side a frame in the scenes) and its prediction was off by what lost it
 LOST_MARGIN = 2.0
+# ... searched for there in each of this many frames until found (a tag under its own spot's bits, then beside its
+# checksum colour, was unreadable for up to 11 frames at 3 px a cell)
+LOST_FRAMES = 10
 
 
 def window(corners: np.ndarray, shape, margin: float = 1.0) -> tuple[int, int, int, int]:
