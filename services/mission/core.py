@@ -179,8 +179,8 @@ class MissionCore:
         late = abs(move[0] + move[1]) / 2 * self.unit * self.slack_ns / 1e9
         reg, end = self.guard.region(self.pose[rid], move, late)
         # ... and as far turned: a spin seen mid-way is predicted to turn its whole angle again from there (robot 66
-        # of a 256-robot run: 0.16 rad too far, its next 800 ms forward drove into robot 151)
-        # (its action colour was seen 3 camera frames into that spin)
+        # of a 256-robot run, its action colour seen 3 frames into the spin: 0.16 rad too far, and its next 800 ms
+        # forward drove into robot 151)
         spun = abs(move[1] - move[0]) * self.unit / self.drive.wheel_base_m * self.turn_late_s
         turn = abs(end[2] - self.pose[rid][2]) * self.guard.cfg.move_error / 2 + spun
         self.moves[rid].append([reg, mv[1], end, turn, move])
