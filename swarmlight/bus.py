@@ -224,12 +224,13 @@ class Publisher:
             priority=getattr(zenoh.Priority, q.priority), express=q.express,
             reliability=zenoh.Reliability.RELIABLE)
 
-    def put(self, msg: dict) -> dict:
+    def put(self, msg: dict, attachment: bytes | None = None) -> dict:
+        """ATTACHMENT: zenoh's, beside the payload (not recorded): a config's lifetime (service.publish_config)."""
         out = {"seq": self.seq, "stamp_ns": msg.get("stamp_ns", time.time_ns()), "source": self.bus.name}
         out.update({k: v for k, v in msg.items() if k not in ("seq", "source", "stamp_ns")})
         if self.bus.config.validate_out:
             messages.validate(self.topic, out)
-        self._pub.put(messages.pack(out))
+        self._pub.put(messages.pack(out), attachment=attachment)
         self.seq += 1
         return out
 
@@ -242,9 +243,9 @@ class Publisher:
             time.sleep(0.02)
         return True
 
-    def put_raw(self, payload: bytes) -> None:
+    def put_raw(self, payload: bytes, attachment: bytes | None = None) -> None:
         """Publish bytes as they are (replay republishes recorded messages unchanged)."""
-        self._pub.put(payload)
+        self._pub.put(payload, attachment=attachment)
 
 
 class Bus:
@@ -383,6 +384,15 @@ class Bus:
                 on_change(now)
         self._subs.append(self.session.liveliness().declare_subscriber(f"{topics.ALIVE_PREFIX}/{service}/**",
                                                                        on_token, history=True))
+
+    def on_arrival(self, service: str, fn: Callable[[], None]) -> None:
+        """fn() in a thread of its own each time an instance of SERVICE appears after this call (a token put;
+        those that exist already are not reported, though one whose declaration reaches this session late may be)."""
+        def on_token(sample: "zenoh.Sample") -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                threading.Thread(target=fn, daemon=True, name=f"arrival-{service}").start()
+        self._subs.append(self.session.liveliness().declare_subscriber(f"{topics.ALIVE_PREFIX}/{service}/**",
+                                                                       on_token, history=False))
 
     def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
         """Wait until every named service is alive; return the ones still missing at the timeout."""

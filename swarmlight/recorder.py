@@ -14,6 +14,7 @@ from .recording import RecordingWriter
 from .topics import RECORDER, telemetry
 
 OWN_TELEMETRY = telemetry(RECORDER)
+CONFIG_SUFFIX = "/config"
 
 
 class Recorder:
@@ -26,6 +27,8 @@ class Recorder:
         self.received = 0
         self.gaps: Counter[str] = Counter()
         self._last_seq: dict[tuple[str, str], int] = {}
+        self._lives: set[tuple[str, bytes]] = set()     # (config topic, lifetime) written
+        self.repeats = 0        # configs sent again (to a recorder that came later) that this one had
         self._thread = threading.Thread(target=self._write_loop, daemon=True)
         self._done = threading.Event()
         for k in topics:
@@ -35,15 +38,21 @@ class Recorder:
         if topic == OWN_TELEMETRY:      # the recorder's own counters: on the bus for others, not in its file
             return
         self.received += 1
-        self.q.put((topic, payload, time.time_ns()))
+        att = sample.attachment if topic.endswith(CONFIG_SUFFIX) else None
+        self.q.put((topic, payload, time.time_ns(), att.to_bytes() if att is not None else None))
 
     def _write_loop(self) -> None:
         while not (self._done.is_set() and self.q.empty()):
             try:
-                topic, payload, recv_ns = self.q.get(timeout=0.2)
+                topic, payload, recv_ns, life = self.q.get(timeout=0.2)
             except queue.Empty:
                 self.writer.tick(time.time_ns())
                 continue
+            if life is not None:        # a config: one per lifetime (service.publish_config sends it again)
+                if (topic, life) in self._lives:
+                    self.repeats += 1
+                    continue
+                self._lives.add((topic, life))
             try:    # what is not a valid message is counted and dropped, as every service does
                 m = messages.decode(topic, payload)
             except messages.MessageError as e:

@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 
-from . import config as configmod, logs, tiles, topics
+from . import config as configmod, logs, messages, tiles, topics
 from .bus import Bus, BusConfig, add_bus_args, bus_config_from_args
 
 STOP_GRACE_S = 8.0   # a service's clean shutdown; under `up`'s 10 s before it kills the process group
@@ -66,9 +66,19 @@ def die_with_parent() -> None:
 
 
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
-    """Once at startup; waits (a little) for a subscriber such as the recorder, so the config is not lost."""
-    bus.publisher(topics.config(name)).wait_matched(wait_s)
-    bus.put(topics.config(name), {"stamp_ns": 0, "service": name, "config": cfg})
+    """At startup (after waiting a little for a subscriber such as the recorder), and the same message again to
+    every recorder that appears later: one on another host whose link came up after this service started (a Pi
+    side started first) would else have no config of this lifetime, and replay could not rebuild its core. Each
+    copy carries this lifetime (zenoh attachment) so a recorder keeps one per lifetime (recorder.Recorder)."""
+    pub = bus.publisher(topics.config(name))
+    pub.wait_matched(wait_s)
+    life = f"{bus.session.zid()}".encode()
+    payload = messages.pack(pub.put({"stamp_ns": 0, "service": name, "config": cfg}, attachment=life))
+
+    def again() -> None:
+        pub.wait_matched(wait_s)
+        pub.put_raw(payload, attachment=life)
+    bus.on_arrival(topics.RECORDER, again)
 
 
 def service_parser(name: str, description: str | None = None) -> argparse.ArgumentParser:

@@ -191,3 +191,38 @@ def test_a_truncated_file_is_read_and_said_so_by_every_command(tmp_path, capsys)
     assert main(["diff", str(cut), str(path)]) == 1           # fewer messages: a count difference
     out = capsys.readouterr()
     assert "(count:" in out.out and f"recording {cut} is truncated" in out.err
+
+
+def test_a_recorder_that_comes_later_gets_each_config_once_per_lifetime(procs, endpoint, hub, tmp_path):
+    """A service sends its config at its start, when a recorder on a host not yet linked cannot hear it (CI: the
+    Pi side of two hosts started first, and the PC's recording had no capture config). It sends it again to each
+    recorder that appears; every recording holds one config per lifetime, however many recorders came."""
+    from swarmlight.bus import Bus, BusConfig
+    from swarmlight.service import publish_config
+    seen = []
+    hub.subscribe("swarm/protocol/config", lambda t, m: seen.append(m["config"]))
+    cfg = BusConfig(mode="peer", connect=[endpoint], multicast=False)
+
+    def recorder(name):
+        p = procs.swarmlight("record", str(tmp_path / f"{name}.mcap"), *bus_args(endpoint), name=name)
+        wait_until(lambda: "recording" in procs.output(p), 30, what=f"recorder {name}")
+        return p
+    with Bus(cfg, "protocol") as first:
+        wait_until(lambda: first.publisher("swarm/protocol/config").wait_matched(0.1), 10, what="the hub")
+        publish_config(first, "protocol", {"life": 1}, wait_s=0.1)            # no recorder yet
+        wait_until(lambda: len(seen) == 1, 10, what="the config")
+        a = recorder("a")
+        wait_until(lambda: len(seen) == 2, 20, what="the config sent again to recorder a")
+        b = recorder("b")
+        wait_until(lambda: len(seen) == 3, 20, what="the config sent again to recorder b")
+        with Bus(cfg, "protocol") as second:                                  # the service's next lifetime
+            publish_config(second, "protocol", {"life": 2})
+            wait_until(lambda: len(seen) == 4, 10, what="the second lifetime's config")
+            time.sleep(0.5)
+    assert procs.stop(a) == 0 and procs.stop(b) == 0
+    assert "1 config(s) sent again that it had, dropped" in procs.output(a), procs.output(a)
+    for name in "ab":
+        got = [m.message() for m in recording.read(str(tmp_path / f"{name}.mcap")) if m.topic.endswith("/config")]
+        assert [m["config"] for m in got] == [{"life": 1}, {"life": 2}], name
+        assert [m["seq"] for m in got] == [0, 0]
+    assert seen == [{"life": 1}] * 3 + [{"life": 2}]

@@ -28,6 +28,7 @@ def run(args) -> int:
     print(f"record: received {rec.received}, written {rec.writer.written} messages "
           f"({rec.writer.bytes / 1e6:.1f} MB); {lost} missing by seq"
           + (f" ({dict(rec.gaps)})" if lost else "")
+          + (f"; {rec.repeats} config(s) sent again that it had, dropped" if rec.repeats else "")
           + (f"; {sum(bus.rejected.values())} malformed, dropped ({dict(bus.rejected)})" if bus.rejected else ""),
           file=sys.stderr, flush=True)
     return 0
