@@ -12,6 +12,7 @@ from __future__ import annotations
 import heapq
 import math
 
+import cv2
 import numpy as np
 
 CELL_M = 0.02
@@ -19,13 +20,18 @@ CELL_M = 0.02
 
 def clearance(xs: np.ndarray, ys: np.ndarray, regions: list) -> np.ndarray:
     """The distance from each point (xs, ys) to the nearest of the regions' segments ((x, y), (x, y))."""
-    out = np.full(xs.shape, np.inf)
-    for (ax, ay), (bx, by) in regions:
-        dx, dy = bx - ax, by - ay
-        L = dx * dx + dy * dy
-        t = np.zeros(xs.shape) if L == 0 else np.clip(((xs - ax) * dx + (ys - ay) * dy) / L, 0.0, 1.0)
-        out = np.minimum(out, np.hypot(xs - ax - t * dx, ys - ay - t * dy))
-    return out
+    if not regions:
+        return np.full(np.shape(xs), np.inf)
+    seg = np.asarray(regions, float).reshape(len(regions), 4)
+    ax, ay, bx, by = (seg[:, k].reshape((-1,) + (1,) * np.ndim(xs)) for k in range(4))
+    ex, ey = xs - ax, ys - ay
+    dx, dy = bx - ax, by - ay
+    L = dx * dx + dy * dy
+    if L.any():             # segments (else points, the robots where they stand: the planner's every ask)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(L == 0, 0.0, np.clip((ex * dx + ey * dy) / np.where(L == 0, 1.0, L), 0.0, 1.0))
+        ex, ey = ex - t * dx, ey - t * dy
+    return np.sqrt((ex * ex + ey * ey).min(axis=0))
 
 
 def find_path(here, goal, regions: list, floor, wall_m: float, need_m: float, need_close_m: float,
@@ -46,31 +52,51 @@ def find_path(here, goal, regions: list, floor, wall_m: float, need_m: float, ne
                 min(ny - 1, max(0, int((p[1] - y0) / (y1 - y0) * ny))))
     s, g = cell(here), cell(goal)
     free[s] = free[g] = True
+    # a move is to a free neighbour, a diagonal one only past two free cells: what A* can reach is the 4-connected
+    # part of the free cells. Most asks have no path (a goal walled in by robots, asked again every replan_s):
+    # told here, in C, instead of by a search of every cell that can be reached
+    _, part = cv2.connectedComponents(free.view(np.uint8), connectivity=4)
+    if part[s] != part[g]:
+        return None
+    # A* over flat indices of the grid with a blocked border (no bounds checks): the index orders cells as (i, j)
+    # tuples do, so ties break as they would over tuples
+    W = ny + 2
+    pad = np.zeros((nx + 2, W), bool)
+    pad[1:-1, 1:-1] = free
+    ok = pad.ravel().tolist()
     dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
-    steps = [(i, j, math.hypot(i * dx, j * dy)) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j]
-    best = {s: 0.0}
-    came: dict = {}
-    todo = [(0.0, 0.0, s)]
+    steps = [(i * W + j, i * W, j, math.hypot(i * dx, j * dy)) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j]
+    start, end = (s[0] + 1) * W + s[1] + 1, (g[0] + 1) * W + g[1] + 1
+    gi, gj = divmod(end, W)
+    inf = math.inf
+    best = [inf] * len(ok)
+    came = [-1] * len(ok)
+    best[start] = 0.0
+    todo = [(0.0, 0.0, start)]
+    pop, push, hypot = heapq.heappop, heapq.heappush, math.hypot
     while todo:
-        _, d, c = heapq.heappop(todo)
-        if c == g:
+        _, d, c = pop(todo)
+        if c == end:
             break
-        if d > best.get(c, math.inf):
+        if d > best[c]:
             continue
-        for i, j, w in steps:
-            n = (c[0] + i, c[1] + j)
-            if not (0 <= n[0] < nx and 0 <= n[1] < ny) or not free[n]:
+        for k, ki, kj, w in steps:
+            n = c + k
+            if not ok[n]:
                 continue
-            if i and j and not (free[c[0] + i, c[1]] and free[c[0], c[1] + j]):
+            if ki and kj and not (ok[c + ki] and ok[c + kj]):
                 continue                  # no corner cutting between two blocked cells
             nd = d + w
-            if nd < best.get(n, math.inf):
+            if nd < best[n]:
                 best[n], came[n] = nd, c
-                heapq.heappush(todo, (nd + math.hypot((g[0] - n[0]) * dx, (g[1] - n[1]) * dy), nd, n))
-    if g not in best:
+                ni, nj = divmod(n, W)
+                push(todo, (nd + hypot((gi - ni) * dx, (gj - nj) * dy), nd, n))
+    if best[end] == inf:
         return None
-    path = [g]
-    while path[-1] != s:
+    path = [end]
+    while path[-1] != start:
         path.append(came[path[-1]])
+    path = [divmod(c, W) for c in path]
+    path = [(i - 1, j - 1) for i, j in path]
     pts = [(float(cx[i]), float(cy[j])) for i, j in reversed(path)]
     return [tuple(here)] + pts[1:-1] + [tuple(goal)]
