@@ -423,6 +423,34 @@ def test_no_ack_ever_sent_fails_as_not_executed_and_keeps_the_seq():
     assert [e["seq_bit"] for e in evs if e["command_id"] == "c" and e["event"] == "sent"] == [0]
 
 
+def test_a_command_past_its_expiry_is_failed_not_sent_late():
+    """expires_ns: no attempt starts after it. B's first attempt gets no ACK; its retry would start after B's
+    expiry, so B fails, not executed, and C gets the seq B had. And a command whose robot is out of sight until
+    after its expiry (a tile host that died) is never sent: the planner made it from poses of its own time."""
+    first = closed_loop(ABC, n_cam=300, see=checksum_blind("b", range(1, 5)))[0]
+    sent_b = next(e for e in first if e["command_id"] == "b" and e["event"] == "sent")
+    abc = [(0, cmd(2, 2, 100, "a")), (0, {**cmd(-3, 3, 200, "b"), "expires_ns": sent_b["stamp_ns"]}),
+           (0, cmd(4, 4, 100, "c"))]
+    evs, fev, _, _ = closed_loop(abc, n_cam=300, see=checksum_blind("b", range(1, 5)))
+    assert [e["attempt"] for e in evs if e["command_id"] == "b" and e["event"] == "sent"] == [1]
+    assert outcome(evs, "b") == ("failed", 1)
+    failed = [e for e in evs if e["command_id"] == "b" and e["event"] == "failed"]
+    assert "expired after 1 attempt(s), no ACK sent: not executed" in failed[0]["reason"]
+    assert ran(fev) == [(0, 0, 0, 100, 0), (0, 2, 2, 100, 1), (0, 4, 4, 100, 0)]
+    assert outcome(evs, "c") == ("acked", 1)
+
+    c = core(lockstep=False)
+    c.step(COMMANDS, {"stamp_ns": 0, "tick_stamp_ns": None, "commands": [
+        {**cmd(2, 2, 300, "late"), "robot": 3, "layout": None, "expires_ns": CAM_NS[30]},
+        {**cmd(2, 2, 300, "kept"), "robot": 4, "layout": None}]})
+    outs = []
+    for m in range(120):          # robot 3 out of sight for two seconds, robot 4 in sight throughout
+        outs += c.step(DETECTIONS, det(CAM_NS[m], {4: "green", **({3: "green"} if m >= 60 else {})}))
+    assert [e["reason"] for e in events(outs, "failed") if e["command_id"] == "late"] == ["expired before it was sent"]
+    assert not [e for e in events(outs, "sent") if e["robot"] == 3]
+    assert [e for e in events(outs, "sent") if e["robot"] == 4]
+
+
 def test_ambiguous_failure_resolved_when_the_robot_had_executed_it():
     """B executed on attempt 1, every yellow of attempts 1-4 missed: after max_attempts the robot may or may
     not hold B's seq, so neither seq is safe for C. B is sent again (same seq) until a yellow: a repeat, not

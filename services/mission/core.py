@@ -237,11 +237,12 @@ class MissionCore:
         self.filtered["smaller" if tuple(move) != want else "sent"] += 1
         reg, end = self.guard.region(start, move, pad, herr)
         turn = abs(end[2] - start[2]) * self.guard.cfg.move_error / 2     # the motors' gain error on its turn
-        # until: the next command's time unless the camera sees it confirmed first (then its time is out)
-        self.moves[rid].append([reg, now + self.confirm_timeout_ns + move[2] * 1_000_000 + self.gap_ns
-                                if self.follow_motion else now + self.exchange_est_ns + move[2] * 1_000_000
-                                + self.slack_ns, end, herr + turn, tuple(move)])
-        return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2]}
+        # until: the next command's time unless the camera sees it confirmed first (then its time is out). Its
+        # region covers a move started by then less its time: the protocol starts none later (expires_ns)
+        start_by = now + (self.confirm_timeout_ns + self.gap_ns if self.follow_motion else
+                          self.exchange_est_ns + self.slack_ns)
+        self.moves[rid].append([reg, start_by + move[2] * 1_000_000, end, herr + turn, tuple(move)])
+        return {**cmd, "left": move[0], "right": move[1], "duration_ms": move[2], "expires_ns": start_by}
 
     def _rng(self, robot: int, count: dict | None = None) -> random.Random:
         return random.Random(f"{self.seed}:{robot}:{(self.count if count is None else count).get(robot, 0)}")

@@ -299,7 +299,8 @@ class ProtocolCore:
                 out.append((LINK, {"stamp_ns": stamp, **rl._event("failed", None, reason=f"queue full "
                                    f"({self.queue_limit} commands)"), "command_id": cid}))
                 continue
-            p = Pending(cid, cmd, lay, "")      # its checksum colour once its seq is chosen (RobotLink._next)
+            p = Pending(cid, cmd, lay, "",      # its checksum colour once its seq is chosen (RobotLink._next)
+                        not_after_ns=None if c.get("expires_ns") is None else self.frame_time(int(c["expires_ns"])))
             out += [(LINK, {"stamp_ns": stamp, **e}) for e in rl.enqueue(p)]
         if self.projected is not None:
             # real time, the projector heard from: a command to an idle robot seen clear in the latest detections
@@ -309,7 +310,7 @@ class ProtocolCore:
             entries = []
             # (a streamed robot's command waits for its detections: the stream's frame in flight, its colour)
             for robot in sorted({int(c["robot"]) for c in msg.get("commands", [])} & self.clear - set(self.streams)):
-                e, ev = self.links[robot].start(horizon)
+                e, ev = self.links[robot].start(horizon, self.frame_time(stamp))
                 entries += e
                 out += [(LINK, {"stamp_ns": stamp, **x}) for x in ev]
             if entries:

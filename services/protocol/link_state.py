@@ -43,6 +43,7 @@ class Pending:
     seq: int | None = None     # chosen when it becomes the exchange in progress
     slots: list[int] = field(default_factory=list)
     acks_sent: int = 0         # attempts whose ACK went out: the robot may have executed it
+    not_after_ns: int | None = None     # frame time: no attempt starts after this (the request's expires_ns)
 
 
 @dataclass
@@ -235,7 +236,7 @@ class RobotLink:
             elif now_ns >= a.confirm_until_ns:
                 events += self._fail(f"robot did not turn yellow after the ACK (seen: {colour})")
         if detected:
-            e, v = self.start(horizon)
+            e, v = self.start(horizon, now_ns)
             entries += e
             events += v
         return entries, events
@@ -285,15 +286,42 @@ class RobotLink:
         a.matches += 1
         return self._ack(fa, colour)
 
-    def start(self, horizon: int) -> tuple[list[dict], list[dict]]:
+    def start(self, horizon: int, now_ns: int) -> tuple[list[dict], list[dict]]:
         """The next attempt, when none is in progress: a retry of the current command, or the next command in
-        the queue. The caller knows the robot is seen clear of the others now."""
+        the queue, of those not expired by now_ns (frame time). The caller knows the robot is seen clear of the
+        others now."""
         if self.attempt is not None:
             return [], []
+        gone = self._expire(now_ns)
         if self.current is not None:
-            return self._start(self.attempts_done + 1, horizon)
-        if self.queue:
+            entries, events = self._start(self.attempts_done + 1, horizon)
+        elif self.queue:
             self.current = self._next()
             self.attempts_done = 0
-            return self._start(1, horizon)
-        return [], []
+            entries, events = self._start(1, horizon)
+        else:
+            entries, events = [], []
+        return entries, gone + events
+
+    def _expire(self, now_ns: int) -> list[dict]:
+        """Commands whose sender set a time no attempt may start after, and it has passed: failed, never sent late.
+        A move is planned from the poses of its time; started late it drives where the planner has put others
+        since (a tile host down for 10 s: a move queued before, retried when it came back, drove into a robot)."""
+        def late(q: Pending) -> bool:
+            return q.not_after_ns is not None and now_ns > q.not_after_ns
+        out, p = [], self.current
+        if p is not None and not p.sync and late(p):
+            self.current, self.last_outcome = None, "failed"
+            n = self.attempts_done
+            if p.acks_sent:
+                self.robot_seq = None        # the robot may hold either seq: sync before the next command
+                out.append(self._event("failed", p, n, reason=f"expired after {n} attempt(s): the ACK went out, so "
+                                                              f"the robot may have executed it (once at most)"))
+            else:
+                out.append(self._event("failed", p, n, reason=f"expired after {n} attempt(s), no ACK sent: not "
+                                                              f"executed"))
+        out += [self._event("failed", q, 0, reason="expired before it was sent") for q in self.queue if late(q)]
+        self.queue = deque(q for q in self.queue if not late(q))
+        if p is not None and p.sync and not self.queue:     # the sync was for a command that expired
+            self.current = None
+        return out
