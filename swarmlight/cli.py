@@ -8,6 +8,10 @@ import os
 import pkgutil
 import sys
 
+# before numpy loads (swarmlight.bus imports it): one BLAS thread a process. Our matrices are small, and OpenBLAS's
+# own threads only spin on the other cores (a detect of 400 tags beside them: 50 % of the second core)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from . import commands
 from .bus import BusError
 from .helptext import Parser

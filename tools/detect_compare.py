@@ -1,6 +1,7 @@
 """Two detect builds side by side on the tiled bench's frames (swarmlight/bench/tiled.py): this tree's DetectCore
 and the one of a git revision (its services/detect, `git archive`d into a temporary folder), each tile's frames
-through one core of each build in turn, on the same core (pinned), so a loaded machine weighs on both alike:
+through one core of each build in turn, on the same core (pinned; OpenCV on one thread, as in the bench), so a
+loaded machine weighs on both alike:
 `python tools/detect_compare.py --rev 9d0dcec --robots 1024 --frames 40`. Prints, a tile and a build: CPU ms a
 frame (median, p99, max; the first frame, a whole search from nothing, left out as the bench leaves it out), the
 frames over the camera period, and the tags found (within a cell of the truth) and false, as the bench scores them."""
@@ -17,6 +18,7 @@ import tarfile
 import tempfile
 import time
 
+import cv2
 import numpy as np
 
 from services.arena.tiled import TiledArenaCore
@@ -43,6 +45,7 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--seed", type=int, default=5)
     a = p.parse_args()
+    cv2.setNumThreads(1)        # as the bench: OpenCV's own threads would run on another core, their time uncounted
     cfg = tiled.scene_config(a.robots, a.tiles, a.seed)
     arena = TiledArenaCore(cfg)
     period = 1000.0 / float(cfg["camera"]["fps"])

@@ -61,6 +61,11 @@ DEFAULT_ROBOT = {"tag_size_m": 0.04, "panel_offset": [0.0, -1.6], "panel_radius"
 SEARCH_PAD = 16          # px of repeated edge round an image searched (`_search`)
 
 
+# the window round a tracked tag found again (_reanchor), in tag sides each way: its corners are this frame's, a cell
+# off at worst, so half a side holds it and enough of its quiet zone (the same 299 of 300 tags of a 2986x1680 tile
+# found, at the same corners, as at 1 side; 0.19 ms a window where 1 side took 0.29)
+REANCHOR_MARGIN = 0.5
+
 class DetectConfigError(ValueError):
     pass
 
@@ -299,7 +304,7 @@ class DetectCore:
                 lost_at += [(int(i), c, int(n) + 1) for i, c, n in zip(*self._lost) if n + 1 < tracking.LOST_FRAMES]
                 ids = np.asarray(ids_l, int)
                 corners = np.asarray(c_l, np.float64).reshape(-1, 4, 2)
-            corners = self._reanchor(gray, ids, corners)
+            corners = self._reanchor(gray, ids, corners, new_search)
             if new_search:
                 n_ids, n_c = self._search_band(gray, ids, corners)
                 twice = np.isin(ids, n_ids)
@@ -343,31 +348,38 @@ class DetectCore:
                                     frame_pixels=gray.shape[0] * gray.shape[1])
         return n_ids, n_c + (0.0, y0)
 
-    def _reanchor(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    def _reanchor(self, gray: np.ndarray, ids: np.ndarray, corners: np.ndarray, searching: bool) -> np.ndarray:
         """Tracked tags found again by ArUco's detector in a window round each, in turn, so that each is once every
-        `full_search_every` frames: its corners are then the detector's, refined and verified as a track's. A
-        track can lock on corners a cell off that still read the tag's code (turned 12 degrees, after a spin): the
-        periodic search masks tracked tags, so it held for good, and the LED sampled 5 px off its place read a
-        checksum colour at confidence 0.1 (a robot at the floor's edge failed 3 packets of 4 attempts each in a
-        60 s emulated run). The bare detector, not find_tags: 0.5 ms a window where find_tags took 3.3."""
+        `full_search_every` frames (of those that do not search for new tags): its corners are then the detector's,
+        refined and verified as a track's. A track can lock on corners a cell off that still read the tag's code
+        (turned 12 degrees, after a spin): the periodic search masks tracked tags, so it held for good, and the LED
+        sampled 5 px off its place read a checksum colour at confidence 0.1 (a robot at the floor's edge failed 3
+        packets of 4 attempts each in a 60 s emulated run). The bare detector, not find_tags: 0.5 ms a window where
+        find_tags took 3.3."""
         n = len(ids)
+        # not in a frame that searches for new tags (it has that search's cost: 6 ms at 400 tags of 2986x1680, as
+        # much as the windows here), so no frame has both: the frames counted are the others
+        if searching and self.full_search_every // self.search_slices > 1:
+            return corners
         self._frames_tracked += 1
         if not n or self._frames_tracked % max(1, self.full_search_every // n):
             return corners
         pick = [(self._anchor + k) % n for k in range(max(1, -(-n // self.full_search_every)))]
         self._anchor = (pick[-1] + 1) % n
         found: dict[int, np.ndarray] = {}          # id -> its corners in the frame, the first found
-        for i, c in zip(*tracking.search_windows(self._search, gray, corners[pick])):
+        for i, c in zip(*tracking.search_windows(self._search, gray, corners[pick], REANCHOR_MARGIN)):
             found.setdefault(int(i), c)
-        out = corners
-        for k in pick:
-            c = found.get(int(ids[k]))
-            if c is None:
-                continue
-            c = tracking.refine(gray, c[None], self.codes.m + 2, tracking.FINE)
-            if tracking.verify(gray, ids[k:k + 1], c, self.codes)[0]:
-                out = out.copy() if out is corners else out
-                out[k] = c[0]
+        ks = np.array([k for k in pick if int(ids[k]) in found], int)
+        if not len(ks):
+            return corners
+        # refined and verified at once (each tag's corners alone, as one at a time: 2.5 ms of 14 a frame, now 0.4)
+        cs = tracking.refine(gray, np.array([found[int(ids[k])] for k in ks]).reshape(-1, 4, 2), self.codes.m + 2,
+                             tracking.FINE)
+        ok = tracking.verify(gray, ids[ks], cs, self.codes)
+        if not ok.any():
+            return corners
+        out = corners.copy()
+        out[ks[ok]] = cs[ok]
         return out
 
     # ------------------------------------------------------------------------------------------ the step
