@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from swarmlight.safety import SafetyConfig
 
@@ -31,6 +30,7 @@ def assign(robots: list[int], places: list[tuple[float, float]], poses: dict) ->
                   float)
     pl = np.array(places, float).reshape(-1, 2)
     cost = ((xy[:, None, :] - pl[None, :, :]) ** 2).sum(-1)
+    from scipy.optimize import linear_sum_assignment   # here: scipy.optimize costs every command 0.65 s to load
     rows, cols = linear_sum_assignment(cost)
     return {robots[i]: tuple(places[j]) for i, j in zip(rows, cols)}
 
