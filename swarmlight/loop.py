@@ -150,8 +150,10 @@ class Stalls:
     def seen(self) -> None:
         self.t = time.monotonic()
 
-    def check(self, loop: "Loop") -> list:
-        if not (loop.core.waiting and self.dead and time.monotonic() - self.t > self.stall_s):
+    def check(self, loop: "Loop", since: float | None = None) -> list:
+        """The stall tick's outputs when due: stall_s after the last input, or after SINCE (monotonic s) if given."""
+        t = self.t if since is None else since
+        if not (loop.core.waiting and self.dead and time.monotonic() - t > self.stall_s):
             return []
         self.t = time.monotonic()
         self.ticks += 1

@@ -18,8 +18,11 @@ class Resend:
         item = loop.inbox.get(timeout=0.1)
         if item is not None and self.stalls is not None:
             self.stalls.seen()
+        # the stall tick first, timed from the arena's last output as the resend is: timed from the last input, a
+        # resend's own answers (the live tiles' projector frames, 0.1-1 s on) put it off past the next resend, for
+        # good (a five-host run with a tile host killed stood still at 20.1 s, resending every 5 s)
         outs = loop.take(*item) if item is not None else \
-            (self.stalls is not None and self.stalls.check(loop)) or self.idle(loop.core.end_ns)
+            (self.stalls is not None and self.stalls.check(loop, self.t)) or self.idle(loop.core.end_ns)
         frames = [(t, m) for t, m in outs if topics.untile(t) == topics.ARENA_FRAME]   # a tiled arena: every camera's
         if outs:
             self.t = time.monotonic()
