@@ -55,6 +55,10 @@ class Container:
         python = Path(sys.base_prefix).resolve()
         dropin = tmp / "test.conf"
         dropin.write_text("[Service]\nUser=root\nGroup=root\n")
+        # its /etc is empty, so its boot is a first boot, which enables every unit installed (postgresql ...,
+        # and the role's own unit before the test starts it): only what the system itself needs is started
+        preset = tmp / "test.preset"
+        preset.write_text("disable *\n")
         self.log = open(tmp / "nspawn.log", "wb")
         self.name = f"swarmlight-test-{os.getpid()}"
         self.proc = subprocess.Popen(
@@ -66,14 +70,22 @@ class Container:
              f"--bind-ro={etc}:/etc/swarmlight", f"--bind-ro={passwd}:/etc/passwd", f"--bind-ro={group}:/etc/group",
              f"--bind-ro={UNITS / NAMES[0]}:/etc/systemd/system/{NAMES[0]}",
              f"--bind-ro={dropin}:/etc/systemd/system/{NAMES[0]}.d/test.conf",
+             f"--bind-ro={preset}:/etc/systemd/system-preset/00-test.preset",
              f"--bind-ro={python}", "-b", "systemd.firstboot=off"],
             stdin=subprocess.DEVNULL, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             self.leader = wait_until(self._leader, 30, 0.2, what="the container's init")
-            # a whole system's boot (its own postgresql, dbus, logind ...): over 90 s once on this 2-core machine
-            # beside the rest of the lockstep pass, so the bound is generous; a container that never boots is closed
-            wait_until(lambda: self.systemctl("is-system-running").stdout.strip() in ("running", "degraded"), 240,
-                       0.5, what="the container's system booted")
+            # the system's own boot (journald, dbus, logind ...): under a second alone, over 90 s once beside the
+            # lockstep pass, past 240 s once in CI with every installed unit enabled (before the preset above,
+            # cause not seen); the bound is generous; one that does not boot is closed and its jobs reported
+            try:
+                wait_until(lambda: self.systemctl("is-system-running").stdout.strip() in ("running", "degraded"),
+                           240, 0.5, what="the container's system booted")
+            except AssertionError as e:
+                state = self.systemctl("is-system-running").stdout.strip()
+                raise AssertionError(f"{e} (it is {state!r}); its jobs:\n{self.systemctl('list-jobs').stdout}"
+                                     f"{self.run('journalctl', '-b', '--no-pager', '-o', 'cat').stdout[-3000:]}"
+                                     ) from None
         except BaseException:
             self.close()           # no container left behind (one left running took a core from the next tests)
             raise
