@@ -386,13 +386,14 @@ class Bus:
                                                                        on_token, history=True))
 
     def on_arrival(self, service: str, fn: Callable[[], None]) -> None:
-        """fn() in a thread of its own each time an instance of SERVICE appears after this call (a token put;
-        those that exist already are not reported, though one whose declaration reaches this session late may be)."""
+        """fn() in a thread of its own each time this session sees an instance of SERVICE: each alive at this call
+        (a moment later, as their declarations arrive) and each that appears after it. An instance's token is
+        declared after its subscriptions, and travels as they do, so fn's puts reach it."""
         def on_token(sample: "zenoh.Sample") -> None:
             if sample.kind == zenoh.SampleKind.PUT:
                 threading.Thread(target=fn, daemon=True, name=f"arrival-{service}").start()
         self._subs.append(self.session.liveliness().declare_subscriber(f"{topics.ALIVE_PREFIX}/{service}/**",
-                                                                       on_token, history=False))
+                                                                       on_token, history=True))
 
     def wait_for(self, services: list[str], timeout_s: float) -> list[str]:
         """Wait until every named service is alive; return the ones still missing at the timeout."""

@@ -67,9 +67,10 @@ def die_with_parent() -> None:
 
 def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
     """At startup (after waiting a little for a subscriber such as the recorder), and the same message again to
-    every recorder that appears later: one on another host whose link came up after this service started (a Pi
-    side started first) would else have no config of this lifetime, and replay could not rebuild its core. Each
-    copy carries this lifetime (zenoh attachment) so a recorder keeps one per lifetime (recorder.Recorder)."""
+    each recorder this session sees: those alive already (the first put can go before every subscriber is known
+    here) and each that appears later (one on another host whose link came up after this service started: a Pi
+    side started first). Without it a recording could hold no config of this lifetime, and replay could not
+    rebuild the core. Each copy carries this lifetime (zenoh attachment): a recorder keeps one per lifetime."""
     pub = bus.publisher(topics.config(name))
     pub.wait_matched(wait_s)
     life = f"{bus.session.zid()}".encode()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import time
 
@@ -196,7 +197,8 @@ def test_a_truncated_file_is_read_and_said_so_by_every_command(tmp_path, capsys)
 def test_a_recorder_that_comes_later_gets_each_config_once_per_lifetime(procs, endpoint, hub, tmp_path):
     """A service sends its config at its start, when a recorder on a host not yet linked cannot hear it (CI: the
     Pi side of two hosts started first, and the PC's recording had no capture config). It sends it again to each
-    recorder that appears; every recording holds one config per lifetime, however many recorders came."""
+    recorder it sees, those there before it and those that come later; every recording holds one config per
+    lifetime, however many copies came."""
     from swarmlight.bus import Bus, BusConfig
     from swarmlight.service import publish_config
     seen = []
@@ -215,14 +217,20 @@ def test_a_recorder_that_comes_later_gets_each_config_once_per_lifetime(procs, e
         wait_until(lambda: len(seen) == 2, 20, what="the config sent again to recorder a")
         b = recorder("b")
         wait_until(lambda: len(seen) == 3, 20, what="the config sent again to recorder b")
-        with Bus(cfg, "protocol") as second:                                  # the service's next lifetime
+        with Bus(cfg, "protocol") as second:        # the next lifetime, its recorders there before it
             publish_config(second, "protocol", {"life": 2})
-            wait_until(lambda: len(seen) == 4, 10, what="the second lifetime's config")
+            # its first put can go before every subscriber is known here (CI: the hub missed it); each recorder
+            # already alive is sent it again once its token is seen
+            wait_until(lambda: seen.count({"life": 2}) >= 2, 15, what="the second lifetime's config, again")
             time.sleep(0.5)
     assert procs.stop(a) == 0 and procs.stop(b) == 0
-    assert "1 config(s) sent again that it had, dropped" in procs.output(a), procs.output(a)
+    dropped = {n: re.search(r"(\d+) config\(s\) sent again that it had, dropped", procs.output(p))
+               for n, p in (("a", a), ("b", b))}
+    # a: life 1's copy for b, then life 2's for the other recorder and its first put (if that reached a)
+    assert dropped["a"] and 2 <= int(dropped["a"][1]) <= 3, procs.output(a)
+    assert dropped["b"] and 1 <= int(dropped["b"][1]) <= 2, procs.output(b)
     for name in "ab":
         got = [m.message() for m in recording.read(str(tmp_path / f"{name}.mcap")) if m.topic.endswith("/config")]
         assert [m["config"] for m in got] == [{"life": 1}, {"life": 2}], name
         assert [m["seq"] for m in got] == [0, 0]
-    assert seen == [{"life": 1}] * 3 + [{"life": 2}]
+    assert seen[:3] == [{"life": 1}] * 3 and seen[3:] in ([{"life": 2}] * 2, [{"life": 2}] * 3), seen
