@@ -69,6 +69,27 @@ def test_a_robot_with_a_goal_is_not_given_another():
         s.add({0: (0.7, 0.5)}, 0.02, "b", {0: (0.2, 0.2, 0.0)}, {})
 
 
+def test_a_goal_called_off_stops_its_robot():
+    """A goal cancelled (a request's timeout) is told (0, 0) at the next step, once: it drove on at its last
+    setpoint before, outside the filter (robot 4 of 200 goals, seed 3, crossed the edge and hit robot 7)."""
+    sim = Sim(1, FLOOR, SimConfig(), 3, np.array([[0.3, 0.45, 0.0]]))
+    seen = sim.seen()
+    sim.steering.add({0: (0.9, 0.45)}, 0.02, "g", {0: seen[0]}, {})
+    for _ in range(30):
+        sim.frame()
+    assert sim.pose[0, 0] > 0.35                             # under way
+    sim.steering.cancel("g")
+    assert sim.steering.halt == {0}
+    sim.frame()
+    assert sim.steering.halt == set() and sim.steering.step(sim.t, sim.seen(), {}) == ({}, [])    # told once
+    for _ in range(10):                                              # the stop's latency
+        sim.frame()
+    x = sim.pose[0, 0]
+    for _ in range(30):
+        sim.frame()
+    assert abs(sim.pose[0, 0] - x) < 1e-6                    # stopped
+
+
 def test_the_standing_robot_is_moved_aside_then_the_goal_is_driven_to():
     """Robot 1, idle and ours, stands on robot 0's goal: it is sent aside, then robot 0 drives there."""
     sim = Sim(2, FLOOR, SimConfig(), 3, np.array([[0.25, 0.25, 0.0], [0.6, 0.45, 1.0]]))

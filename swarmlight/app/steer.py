@@ -96,6 +96,7 @@ class Steering:
         self.safety, self.cfg = safety, cfg
         self.tracks: dict[int, Track] = {}
         self.after: dict[str, dict] = {}     # aside group -> the goals of the request that waits for it
+        self.halt: set[int] = set()          # robots whose goals were called off: told (0, 0) at the next step
 
     # ------------------------------------------------------------------ goals
     def add(self, goals: dict[int, tuple[float, float]], tol: float, group: str, poses: dict,
@@ -121,8 +122,11 @@ class Steering:
             self.tracks[r] = Track((float(g[0]), float(g[1])), float(tol), group, after=after.get(r, ()), ring=ring)
 
     def cancel(self, group: str) -> None:
+        """GROUP's goals called off: its robots are told (0, 0) at the next step (each would else drive on at its
+        last setpoint, outside the filter, until the link's hold time ran out: for good in the simulator)."""
         for r in [r for r, t in self.tracks.items() if t.group == group]:
             del self.tracks[r]
+            self.halt.add(r)
 
     # ------------------------------------------------------------------ a camera frame
     def step(self, t_s: float, poses: dict, standing: dict,
@@ -130,8 +134,9 @@ class Steering:
         """POSES: robot -> (x, y, heading) seen at t_s, the steered robots among them; STANDING: robot -> pose of
         the others (obstacles). Returns (robot -> (v, omega) to take effect at t_s + latency, or at EFFECT_S's time
         for a robot the link says it of (SafetyFilter.step), the goals that ended). A robot whose request ended this
-        step is told (0, 0) once."""
+        step, or whose goal was called off since the last (`cancel`), is told (0, 0) once."""
         cfg, ended = self.cfg, []
+        halt, self.halt = self.halt, set()
         for r, tr in list(self.tracks.items()):
             if r in poses:
                 tr.seen_t = t_s
@@ -142,7 +147,7 @@ class Steering:
                                                            f"driving to ({tr.goal[0]:.3f}, {tr.goal[1]:.3f})"))
         ids = sorted(r for r in self.tracks if r in poses)
         if not ids:
-            return {}, ended
+            return {r: (0.0, 0.0) for r in halt - set(self.tracks)}, ended
         P = np.array([poses[r][:3] for r in ids], float)
         ahead = self.safety.ahead(t_s, P, ids, effect_s)
         obst = np.array([p[:2] for p in standing.values()], float).reshape(-1, 2)
@@ -153,8 +158,9 @@ class Steering:
         out = {r: (float(v), float(w)) for r, (v, w) in zip(ids, safe)}
         stop: set[int] = set()
         ended += self._progress(t_s, ids, P, standing, stop)
-        for r in stop | {x.robot for x in ended}:
+        for r in stop | {x.robot for x in ended} | (halt - set(self.tracks)):
             out[r] = (0.0, 0.0)
+        self.halt -= {x.robot for x in ended}         # a failed request's robots: told already
         return out, ended
 
     def _unicycle(self, poses: np.ndarray, u: np.ndarray, tracks: list) -> np.ndarray:

@@ -185,7 +185,7 @@ class SwarmCore:
         setpoints: list[dict] = []
         t = s / 1e9
         xyh = {r: (p.x_m, p.y_m, p.heading_rad) for r, p in self.seen_poses().items()}
-        if self.steering is not None and self.steering.tracks:
+        if self.steering is not None and (self.steering.tracks or self.steering.halt):
             mine = {r: xyh[r] for r in self.steering.tracks if r in seen}
             # every other robot seen lately stands in the way: a steered one the camera missed this frame too
             standing = {r: p for r, p in xyh.items() if r not in mine}
