@@ -263,6 +263,7 @@ class Bus:
         self._subs: list = []
         self._token = None
         self.started_ns = time.time_ns()
+        self.closed = False
 
     # -- publish
     def publisher(self, topic: str) -> Publisher:
@@ -411,6 +412,7 @@ class Bus:
         return len(list(info.routers_zid())) + len(list(info.peers_zid()))
 
     def close(self) -> None:
+        self.closed = True
         for s in self._subs:
             try:
                 s.undeclare()

@@ -78,7 +78,11 @@ def publish_config(bus: Bus, name: str, cfg: dict, wait_s: float = 1.5) -> None:
 
     def again() -> None:
         pub.wait_matched(wait_s)
-        pub.put_raw(payload, attachment=life)
+        try:
+            pub.put_raw(payload, attachment=life)
+        except Exception:
+            if not bus.closed:          # a recorder seen as this service closes its bus: nothing to send it
+                raise
     bus.on_arrival(topics.RECORDER, again)
 
 
