@@ -49,6 +49,7 @@ def main(argv=None) -> int:
     add_config_args(p)
     add_bus_args(p)
     a = p.parse_args(argv)
+    swarm = None
     try:        # opening too: no system on the endpoint, no arena frame, ... are SwarmErrors with their reason
         with Swarm.from_args(a) as swarm:
             poses = swarm.poses()
@@ -65,6 +66,10 @@ def main(argv=None) -> int:
     except SwarmError as e:
         print(f"formation: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
+    finally:
+        if swarm is not None:       # how the Swarm's loop kept up: its step per camera frame, the frames it left
+            print(f"swarm: a step {swarm.step_ms()} ms; {swarm.frames_skipped} camera frames left for newer ones",
+                  file=sys.stderr)
     for r, pose in sorted(reached.items()):
         gx, gy = targets[r]
         off = math.hypot(pose.x_m - gx, pose.y_m - gy)

@@ -56,6 +56,27 @@ def live(tmp_path_factory):
         truth.bus.close()
 
 
+@pytest.mark.parametrize("join", [False, True])
+def test_the_loop_steers_on_the_newest_camera_frame_it_has(join):
+    """A Swarm that falls behind (a loaded machine) takes every message queued at once and leaves out each camera
+    frame that a newer one stands behind, the rest kept in order; joined to the lockstep, it answers each frame
+    left out with nothing (the frames wait for their answers there)."""
+    from swarmlight.app.swarm import DETECTIONS, LINK, STATUS
+    swarm = Swarm("tcp/127.0.0.1:9", join=join)               # not opened: its loop's intake alone
+    sent = []
+    swarm._send = lambda commands, setpoints=None, tick=None: sent.append((commands, setpoints, tick))
+    q = [(DETECTIONS, {"stamp_ns": 1}), (LINK, {"n": 1}), (DETECTIONS, {"stamp_ns": 2}), (STATUS, {"n": 2}),
+         (DETECTIONS, {"stamp_ns": 3}), (LINK, {"n": 3})]
+    for item in q:
+        swarm._inbox.put(item)
+    assert swarm._take(0.1) == [q[1], q[3], q[4], q[5]]
+    assert swarm.frames_skipped == 2
+    assert sent == ([([], None, 1), ([], None, 2)] if join else [])
+    assert swarm._take(0.01) == []
+    swarm._inbox.put(q[0])
+    assert swarm._take(0.1) == [q[0]] and swarm.frames_skipped == 2       # alone: not left out
+
+
 def test_poses_agree_with_truth_and_drive_ends_in_its_outcome(live):
     ep, _, truth = live
     with Swarm(connect=ep) as swarm:

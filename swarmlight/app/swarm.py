@@ -75,6 +75,7 @@ class Swarm:
         self._inbox: "queue.Queue[tuple[str, dict | None]]" = queue.Queue()
         self._status_cbs: list[Callable[[int, str], None]] = []
         self._step_s: list[float] = []               # wall time of the core's step per detections (the last 2000)
+        self.frames_skipped = 0                      # detections left for a newer one queued behind them (`_take`)
         self._gone: str | None = None
         self._last_msg = time.monotonic()
         self._stop = threading.Event()
@@ -328,14 +329,36 @@ class Swarm:
     def _protocol_alive(self, alive: bool) -> None:
         self._inbox.put(("alive", {"alive": alive}))
 
+    def _take(self, timeout: float) -> list[tuple[str, dict]]:
+        """What the loop handles next: everything queued, in order, less every camera frame's detections that a
+        newer frame's stand behind. Steering on old poses is what a loop that falls behind does: through the
+        emulated hardware, on a loaded machine, the Swarm's answers came 3.7 s (median) after their frames, and the
+        robots touched and left the floor. A frame left out is answered with nothing when this Swarm joins the
+        lockstep (every frame waits for its answer there; none is left out, for the next frame waits on it)."""
+        try:
+            got = [self._inbox.get(timeout=timeout)]
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                got.append(self._inbox.get_nowait())
+            except queue.Empty:
+                break
+        newest = max((k for k, (t, _) in enumerate(got) if t == DETECTIONS), default=None)
+        out = []
+        for k, (topic, msg) in enumerate(got):
+            if topic == DETECTIONS and k != newest:
+                self.frames_skipped += 1
+                if self.join:
+                    self._send([], tick=int(msg["stamp_ns"]))
+                continue
+            out.append((topic, msg))
+        return out
+
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                topic, msg = self._inbox.get(timeout=0.2)
-            except queue.Empty:
-                topic, msg = None, None
-            try:
-                if topic is not None:
+                for topic, msg in self._take(0.2):
                     self._last_msg = time.monotonic() if topic != "alive" else self._last_msg
                     self._on(topic, msg)
                 self._watchdog()
