@@ -128,5 +128,10 @@ class FloorFrame:
         return apply(self.H, self.undistorted(px))
 
     def poses(self, markers: list[dict]) -> dict[int, tuple[float, float, float]]:
-        """Each tag's (x, y, heading) on the floor from its corners."""
-        return {int(m["id"]): tag_pose(self.to_floor(m["corners"])) for m in markers if m.get("corners")}
+        """Each tag's (x, y, heading) on the floor from its corners (all of them through the lens and the
+        homography at once: one call a tag was a tenth of the Swarm's step)."""
+        ms = [m for m in markers if m.get("corners")]
+        if not ms:
+            return {}
+        q = self.to_floor([c for m in ms for c in m["corners"]]).reshape(len(ms), 4, 2)
+        return {int(m["id"]): tag_pose(c) for m, c in zip(ms, q)}

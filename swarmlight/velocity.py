@@ -140,21 +140,32 @@ class SeenLag:
 
     def __init__(self, n: int = 32, quantile: float = 0.75, min_samples: int = 5):
         self.samples: list[float] = []
+        self._sorted: list[float] = []
         self.n, self.quantile, self.min_samples = n, quantile, min_samples
 
     def add(self, lag_s: float) -> None:
         if lag_s >= 0:
             self.samples = (self.samples + [float(lag_s)])[-self.n:]
+            self._sorted = sorted(self.samples)
+
+    def _q(self, q: float) -> float:
+        """numpy's default (linear) quantile of the samples, on the list sorted once an add: np.quantile, three
+        times an add, was a seventh of the Swarm's step through the emulated hardware."""
+        xs = self._sorted
+        pos = q * (len(xs) - 1)
+        lo = int(pos)
+        hi = min(lo + 1, len(xs) - 1)
+        return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
 
     def value_s(self) -> float | None:
         if len(self.samples) < self.min_samples:
             return None
-        return float(np.quantile(self.samples, self.quantile))
+        return self._q(self.quantile)
 
     def spread_s(self) -> float:
         if len(self.samples) < self.min_samples:
             return 0.0
-        return float(np.quantile(self.samples, 0.9) - np.quantile(self.samples, 0.5))
+        return self._q(0.9) - self._q(0.5)
 
 
 class Velocities:
