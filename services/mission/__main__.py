@@ -23,7 +23,9 @@ def run(args, cfg, bus, stop) -> int:
     publish_config(bus, "mission", conf)
     if not bus.config.lossless:       # real time: its answers are on the loop's path (the command's start)
         raise_priority()
-    run_core(bus, core, stop, on_path=True)
+    # real time: the newest camera frame's detections only, as the Swarm's loop (a mission behind its frames would
+    # plan on old poses); lockstep: every frame, each waits for its answer
+    run_core(bus, core, stop, latest_only=() if bus.config.lossless else (core.inputs[0],), on_path=True)
     return 0
 
 
