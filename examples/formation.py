@@ -57,7 +57,11 @@ def main(argv=None) -> int:
             if not robots:
                 print("formation: no robot is seen", file=sys.stderr)
                 return 1
-            margin = swarm.body_radius_m + 0.02
+            # the filter keeps a body this far inside each edge (its margin grows with the latency: 60 Hz's more than
+            # bit-planes'), and a little more for the latency it may measure later; else a place is refused at once
+            safe = swarm.safety
+            keep = swarm.body_radius_m if safe is None else safe.radius_m + safe.margin_m
+            margin = max(swarm.body_radius_m + 0.02, keep + 0.02)
             places = [tuple(p) for p in a.place] if a.place else \
                 (grid if a.shape == "grid" else circle)(swarm.frame.floor, len(robots), margin)
             # each robot's place, assigned as Swarm.formation assigns a list (least total squared distance)

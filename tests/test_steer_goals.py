@@ -90,6 +90,29 @@ def test_a_goal_called_off_stops_its_robot():
     assert abs(sim.pose[0, 0] - x) < 1e-6                    # stopped
 
 
+def test_a_place_the_grown_margin_puts_off_the_floor_is_said_at_once():
+    """A place near an edge, accepted at the start, comes to lie where the filter lets no body stand (its margin grew
+    with the latency measured: the emulated hardware at 60 Hz, a robot 1.7 cm from its place for 30 s, GoalStalled):
+    said as GoalUnreachable within seconds of the robot stopping short, naming the keep."""
+    from dataclasses import replace
+    sim = Sim(1, FLOOR, SimConfig(), 3, np.array([[0.4, 0.45, 0.0]]))
+    keep = sim.safety_cfg.radius_m + sim.safety_cfg.margin_m
+    goal = (FLOOR[2] - keep - 0.004, 0.45)
+    seen = sim.seen()
+    sim.steering.add({0: goal}, 0.02, "g", {0: seen[0]}, {})
+    f = sim.steering.safety
+    f.cfg = replace(f.cfg, jitter_s=0.2)                    # the margin grows by 0.2 s at top speed (2.8 cm)
+    assert sim.steering._off_floor(goal, 0.01) is not None and sim.steering._off_floor(goal, 0.03) is None
+    ended = []
+    for _ in range(30 * 20):
+        ended += [e for e in sim.frame() if e.group == "g"]
+        if ended:
+            break
+    assert ended and isinstance(ended[0].error, GoalUnreachable), ended
+    assert "is off the floor for a body now: the filter keeps centres" in str(ended[0].error)
+    assert sim.t < 15 and sim.clear.edge_violations == 0
+
+
 def test_the_standing_robot_is_moved_aside_then_the_goal_is_driven_to():
     """Robot 1, idle and ours, stands on robot 0's goal: it is sent aside, then robot 0 drives there."""
     sim = Sim(2, FLOOR, SimConfig(), 3, np.array([[0.25, 0.25, 0.0], [0.6, 0.45, 1.0]]))

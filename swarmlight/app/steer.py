@@ -16,7 +16,9 @@ delay does not make the loop ring):
 - deadlock resolution: no progress (1 cm) for stall_s with a body near, 2 tol or more from the goal: for deflect_s
   the robot takes the way round, or backs off from the nearest body and to one side (right first, then
   alternating), or, pressing on robots once in place, drives straight at its goal while they make way aside from
-  its way and come back after; no progress for give_up_s ends the goal with GoalStalled, naming the robots around;
+  its way and come back after; no progress for give_up_s ends the goal with GoalStalled, naming the robots around,
+  and no progress for stall_s with the goal where the filter's margin (grown with the latency it measures) now
+  lets no body stand ends it at once with GoalUnreachable;
 - the safety filter over all of them at once, the robots that are not steered standing as obstacles, those in place
   weighing holding_weight (the others go round them rather than push them).
 A goal is reached within reached_frac x tol (room for the camera's error), or within 0.75 tol when its neighbours
@@ -34,7 +36,7 @@ from swarmlight.safety import SafetyFilter, heading_vectors
 from swarmlight.velocity import held_s
 
 from . import goals as goalsmod, paths
-from .errors import GoalError, GoalStalled, RobotLost
+from .errors import GoalError, GoalStalled, GoalUnreachable, RobotLost
 
 PROGRESS_M = 0.01
 DETOUR_SHORT_M = 0.12       # the straight way's last part is not checked: places may stand a body apart
@@ -344,7 +346,14 @@ class Steering:
             near = sorted((math.dist(P[k, :2], p[:2]), s) for s, p in
                           [*((s, P[j]) for j, s in enumerate(ids) if s != r), *standing.items()])
             idle = t_s - tr.progress_t
-            if idle > cfg.give_up_s:
+            off = self._off_floor(tr.goal, cfg.reached_frac * tr.tol)
+            if idle > cfg.stall_s and off is not None:
+                ended += self._fail(tr.group, r, GoalUnreachable(
+                    f"robot {r}: ({tr.goal[0]:.3f}, {tr.goal[1]:.3f}) is off the floor for a body now: the filter "
+                    f"keeps centres {off:.3f} m inside each edge, its margin grown with the latency it measured "
+                    f"({self.safety.cfg.latency_s:.3f} s, {self.safety.cfg.jitter_s:.3f} s spread); it stands "
+                    f"{d:.3f} m from it"))
+            elif idle > cfg.give_up_s:
                 ended += self._fail(tr.group, r, GoalStalled(
                     f"robot {r}: no progress for {idle:.0f} s, {d:.3f} m from ({tr.goal[0]:.3f}, {tr.goal[1]:.3f}); "
                     f"nearest robots: {', '.join(f'{s} at {x:.2f} m' for x, s in near[:3])}"))
@@ -368,6 +377,16 @@ class Steering:
                         self.tracks[r] = Track((float(g[0]), float(g[1])), float(nxt["tol"]), nxt["group"])
                     ended = [x for x in ended if x.group != group]
         return ended
+
+    def _off_floor(self, goal, slack: float) -> float | None:
+        """The keep (m inside each edge) when GOAL now lies more than SLACK outside it (so no body can come within
+        SLACK of it): the filter's margin grows with the latency it measures, so a place accepted at the start
+        (goals.check) can come to lie where no body may stand."""
+        c = self.safety.cfg
+        keep = c.radius_m + c.margin_m - slack
+        x0, y0, x1, y1 = c.floor
+        inside = x0 + keep <= goal[0] <= x1 - keep and y0 + keep <= goal[1] <= y1 - keep
+        return None if inside or not c.enabled else keep + slack
 
     def _goal_taken(self, tr: Track, P, ids, r, standing) -> bool:
         """A body stands so near TR's goal that it cannot be reached (within D less reached_frac x tol of it): near
