@@ -17,8 +17,8 @@ delay does not make the loop ring):
   the robot takes the way round, or backs off from the nearest body and to one side (right first, then
   alternating), or, pressing on robots once in place, drives straight at its goal while they make way aside from
   its way and come back after; no progress for give_up_s ends the goal with GoalStalled, naming the robots around,
-  and no progress for stall_s with the goal where the filter's margin (grown with the latency it measures) now
-  lets no body stand ends it at once with GoalUnreachable;
+  and a goal where the filter's margin (grown with the latency it measures) has let no body stand for off_s, with
+  no progress for as long, ends with GoalUnreachable (a margin grown by a few late frames goes back in seconds);
 - the safety filter over all of them at once, the robots that are not steered standing as obstacles, those in place
   weighing holding_weight (the others go round them rather than push them).
 A goal is reached within reached_frac x tol (room for the camera's error), or within 0.75 tol when its neighbours
@@ -60,6 +60,8 @@ class SteerConfig:
     replan_s: float = 0.5             # the way round planned again this often (the others move)
     holding_weight: float = 10.0      # a robot in place weighs this much more in the filter (the others go round)
     gate_s: float = 10.0              # a place next to an enclosed one waits for it at most this long (see `gates`)
+    off_s: float = 10.0               # a goal the filter's grown margin puts off the floor this long, and no
+                                      #   progress this long: GoalUnreachable (a margin grown a while goes back)
 
 
 @dataclass
@@ -83,6 +85,7 @@ class Track:
     gate_t: float | None = None       # when it began waiting
     inside: bool = False              # within the ring round its place once (those waiting for it may go)
     ring: tuple | None = None         # (centre x, y, radius): the request's centre, its place's distance + D / 2
+    off_t: float | None = None        # since when its goal has lain off the floor for the filter's margin now
 
 
 @dataclass(frozen=True)
@@ -347,7 +350,8 @@ class Steering:
                           [*((s, P[j]) for j, s in enumerate(ids) if s != r), *standing.items()])
             idle = t_s - tr.progress_t
             off = self._off_floor(tr.goal, cfg.reached_frac * tr.tol)
-            if idle > cfg.stall_s and off is not None:
+            tr.off_t = None if off is None else (t_s if tr.off_t is None else tr.off_t)
+            if off is not None and t_s - tr.off_t >= cfg.off_s and idle >= cfg.off_s:
                 ended += self._fail(tr.group, r, GoalUnreachable(
                     f"robot {r}: ({tr.goal[0]:.3f}, {tr.goal[1]:.3f}) is off the floor for a body now: the filter "
                     f"keeps centres {off:.3f} m inside each edge, its margin grown with the latency it measured "
