@@ -90,49 +90,42 @@ def test_a_goal_called_off_stops_its_robot():
     assert abs(sim.pose[0, 0] - x) < 1e-6                    # stopped
 
 
+def _near_the_edge_with_the_margin_grown(grown_for_s: float) -> tuple:
+    """One robot driving to a place 4 mm inside the filter's keep of the right edge; the filter's margin then grown
+    by a latency spread of 0.2 s (2.8 cm at top speed) for GROWN_FOR_S. Returns (sim, goal, the goal's end)."""
+    from dataclasses import replace
+    sim = Sim(1, FLOOR, SimConfig(), 3, np.array([[0.4, 0.45, 0.0]]))
+    keep = sim.safety_cfg.radius_m + sim.safety_cfg.margin_m
+    goal = (FLOOR[2] - keep - 0.004, 0.45)
+    seen = sim.seen()
+    sim.steering.add({0: goal}, 0.02, "g", {0: seen[0]}, {})
+    f = sim.steering.safety
+    before, f.cfg = f.cfg, replace(f.cfg, jitter_s=0.2)
+    assert sim.steering._off_floor(goal, 0.01) is not None and sim.steering._off_floor(goal, 0.03) is None
+    for k in range(30 * 30):
+        if k == round(30 * grown_for_s):
+            f.cfg = before
+        ended = [e for e in sim.frame() if e.group == "g"]
+        if ended:
+            return sim, goal, ended[0]
+    return sim, goal, None
+
+
 def test_a_place_the_grown_margin_puts_off_the_floor_is_said_at_once():
     """A place near an edge, accepted at the start, comes to lie where the filter lets no body stand (its margin grew
     with the latency measured: the emulated hardware at 60 Hz, a robot 1.7 cm from its place for 30 s, GoalStalled):
     said as GoalUnreachable once it has lain there, and the robot made no progress, for off_s (10 s: a margin grown
     by a few late frames goes back sooner), naming the keep."""
-    from dataclasses import replace
-    sim = Sim(1, FLOOR, SimConfig(), 3, np.array([[0.4, 0.45, 0.0]]))
-    keep = sim.safety_cfg.radius_m + sim.safety_cfg.margin_m
-    goal = (FLOOR[2] - keep - 0.004, 0.45)
-    seen = sim.seen()
-    sim.steering.add({0: goal}, 0.02, "g", {0: seen[0]}, {})
-    f = sim.steering.safety
-    f.cfg = replace(f.cfg, jitter_s=0.2)                    # the margin grows by 0.2 s at top speed (2.8 cm)
-    assert sim.steering._off_floor(goal, 0.01) is not None and sim.steering._off_floor(goal, 0.03) is None
-    ended = []
-    for _ in range(30 * 20):
-        ended += [e for e in sim.frame() if e.group == "g"]
-        if ended:
-            break
-    assert ended and isinstance(ended[0].error, GoalUnreachable), ended
-    assert "is off the floor for a body now: the filter keeps centres" in str(ended[0].error)
+    sim, _, end = _near_the_edge_with_the_margin_grown(60.0)
+    assert end is not None and isinstance(end.error, GoalUnreachable), end
+    assert "is off the floor for a body now: the filter keeps centres" in str(end.error)
     assert 10 <= sim.t < 20 and sim.clear.edge_violations == 0
 
 
 def test_a_margin_grown_a_while_only_delays_the_place():
     """The same place, the margin grown for 9 s (a few late frames in the latency measured), then back: reached."""
-    from dataclasses import replace
-    sim = Sim(1, FLOOR, SimConfig(), 3, np.array([[0.4, 0.45, 0.0]]))
-    keep = sim.safety_cfg.radius_m + sim.safety_cfg.margin_m
-    goal = (FLOOR[2] - keep - 0.004, 0.45)
-    seen = sim.seen()
-    sim.steering.add({0: goal}, 0.02, "g", {0: seen[0]}, {})
-    f = sim.steering.safety
-    before = f.cfg
-    f.cfg = replace(f.cfg, jitter_s=0.2)
-    ended = []
-    for k in range(30 * 30):
-        if k == 30 * 9:
-            f.cfg = before
-        ended += [e for e in sim.frame() if e.group == "g"]
-        if ended:
-            break
-    assert ended and ended[0].error is None and sim.t > 9, ended
+    sim, _, end = _near_the_edge_with_the_margin_grown(9.0)
+    assert end is not None and end.error is None and sim.t > 9, end
 
 
 def test_the_standing_robot_is_moved_aside_then_the_goal_is_driven_to():
