@@ -68,6 +68,17 @@ class SafetyConfig:
     def min_distance_m(self) -> float:
         return 2 * self.radius_m + self.margin_m
 
+    @property
+    def keep_m(self) -> float:
+        """How far inside each edge of the floor a body's centre is kept."""
+        return self.radius_m + self.margin_m
+
+    def inside(self, x: float, y: float, slack: float = 0.0) -> bool:
+        """A centre at (x, y) is within keep_m of no edge, less SLACK (a body may stand there, or come SLACK near)."""
+        keep = self.keep_m - slack
+        x0, y0, x1, y1 = self.floor
+        return x0 + keep <= x <= x1 - keep and y0 + keep <= y <= y1 - keep
+
     @classmethod
     def from_config(cls, config: dict, floor: tuple[float, float, float, float], **over) -> "SafetyConfig":
         """The arena's robot type and drive ([arena], [robot_types]), the floor in the arena frame (the caller's:

@@ -66,6 +66,7 @@ SEARCH_PAD = 16          # px of repeated edge round an image searched (`_search
 # found, at the same corners, as at 1 side; 0.19 ms a window where 1 side took 0.29)
 REANCHOR_MARGIN = 0.5
 
+
 class DetectConfigError(ValueError):
     pass
 

@@ -42,12 +42,12 @@ def check(goals: dict[int, tuple[float, float]], poses: dict, standing: dict, cf
     (x, y); POSES: where the robots with goals are; STANDING: robot -> (x, y, ...) of every other robot seen that
     is not driving to a goal of its own. MOVABLE: those of STANDING that are the application's (sent aside when on
     a goal; not taken for walls: they may be given goals of their own); the rest will not move."""
-    D, keep = cfg.min_distance_m, cfg.radius_m + cfg.margin_m
+    D = cfg.min_distance_m
     x0, y0, x1, y1 = cfg.floor
     for r, (x, y) in goals.items():
-        if not (x0 + keep <= x <= x1 - keep and y0 + keep <= y <= y1 - keep):
+        if not cfg.inside(x, y):
             raise GoalUnreachable(f"robot {r}: ({x:.3f}, {y:.3f}) is off the floor for a body: its centre must be "
-                                  f"{keep:.3f} m inside each edge of ({x0:.2f}, {y0:.2f}, {x1:.2f}, {y1:.2f})")
+                                  f"{cfg.keep_m:.3f} m inside each edge of ({x0:.2f}, {y0:.2f}, {x1:.2f}, {y1:.2f})")
     rs = sorted(goals)
     for i, a in enumerate(rs):
         for b in rs[i + 1:]:
@@ -72,7 +72,8 @@ def check(goals: dict[int, tuple[float, float]], poses: dict, standing: dict, cf
     walls = {s: tuple(p[:2]) for s, p in standing.items() if s not in movable}
     regions = [(p, p) for p in walls.values()]
     for r in rs:
-        if regions and paths.find_path(tuple(poses[r][:2]), goals[r], regions, cfg.floor, keep, D, D, 0.0) is None:
+        if regions and paths.find_path(tuple(poses[r][:2]), goals[r], regions, cfg.floor, cfg.keep_m, D, D,
+                                       0.0) is None:
             near = sorted((math.dist(goals[r], p), s) for s, p in walls.items())[:4]
             raise GoalWalledIn(f"robot {r}: no way for a body to its goal ({goals[r][0]:.3f}, {goals[r][1]:.3f}) "
                                f"past the robots that will not move (nearest: "

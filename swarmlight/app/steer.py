@@ -387,10 +387,7 @@ class Steering:
         SLACK of it): the filter's margin grows with the latency it measures, so a place accepted at the start
         (goals.check) can come to lie where no body may stand."""
         c = self.safety.cfg
-        keep = c.radius_m + c.margin_m - slack
-        x0, y0, x1, y1 = c.floor
-        inside = x0 + keep <= goal[0] <= x1 - keep and y0 + keep <= goal[1] <= y1 - keep
-        return None if inside or not c.enabled else keep + slack
+        return None if not c.enabled or c.inside(goal[0], goal[1], slack) else c.keep_m
 
     def _goal_taken(self, tr: Track, P, ids, r, standing) -> bool:
         """A body stands so near TR's goal that it cannot be reached (within D less reached_frac x tol of it): near
