@@ -82,7 +82,8 @@ class Container:
                 wait_until(lambda: self.systemctl("is-system-running").stdout.strip() in ("running", "degraded"),
                            240, 0.5, what="the container's system booted")
             except AssertionError as e:
-                state = self.systemctl("is-system-running").stdout.strip()
+                r = self.systemctl("is-system-running")
+                state = (r.stdout + r.stderr).strip()
                 raise AssertionError(f"{e} (it is {state!r}); its jobs:\n{self.systemctl('list-jobs').stdout}"
                                      f"{self.run('journalctl', '-b', '--no-pager', '-o', 'cat').stdout[-3000:]}"
                                      ) from None
@@ -94,8 +95,16 @@ class Container:
         if self.proc.poll() is not None:
             raise AssertionError(f"systemd-nspawn exited {self.proc.returncode}: "
                                  f"{(self.tmp / 'nspawn.log').read_text(errors='replace')[-2000:]}")
+        # the child that is systemd: before it execs, nspawn's first child is a helper of its own, and a leader
+        # taken then was no init (systemctl through it answered nothing for 240 s: CI, and here once)
         kids = subprocess.run(["pgrep", "-P", str(self.proc.pid)], capture_output=True, text=True).stdout.split()
-        return int(kids[0]) if kids else None
+        for k in kids:
+            try:
+                if Path(f"/proc/{k}/comm").read_text().strip() == "systemd":
+                    return int(k)
+            except OSError:
+                continue
+        return None
 
     def run(self, *argv: str) -> subprocess.CompletedProcess:
         return subprocess.run(["nsenter", "-t", str(self.leader), "-m", "-u", "-i", "-p", "--", *argv],
