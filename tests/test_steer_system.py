@@ -85,11 +85,12 @@ def test_set_velocities_head_on_the_filter_stops_them_short_of_touching(live):
     with Swarm(connect=ep, multicast=False, sets=SETS, wait_s=30) as swarm:
         wait_until(lambda: len(swarm.poses()) == 6 if swarm.frame else False, 60, 0.2, "six robots seen")
         x0, y0, x1, y1 = swarm.frame.floor
-        # two robots on a line along the top edge, clear of the others, facing each other (there by a formation,
-        # turned by set_velocities)
+        # two robots on a line along the top edge, facing each other (there by a formation, turned by
+        # set_velocities), the other four in a row along the bottom, clear of them (whatever ran before)
         a, b = 0, 1
         y = y1 - 0.14
-        swarm.formation({a: (x0 + 0.2, y), b: (x1 - 0.2, y)}, tol=0.02, timeout_s=40).result(300)
+        rest = {r: (x0 + (x1 - x0) * (k + 1) / 5, y0 + 0.25) for k, r in enumerate(sorted(set(swarm.poses()) - {a, b}))}
+        swarm.formation({a: (x0 + 0.2, y), b: (x1 - 0.2, y), **rest}, tol=0.02, timeout_s=60).result(300)
         truth.watch(swarm.frame.floor, swarm.body_radius_m)
 
         def wrap(x):
