@@ -180,7 +180,7 @@ def build_qp(cfg: SafetyConfig, poses: np.ndarray, desired: np.ndarray, obstacle
         _rows(rows, rhs, soft, row, cfg.gain * (d[i, j] - D))
     # walls: the room to each edge, less the radius and the margin, falls at most wall_gain x itself
     x0, y0, x1, y1 = cfg.floor
-    keep = cfg.radius_m + cfg.margin_m
+    keep = cfg.keep_m
     room = np.stack([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], 1)
     toward = np.stack([-e[:, 0], e[:, 0], -e[:, 1], e[:, 1]], 1)        # the centre's speed to that edge, per v
     for i, k in zip(*np.nonzero(room < keep + top / cfg.wall_gain)):
@@ -470,7 +470,7 @@ class MoveFilter:
             elif d < d0 - 1e-9 or path_distance(end, o.points) - o.pad_m - pad < d0 - 1e-9:
                 return False
         x0, y0, x1, y1 = cfg.floor
-        keep = cfg.radius_m + cfg.margin_m
+        keep = cfg.keep_m
 
         def room(p):
             p = np.asarray(p, float).reshape(-1, 2)

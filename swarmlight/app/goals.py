@@ -85,7 +85,7 @@ def aside_spot(robot: int, standing: dict, goals: dict, poses: dict, taken: dict
                rings: int = 6, per_ring: int = 16):
     """The free spot nearest ROBOT (standing) that keeps two bodies and the margin (and 10 % more) from every goal,
     every other robot and every spot already taken, on the floor; None when none is within `rings` diameters."""
-    D, keep = cfg.min_distance_m * 1.1, cfg.radius_m + cfg.margin_m
+    D, keep = cfg.min_distance_m * 1.1, cfg.keep_m
     x0, y0, x1, y1 = cfg.floor
     here = np.array(standing[robot][:2], float)
     avoid = [np.array(g, float) for g in goals.values()] + [np.array(p[:2], float) for p in poses.values()]

@@ -262,7 +262,7 @@ class Steering:
         stops it dead, and it stayed there (robot 1 of 200 goals, seed 1, 30 s in a corner: GoalStalled, and a
         neighbour whose goal it stood on stalled with it)."""
         c = self.safety.cfg
-        keep = c.radius_m + c.margin_m + 0.02
+        keep = c.keep_m + 0.02
         x0, y0, x1, y1 = c.floor
         u = np.array(u, float)
         if (here[0] < x0 + keep and u[0] < 0) or (here[0] > x1 - keep and u[0] > 0):
@@ -315,7 +315,7 @@ class Steering:
             return None
         if tr.detour is None or t_s - tr.detour_t >= self.cfg.replan_s:
             way = paths.find_path(tuple(here), tr.goal, [(tuple(b), tuple(b)) for b in others], c.floor,
-                                  c.radius_m + c.margin_m, D + 0.02, D, 0.0)
+                                  c.keep_m, D + 0.02, D, 0.0)
             tr.detour, tr.detour_t = (None if way is None else [tuple(w) for w in way[1:]]), t_s
         if not tr.detour:
             return None

@@ -260,7 +260,7 @@ class Sim:
     def _free_goal(self, pending: dict) -> tuple[float, float] | None:
         """A goal a body fits on, away from every robot and pending goal; None when the floor has none now."""
         c = self.safety_cfg
-        keep, D = c.radius_m + c.margin_m + 0.01, c.min_distance_m + 0.01     # room for the camera's error
+        keep, D = c.keep_m + 0.01, c.min_distance_m + 0.01     # room for the camera's error
         taken = np.array([tuple(p[:2]) for p in self.pose] + [g for g, _, _ in pending.values()], float)
         x0, y0, x1, y1 = self.floor
         # the 2000 draws at once (the run's time went here), the generator then left as one draw at a time would
@@ -330,7 +330,7 @@ def main(argv=None) -> None:
                         setpoint_hz=args.setpoint_hz, safety=not args.no_safety, motion8=args.motion8)
     if args.case == "swap":
         c = SafetyConfig.from_config(config, floor)
-        starts, targets = swap_starts(args.robots, floor, c.radius_m + c.margin_m + 0.01)
+        starts, targets = swap_starts(args.robots, floor, c.keep_m + 0.01)
         sim = Sim(args.robots, floor, sim_cfg, args.seed, starts, config)
         res = sim.formation(targets, timeout_s=args.timeout)
     else:
