@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 
 from swarmlight import Swarm, SwarmError
 from swarmlight.app.goals import assign
@@ -39,6 +40,22 @@ def circle(floor, n: int, margin: float) -> list[tuple[float, float]]:
     return [(cx + r * math.cos(2 * math.pi * k / n), cy + r * math.sin(2 * math.pi * k / n)) for k in range(n)]
 
 
+def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 20.0) -> None:
+    """Until the Swarm knows the latency the camera shows (at least LEAST_S, at most MOST_S of wall time): each
+    robot turns on the spot, this way and that each second, so that every second brings it a new setpoint (a
+    sample); then it stands. Through a real camera at 60 Hz the margin grew from 0.118 to 0.150 m once measured,
+    and places chosen before it lay off the floor for a body."""
+    if swarm.latency_known:
+        return
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < most_s and not (swarm.latency_known and time.monotonic() - t0 >= least_s):
+        turn = 1.0 if int(time.monotonic() - t0) % 2 == 0 else -1.0
+        swarm.set_velocities({r: (0.0, turn) for r in robots}, hold=0.5)
+        time.sleep(0.05)
+    swarm.set_velocities({r: (0.0, 0.0) for r in robots}, hold=0.5)
+    time.sleep(0.5)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--shape", choices=("grid", "circle"), default="grid")
@@ -57,10 +74,12 @@ def main(argv=None) -> int:
             if not robots:
                 print("formation: no robot is seen", file=sys.stderr)
                 return 1
+            measure_latency(swarm, robots)
             # the filter keeps a body this far inside each edge (its margin grows with the latency: 60 Hz's more than
-            # bit-planes'), and a little more for the latency it may measure later; else a place is refused at once
+            # bit-planes'), and a little more for the latency's spread to come; else a place is refused at once, or
+            # comes to lie off the floor for a body once the latency is measured (GoalUnreachable)
             safe = swarm.safety
-            keep = swarm.body_radius_m if safe is None else safe.radius_m + safe.margin_m
+            keep = swarm.body_radius_m if safe is None else safe.keep_m
             margin = max(swarm.body_radius_m + 0.02, keep + 0.02)
             places = [tuple(p) for p in a.place] if a.place else \
                 (grid if a.shape == "grid" else circle)(swarm.frame.floor, len(robots), margin)

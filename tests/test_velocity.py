@@ -202,6 +202,7 @@ def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_set
     core = core_with(cfg, "setpoint", poses)
     base = core.velocities.safety.cfg.latency_s
     assert core.clock is None and core.lag is not None and base == pytest.approx(velocity.link_latency_s(cfg))
+    assert not core.latency_known                 # to be measured: the margin may grow (Swarm.latency_known)
     t = 1.1
     for k in range(8):                        # a new velocity each frame; each seen running 0.25 s after it
         core.set_velocities({0: (0.02 * (k % 2 + 1), 0.0)}, 1.0)
@@ -211,6 +212,7 @@ def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_set
                       "setpoint": {"left": sp["left"], "right": sp["right"], "hold_ms": sp["hold_ms"], "counter": k}})
         t += 0.3
     assert core.velocities.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6) and base < 0.2
+    assert core.latency_known
     assert core.steering.safety.cfg.latency_s == pytest.approx(0.25, abs=1e-6)
     assert core.velocities.safety.cfg.margin_m > velocity.safety_config(cfg, FLOOR).margin_m
     assert core.velocities.safety.cfg.jitter_s == 0.0              # every one took 0.25 s: no spread
@@ -218,4 +220,4 @@ def test_without_stream_timing_the_filters_latency_is_what_the_camera_sees_a_set
     assert replace(jit, jitter_s=0.05).margin_m == pytest.approx(jit.margin_m + 0.05 * jit.wheel_max_mps)
     fixed = core_with(configmod.load(None, ['link.layout="setpoint"', "safety.stream_timing=false",
                                             "safety.latency_from_link=false"]), "setpoint", poses)
-    assert fixed.lag is None
+    assert fixed.lag is None and fixed.latency_known                 # as said: nothing to measure

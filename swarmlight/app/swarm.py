@@ -278,6 +278,16 @@ class Swarm:
         return self.core.safety_config
 
     @property
+    def latency_known(self) -> bool:
+        """Whether the filter's latency is known: False before the arena frame, and while the Swarm still measures
+        the latency the camera shows (streamed setpoints through a real camera: each new setpoint a robot runs is a
+        sample). Until then the filter's margin, and with it how far inside each edge a body is kept
+        (`safety.keep_m`), may still grow: an application placing robots near an edge measures first (a robot
+        turning on the spot, its setpoints changing, gives samples: examples/formation.py)."""
+        with self._lock:
+            return self.core.latency_known
+
+    @property
     def wheel_level_mps(self) -> float:
         """One setpoint level's wheel speed (m/s) on this arena."""
         return 7 * float(self.cfg.get("arena", {}).get("wheel_speed_mps", 0.02)) / linkmod.SETPOINT_MAX

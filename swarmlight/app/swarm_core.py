@@ -135,6 +135,11 @@ class SwarmCore:
     def safety_config(self):
         return None if self.velocities is None else self.velocities.safety.cfg
 
+    @property
+    def latency_known(self) -> bool:
+        """False while the latency the camera shows is still to be measured (SeenLag: too few samples yet)."""
+        return self.velocities is not None and (self.lag is None or self.lag.value_s() is not None)
+
     def frame_from_truth(self, intrinsics, tag_m: float, frames: int = 3) -> ArenaFrame | None:
         """The arena frame from FRAMES camera frames and the truth at their stamps: the tags' centres where 4
         robots or more are seen (4 points not on a line; robots that stand give the same point in every frame),
