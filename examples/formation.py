@@ -47,9 +47,14 @@ def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 
     and places chosen before it lay off the floor for a body."""
     if swarm.latency_known:
         return
+    # not those within a few mm of an edge: a turn on the spot drifts a little (each wheel's gain is its own)
+    x0, y0, x1, y1 = swarm.frame.floor
+    poses, room = swarm.poses(), swarm.body_radius_m + 0.01
+    robots = [r for r in robots if r in poses and min(poses[r].x_m - x0, x1 - poses[r].x_m,
+                                                      poses[r].y_m - y0, y1 - poses[r].y_m) >= room]
     t0 = time.monotonic()
     while time.monotonic() - t0 < most_s and not (swarm.latency_known and time.monotonic() - t0 >= least_s):
-        turn = 1.0 if int(time.monotonic() - t0) % 2 == 0 else -1.0
+        turn = 0.8 if int(time.monotonic() - t0) % 2 == 0 else -0.8
         swarm.set_velocities({r: (0.0, turn) for r in robots}, hold=0.5)
         time.sleep(0.05)
     swarm.set_velocities({r: (0.0, 0.0) for r in robots}, hold=0.5)
