@@ -42,12 +42,13 @@ def circle(floor, n: int, margin: float) -> list[tuple[float, float]]:
 
 def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 20.0) -> None:
     """Until the Swarm knows the latency the camera shows (at least LEAST_S, at most MOST_S of wall time): each
-    robot turns on the spot, this way and that each second, so that every second brings it a new setpoint (a
+    robot clear of the edges turns on the spot, this way and that each second, so that every second brings it a new setpoint (a
     sample); then it stands. Through a real camera at 60 Hz the margin grew from 0.118 to 0.150 m once measured,
     and places chosen before it lay off the floor for a body."""
     if swarm.latency_known:
         return
-    # not those within a few mm of an edge: a turn on the spot drifts a little (each wheel's gain is its own)
+    # not those within a centimetre of touching an edge: a turn on the spot may drift a little (each wheel's gain
+    # is its own)
     x0, y0, x1, y1 = swarm.frame.floor
     poses, room = swarm.poses(), swarm.body_radius_m + 0.01
     robots = [r for r in robots if r in poses and min(poses[r].x_m - x0, x1 - poses[r].x_m,
