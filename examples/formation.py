@@ -43,8 +43,8 @@ def circle(floor, n: int, margin: float) -> list[tuple[float, float]]:
 def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 20.0) -> None:
     """Until the Swarm knows the latency the camera shows (at least LEAST_S, at most MOST_S of wall time): each
     robot clear of the edges turns on the spot, this way and that each second, so that every second brings it a
-    new setpoint (a sample); then it stands. Through a real camera at 60 Hz the margin grew from 0.118 to 0.150 m once measured,
-    and places chosen before it lay off the floor for a body."""
+    new setpoint (a sample); then it stands. Through a real camera at 60 Hz the margin grew from 0.118 to 0.150 m
+    once measured, and places chosen before it lay off the floor for a body."""
     if swarm.latency_known:
         return
     # not those within a centimetre of touching an edge: a turn on the spot may drift a little (each wheel's gain
