@@ -41,10 +41,11 @@ def circle(floor, n: int, margin: float) -> list[tuple[float, float]]:
 
 
 def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 20.0) -> None:
-    """Until the Swarm knows the latency the camera shows (at least LEAST_S, at most MOST_S of wall time): each
-    robot clear of the edges turns on the spot, this way and that each second, so that every second brings it a
-    new setpoint (a sample); then it stands. Through a real camera at 60 Hz the margin grew from 0.118 to 0.150 m
-    once measured, and places chosen before it lay off the floor for a body."""
+    """Until the Swarm knows the latency the camera shows and the filter's keep has held within 5 mm for 2 s (at
+    least LEAST_S, at most MOST_S of wall time): each robot clear of the edges turns on the spot, this way and that
+    each second, so that every second brings it a new setpoint (a sample); then it stands. Through a real camera at
+    60 Hz the margin grew from 0.118 to 0.150 m once measured, and places chosen before it lay off the floor for a
+    body; measured once known, it still grew by 3.7 cm a second later in one run."""
     if swarm.latency_known:
         return
     # not those within a centimetre of touching an edge: a turn on the spot may drift a little (each wheel's gain
@@ -53,9 +54,13 @@ def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 
     poses, room = swarm.poses(), swarm.body_radius_m + 0.01
     robots = [r for r in robots if r in poses and min(poses[r].x_m - x0, x1 - poses[r].x_m,
                                                       poses[r].y_m - y0, y1 - poses[r].y_m) >= room]
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < most_s and not (swarm.latency_known and time.monotonic() - t0 >= least_s):
-        turn = 0.8 if int(time.monotonic() - t0) % 2 == 0 else -0.8
+    t0, keeps = time.monotonic(), []          # (when, the filter's keep): measured until it holds still 2 s
+    while time.monotonic() - t0 < most_s:
+        now = time.monotonic()
+        keeps = [(t, k) for t, k in keeps if t > now - 2.0] + [(now, swarm.safety.keep_m)]
+        if swarm.latency_known and now - t0 >= least_s and max(k for _, k in keeps) - min(k for _, k in keeps) < 0.005:
+            break
+        turn = 0.8 if int(now - t0) % 2 == 0 else -0.8
         swarm.set_velocities({r: (0.0, turn) for r in robots}, hold=0.5)
         time.sleep(0.05)
     swarm.set_velocities({r: (0.0, 0.0) for r in robots}, hold=0.5)
