@@ -60,8 +60,10 @@ def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 
         keeps = [(t, k) for t, k in keeps if t > now - 2.0] + [(now, swarm.safety.keep_m)]
         if swarm.latency_known and now - t0 >= least_s and max(k for _, k in keeps) - min(k for _, k in keeps) < 0.005:
             break
-        turn = 0.8 if int(now - t0) % 2 == 0 else -0.8
-        swarm.set_velocities({r: (0.0, turn) for r in robots}, hold=0.5)
+        # each robot's turn changes at its own moment of the second (together, their samples all took the same
+        # frames' wait, and one late frame was eight samples)
+        swarm.set_velocities({r: (0.0, 0.8 if int(now - t0 + k / len(robots)) % 2 == 0 else -0.8)
+                              for k, r in enumerate(robots)}, hold=0.5)
         time.sleep(0.05)
     swarm.set_velocities({r: (0.0, 0.0) for r in robots}, hold=0.5)
     time.sleep(0.5)
