@@ -16,6 +16,7 @@ import time
 from swarmlight import Swarm, SwarmError
 from swarmlight.app.goals import assign
 from swarmlight.bus import add_bus_args
+from swarmlight.clearance import least_distances
 from swarmlight.config import add_config_args
 
 
@@ -50,10 +51,8 @@ def measure_latency(swarm: Swarm, robots, least_s: float = 4.0, most_s: float = 
         return
     # not those within a centimetre of touching an edge: a turn on the spot may drift a little (each wheel's gain
     # is its own)
-    x0, y0, x1, y1 = swarm.frame.floor
-    poses, room = swarm.poses(), swarm.body_radius_m + 0.01
-    robots = [r for r in robots if r in poses and min(poses[r].x_m - x0, x1 - poses[r].x_m,
-                                                      poses[r].y_m - y0, y1 - poses[r].y_m) >= room]
+    edge = least_distances({r: (p.x_m, p.y_m) for r, p in swarm.poses().items()}, swarm.frame.floor)
+    robots = [r for r in robots if r in edge and edge[r][1] >= swarm.body_radius_m + 0.01]
     t0, keeps = time.monotonic(), []          # (when, the filter's keep): measured until it holds still 2 s
     while time.monotonic() - t0 < most_s:
         now = time.monotonic()
